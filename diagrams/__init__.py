@@ -1,0 +1,1 @@
+"""Builders that wire fbl-drake blocks into Drake Diagrams, and rendering."""

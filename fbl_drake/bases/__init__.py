@@ -1,0 +1,21 @@
+"""Feature maps and parameterizations of the learned correction."""
+
+from fbl_drake.bases.angle_features import AngleFeatures
+from fbl_drake.bases.basis import Basis
+from fbl_drake.bases.gaussian_rbf_basis import GaussianRbfBasis
+from fbl_drake.bases.linear_correction import LinearCorrection
+from fbl_drake.bases.parameterization import Parameterization
+from fbl_drake.bases.polynomial_basis import PolynomialBasis
+
+__all__ = [
+    "AngleFeatures",
+    "Basis",
+    "GaussianRbfBasis",
+    "LinearCorrection",
+    "Parameterization",
+    "PolynomialBasis",
+]
+
+from fbl_drake.bases.make_parameterization import BASIS_KINDS, MakeParameterization  # noqa: E402
+
+__all__ += ["BASIS_KINDS", "MakeParameterization"]

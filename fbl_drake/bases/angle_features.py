@@ -1,0 +1,53 @@
+"""Feature map of the learned bases: angles enter as (sin, cos), other states as they are."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+class AngleFeatures:
+    """z(x) = (sin x_a, cos x_a for angle indices a, then the other states), standardised.
+
+    The affine standardisation (mean, scale) is fixed at construction from samples of the
+    state distribution, so every basis sees features of unit scale.
+
+    Args:
+        num_states: length n of the state x.
+        angle_indices: indices of x that are angles.
+        state_samples: (N, n) samples of the state distribution X used for standardising;
+            ``None`` leaves the features unscaled.
+    """
+
+    def __init__(
+        self,
+        num_states: int,
+        angle_indices: Sequence[int] = (),
+        state_samples: np.ndarray | None = None,
+    ):
+        angles = tuple(int(i) for i in angle_indices)
+        if num_states < 1 or any(not 0 <= i < num_states for i in angles) or len(set(angles)) != len(angles):
+            raise ValueError(f"angle_indices {tuple(angle_indices)} must be distinct indices below {num_states}")
+        self.num_states = int(num_states)
+        self.angle_indices = np.array(angles, dtype=int)
+        self.other_indices = np.array([i for i in range(num_states) if i not in angles], dtype=int)
+        self.num_features = 2 * len(angles) + len(self.other_indices)
+        self.mean = np.zeros(self.num_features)
+        self.scale = np.ones(self.num_features)
+        if state_samples is not None:
+            raw = self._raw(np.asarray(state_samples, float))
+            self.mean = raw.mean(axis=0)
+            std = raw.std(axis=0)
+            self.scale = np.where(std > 1e-12, std, 1.0)
+
+    def _raw(self, x: np.ndarray) -> np.ndarray:
+        a = x[..., self.angle_indices]
+        return np.concatenate([np.sin(a), np.cos(a), x[..., self.other_indices]], axis=-1)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Features of x, shape (..., num_features)."""
+        x = np.asarray(x, float)
+        if x.shape[-1] != self.num_states:
+            raise ValueError(f"AngleFeatures expects states of length {self.num_states}, got shape {x.shape}")
+        return (self._raw(x) - self.mean) / self.scale

@@ -1,0 +1,59 @@
+"""Corrections linear in theta: beta_theta = Theta_b phi(z(x)), alpha_theta = sum theta_k phi_k."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from fbl_drake.bases.angle_features import AngleFeatures
+from fbl_drake.bases.basis import Basis
+from fbl_drake.bases.parameterization import Parameterization
+
+
+class LinearCorrection(Parameterization):
+    """Delta u_i = psi(x, v) . theta_i with psi = (phi, phi v_1, ..., phi v_q).
+
+    Every entry of beta_theta and of alpha_theta is its own combination of the K basis
+    functions, so theta has q K (1 + q) entries, stored output by output.
+
+    Args:
+        features: the feature map z(x).
+        basis: K functions of z.
+        num_inputs: q, the number of inputs (and virtual inputs).
+    """
+
+    is_linear = True
+
+    def __init__(self, features: AngleFeatures, basis: Basis, num_inputs: int):
+        if basis.num_features != features.num_features:
+            raise ValueError(
+                f"basis takes {basis.num_features} features but the feature map gives {features.num_features}"
+            )
+        if num_inputs < 1:
+            raise ValueError(f"num_inputs must be >= 1, got {num_inputs}")
+        self.features = features
+        self.basis = basis
+        self.num_states = features.num_states
+        self.num_inputs = int(num_inputs)
+        self.num_design = basis.num_functions * (1 + self.num_inputs)
+        self.num_parameters = self.num_inputs * self.num_design
+
+    def initial_parameters(self) -> np.ndarray:
+        return np.zeros(self.num_parameters)
+
+    def design(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """psi(x, v) of shape (..., K (1 + q)), shared by all outputs."""
+        x, v = np.asarray(x, float), np.asarray(v, float)
+        if v.shape[-1] != self.num_inputs:
+            raise ValueError(f"v must have {self.num_inputs} entries, got shape {v.shape}")
+        phi = self.basis(self.features(x))
+        blocks = [phi] + [phi * v[..., j : j + 1] for j in range(self.num_inputs)]
+        return np.concatenate(blocks, axis=-1)
+
+    def correction(self, theta: np.ndarray, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        weights = np.reshape(theta, (self.num_inputs, self.num_design))
+        return self.design(x, v) @ weights.T
+
+    def correction_torch(self, theta: torch.Tensor, x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        psi = torch.as_tensor(self.design(x.detach().numpy(), v.detach().numpy()), dtype=theta.dtype)
+        return psi @ theta.reshape(self.num_inputs, self.num_design).T

@@ -1,0 +1,50 @@
+"""Build a learned correction's parameterization from a few named settings."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from fbl_drake.bases.angle_features import AngleFeatures
+from fbl_drake.bases.gaussian_rbf_basis import GaussianRbfBasis
+from fbl_drake.bases.linear_correction import LinearCorrection
+from fbl_drake.bases.parameterization import Parameterization
+from fbl_drake.bases.polynomial_basis import PolynomialBasis
+
+BASIS_KINDS = ("rbf", "polynomial")
+
+
+def MakeParameterization(
+    kind: str,
+    state_samples: np.ndarray,
+    angle_indices: Sequence[int],
+    num_inputs: int,
+    rng: np.random.Generator,
+    num_functions: int = 150,
+    width_scale: float = 1.0,
+    degree: int = 2,
+) -> Parameterization:
+    """A linear-in-theta correction on standardised (sin q, cos q, other states) features.
+
+    Args:
+        kind: ``"rbf"`` (Gaussian RBFs with random centres among the samples' features,
+            width ``width_scale`` times the median centre distance) or ``"polynomial"``
+            (all monomials up to ``degree``).
+        state_samples: (N, n) samples of X, used to standardise features and place centres.
+        angle_indices: which states are angles.
+        num_inputs: q.
+        rng: the generator that places RBF centres.
+
+    Raises:
+        ValueError: for an unknown ``kind`` or invalid settings.
+    """
+    state_samples = np.asarray(state_samples, float)
+    features = AngleFeatures(state_samples.shape[1], angle_indices, state_samples)
+    if kind == "rbf":
+        basis = GaussianRbfBasis.FromSamples(features(state_samples), num_functions, width_scale, rng)
+    elif kind == "polynomial":
+        basis = PolynomialBasis(features.num_features, degree)
+    else:
+        raise ValueError(f"unknown basis {kind!r}; expected one of {BASIS_KINDS}")
+    return LinearCorrection(features, basis, num_inputs)

@@ -1,0 +1,40 @@
+"""The one interface of learned corrections: (theta, x, v) -> beta_theta(x) + alpha_theta(x) v."""
+
+from __future__ import annotations
+
+import abc
+
+import numpy as np
+import torch
+
+
+class Parameterization(abc.ABC):
+    """A family of corrections Delta u = beta_theta(x) + alpha_theta(x) v with flat theta."""
+
+    num_states: int
+    num_inputs: int
+    num_parameters: int
+    #: True when Delta u is linear in theta (the convex case of the paper's Lemma 2).
+    is_linear: bool = False
+
+    @abc.abstractmethod
+    def initial_parameters(self) -> np.ndarray:
+        """The starting theta (zero correction for linear bases)."""
+
+    @abc.abstractmethod
+    def correction(self, theta: np.ndarray, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Delta u at states x (..., n) and virtual inputs v (..., q), shape (..., q)."""
+
+    @abc.abstractmethod
+    def correction_torch(self, theta: torch.Tensor, x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """The same map in torch, differentiable in theta."""
+
+    def check_parameters(self, theta: np.ndarray) -> np.ndarray:
+        theta = np.asarray(theta, float)
+        if theta.shape != (self.num_parameters,):
+            raise ValueError(
+                f"{type(self).__name__} expects theta of shape ({self.num_parameters},), got {theta.shape}"
+            )
+        if not np.all(np.isfinite(theta)):
+            raise ValueError("theta holds non-finite values")
+        return theta

@@ -1,0 +1,137 @@
+"""The one interface of learners: collect_rollouts(), update(batch), learn(epochs)."""
+
+from __future__ import annotations
+
+import abc
+import math
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from fbl_drake.learning.checkpoint import load_checkpoint, save_checkpoint
+from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.learning.rollout_batch import RolloutBatch
+from fbl_drake.learning.rollout_worker import RolloutWorker
+
+#: callback(learner, metrics) after each epoch; returning False stops learning.
+Callback = Callable[["Learner", dict[str, float]], bool | None]
+
+
+class Learner(abc.ABC):
+    """Learns theta of the problem's correction from rollout batches.
+
+    Subclasses implement :meth:`collect_rollouts` and :meth:`update`; :meth:`learn` ties
+    them with metrics, callbacks and atomic checkpoints. All randomness comes from one
+    ``numpy.random.Generator`` seeded by ``seed`` and saved in checkpoints, so a resumed run
+    continues exactly as an uninterrupted one.
+
+    Args:
+        problem: the learning problem.
+        worker: the rollout worker (built from ``problem`` when None).
+        seed: the seed of the learner's generator.
+    """
+
+    name: str = "learner"
+    #: epochs ``learn()`` runs when not told otherwise (set by subclasses from their config).
+    planned_epochs: int = 1
+
+    def __init__(self, problem: LinearizationProblem, worker: RolloutWorker | None = None, seed: int = 0):
+        self.problem = problem
+        self.worker = worker if worker is not None else problem.make_worker("learned")
+        self.rng = np.random.default_rng(seed)
+        self.theta = problem.parameterization.initial_parameters()
+        self.epoch = 0
+        self.history: list[dict[str, float]] = []
+
+    @abc.abstractmethod
+    def collect_rollouts(self) -> RolloutBatch:
+        """Collect this epoch's batch with the current controller."""
+
+    @abc.abstractmethod
+    def update(self, batch: RolloutBatch) -> dict[str, float]:
+        """Update theta from a batch; return metrics of the update."""
+
+    def learn(
+        self,
+        epochs: int | None = None,
+        callback: Callback | None = None,
+        checkpoint_path: str | os.PathLike | None = None,
+        checkpoint_every: int = 1,
+    ) -> list[dict[str, float]]:
+        """Run epochs until ``self.epoch == epochs`` (default: the planned number); returns
+        the metrics history.
+
+        A checkpoint is written atomically every ``checkpoint_every`` epochs and after the
+        last one, so an interrupted run loses at most the epochs since the last checkpoint.
+        """
+        epochs = self.planned_epochs if epochs is None else int(epochs)
+        if checkpoint_every < 1:
+            raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+        while self.epoch < epochs:
+            start = time.perf_counter()
+            batch = self.collect_rollouts()
+            collected = time.perf_counter()
+            metrics = self.update(batch)
+            done = time.perf_counter()
+            if not np.all(np.isfinite(self.theta)):
+                raise FloatingPointError(f"{self.name} produced non-finite theta at epoch {self.epoch}")
+            self.epoch += 1
+            losses = batch.loss[batch.valid]
+            metrics = {
+                "epoch": self.epoch,
+                "batch_loss": float(losses.mean()) if losses.size else math.inf,
+                "rollouts": batch.num_rollouts,
+                "transitions": batch.num_transitions,
+                "diverged": int(batch.diverged.sum()),
+                "time_simulation_s": collected - start,
+                "time_update_s": done - collected,
+                **metrics,
+            }
+            self.history.append(metrics)
+            if checkpoint_path is not None and (self.epoch % checkpoint_every == 0 or self.epoch == epochs):
+                self.save(checkpoint_path)
+            if callback is not None and callback(self, metrics) is False:
+                break
+        return self.history
+
+    # Checkpointing -------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Plain data (tensors, numbers, strings, lists, dicts) of the learner's state."""
+        return {
+            "learner": self.name,
+            "epoch": self.epoch,
+            "theta": torch.from_numpy(self.theta.copy()),
+            "rng": self.rng.bit_generator.state,
+            "history": list(self.history),
+            "extra": self._extra_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state.get("learner") != self.name:
+            raise ValueError(f"checkpoint is of learner {state.get('learner')!r}, not {self.name!r}")
+        theta = state["theta"].numpy().astype(float)
+        self.theta = self.problem.parameterization.check_parameters(theta)
+        self.epoch = int(state["epoch"])
+        self.rng.bit_generator.state = state["rng"]
+        self.history = list(state["history"])
+        self._load_extra_state(state["extra"])
+
+    def save(self, path: str | os.PathLike) -> None:
+        save_checkpoint(path, self.state_dict())
+
+    def load(self, path: str | os.PathLike) -> None:
+        state = load_checkpoint(path)
+        try:
+            self.load_state_dict(state)
+        except (KeyError, TypeError, AttributeError) as error:
+            raise ValueError(f"checkpoint {path} is missing or has malformed fields: {error}") from error
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {}
+
+    def _load_extra_state(self, extra: dict[str, Any]) -> None:
+        pass

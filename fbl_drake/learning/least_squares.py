@@ -1,0 +1,153 @@
+"""Iterated least squares on relabelled transitions, for corrections linear in theta."""
+
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from fbl_drake.bases.linear_correction import LinearCorrection
+from fbl_drake.learning.learner import Learner
+from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.learning.rollout_batch import RolloutBatch
+from fbl_drake.learning.rollout_requests import RolloutRequests
+from fbl_drake.learning.rollout_worker import RolloutWorker
+
+
+@dataclass
+class LeastSquaresConfig:
+    """Settings of :class:`LeastSquares`.
+
+    Attributes:
+        rounds: rounds of collection and fitting (the learner's epochs).
+        rollouts_per_round: rollouts collected each round (epoch).
+        noise_std: exploration noise added to the applied input (input units).
+        holdout_fraction: share of transitions held out to choose the ridge weight.
+        ridge_min, ridge_max, ridge_count: the log-spaced grid of ridge weights tried.
+    """
+
+    rounds: int = 3
+    rollouts_per_round: int = 1000
+    noise_std: float = 0.5
+    holdout_fraction: float = 0.2
+    ridge_min: float = 1e-12
+    ridge_max: float = 1e2
+    ridge_count: int = 29
+
+    def validate(self) -> None:
+        if self.rounds < 1:
+            raise ValueError(f"least_squares.rounds must be >= 1, got {self.rounds}")
+        if self.rollouts_per_round < 1:
+            raise ValueError(f"least_squares.rollouts_per_round must be >= 1, got {self.rollouts_per_round}")
+        if not (math.isfinite(self.noise_std) and self.noise_std >= 0):
+            raise ValueError(f"least_squares.noise_std must be finite and >= 0, got {self.noise_std}")
+        if not 0 < self.holdout_fraction < 1:
+            raise ValueError(f"least_squares.holdout_fraction must be in (0, 1), got {self.holdout_fraction}")
+        if not (0 < self.ridge_min <= self.ridge_max and self.ridge_count >= 1):
+            raise ValueError(
+                f"least_squares ridge grid needs 0 < ridge_min <= ridge_max and ridge_count >= 1, got "
+                f"{self.ridge_min}, {self.ridge_max}, {self.ridge_count}"
+            )
+
+
+class LeastSquares(Learner):
+    """Model-free and iterated: each round collects rollouts with the current controller
+    plus exploration noise, relabels every logged transition with the virtual input a_k it
+    actually produced (Bbar a_k = xi_{k+1} - Abar xi_k, in the least-squares sense), and fits
+    u_hat_theta(x_k, a_k) = u_k by ridge regression over all transitions so far, the ridge
+    weight chosen on held-out transitions.
+
+    Args:
+        problem: the learning problem; its parameterization must be a LinearCorrection.
+        config: the settings.
+        worker: the rollout worker (built from ``problem`` when None).
+        seed: the seed of all randomness.
+
+    Raises:
+        ValueError: if the parameterization is not linear in theta.
+    """
+
+    name = "least-squares"
+
+    def __init__(self, problem: LinearizationProblem, config: LeastSquaresConfig,
+                 worker: RolloutWorker | None = None, seed: int = 0):
+        config.validate()
+        if not isinstance(problem.parameterization, LinearCorrection):
+            raise ValueError(
+                "least-squares needs a correction linear in theta (rbf or polynomial basis), got "
+                f"{type(problem.parameterization).__name__}; use the reinforce learner instead"
+            )
+        super().__init__(problem, worker, seed)
+        self.config = config
+        self.planned_epochs = config.rounds
+        self._x = np.zeros((0, problem.factory.num_states))
+        self._x_next = np.zeros_like(self._x)
+        self._u = np.zeros((0, problem.num_inputs))
+        self.ridge = math.nan
+
+    @property
+    def num_transitions(self) -> int:
+        return len(self._x)
+
+    def collect_rollouts(self) -> RolloutBatch:
+        p = self.problem
+        requests = RolloutRequests.Sample(self.rng, p.state_box, self.config.rollouts_per_round,
+                                          p.num_steps, p.num_inputs, self.config.noise_std)
+        return self.worker.collect(self.theta, requests)
+
+    def update(self, batch: RolloutBatch) -> dict[str, float]:
+        t = batch.transitions()
+        self._x = np.concatenate([self._x, t["x"]])
+        self._x_next = np.concatenate([self._x_next, t["x_next"]])
+        self._u = np.concatenate([self._u, t["u"]])
+        self.theta, self.ridge, holdout_error = self.fit()
+        return {"ridge": self.ridge, "holdout_rms": holdout_error, "data": self.num_transitions}
+
+    def relabel(self) -> tuple[np.ndarray, np.ndarray]:
+        """(design psi(x_k, a_k), target u_k - u_m(x_k, a_k)) of all stored transitions."""
+        p = self.problem
+        a = p.reference.achieved_input(p.xi(self._x), p.xi(self._x_next))
+        nominal = self.worker.training.law.controller
+        u_m = np.array([nominal.CalcControl(x, ak) for x, ak in zip(self._x, a)])
+        return p.parameterization.design(self._x, a), self._u - u_m
+
+    def fit(self) -> tuple[np.ndarray, float, float]:
+        """Ridge fit of theta; returns (theta, chosen ridge weight, held-out RMS residual)."""
+        psi, target = self.relabel()
+        cfg = self.config
+        T = len(psi)
+        order = self.rng.permutation(T)
+        n_hold = max(1, int(round(cfg.holdout_fraction * T)))
+        hold, train = order[:n_hold], order[n_hold:]
+        grid = np.geomspace(cfg.ridge_min, cfg.ridge_max, cfg.ridge_count)
+        # Ridge weights are relative to the mean diagonal of the Gram matrix; one symmetric
+        # eigendecomposition serves the whole grid.
+        gram, rhs = psi[train].T @ psi[train], psi[train].T @ target[train]
+        scale = np.trace(gram) / len(gram)
+        eigenvalues, V = np.linalg.eigh(gram)
+        Vt_rhs = V.T @ rhs
+        errors = []
+        for lam in grid:
+            w = V @ (Vt_rhs / (eigenvalues + lam * scale)[:, None])
+            errors.append(np.mean((psi[hold] @ w - target[hold]) ** 2))
+        best = int(np.argmin(errors))
+        lam = float(grid[best])
+        gram_all = psi.T @ psi
+        w = np.linalg.solve(gram_all + lam * scale * np.eye(len(gram_all)), psi.T @ target)
+        return w.T.ravel(), lam, float(np.sqrt(errors[best]))
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {
+            "x": torch.from_numpy(self._x.copy()),
+            "x_next": torch.from_numpy(self._x_next.copy()),
+            "u": torch.from_numpy(self._u.copy()),
+            "ridge": self.ridge,
+        }
+
+    def _load_extra_state(self, extra: dict[str, Any]) -> None:
+        self._x = extra["x"].numpy().copy()
+        self._x_next = extra["x_next"].numpy().copy()
+        self._u = extra["u"].numpy().copy()
+        self.ridge = float(extra["ridge"])

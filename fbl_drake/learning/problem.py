@@ -1,0 +1,87 @@
+"""A learning problem: true plant, nominal model, reference model, correction family."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fbl_drake.bases.parameterization import Parameterization
+from fbl_drake.diagrams.training_diagram import TrainingDiagram, build_training_diagram
+from fbl_drake.learning.rollout_worker import SerialRolloutWorker
+from fbl_drake.linearization.reference_chains import ReferenceModel
+from fbl_drake.plants.plant_factory import PlantFactory, StateBox
+
+CONTROLLERS = ("learned", "nominal", "ideal")
+
+
+class LinearizationProblem:
+    """Everything a learner and an evaluation share.
+
+    Args:
+        factory: the plant family (true plant and nominal model from parameters).
+        nominal_scale: the nominal model's parameters are the true ones times this.
+        dt: the sample period of the hold (s, > 0).
+        num_steps: samples per rollout.
+        parameterization: the learned correction's family.
+        state_box: the distribution X of initial states (default: the factory's).
+        divergence_penalty, integrator_accuracy: passed to the rollout workers.
+    """
+
+    def __init__(
+        self,
+        factory: PlantFactory,
+        nominal_scale: float,
+        dt: float,
+        num_steps: int,
+        parameterization: Parameterization,
+        state_box: StateBox | None = None,
+        divergence_penalty: float = 100.0,
+        integrator_accuracy: float = 1e-4,
+    ):
+        if not (math.isfinite(nominal_scale) and nominal_scale > 0):
+            raise ValueError(f"nominal_scale must be finite and > 0, got {nominal_scale}")
+        self.factory = factory
+        self.nominal_scale = float(nominal_scale)
+        self.reference = ReferenceModel(factory.relative_degree, dt)
+        self.num_steps = int(num_steps)
+        self.parameterization = parameterization
+        self.state_box = state_box or factory.default_state_box()
+        self.xi_selector = factory.xi_selector()
+        self.divergence_penalty = divergence_penalty
+        self.integrator_accuracy = integrator_accuracy
+
+    @property
+    def num_inputs(self) -> int:
+        return self.factory.num_outputs
+
+    def model_params(self, controller: str):
+        """Parameters of the model a controller linearizes (nominal or true)."""
+        if controller not in CONTROLLERS:
+            raise ValueError(f"unknown controller {controller!r}; expected one of {CONTROLLERS}")
+        if controller == "ideal":
+            return self.factory.true_params()
+        return self.factory.nominal_params(self.nominal_scale)
+
+    def build_training_diagram(self, controller: str = "learned") -> TrainingDiagram:
+        """The training diagram for the ``learned`` (nominal + correction), ``nominal`` or
+        ``ideal`` (true model) controller."""
+        factory = self.factory
+        return build_training_diagram(
+            plant=factory.make_plant(factory.true_params()),
+            model=factory.make_plant(self.model_params(controller)),
+            xi_selector=self.xi_selector,
+            reference=self.reference,
+            num_steps=self.num_steps,
+            parameterization=self.parameterization if controller == "learned" else None,
+        )
+
+    def make_worker(self, controller: str = "learned") -> SerialRolloutWorker:
+        return SerialRolloutWorker(
+            self.build_training_diagram(controller),
+            divergence_penalty=self.divergence_penalty,
+            integrator_accuracy=self.integrator_accuracy,
+        )
+
+    def xi(self, x: np.ndarray) -> np.ndarray:
+        return x @ self.xi_selector.T

@@ -1,0 +1,133 @@
+"""REINFORCE with an average-reward baseline and per-step credit (the paper's learner)."""
+
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from fbl_drake.learning.learner import Learner
+from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.learning.rollout_batch import RolloutBatch
+from fbl_drake.learning.rollout_requests import RolloutRequests
+from fbl_drake.learning.rollout_worker import RolloutWorker
+
+SIGMA_SCHEDULES = ("constant", "linear", "exponential")
+OPTIMIZERS = ("adam", "sgd")
+
+
+@dataclass
+class ReinforceConfig:
+    """Settings of :class:`Reinforce`.
+
+    Attributes:
+        epochs: epochs to train (paper: 500).
+        rollouts_per_epoch: rollouts per batch (paper: 50).
+        sigma: the policy's standard deviation at the first epoch (input units).
+        sigma_final: its value at the last epoch (``sigma_schedule`` decides the path).
+        sigma_schedule: ``constant``, ``linear`` or ``exponential``.
+        optimizer: ``adam`` or ``sgd``.
+        learning_rate: the optimiser's step size.
+        normalize_advantages: divide advantages by their batch standard deviation.
+    """
+
+    epochs: int = 500
+    rollouts_per_epoch: int = 50
+    sigma: float = 1.0
+    sigma_final: float = 1.0
+    sigma_schedule: str = "constant"
+    optimizer: str = "adam"
+    learning_rate: float = 0.05
+    normalize_advantages: bool = True
+
+    def validate(self) -> None:
+        if self.epochs < 1:
+            raise ValueError(f"reinforce.epochs must be >= 1, got {self.epochs}")
+        if self.rollouts_per_epoch < 1:
+            raise ValueError(f"reinforce.rollouts_per_epoch must be >= 1, got {self.rollouts_per_epoch}")
+        for name in ("sigma", "sigma_final", "learning_rate"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"reinforce.{name} must be finite and > 0, got {value}")
+        if self.sigma_schedule not in SIGMA_SCHEDULES:
+            raise ValueError(f"reinforce.sigma_schedule {self.sigma_schedule!r} not in {SIGMA_SCHEDULES}")
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"reinforce.optimizer {self.optimizer!r} not in {OPTIMIZERS}")
+
+
+def sigma_at(config: ReinforceConfig, epoch: int, epochs: int) -> float:
+    """The exploration standard deviation at ``epoch`` of ``epochs``."""
+    fraction = 0.0 if epochs <= 1 else min(epoch / (epochs - 1), 1.0)
+    if config.sigma_schedule == "linear":
+        return config.sigma + fraction * (config.sigma_final - config.sigma)
+    if config.sigma_schedule == "exponential":
+        return config.sigma * (config.sigma_final / config.sigma) ** fraction
+    return config.sigma
+
+
+class Reinforce(Learner):
+    """Gaussian policy u ~ N(u_hat_theta(x, v), sigma² I); each action is credited with the
+    loss of its own step (l_k depends only on x_k and u_k), minus the batch's average.
+
+    Args:
+        problem: the learning problem.
+        config: the settings (``config.epochs`` also sets the sigma schedule).
+        worker: the rollout worker (built from ``problem`` when None).
+        seed: the seed of all randomness.
+    """
+
+    name = "reinforce"
+
+    def __init__(self, problem: LinearizationProblem, config: ReinforceConfig,
+                 worker: RolloutWorker | None = None, seed: int = 0):
+        config.validate()
+        super().__init__(problem, worker, seed)
+        self.config = config
+        self.planned_epochs = config.epochs
+        self._theta_t = torch.zeros(problem.parameterization.num_parameters, dtype=torch.float64,
+                                    requires_grad=True)
+        optimizer = torch.optim.Adam if config.optimizer == "adam" else torch.optim.SGD
+        self.optimizer = optimizer([self._theta_t], lr=config.learning_rate)
+
+    def sigma(self) -> float:
+        return sigma_at(self.config, self.epoch, self.planned_epochs)
+
+    def collect_rollouts(self) -> RolloutBatch:
+        p = self.problem
+        requests = RolloutRequests.Sample(self.rng, p.state_box, self.config.rollouts_per_epoch,
+                                          p.num_steps, p.num_inputs, self.sigma())
+        return self.worker.collect(self.theta, requests)
+
+    def update(self, batch: RolloutBatch) -> dict[str, float]:
+        mask = batch.scored
+        x, v = batch.x[:, :-1][mask], batch.v[mask]
+        u, u_hat, loss = batch.u[mask], batch.u_hat[mask], batch.loss[mask]
+        advantage = -loss - np.mean(-loss)
+        if self.config.normalize_advantages:
+            advantage = advantage / (np.std(advantage) + 1e-12)
+        param = self.problem.parameterization
+        with torch.no_grad():
+            self._theta_t.copy_(torch.from_numpy(self.theta))
+        x_t, v_t = torch.from_numpy(x), torch.from_numpy(v)
+        # u_hat = u_m + Delta u_theta(current theta): recover u_m, then differentiate in theta.
+        u_m = torch.from_numpy(u_hat) - param.correction_torch(self._theta_t.detach(), x_t, v_t)
+        mean = u_m + param.correction_torch(self._theta_t, x_t, v_t)
+        sigma = self.sigma()
+        log_prob = -0.5 * torch.sum((torch.from_numpy(u) - mean) ** 2, dim=-1) / sigma**2
+        objective = -torch.mean(torch.from_numpy(advantage) * log_prob)
+        self.optimizer.zero_grad()
+        objective.backward()
+        grad_norm = float(self._theta_t.grad.norm())
+        self.optimizer.step()
+        self.theta = self._theta_t.detach().numpy().copy()
+        return {"sigma": sigma, "grad_norm": grad_norm}
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {"optimizer": self.optimizer.state_dict()}
+
+    def _load_extra_state(self, extra: dict[str, Any]) -> None:
+        with torch.no_grad():
+            self._theta_t.copy_(torch.from_numpy(self.theta))
+        self.optimizer.load_state_dict(extra["optimizer"])

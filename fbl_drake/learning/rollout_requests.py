@@ -1,0 +1,67 @@
+"""What a batch of rollouts is asked to do: initial states, virtual inputs, noise."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fbl_drake.plants.plant_factory import StateBox
+
+
+def sample_unit_ball(rng: np.random.Generator, shape: tuple[int, ...], dim: int) -> np.ndarray:
+    """Uniform samples of the unit ball in R^dim, shape ``shape + (dim,)``."""
+    direction = rng.standard_normal(shape + (dim,))
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    radius = rng.uniform(size=shape + (1,)) ** (1.0 / dim)
+    return direction * radius
+
+
+@dataclass(frozen=True)
+class RolloutRequests:
+    """Inputs of R rollouts of N samples each.
+
+    Args:
+        x0: (R, n) initial states.
+        v: (R, N, q) virtual inputs v_k.
+        w: (R, N, q) exploration noise w_k added to the applied input.
+    """
+
+    x0: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.x0.ndim != 2 or self.v.ndim != 3 or self.v.shape != self.w.shape:
+            raise ValueError(
+                f"requests need x0 (R, n) and v, w (R, N, q) of one shape; got "
+                f"{self.x0.shape}, {self.v.shape}, {self.w.shape}"
+            )
+        if self.v.shape[0] != self.x0.shape[0]:
+            raise ValueError(f"x0 has {self.x0.shape[0]} rollouts but v has {self.v.shape[0]}")
+        for name in ("x0", "v", "w"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"rollout requests: {name} holds non-finite values")
+
+    @property
+    def num_rollouts(self) -> int:
+        return self.x0.shape[0]
+
+    @property
+    def num_steps(self) -> int:
+        return self.v.shape[1]
+
+    @staticmethod
+    def Sample(
+        rng: np.random.Generator,
+        state_box: StateBox,
+        num_rollouts: int,
+        num_steps: int,
+        num_inputs: int,
+        noise_std: float | np.ndarray = 0.0,
+    ) -> RolloutRequests:
+        """x0 ~ X (the box), v_k uniform on the unit ball, w_k ~ N(0, noise_std²)."""
+        x0 = state_box.sample(rng, num_rollouts)
+        v = sample_unit_ball(rng, (num_rollouts, num_steps), num_inputs)
+        w = rng.standard_normal((num_rollouts, num_steps, num_inputs)) * noise_std
+        return RolloutRequests(x0, v, w)

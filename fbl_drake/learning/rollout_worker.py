@@ -1,0 +1,146 @@
+"""Rollout workers: run RolloutRequests through a training diagram, return a RolloutBatch."""
+
+from __future__ import annotations
+
+import abc
+import math
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from fbl_drake.diagrams.training_diagram import TrainingDiagram
+from fbl_drake.learning.rollout_batch import RolloutBatch
+from fbl_drake.learning.rollout_requests import RolloutRequests
+
+
+class RolloutWorker(abc.ABC):
+    """The one interface of rollout collection; the same requests give the same batch."""
+
+    @abc.abstractmethod
+    def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
+        """Run every request with correction parameters ``theta`` (None: no correction)."""
+
+
+class SerialRolloutWorker(RolloutWorker):
+    """Runs rollouts one after another through one reused Simulator.
+
+    Each rollout resets the context to the diagram's defaults, writes theta, the tables
+    of v_k and w_k and x_0, clears the logs, then ``Initialize`` and ``AdvanceTo``. A rollout
+    whose integration fails or whose state turns non-finite ends early: its failed step
+    gets ``divergence_penalty`` as its loss and the rest are masked out.
+
+    Args:
+        training: a built training diagram.
+        divergence_penalty: the finite loss given to the step at which a rollout diverged.
+        integrator_accuracy: the error-controlled integrator's target accuracy.
+        state_bound: states beyond this magnitude count as diverged.
+    """
+
+    def __init__(
+        self,
+        training: TrainingDiagram,
+        divergence_penalty: float = 100.0,
+        integrator_accuracy: float = 1e-4,
+        state_bound: float = 1e6,
+    ):
+        if not (math.isfinite(divergence_penalty) and divergence_penalty >= 0):
+            raise ValueError(f"divergence_penalty must be finite and >= 0, got {divergence_penalty}")
+        if not (math.isfinite(integrator_accuracy) and integrator_accuracy > 0):
+            raise ValueError(f"integrator_accuracy must be > 0, got {integrator_accuracy}")
+        self.training = training
+        self.divergence_penalty = float(divergence_penalty)
+        self.state_bound = float(state_bound)
+        self.num_divergences = 0
+        diagram = training.diagram
+        self._simulator = Simulator(diagram)
+        self._simulator.get_mutable_integrator().set_target_accuracy(integrator_accuracy)
+        self._context = self._simulator.get_mutable_context()
+        self._default_context = diagram.CreateDefaultContext()
+        ctx = self._context
+        self._plant_context = training.plant.GetMyContextFromRoot(ctx)
+        self._v_context = training.virtual_input.GetMyContextFromRoot(ctx)
+        self._w_context = training.exploration_noise.GetMyContextFromRoot(ctx)
+        correction = training.law.correction
+        self._correction_context = None if correction is None else correction.GetMyContextFromRoot(ctx)
+        self._n = training.plant.num_multibody_states()
+        self._q = training.plant.num_actuators()
+
+    def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
+        training, N = self.training, requests.num_steps
+        if N > training.num_steps:
+            raise ValueError(f"requests have {N} steps; the diagram holds at most {training.num_steps}")
+        if requests.x0.shape[1] != self._n or requests.v.shape[2] != self._q:
+            raise ValueError(
+                f"requests are for (n, q) = ({requests.x0.shape[1]}, {requests.v.shape[2]}), "
+                f"the plant has ({self._n}, {self._q})"
+            )
+        correction = training.law.correction
+        if theta is not None and correction is None:
+            raise ValueError("theta given but the training diagram has no learned correction")
+        if theta is not None:
+            correction.SetTheta(self._default_context_of(correction), theta)
+        R, n, q = requests.num_rollouts, self._n, self._q
+        batch = RolloutBatch(
+            x=np.full((R, N + 1, n), np.nan),
+            v=requests.v.copy(),
+            u_hat=np.full((R, N, q), np.nan),
+            u=np.full((R, N, q), np.nan),
+            loss=np.full((R, N), np.nan),
+            valid=np.zeros((R, N), bool),
+            scored=np.zeros((R, N), bool),
+            diverged=np.zeros(R, bool),
+        )
+        pad = np.zeros((training.num_steps - N, q))
+        for r in range(R):
+            self._run_one(requests, r, pad, batch)
+        return batch
+
+    def _default_context_of(self, system):
+        return system.GetMyMutableContextFromRoot(self._default_context)
+
+    def _run_one(self, requests: RolloutRequests, r: int, pad: np.ndarray, batch: RolloutBatch) -> None:
+        training, ctx, dt = self.training, self._context, self.training.reference.dt
+        N = requests.num_steps
+        ctx.SetTimeStateAndParametersFrom(self._default_context)
+        training.plant.SetPositionsAndVelocities(self._plant_context, requests.x0[r])
+        training.virtual_input.SetTable(self._v_context, np.vstack([requests.v[r], pad]))
+        training.exploration_noise.SetTable(self._w_context, np.vstack([requests.w[r], pad]))
+        loggers = training.loggers
+        for logger in loggers.values():
+            logger.FindMutableLog(ctx).Clear()
+        failed = False
+        try:
+            self._simulator.Initialize()
+            self._simulator.AdvanceTo(N * dt)
+        except RuntimeError:
+            failed = True
+        x = loggers["x"].FindLog(ctx).data().T  # samples at t_0..t_N (fewer if it failed)
+        u_hat = loggers["u_hat"].FindLog(ctx).data().T
+        u = loggers["u"].FindLog(ctx).data().T
+        loss = loggers["loss"].FindLog(ctx).data()[0]
+        steps = min(len(x) - 1, N)
+        ok = np.zeros(N, bool)
+        for k in range(steps):
+            finite = (
+                np.all(np.isfinite(x[k + 1])) and np.all(np.abs(x[k + 1]) < self.state_bound)
+                and np.all(np.isfinite(u[k + 1])) and math.isfinite(loss[k + 1])
+            )
+            if not finite:
+                break
+            ok[k] = True
+        completed = int(ok.sum())
+        batch.x[r, : completed + 1] = x[: completed + 1]
+        batch.u_hat[r, :completed] = u_hat[:completed]
+        batch.u[r, :completed] = u[1 : completed + 1]
+        batch.loss[r, :completed] = loss[1 : completed + 1]
+        batch.valid[r] = ok
+        batch.scored[r, :completed] = True
+        if failed or completed < N:
+            # The step that failed is scored with the penalty; its action is known.
+            batch.diverged[r] = True
+            batch.loss[r, completed] = self.divergence_penalty
+            batch.scored[r, completed] = True
+            if completed < len(u_hat):
+                batch.u_hat[r, completed] = u_hat[completed]
+                batch.u[r, completed] = u_hat[completed] + requests.w[r, completed]
+            self.num_divergences += 1

@@ -1,0 +1,113 @@
+"""Fully actuated double pendulum (point masses at the link ends, viscous joint friction)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from string import Template
+
+import numpy as np
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+
+from fbl_drake.models import model_text
+from fbl_drake.plants.plant_factory import PlantFactory, StateBox
+
+
+@dataclass(frozen=True)
+class DoublePendulumParams:
+    """Physical parameters of the double pendulum (SI units).
+
+    Args:
+        m1, m2: point masses at the ends of link 1 and link 2 (kg, > 0).
+        l1, l2: link lengths (m, > 0).
+        damping1, damping2: viscous joint friction coefficients (N·m·s/rad, >= 0).
+        gravity: gravitational acceleration (m/s², >= 0), acting along -z.
+    """
+
+    m1: float = 1.0
+    m2: float = 1.0
+    l1: float = 1.0
+    l2: float = 1.0
+    damping1: float = 0.5
+    damping2: float = 0.5
+    gravity: float = 9.81
+
+    def __post_init__(self) -> None:
+        for name, value in asdict(self).items():
+            if not math.isfinite(value):
+                raise ValueError(f"DoublePendulumParams.{name} must be finite, got {value}")
+        for name in ("m1", "m2", "l1", "l2"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"DoublePendulumParams.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("damping1", "damping2", "gravity"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"DoublePendulumParams.{name} must be >= 0, got {getattr(self, name)}")
+
+    def scaled(self, mass: float, length: float) -> DoublePendulumParams:
+        """Masses times ``mass`` and lengths times ``length``; friction and gravity kept."""
+        return DoublePendulumParams(
+            m1=self.m1 * mass,
+            m2=self.m2 * mass,
+            l1=self.l1 * length,
+            l2=self.l2 * length,
+            damping1=self.damping1,
+            damping2=self.damping2,
+            gravity=self.gravity,
+        )
+
+
+def MakeDoublePendulumPlant(params: DoublePendulumParams) -> MultibodyPlant:
+    """Build a finalized continuous-time MultibodyPlant of the double pendulum.
+
+    State x = (q1, q2, q1', q2') with q = 0 hanging down; input: the two joint torques.
+
+    Args:
+        params: the physical parameters.
+    """
+    sdf = Template(model_text("double_pendulum.sdf")).substitute(
+        {k: repr(float(v)) for k, v in asdict(params).items()}
+    )
+    plant = MultibodyPlant(time_step=0.0)
+    Parser(plant).AddModelsFromString(sdf, "sdf")
+    plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -params.gravity])
+    plant.Finalize()  # The parser made one actuator per joint from its effort limit.
+    return plant
+
+
+class DoublePendulumFactory(PlantFactory):
+    """Plant factory of the paper's double pendulum: y = q, gamma = (2, 2).
+
+    Args:
+        params: the true parameters (default: m = l = 1, friction 0.5, g = 9.81).
+        rate_limit: half-width of the default distribution of initial joint rates.
+    """
+
+    name = "double-pendulum"
+    relative_degree = (2, 2)
+    angle_indices = (0, 1)
+
+    def __init__(self, params: DoublePendulumParams | None = None, rate_limit: float = 0.5):
+        self._params = params or DoublePendulumParams()
+        if not (math.isfinite(rate_limit) and rate_limit >= 0):
+            raise ValueError(f"rate_limit must be finite and >= 0, got {rate_limit}")
+        self._rate_limit = float(rate_limit)
+
+    def true_params(self) -> DoublePendulumParams:
+        return self._params
+
+    def nominal_params(self, scale: float) -> DoublePendulumParams:
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"nominal model scale must be finite and > 0, got {scale}")
+        return self._params.scaled(mass=scale, length=scale)
+
+    def make_plant(self, params: DoublePendulumParams) -> MultibodyPlant:
+        return MakeDoublePendulumPlant(params)
+
+    def default_state_box(self) -> StateBox:
+        r = self._rate_limit
+        return StateBox(low=(-math.pi, -math.pi, -r, -r), high=(math.pi, math.pi, r, r))
+
+    def xi_selector(self) -> np.ndarray:
+        # xi = (q1, q1', q2, q2') from x = (q1, q2, q1', q2').
+        return np.eye(4)[[0, 2, 1, 3]]

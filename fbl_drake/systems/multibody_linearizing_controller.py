@@ -1,0 +1,77 @@
+"""The linearizing controller of a mechanical model: u = M(q) v + C(q, q') q' - tau_g(q) + ..."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import MultibodyForces
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+
+class MultibodyLinearizingController(LeafSystem):
+    """Feedback linearization of y = q from a (possibly wrong) MultibodyPlant model.
+
+    u = B^-1 [M(q) v + C(q, q') q' - tau_g(q) - tau_fe(q, q')], where tau_fe collects the
+    model's force elements and joint damping, so the model's q'' equals v. Built on the
+    nominal model this is the nominal controller u_m = beta_m + alpha_m v; built on the true
+    plant it is the ideal controller.
+
+    Ports:
+        x (input): the plant state (q, q'), size 2 nq.
+        v (input): the virtual input, size nq.
+        u (output): joint torques, size nq.
+
+    Args:
+        model: a finalized continuous MultibodyPlant with q' = v and a square, invertible
+            actuation matrix. The controller keeps its own context of it.
+
+    Raises:
+        ValueError: if the model is not finalized, has nq != nv, or its actuation matrix is
+            not square and invertible (the decoupling matrix would be singular).
+    """
+
+    def __init__(self, model: MultibodyPlant):
+        super().__init__()
+        if not model.is_finalized():
+            raise ValueError("MultibodyLinearizingController needs a finalized MultibodyPlant")
+        nq, nv = model.num_positions(), model.num_velocities()
+        if nq != nv:
+            raise ValueError(f"model must have q' = v (nq == nv), got nq={nq}, nv={nv}")
+        actuation = model.MakeActuationMatrix()
+        if actuation.shape != (nv, nv) or abs(np.linalg.det(actuation)) < 1e-12:
+            raise ValueError(
+                f"actuation matrix of shape {actuation.shape} must be square and invertible: "
+                "the model is not fully actuated, so the decoupling matrix is singular"
+            )
+        self._model = model
+        self._model_context = model.CreateDefaultContext()
+        self._forces = MultibodyForces(model)
+        self._actuation_inv = np.linalg.inv(actuation)
+        self._nv = nv
+        self.DeclareVectorInputPort("x", 2 * nv)
+        self.DeclareVectorInputPort("v", nv)
+        self.DeclareVectorOutputPort("u", nv, self._calc_u)
+
+    @property
+    def model(self) -> MultibodyPlant:
+        return self._model
+
+    def CalcControl(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """u(x, v) for one state and virtual input (numpy, outside any diagram)."""
+        model, ctx, nv = self._model, self._model_context, self._nv
+        model.SetPositionsAndVelocities(ctx, x)
+        model.CalcForceElementsContribution(ctx, self._forces)
+        tau = model.CalcInverseDynamics(ctx, v, self._forces)
+        return self._actuation_inv @ tau if nv else tau
+
+    def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(beta(x), alpha(x)) with u = beta + alpha v."""
+        model, ctx = self._model, self._model_context
+        beta = self.CalcControl(x, np.zeros(self._nv))
+        alpha = self._actuation_inv @ model.CalcMassMatrix(ctx)
+        return beta, alpha
+
+    def _calc_u(self, context: Context, output: BasicVector) -> None:
+        x = self.get_input_port(0).Eval(context)
+        v = self.get_input_port(1).Eval(context)
+        output.SetFromVector(self.CalcControl(x, v))
