@@ -64,6 +64,8 @@ class TrackingConfig:
         amplitude, frequency, offset: of the reference, on every output.
         period: of the square wave (s).
         duration: simulated time (s).
+        initial_error: the run starts on the reference plus this offset on every output
+            (rad); 0 measures tracking alone, the paper's Fig. 2a starts off it.
         state_cost, input_cost: LQR weights on the reference model (paper: 10 : 1).
     """
 
@@ -73,6 +75,7 @@ class TrackingConfig:
     offset: float = 0.0
     period: float = 5.0
     duration: float = 10.0
+    initial_error: float = 0.0
     state_cost: float = 10.0
     input_cost: float = 1.0
 

@@ -1,0 +1,5 @@
+import sys
+
+from fbl_drake.cli import main
+
+sys.exit(main())

@@ -1,0 +1,130 @@
+"""Held-out one-step losses and tracking runs of the nominal, ideal and learned controllers."""
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from fbl_drake.diagrams.tracking_diagram import (
+    TrackingDiagram,
+    TrackingResult,
+    build_tracking_diagram,
+    simulate_tracking,
+)
+from fbl_drake.experiments.config import EvaluationConfig, TrackingConfig
+from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.learning.rollout_requests import RolloutRequests
+from fbl_drake.learning.rollout_worker import RolloutWorker
+from fbl_drake.systems.sinusoid_reference import SinusoidReference
+from fbl_drake.systems.square_wave_reference import SquareWaveReference
+
+
+def heldout_requests(problem: LinearizationProblem, config: EvaluationConfig) -> RolloutRequests:
+    """A fixed, seeded set of one-step (x, v) samples from X and V, without noise."""
+    rng = np.random.default_rng(config.seed)
+    return RolloutRequests.Sample(rng, problem.state_box, config.num_samples, 1, problem.num_inputs, 0.0)
+
+
+@dataclass
+class LossEvaluation:
+    """Mean one-step loss of each controller on the held-out set.
+
+    ``normalised = learned / nominal``; ``gap_closed = (nominal - learned) / (nominal - ideal)``.
+    """
+
+    nominal: float
+    ideal: float
+    learned: float
+    normalised: float
+    gap_closed: float
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+class Evaluator:
+    """Scores controllers of one problem on one held-out set, through the training diagram.
+
+    Args:
+        problem: the learning problem.
+        config: the held-out set's size and seed.
+        learned_worker: a worker of the learned controller to reuse (built when None).
+    """
+
+    def __init__(self, problem: LinearizationProblem, config: EvaluationConfig,
+                 learned_worker: RolloutWorker | None = None):
+        self.problem = problem
+        self.requests = heldout_requests(problem, config)
+        self._learned = learned_worker or problem.make_worker("learned")
+        self._baselines: dict[str, float] = {}
+
+    def mean_loss(self, controller: str, theta: np.ndarray | None = None) -> float:
+        """Mean held-out loss of ``learned`` (with ``theta``), ``nominal`` or ``ideal``."""
+        if controller == "learned":
+            return float(np.mean(self._learned.collect(theta, self.requests).loss))
+        if controller not in self._baselines:
+            worker = self.problem.make_worker(controller)
+            self._baselines[controller] = float(np.mean(worker.collect(None, self.requests).loss))
+        return self._baselines[controller]
+
+    def evaluate(self, theta: np.ndarray) -> LossEvaluation:
+        nominal, ideal = self.mean_loss("nominal"), self.mean_loss("ideal")
+        learned = self.mean_loss("learned", theta)
+        gap = nominal - ideal
+        return LossEvaluation(
+            nominal=nominal,
+            ideal=ideal,
+            learned=learned,
+            normalised=learned / nominal if nominal > 0 else math.nan,
+            gap_closed=(nominal - learned) / gap if gap > 0 else math.nan,
+        )
+
+
+def make_reference_source(problem: LinearizationProblem, config: TrackingConfig) -> LeafSystem:
+    """The reference of ``config`` on every output."""
+    gamma = problem.factory.relative_degree
+    if config.reference == "sinusoid":
+        return SinusoidReference(gamma, amplitude=config.amplitude, frequency=config.frequency,
+                                 offset=config.offset)
+    if config.reference == "square-wave":
+        return SquareWaveReference(gamma, low=config.offset - config.amplitude,
+                                   high=config.offset + config.amplitude, period=config.period)
+    raise ValueError(f"unknown tracking reference {config.reference!r}")
+
+
+def build_tracking(problem: LinearizationProblem, controller: str, theta: np.ndarray | None,
+                   config: TrackingConfig) -> TrackingDiagram:
+    """The tracking diagram of ``controller`` (learned: nominal model plus correction)."""
+    factory = problem.factory
+    return build_tracking_diagram(
+        plant=factory.make_plant(factory.true_params()),
+        model=factory.make_plant(problem.model_params(controller)),
+        xi_selector=problem.xi_selector,
+        reference=problem.reference,
+        reference_source=make_reference_source(problem, config),
+        parameterization=problem.parameterization if controller == "learned" else None,
+        theta=theta if controller == "learned" else None,
+        state_cost=config.state_cost,
+        input_cost=config.input_cost,
+    )
+
+
+def initial_state(problem: LinearizationProblem, tracking: TrackingDiagram,
+                  initial_error: float) -> np.ndarray:
+    """The state whose xi equals the reference's xi_d(0), with ``initial_error`` added to
+    every output."""
+    source = tracking.reference_source
+    xi_d0 = source.GetOutputPort("xi_d").Eval(source.CreateDefaultContext())
+    offset = np.zeros_like(xi_d0)
+    offset[np.cumsum((0,) + problem.factory.relative_degree[:-1])] = initial_error
+    return np.linalg.pinv(problem.xi_selector) @ (xi_d0 + offset)
+
+
+def track(problem: LinearizationProblem, controller: str, theta: np.ndarray | None,
+          config: TrackingConfig) -> TrackingResult:
+    """Track the reference for ``config.duration`` seconds, starting on it (plus
+    ``config.initial_error`` on every output)."""
+    tracking = build_tracking(problem, controller, theta, config)
+    x0 = initial_state(problem, tracking, config.initial_error)
+    return simulate_tracking(tracking, x0, config.duration)

@@ -1,0 +1,186 @@
+"""The main job: train a correction, evaluate it, and write a run folder."""
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from fbl_drake.bases.make_parameterization import MakeParameterization
+from fbl_drake.diagrams.tracking_diagram import TrackingResult
+from fbl_drake.experiments.config import ExperimentConfig, dump_config, load_config
+from fbl_drake.experiments.evaluation import Evaluator, LossEvaluation, build_tracking, track
+from fbl_drake.experiments.figures import plot_learning_curve, plot_tracking
+from fbl_drake.learning.learner import Learner
+from fbl_drake.learning.least_squares import LeastSquares
+from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.learning.reinforce import Reinforce
+from fbl_drake.plants import PLANT_FACTORIES
+
+CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE = (
+    "config.yaml", "checkpoint.pt", "metrics.jsonl", "evaluation.json")
+
+
+def build_problem(config: ExperimentConfig) -> LinearizationProblem:
+    """The plant family, nominal model and seeded basis of ``config``."""
+    config.validate()
+    factory = PLANT_FACTORIES[config.system](rate_limit=config.rate_limit)
+    rng = np.random.default_rng([config.seed, 1])  # the basis's own stream of the seed
+    box = factory.default_state_box()
+    samples = box.sample(rng, config.basis.num_state_samples)
+    parameterization = MakeParameterization(
+        config.basis.kind, samples, factory.angle_indices, factory.num_outputs, rng,
+        num_functions=config.basis.num_functions, width_scale=config.basis.width_scale,
+        degree=config.basis.degree,
+    )
+    return LinearizationProblem(
+        factory, config.nominal_scale, config.dt, config.num_steps, parameterization,
+        state_box=box, divergence_penalty=config.divergence_penalty,
+        integrator_accuracy=config.integrator_accuracy,
+    )
+
+
+def make_learner(config: ExperimentConfig, problem: LinearizationProblem) -> Learner:
+    seed = int(np.random.SeedSequence([config.seed, 2]).generate_state(1)[0])
+    if config.learner == "reinforce":
+        return Reinforce(problem, config.reinforce, seed=seed)
+    return LeastSquares(problem, config.least_squares, seed=seed)
+
+
+@dataclass
+class RunResult:
+    """What the main job measured."""
+
+    run_dir: Path
+    losses: LossEvaluation
+    tracking: dict[str, TrackingResult]
+    wall_time_s: float
+    transitions: int
+    divergences: int
+
+    def summary(self) -> dict[str, float]:
+        figures = {f"{k}_loss": v for k, v in self.losses.as_dict().items()
+                   if k in ("nominal", "ideal", "learned")}
+        figures["normalised_loss"] = self.losses.normalised
+        figures["gap_closed"] = self.losses.gap_closed
+        for name, result in self.tracking.items():
+            figures[f"tracking_rms_{name}"] = result.rms_error
+        figures["transitions"] = self.transitions
+        figures["diverged_rollouts"] = self.divergences
+        figures["wall_time_s"] = self.wall_time_s
+        return figures
+
+
+def run_training(
+    config: ExperimentConfig,
+    run_dir: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    render: bool = True,
+    log: Callable[[str], None] = print,
+) -> RunResult:
+    """Train ``config.learner``, evaluate, and write the run folder ``run_dir``.
+
+    The folder gets ``config.yaml`` (resolved), ``checkpoint.pt`` (atomic, every
+    ``config.checkpoint_every`` epochs), ``metrics.jsonl`` (one line per epoch),
+    ``evaluation.json`` and ``figures/`` (learning curve, tracking, rendered diagrams).
+
+    Args:
+        resume: continue from ``run_dir/checkpoint.pt``; the run folder's config must be
+            the same as ``config`` (except the epoch count, which may grow).
+
+    Raises:
+        FileExistsError: if ``run_dir`` holds a checkpoint and ``resume`` is False.
+    """
+    start = time.perf_counter()
+    run_dir = Path(run_dir)
+    checkpoint = run_dir / CHECKPOINT_FILE
+    if checkpoint.exists() and not resume:
+        raise FileExistsError(f"{run_dir} already holds a run; pass --resume or choose another --output")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "figures").mkdir(exist_ok=True)
+    (run_dir / CONFIG_FILE).write_text(dump_config(config), encoding="utf-8")
+
+    problem = build_problem(config)
+    learner = make_learner(config, problem)
+    if resume and checkpoint.exists():
+        learner.load(checkpoint)
+        log(f"resumed {config.learner} from {checkpoint} at epoch {learner.epoch}")
+    evaluator = Evaluator(problem, config.evaluation, learned_worker=learner.worker)
+    nominal_loss = evaluator.mean_loss("nominal")
+    epochs = learner.planned_epochs
+    every = max(1, min(config.checkpoint_every, epochs))
+
+    metrics_path = run_dir / METRICS_FILE
+    with metrics_path.open("w", encoding="utf-8") as f:  # rewritten from the checkpoint's history
+        for row in learner.history:
+            f.write(json.dumps(row) + "\n")
+    bar = tqdm(total=epochs, initial=learner.epoch, desc=f"{config.learner}", disable=not progress,
+               unit="epoch", dynamic_ncols=True)
+
+    def callback(lr: Learner, metrics: dict[str, float]) -> None:
+        metrics["normalised_batch_loss"] = metrics["batch_loss"] / nominal_loss
+        if lr.epoch % every == 0 or lr.epoch == epochs or lr.epoch == 1:
+            metrics["heldout_normalised"] = evaluator.mean_loss("learned", lr.theta) / nominal_loss
+        with metrics_path.open("a", encoding="utf-8") as f:
+            f.write(json.dumps(metrics) + "\n")
+        bar.update(1)
+        bar.set_postfix(loss=f"{metrics['normalised_batch_loss']:.3g}")
+
+    learner.learn(epochs, callback=callback, checkpoint_path=checkpoint, checkpoint_every=every)
+    bar.close()
+    if learner.epoch >= epochs:
+        learner.save(checkpoint)
+
+    losses = evaluator.evaluate(learner.theta)
+    tracking = {c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
+                for c in ("ideal", "nominal", "learned")}
+    result = RunResult(run_dir, losses, tracking, time.perf_counter() - start,
+                       transitions=sum(int(h["transitions"]) for h in learner.history),
+                       divergences=learner.worker.num_divergences)
+    plot_learning_curve(learner.history, nominal_loss, run_dir / "figures" / "learning_curve.png",
+                        title=f"{config.system}, {config.learner}")
+    plot_tracking(tracking, run_dir / "figures" / "tracking.png",
+                  title=f"{config.tracking.reference} tracking, {config.system}")
+    if render:
+        render_run_diagrams(problem, config, learner.theta, run_dir / "figures")
+    summary = result.summary()
+    (run_dir / EVALUATION_FILE).write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    return result
+
+
+def render_run_diagrams(problem: LinearizationProblem, config: ExperimentConfig,
+                        theta: np.ndarray | None, folder: Path) -> list[Path]:
+    """Render the training and tracking diagrams of a run to SVG."""
+    from fbl_drake.diagrams.render import render_diagram
+
+    training = problem.build_training_diagram("learned")
+    tracking = build_tracking(problem, "learned", theta, config.tracking)
+    return [render_diagram(training.diagram, folder / "training_diagram.svg"),
+            render_diagram(tracking.diagram, folder / "tracking_diagram.svg")]
+
+
+def load_run(run_dir: str | Path, overrides: tuple[str, ...] = ()) -> tuple[ExperimentConfig, LinearizationProblem, Learner]:
+    """Config, problem and learner (theta from the checkpoint) of a run folder."""
+    run_dir = Path(run_dir)
+    config = load_config(run_dir / CONFIG_FILE, overrides)
+    problem = build_problem(config)
+    learner = make_learner(config, problem)
+    learner.load(run_dir / CHECKPOINT_FILE)
+    return config, problem, learner
+
+
+def format_figures(figures: dict[str, float]) -> str:
+    """One ``name: value`` per line (a diverged figure prints ``inf``)."""
+    lines = []
+    for name, value in figures.items():
+        if isinstance(value, float):
+            text = "inf" if math.isinf(value) else f"{value:.6g}"
+        else:
+            text = str(value)
+        lines.append(f"{name}: {text}")
+    return "\n".join(lines)
