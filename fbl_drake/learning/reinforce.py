@@ -110,10 +110,10 @@ class Reinforce(Learner):
         param = self.problem.parameterization
         with torch.no_grad():
             self._theta_t.copy_(torch.from_numpy(self.theta))
-        x_t, v_t = torch.from_numpy(x), torch.from_numpy(v)
-        # u_hat = u_m + Delta u_theta(current theta): recover u_m, then differentiate in theta.
-        u_m = torch.from_numpy(u_hat) - param.correction_torch(self._theta_t.detach(), x_t, v_t)
-        mean = u_m + param.correction_torch(self._theta_t, x_t, v_t)
+        # The logged u_hat is the policy mean at the current theta; adding
+        # (Delta u - Delta u.detach()) keeps its value and gives it Delta u's gradient.
+        delta = param.correction_torch(self._theta_t, torch.from_numpy(x), torch.from_numpy(v))
+        mean = torch.from_numpy(u_hat) + (delta - delta.detach())
         sigma = self.sigma()
         log_prob = -0.5 * torch.sum((torch.from_numpy(u) - mean) ** 2, dim=-1) / sigma**2
         objective = -torch.mean(torch.from_numpy(advantage) * log_prob)

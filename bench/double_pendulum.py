@@ -1,0 +1,103 @@
+"""Benchmark of the double pendulum (issue 2): REINFORCE with the paper's budget and
+least squares on the same basis, in one process. Prints one ``name: value`` per line.
+
+    python bench/double_pendulum.py            # the full benchmark (a few minutes)
+    python bench/double_pendulum.py --smoke    # a tiny budget, to check the script runs
+"""
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.evaluation import Evaluator, track
+from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
+
+SMOKE = [
+    "reinforce.epochs=3",
+    "reinforce.rollouts_per_epoch=10",
+    "least_squares.rounds=2",
+    "least_squares.rollouts_per_round=60",
+    "evaluation.num_samples=50",
+    "tracking.duration=1.0",
+    "basis.num_functions=20",
+]
+
+
+def emit(name: str, value: float | int) -> None:
+    print(format_figures({name: value}), flush=True)
+
+
+def run_learner(learner_name: str, overrides: list[str]) -> tuple[dict[str, float], dict[str, float]]:
+    config = load_config(overrides=overrides + [f"learner={learner_name}"])
+    problem = build_problem(config)
+    learner = make_learner(config, problem)
+    start = time.perf_counter()
+    learner.learn()
+    wall = time.perf_counter() - start
+    history = learner.history
+    sim = sum(h["time_simulation_s"] for h in history)
+    update = sum(h["time_update_s"] for h in history)
+    rollouts = sum(h["rollouts"] for h in history)
+    evaluator = Evaluator(problem, config.evaluation)
+    losses = evaluator.evaluate(learner.theta)
+    tracking = {c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
+                for c in ("ideal", "nominal", "learned")}
+    figures = {
+        "wall_s": wall,
+        "rollouts_per_s": rollouts / wall,
+        "simulation_share": sim / (sim + update),
+        "update_share": update / (sim + update),
+        "transitions": sum(int(h["transitions"]) for h in history),
+        "diverged_rollouts": learner.worker.num_divergences,
+        "normalised_loss": losses.normalised,
+        "gap_closed": losses.gap_closed,
+    }
+    baselines = {
+        "loss_nominal": losses.nominal,
+        "loss_ideal": losses.ideal,
+        "ideal_normalised_loss": losses.ideal / losses.nominal,
+        "tracking_rms_ideal": tracking["ideal"].rms_error,
+        "tracking_rms_nominal": tracking["nominal"].rms_error,
+        "tracking_rms_learned": tracking["learned"].rms_error,
+        "rbf_width_scale": config.basis.width_scale,
+    }
+    return figures, baselines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--smoke", action="store_true", help="tiny budget: only checks the script runs")
+    parser.add_argument("-o", "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="config overrides applied to both learners (e.g. basis.width_scale=0.5)")
+    args = parser.parse_args()
+    overrides = (SMOKE if args.smoke else []) + args.overrides
+    total = time.perf_counter()
+
+    reinforce, base = run_learner("reinforce", overrides)
+    for name, value in reinforce.items():
+        emit(f"reinforce_{name}", value)
+    least_squares, base_ls = run_learner("least-squares", overrides)
+    for name, value in least_squares.items():
+        emit(f"least_squares_{name}", value)
+
+    emit("rbf_width_scale", base["rbf_width_scale"])
+    emit("loss_nominal", base["loss_nominal"])
+    emit("loss_ideal", base["loss_ideal"])
+    emit("ideal_normalised_loss", base["ideal_normalised_loss"])
+    emit("tracking_rms_ideal", base["tracking_rms_ideal"])
+    emit("tracking_rms_nominal", base["tracking_rms_nominal"])
+    emit("tracking_rms_reinforce", base["tracking_rms_learned"])
+    emit("tracking_rms_least_squares", base_ls["tracking_rms_learned"])
+    ideal = base["tracking_rms_ideal"]
+    for name, rms in (("nominal", base["tracking_rms_nominal"]), ("reinforce", base["tracking_rms_learned"]),
+                      ("least_squares", base_ls["tracking_rms_learned"])):
+        emit(f"tracking_ratio_{name}_to_ideal", rms / ideal if math.isfinite(rms) else math.inf)
+    emit("bench_wall_s", time.perf_counter() - total)
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    main()
