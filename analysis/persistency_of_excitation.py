@@ -67,13 +67,16 @@ def design_gram(parameterization: LinearCorrection, x: np.ndarray, v: np.ndarray
     """
     x, v = np.atleast_2d(x), np.atleast_2d(v)
     if len(x) != len(v) or len(x) == 0:
-        raise ValueError(f"need equally many states and virtual inputs (> 0), got {len(x)} and {len(v)}")
+        raise ValueError(
+            f"need equally many states and virtual inputs (> 0), got {len(x)} and {len(v)}"
+        )
     psi = parameterization.design(x, v)
     return psi.T @ psi / len(psi)
 
 
-def excitation_report(parameterization: LinearCorrection, x: np.ndarray, v: np.ndarray,
-                      rtol: float | None = None) -> ExcitationReport:
+def excitation_report(
+    parameterization: LinearCorrection, x: np.ndarray, v: np.ndarray, rtol: float | None = None
+) -> ExcitationReport:
     """Rank and conditioning of the design Gram matrix of samples (x_i, v_i).
 
     Parameters
@@ -106,17 +109,22 @@ def excitation_report(parameterization: LinearCorrection, x: np.ndarray, v: np.n
     )
 
 
-def excitation_of_distribution(parameterization: LinearCorrection, state_box: StateBox,
-                               num_samples: int, rng: np.random.Generator,
-                               rtol: float | None = None) -> ExcitationReport:
+def excitation_of_distribution(
+    parameterization: LinearCorrection,
+    state_box: StateBox,
+    num_samples: int,
+    rng: np.random.Generator,
+    rtol: float | None = None,
+) -> ExcitationReport:
     """The report for x ~ X (uniform on ``state_box``) and v uniform on the unit ball."""
     x = state_box.sample(rng, num_samples)
     v = sample_unit_ball(rng, (num_samples,), parameterization.num_inputs)
     return excitation_report(parameterization, x, v, rtol)
 
 
-def excitation_of_batch(parameterization: LinearCorrection, batch: RolloutBatch,
-                        rtol: float | None = None) -> ExcitationReport:
+def excitation_of_batch(
+    parameterization: LinearCorrection, batch: RolloutBatch, rtol: float | None = None
+) -> ExcitationReport:
     """The report for the logged transitions (x_k, v_k) of a rollout batch."""
     t = batch.transitions()
     return excitation_report(parameterization, t["x"], t["v"], rtol)

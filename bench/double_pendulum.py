@@ -30,7 +30,9 @@ def emit(name: str, value: float | int) -> None:
     print(format_figures({name: value}), flush=True)
 
 
-def run_learner(learner_name: str, overrides: list[str]) -> tuple[dict[str, float], dict[str, float]]:
+def run_learner(
+    learner_name: str, overrides: list[str]
+) -> tuple[dict[str, float], dict[str, float]]:
     config = load_config(overrides=overrides + [f"learner={learner_name}"])
     problem = build_problem(config)
     learner = make_learner(config, problem)
@@ -43,8 +45,10 @@ def run_learner(learner_name: str, overrides: list[str]) -> tuple[dict[str, floa
     rollouts = sum(h["rollouts"] for h in history)
     evaluator = Evaluator(problem, config.evaluation)
     losses = evaluator.evaluate(learner.theta)
-    tracking = {c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
-                for c in ("ideal", "nominal", "learned")}
+    tracking = {
+        c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
+        for c in ("ideal", "nominal", "learned")
+    }
     figures = {
         "wall_s": wall,
         "rollouts_per_s": rollouts / wall,
@@ -68,10 +72,21 @@ def run_learner(learner_name: str, overrides: list[str]) -> tuple[dict[str, floa
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--smoke", action="store_true", help="tiny budget: only checks the script runs")
-    parser.add_argument("-o", "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="config overrides applied to both learners (e.g. basis.width_scale=0.5)")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--smoke", action="store_true", help="tiny budget: only checks the script runs"
+    )
+    parser.add_argument(
+        "-o",
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config overrides applied to both learners (e.g. basis.width_scale=0.5)",
+    )
     args = parser.parse_args()
     overrides = (SMOKE if args.smoke else []) + args.overrides
     total = time.perf_counter()
@@ -92,8 +107,11 @@ def main() -> None:
     emit("tracking_rms_reinforce", base["tracking_rms_learned"])
     emit("tracking_rms_least_squares", base_ls["tracking_rms_learned"])
     ideal = base["tracking_rms_ideal"]
-    for name, rms in (("nominal", base["tracking_rms_nominal"]), ("reinforce", base["tracking_rms_learned"]),
-                      ("least_squares", base_ls["tracking_rms_learned"])):
+    for name, rms in (
+        ("nominal", base["tracking_rms_nominal"]),
+        ("reinforce", base["tracking_rms_learned"]),
+        ("least_squares", base_ls["tracking_rms_learned"]),
+    ):
         emit(f"tracking_ratio_{name}_to_ideal", rms / ideal if math.isfinite(rms) else math.inf)
     emit("bench_wall_s", time.perf_counter() - total)
 

@@ -14,15 +14,27 @@ from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.evaluation import Evaluator
 from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
 
-SMOKE = ["least_squares.rounds=1", "least_squares.rollouts_per_round=60", "reinforce.epochs=2",
-         "reinforce.rollouts_per_epoch=10", "evaluation.num_samples=50", "basis.num_functions=20"]
+SMOKE = [
+    "least_squares.rounds=1",
+    "least_squares.rollouts_per_round=60",
+    "reinforce.epochs=2",
+    "reinforce.rollouts_per_epoch=10",
+    "evaluation.num_samples=50",
+    "basis.num_functions=20",
+]
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--widths", type=float, nargs="+", default=[0.25, 0.5, 1.0, 2.0])
-    parser.add_argument("--reinforce", action="store_true", help="also run REINFORCE (paper budget) per width")
-    parser.add_argument("--smoke", action="store_true", help="tiny budget: only checks the script runs")
+    parser.add_argument(
+        "--reinforce", action="store_true", help="also run REINFORCE (paper budget) per width"
+    )
+    parser.add_argument(
+        "--smoke", action="store_true", help="tiny budget: only checks the script runs"
+    )
     parser.add_argument("--gram-samples", type=int, default=20000)
     args = parser.parse_args()
     base = SMOKE if args.smoke else []
@@ -31,11 +43,17 @@ def main() -> None:
         tag = f"width_{c:g}"
         config = load_config(overrides=base + [f"basis.width_scale={c}"])
         problem = build_problem(config)
-        report = excitation_of_distribution(problem.parameterization, problem.state_box,
-                                            200 if args.smoke else args.gram_samples,
-                                            np.random.default_rng(7))
-        figures = {f"{tag}_gram_rank": report.rank, f"{tag}_gram_dimension": report.dimension,
-                   f"{tag}_gram_condition_number": report.condition_number}
+        report = excitation_of_distribution(
+            problem.parameterization,
+            problem.state_box,
+            200 if args.smoke else args.gram_samples,
+            np.random.default_rng(7),
+        )
+        figures = {
+            f"{tag}_gram_rank": report.rank,
+            f"{tag}_gram_dimension": report.dimension,
+            f"{tag}_gram_condition_number": report.condition_number,
+        }
         evaluator = Evaluator(problem, config.evaluation)
         for name in learners:
             cfg = load_config(overrides=base + [f"basis.width_scale={c}", f"learner={name}"])

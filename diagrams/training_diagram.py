@@ -117,10 +117,17 @@ def build_training_diagram(
     n, q, dt = plant.num_multibody_states(), plant.num_actuators(), reference.dt
     xi_selector = np.asarray(xi_selector, float)
     if xi_selector.shape != (reference.num_xi, n):
-        raise ValueError(f"xi_selector must have shape ({reference.num_xi}, {n}), got {xi_selector.shape}")
+        raise ValueError(
+            f"xi_selector must have shape ({reference.num_xi}, {n}), got {xi_selector.shape}"
+        )
     if reference.num_inputs != q:
-        raise ValueError(f"reference model has {reference.num_inputs} inputs, plant has {q} actuators")
-    if parameterization is not None and (parameterization.num_states, parameterization.num_inputs) != (n, q):
+        raise ValueError(
+            f"reference model has {reference.num_inputs} inputs, plant has {q} actuators"
+        )
+    if parameterization is not None and (
+        parameterization.num_states,
+        parameterization.num_inputs,
+    ) != (n, q):
         raise ValueError(
             f"parameterization is for (n, q) = ({parameterization.num_states}, "
             f"{parameterization.num_inputs}), plant has ({n}, {q})"

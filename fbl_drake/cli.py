@@ -11,30 +11,55 @@ from fbl_drake.plants import PLANT_FACTORIES
 
 
 def _add_config_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, metavar="FILE",
-                        help="YAML file of an ExperimentConfig (unknown keys are errors)")
-    parser.add_argument("-o", "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override one setting, dotted keys, YAML values; repeatable "
-                             "(e.g. -o reinforce.learning_rate=0.01 -o basis.width_scale=0.5)")
+    parser.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE",
+        help="YAML file of an ExperimentConfig (unknown keys are errors)",
+    )
+    parser.add_argument(
+        "-o",
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one setting, dotted keys, YAML values; repeatable "
+        "(e.g. -o reinforce.learning_rate=0.01 -o basis.width_scale=0.5)",
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m fbl_drake",
-        description="Learn feedback-linearizing controllers for roughly known plants (Drake).")
+        description="Learn feedback-linearizing controllers for roughly known plants (Drake).",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     train = sub.add_parser("train", help="train a correction, evaluate it, write a run folder")
     train.add_argument("system", choices=sorted(PLANT_FACTORIES), help="the plant family")
-    train.add_argument("--learner", choices=LEARNERS,
-                       help="least-squares (default, for linear bases) or reinforce (the paper's)")
+    train.add_argument(
+        "--learner",
+        choices=LEARNERS,
+        help="least-squares (default, for linear bases) or reinforce (the paper's)",
+    )
     train.add_argument("--seed", type=int, help="seed of every random draw of training")
-    train.add_argument("--epochs", type=int,
-                       help="epochs (reinforce) or rounds (least-squares); default from the config")
-    train.add_argument("--output", type=Path, metavar="DIR",
-                       help="run folder (default: runs/<system>-<learner>-<time>)")
-    train.add_argument("--resume", action="store_true",
-                       help="continue the interrupted run in --output from its checkpoint")
+    train.add_argument(
+        "--epochs",
+        type=int,
+        help="epochs (reinforce) or rounds (least-squares); default from the config",
+    )
+    train.add_argument(
+        "--output",
+        type=Path,
+        metavar="DIR",
+        help="run folder (default: runs/<system>-<learner>-<time>)",
+    )
+    train.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the interrupted run in --output from its checkpoint",
+    )
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     train.add_argument("--no-render", action="store_true", help="skip rendering the diagrams")
     _add_config_options(train)
@@ -51,7 +76,9 @@ def _parser() -> argparse.ArgumentParser:
 
     render = sub.add_parser("render", help="render the training and tracking diagrams")
     render.add_argument("system", choices=sorted(PLANT_FACTORIES), help="the plant family")
-    render.add_argument("--output", type=Path, default=Path("."), metavar="DIR", help="folder to write to")
+    render.add_argument(
+        "--output", type=Path, default=Path("."), metavar="DIR", help="folder to write to"
+    )
     render.add_argument("--format", choices=("svg", "png", "dot"), default="svg")
     _add_config_options(render)
     return parser
@@ -72,10 +99,16 @@ def _train(args: argparse.Namespace) -> int:
     config = load_config(config_file, overrides + [f"system={args.system}"])
     if args.epochs is not None:
         key = "reinforce.epochs" if config.learner == "reinforce" else "least_squares.rounds"
-        config = load_config(config_file, overrides + [f"system={args.system}", f"{key}={args.epochs}"])
-    output = args.output or Path("runs") / f"{config.system}-{config.learner}-{time.strftime('%Y%m%d-%H%M%S')}"
-    result = run_training(config, output, resume=args.resume, progress=not args.no_progress,
-                          render=not args.no_render)
+        config = load_config(
+            config_file, overrides + [f"system={args.system}", f"{key}={args.epochs}"]
+        )
+    output = (
+        args.output
+        or Path("runs") / f"{config.system}-{config.learner}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
+    result = run_training(
+        config, output, resume=args.resume, progress=not args.no_progress, render=not args.no_render
+    )
     print(f"run folder: {result.run_dir}")
     print(format_figures(result.summary()))
     return 0
@@ -86,12 +119,20 @@ def _evaluate(args: argparse.Namespace) -> int:
     from fbl_drake.experiments.train_job import format_figures, load_run
 
     config, problem, learner = load_run(args.run, tuple(args.overrides))
-    losses = Evaluator(problem, config.evaluation, learned_worker=learner.worker).evaluate(learner.theta)
-    figures = {f"{k}_loss" if k in ("nominal", "ideal", "learned") else (
-        "normalised_loss" if k == "normalised" else k): v for k, v in losses.as_dict().items()}
+    losses = Evaluator(problem, config.evaluation, learned_worker=learner.worker).evaluate(
+        learner.theta
+    )
+    figures = {
+        f"{k}_loss"
+        if k in ("nominal", "ideal", "learned")
+        else ("normalised_loss" if k == "normalised" else k): v
+        for k, v in losses.as_dict().items()
+    }
     for controller in ("ideal", "nominal", "learned"):
         theta = learner.theta if controller == "learned" else None
-        figures[f"tracking_rms_{controller}"] = track(problem, controller, theta, config.tracking).rms_error
+        figures[f"tracking_rms_{controller}"] = track(
+            problem, controller, theta, config.tracking
+        ).rms_error
     print(format_figures(figures))
     return 0
 
@@ -107,10 +148,15 @@ def _track(args: argparse.Namespace) -> int:
     if args.duration is not None:
         overrides.append(f"tracking.duration={args.duration}")
     config, problem, learner = load_run(args.run, tuple(overrides))
-    results = {c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
-               for c in ("ideal", "nominal", "learned")}
-    path = plot_tracking(results, args.run / "figures" / f"tracking_{config.tracking.reference}.png",
-                         title=f"{config.tracking.reference} tracking, {config.system}")
+    results = {
+        c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
+        for c in ("ideal", "nominal", "learned")
+    }
+    path = plot_tracking(
+        results,
+        args.run / "figures" / f"tracking_{config.tracking.reference}.png",
+        title=f"{config.tracking.reference} tracking, {config.system}",
+    )
     print(f"figure: {path}")
     print(format_figures({f"tracking_rms_{c}": r.rms_error for c, r in results.items()}))
     return 0

@@ -11,6 +11,8 @@ def model_text(name: str) -> str:
     """
     resource = files(__name__).joinpath(name)
     if not resource.is_file():
-        shipped = sorted(p.name for p in files(__name__).iterdir() if p.name.endswith((".sdf", ".urdf")))
+        shipped = sorted(
+            p.name for p in files(__name__).iterdir() if p.name.endswith((".sdf", ".urdf"))
+        )
         raise FileNotFoundError(f"no model file {name!r} in fbl_drake.models; shipped: {shipped}")
     return resource.read_text(encoding="utf-8")

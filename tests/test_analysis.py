@@ -59,9 +59,14 @@ def test_duplicate_rbf_centres_lose_rank():
 def test_batch_report_uses_only_valid_transitions(affine_correction):
     x = np.array([[[0.0], [0.5], [np.nan]]])
     batch = RolloutBatch(
-        x=x, v=np.array([[[1.0], [np.nan]]]), u_hat=np.zeros((1, 2, 1)), u=np.zeros((1, 2, 1)),
-        loss=np.array([[0.1, 100.0]]), valid=np.array([[True, False]]),
-        scored=np.array([[True, True]]), diverged=np.array([True]),
+        x=x,
+        v=np.array([[[1.0], [np.nan]]]),
+        u_hat=np.zeros((1, 2, 1)),
+        u=np.zeros((1, 2, 1)),
+        loss=np.array([[0.1, 100.0]]),
+        valid=np.array([[True, False]]),
+        scored=np.array([[True, True]]),
+        diverged=np.array([True]),
     )
     report = excitation_of_batch(affine_correction, batch)
     assert report.num_samples == 1

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from fbl_drake.models import model_text
 
+from fbl_drake.models import model_text
 from fbl_drake.plants import DoublePendulumFactory, DoublePendulumParams, MakeDoublePendulumPlant
 
 NON_UNIT = DoublePendulumParams(

@@ -25,8 +25,9 @@ print((pathlib.Path(fbl_drake.__file__).parent / "py.typed").exists())
 
 
 def _probe(env=None, cwd=None) -> list[str]:
-    result = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True,
-                            env=env, cwd=cwd, timeout=300)
+    result = subprocess.run(
+        [sys.executable, "-c", PROBE], capture_output=True, text=True, env=env, cwd=cwd, timeout=300
+    )
     assert result.returncode == 0, result.stderr
     return result.stdout.split()
 
@@ -41,9 +42,21 @@ def test_installed_package_imports_from_anywhere(tmp_path):
 def test_plain_install_imports_everything_and_finds_models(tmp_path):
     target = tmp_path / "site"
     build = subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "-q",
-         "--target", str(target), str(ROOT)],
-        capture_output=True, text=True, timeout=600,
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "--target",
+            str(target),
+            str(ROOT),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert build.returncode == 0, build.stderr
     env = {**os.environ, "PYTHONPATH": str(target)}

@@ -13,7 +13,9 @@ README = (ROOT / "README.md").read_text(encoding="utf-8")
 
 def _run(args, cwd, timeout=600):
     result = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout)
-    assert result.returncode == 0, f"{args} failed:\n{result.stdout[-2000:]}\n{result.stderr[-4000:]}"
+    assert result.returncode == 0, (
+        f"{args} failed:\n{result.stdout[-2000:]}\n{result.stderr[-4000:]}"
+    )
     return result.stdout
 
 
@@ -47,15 +49,25 @@ def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
     assert lines and all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
     if script == "double_pendulum.py":
         names = {line.split(":")[0] for line in lines}
-        assert {"reinforce_wall_s", "reinforce_normalised_loss", "least_squares_normalised_loss",
-                "least_squares_transitions", "tracking_rms_ideal", "tracking_rms_nominal",
-                "tracking_rms_reinforce", "tracking_rms_least_squares"} <= names
+        assert {
+            "reinforce_wall_s",
+            "reinforce_normalised_loss",
+            "least_squares_normalised_loss",
+            "least_squares_transitions",
+            "tracking_rms_ideal",
+            "tracking_rms_nominal",
+            "tracking_rms_reinforce",
+            "tracking_rms_least_squares",
+        } <= names
 
 
 @pytest.mark.slow
 def test_readme_main_job_runs_as_written(tmp_path):
     """The README's main job with its default settings (about a minute)."""
-    out = _run([sys.executable, "-m", "fbl_drake", "train", "double-pendulum", "--no-progress"],
-               cwd=tmp_path, timeout=1800)
+    out = _run(
+        [sys.executable, "-m", "fbl_drake", "train", "double-pendulum", "--no-progress"],
+        cwd=tmp_path,
+        timeout=1800,
+    )
     figures = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
     assert float(figures["normalised_loss"]) < 1e-2

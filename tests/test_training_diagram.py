@@ -6,10 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from fbl_drake.diagrams.training_diagram import TrainingDiagram, build_training_diagram
 from pydrake.systems.analysis import Simulator
 
 from fbl_drake.bases import AngleFeatures, LinearCorrection, PolynomialBasis
+from fbl_drake.diagrams.training_diagram import TrainingDiagram, build_training_diagram
 from fbl_drake.linearization import ReferenceModel
 from fbl_drake.plants import DoublePendulumFactory
 

@@ -27,8 +27,14 @@ class AngleFeatures:
         state_samples: np.ndarray | None = None,
     ):
         angles = tuple(int(i) for i in angle_indices)
-        if num_states < 1 or any(not 0 <= i < num_states for i in angles) or len(set(angles)) != len(angles):
-            raise ValueError(f"angle_indices {tuple(angle_indices)} must be distinct indices below {num_states}")
+        if (
+            num_states < 1
+            or any(not 0 <= i < num_states for i in angles)
+            or len(set(angles)) != len(angles)
+        ):
+            raise ValueError(
+                f"angle_indices {tuple(angle_indices)} must be distinct indices below {num_states}"
+            )
         self.num_states = int(num_states)
         self.angle_indices = np.array(angles, dtype=int)
         self.other_indices = np.array([i for i in range(num_states) if i not in angles], dtype=int)
@@ -49,5 +55,7 @@ class AngleFeatures:
         """Features of x, shape (..., num_features)."""
         x = np.asarray(x, float)
         if x.shape[-1] != self.num_states:
-            raise ValueError(f"AngleFeatures expects states of length {self.num_states}, got shape {x.shape}")
+            raise ValueError(
+                f"AngleFeatures expects states of length {self.num_states}, got shape {x.shape}"
+            )
         return (self._raw(x) - self.mean) / self.scale

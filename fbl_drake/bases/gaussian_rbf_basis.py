@@ -21,7 +21,9 @@ class GaussianRbfBasis(Basis):
     def __init__(self, centres: np.ndarray, width: float):
         centres = np.asarray(centres, float)
         if centres.ndim != 2 or centres.shape[0] < 1:
-            raise ValueError(f"RBF centres must be a (K, d) array with K >= 1, got shape {centres.shape}")
+            raise ValueError(
+                f"RBF centres must be a (K, d) array with K >= 1, got shape {centres.shape}"
+            )
         if not (math.isfinite(width) and width > 0):
             raise ValueError(f"RBF width must be finite and > 0, got {width}")
         self.centres = centres
@@ -31,8 +33,9 @@ class GaussianRbfBasis(Basis):
         self._centre_sq = np.sum(centres * centres, axis=1)
 
     @classmethod
-    def FromSamples(cls, samples: np.ndarray, num_functions: int, width_scale: float,
-                    rng: np.random.Generator) -> GaussianRbfBasis:
+    def FromSamples(
+        cls, samples: np.ndarray, num_functions: int, width_scale: float, rng: np.random.Generator
+    ) -> GaussianRbfBasis:
         """Centres drawn at random among feature ``samples``; width = ``width_scale`` times
         the median distance between centres.
 

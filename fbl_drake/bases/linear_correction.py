@@ -54,6 +54,10 @@ class LinearCorrection(Parameterization):
         weights = np.reshape(theta, (self.num_inputs, self.num_design))
         return self.design(x, v) @ weights.T
 
-    def correction_torch(self, theta: torch.Tensor, x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-        psi = torch.as_tensor(self.design(x.detach().numpy(), v.detach().numpy()), dtype=theta.dtype)
+    def correction_torch(
+        self, theta: torch.Tensor, x: torch.Tensor, v: torch.Tensor
+    ) -> torch.Tensor:
+        psi = torch.as_tensor(
+            self.design(x.detach().numpy(), v.detach().numpy()), dtype=theta.dtype
+        )
         return psi @ theta.reshape(self.num_inputs, self.num_design).T

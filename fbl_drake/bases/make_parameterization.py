@@ -42,7 +42,9 @@ def MakeParameterization(
     state_samples = np.asarray(state_samples, float)
     features = AngleFeatures(state_samples.shape[1], angle_indices, state_samples)
     if kind == "rbf":
-        basis = GaussianRbfBasis.FromSamples(features(state_samples), num_functions, width_scale, rng)
+        basis = GaussianRbfBasis.FromSamples(
+            features(state_samples), num_functions, width_scale, rng
+        )
     elif kind == "polynomial":
         basis = PolynomialBasis(features.num_features, degree)
     else:

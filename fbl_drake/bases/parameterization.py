@@ -26,7 +26,9 @@ class Parameterization(abc.ABC):
         """Delta u at states x (..., n) and virtual inputs v (..., q), shape (..., q)."""
 
     @abc.abstractmethod
-    def correction_torch(self, theta: torch.Tensor, x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    def correction_torch(
+        self, theta: torch.Tensor, x: torch.Tensor, v: torch.Tensor
+    ) -> torch.Tensor:
         """The same map in torch, differentiable in theta."""
 
     def check_parameters(self, theta: np.ndarray) -> np.ndarray:

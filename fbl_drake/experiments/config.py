@@ -4,7 +4,6 @@ No ``from __future__ import annotations`` here or in modules of config dataclass
 Drake's typed YAML loader reads the field types, which must not be strings.
 """
 
-
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -118,13 +117,19 @@ class ExperimentConfig:
         from fbl_drake.plants import PLANT_FACTORIES
 
         if self.system not in PLANT_FACTORIES:
-            raise ValueError(f"system {self.system!r} unknown; expected one of {tuple(PLANT_FACTORIES)}")
+            raise ValueError(
+                f"system {self.system!r} unknown; expected one of {tuple(PLANT_FACTORIES)}"
+            )
         if self.learner not in LEARNERS:
             raise ValueError(f"learner {self.learner!r} unknown; expected one of {LEARNERS}")
         if self.basis.kind not in BASIS_KINDS:
-            raise ValueError(f"basis.kind {self.basis.kind!r} unknown; expected one of {BASIS_KINDS}")
+            raise ValueError(
+                f"basis.kind {self.basis.kind!r} unknown; expected one of {BASIS_KINDS}"
+            )
         if self.tracking.reference not in REFERENCES:
-            raise ValueError(f"tracking.reference {self.tracking.reference!r} unknown; expected one of {REFERENCES}")
+            raise ValueError(
+                f"tracking.reference {self.tracking.reference!r} unknown; expected one of {REFERENCES}"
+            )
         positive = {
             "nominal_scale": self.nominal_scale,
             "dt": self.dt,
@@ -167,7 +172,9 @@ def _parse(text: str, schema: type, defaults: Any, origin: str) -> Any:
         raise ValueError(f"malformed config {origin}: {error}") from error
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> ExperimentConfig:
+def load_config(
+    path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()
+) -> ExperimentConfig:
     """Defaults, then the YAML file at ``path``, then ``KEY=VALUE`` overrides (dotted keys,
     YAML values: ``reinforce.learning_rate=0.01``); validated.
 

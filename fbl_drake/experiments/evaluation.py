@@ -23,7 +23,9 @@ from fbl_drake.systems.square_wave_reference import SquareWaveReference
 def heldout_requests(problem: LinearizationProblem, config: EvaluationConfig) -> RolloutRequests:
     """A fixed, seeded set of one-step (x, v) samples from X and V, without noise."""
     rng = np.random.default_rng(config.seed)
-    return RolloutRequests.Sample(rng, problem.state_box, config.num_samples, 1, problem.num_inputs, 0.0)
+    return RolloutRequests.Sample(
+        rng, problem.state_box, config.num_samples, 1, problem.num_inputs, 0.0
+    )
 
 
 @dataclass
@@ -52,8 +54,12 @@ class Evaluator:
         learned_worker: a worker of the learned controller to reuse (built when None).
     """
 
-    def __init__(self, problem: LinearizationProblem, config: EvaluationConfig,
-                 learned_worker: RolloutWorker | None = None):
+    def __init__(
+        self,
+        problem: LinearizationProblem,
+        config: EvaluationConfig,
+        learned_worker: RolloutWorker | None = None,
+    ):
         self.problem = problem
         self.requests = heldout_requests(problem, config)
         self._learned = learned_worker or problem.make_worker("learned")
@@ -85,16 +91,22 @@ def make_reference_source(problem: LinearizationProblem, config: TrackingConfig)
     """The reference of ``config`` on every output."""
     gamma = problem.factory.relative_degree
     if config.reference == "sinusoid":
-        return SinusoidReference(gamma, amplitude=config.amplitude, frequency=config.frequency,
-                                 offset=config.offset)
+        return SinusoidReference(
+            gamma, amplitude=config.amplitude, frequency=config.frequency, offset=config.offset
+        )
     if config.reference == "square-wave":
-        return SquareWaveReference(gamma, low=config.offset - config.amplitude,
-                                   high=config.offset + config.amplitude, period=config.period)
+        return SquareWaveReference(
+            gamma,
+            low=config.offset - config.amplitude,
+            high=config.offset + config.amplitude,
+            period=config.period,
+        )
     raise ValueError(f"unknown tracking reference {config.reference!r}")
 
 
-def build_tracking(problem: LinearizationProblem, controller: str, theta: np.ndarray | None,
-                   config: TrackingConfig) -> TrackingDiagram:
+def build_tracking(
+    problem: LinearizationProblem, controller: str, theta: np.ndarray | None, config: TrackingConfig
+) -> TrackingDiagram:
     """The tracking diagram of ``controller`` (learned: nominal model plus correction)."""
     factory = problem.factory
     return build_tracking_diagram(
@@ -110,8 +122,9 @@ def build_tracking(problem: LinearizationProblem, controller: str, theta: np.nda
     )
 
 
-def initial_state(problem: LinearizationProblem, tracking: TrackingDiagram,
-                  initial_error: float) -> np.ndarray:
+def initial_state(
+    problem: LinearizationProblem, tracking: TrackingDiagram, initial_error: float
+) -> np.ndarray:
     """The state whose xi equals the reference's xi_d(0), with ``initial_error`` added to
     every output."""
     source = tracking.reference_source
@@ -121,8 +134,9 @@ def initial_state(problem: LinearizationProblem, tracking: TrackingDiagram,
     return np.linalg.pinv(problem.xi_selector) @ (xi_d0 + offset)
 
 
-def track(problem: LinearizationProblem, controller: str, theta: np.ndarray | None,
-          config: TrackingConfig) -> TrackingResult:
+def track(
+    problem: LinearizationProblem, controller: str, theta: np.ndarray | None, config: TrackingConfig
+) -> TrackingResult:
     """Track the reference for ``config.duration`` seconds, starting on it (plus
     ``config.initial_error`` on every output)."""
     tracking = build_tracking(problem, controller, theta, config)

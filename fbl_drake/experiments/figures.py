@@ -11,8 +11,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 from fbl_drake.diagrams.tracking_diagram import TrackingResult  # noqa: E402
 
 
-def plot_learning_curve(history: Sequence[Mapping[str, float]], nominal_loss: float,
-                        path: str | Path, title: str = "") -> Path:
+def plot_learning_curve(
+    history: Sequence[Mapping[str, float]], nominal_loss: float, path: str | Path, title: str = ""
+) -> Path:
     """Normalised loss per epoch: the training batches (with exploration) and, where it
     was computed, the held-out set."""
     path = Path(path)
@@ -21,7 +22,7 @@ def plot_learning_curve(history: Sequence[Mapping[str, float]], nominal_loss: fl
     ax.semilogy(epochs, [h["batch_loss"] / nominal_loss for h in history], label="training batch")
     held = [(h["epoch"], h["heldout_normalised"]) for h in history if "heldout_normalised" in h]
     if held:
-        ax.semilogy(*zip(*held), "o-", label="held-out")
+        ax.semilogy(*zip(*held, strict=True), "o-", label="held-out")
     ax.axhline(1.0, color="gray", ls="--", lw=1, label="nominal")
     ax.set_xlabel("epoch")
     ax.set_ylabel("normalised loss  l / l_nominal")
@@ -43,7 +44,11 @@ def plot_tracking(results: Mapping[str, TrackingResult], path: str | Path, title
     for j, ax in enumerate(axes[:, 0]):
         ax.plot(first.times, first.y_desired[:, j], "k--", lw=1.5, label="desired")
         for name, result in results.items():
-            label = f"{name} (RMS {result.rms_error:.3g})" if not result.diverged else f"{name} (diverged)"
+            label = (
+                f"{name} (RMS {result.rms_error:.3g})"
+                if not result.diverged
+                else f"{name} (diverged)"
+            )
             ax.plot(result.times, result.y[:, j], label=label)
         lim = 3 * max(1.0, float(abs(first.y_desired[:, j]).max()))
         ax.set_ylim(-lim, lim)

@@ -22,7 +22,11 @@ from fbl_drake.learning.reinforce import Reinforce
 from fbl_drake.plants import PLANT_FACTORIES
 
 CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE = (
-    "config.yaml", "checkpoint.pt", "metrics.jsonl", "evaluation.json")
+    "config.yaml",
+    "checkpoint.pt",
+    "metrics.jsonl",
+    "evaluation.json",
+)
 
 
 def build_problem(config: ExperimentConfig) -> LinearizationProblem:
@@ -33,13 +37,23 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
     box = factory.default_state_box()
     samples = box.sample(rng, config.basis.num_state_samples)
     parameterization = MakeParameterization(
-        config.basis.kind, samples, factory.angle_indices, factory.num_outputs, rng,
-        num_functions=config.basis.num_functions, width_scale=config.basis.width_scale,
+        config.basis.kind,
+        samples,
+        factory.angle_indices,
+        factory.num_outputs,
+        rng,
+        num_functions=config.basis.num_functions,
+        width_scale=config.basis.width_scale,
         degree=config.basis.degree,
     )
     return LinearizationProblem(
-        factory, config.nominal_scale, config.dt, config.num_steps, parameterization,
-        state_box=box, divergence_penalty=config.divergence_penalty,
+        factory,
+        config.nominal_scale,
+        config.dt,
+        config.num_steps,
+        parameterization,
+        state_box=box,
+        divergence_penalty=config.divergence_penalty,
         integrator_accuracy=config.integrator_accuracy,
     )
 
@@ -63,8 +77,11 @@ class RunResult:
     divergences: int
 
     def summary(self) -> dict[str, float]:
-        figures = {f"{k}_loss": v for k, v in self.losses.as_dict().items()
-                   if k in ("nominal", "ideal", "learned")}
+        figures = {
+            f"{k}_loss": v
+            for k, v in self.losses.as_dict().items()
+            if k in ("nominal", "ideal", "learned")
+        }
         figures["normalised_loss"] = self.losses.normalised
         figures["gap_closed"] = self.losses.gap_closed
         for name, result in self.tracking.items():
@@ -100,7 +117,9 @@ def run_training(
     run_dir = Path(run_dir)
     checkpoint = run_dir / CHECKPOINT_FILE
     if checkpoint.exists() and not resume:
-        raise FileExistsError(f"{run_dir} already holds a run; pass --resume or choose another --output")
+        raise FileExistsError(
+            f"{run_dir} already holds a run; pass --resume or choose another --output"
+        )
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "figures").mkdir(exist_ok=True)
     (run_dir / CONFIG_FILE).write_text(dump_config(config), encoding="utf-8")
@@ -119,8 +138,14 @@ def run_training(
     with metrics_path.open("w", encoding="utf-8") as f:  # rewritten from the checkpoint's history
         for row in learner.history:
             f.write(json.dumps(row) + "\n")
-    bar = tqdm(total=epochs, initial=learner.epoch, desc=f"{config.learner}", disable=not progress,
-               unit="epoch", dynamic_ncols=True)
+    bar = tqdm(
+        total=epochs,
+        initial=learner.epoch,
+        desc=f"{config.learner}",
+        disable=not progress,
+        unit="epoch",
+        dynamic_ncols=True,
+    )
 
     def callback(lr: Learner, metrics: dict[str, float]) -> None:
         metrics["normalised_batch_loss"] = metrics["batch_loss"] / nominal_loss
@@ -137,15 +162,29 @@ def run_training(
         learner.save(checkpoint)
 
     losses = evaluator.evaluate(learner.theta)
-    tracking = {c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
-                for c in ("ideal", "nominal", "learned")}
-    result = RunResult(run_dir, losses, tracking, time.perf_counter() - start,
-                       transitions=sum(int(h["transitions"]) for h in learner.history),
-                       divergences=learner.worker.num_divergences)
-    plot_learning_curve(learner.history, nominal_loss, run_dir / "figures" / "learning_curve.png",
-                        title=f"{config.system}, {config.learner}")
-    plot_tracking(tracking, run_dir / "figures" / "tracking.png",
-                  title=f"{config.tracking.reference} tracking, {config.system}")
+    tracking = {
+        c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
+        for c in ("ideal", "nominal", "learned")
+    }
+    result = RunResult(
+        run_dir,
+        losses,
+        tracking,
+        time.perf_counter() - start,
+        transitions=sum(int(h["transitions"]) for h in learner.history),
+        divergences=learner.worker.num_divergences,
+    )
+    plot_learning_curve(
+        learner.history,
+        nominal_loss,
+        run_dir / "figures" / "learning_curve.png",
+        title=f"{config.system}, {config.learner}",
+    )
+    plot_tracking(
+        tracking,
+        run_dir / "figures" / "tracking.png",
+        title=f"{config.tracking.reference} tracking, {config.system}",
+    )
     if render:
         render_run_diagrams(problem, config, learner.theta, run_dir / "figures")
     summary = result.summary()
@@ -153,18 +192,23 @@ def run_training(
     return result
 
 
-def render_run_diagrams(problem: LinearizationProblem, config: ExperimentConfig,
-                        theta: np.ndarray | None, folder: Path) -> list[Path]:
+def render_run_diagrams(
+    problem: LinearizationProblem, config: ExperimentConfig, theta: np.ndarray | None, folder: Path
+) -> list[Path]:
     """Render the training and tracking diagrams of a run to SVG."""
     from fbl_drake.diagrams.render import render_diagram
 
     training = problem.build_training_diagram("learned")
     tracking = build_tracking(problem, "learned", theta, config.tracking)
-    return [render_diagram(training.diagram, folder / "training_diagram.svg"),
-            render_diagram(tracking.diagram, folder / "tracking_diagram.svg")]
+    return [
+        render_diagram(training.diagram, folder / "training_diagram.svg"),
+        render_diagram(tracking.diagram, folder / "tracking_diagram.svg"),
+    ]
 
 
-def load_run(run_dir: str | Path, overrides: tuple[str, ...] = ()) -> tuple[ExperimentConfig, LinearizationProblem, Learner]:
+def load_run(
+    run_dir: str | Path, overrides: tuple[str, ...] = ()
+) -> tuple[ExperimentConfig, LinearizationProblem, Learner]:
     """Config, problem and learner (theta from the checkpoint) of a run folder."""
     run_dir = Path(run_dir)
     config = load_config(run_dir / CONFIG_FILE, overrides)

@@ -43,7 +43,9 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises several types for corrupt files
-        raise ValueError(f"checkpoint {path} is corrupt or not a plain-data checkpoint: {error}") from error
+        raise ValueError(
+            f"checkpoint {path} is corrupt or not a plain-data checkpoint: {error}"
+        ) from error
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise ValueError(f"{path} is not an fbl-drake checkpoint (format {FORMAT!r} expected)")
     return state

@@ -39,7 +39,9 @@ class Learner(abc.ABC):
     #: epochs ``learn()`` runs when not told otherwise (set by subclasses from their config).
     planned_epochs: int = 1
 
-    def __init__(self, problem: LinearizationProblem, worker: RolloutWorker | None = None, seed: int = 0):
+    def __init__(
+        self, problem: LinearizationProblem, worker: RolloutWorker | None = None, seed: int = 0
+    ):
         self.problem = problem
         self.worker = worker if worker is not None else problem.make_worker("learned")
         self.rng = np.random.default_rng(seed)
@@ -78,7 +80,9 @@ class Learner(abc.ABC):
             metrics = self.update(batch)
             done = time.perf_counter()
             if not np.all(np.isfinite(self.theta)):
-                raise FloatingPointError(f"{self.name} produced non-finite theta at epoch {self.epoch}")
+                raise FloatingPointError(
+                    f"{self.name} produced non-finite theta at epoch {self.epoch}"
+                )
             self.epoch += 1
             losses = batch.loss[batch.valid]
             metrics = {
@@ -92,7 +96,9 @@ class Learner(abc.ABC):
                 **metrics,
             }
             self.history.append(metrics)
-            if checkpoint_path is not None and (self.epoch % checkpoint_every == 0 or self.epoch == epochs):
+            if checkpoint_path is not None and (
+                self.epoch % checkpoint_every == 0 or self.epoch == epochs
+            ):
                 self.save(checkpoint_path)
             if callback is not None and callback(self, metrics) is False:
                 break
@@ -112,7 +118,9 @@ class Learner(abc.ABC):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state.get("learner") != self.name:
-            raise ValueError(f"checkpoint is of learner {state.get('learner')!r}, not {self.name!r}")
+            raise ValueError(
+                f"checkpoint is of learner {state.get('learner')!r}, not {self.name!r}"
+            )
         theta = state["theta"].numpy().astype(float)
         self.theta = self.problem.parameterization.check_parameters(theta)
         self.epoch = int(state["epoch"])
@@ -128,10 +136,12 @@ class Learner(abc.ABC):
         try:
             self.load_state_dict(state)
         except (KeyError, TypeError, AttributeError) as error:
-            raise ValueError(f"checkpoint {path} is missing or has malformed fields: {error}") from error
+            raise ValueError(
+                f"checkpoint {path} is missing or has malformed fields: {error}"
+            ) from error
 
     def _extra_state(self) -> dict[str, Any]:
         return {}
 
-    def _load_extra_state(self, extra: dict[str, Any]) -> None:
-        pass
+    def _load_extra_state(self, extra: dict[str, Any]) -> None:  # noqa: B027 (optional hook)
+        """Restore what :meth:`_extra_state` saved; learners without extra state keep this."""

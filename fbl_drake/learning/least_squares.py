@@ -1,6 +1,5 @@
 """Iterated least squares on relabelled transitions, for corrections linear in theta."""
 
-
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -40,11 +39,17 @@ class LeastSquaresConfig:
         if self.rounds < 1:
             raise ValueError(f"least_squares.rounds must be >= 1, got {self.rounds}")
         if self.rollouts_per_round < 1:
-            raise ValueError(f"least_squares.rollouts_per_round must be >= 1, got {self.rollouts_per_round}")
+            raise ValueError(
+                f"least_squares.rollouts_per_round must be >= 1, got {self.rollouts_per_round}"
+            )
         if not (math.isfinite(self.noise_std) and self.noise_std >= 0):
-            raise ValueError(f"least_squares.noise_std must be finite and >= 0, got {self.noise_std}")
+            raise ValueError(
+                f"least_squares.noise_std must be finite and >= 0, got {self.noise_std}"
+            )
         if not 0 < self.holdout_fraction < 1:
-            raise ValueError(f"least_squares.holdout_fraction must be in (0, 1), got {self.holdout_fraction}")
+            raise ValueError(
+                f"least_squares.holdout_fraction must be in (0, 1), got {self.holdout_fraction}"
+            )
         if not (0 < self.ridge_min <= self.ridge_max and self.ridge_count >= 1):
             raise ValueError(
                 f"least_squares ridge grid needs 0 < ridge_min <= ridge_max and ridge_count >= 1, got "
@@ -71,8 +76,13 @@ class LeastSquares(Learner):
 
     name = "least-squares"
 
-    def __init__(self, problem: LinearizationProblem, config: LeastSquaresConfig,
-                 worker: RolloutWorker | None = None, seed: int = 0):
+    def __init__(
+        self,
+        problem: LinearizationProblem,
+        config: LeastSquaresConfig,
+        worker: RolloutWorker | None = None,
+        seed: int = 0,
+    ):
         config.validate()
         if not isinstance(problem.parameterization, LinearCorrection):
             raise ValueError(
@@ -93,8 +103,14 @@ class LeastSquares(Learner):
 
     def collect_rollouts(self) -> RolloutBatch:
         p = self.problem
-        requests = RolloutRequests.Sample(self.rng, p.state_box, self.config.rollouts_per_round,
-                                          p.num_steps, p.num_inputs, self.config.noise_std)
+        requests = RolloutRequests.Sample(
+            self.rng,
+            p.state_box,
+            self.config.rollouts_per_round,
+            p.num_steps,
+            p.num_inputs,
+            self.config.noise_std,
+        )
         return self.worker.collect(self.theta, requests)
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:
@@ -110,7 +126,7 @@ class LeastSquares(Learner):
         p = self.problem
         a = p.reference.achieved_input(p.xi(self._x), p.xi(self._x_next))
         nominal = self.worker.training.law.controller
-        u_m = np.array([nominal.CalcControl(x, ak) for x, ak in zip(self._x, a)])
+        u_m = np.array([nominal.CalcControl(x, ak) for x, ak in zip(self._x, a, strict=True)])
         return p.parameterization.design(self._x, a), self._u - u_m
 
     def fit(self) -> tuple[np.ndarray, float, float]:

@@ -1,6 +1,5 @@
 """REINFORCE with an average-reward baseline and per-step credit (the paper's learner)."""
 
-
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -46,13 +45,17 @@ class ReinforceConfig:
         if self.epochs < 1:
             raise ValueError(f"reinforce.epochs must be >= 1, got {self.epochs}")
         if self.rollouts_per_epoch < 1:
-            raise ValueError(f"reinforce.rollouts_per_epoch must be >= 1, got {self.rollouts_per_epoch}")
+            raise ValueError(
+                f"reinforce.rollouts_per_epoch must be >= 1, got {self.rollouts_per_epoch}"
+            )
         for name in ("sigma", "sigma_final", "learning_rate"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"reinforce.{name} must be finite and > 0, got {value}")
         if self.sigma_schedule not in SIGMA_SCHEDULES:
-            raise ValueError(f"reinforce.sigma_schedule {self.sigma_schedule!r} not in {SIGMA_SCHEDULES}")
+            raise ValueError(
+                f"reinforce.sigma_schedule {self.sigma_schedule!r} not in {SIGMA_SCHEDULES}"
+            )
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"reinforce.optimizer {self.optimizer!r} not in {OPTIMIZERS}")
 
@@ -80,14 +83,20 @@ class Reinforce(Learner):
 
     name = "reinforce"
 
-    def __init__(self, problem: LinearizationProblem, config: ReinforceConfig,
-                 worker: RolloutWorker | None = None, seed: int = 0):
+    def __init__(
+        self,
+        problem: LinearizationProblem,
+        config: ReinforceConfig,
+        worker: RolloutWorker | None = None,
+        seed: int = 0,
+    ):
         config.validate()
         super().__init__(problem, worker, seed)
         self.config = config
         self.planned_epochs = config.epochs
-        self._theta_t = torch.zeros(problem.parameterization.num_parameters, dtype=torch.float64,
-                                    requires_grad=True)
+        self._theta_t = torch.zeros(
+            problem.parameterization.num_parameters, dtype=torch.float64, requires_grad=True
+        )
         optimizer = torch.optim.Adam if config.optimizer == "adam" else torch.optim.SGD
         self.optimizer = optimizer([self._theta_t], lr=config.learning_rate)
 
@@ -96,8 +105,14 @@ class Reinforce(Learner):
 
     def collect_rollouts(self) -> RolloutBatch:
         p = self.problem
-        requests = RolloutRequests.Sample(self.rng, p.state_box, self.config.rollouts_per_epoch,
-                                          p.num_steps, p.num_inputs, self.sigma())
+        requests = RolloutRequests.Sample(
+            self.rng,
+            p.state_box,
+            self.config.rollouts_per_epoch,
+            p.num_steps,
+            p.num_inputs,
+            self.sigma(),
+        )
         return self.worker.collect(self.theta, requests)
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:

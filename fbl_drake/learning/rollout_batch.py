@@ -55,5 +55,8 @@ class RolloutBatch:
     @staticmethod
     def Concatenate(batches: list[RolloutBatch]) -> RolloutBatch:
         return RolloutBatch(
-            **{f.name: np.concatenate([getattr(b, f.name) for b in batches]) for f in fields(RolloutBatch)}
+            **{
+                f.name: np.concatenate([getattr(b, f.name) for b in batches])
+                for f in fields(RolloutBatch)
+            }
         )

@@ -44,7 +44,9 @@ class SerialRolloutWorker(RolloutWorker):
         state_bound: float = 1e6,
     ):
         if not (math.isfinite(divergence_penalty) and divergence_penalty >= 0):
-            raise ValueError(f"divergence_penalty must be finite and >= 0, got {divergence_penalty}")
+            raise ValueError(
+                f"divergence_penalty must be finite and >= 0, got {divergence_penalty}"
+            )
         if not (math.isfinite(integrator_accuracy) and integrator_accuracy > 0):
             raise ValueError(f"integrator_accuracy must be > 0, got {integrator_accuracy}")
         self.training = training
@@ -61,14 +63,18 @@ class SerialRolloutWorker(RolloutWorker):
         self._v_context = training.virtual_input.GetMyContextFromRoot(ctx)
         self._w_context = training.exploration_noise.GetMyContextFromRoot(ctx)
         correction = training.law.correction
-        self._correction_context = None if correction is None else correction.GetMyContextFromRoot(ctx)
+        self._correction_context = (
+            None if correction is None else correction.GetMyContextFromRoot(ctx)
+        )
         self._n = training.plant.num_multibody_states()
         self._q = training.plant.num_actuators()
 
     def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
         training, N = self.training, requests.num_steps
         if N > training.num_steps:
-            raise ValueError(f"requests have {N} steps; the diagram holds at most {training.num_steps}")
+            raise ValueError(
+                f"requests have {N} steps; the diagram holds at most {training.num_steps}"
+            )
         if requests.x0.shape[1] != self._n or requests.v.shape[2] != self._q:
             raise ValueError(
                 f"requests are for (n, q) = ({requests.x0.shape[1]}, {requests.v.shape[2]}), "
@@ -98,7 +104,9 @@ class SerialRolloutWorker(RolloutWorker):
     def _default_context_of(self, system):
         return system.GetMyMutableContextFromRoot(self._default_context)
 
-    def _run_one(self, requests: RolloutRequests, r: int, pad: np.ndarray, batch: RolloutBatch) -> None:
+    def _run_one(
+        self, requests: RolloutRequests, r: int, pad: np.ndarray, batch: RolloutBatch
+    ) -> None:
         training, ctx, dt = self.training, self._context, self.training.reference.dt
         N = requests.num_steps
         ctx.SetTimeStateAndParametersFrom(self._default_context)
@@ -122,8 +130,10 @@ class SerialRolloutWorker(RolloutWorker):
         ok = np.zeros(N, bool)
         for k in range(steps):
             finite = (
-                np.all(np.isfinite(x[k + 1])) and np.all(np.abs(x[k + 1]) < self.state_bound)
-                and np.all(np.isfinite(u[k + 1])) and math.isfinite(loss[k + 1])
+                np.all(np.isfinite(x[k + 1]))
+                and np.all(np.abs(x[k + 1]) < self.state_bound)
+                and np.all(np.isfinite(u[k + 1]))
+                and math.isfinite(loss[k + 1])
             )
             if not finite:
                 break

@@ -2,8 +2,9 @@
 
 from fbl_drake.linearization.reference_chains import (
     BrunovskyMatrices,
+    CheckRelativeDegree,
     DiscretizeExactly,
     ReferenceModel,
 )
 
-__all__ = ["BrunovskyMatrices", "DiscretizeExactly", "ReferenceModel"]
+__all__ = ["BrunovskyMatrices", "CheckRelativeDegree", "DiscretizeExactly", "ReferenceModel"]

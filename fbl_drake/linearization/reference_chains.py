@@ -10,6 +10,20 @@ import numpy as np
 from scipy.linalg import expm
 
 
+def CheckRelativeDegree(relative_degree: Sequence[int]) -> tuple[int, ...]:
+    """The vector relative degree as a tuple of ints, each >= 1.
+
+    Raises:
+        ValueError: if it is empty or holds an entry that is not a positive integer.
+    """
+    values = tuple(relative_degree)
+    if not values or any(
+        isinstance(g, bool) or not isinstance(g, int | np.integer) or g < 1 for g in values
+    ):
+        raise ValueError(f"relative degree must be positive integers, got {values!r}")
+    return tuple(int(g) for g in values)
+
+
 def BrunovskyMatrices(relative_degree: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
     """Continuous-time (A, B) of the chains y_j^(gamma_j) = v_j, state xi stacked per output.
 
@@ -24,9 +38,7 @@ def BrunovskyMatrices(relative_degree: Sequence[int]) -> tuple[np.ndarray, np.nd
     Raises:
         ValueError: if ``relative_degree`` is empty or holds an entry < 1.
     """
-    gamma = tuple(int(g) for g in relative_degree)
-    if not gamma or any(g < 1 for g in gamma) or any(g != r for g, r in zip(gamma, relative_degree)):
-        raise ValueError(f"relative degree must be positive integers, got {tuple(relative_degree)}")
+    gamma = CheckRelativeDegree(relative_degree)
     n, q = sum(gamma), len(gamma)
     A, B = np.zeros((n, n)), np.zeros((n, q))
     start = 0

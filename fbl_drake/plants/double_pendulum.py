@@ -39,10 +39,14 @@ class DoublePendulumParams:
                 raise ValueError(f"DoublePendulumParams.{name} must be finite, got {value}")
         for name in ("m1", "m2", "l1", "l2"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"DoublePendulumParams.{name} must be > 0, got {getattr(self, name)}")
+                raise ValueError(
+                    f"DoublePendulumParams.{name} must be > 0, got {getattr(self, name)}"
+                )
         for name in ("damping1", "damping2", "gravity"):
             if getattr(self, name) < 0:
-                raise ValueError(f"DoublePendulumParams.{name} must be >= 0, got {getattr(self, name)}")
+                raise ValueError(
+                    f"DoublePendulumParams.{name} must be >= 0, got {getattr(self, name)}"
+                )
 
     def scaled(self, mass: float, length: float) -> DoublePendulumParams:
         """Masses times ``mass`` and lengths times ``length``; friction and gravity kept."""

@@ -27,7 +27,9 @@ class StateBox:
         if low.shape != high.shape or low.ndim != 1:
             raise ValueError(f"StateBox low {self.low} and high {self.high} must be equal-length")
         if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high >= low)):
-            raise ValueError(f"StateBox needs finite low <= high, got low={self.low} high={self.high}")
+            raise ValueError(
+                f"StateBox needs finite low <= high, got low={self.low} high={self.high}"
+            )
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """Draw ``n`` states, shape (n, num_states)."""

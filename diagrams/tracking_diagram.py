@@ -1,0 +1,247 @@
+"""The tracking diagram: a reference followed through the linearized plant by an LQR law."""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput, MatrixGain, VectorLogSink, ZeroOrderHold
+
+from fbl_drake.bases.parameterization import Parameterization
+from fbl_drake.diagrams.training_diagram import AddLinearizingLaw, ConnectLawInputs, LinearizingLaw
+from fbl_drake.linearization.reference_chains import ReferenceModel
+from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
+
+#: A plant state with an entry beyond this magnitude counts as diverged.
+DIVERGENCE_BOUND = 1e6
+#: Default smallest integrator step (s); error control wanting a smaller one means divergence.
+MIN_STEP_SIZE = 1e-6
+
+
+@dataclass
+class TrackingDiagram:
+    """The built tracking diagram and the handles a simulation needs."""
+
+    diagram: Diagram
+    plant: MultibodyPlant
+    law: LinearizingLaw
+    tracking_law: LqrTrackingLaw
+    reference_source: LeafSystem
+    loggers: dict[str, VectorLogSink]
+    reference: ReferenceModel
+    xi_selector: np.ndarray
+
+
+@dataclass
+class TrackingResult:
+    """Outputs and desired outputs at the logged samples of one tracking run.
+
+    Attributes:
+        times: sample times, shape (N,).
+        y: the outputs y_j (the y slots of xi), shape (N, q).
+        y_desired: the desired outputs, shape (N, q).
+        rms_error: sqrt of the mean of (y - y_desired)² over samples and outputs; ``inf``
+            if the run diverged.
+        diverged: True if the state left the finite bound or the simulator failed; the
+            arrays then hold the samples logged before the stop.
+    """
+
+    times: np.ndarray
+    y: np.ndarray
+    y_desired: np.ndarray
+    rms_error: float
+    diverged: bool
+
+
+def _check_reference_source(source: LeafSystem, num_xi: int, q: int) -> None:
+    for name, size in (("xi_d", num_xi), ("feedforward", q)):
+        if not source.HasOutputPort(name):
+            raise ValueError(
+                f"reference_source {source.get_name()!r} needs an output port {name!r} "
+                f"(e.g. SinusoidReference, SquareWaveReference)"
+            )
+        actual = source.GetOutputPort(name).size()
+        if actual != size:
+            raise ValueError(f"reference_source port {name!r} has size {actual}, expected {size}")
+
+
+def build_tracking_diagram(
+    plant: MultibodyPlant,
+    model: MultibodyPlant,
+    xi_selector: np.ndarray,
+    reference: ReferenceModel,
+    reference_source: LeafSystem,
+    parameterization: Parameterization | None = None,
+    theta: np.ndarray | None = None,
+    state_cost: float = 10.0,
+    input_cost: float = 1.0,
+) -> TrackingDiagram:
+    """Wire reference, LQR tracking law, linearizing law, hold and plant.
+
+    v = feedforward - K (xi - xi_d) drives u_hat(x, v) = u_m(x, v) [+ Delta u_theta(x, v)],
+    which a ZeroOrderHold of period ``reference.dt`` samples at t_k and holds in front of the
+    continuous plant, so v_k is computed from xi(t_k) and the reference at t_k.
+
+    Exported output ports: ``x`` (plant state), ``xi``, ``xi_d``, ``v``, ``u`` (held input).
+    ``x`` and ``xi_d`` are logged every dt (loggers ``"x"``, ``"xi_d"``).
+
+    Args:
+        plant: the true (simulated) plant, finalized, continuous.
+        model: the model the nominal linearizing controller is built from (the true
+            parameters give the ideal controller).
+        xi_selector: S with xi = S x.
+        reference: the sampled reference model (its dt is the hold period).
+        reference_source: a system with outputs ``xi_d`` (|gamma|) and ``feedforward`` (q).
+        parameterization: the learned correction's family; ``None`` adds no correction.
+        theta: the correction's parameters (default: the parameterization's initial ones).
+        state_cost: LQR weight of the tracking error.
+        input_cost: LQR weight of the virtual input.
+
+    Raises:
+        ValueError: if sizes disagree, the reference source lacks a port, or a cost is not
+            a finite number > 0.
+    """
+    n, q = plant.num_multibody_states(), plant.num_actuators()
+    xi_selector = np.array(xi_selector, float)
+    if xi_selector.shape != (reference.num_xi, n):
+        raise ValueError(
+            f"xi_selector must have shape ({reference.num_xi}, {n}), got {xi_selector.shape}"
+        )
+    if reference.num_inputs != q:
+        raise ValueError(
+            f"reference model has {reference.num_inputs} inputs, plant has {q} actuators"
+        )
+    if model.num_multibody_states() != n:
+        raise ValueError(f"model has {model.num_multibody_states()} states, plant has {n}")
+    if parameterization is not None and (
+        (parameterization.num_states, parameterization.num_inputs) != (n, q)
+    ):
+        raise ValueError(
+            f"parameterization is for (n, q) = ({parameterization.num_states}, "
+            f"{parameterization.num_inputs}), plant has ({n}, {q})"
+        )
+    _check_reference_source(reference_source, reference.num_xi, q)
+
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("plant", plant)
+    xi = builder.AddNamedSystem("xi", MatrixGain(xi_selector))
+    builder.Connect(plant.get_state_output_port(), xi.get_input_port())
+    source = builder.AddNamedSystem("reference", reference_source)
+    tracking_law = builder.AddNamedSystem(
+        "tracking_law", LqrTrackingLaw(reference, state_cost, input_cost)
+    )
+    builder.Connect(xi.get_output_port(), tracking_law.GetInputPort("xi"))
+    builder.Connect(source.GetOutputPort("xi_d"), tracking_law.GetInputPort("xi_d"))
+    builder.Connect(source.GetOutputPort("feedforward"), tracking_law.GetInputPort("feedforward"))
+    law = AddLinearizingLaw(builder, model, parameterization, theta)
+    ConnectLawInputs(builder, law, plant.get_state_output_port(), tracking_law.GetOutputPort("v"))
+    zoh = builder.AddNamedSystem("zoh", ZeroOrderHold(reference.dt, q))
+    builder.Connect(law.u_hat.get_output_port(0), zoh.get_input_port())
+    builder.Connect(zoh.get_output_port(), plant.get_actuation_input_port())
+
+    signals = {
+        "x": plant.get_state_output_port(),
+        "xi": xi.get_output_port(),
+        "xi_d": source.GetOutputPort("xi_d"),
+        "v": tracking_law.GetOutputPort("v"),
+        "u": zoh.get_output_port(),
+    }
+    loggers = {}
+    for name, port in signals.items():
+        builder.ExportOutput(port, name)
+        if name in ("x", "xi_d"):
+            loggers[name] = LogVectorOutput(port, builder, reference.dt)
+            loggers[name].set_name(f"log_{name}")
+    diagram = builder.Build()
+    diagram.set_name("tracking_diagram")
+    return TrackingDiagram(
+        diagram, plant, law, tracking_law, reference_source, loggers, reference, xi_selector
+    )
+
+
+def _check_positive(name: str, value: float) -> float:
+    is_number = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    if not (is_number and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def simulate_tracking(
+    tracking: TrackingDiagram,
+    x0: np.ndarray,
+    duration: float,
+    *,
+    min_step_size: float = MIN_STEP_SIZE,
+) -> TrackingResult:
+    """Simulate the tracking diagram from plant state ``x0`` for ``duration`` seconds.
+
+    The run stops early, and is marked diverged with ``rms_error = inf``, when the plant
+    state becomes non-finite or exceeds ``DIVERGENCE_BOUND`` in magnitude, or when the
+    simulator raises a RuntimeError. The integrator's error control may not take steps below
+    ``min_step_size`` (it raises instead): a plant spun up by a badly wrong model otherwise
+    creeps along at nanosecond steps for minutes before its state reaches the bound.
+
+    Args:
+        tracking: a diagram from :func:`build_tracking_diagram`.
+        x0: the initial plant state, size n, finite.
+        duration: the simulated time (s, finite, > 0).
+        min_step_size: the smallest integrator step (s) of a run that has not diverged;
+            healthy runs at dt = 0.05 take steps of 1e-4 s and more.
+
+    Returns:
+        The outputs and desired outputs at the logged samples and their RMS error.
+
+    Raises:
+        ValueError: if ``x0`` has the wrong size or is not finite, or ``duration`` or
+            ``min_step_size`` is not a finite number > 0.
+    """
+    plant, diagram = tracking.plant, tracking.diagram
+    n = plant.num_multibody_states()
+    x0_array = np.asarray(x0, float)
+    if x0_array.shape != (n,):
+        raise ValueError(f"x0 must have {n} entries, got shape {x0_array.shape}: {x0!r}")
+    if not np.all(np.isfinite(x0_array)):
+        raise ValueError(f"x0 must be finite, got {x0!r}")
+    duration = _check_positive("duration", duration)
+    min_step_size = _check_positive("min_step_size", min_step_size)
+
+    simulator = Simulator(diagram)
+    integrator = simulator.get_mutable_integrator()
+    integrator.set_requested_minimum_step_size(min_step_size)
+    integrator.set_throw_on_minimum_step_size_violation(True)
+    context = simulator.get_mutable_context()
+    plant_context = plant.GetMyContextFromRoot(context)
+    plant.SetPositionsAndVelocities(plant_context, x0_array)
+    diverged = False
+
+    def monitor(root_context) -> EventStatus:
+        nonlocal diverged
+        x = plant.GetPositionsAndVelocities(plant.GetMyContextFromRoot(root_context))
+        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > DIVERGENCE_BOUND:
+            diverged = True
+            return EventStatus.ReachedTermination(diagram, "plant state diverged")
+        return EventStatus.Succeeded()
+
+    simulator.set_monitor(monitor)
+    try:
+        simulator.Initialize()
+        simulator.AdvanceTo(duration)
+    except RuntimeError:
+        diverged = True
+
+    x_log = tracking.loggers["x"].FindLog(context)
+    xi_d_log = tracking.loggers["xi_d"].FindLog(context)
+    num = min(x_log.num_samples(), xi_d_log.num_samples())
+    y_slots = np.cumsum((0,) + tracking.reference.relative_degree[:-1])
+    times = x_log.sample_times()[:num]
+    y = (tracking.xi_selector @ x_log.data()[:, :num])[y_slots].T
+    y_desired = xi_d_log.data()[y_slots, :num].T
+    if diverged or not np.all(np.isfinite(y)):
+        return TrackingResult(times, y, y_desired, math.inf, True)
+    rms_error = float(np.sqrt(np.mean((y - y_desired) ** 2)))
+    return TrackingResult(times, y, y_desired, rms_error, False)
