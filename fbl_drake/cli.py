@@ -186,6 +186,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, FileExistsError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(
+            "interrupted: the last checkpoint is kept; continue with "
+            "`train SYSTEM --resume --output DIR`",
+            file=sys.stderr,
+        )
+        return 130
 
 
 if __name__ == "__main__":

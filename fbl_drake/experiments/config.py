@@ -47,10 +47,13 @@ class EvaluationConfig:
     Attributes:
         num_samples: held-out one-step samples.
         seed: the held-out set's seed (independent of the training seed).
+        every: epochs between held-out evaluations during training (also after the
+            first and the last epoch).
     """
 
     num_samples: int = 1000
     seed: int = 20260101
+    every: int = 25
 
 
 @dataclass
@@ -105,7 +108,7 @@ class ExperimentConfig:
     rate_limit: float = 0.5
     divergence_penalty: float = 100.0
     integrator_accuracy: float = 1e-4
-    checkpoint_every: int = 10
+    checkpoint_every: int = 1
     basis: BasisConfig = field(default_factory=BasisConfig)
     reinforce: ReinforceConfig = field(default_factory=ReinforceConfig)
     least_squares: LeastSquaresConfig = field(default_factory=LeastSquaresConfig)
@@ -148,6 +151,7 @@ class ExperimentConfig:
             "checkpoint_every": self.checkpoint_every,
             "basis.num_functions": self.basis.num_functions,
             "evaluation.num_samples": self.evaluation.num_samples,
+            "evaluation.every": self.evaluation.every,
         }
         for name, value in at_least_one.items():
             if value < 1:

@@ -132,7 +132,6 @@ def run_training(
     evaluator = Evaluator(problem, config.evaluation, learned_worker=learner.worker)
     nominal_loss = evaluator.mean_loss("nominal")
     epochs = learner.planned_epochs
-    every = max(1, min(config.checkpoint_every, epochs))
 
     metrics_path = run_dir / METRICS_FILE
     with metrics_path.open("w", encoding="utf-8") as f:  # rewritten from the checkpoint's history
@@ -149,17 +148,20 @@ def run_training(
 
     def callback(lr: Learner, metrics: dict[str, float]) -> None:
         metrics["normalised_batch_loss"] = metrics["batch_loss"] / nominal_loss
-        if lr.epoch % every == 0 or lr.epoch == epochs or lr.epoch == 1:
+        if lr.epoch % config.evaluation.every == 0 or lr.epoch in (1, epochs):
             metrics["heldout_normalised"] = evaluator.mean_loss("learned", lr.theta) / nominal_loss
         with metrics_path.open("a", encoding="utf-8") as f:
             f.write(json.dumps(metrics) + "\n")
         bar.update(1)
         bar.set_postfix(loss=f"{metrics['normalised_batch_loss']:.3g}")
 
-    learner.learn(epochs, callback=callback, checkpoint_path=checkpoint, checkpoint_every=every)
+    learner.learn(
+        epochs,
+        callback=callback,
+        checkpoint_path=checkpoint,
+        checkpoint_every=config.checkpoint_every,
+    )
     bar.close()
-    if learner.epoch >= epochs:
-        learner.save(checkpoint)
 
     losses = evaluator.evaluate(learner.theta)
     tracking = {

@@ -96,11 +96,13 @@ class Learner(abc.ABC):
                 **metrics,
             }
             self.history.append(metrics)
+            # The callback may add metrics to this epoch's row; the checkpoint then holds them.
+            stop = callback is not None and callback(self, metrics) is False
             if checkpoint_path is not None and (
-                self.epoch % checkpoint_every == 0 or self.epoch == epochs
+                self.epoch % checkpoint_every == 0 or self.epoch == epochs or stop
             ):
                 self.save(checkpoint_path)
-            if callback is not None and callback(self, metrics) is False:
+            if stop:
                 break
         return self.history
 
