@@ -91,6 +91,7 @@ def build_training_diagram(
     reference: ReferenceModel,
     num_steps: int,
     parameterization: Parameterization | None = None,
+    theta: np.ndarray | None = None,
 ) -> TrainingDiagram:
     """Wire the sampled-data learning loop of the paper's section III-B.
 
@@ -108,11 +109,12 @@ def build_training_diagram(
         reference: the sampled reference model (its dt is the hold period).
         num_steps: samples per rollout N (>= 1).
         parameterization: the learned correction's family; ``None`` trains nothing.
+        theta: the correction's default parameters (default: the family's initial ones).
 
     Raises:
         ValueError: if sizes disagree or ``num_steps`` < 1.
     """
-    if num_steps < 1:
+    if isinstance(num_steps, bool) or not isinstance(num_steps, int | np.integer) or num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
     n, q, dt = plant.num_multibody_states(), plant.num_actuators(), reference.dt
     xi_selector = np.asarray(xi_selector, float)
@@ -139,7 +141,7 @@ def build_training_diagram(
     builder.Connect(plant.get_state_output_port(), xi.get_input_port())
     v_source = builder.AddNamedSystem("virtual_input", SampleSequenceSource(q, num_steps, dt))
     w_source = builder.AddNamedSystem("exploration_noise", SampleSequenceSource(q, num_steps, dt))
-    law = AddLinearizingLaw(builder, model, parameterization)
+    law = AddLinearizingLaw(builder, model, parameterization, theta)
     ConnectLawInputs(builder, law, plant.get_state_output_port(), v_source.get_output_port())
     u = builder.AddNamedSystem("u", Adder(2, q))
     builder.Connect(law.u_hat.get_output_port(0), u.get_input_port(0))

@@ -18,7 +18,7 @@ class PolynomialBasis(Basis):
     """
 
     def __init__(self, num_features: int, degree: int):
-        if not isinstance(degree, int | np.integer) or degree < 0:
+        if isinstance(degree, bool) or not isinstance(degree, int | np.integer) or degree < 0:
             raise ValueError(f"polynomial degree must be an integer >= 0, got {degree!r}")
         if num_features < 1:
             raise ValueError(f"num_features must be >= 1, got {num_features}")

@@ -19,12 +19,17 @@ def plot_learning_curve(
     path = Path(path)
     fig, ax = plt.subplots(figsize=(6, 4))
     epochs = [h["epoch"] for h in history]
-    ax.semilogy(epochs, [h["batch_loss"] / nominal_loss for h in history], label="training batch")
+    ax.semilogy(
+        epochs,
+        [h["batch_loss"] / nominal_loss for h in history],
+        label="training batch (before the update, with noise)",
+    )
     held = [(h["epoch"], h["heldout_normalised"]) for h in history if "heldout_normalised" in h]
     if held:
         ax.semilogy(*zip(*held, strict=True), "o-", label="held-out")
     ax.axhline(1.0, color="gray", ls="--", lw=1, label="nominal")
     ax.set_xlabel("epoch")
+    ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_ylabel("normalised loss  l / l_nominal")
     ax.set_title(title or "learning curve")
     ax.grid(True, which="both", alpha=0.3)

@@ -133,6 +133,7 @@ def run_training(
     nominal_loss = evaluator.mean_loss("nominal")
     epochs = learner.planned_epochs
 
+    every = config.evaluation.every  # short runs are evaluated after every epoch
     metrics_path = run_dir / METRICS_FILE
     with metrics_path.open("w", encoding="utf-8") as f:  # rewritten from the checkpoint's history
         for row in learner.history:
@@ -148,7 +149,7 @@ def run_training(
 
     def callback(lr: Learner, metrics: dict[str, float]) -> None:
         metrics["normalised_batch_loss"] = metrics["batch_loss"] / nominal_loss
-        if lr.epoch % config.evaluation.every == 0 or lr.epoch in (1, epochs):
+        if lr.epoch % every == 0 or lr.epoch in (1, epochs) or epochs <= every:
             metrics["heldout_normalised"] = evaluator.mean_loss("learned", lr.theta) / nominal_loss
         with metrics_path.open("a", encoding="utf-8") as f:
             f.write(json.dumps(metrics) + "\n")

@@ -45,6 +45,8 @@ class SampleSequenceSource(LeafSystem):
             raise ValueError(
                 f"table must have shape ({self._num_samples}, {self._size}), got {table.shape}"
             )
+        if not np.all(np.isfinite(table)):
+            raise ValueError(f"table of {self.get_name()!r} holds non-finite values")
         context.get_mutable_numeric_parameter(self._table_index).SetFromVector(table.ravel())
 
     def _calc_y(self, context: Context, output: BasicVector) -> None:
