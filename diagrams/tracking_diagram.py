@@ -13,7 +13,12 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, Leaf
 from pydrake.systems.primitives import LogVectorOutput, MatrixGain, VectorLogSink, ZeroOrderHold
 
 from fbl_drake.bases.parameterization import Parameterization
-from fbl_drake.diagrams.training_diagram import AddLinearizingLaw, ConnectLawInputs, LinearizingLaw
+from fbl_drake.diagrams.linearizing_law import (
+    AddLinearizingLaw,
+    CheckLoopSizes,
+    ConnectLawInputs,
+    LinearizingLaw,
+)
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
 
@@ -106,25 +111,7 @@ def build_tracking_diagram(
         ValueError: if sizes disagree, the reference source lacks a port, or a cost is not
             a finite number > 0.
     """
-    n, q = plant.num_multibody_states(), plant.num_actuators()
-    xi_selector = np.array(xi_selector, float)
-    if xi_selector.shape != (reference.num_xi, n):
-        raise ValueError(
-            f"xi_selector must have shape ({reference.num_xi}, {n}), got {xi_selector.shape}"
-        )
-    if reference.num_inputs != q:
-        raise ValueError(
-            f"reference model has {reference.num_inputs} inputs, plant has {q} actuators"
-        )
-    if model.num_multibody_states() != n:
-        raise ValueError(f"model has {model.num_multibody_states()} states, plant has {n}")
-    if parameterization is not None and (
-        (parameterization.num_states, parameterization.num_inputs) != (n, q)
-    ):
-        raise ValueError(
-            f"parameterization is for (n, q) = ({parameterization.num_states}, "
-            f"{parameterization.num_inputs}), plant has ({n}, {q})"
-        )
+    n, q, xi_selector = CheckLoopSizes(plant, model, xi_selector, reference, parameterization)
     _check_reference_source(reference_source, reference.num_xi, q)
 
     builder = DiagramBuilder()

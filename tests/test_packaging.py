@@ -1,6 +1,7 @@
 """Both an editable and a plain (wheel) install import everything and find the model files."""
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -40,6 +41,15 @@ def test_installed_package_imports_from_anywhere(tmp_path):
 
 
 def test_plain_install_imports_everything_and_finds_models(tmp_path):
+    # Build from a copy, so the in-tree build folder of setuptools stays out of the checkout.
+    source = tmp_path / "source"
+    shutil.copytree(
+        ROOT,
+        source,
+        ignore=shutil.ignore_patterns(
+            ".git", "build", "*.egg-info", "__pycache__", ".pytest_cache", ".ruff_cache", "runs"
+        ),
+    )
     target = tmp_path / "site"
     build = subprocess.run(
         [
