@@ -33,7 +33,7 @@ def plot_learning_curve(
     ax.set_ylabel("normalised loss  l / l_nominal")
     ax.set_title(title or "learning curve")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    ax.legend(loc="best", fontsize=8, framealpha=0.8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -21,6 +21,9 @@ OPTIMIZERS = ("adam", "sgd")
 class ReinforceConfig:
     """Settings of :class:`Reinforce`.
 
+    The defaults were chosen by a sweep on the double pendulum with the paper's budget
+    (sigma in 0.5..10, Adam learning rate 0.002..0.05; see bench/rbf_width.py --reinforce).
+
     Attributes:
         epochs: epochs to train (paper: 500).
         rollouts_per_epoch: rollouts per batch (paper: 50).
@@ -34,11 +37,11 @@ class ReinforceConfig:
 
     epochs: int = 500
     rollouts_per_epoch: int = 50
-    sigma: float = 1.0
-    sigma_final: float = 1.0
+    sigma: float = 3.0
+    sigma_final: float = 3.0
     sigma_schedule: str = "constant"
     optimizer: str = "adam"
-    learning_rate: float = 0.05
+    learning_rate: float = 0.01
     normalize_advantages: bool = True
 
     def validate(self) -> None:
