@@ -1,0 +1,396 @@
+"""Learners on a small budget: learning sanity, determinism, checkpoints, resume, bad settings."""
+
+import io
+import os
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from fbl_drake.bases.parameterization import Parameterization
+from fbl_drake.experiments.config import EvaluationConfig, load_config
+from fbl_drake.experiments.evaluation import Evaluator
+from fbl_drake.experiments.train_job import build_problem
+from fbl_drake.learning.checkpoint import FORMAT, load_checkpoint, save_checkpoint
+from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
+from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig, sigma_at
+from fbl_drake.learning.rollout_requests import RolloutRequests
+
+WALL_TIME_FIELDS = ("time_simulation_s", "time_update_s")
+LEARNERS = ("least-squares", "reinforce")
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return build_problem(load_config(overrides=["basis.num_functions=30"]))
+
+
+@pytest.fixture(scope="module")
+def evaluator(problem):
+    return Evaluator(problem, EvaluationConfig(num_samples=100))
+
+
+def make(problem, name: str, seed: int = 0, epochs: int = 3):
+    """A small learner of either kind."""
+    if name == "reinforce":
+        config = ReinforceConfig(epochs=epochs, rollouts_per_epoch=8)
+        return Reinforce(problem, config, seed=seed)
+    return LeastSquares(
+        problem, LeastSquaresConfig(rounds=epochs, rollouts_per_round=20), seed=seed
+    )
+
+
+def without_wall_time(history):
+    return [{k: v for k, v in row.items() if k not in WALL_TIME_FIELDS} for row in history]
+
+
+def assert_same_state(a, b, path="state"):
+    """Deep equality of two state dicts (tensors, arrays, numbers, strings, lists, dicts)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and set(a) == set(b), path
+        for key in a:
+            assert_same_state(a[key], b[key], f"{path}[{key!r}]")
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same_state(x, y, f"{path}[{i}]")
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), path
+    elif isinstance(a, np.ndarray):
+        assert np.array_equal(a, b), path
+    elif isinstance(a, float) and np.isnan(a):
+        assert np.isnan(b), path
+    else:
+        assert a == b, path
+
+
+# Learning sanity -------------------------------------------------------------------------
+
+
+def test_least_squares_lowers_the_heldout_loss_well_below_the_nominal(problem, evaluator):
+    learner = LeastSquares(problem, LeastSquaresConfig(rounds=2, rollouts_per_round=100), seed=1)
+    start = evaluator.evaluate(learner.theta)
+    assert start.normalised == pytest.approx(1.0)  # theta = 0 is the nominal controller
+    history = learner.learn()
+    result = evaluator.evaluate(learner.theta)
+    # Measured: nominal 0.19, ideal 3.5e-5, learned 0.055 (normalised 0.29, gap closed 0.71).
+    assert result.ideal < 1e-3 * result.nominal
+    assert result.normalised < 0.5
+    assert result.gap_closed > 0.5
+    assert [row["epoch"] for row in history] == [1, 2]
+    assert [row["data"] for row in history] == [500, 1000]  # 100 rollouts x 5 steps per round
+    assert all(row["transitions"] == 500 and row["diverged"] == 0 for row in history)
+    assert all(np.isfinite(row["holdout_rms"]) and row["ridge"] > 0 for row in history)
+
+
+def test_reinforce_lowers_its_rollout_loss_on_a_seeded_run():
+    """REINFORCE on a small budget: 30 epochs of 30 rollouts (about 2 s).
+
+    Measured over seeds 0..5 with this problem (60 RBFs) and these settings: the mean loss
+    of 100 fixed noise-free 5-step rollouts falls to 0.63, 0.83, 0.68, 0.74, 0.76, 0.76 of
+    its start, and the training batch loss (mean of the last 5 epochs over the first 5) to
+    0.86, 0.89, 0.79, 0.92, 0.88. The one-step held-out loss is too noisy at this budget
+    (0.91..1.20 of the nominal's), so it is not asserted; the default budget (500 x 50)
+    takes it to about 0.7.
+    """
+    problem = build_problem(load_config(overrides=["basis.num_functions=60"]))
+    config = ReinforceConfig(epochs=30, rollouts_per_epoch=30, learning_rate=0.03, sigma=3.0)
+    learner = Reinforce(problem, config, seed=0)
+    start = learner.theta.copy()
+    history = learner.learn()
+
+    fixed = RolloutRequests.Sample(
+        np.random.default_rng(99), problem.state_box, 100, problem.num_steps, 2, 0.0
+    )
+    worker = problem.make_worker("learned")
+
+    def rollout_loss(theta):
+        batch = worker.collect(theta, fixed)
+        return float(batch.loss[batch.scored].mean())
+
+    assert rollout_loss(learner.theta) < 0.85 * rollout_loss(start)
+    batch_losses = [row["batch_loss"] for row in history]
+    assert np.mean(batch_losses[-5:]) < 0.95 * np.mean(batch_losses[:5])
+    assert all(row["sigma"] == 3.0 and np.isfinite(row["grad_norm"]) for row in history)
+
+
+# Determinism -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", LEARNERS)
+def test_the_same_seed_gives_identical_numbers_and_another_seed_differs(problem, name):
+    first, second, other = make(problem, name, 7), make(problem, name, 7), make(problem, name, 8)
+    for learner in (first, second, other):
+        learner.learn(2)
+    np.testing.assert_array_equal(first.theta, second.theta)
+    assert without_wall_time(first.history) == without_wall_time(second.history)
+    assert set(WALL_TIME_FIELDS) <= set(first.history[0])
+    assert not np.array_equal(first.theta, other.theta)
+    assert without_wall_time(first.history) != without_wall_time(other.history)
+
+
+# Checkpoints -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", LEARNERS)
+def test_checkpoint_round_trip_restores_every_piece_of_state(problem, name, tmp_path):
+    learner = make(problem, name, seed=3)
+    learner.learn(2)
+    path = tmp_path / "checkpoint.pt"
+    learner.save(path)
+    fresh = make(problem, name, seed=99)  # a different seed: everything must come from the file
+    fresh.load(path)
+    np.testing.assert_array_equal(fresh.theta, learner.theta)
+    assert fresh.epoch == learner.epoch == 2
+    assert fresh.rng.bit_generator.state == learner.rng.bit_generator.state
+    assert fresh.history == learner.history
+    assert_same_state(fresh.state_dict(), learner.state_dict())
+    if name == "reinforce":
+        assert_same_state(fresh.optimizer.state_dict(), learner.optimizer.state_dict())
+        assert fresh.optimizer.state_dict()["state"], "Adam has moments after two steps"
+    else:
+        assert fresh.num_transitions == learner.num_transitions == 2 * 20 * 5
+        assert fresh.ridge == learner.ridge
+    # And the two generators go on to draw the same numbers.
+    np.testing.assert_array_equal(fresh.rng.standard_normal(5), learner.rng.standard_normal(5))
+
+
+def test_the_checkpoint_file_holds_plain_data_only(problem, tmp_path):
+    learner = make(problem, "reinforce")
+    learner.learn(1)
+    learner.save(tmp_path / "c.pt")
+    state = torch.load(tmp_path / "c.pt", weights_only=True)
+    assert state["format"] == FORMAT and state["learner"] == "reinforce" and state["epoch"] == 1
+    assert not list(tmp_path.glob(".*.tmp")), "the atomic write leaves no temporary file"
+
+
+def _stop_after(k):
+    def callback(learner, metrics):
+        return learner.epoch < k
+
+    return callback
+
+
+@pytest.mark.parametrize("name", LEARNERS)
+def test_a_callback_returning_false_stops_and_checkpoints(problem, name, tmp_path):
+    learner = make(problem, name, epochs=4)
+    path = tmp_path / "c.pt"
+    learner.learn(callback=_stop_after(2), checkpoint_path=path, checkpoint_every=10)
+    assert learner.epoch == 2 and len(learner.history) == 2
+    assert load_checkpoint(path)["epoch"] == 2
+
+
+def _interrupted_then_resumed(problem, name, tmp_path, n=4, k=2):
+    full = make(problem, name, seed=5, epochs=n)
+    full.learn()
+    path = tmp_path / "checkpoint.pt"
+    interrupted = make(problem, name, seed=5, epochs=n)
+    interrupted.learn(callback=_stop_after(k), checkpoint_path=path)
+    assert interrupted.epoch == k
+    resumed = make(problem, name, seed=5, epochs=n)
+    resumed.load(path)
+    assert resumed.epoch == k
+    resumed.learn()
+    assert resumed.epoch == full.epoch == n
+    return full, resumed
+
+
+@pytest.mark.parametrize("name", LEARNERS)
+def test_a_resumed_run_continues_the_uninterrupted_one(problem, name, tmp_path):
+    full, resumed = _interrupted_then_resumed(problem, name, tmp_path)
+    # The epochs before the interruption come from the checkpoint unchanged.
+    assert without_wall_time(resumed.history[:2]) == without_wall_time(full.history[:2])
+    # Measured: theta agrees to 2e-8 (see the xfail below for why not exactly).
+    scale = max(1.0, float(np.max(np.abs(full.theta))))
+    np.testing.assert_allclose(resumed.theta, full.theta, rtol=0, atol=1e-6 * scale)
+    for a, b in zip(resumed.history, full.history, strict=True):
+        assert a["epoch"] == b["epoch"] and a["transitions"] == b["transitions"]
+        assert a["batch_loss"] == pytest.approx(b["batch_loss"], rel=1e-5)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="library bug: the rollout worker's reused Simulator carries the integrator's "
+    "step-size state from one rollout to the next, so a resumed learner (fresh worker) "
+    "simulates its first rollouts differently by ~1e-7 from the uninterrupted one (the "
+    "same test passes when the integrator is reset before each rollout)",
+)
+@pytest.mark.parametrize("name", LEARNERS)
+def test_a_resumed_run_gives_exactly_the_uninterrupted_theta(problem, name, tmp_path):
+    full, resumed = _interrupted_then_resumed(problem, name, tmp_path)
+    np.testing.assert_array_equal(resumed.theta, full.theta)
+    assert without_wall_time(resumed.history) == without_wall_time(full.history)
+
+
+def _write_evil_pickle(path, marker, use_torch: bool):
+    class Evil:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    payload = {"format": FORMAT, "learner": "reinforce", "evil": Evil()}
+    if use_torch:
+        torch.save(payload, path)
+    else:
+        path.write_bytes(pickle.dumps(payload, protocol=2))
+
+
+@pytest.mark.parametrize("kind", ["random-bytes", "truncated", "empty", "pickle", "torch-pickle"])
+def test_corrupt_or_malicious_checkpoints_raise_value_error(problem, tmp_path, kind):
+    path = tmp_path / "checkpoint.pt"
+    marker = tmp_path / "MARKER"
+    if kind == "random-bytes":
+        path.write_bytes(np.random.default_rng(0).bytes(4096))
+    elif kind == "truncated":
+        learner = make(problem, "reinforce")
+        learner.learn(1)
+        learner.save(path)
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    elif kind == "empty":
+        path.write_bytes(b"")
+    else:
+        _write_evil_pickle(path, marker, use_torch=kind == "torch-pickle")
+    learner = make(problem, "reinforce")
+    with pytest.raises(ValueError, match="checkpoint"):
+        learner.load(path)
+    assert not marker.exists(), "loading the checkpoint executed code"
+    assert learner.epoch == 0 and not learner.history
+
+
+def test_a_plain_pickle_would_have_run_the_payload(tmp_path):
+    """Guards the test above: the payload is live when unpickled without restrictions."""
+    marker = tmp_path / "MARKER"
+    _write_evil_pickle(tmp_path / "evil.pkl", marker, use_torch=False)
+    pickle.load(io.BytesIO((tmp_path / "evil.pkl").read_bytes()))  # unrestricted, on purpose
+    assert marker.exists()
+
+
+def test_files_that_are_not_fbl_checkpoints_raise_value_error(problem, tmp_path):
+    learner = make(problem, "reinforce")
+    torch.save({"theta": torch.zeros(3)}, tmp_path / "foreign.pt")
+    with pytest.raises(ValueError, match="not an fbl-drake checkpoint"):
+        learner.load(tmp_path / "foreign.pt")
+    torch.save([1, 2, 3], tmp_path / "list.pt")
+    with pytest.raises(ValueError, match="not an fbl-drake checkpoint"):
+        learner.load(tmp_path / "list.pt")
+    save_checkpoint(tmp_path / "partial.pt", {"learner": "reinforce", "epoch": 1})
+    with pytest.raises(ValueError, match="missing or has malformed fields"):
+        learner.load(tmp_path / "partial.pt")
+    with pytest.raises(FileNotFoundError):
+        learner.load(tmp_path / "absent.pt")
+
+
+def test_a_checkpoint_with_the_wrong_theta_size_raises_value_error(problem, tmp_path):
+    learner = make(problem, "reinforce")
+    state = learner.state_dict()
+    state["theta"] = torch.zeros(3, dtype=torch.float64)
+    save_checkpoint(tmp_path / "c.pt", state)
+    with pytest.raises(ValueError, match="theta"):
+        make(problem, "reinforce").load(tmp_path / "c.pt")
+
+
+@pytest.mark.parametrize(("saved", "loaded"), [LEARNERS, LEARNERS[::-1]])
+def test_a_checkpoint_of_the_other_learner_raises_value_error(problem, tmp_path, saved, loaded):
+    source = make(problem, saved)
+    source.learn(1)
+    source.save(tmp_path / "c.pt")
+    target = make(problem, loaded)
+    with pytest.raises(ValueError, match=f"{saved!r}.*{loaded!r}"):
+        target.load(tmp_path / "c.pt")
+    assert target.epoch == 0
+
+
+# Settings --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("settings", "named"),
+    [
+        ({"sigma": 0.0}, "reinforce.sigma"),
+        ({"sigma_final": -1.0}, "reinforce.sigma_final"),
+        ({"learning_rate": float("nan")}, "reinforce.learning_rate"),
+        ({"optimizer": "rmsprop"}, "reinforce.optimizer"),
+        ({"sigma_schedule": "cosine"}, "reinforce.sigma_schedule"),
+        ({"epochs": 0}, "reinforce.epochs"),
+        ({"rollouts_per_epoch": 0}, "reinforce.rollouts_per_epoch"),
+    ],
+)
+def test_bad_reinforce_settings_fail_at_construction(problem, settings, named):
+    with pytest.raises(ValueError, match=named):
+        ReinforceConfig(**settings).validate()
+    with pytest.raises(ValueError, match=named):
+        Reinforce(problem, ReinforceConfig(**settings))
+
+
+@pytest.mark.parametrize(
+    ("settings", "named"),
+    [
+        ({"holdout_fraction": 1.5}, "least_squares.holdout_fraction"),
+        ({"holdout_fraction": 0.0}, "least_squares.holdout_fraction"),
+        ({"rounds": 0}, "least_squares.rounds"),
+        ({"rollouts_per_round": 0}, "least_squares.rollouts_per_round"),
+        ({"noise_std": -0.1}, "least_squares.noise_std"),
+        ({"ridge_min": 1.0, "ridge_max": 0.1}, "ridge"),
+    ],
+)
+def test_bad_least_squares_settings_fail_at_construction(problem, settings, named):
+    with pytest.raises(ValueError, match=named):
+        LeastSquaresConfig(**settings).validate()
+    with pytest.raises(ValueError, match=named):
+        LeastSquares(problem, LeastSquaresConfig(**settings))
+
+
+def test_checkpoint_every_below_one_raises(problem):
+    with pytest.raises(ValueError, match="checkpoint_every"):
+        make(problem, "reinforce").learn(1, checkpoint_every=0)
+
+
+class TanhGain(Parameterization):
+    """Delta u = tanh(theta) * v: a correction that is not linear in theta."""
+
+    is_linear = False
+
+    def __init__(self, num_states: int, num_inputs: int):
+        self.num_states, self.num_inputs, self.num_parameters = num_states, num_inputs, num_inputs
+
+    def initial_parameters(self):
+        return np.zeros(self.num_parameters)
+
+    def correction(self, theta, x, v):
+        return np.tanh(theta) * np.asarray(v)
+
+    def correction_torch(self, theta, x, v):
+        return torch.tanh(theta) * v
+
+
+def test_least_squares_rejects_a_correction_not_linear_in_theta(problem):
+    nonlinear = LinearizationProblem(
+        problem.factory,
+        problem.nominal_scale,
+        problem.reference.dt,
+        problem.num_steps,
+        TanhGain(problem.factory.num_states, problem.num_inputs),
+    )
+    with pytest.raises(ValueError, match="linear in theta"):
+        LeastSquares(nonlinear, LeastSquaresConfig())
+    # REINFORCE needs only gradients, so it takes the same problem and runs an epoch.
+    learner = Reinforce(nonlinear, ReinforceConfig(epochs=1, rollouts_per_epoch=4))
+    learner.learn()
+    assert learner.epoch == 1 and np.all(np.isfinite(learner.theta))
+
+
+def test_sigma_schedules_have_the_documented_end_points():
+    for schedule in ("constant", "linear", "exponential"):
+        config = ReinforceConfig(sigma=2.0, sigma_final=0.5, sigma_schedule=schedule)
+        config.validate()
+        end = 2.0 if schedule == "constant" else 0.5
+        assert sigma_at(config, 0, 11) == pytest.approx(2.0)
+        assert sigma_at(config, 10, 11) == pytest.approx(end)
+        assert sigma_at(config, 50, 11) == pytest.approx(end)  # held after the last epoch
+    linear = ReinforceConfig(sigma=2.0, sigma_final=0.5, sigma_schedule="linear")
+    exponential = ReinforceConfig(sigma=2.0, sigma_final=0.5, sigma_schedule="exponential")
+    assert sigma_at(linear, 5, 11) == pytest.approx(1.25)
+    assert sigma_at(exponential, 5, 11) == pytest.approx(1.0)  # the geometric mean
+    assert sigma_at(linear, 0, 1) == pytest.approx(2.0)  # a one-epoch run uses sigma
