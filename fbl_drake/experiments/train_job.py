@@ -10,6 +10,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from fbl_drake.analysis.persistency_of_excitation import (
+    ExcitationReport,
+    excitation_of_distribution,
+)
+from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.bases.make_parameterization import MakeParameterization
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
 from fbl_drake.experiments.config import ExperimentConfig, dump_config, load_config
@@ -75,6 +80,7 @@ class RunResult:
     wall_time_s: float
     transitions: int
     divergences: int
+    excitation: ExcitationReport | None = None
 
     def summary(self) -> dict[str, float]:
         figures = {
@@ -86,6 +92,10 @@ class RunResult:
         figures["gap_closed"] = self.losses.gap_closed
         for name, result in self.tracking.items():
             figures[f"tracking_rms_{name}"] = result.rms_error
+        if self.excitation is not None:
+            figures["gram_rank"] = self.excitation.rank
+            figures["gram_dimension"] = self.excitation.dimension
+            figures["gram_condition_number"] = self.excitation.condition_number
         figures["transitions"] = self.transitions
         figures["diverged_rollouts"] = self.divergences
         figures["wall_time_s"] = self.wall_time_s
@@ -169,6 +179,15 @@ def run_training(
         c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
         for c in ("ideal", "nominal", "learned")
     }
+    excitation = None
+    if isinstance(problem.parameterization, LinearCorrection):
+        # Persistency of excitation of the basis under X x V (one block of the Hessian of P).
+        excitation = excitation_of_distribution(
+            problem.parameterization,
+            problem.state_box,
+            20 * problem.parameterization.num_design,
+            np.random.default_rng(config.evaluation.seed),
+        )
     result = RunResult(
         run_dir,
         losses,
@@ -176,6 +195,7 @@ def run_training(
         time.perf_counter() - start,
         transitions=sum(int(h["transitions"]) for h in learner.history),
         divergences=learner.worker.num_divergences,
+        excitation=excitation,
     )
     plot_learning_curve(
         learner.history,
