@@ -286,14 +286,10 @@ def test_a_bad_override_of_evaluate_exits_2(run_dir):
     assert code == 2 and stderr.startswith("error:") and "fourier" in stderr
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library bug: a YAML syntax error in an override value escapes load_config as "
-    "yaml.parser.ParserError, which cli.main does not catch (traceback, exit 1)",
-)
 def test_a_malformed_yaml_override_exits_2(tmp_path):
+    # Regression: a YAML syntax error in an override once crashed main with a traceback.
     code, _, stderr = train(tmp_path / "run", "-o", "seed=[1,")
-    assert code == 2 and stderr.startswith("error:")
+    assert code == 2 and stderr.startswith("error:") and "seed=[1," in stderr
 
 
 def test_usage_errors(tmp_path):

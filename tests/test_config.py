@@ -171,24 +171,17 @@ def test_python_object_tags_in_a_file_are_rejected_without_running(tmp_path, tem
     assert not marker.exists(), "loading a config executed code"
 
 
-def test_python_object_tag_in_an_override_does_not_run(tmp_path):
+def test_python_object_tag_in_an_override_is_rejected_without_running(tmp_path):
     marker = tmp_path / "MARKER"
-    with pytest.raises(Exception, match="python/object"):  # a ValueError: see the xfail below
+    with pytest.raises(ValueError, match="seed"):
         load_config(overrides=[f'seed=!!python/object/apply:os.system ["touch {marker}"]'])
     assert not marker.exists(), "parsing an override executed code"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library bug: override values are parsed with yaml.safe_load outside the "
-    "ValueError translation of load_config, so a YAML error in an override raises a "
-    "yaml.YAMLError (ParserError / ConstructorError) and the CLI crashes with a "
-    "traceback instead of exiting 2",
-)
-@pytest.mark.parametrize("value", ["[1,", '!!python/object/apply:os.system ["true"]'])
-def test_yaml_errors_in_an_override_raise_value_error(value):
-    with pytest.raises(ValueError, match="seed"):
-        load_config(overrides=[f"seed={value}"])
+def test_malformed_yaml_in_an_override_raises_value_error():
+    # Regression: a YAML syntax error in an override value once escaped as a yaml.YAMLError.
+    with pytest.raises(ValueError, match=r"seed=\[1,"):
+        load_config(overrides=["seed=[1,"])
 
 
 def test_config_dataclasses_hold_no_mutable_shared_defaults():

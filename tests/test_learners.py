@@ -75,7 +75,8 @@ def test_least_squares_lowers_the_heldout_loss_well_below_the_nominal(problem, e
     assert start.normalised == pytest.approx(1.0)  # theta = 0 is the nominal controller
     history = learner.learn()
     result = evaluator.evaluate(learner.theta)
-    # Measured: nominal 0.19, ideal 3.5e-5, learned 0.055 (normalised 0.29, gap closed 0.71).
+    # Measured: nominal 0.19, ideal 3.5e-5, learned 0.055 (normalised 0.29, gap closed 0.71);
+    # seeds 0, 2, 3 give normalised 0.16, 0.34, 0.11.
     assert result.ideal < 1e-3 * result.nominal
     assert result.normalised < 0.5
     assert result.gap_closed > 0.5
@@ -90,10 +91,11 @@ def test_reinforce_lowers_its_rollout_loss_on_a_seeded_run():
 
     Measured over seeds 0..5 with this problem (60 RBFs) and these settings: the mean loss
     of 100 fixed noise-free 5-step rollouts falls to 0.63, 0.83, 0.68, 0.74, 0.76, 0.76 of
-    its start, and the training batch loss (mean of the last 5 epochs over the first 5) to
-    0.86, 0.89, 0.79, 0.92, 0.88. The one-step held-out loss is too noisy at this budget
-    (0.91..1.20 of the nominal's), so it is not asserted; the default budget (500 x 50)
-    takes it to about 0.7.
+    its start (asserted: < 0.85). The training batch loss (mean of the last 5 epochs over
+    the first 5) goes to 0.86, 0.89, 0.79, 0.92, 0.88, 1.11: asserted (< 0.95) only because
+    seed 0 makes it deterministic. The one-step held-out loss is too noisy at this budget
+    (0.91..1.20 of the nominal's) and is not asserted; the default budget (500 x 50) takes
+    it to about 0.7.
     """
     problem = build_problem(load_config(overrides=["basis.num_functions=60"]))
     config = ReinforceConfig(epochs=30, rollouts_per_epoch=30, learning_rate=0.03, sigma=3.0)
@@ -182,12 +184,15 @@ def test_a_callback_returning_false_stops_and_checkpoints(problem, name, tmp_pat
     assert load_checkpoint(path)["epoch"] == 2
 
 
-def _interrupted_then_resumed(problem, name, tmp_path, n=4, k=2):
+def _interrupted_then_resumed(problem, name, tmp_path, stop="callback", n=4, k=2):
     full = make(problem, name, seed=5, epochs=n)
     full.learn()
     path = tmp_path / "checkpoint.pt"
     interrupted = make(problem, name, seed=5, epochs=n)
-    interrupted.learn(callback=_stop_after(k), checkpoint_path=path)
+    if stop == "callback":
+        interrupted.learn(callback=_stop_after(k), checkpoint_path=path)
+    else:
+        interrupted.learn(k, checkpoint_path=path)
     assert interrupted.epoch == k
     resumed = make(problem, name, seed=5, epochs=n)
     resumed.load(path)
@@ -197,31 +202,17 @@ def _interrupted_then_resumed(problem, name, tmp_path, n=4, k=2):
     return full, resumed
 
 
+@pytest.mark.parametrize("stop", ["callback", "learn(k)"])
 @pytest.mark.parametrize("name", LEARNERS)
-def test_a_resumed_run_continues_the_uninterrupted_one(problem, name, tmp_path):
-    full, resumed = _interrupted_then_resumed(problem, name, tmp_path)
-    # The epochs before the interruption come from the checkpoint unchanged.
-    assert without_wall_time(resumed.history[:2]) == without_wall_time(full.history[:2])
-    # Measured: theta agrees to 2e-8 (see the xfail below for why not exactly).
-    scale = max(1.0, float(np.max(np.abs(full.theta))))
-    np.testing.assert_allclose(resumed.theta, full.theta, rtol=0, atol=1e-6 * scale)
-    for a, b in zip(resumed.history, full.history, strict=True):
-        assert a["epoch"] == b["epoch"] and a["transitions"] == b["transitions"]
-        assert a["batch_loss"] == pytest.approx(b["batch_loss"], rel=1e-5)
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="library bug: the rollout worker's reused Simulator carries the integrator's "
-    "step-size state from one rollout to the next, so a resumed learner (fresh worker) "
-    "simulates its first rollouts differently by ~1e-7 from the uninterrupted one (the "
-    "same test passes when the integrator is reset before each rollout)",
-)
-@pytest.mark.parametrize("name", LEARNERS)
-def test_a_resumed_run_gives_exactly_the_uninterrupted_theta(problem, name, tmp_path):
-    full, resumed = _interrupted_then_resumed(problem, name, tmp_path)
+def test_a_resumed_run_gives_exactly_the_uninterrupted_theta(problem, name, stop, tmp_path):
+    # Regression: the rollout worker once carried the integrator's step size from one
+    # rollout to the next, so a resumed learner (a fresh worker) was off by 1e-8..4e-5.
+    full, resumed = _interrupted_then_resumed(problem, name, tmp_path, stop)
     np.testing.assert_array_equal(resumed.theta, full.theta)
     assert without_wall_time(resumed.history) == without_wall_time(full.history)
+    if name == "reinforce":
+        assert_same_state(resumed.optimizer.state_dict(), full.optimizer.state_dict())
+    assert resumed.rng.bit_generator.state == full.rng.bit_generator.state
 
 
 def _write_evil_pickle(path, marker, use_torch: bool):

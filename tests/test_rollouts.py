@@ -150,32 +150,25 @@ def test_fresh_workers_give_bit_identical_batches(problem):
     assert_batches_identical(first, second)
 
 
-def test_a_reused_worker_repeats_a_batch_within_the_integrator_accuracy(problem, worker):
+def test_same_requests_twice_on_one_worker_give_bit_identical_batches(problem, worker):
+    # Regression: the reused Simulator once kept the integrator's step size from the previous
+    # rollout, so repeated requests differed by 1e-7.
     requests = requests_for(problem, seed=2, noise_std=0.5)
     theta = np.random.default_rng(0).normal(0.0, 0.5, problem.parameterization.num_parameters)
     first = worker.collect(theta, requests)
     worker.collect(np.zeros_like(theta), requests_for(problem, seed=3))  # something else between
-    second = worker.collect(theta, requests)
-    for name in ("valid", "scored", "diverged"):
-        np.testing.assert_array_equal(getattr(first, name), getattr(second, name))
-    # Measured: differences of 1e-7 (x) with integrator accuracy 1e-4; see the xfail below.
-    np.testing.assert_allclose(second.x, first.x, rtol=0, atol=1e-5)
-    np.testing.assert_allclose(second.loss, first.loss, rtol=1e-4, atol=1e-8)
+    assert_batches_identical(first, worker.collect(theta, requests))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library bug: the worker reuses one Simulator and Initialize() keeps the "
-    "error-controlled integrator's step-size state, so a rollout's numbers depend on the "
-    "rollouts run before it (1e-7 in x); resetting the integrator per rollout "
-    "(integrator.Reset(); set_target_accuracy(...)) makes them bit-identical",
-)
-def test_same_requests_twice_on_one_worker_give_bit_identical_batches(problem, worker):
+def test_a_rollout_does_not_depend_on_its_place_in_the_batch(problem, worker):
     requests = requests_for(problem, seed=2, noise_std=0.5)
     theta = np.random.default_rng(0).normal(0.0, 0.5, problem.parameterization.num_parameters)
-    first = worker.collect(theta, requests)
-    worker.collect(np.zeros_like(theta), requests_for(problem, seed=3))
-    assert_batches_identical(first, worker.collect(theta, requests))
+    batch = worker.collect(theta, requests)
+    alone = worker.collect(
+        theta, RolloutRequests(requests.x0[2:3], requests.v[2:3], requests.w[2:3])
+    )
+    for f in fields(RolloutBatch):
+        np.testing.assert_array_equal(getattr(alone, f.name)[0], getattr(batch, f.name)[2])
 
 
 def test_a_correction_changes_the_batch(problem, worker):
@@ -187,18 +180,15 @@ def test_a_correction_changes_the_batch(problem, worker):
     assert not np.allclose(zero.u_hat, other.u_hat)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library bug: collect(None, ...) on a worker with a correction keeps the theta of "
-    "the previous collect (SetTheta writes the worker's default context and None skips it), "
-    "so 'None: no correction' and 'the same requests give the same batch' do not hold",
-)
-def test_theta_none_means_no_correction_whatever_ran_before(problem):
+def test_theta_none_means_the_built_correction_whatever_ran_before(problem):
+    # Regression: collect(None, ...) once reused the theta of the previous collect.
     requests = requests_for(problem, seed=4)
     used = problem.make_worker("learned")
     used.collect(np.full(problem.parameterization.num_parameters, 10.0), requests)
     fresh = problem.make_worker("learned")
     assert_batches_identical(used.collect(None, requests), fresh.collect(None, requests))
+    zero = problem.parameterization.initial_parameters()  # linear bases: a zero correction
+    assert_batches_identical(used.collect(None, requests), used.collect(zero, requests))
 
 
 def test_wrong_size_requests_raise(problem, worker):
@@ -279,11 +269,9 @@ def test_a_diverging_rollout_is_scored_with_the_penalty_and_counted(problem, tig
     assert np.all(np.isfinite(scored_loss))
     assert batch.num_transitions == int(batch.valid.sum())
     assert len(batch.transitions()["x"]) == batch.num_transitions
-    # The same requests diverge the same way (on a fresh worker: see the integrator xfail).
-    again = SerialRolloutWorker(
-        problem.build_training_diagram("learned"), divergence_penalty=PENALTY, state_bound=10.0
-    )
-    assert_batches_identical(batch, again.collect(theta, requests))
+    # The same requests diverge the same way.
+    assert_batches_identical(batch, tight_worker.collect(theta, requests))
+    assert tight_worker.num_divergences == before + 2 * int(diverged.sum())
 
 
 @pytest.mark.parametrize("learner_name", ["reinforce", "least-squares"])
@@ -305,13 +293,9 @@ def test_learners_update_from_a_batch_with_diverged_rollouts(problem, tight_work
     assert not np.array_equal(learner.theta, start)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library bug: a least-squares round in which every rollout diverges at its first "
-    "step leaves no transitions, and LeastSquares.relabel crashes with 'operands could not "
-    "be broadcast together with shapes (0,2) (0,)' (np.array of an empty list of u_m)",
-)
 def test_least_squares_survives_a_round_without_valid_transitions(problem):
+    # Regression: LeastSquares.relabel once crashed on zero transitions ("operands could not
+    # be broadcast together with shapes (0,2) (0,)").
     everything_diverges = SerialRolloutWorker(
         problem.build_training_diagram("learned"), state_bound=1e-3
     )
@@ -319,7 +303,7 @@ def test_least_squares_survives_a_round_without_valid_transitions(problem):
     learner = LeastSquares(problem, config, worker=everything_diverges, seed=0)
     history = learner.learn(1)
     assert history[0]["diverged"] == R and history[0]["transitions"] == 0
-    assert np.all(np.isfinite(learner.theta))
+    np.testing.assert_array_equal(learner.theta, problem.parameterization.initial_parameters())
 
 
 def test_reinforce_survives_a_batch_without_valid_transitions(problem):
@@ -335,18 +319,24 @@ def test_reinforce_survives_a_batch_without_valid_transitions(problem):
     np.testing.assert_array_equal(learner.theta, problem.parameterization.initial_parameters())
 
 
-def _collect_in_child(conn, worker, theta, requests):
+def _collect_and_update_in_child(conn, problem, worker, theta, requests):
     batch = worker.collect(theta, requests)
-    conn.send((batch, worker.num_divergences))
+    learner = Reinforce(problem, ReinforceConfig(epochs=1, rollouts_per_epoch=2), worker=worker)
+    learner.theta = theta.copy()
+    learner.update(batch)
+    conn.send((batch, worker.num_divergences, learner.theta))
     conn.close()
 
 
-def collect_with_timeout(worker, theta, requests, timeout_s: float):
-    """``worker.collect`` in a forked child, so a rollout that never ends fails the test
-    instead of hanging it. Returns (batch, num_divergences) or None on timeout."""
+def collect_and_update_with_timeout(problem, worker, theta, requests, timeout_s: float):
+    """``worker.collect`` and a REINFORCE update from its batch, in a forked child, so a
+    rollout that never ends fails the test instead of hanging it. Returns (batch,
+    num_divergences, theta after the update), or None on timeout."""
     context = multiprocessing.get_context("fork")
     receiver, sender = context.Pipe(duplex=False)
-    child = context.Process(target=_collect_in_child, args=(sender, worker, theta, requests))
+    child = context.Process(
+        target=_collect_and_update_in_child, args=(sender, problem, worker, theta, requests)
+    )
     child.start()
     sender.close()
     try:
@@ -356,14 +346,10 @@ def collect_with_timeout(worker, theta, requests, timeout_s: float):
         child.join()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library bug: SerialRolloutWorker checks state_bound only after AdvanceTo and sets "
-    "no minimum step size (simulate_tracking does both), so a violently diverging rollout "
-    "is not ended early: the error-controlled integrator creeps at tiny steps for minutes",
-)
 @pytest.mark.parametrize("case", ["theta=1e8", "rates=1e7"])
 def test_violent_divergence_is_handled_quickly(problem, case):
+    # Regression: without a minimum step size the error-controlled integrator crept along
+    # at tiny steps for minutes (one rollout with rates 1e7 did not end in 200 s).
     worker = problem.make_worker("learned")
     requests = requests_for(problem, seed=0, num_rollouts=2)
     theta = problem.parameterization.initial_parameters()
@@ -373,10 +359,11 @@ def test_violent_divergence_is_handled_quickly(problem, case):
         x0 = requests.x0.copy()
         x0[0, 2:] = 1e7
         requests = RolloutRequests(x0, requests.v, requests.w)
-    result = collect_with_timeout(worker, theta, requests, timeout_s=3.0)
-    assert result is not None, f"collect with {case} did not return within 3 s"
-    batch, divergences = result
+    result = collect_and_update_with_timeout(problem, worker, theta, requests, timeout_s=5.0)
+    assert result is not None, f"collect with {case} did not return within 5 s"
+    batch, divergences, updated = result
     assert batch.diverged[0] and divergences >= 1
     completed = int(batch.valid[0].sum())
     assert batch.loss[0, completed] == worker.divergence_penalty
     assert np.all(np.isfinite(batch.loss[batch.scored]))
+    assert np.all(np.isfinite(updated))

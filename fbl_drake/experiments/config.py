@@ -196,7 +196,10 @@ def load_config(
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise ValueError(f"override {item!r} must look like KEY=VALUE (e.g. seed=3)")
-        nested: Any = yaml.safe_load(value) if value.strip() else None
+        try:
+            nested: Any = yaml.safe_load(value) if value.strip() else None
+        except yaml.YAMLError as error:
+            raise ValueError(f"malformed config override {item!r}: {error}") from error
         for part in reversed(key.strip().split(".")):
             nested = {part: nested}
         config = _parse(yaml.safe_dump(nested), ExperimentConfig, config, f"override {item!r}")

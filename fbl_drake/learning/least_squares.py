@@ -118,6 +118,9 @@ class LeastSquares(Learner):
         self._x = np.concatenate([self._x, t["x"]])
         self._x_next = np.concatenate([self._x_next, t["x_next"]])
         self._u = np.concatenate([self._u, t["u"]])
+        if self.num_transitions < 2:
+            # Every rollout so far diverged at its first step: nothing to fit yet.
+            return {"ridge": self.ridge, "holdout_rms": math.nan, "data": self.num_transitions}
         self.theta, self.ridge, holdout_error = self.fit()
         return {"ridge": self.ridge, "holdout_rms": holdout_error, "data": self.num_transitions}
 

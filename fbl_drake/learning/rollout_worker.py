@@ -18,7 +18,9 @@ class RolloutWorker(abc.ABC):
 
     @abc.abstractmethod
     def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
-        """Run every request with correction parameters ``theta`` (None: no correction)."""
+        """Run every request with correction parameters ``theta`` (None: the correction's
+        parameters as built, a zero correction for linear bases; no correction if the
+        diagram has none)."""
 
 
 class SerialRolloutWorker(RolloutWorker):
@@ -34,6 +36,8 @@ class SerialRolloutWorker(RolloutWorker):
         divergence_penalty: the finite loss given to the step at which a rollout diverged.
         integrator_accuracy: the error-controlled integrator's target accuracy.
         state_bound: states beyond this magnitude count as diverged.
+        min_step_size: the integrator gives up (the rollout counts as diverged) rather than
+            take smaller steps, so a violently diverging rollout ends at once.
     """
 
     def __init__(
@@ -42,6 +46,7 @@ class SerialRolloutWorker(RolloutWorker):
         divergence_penalty: float = 100.0,
         integrator_accuracy: float = 1e-4,
         state_bound: float = 1e6,
+        min_step_size: float = 1e-6,
     ):
         if not (math.isfinite(divergence_penalty) and divergence_penalty >= 0):
             raise ValueError(
@@ -55,7 +60,13 @@ class SerialRolloutWorker(RolloutWorker):
         self.num_divergences = 0
         diagram = training.diagram
         self._simulator = Simulator(diagram)
-        self._simulator.get_mutable_integrator().set_target_accuracy(integrator_accuracy)
+        integrator = self._simulator.get_mutable_integrator()
+        self._integrator_settings = (
+            integrator_accuracy,
+            integrator.get_maximum_step_size(),
+            float(min_step_size),
+        )
+        self._configure_integrator()
         self._context = self._simulator.get_mutable_context()
         self._default_context = diagram.CreateDefaultContext()
         ctx = self._context
@@ -63,8 +74,10 @@ class SerialRolloutWorker(RolloutWorker):
         self._v_context = training.virtual_input.GetMyContextFromRoot(ctx)
         self._w_context = training.exploration_noise.GetMyContextFromRoot(ctx)
         correction = training.law.correction
-        self._correction_context = (
-            None if correction is None else correction.GetMyContextFromRoot(ctx)
+        self._built_theta = (
+            None
+            if correction is None
+            else correction.GetTheta(self._default_context_of(correction))
         )
         self._n = training.plant.num_multibody_states()
         self._q = training.plant.num_actuators()
@@ -83,7 +96,9 @@ class SerialRolloutWorker(RolloutWorker):
         correction = training.law.correction
         if theta is not None and correction is None:
             raise ValueError("theta given but the training diagram has no learned correction")
-        if theta is not None:
+        if correction is not None:
+            # None: the correction's parameters as built (zero correction for linear bases).
+            theta = self._built_theta if theta is None else theta
             correction.SetTheta(self._default_context_of(correction), theta)
         R, n, q = requests.num_rollouts, self._n, self._q
         batch = RolloutBatch(
@@ -101,6 +116,18 @@ class SerialRolloutWorker(RolloutWorker):
             self._run_one(requests, r, pad, batch)
         return batch
 
+    def _configure_integrator(self) -> None:
+        """Reset the integrator and apply the settings. Run before every rollout: a reused
+        integrator otherwise starts from the step size the previous rollout ended with,
+        and the same request would give numbers that depend on what ran before it."""
+        accuracy, max_step, min_step = self._integrator_settings
+        integrator = self._simulator.get_mutable_integrator()
+        integrator.Reset()
+        integrator.set_target_accuracy(accuracy)
+        integrator.set_maximum_step_size(max_step)
+        integrator.set_requested_minimum_step_size(min_step)
+        integrator.set_throw_on_minimum_step_size_violation(True)
+
     def _default_context_of(self, system):
         return system.GetMyMutableContextFromRoot(self._default_context)
 
@@ -116,6 +143,7 @@ class SerialRolloutWorker(RolloutWorker):
         loggers = training.loggers
         for logger in loggers.values():
             logger.FindMutableLog(ctx).Clear()
+        self._configure_integrator()
         failed = False
         try:
             self._simulator.Initialize()
