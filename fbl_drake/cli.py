@@ -94,7 +94,7 @@ def _train(args: argparse.Namespace) -> int:
     config_file = args.config
     if args.resume:
         if args.output is None:
-            raise SystemExit("--resume needs --output DIR, the folder of the run to continue")
+            raise ValueError("--resume needs --output DIR, the folder of the run to continue")
         config_file = config_file or args.output / CONFIG_FILE
     config = load_config(config_file, overrides + [f"system={args.system}"])
     if args.epochs is not None:

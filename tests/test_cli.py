@@ -301,3 +301,9 @@ def test_usage_errors(tmp_path):
     assert code == 2 and "invalid choice" in stderr
     code, _, stderr = run_cli("track", tmp_path, "--reference", "triangle")
     assert code == 2 and "invalid choice" in stderr
+
+
+def test_resume_without_an_output_folder_exits_2():
+    code, _, err = run_cli("train", "double-pendulum", "--resume")
+    assert code == 2
+    assert "--output" in err

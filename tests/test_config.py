@@ -113,6 +113,7 @@ def test_overrides_apply_after_the_file_and_in_order(tmp_path):
         ("reinforce.optimizer=rmsprop", "rmsprop"),
         ("least_squares.holdout_fraction=1.5", "holdout_fraction"),
         ("seed", "KEY=VALUE"),
+        ("basis.num_functions=1", "basis.num_functions"),
     ],
 )
 def test_bad_overrides_raise_value_error_naming_the_value(override, named):
@@ -190,3 +191,10 @@ def test_config_dataclasses_hold_no_mutable_shared_defaults():
         value = getattr(first, field.name)
         if dataclasses.is_dataclass(value):
             assert value is not getattr(second, field.name), field.name
+
+
+def test_an_empty_config_file_is_rejected_with_a_clear_message(tmp_path):
+    path = tmp_path / "empty.yaml"
+    path.write_text("\n", encoding="utf-8")
+    with pytest.raises(ValueError, match="empty"):
+        load_config(path)

@@ -261,7 +261,9 @@ def test_a_diverging_rollout_is_scored_with_the_penalty_and_counted(problem, tig
             assert completed == N and batch.scored[r].all()
             continue
         assert completed < N
-        assert batch.loss[r, completed] == PENALTY
+        # The penalty, or the batch's worst completed loss if that is worse.
+        assert batch.loss[r, completed] == max(PENALTY, batch.loss[batch.valid].max())
+        assert batch.loss[r, completed] >= batch.loss[batch.valid].max()
         assert batch.scored[r, : completed + 1].all() and not batch.scored[r, completed + 1 :].any()
         assert np.all(np.isfinite(batch.u_hat[r, : completed + 1]))
         assert np.all(np.isnan(batch.loss[r, completed + 1 :]))

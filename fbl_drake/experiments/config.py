@@ -156,6 +156,10 @@ class ExperimentConfig:
         for name, value in at_least_one.items():
             if value < 1:
                 raise ValueError(f"{name} must be >= 1, got {value!r}")
+        if self.basis.kind == "rbf" and self.basis.num_functions < 2:
+            raise ValueError(
+                f"basis.num_functions must be >= 2 for rbf, got {self.basis.num_functions}"
+            )
         if self.basis.num_state_samples < self.basis.num_functions:
             raise ValueError(
                 f"basis.num_state_samples ({self.basis.num_state_samples}) must be >= "
@@ -191,7 +195,10 @@ def load_config(
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no config file at {path}")
-        config = _parse(path.read_text(encoding="utf-8"), ExperimentConfig, config, str(path))
+        text = path.read_text(encoding="utf-8")
+        if not text.strip():
+            raise ValueError(f"config file {path} is empty; expected a YAML mapping of settings")
+        config = _parse(text, ExperimentConfig, config, str(path))
     for item in overrides:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():

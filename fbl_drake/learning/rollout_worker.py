@@ -29,7 +29,8 @@ class SerialRolloutWorker(RolloutWorker):
     Each rollout resets the context to the diagram's defaults, writes theta, the tables
     of v_k and w_k and x_0, clears the logs, then ``Initialize`` and ``AdvanceTo``. A rollout
     whose integration fails or whose state turns non-finite ends early: its failed step
-    gets ``divergence_penalty`` as its loss and the rest are masked out.
+    gets ``divergence_penalty`` as its loss, or the batch's worst completed loss if that is
+    larger, and the rest are masked out.
 
     Args:
         training: a built training diagram.
@@ -114,6 +115,10 @@ class SerialRolloutWorker(RolloutWorker):
         pad = np.zeros((training.num_steps - N, q))
         for r in range(R):
             self._run_one(requests, r, pad, batch)
+        failed = batch.scored & ~batch.valid
+        if failed.any() and batch.valid.any():
+            # A diverged step scores at least as badly as the worst completed step.
+            batch.loss[failed] = max(self.divergence_penalty, float(batch.loss[batch.valid].max()))
         return batch
 
     def _configure_integrator(self) -> None:
