@@ -8,9 +8,11 @@ least squares on the same basis, in one process. Prints one ``name: value`` per 
 import argparse
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 
+from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.evaluation import Evaluator, track
 from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
@@ -31,9 +33,9 @@ def emit(name: str, value: float | int) -> None:
 
 
 def run_learner(
-    learner_name: str, overrides: list[str]
+    learner_name: str, config_file: Path | None, overrides: list[str]
 ) -> tuple[dict[str, float], dict[str, float]]:
-    config = load_config(overrides=overrides + [f"learner={learner_name}"])
+    config = load_config(config_file, overrides + [f"learner={learner_name}"])
     problem = build_problem(config)
     learner = make_learner(config, problem)
     start = time.perf_counter()
@@ -78,23 +80,15 @@ def main() -> None:
     parser.add_argument(
         "--smoke", action="store_true", help="tiny budget: only checks the script runs"
     )
-    parser.add_argument(
-        "-o",
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="config overrides applied to both learners (e.g. basis.width_scale=0.5)",
-    )
+    add_config_options(parser)  # applied to both learners
     args = parser.parse_args()
     overrides = (SMOKE if args.smoke else []) + args.overrides
     total = time.perf_counter()
 
-    reinforce, base = run_learner("reinforce", overrides)
+    reinforce, base = run_learner("reinforce", args.config, overrides)
     for name, value in reinforce.items():
         emit(f"reinforce_{name}", value)
-    least_squares, base_ls = run_learner("least-squares", overrides)
+    least_squares, base_ls = run_learner("least-squares", args.config, overrides)
     for name, value in least_squares.items():
         emit(f"least_squares_{name}", value)
 

@@ -10,7 +10,8 @@ from fbl_drake.experiments.config import LEARNERS, REFERENCES, load_config
 from fbl_drake.plants import PLANT_FACTORIES
 
 
-def _add_config_options(parser: argparse.ArgumentParser) -> None:
+def add_config_options(parser: argparse.ArgumentParser) -> None:
+    """Add ``--config FILE`` and repeatable ``-o KEY=VALUE`` (used by the CLI and bench)."""
     parser.add_argument(
         "--config",
         type=Path,
@@ -62,17 +63,17 @@ def _parser() -> argparse.ArgumentParser:
     )
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     train.add_argument("--no-render", action="store_true", help="skip rendering the diagrams")
-    _add_config_options(train)
+    add_config_options(train)
 
     evaluate = sub.add_parser("evaluate", help="held-out losses and tracking RMS of a trained run")
     evaluate.add_argument("run", type=Path, help="a run folder written by train")
-    _add_config_options(evaluate)
+    add_config_options(evaluate)
 
     track = sub.add_parser("track", help="track a reference with each controller of a run; plot it")
     track.add_argument("run", type=Path, help="a run folder written by train")
     track.add_argument("--reference", choices=REFERENCES, help="override tracking.reference")
     track.add_argument("--duration", type=float, help="override tracking.duration (s)")
-    _add_config_options(track)
+    add_config_options(track)
 
     render = sub.add_parser("render", help="render the training and tracking diagrams")
     render.add_argument("system", choices=sorted(PLANT_FACTORIES), help="the plant family")
@@ -80,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
         "--output", type=Path, default=Path("."), metavar="DIR", help="folder to write to"
     )
     render.add_argument("--format", choices=("svg", "png", "dot"), default="svg")
-    _add_config_options(render)
+    add_config_options(render)
     return parser
 
 
