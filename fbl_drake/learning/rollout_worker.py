@@ -153,7 +153,7 @@ class SerialRolloutWorker(RolloutWorker):
         try:
             self._simulator.Initialize()
             self._simulator.AdvanceTo(N * dt)
-        except RuntimeError:
+        except (RuntimeError, ValueError):  # Drake's integration errors, non-finite values
             failed = True
         x = loggers["x"].FindLog(ctx).data().T  # samples at t_0..t_N (fewer if it failed)
         u_hat = loggers["u_hat"].FindLog(ctx).data().T
@@ -172,7 +172,8 @@ class SerialRolloutWorker(RolloutWorker):
                 break
             ok[k] = True
         completed = int(ok.sum())
-        batch.x[r, : completed + 1] = x[: completed + 1]
+        logged = min(completed + 1, len(x))  # x_0 is missing only if Initialize failed
+        batch.x[r, :logged] = x[:logged]
         batch.u_hat[r, :completed] = u_hat[:completed]
         batch.u[r, :completed] = u[1 : completed + 1]
         batch.loss[r, :completed] = loss[1 : completed + 1]
