@@ -75,6 +75,11 @@ def _parser() -> argparse.ArgumentParser:
     track.add_argument("--duration", type=float, help="override tracking.duration (s)")
     add_config_options(track)
 
+    config = sub.add_parser(
+        "config", help="print the resolved config as YAML (a starting point for --config)"
+    )
+    add_config_options(config)
+
     render = sub.add_parser("render", help="render the training and tracking diagrams")
     render.add_argument("system", choices=sorted(PLANT_FACTORIES), help="the plant family")
     render.add_argument(
@@ -179,9 +184,22 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _config(args: argparse.Namespace) -> int:
+    from fbl_drake.experiments.config import dump_config
+
+    print(dump_config(load_config(args.config, list(args.overrides))), end="")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    commands = {"train": _train, "evaluate": _evaluate, "track": _track, "render": _render}
+    commands = {
+        "train": _train,
+        "evaluate": _evaluate,
+        "track": _track,
+        "render": _render,
+        "config": _config,
+    }
     try:
         return commands[args.command](args)
     except (ValueError, FileNotFoundError, FileExistsError) as error:

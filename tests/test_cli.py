@@ -249,7 +249,9 @@ def test_render_writes_dot_files(tmp_path):
         assert text.lstrip().startswith("digraph") and "plant" in text, name
 
 
-@pytest.mark.parametrize("command", [[], ["train"], ["evaluate"], ["track"], ["render"]])
+@pytest.mark.parametrize(
+    "command", [[], ["train"], ["evaluate"], ["track"], ["render"], ["config"]]
+)
 def test_every_help_exits_0(command):
     code, stdout, _ = run_cli(*command, "--help")
     assert code == 0
@@ -307,3 +309,11 @@ def test_resume_without_an_output_folder_exits_2():
     code, _, err = run_cli("train", "double-pendulum", "--resume")
     assert code == 2
     assert "--output" in err
+
+
+def test_config_prints_yaml_that_loads_back_to_the_same_config(tmp_path):
+    code, out, _ = run_cli("config", "-o", "seed=7", "-o", "basis.width_scale=0.5")
+    assert code == 0
+    path = tmp_path / "config.yaml"
+    path.write_text(out, encoding="utf-8")
+    assert load_config(path) == load_config(overrides=["seed=7", "basis.width_scale=0.5"])
