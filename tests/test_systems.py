@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.controllers import InverseDynamics
 
 from fbl_drake.bases import AngleFeatures, LinearCorrection, PolynomialBasis
 from fbl_drake.linearization import ReferenceModel
@@ -325,3 +326,22 @@ def test_loss_logger_is_zero_on_the_reference(reference):
     ctx.get_mutable_discrete_state().SetFrom(logger.EvalUniquePeriodicDiscreteUpdate(ctx))
     logger.GetInputPort("xi").FixValue(ctx, reference.Abar @ xi_k + reference.Bbar @ v_k)
     assert logger.GetOutputPort("loss").Eval(ctx)[0] == pytest.approx(0.0, abs=1e-28)
+
+
+def test_linearizing_controller_agrees_with_drakes_inverse_dynamics():
+    """An independent check: Drake's InverseDynamics (kInverseDynamics) computes
+    M v + C q' - tau_g - tau_force-elements of the same model."""
+    factory = DoublePendulumFactory()
+    model = factory.make_plant(factory.nominal_params(0.5))
+    ours = MultibodyLinearizingController(model)
+    drake = InverseDynamics(model, InverseDynamics.InverseDynamicsMode.kInverseDynamics)
+    context = drake.CreateDefaultContext()
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        x = rng.uniform(-3, 3, 4)
+        v = rng.uniform(-2, 2, 2)
+        drake.get_input_port(0).FixValue(context, x)
+        drake.get_input_port(1).FixValue(context, v)
+        np.testing.assert_allclose(
+            ours.CalcControl(x, v), drake.get_output_port(0).Eval(context), rtol=1e-12, atol=1e-12
+        )
