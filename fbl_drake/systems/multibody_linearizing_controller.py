@@ -21,9 +21,16 @@ class MultibodyLinearizingController(LeafSystem):
         v (input): the virtual input, size nq.
         u (output): joint torques, size nq.
 
+    It computes what Drake's ``InverseDynamics`` (mode ``kInverseDynamics``) computes, to
+    round-off (a test checks this), with the port names of this library, the actuation
+    matrix inverted, and :meth:`CalcControl` / :meth:`CalcDecoupling` for use outside a
+    diagram. The model's parameters are fixed when the block is built: it evaluates them in
+    a scratch context of its own that every call overwrites with (x, v), so outputs never go
+    stale, but one block must not be evaluated from two threads at once.
+
     Args:
         model: a finalized continuous MultibodyPlant with q' = v and a square, invertible
-            actuation matrix. The controller keeps its own context of it.
+            actuation matrix.
 
     Raises:
         ValueError: if the model is not finalized, has nq != nv, or its actuation matrix is
