@@ -108,14 +108,9 @@ def build_tracking(
     problem: LinearizationProblem, controller: str, theta: np.ndarray | None, config: TrackingConfig
 ) -> TrackingDiagram:
     """The tracking diagram of ``controller`` (learned: nominal model plus correction)."""
-    factory = problem.factory
     return build_tracking_diagram(
-        plant=factory.make_plant(factory.true_params()),
-        model=factory.make_plant(problem.model_params(controller)),
-        xi_selector=problem.xi_selector,
-        reference=problem.reference,
+        **problem.loop_arguments(controller),
         reference_source=make_reference_source(problem, config),
-        parameterization=problem.parameterization if controller == "learned" else None,
         theta=theta if controller == "learned" else None,
         state_cost=config.state_cost,
         input_cost=config.input_cost,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -63,18 +64,22 @@ class LinearizationProblem:
             return self.factory.true_params()
         return self.factory.nominal_params(self.nominal_scale)
 
+    def loop_arguments(self, controller: str) -> dict[str, Any]:
+        """The plant, model, xi selector, reference model and correction that a training or
+        tracking diagram of ``controller`` is built from (fresh plants every call)."""
+        factory = self.factory
+        return {
+            "plant": factory.make_plant(factory.true_params()),
+            "model": factory.make_plant(self.model_params(controller)),
+            "xi_selector": self.xi_selector,
+            "reference": self.reference,
+            "parameterization": self.parameterization if controller == "learned" else None,
+        }
+
     def build_training_diagram(self, controller: str = "learned") -> TrainingDiagram:
         """The training diagram for the ``learned`` (nominal + correction), ``nominal`` or
         ``ideal`` (true model) controller."""
-        factory = self.factory
-        return build_training_diagram(
-            plant=factory.make_plant(factory.true_params()),
-            model=factory.make_plant(self.model_params(controller)),
-            xi_selector=self.xi_selector,
-            reference=self.reference,
-            num_steps=self.num_steps,
-            parameterization=self.parameterization if controller == "learned" else None,
-        )
+        return build_training_diagram(**self.loop_arguments(controller), num_steps=self.num_steps)
 
     def make_worker(self, controller: str = "learned") -> SerialRolloutWorker:
         return SerialRolloutWorker(
