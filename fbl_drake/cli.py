@@ -128,12 +128,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     losses = Evaluator(problem, config.evaluation, learned_worker=learner.worker).evaluate(
         learner.theta
     )
-    figures = {
-        f"{k}_loss"
-        if k in ("nominal", "ideal", "learned")
-        else ("normalised_loss" if k == "normalised" else k): v
-        for k, v in losses.as_dict().items()
-    }
+    figures = losses.figures()
     for controller in ("ideal", "nominal", "learned"):
         theta = learner.theta if controller == "learned" else None
         figures[f"tracking_rms_{controller}"] = track(
@@ -169,18 +164,11 @@ def _track(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from fbl_drake.diagrams.render import render_diagram
-    from fbl_drake.experiments.evaluation import build_tracking
-    from fbl_drake.experiments.train_job import build_problem
+    from fbl_drake.experiments.train_job import build_problem, render_run_diagrams
 
     config = load_config(args.config, list(args.overrides) + [f"system={args.system}"])
-    problem = build_problem(config)
-    args.output.mkdir(parents=True, exist_ok=True)
-    for name, diagram in (
-        ("training_diagram", problem.build_training_diagram("learned").diagram),
-        ("tracking_diagram", build_tracking(problem, "learned", None, config.tracking).diagram),
-    ):
-        print(render_diagram(diagram, args.output / f"{name}.{args.format}"))
+    for path in render_run_diagrams(build_problem(config), config, None, args.output, args.format):
+        print(path)
     return 0
 
 

@@ -6,7 +6,6 @@ import pytest
 
 from fbl_drake.experiments.config import (
     ExperimentConfig,
-    config_as_dict,
     dump_config,
     load_config,
 )
@@ -41,7 +40,7 @@ def test_dump_then_load_gives_an_equal_config(tmp_path):
     path.write_text(dump_config(config), encoding="utf-8")
     loaded = load_config(path)
     assert loaded == config
-    assert config_as_dict(loaded) == config_as_dict(config)
+    assert dataclasses.asdict(loaded) == dataclasses.asdict(config)
     # And the defaults survive the round trip too.
     path.write_text(dump_config(ExperimentConfig()), encoding="utf-8")
     assert load_config(path) == ExperimentConfig()

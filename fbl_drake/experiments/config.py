@@ -4,7 +4,6 @@ No ``from __future__ import annotations`` here or in modules of config dataclass
 Drake's typed YAML loader reads the field types, which must not be strings.
 """
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -216,7 +215,3 @@ def load_config(
 def dump_config(config: ExperimentConfig) -> str:
     """The config as YAML text that :func:`load_config` reads back to an equal config."""
     return yaml_dump_typed(config)
-
-
-def config_as_dict(config: ExperimentConfig) -> dict[str, Any]:
-    return dataclasses.asdict(config)

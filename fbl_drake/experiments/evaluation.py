@@ -1,7 +1,7 @@
 """Held-out one-step losses and tracking runs of the nominal, ideal and learned controllers."""
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
@@ -41,8 +41,16 @@ class LossEvaluation:
     normalised: float
     gap_closed: float
 
-    def as_dict(self) -> dict[str, float]:
-        return asdict(self)
+    def figures(self) -> dict[str, float]:
+        """The printed names: ``nominal_loss``, ``ideal_loss``, ``learned_loss``,
+        ``normalised_loss``, ``gap_closed``."""
+        return {
+            "nominal_loss": self.nominal,
+            "ideal_loss": self.ideal,
+            "learned_loss": self.learned,
+            "normalised_loss": self.normalised,
+            "gap_closed": self.gap_closed,
+        }
 
 
 class Evaluator:

@@ -83,13 +83,7 @@ class RunResult:
     excitation: ExcitationReport | None = None
 
     def summary(self) -> dict[str, float]:
-        figures = {
-            f"{k}_loss": v
-            for k, v in self.losses.as_dict().items()
-            if k in ("nominal", "ideal", "learned")
-        }
-        figures["normalised_loss"] = self.losses.normalised
-        figures["gap_closed"] = self.losses.gap_closed
+        figures = self.losses.figures()
         for name, result in self.tracking.items():
             figures[f"tracking_rms_{name}"] = result.rms_error
         if self.excitation is not None:
@@ -216,16 +210,20 @@ def run_training(
 
 
 def render_run_diagrams(
-    problem: LinearizationProblem, config: ExperimentConfig, theta: np.ndarray | None, folder: Path
+    problem: LinearizationProblem,
+    config: ExperimentConfig,
+    theta: np.ndarray | None,
+    folder: Path,
+    format: str = "svg",
 ) -> list[Path]:
-    """Render the training and tracking diagrams of a run to SVG."""
+    """Render the training and tracking diagrams of a problem (svg, png or dot)."""
     from fbl_drake.diagrams.render import render_diagram
 
     training = problem.build_training_diagram("learned")
     tracking = build_tracking(problem, "learned", theta, config.tracking)
     return [
-        render_diagram(training.diagram, folder / "training_diagram.svg"),
-        render_diagram(tracking.diagram, folder / "tracking_diagram.svg"),
+        render_diagram(training.diagram, folder / f"training_diagram.{format}"),
+        render_diagram(tracking.diagram, folder / f"tracking_diagram.{format}"),
     ]
 
 

@@ -21,8 +21,8 @@ OPTIMIZERS = ("adam", "sgd")
 class ReinforceConfig:
     """Settings of :class:`Reinforce`.
 
-    The defaults were chosen by a sweep on the double pendulum with the paper's budget
-    (sigma in 0.5..10, Adam learning rate 0.002..0.05; see bench/rbf_width.py --reinforce).
+    The defaults were chosen by a sweep on the double pendulum with the paper's budget and
+    RBF width 1 (sigma in 0.5..10, Adam learning rate 0.002..0.05; docs/double_pendulum.md).
 
     Attributes:
         epochs: epochs to train (paper: 500).

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -51,12 +51,3 @@ class RolloutBatch:
             "u": self.u[mask],
             "loss": self.loss[mask],
         }
-
-    @staticmethod
-    def Concatenate(batches: list[RolloutBatch]) -> RolloutBatch:
-        return RolloutBatch(
-            **{
-                f.name: np.concatenate([getattr(b, f.name) for b in batches])
-                for f in fields(RolloutBatch)
-            }
-        )

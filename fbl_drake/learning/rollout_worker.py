@@ -67,7 +67,6 @@ class SerialRolloutWorker(RolloutWorker):
             integrator.get_maximum_step_size(),
             float(min_step_size),
         )
-        self._configure_integrator()
         self._context = self._simulator.get_mutable_context()
         self._default_context = diagram.CreateDefaultContext()
         ctx = self._context

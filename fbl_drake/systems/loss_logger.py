@@ -53,6 +53,4 @@ class LossLogger(LeafSystem):
         n = self._n
         xi_k, v_k = held[:n], held[n : n + self._q]
         xi_next = self.get_input_port(0).Eval(context)
-        ref = self._reference
-        residual = ref.Bbar @ v_k - (xi_next - ref.Abar @ xi_k)
-        output.SetAtIndex(0, float(residual @ residual))
+        output.SetAtIndex(0, float(self._reference.loss(xi_k, xi_next, v_k)))
