@@ -27,6 +27,8 @@ class ExcitationReport:
         rank: numerical rank of G at tolerance ``tolerance``.
         min_eigenvalue, max_eigenvalue: extreme eigenvalues of G.
         condition_number: max / min eigenvalue (inf when singular).
+        range_condition_number: max eigenvalue / the smallest one above ``tolerance``: the
+            conditioning on the numerical range (finite unless G is zero).
         tolerance: eigenvalues at or below it count as zero.
     """
 
@@ -36,6 +38,7 @@ class ExcitationReport:
     min_eigenvalue: float
     max_eigenvalue: float
     condition_number: float
+    range_condition_number: float
     tolerance: float
 
     @property
@@ -97,6 +100,7 @@ def excitation_report(
     rtol = len(gram) * np.finfo(float).eps if rtol is None else float(rtol)
     tolerance = rtol * top
     rank = int(np.sum(eigenvalues > tolerance))
+    rank_start = len(eigenvalues) - rank  # eigenvalues are ascending
     low = float(eigenvalues[0])
     return ExcitationReport(
         num_samples=len(np.atleast_2d(x)),
@@ -105,6 +109,7 @@ def excitation_report(
         min_eigenvalue=low,
         max_eigenvalue=top,
         condition_number=top / low if low > tolerance else float("inf"),
+        range_condition_number=top / float(eigenvalues[rank_start]) if rank else float("inf"),
         tolerance=float(tolerance),
     )
 

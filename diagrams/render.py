@@ -12,7 +12,7 @@ from pydrake.systems.framework import Diagram
 FORMATS = {".svg": "svg", ".png": "png", ".dot": "dot", ".gv": "dot"}
 
 
-def render_diagram(
+def RenderDiagram(
     diagram: Diagram,
     path: str | Path,
     format: str | None = None,

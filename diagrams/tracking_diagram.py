@@ -75,7 +75,7 @@ def _check_reference_source(source: LeafSystem, num_xi: int, q: int) -> None:
             raise ValueError(f"reference_source port {name!r} has size {actual}, expected {size}")
 
 
-def build_tracking_diagram(
+def BuildTrackingDiagram(
     plant: MultibodyPlant,
     model: MultibodyPlant,
     xi_selector: np.ndarray,
@@ -158,7 +158,7 @@ def _check_positive(name: str, value: float) -> float:
     return float(value)
 
 
-def simulate_tracking(
+def SimulateTracking(
     tracking: TrackingDiagram,
     x0: np.ndarray,
     duration: float,
@@ -174,7 +174,7 @@ def simulate_tracking(
     creeps along at nanosecond steps for minutes before its state reaches the bound.
 
     Args:
-        tracking: a diagram from :func:`build_tracking_diagram`.
+        tracking: a diagram from :func:`BuildTrackingDiagram`.
         x0: the initial plant state, size n, finite.
         duration: the simulated time (s, finite, > 0).
         min_step_size: the smallest integrator step (s) of a run that has not diverged;

@@ -41,7 +41,7 @@ class TrainingDiagram:
     num_steps: int
 
 
-def build_training_diagram(
+def BuildTrainingDiagram(
     plant: MultibodyPlant,
     model: MultibodyPlant,
     xi_selector: np.ndarray,

@@ -25,7 +25,7 @@ def features(state_samples) -> AngleFeatures:
 
 @pytest.fixture(scope="module")
 def rbf(features, state_samples) -> GaussianRbfBasis:
-    return GaussianRbfBasis.FromSamples(features(state_samples), 12, 1.0, np.random.default_rng(1))
+    return GaussianRbfBasis.from_samples(features(state_samples), 12, 1.0, np.random.default_rng(1))
 
 
 @pytest.fixture(scope="module")
@@ -106,10 +106,10 @@ def test_rbf_value_at_a_hand_point():
 
 def test_rbf_from_samples_is_seeded(features, state_samples, rbf):
     z = features(state_samples)
-    again = GaussianRbfBasis.FromSamples(z, 12, 1.0, np.random.default_rng(1))
+    again = GaussianRbfBasis.from_samples(z, 12, 1.0, np.random.default_rng(1))
     np.testing.assert_array_equal(again.centres, rbf.centres)
     assert again.width == rbf.width
-    other = GaussianRbfBasis.FromSamples(z, 12, 1.0, np.random.default_rng(2))
+    other = GaussianRbfBasis.from_samples(z, 12, 1.0, np.random.default_rng(2))
     assert not np.array_equal(other.centres, rbf.centres)
 
 
@@ -123,7 +123,7 @@ def test_rbf_from_samples_centres_are_distinct_samples(features, state_samples, 
 
 def test_rbf_width_is_scale_times_median_centre_distance(features, state_samples):
     z = features(state_samples)
-    basis = GaussianRbfBasis.FromSamples(z, 20, 0.5, np.random.default_rng(5))
+    basis = GaussianRbfBasis.from_samples(z, 20, 0.5, np.random.default_rng(5))
     median = np.median(pdist(basis.centres))
     np.testing.assert_allclose(basis.width, 0.5 * median, rtol=1e-14)
 
@@ -144,14 +144,14 @@ def test_rbf_rejects_bad_centres(centres):
 def test_rbf_from_samples_rejects_bad_num_functions(num_functions):
     samples = np.random.default_rng(0).normal(size=(10, 2))
     with pytest.raises(ValueError, match="num_functions"):
-        GaussianRbfBasis.FromSamples(samples, num_functions, 1.0, np.random.default_rng(0))
+        GaussianRbfBasis.from_samples(samples, num_functions, 1.0, np.random.default_rng(0))
 
 
 @pytest.mark.parametrize("width_scale", [0.0, -1.0, math.nan])
 def test_rbf_from_samples_rejects_bad_width_scale(width_scale):
     samples = np.random.default_rng(0).normal(size=(10, 2))
     with pytest.raises(ValueError, match="width_scale"):
-        GaussianRbfBasis.FromSamples(samples, 3, width_scale, np.random.default_rng(0))
+        GaussianRbfBasis.from_samples(samples, 3, width_scale, np.random.default_rng(0))
 
 
 def test_rbf_rejects_wrong_feature_count(rbf):

@@ -317,3 +317,29 @@ def test_config_prints_yaml_that_loads_back_to_the_same_config(tmp_path):
     path = tmp_path / "config.yaml"
     path.write_text(out, encoding="utf-8")
     assert load_config(path) == load_config(overrides=["seed=7", "basis.width_scale=0.5"])
+
+
+def _reject_constant(token: str):
+    raise ValueError(f"not JSON: {token}")
+
+
+def test_every_json_file_a_run_writes_is_strict_json(tmp_path):
+    # A polynomial basis in (sin q, cos q) holds sin² + cos² = 1: its Gram matrix is
+    # rank-deficient, so the full-space condition number is infinite.
+    output = tmp_path / "run"
+    code, stdout, stderr = train(
+        output, "--no-render", *SMALL, "-o", "basis.kind=polynomial", "-o", "basis.degree=2"
+    )
+    assert code == 0, stderr
+    assert figures_of(stdout)["gram_condition_number"] == "inf"
+    files = sorted(output.rglob("*.json")) + sorted(output.rglob("*.jsonl"))
+    assert {f.name for f in files} == {"evaluation.json", "metrics.jsonl"}
+    for path in files:
+        text = path.read_text()
+        lines = text.splitlines() if path.suffix == ".jsonl" else [text]
+        for line in lines:
+            json.loads(line, parse_constant=_reject_constant)  # NaN, Infinity raise
+    evaluation = json.loads((output / "evaluation.json").read_text())
+    assert evaluation["gram_condition_number"] is None  # null: not finite (documented)
+    assert 1 <= evaluation["gram_condition_number_range"] < float("inf")
+    assert evaluation["gram_rank"] < evaluation["gram_dimension"]

@@ -103,7 +103,7 @@ def test_reinforce_lowers_its_rollout_loss_on_a_seeded_run():
     start = learner.theta.copy()
     history = learner.learn()
 
-    fixed = RolloutRequests.Sample(
+    fixed = RolloutRequests.sample(
         np.random.default_rng(99), problem.state_box, 100, problem.num_steps, 2, 0.0
     )
     worker = problem.make_worker("learned")

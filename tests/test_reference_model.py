@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.linalg import block_diag, expm
 
-from fbl_drake.linearization import BrunovskyMatrices, DiscretizeExactly, ReferenceModel
+from fbl_drake.linearization import ReferenceModel, brunovsky_matrices, discretize_exactly
 
 DT = 0.05
 
@@ -122,16 +122,16 @@ def test_invalid_relative_degree(gamma):
     with pytest.raises(ValueError, match=r"relative degree .*" + re.escape(str(tuple(gamma)))):
         ReferenceModel(gamma, DT)
     with pytest.raises(ValueError, match="relative degree"):
-        BrunovskyMatrices(gamma)
+        brunovsky_matrices(gamma)
 
 
 @pytest.mark.parametrize("dt", [0, -0.1, math.nan, math.inf])
 def test_invalid_sample_period(dt):
     with pytest.raises(ValueError, match=re.escape(f"dt must be a finite number > 0, got {dt!r}")):
         ReferenceModel((2, 2), dt)
-    a, b = BrunovskyMatrices((2,))
+    a, b = brunovsky_matrices((2,))
     with pytest.raises(ValueError, match="dt"):
-        DiscretizeExactly(a, b, dt)
+        discretize_exactly(a, b, dt)
 
 
 def test_repr(double_integrators):

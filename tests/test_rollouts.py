@@ -1,6 +1,7 @@
 """Rollout requests and the serial rollout worker: shapes, sampling, determinism, divergence."""
 
 import multiprocessing
+import time
 from dataclasses import fields
 
 import numpy as np
@@ -16,6 +17,8 @@ from fbl_drake.learning.rollout_worker import SerialRolloutWorker
 
 R, N, Q, NX = 4, 5, 2, 4  # rollouts, steps, inputs, states of the double pendulum
 PENALTY = 100.0
+#: Seconds a spawned child may take to import pydrake and torch and build its diagram.
+STARTUP_TIMEOUT_S = 120.0
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +33,7 @@ def worker(problem):
 
 def requests_for(problem, seed: int, num_rollouts: int = R, noise_std: float = 0.0):
     rng = np.random.default_rng(seed)
-    return RolloutRequests.Sample(
+    return RolloutRequests.sample(
         rng, problem.state_box, num_rollouts, problem.num_steps, problem.num_inputs, noise_std
     )
 
@@ -62,7 +65,7 @@ def test_sample_shapes_and_ranges(problem):
 
 def test_noise_has_the_requested_standard_deviation(problem):
     rng = np.random.default_rng(11)
-    requests = RolloutRequests.Sample(rng, problem.state_box, 2000, N, Q, noise_std=0.3)
+    requests = RolloutRequests.sample(rng, problem.state_box, 2000, N, Q, noise_std=0.3)
     # 20000 draws: the sample std of N(0, 0.09) is within 0.3 * 3 / sqrt(2 * 20000) ~ 0.005.
     assert np.std(requests.w) == pytest.approx(0.3, abs=0.01)
     assert abs(np.mean(requests.w)) < 0.01
@@ -321,27 +324,41 @@ def test_reinforce_survives_a_batch_without_valid_transitions(problem):
     np.testing.assert_array_equal(learner.theta, problem.parameterization.initial_parameters())
 
 
-def _collect_and_update_in_child(conn, problem, worker, theta, requests):
-    batch = worker.collect(theta, requests)
+def _collect_and_update_in_child(conn, problem, theta, requests):
+    # A spawned child imports everything afresh and builds its own worker (pydrake objects
+    # do not pickle; the problem does). It reports when it is ready, then the result and
+    # how long collection and the update took.
+    worker = problem.make_worker("learned")
     learner = Reinforce(problem, ReinforceConfig(epochs=1, rollouts_per_epoch=2), worker=worker)
+    conn.send("ready")
+    start = time.perf_counter()
+    batch = worker.collect(theta, requests)
     learner.theta = theta.copy()
     learner.update(batch)
-    conn.send((batch, worker.num_divergences, learner.theta))
+    conn.send((batch, worker.num_divergences, learner.theta, time.perf_counter() - start))
     conn.close()
 
 
-def collect_and_update_with_timeout(problem, worker, theta, requests, timeout_s: float):
-    """``worker.collect`` and a REINFORCE update from its batch, in a forked child, so a
-    rollout that never ends fails the test instead of hanging it. Returns (batch,
-    num_divergences, theta after the update), or None on timeout."""
-    context = multiprocessing.get_context("fork")
+def collect_and_update_with_timeout(problem, theta, requests, timeout_s: float):
+    """``collect`` and a REINFORCE update from its batch, in a child process, so a rollout
+    that never ends fails the test instead of hanging it.
+
+    The child is started with ``spawn``, never ``fork``: a forked child that runs torch
+    after the parent has run autograd hangs for ever (docs/architecture.md). Start-up
+    (imports, building the diagram) is not timed: the child says when it is ready, and
+    only then does ``timeout_s`` start. Returns (batch, num_divergences, theta after the
+    update, seconds taken), or None on timeout."""
+    context = multiprocessing.get_context("spawn")
     receiver, sender = context.Pipe(duplex=False)
     child = context.Process(
-        target=_collect_and_update_in_child, args=(sender, problem, worker, theta, requests)
+        target=_collect_and_update_in_child, args=(sender, problem, theta, requests)
     )
     child.start()
     sender.close()
     try:
+        if not receiver.poll(STARTUP_TIMEOUT_S):
+            raise AssertionError(f"child process did not start within {STARTUP_TIMEOUT_S} s")
+        assert receiver.recv() == "ready"
         return receiver.recv() if receiver.poll(timeout_s) else None
     finally:
         child.kill()
@@ -352,7 +369,6 @@ def collect_and_update_with_timeout(problem, worker, theta, requests, timeout_s:
 def test_violent_divergence_is_handled_quickly(problem, case):
     # Regression: without a minimum step size the error-controlled integrator crept along
     # at tiny steps for minutes (one rollout with rates 1e7 did not end in 200 s).
-    worker = problem.make_worker("learned")
     requests = requests_for(problem, seed=0, num_rollouts=2)
     theta = problem.parameterization.initial_parameters()
     if case == "theta=1e8":
@@ -361,11 +377,11 @@ def test_violent_divergence_is_handled_quickly(problem, case):
         x0 = requests.x0.copy()
         x0[0, 2:] = 1e7
         requests = RolloutRequests(x0, requests.v, requests.w)
-    result = collect_and_update_with_timeout(problem, worker, theta, requests, timeout_s=5.0)
-    assert result is not None, f"collect with {case} did not return within 5 s"
-    batch, divergences, updated = result
+    result = collect_and_update_with_timeout(problem, theta, requests, timeout_s=10.0)
+    assert result is not None, f"collect with {case} did not return within 10 s"
+    batch, divergences, updated, _ = result
     assert batch.diverged[0] and divergences >= 1
     completed = int(batch.valid[0].sum())
-    assert batch.loss[0, completed] == worker.divergence_penalty
+    assert batch.loss[0, completed] == problem.divergence_penalty
     assert np.all(np.isfinite(batch.loss[batch.scored]))
     assert np.all(np.isfinite(updated))

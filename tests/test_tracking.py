@@ -10,9 +10,9 @@ from pydrake.systems.primitives import ConstantVectorSource
 from scipy.linalg import solve_discrete_are
 
 from fbl_drake.diagrams.tracking_diagram import (
+    BuildTrackingDiagram,
+    SimulateTracking,
     TrackingDiagram,
-    build_tracking_diagram,
-    simulate_tracking,
 )
 from fbl_drake.linearization import ReferenceModel
 from fbl_drake.plants import DoublePendulumFactory
@@ -258,7 +258,7 @@ def reference() -> ReferenceModel:
 
 def _tracking(factory, reference, scale: float = 1.0, source=None, **kwargs) -> TrackingDiagram:
     model_params = factory.true_params() if scale == 1.0 else factory.nominal_params(scale)
-    return build_tracking_diagram(
+    return BuildTrackingDiagram(
         factory.make_plant(factory.true_params()),
         factory.make_plant(model_params),
         factory.xi_selector(),
@@ -270,7 +270,7 @@ def _tracking(factory, reference, scale: float = 1.0, source=None, **kwargs) -> 
 
 @pytest.fixture(scope="module")
 def ideal_run(factory, reference):
-    return simulate_tracking(_tracking(factory, reference), np.zeros(4), 5.0)
+    return SimulateTracking(_tracking(factory, reference), np.zeros(4), 5.0)
 
 
 def test_tracking_diagram_ports(factory, reference):
@@ -320,13 +320,13 @@ def test_ideal_controller_tracks_the_sinusoid(ideal_run):
 
 def test_wrong_nominal_model_tracks_worse(factory, reference, ideal_run):
     # Measured: RMS 0.332 with the half-scale model, 6.5x the ideal controller's.
-    result = simulate_tracking(_tracking(factory, reference, 0.5), np.zeros(4), 5.0)
+    result = SimulateTracking(_tracking(factory, reference, 0.5), np.zeros(4), 5.0)
     assert result.diverged or result.rms_error > 3.0 * ideal_run.rms_error
 
 
 def test_badly_wrong_model_is_reported_as_diverged(factory, reference):
     # A 3x model spins the pendulum up within 0.2 s; the run stops instead of crawling.
-    result = simulate_tracking(_tracking(factory, reference, 3.0), np.zeros(4), 5.0)
+    result = SimulateTracking(_tracking(factory, reference, 3.0), np.zeros(4), 5.0)
     assert result.diverged
     assert result.rms_error == math.inf
     assert result.times[-1] < 5.0
@@ -334,7 +334,7 @@ def test_badly_wrong_model_is_reported_as_diverged(factory, reference):
 
 def test_ideal_controller_approaches_square_wave_set_point(factory, reference):
     source = SquareWaveReference((2, 2), low=-0.3, high=0.3, period=8.0)
-    result = simulate_tracking(_tracking(factory, reference, source=source), np.zeros(4), 6.0)
+    result = SimulateTracking(_tracking(factory, reference, source=source), np.zeros(4), 6.0)
     assert not result.diverged
     at = {t: int(round(t / DT)) for t in (1.0, 3.95, 6.0)}
     y1 = result.y[:, 0]
@@ -350,30 +350,30 @@ def test_tracking_with_learned_correction_at_zero_is_the_nominal_law(factory, re
     rng = np.random.default_rng(0)
     samples = factory.default_state_box().sample(rng, 64)
     features = AngleFeatures(4, (0, 1), samples)
-    basis = GaussianRbfBasis.FromSamples(features(samples), 8, 1.0, rng)
+    basis = GaussianRbfBasis.from_samples(features(samples), 8, 1.0, rng)
     parameterization = LinearCorrection(features, basis, 2)
     corrected = _tracking(factory, reference, 0.5, parameterization=parameterization)
     assert corrected.law.correction is not None
-    result = simulate_tracking(corrected, np.zeros(4), 1.0)
-    nominal = simulate_tracking(_tracking(factory, reference, 0.5), np.zeros(4), 1.0)
+    result = SimulateTracking(corrected, np.zeros(4), 1.0)
+    nominal = SimulateTracking(_tracking(factory, reference, 0.5), np.zeros(4), 1.0)
     np.testing.assert_allclose(result.y, nominal.y, atol=1e-12)
 
 
 @pytest.mark.parametrize("x0", [np.zeros(3), [0.0, 0.0, math.nan, 0.0], np.zeros((2, 2))])
 def test_simulate_rejects_bad_initial_state(factory, reference, x0):
     with pytest.raises(ValueError, match="x0"):
-        simulate_tracking(_tracking(factory, reference), x0, 1.0)
+        SimulateTracking(_tracking(factory, reference), x0, 1.0)
 
 
 @pytest.mark.parametrize("duration", [0.0, -1.0, math.inf])
 def test_simulate_rejects_bad_duration(factory, reference, duration):
     with pytest.raises(ValueError, match="duration"):
-        simulate_tracking(_tracking(factory, reference), np.zeros(4), duration)
+        SimulateTracking(_tracking(factory, reference), np.zeros(4), duration)
 
 
 def test_build_rejects_bad_sizes(factory, reference):
     with pytest.raises(ValueError, match="xi_selector"):
-        build_tracking_diagram(
+        BuildTrackingDiagram(
             factory.make_plant(factory.true_params()),
             factory.make_plant(factory.true_params()),
             np.eye(4)[:3],

@@ -9,7 +9,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from fbl_drake.bases import AngleFeatures, LinearCorrection, PolynomialBasis
-from fbl_drake.diagrams.training_diagram import TrainingDiagram, build_training_diagram
+from fbl_drake.diagrams.training_diagram import BuildTrainingDiagram, TrainingDiagram
 from fbl_drake.linearization import ReferenceModel
 from fbl_drake.plants import DoublePendulumFactory
 
@@ -42,6 +42,13 @@ class Rollouts:
             noise.SetTable(noise.GetMyMutableContextFromRoot(ctx), w)
         for logger in td.loggers.values():
             logger.FindMutableLog(ctx).Clear()
+        # A reused integrator starts from the step size the last run ended with: reset it,
+        # as SerialRolloutWorker does, so that a run does not depend on the one before.
+        integrator = self.simulator.get_mutable_integrator()
+        accuracy, max_step = integrator.get_target_accuracy(), integrator.get_maximum_step_size()
+        integrator.Reset()
+        integrator.set_target_accuracy(accuracy)
+        integrator.set_maximum_step_size(max_step)
         self.simulator.Initialize()
         self.simulator.AdvanceTo(td.num_steps * td.reference.dt)
         return {
@@ -75,7 +82,7 @@ def parameterization(factory) -> LinearCorrection:
 
 
 def make_diagram(factory, reference, scale: float, parameterization=None, num_steps=NUM_STEPS):
-    return build_training_diagram(
+    return BuildTrainingDiagram(
         factory.make_plant(factory.true_params()),
         factory.make_plant(factory.nominal_params(scale)),
         factory.xi_selector(),
@@ -210,7 +217,7 @@ def test_same_rollout_twice_is_bit_identical(nominal_rollouts, factory):
 
 def test_rejects_wrong_xi_selector_shape(factory, reference):
     with pytest.raises(ValueError, match=r"xi_selector must have shape \(4, 4\)"):
-        build_training_diagram(
+        BuildTrainingDiagram(
             factory.make_plant(factory.true_params()),
             factory.make_plant(factory.true_params()),
             np.eye(4)[:3],

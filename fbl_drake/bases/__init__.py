@@ -16,6 +16,6 @@ __all__ = [
     "PolynomialBasis",
 ]
 
-from fbl_drake.bases.make_parameterization import BASIS_KINDS, MakeParameterization  # noqa: E402
+from fbl_drake.bases.make_parameterization import BASIS_KINDS, make_parameterization  # noqa: E402
 
-__all__ += ["BASIS_KINDS", "MakeParameterization"]
+__all__ += ["BASIS_KINDS", "make_parameterization"]

@@ -33,7 +33,7 @@ class GaussianRbfBasis(Basis):
         self._centre_sq = np.sum(centres * centres, axis=1)
 
     @classmethod
-    def FromSamples(
+    def from_samples(
         cls, samples: np.ndarray, num_functions: int, width_scale: float, rng: np.random.Generator
     ) -> GaussianRbfBasis:
         """Centres drawn at random among feature ``samples``; width = ``width_scale`` times

@@ -15,7 +15,7 @@ from fbl_drake.bases.polynomial_basis import PolynomialBasis
 BASIS_KINDS = ("rbf", "polynomial")
 
 
-def MakeParameterization(
+def make_parameterization(
     kind: str,
     state_samples: np.ndarray,
     angle_indices: Sequence[int],
@@ -42,7 +42,7 @@ def MakeParameterization(
     state_samples = np.asarray(state_samples, float)
     features = AngleFeatures(state_samples.shape[1], angle_indices, state_samples)
     if kind == "rbf":
-        basis = GaussianRbfBasis.FromSamples(
+        basis = GaussianRbfBasis.from_samples(
             features(state_samples), num_functions, width_scale, rng
         )
     elif kind == "polynomial":

@@ -7,10 +7,10 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from fbl_drake.diagrams.tracking_diagram import (
+    BuildTrackingDiagram,
+    SimulateTracking,
     TrackingDiagram,
     TrackingResult,
-    build_tracking_diagram,
-    simulate_tracking,
 )
 from fbl_drake.experiments.config import EvaluationConfig, TrackingConfig
 from fbl_drake.learning.problem import LinearizationProblem
@@ -23,7 +23,7 @@ from fbl_drake.systems.square_wave_reference import SquareWaveReference
 def heldout_requests(problem: LinearizationProblem, config: EvaluationConfig) -> RolloutRequests:
     """A fixed, seeded set of one-step (x, v) samples from X and V, without noise."""
     rng = np.random.default_rng(config.seed)
-    return RolloutRequests.Sample(
+    return RolloutRequests.sample(
         rng, problem.state_box, config.num_samples, 1, problem.num_inputs, 0.0
     )
 
@@ -116,7 +116,7 @@ def build_tracking(
     problem: LinearizationProblem, controller: str, theta: np.ndarray | None, config: TrackingConfig
 ) -> TrackingDiagram:
     """The tracking diagram of ``controller`` (learned: nominal model plus correction)."""
-    return build_tracking_diagram(
+    return BuildTrackingDiagram(
         **problem.loop_arguments(controller),
         reference_source=make_reference_source(problem, config),
         theta=theta if controller == "learned" else None,
@@ -144,4 +144,4 @@ def track(
     ``config.initial_error`` on every output)."""
     tracking = build_tracking(problem, controller, theta, config)
     x0 = initial_state(problem, tracking, config.initial_error)
-    return simulate_tracking(tracking, x0, config.duration)
+    return SimulateTracking(tracking, x0, config.duration)

@@ -1,6 +1,5 @@
 """The main job: train a correction, evaluate it, and write a run folder."""
 
-import json
 import math
 import time
 from collections.abc import Callable
@@ -15,11 +14,12 @@ from fbl_drake.analysis.persistency_of_excitation import (
     excitation_of_distribution,
 )
 from fbl_drake.bases.linear_correction import LinearCorrection
-from fbl_drake.bases.make_parameterization import MakeParameterization
+from fbl_drake.bases.make_parameterization import make_parameterization
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
 from fbl_drake.experiments.config import ExperimentConfig, dump_config, load_config
 from fbl_drake.experiments.evaluation import Evaluator, LossEvaluation, build_tracking, track
 from fbl_drake.experiments.figures import plot_learning_curve, plot_tracking
+from fbl_drake.experiments.json_files import dumps_strict
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.least_squares import LeastSquares
 from fbl_drake.learning.problem import LinearizationProblem
@@ -41,7 +41,7 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
     rng = np.random.default_rng([config.seed, 1])  # the basis's own stream of the seed
     box = factory.default_state_box()
     samples = box.sample(rng, config.basis.num_state_samples)
-    parameterization = MakeParameterization(
+    parameterization = make_parameterization(
         config.basis.kind,
         samples,
         factory.angle_indices,
@@ -89,7 +89,10 @@ class RunResult:
         if self.excitation is not None:
             figures["gram_rank"] = self.excitation.rank
             figures["gram_dimension"] = self.excitation.dimension
+            # inf when rank-deficient (null in evaluation.json); the one on the numerical
+            # range is finite whenever the Gram matrix is not zero.
             figures["gram_condition_number"] = self.excitation.condition_number
+            figures["gram_condition_number_range"] = self.excitation.range_condition_number
         figures["transitions"] = self.transitions
         figures["diverged_rollouts"] = self.divergences
         figures["wall_time_s"] = self.wall_time_s
@@ -141,7 +144,7 @@ def run_training(
     metrics_path = run_dir / METRICS_FILE
     with metrics_path.open("w", encoding="utf-8") as f:  # rewritten from the checkpoint's history
         for row in learner.history:
-            f.write(json.dumps(row) + "\n")
+            f.write(dumps_strict(row) + "\n")
     bar = tqdm(
         total=epochs,
         initial=learner.epoch,
@@ -156,7 +159,7 @@ def run_training(
         if lr.epoch % every == 0 or lr.epoch in (1, epochs) or epochs <= every:
             metrics["heldout_normalised"] = evaluator.mean_loss("learned", lr.theta) / nominal_loss
         with metrics_path.open("a", encoding="utf-8") as f:
-            f.write(json.dumps(metrics) + "\n")
+            f.write(dumps_strict(metrics) + "\n")
         bar.update(1)
         bar.set_postfix(loss=f"{metrics['normalised_batch_loss']:.3g}")
 
@@ -205,7 +208,7 @@ def run_training(
     if render:
         render_run_diagrams(problem, config, learner.theta, run_dir / "figures")
     summary = result.summary()
-    (run_dir / EVALUATION_FILE).write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    (run_dir / EVALUATION_FILE).write_text(dumps_strict(summary, indent=2), encoding="utf-8")
     return result
 
 
@@ -217,13 +220,13 @@ def render_run_diagrams(
     format: str = "svg",
 ) -> list[Path]:
     """Render the training and tracking diagrams of a problem (svg, png or dot)."""
-    from fbl_drake.diagrams.render import render_diagram
+    from fbl_drake.diagrams.render import RenderDiagram
 
     training = problem.build_training_diagram("learned")
     tracking = build_tracking(problem, "learned", theta, config.tracking)
     return [
-        render_diagram(training.diagram, folder / f"training_diagram.{format}"),
-        render_diagram(tracking.diagram, folder / f"tracking_diagram.{format}"),
+        RenderDiagram(training.diagram, folder / f"training_diagram.{format}"),
+        RenderDiagram(tracking.diagram, folder / f"tracking_diagram.{format}"),
     ]
 
 

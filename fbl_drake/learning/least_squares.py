@@ -103,7 +103,7 @@ class LeastSquares(Learner):
 
     def collect_rollouts(self) -> RolloutBatch:
         p = self.problem
-        requests = RolloutRequests.Sample(
+        requests = RolloutRequests.sample(
             self.rng,
             p.state_box,
             self.config.rollouts_per_round,

@@ -8,10 +8,11 @@ from typing import Any
 import numpy as np
 
 from fbl_drake.bases.parameterization import Parameterization
-from fbl_drake.diagrams.training_diagram import TrainingDiagram, build_training_diagram
+from fbl_drake.diagrams.training_diagram import BuildTrainingDiagram, TrainingDiagram
 from fbl_drake.learning.rollout_worker import SerialRolloutWorker
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox
+from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController
 
 CONTROLLERS = ("learned", "nominal", "ideal")
 
@@ -76,10 +77,19 @@ class LinearizationProblem:
             "parameterization": self.parameterization if controller == "learned" else None,
         }
 
+    def make_controller(self, controller: str = "nominal") -> MultibodyLinearizingController:
+        """A linearizing controller of the ``nominal`` or ``ideal`` (true) model, for use
+        outside a diagram: ``CalcControl(x, v)`` and ``CalcDecoupling(x) -> (beta, alpha)``
+        with u = beta(x) + alpha(x) v (``learned`` gives the nominal one: the correction is
+        added on top)."""
+        return MultibodyLinearizingController(
+            self.factory.make_plant(self.model_params(controller))
+        )
+
     def build_training_diagram(self, controller: str = "learned") -> TrainingDiagram:
         """The training diagram for the ``learned`` (nominal + correction), ``nominal`` or
         ``ideal`` (true model) controller."""
-        return build_training_diagram(**self.loop_arguments(controller), num_steps=self.num_steps)
+        return BuildTrainingDiagram(**self.loop_arguments(controller), num_steps=self.num_steps)
 
     def make_worker(self, controller: str = "learned") -> SerialRolloutWorker:
         return SerialRolloutWorker(

@@ -52,7 +52,7 @@ class RolloutRequests:
         return self.v.shape[1]
 
     @staticmethod
-    def Sample(
+    def sample(
         rng: np.random.Generator,
         state_box: StateBox,
         num_rollouts: int,

@@ -1,10 +1,10 @@
 """Reference chains, relative degree and exact discretisation."""
 
 from fbl_drake.linearization.reference_chains import (
-    BrunovskyMatrices,
-    CheckRelativeDegree,
-    DiscretizeExactly,
     ReferenceModel,
+    brunovsky_matrices,
+    check_relative_degree,
+    discretize_exactly,
 )
 
-__all__ = ["BrunovskyMatrices", "CheckRelativeDegree", "DiscretizeExactly", "ReferenceModel"]
+__all__ = ["brunovsky_matrices", "check_relative_degree", "discretize_exactly", "ReferenceModel"]

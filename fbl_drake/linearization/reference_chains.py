@@ -10,7 +10,7 @@ import numpy as np
 from scipy.linalg import expm
 
 
-def CheckRelativeDegree(relative_degree: Sequence[int]) -> tuple[int, ...]:
+def check_relative_degree(relative_degree: Sequence[int]) -> tuple[int, ...]:
     """The vector relative degree as a tuple of ints, each >= 1.
 
     Raises:
@@ -24,7 +24,7 @@ def CheckRelativeDegree(relative_degree: Sequence[int]) -> tuple[int, ...]:
     return tuple(int(g) for g in values)
 
 
-def BrunovskyMatrices(relative_degree: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+def brunovsky_matrices(relative_degree: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
     """Continuous-time (A, B) of the chains y_j^(gamma_j) = v_j, state xi stacked per output.
 
     xi = (y_1, y_1', ..., y_1^(gamma_1 - 1), ..., y_q, ..., y_q^(gamma_q - 1)).
@@ -38,7 +38,7 @@ def BrunovskyMatrices(relative_degree: Sequence[int]) -> tuple[np.ndarray, np.nd
     Raises:
         ValueError: if ``relative_degree`` is empty or holds an entry < 1.
     """
-    gamma = CheckRelativeDegree(relative_degree)
+    gamma = check_relative_degree(relative_degree)
     n, q = sum(gamma), len(gamma)
     A, B = np.zeros((n, n)), np.zeros((n, q))
     start = 0
@@ -50,7 +50,7 @@ def BrunovskyMatrices(relative_degree: Sequence[int]) -> tuple[np.ndarray, np.nd
     return A, B
 
 
-def DiscretizeExactly(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def discretize_exactly(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold discretisation: (e^{A dt}, int_0^dt e^{A s} B ds), by one matrix
     exponential of the augmented matrix [[A, B], [0, 0]] dt (never by Euler).
 
@@ -77,8 +77,8 @@ class ReferenceModel:
     """
 
     def __init__(self, relative_degree: Sequence[int], dt: float):
-        self.A, self.B = BrunovskyMatrices(relative_degree)
-        self.Abar, self.Bbar = DiscretizeExactly(self.A, self.B, dt)
+        self.A, self.B = brunovsky_matrices(relative_degree)
+        self.Abar, self.Bbar = discretize_exactly(self.A, self.B, dt)
         self.relative_degree = tuple(int(g) for g in relative_degree)
         self.dt = float(dt)
         self.Bbar_pinv = np.linalg.pinv(self.Bbar)

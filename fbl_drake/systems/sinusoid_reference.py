@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from fbl_drake.linearization.reference_chains import CheckRelativeDegree
+from fbl_drake.linearization.reference_chains import check_relative_degree
 from fbl_drake.systems.per_output_values import PerOutputValues
 
 _FIELDS = ("amplitude", "frequency", "phase", "offset")
@@ -46,7 +46,7 @@ class SinusoidReference(LeafSystem):
         offset: float | Sequence[float] = 0.0,
     ):
         super().__init__()
-        self._gamma = CheckRelativeDegree(relative_degree)
+        self._gamma = check_relative_degree(relative_degree)
         q, n = len(self._gamma), sum(self._gamma)
         self._q = q
         defaults = self._check(amplitude=amplitude, frequency=frequency, phase=phase, offset=offset)

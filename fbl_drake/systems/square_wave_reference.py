@@ -9,7 +9,7 @@ from collections.abc import Sequence
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from fbl_drake.linearization.reference_chains import CheckRelativeDegree
+from fbl_drake.linearization.reference_chains import check_relative_degree
 from fbl_drake.systems.per_output_values import PerOutputValues
 
 
@@ -50,7 +50,7 @@ class SquareWaveReference(LeafSystem):
         period: float,
     ):
         super().__init__()
-        self._gamma = CheckRelativeDegree(relative_degree)
+        self._gamma = check_relative_degree(relative_degree)
         q, n = len(self._gamma), sum(self._gamma)
         self._q = q
         # Index of y_j within xi: the first slot of output j's chain.
