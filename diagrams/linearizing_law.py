@@ -1,30 +1,73 @@
-"""The linearizing law u_hat = u_m(x, v) + Delta u_theta(x, v), added to a builder."""
+"""The linearizing law u_hat = u_m(x, v) + Delta u_theta(x, v), xi(x) and the plant's ports,
+added to a builder: what the training and tracking diagrams share."""
 
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import Adder
+from pydrake.systems.framework import DiagramBuilder, InputPort, OutputPort, System
+from pydrake.systems.primitives import Adder, MatrixGain
 
 from fbl_drake.bases.parameterization import Parameterization
+from fbl_drake.linearization.derived_linearization import PlantInputPort
 from fbl_drake.linearization.reference_chains import ReferenceModel
+from fbl_drake.linearization.xi_map import LinearXiMap, XiMap
 from fbl_drake.systems.learned_correction import LearnedCorrection
+from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController
+from fbl_drake.systems.output_derivatives import OutputDerivatives
 
 
 @dataclass
 class LinearizingLaw:
     """Handles of u_hat = u_m(x, v) + Delta u_theta(x, v) inside a builder."""
 
-    controller: MultibodyLinearizingController
+    controller: LinearizingController
     correction: LearnedCorrection | None
     u_hat: object  # the system whose output port 0 is u_hat
 
 
+def AsController(model: LinearizingController | MultibodyPlant) -> LinearizingController:
+    """``model`` itself if it is a linearizing controller; a MultibodyPlant model becomes
+    its :class:`MultibodyLinearizingController`."""
+    if isinstance(model, LinearizingController):
+        return model
+    if isinstance(model, MultibodyPlant):
+        return MultibodyLinearizingController(model)
+    raise ValueError(
+        f"controller must be a LinearizingController or a MultibodyPlant model, got "
+        f"{type(model).__name__}"
+    )
+
+
+def AsXiMap(xi: XiMap | np.ndarray) -> XiMap:
+    """``xi`` itself if it is an XiMap; a matrix S becomes the linear map xi = S x."""
+    return xi if isinstance(xi, XiMap) else LinearXiMap(xi)
+
+
+def PlantStatePort(plant: System) -> OutputPort:
+    """A plant's state output: a MultibodyPlant's state port, else the port named ``x``,
+    else its only output port."""
+    if isinstance(plant, MultibodyPlant):
+        return plant.get_state_output_port()
+    if plant.HasOutputPort("x"):
+        return plant.GetOutputPort("x")
+    if plant.num_output_ports() == 1:
+        return plant.get_output_port(0)
+    raise ValueError(
+        f"plant {plant.get_name()!r} needs an output port named 'x' holding its state "
+        f"(or exactly one output port); it has {plant.num_output_ports()}"
+    )
+
+
+def PlantActuationPort(plant: System) -> InputPort:
+    """A plant's actuation input (see :func:`PlantInputPort`)."""
+    return PlantInputPort(plant)
+
+
 def AddLinearizingLaw(
     builder: DiagramBuilder,
-    model: MultibodyPlant,
+    controller: LinearizingController | MultibodyPlant,
     parameterization: Parameterization | None = None,
     theta: np.ndarray | None = None,
     name: str = "linearizing_law",
@@ -33,13 +76,14 @@ def AddLinearizingLaw(
 
     Args:
         builder: the builder to add to.
-        model: the MultibodyPlant the linearizing controller is built from (nominal model,
-            or the true plant for the ideal controller).
+        controller: the nominal linearizing controller (of the nominal model, or of the
+            true plant for the ideal controller); a MultibodyPlant model is wrapped in a
+            MultibodyLinearizingController.
         parameterization: the learned correction's family; ``None`` adds no correction.
         theta: default parameters of the correction.
         name: prefix of the added systems' names.
     """
-    controller = builder.AddNamedSystem(f"{name}/nominal", MultibodyLinearizingController(model))
+    controller = builder.AddNamedSystem(f"{name}/nominal", AsController(controller))
     if parameterization is None:
         return LinearizingLaw(controller, None, controller)
     correction = builder.AddNamedSystem(
@@ -47,7 +91,7 @@ def AddLinearizingLaw(
     )
     q = parameterization.num_inputs
     adder = builder.AddNamedSystem(f"{name}/u_hat", Adder(2, q))
-    builder.Connect(controller.get_output_port(), adder.get_input_port(0))
+    builder.Connect(controller.GetOutputPort("u"), adder.get_input_port(0))
     builder.Connect(correction.get_output_port(), adder.get_input_port(1))
     return LinearizingLaw(controller, correction, adder)
 
@@ -60,33 +104,49 @@ def ConnectLawInputs(builder: DiagramBuilder, law: LinearizingLaw, x_port, v_por
             builder.Connect(v_port, system.GetInputPort("v"))
 
 
+def AddXi(builder: DiagramBuilder, xi_map: XiMap, x_port: OutputPort) -> OutputPort:
+    """Add the block xi(x) fed by ``x_port``: a MatrixGain when xi is linear, else an
+    :class:`OutputDerivatives` block. Returns its output port."""
+    if xi_map.xi_matrix is not None:
+        xi = builder.AddNamedSystem("xi", MatrixGain(np.asarray(xi_map.xi_matrix)))
+        builder.Connect(x_port, xi.get_input_port())
+        return xi.get_output_port()
+    xi = builder.AddNamedSystem("xi", OutputDerivatives(xi_map))
+    builder.Connect(x_port, xi.GetInputPort("x"))
+    return xi.GetOutputPort("xi")
+
+
 def CheckLoopSizes(
-    plant: MultibodyPlant,
-    model: MultibodyPlant,
-    xi_selector: np.ndarray,
+    plant: System,
+    controller: LinearizingController,
+    xi_map: XiMap,
     reference: ReferenceModel,
     parameterization: Parameterization | None,
-) -> tuple[int, int, np.ndarray]:
-    """Check that plant, model, xi selector, reference model and correction agree.
+) -> tuple[int, int]:
+    """Check that plant, controller, xi map, reference model and correction agree.
 
     Returns:
-        (n, q, xi_selector as a float array).
+        (n, q): the plant's numbers of states and inputs.
 
     Raises:
         ValueError: naming the first mismatch.
     """
-    n, q = plant.num_multibody_states(), plant.num_actuators()
-    xi_selector = np.array(xi_selector, float)
-    if xi_selector.shape != (reference.num_xi, n):
+    n = PlantStatePort(plant).size()
+    q = PlantActuationPort(plant).size()
+    if (xi_map.num_xi, xi_map.num_states) != (reference.num_xi, n):
+        shape = (xi_map.num_xi, xi_map.num_states)
         raise ValueError(
-            f"xi_selector must have shape ({reference.num_xi}, {n}), got {xi_selector.shape}"
+            f"xi map must be of shape ({reference.num_xi}, {n}) (xi size, states), got {shape}"
         )
     if reference.num_inputs != q:
         raise ValueError(
             f"reference model has {reference.num_inputs} inputs, plant has {q} actuators"
         )
-    if model.num_multibody_states() != n:
-        raise ValueError(f"model has {model.num_multibody_states()} states, plant has {n}")
+    if (controller.num_states, controller.num_inputs) != (n, q):
+        raise ValueError(
+            f"controller is for (n, q) = ({controller.num_states}, {controller.num_inputs}), "
+            f"plant has ({n}, {q})"
+        )
     if parameterization is not None and (
         (parameterization.num_states, parameterization.num_inputs) != (n, q)
     ):
@@ -94,4 +154,4 @@ def CheckLoopSizes(
             f"parameterization is for (n, q) = ({parameterization.num_states}, "
             f"{parameterization.num_inputs}), plant has ({n}, {q})"
         )
-    return n, q, xi_selector
+    return n, q

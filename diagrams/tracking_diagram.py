@@ -9,17 +9,24 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem
-from pydrake.systems.primitives import LogVectorOutput, MatrixGain, VectorLogSink, ZeroOrderHold
+from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem, System
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink, ZeroOrderHold
 
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.diagrams.linearizing_law import (
     AddLinearizingLaw,
+    AddXi,
+    AsController,
+    AsXiMap,
     CheckLoopSizes,
     ConnectLawInputs,
     LinearizingLaw,
+    PlantActuationPort,
+    PlantStatePort,
 )
 from fbl_drake.linearization.reference_chains import ReferenceModel
+from fbl_drake.linearization.xi_map import XiMap
+from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
 
 #: A plant state with an entry beyond this magnitude counts as diverged.
@@ -33,13 +40,13 @@ class TrackingDiagram:
     """The built tracking diagram and the handles a simulation needs."""
 
     diagram: Diagram
-    plant: MultibodyPlant
+    plant: System
     law: LinearizingLaw
     tracking_law: LqrTrackingLaw
     reference_source: LeafSystem
     loggers: dict[str, VectorLogSink]
     reference: ReferenceModel
-    xi_selector: np.ndarray
+    xi_map: XiMap
 
 
 @dataclass
@@ -76,9 +83,9 @@ def _check_reference_source(source: LeafSystem, num_xi: int, q: int) -> None:
 
 
 def BuildTrackingDiagram(
-    plant: MultibodyPlant,
-    model: MultibodyPlant,
-    xi_selector: np.ndarray,
+    plant: System,
+    controller: LinearizingController | MultibodyPlant,
+    xi: XiMap | np.ndarray,
     reference: ReferenceModel,
     reference_source: LeafSystem,
     parameterization: Parameterization | None = None,
@@ -96,10 +103,11 @@ def BuildTrackingDiagram(
     ``x`` and ``xi_d`` are logged every dt (loggers ``"x"``, ``"xi_d"``).
 
     Args:
-        plant: the true (simulated) plant, finalized, continuous.
-        model: the model the nominal linearizing controller is built from (the true
-            parameters give the ideal controller).
-        xi_selector: S with xi = S x.
+        plant: the true (simulated) plant, continuous (as for BuildTrainingDiagram).
+        controller: the nominal linearizing controller (of the true model for the ideal
+            controller); a MultibodyPlant model is wrapped in a
+            MultibodyLinearizingController.
+        xi: xi(x) of the true plant: an XiMap, or a matrix S with xi = S x.
         reference: the sampled reference model (its dt is the hold period).
         reference_source: a system with outputs ``xi_d`` (|gamma|) and ``feedforward`` (q).
         parameterization: the learned correction's family; ``None`` adds no correction.
@@ -111,29 +119,30 @@ def BuildTrackingDiagram(
         ValueError: if sizes disagree, the reference source lacks a port, or a cost is not
             a finite number > 0.
     """
-    n, q, xi_selector = CheckLoopSizes(plant, model, xi_selector, reference, parameterization)
+    controller, xi_map = AsController(controller), AsXiMap(xi)
+    n, q = CheckLoopSizes(plant, controller, xi_map, reference, parameterization)
     _check_reference_source(reference_source, reference.num_xi, q)
 
     builder = DiagramBuilder()
     builder.AddNamedSystem("plant", plant)
-    xi = builder.AddNamedSystem("xi", MatrixGain(xi_selector))
-    builder.Connect(plant.get_state_output_port(), xi.get_input_port())
+    x_port = PlantStatePort(plant)
+    xi_port = AddXi(builder, xi_map, x_port)
     source = builder.AddNamedSystem("reference", reference_source)
     tracking_law = builder.AddNamedSystem(
         "tracking_law", LqrTrackingLaw(reference, state_cost, input_cost)
     )
-    builder.Connect(xi.get_output_port(), tracking_law.GetInputPort("xi"))
+    builder.Connect(xi_port, tracking_law.GetInputPort("xi"))
     builder.Connect(source.GetOutputPort("xi_d"), tracking_law.GetInputPort("xi_d"))
     builder.Connect(source.GetOutputPort("feedforward"), tracking_law.GetInputPort("feedforward"))
-    law = AddLinearizingLaw(builder, model, parameterization, theta)
-    ConnectLawInputs(builder, law, plant.get_state_output_port(), tracking_law.GetOutputPort("v"))
+    law = AddLinearizingLaw(builder, controller, parameterization, theta)
+    ConnectLawInputs(builder, law, x_port, tracking_law.GetOutputPort("v"))
     zoh = builder.AddNamedSystem("zoh", ZeroOrderHold(reference.dt, q))
     builder.Connect(law.u_hat.get_output_port(0), zoh.get_input_port())
-    builder.Connect(zoh.get_output_port(), plant.get_actuation_input_port())
+    builder.Connect(zoh.get_output_port(), PlantActuationPort(plant))
 
     signals = {
-        "x": plant.get_state_output_port(),
-        "xi": xi.get_output_port(),
+        "x": x_port,
+        "xi": xi_port,
         "xi_d": source.GetOutputPort("xi_d"),
         "v": tracking_law.GetOutputPort("v"),
         "u": zoh.get_output_port(),
@@ -147,7 +156,7 @@ def BuildTrackingDiagram(
     diagram = builder.Build()
     diagram.set_name("tracking_diagram")
     return TrackingDiagram(
-        diagram, plant, law, tracking_law, reference_source, loggers, reference, xi_selector
+        diagram, plant, law, tracking_law, reference_source, loggers, reference, xi_map
     )
 
 
@@ -188,7 +197,7 @@ def SimulateTracking(
             ``min_step_size`` is not a finite number > 0.
     """
     plant, diagram = tracking.plant, tracking.diagram
-    n = plant.num_multibody_states()
+    n = tracking.xi_map.num_states
     x0_array = np.asarray(x0, float)
     if x0_array.shape != (n,):
         raise ValueError(f"x0 must have {n} entries, got shape {x0_array.shape}: {x0!r}")
@@ -202,13 +211,12 @@ def SimulateTracking(
     integrator.set_requested_minimum_step_size(min_step_size)
     integrator.set_throw_on_minimum_step_size_violation(True)
     context = simulator.get_mutable_context()
-    plant_context = plant.GetMyContextFromRoot(context)
-    plant.SetPositionsAndVelocities(plant_context, x0_array)
+    plant.GetMyMutableContextFromRoot(context).SetContinuousState(x0_array)
     diverged = False
 
     def monitor(root_context) -> EventStatus:
         nonlocal diverged
-        x = plant.GetPositionsAndVelocities(plant.GetMyContextFromRoot(root_context))
+        x = plant.GetMyContextFromRoot(root_context).get_continuous_state_vector().CopyToVector()
         if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > DIVERGENCE_BOUND:
             diverged = True
             return EventStatus.ReachedTermination(diagram, "plant state diverged")
@@ -226,7 +234,7 @@ def SimulateTracking(
     num = min(x_log.num_samples(), xi_d_log.num_samples())
     y_slots = np.cumsum((0,) + tracking.reference.relative_degree[:-1])
     times = x_log.sample_times()[:num]
-    y = (tracking.xi_selector @ x_log.data()[:, :num])[y_slots].T
+    y = tracking.xi_map.xi(x_log.data()[:, :num].T)[:, y_slots]
     y_desired = xi_d_log.data()[y_slots, :num].T
     if diverged or not np.all(np.isfinite(y)):
         return TrackingResult(times, y, y_desired, math.inf, True)

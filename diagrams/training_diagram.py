@@ -6,23 +6,24 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import (
-    Adder,
-    LogVectorOutput,
-    MatrixGain,
-    VectorLogSink,
-    ZeroOrderHold,
-)
+from pydrake.systems.framework import Diagram, DiagramBuilder, System
+from pydrake.systems.primitives import Adder, LogVectorOutput, VectorLogSink, ZeroOrderHold
 
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.diagrams.linearizing_law import (
     AddLinearizingLaw,
+    AddXi,
+    AsController,
+    AsXiMap,
     CheckLoopSizes,
     ConnectLawInputs,
     LinearizingLaw,
+    PlantActuationPort,
+    PlantStatePort,
 )
 from fbl_drake.linearization.reference_chains import ReferenceModel
+from fbl_drake.linearization.xi_map import XiMap
+from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.loss_logger import LossLogger
 from fbl_drake.systems.sample_sequence_source import SampleSequenceSource
 
@@ -32,19 +33,20 @@ class TrainingDiagram:
     """The built training diagram and the handles a rollout needs."""
 
     diagram: Diagram
-    plant: MultibodyPlant
+    plant: System
     law: LinearizingLaw
     virtual_input: SampleSequenceSource
     exploration_noise: SampleSequenceSource
     loggers: dict[str, VectorLogSink]
     reference: ReferenceModel
     num_steps: int
+    xi_map: XiMap
 
 
 def BuildTrainingDiagram(
-    plant: MultibodyPlant,
-    model: MultibodyPlant,
-    xi_selector: np.ndarray,
+    plant: System,
+    controller: LinearizingController | MultibodyPlant,
+    xi: XiMap | np.ndarray,
     reference: ReferenceModel,
     num_steps: int,
     parameterization: Parameterization | None = None,
@@ -57,12 +59,15 @@ def BuildTrainingDiagram(
     w_k are played back from tables in the Context, so one diagram serves every rollout.
 
     Exported output ports: ``x`` (plant state), ``xi``, ``u_hat``, ``u`` (held input),
-    ``loss``.
+    ``loss``, and ``regularized`` when the controller has that port (a derived controller
+    reports where it regularised a near-singular decoupling matrix).
 
     Args:
-        plant: the true (simulated) plant, finalized, continuous.
-        model: the model the nominal linearizing controller is built from.
-        xi_selector: S with xi = S x.
+        plant: the true (simulated) plant, continuous: a MultibodyPlant, or any System
+            with an input port ``u`` and its state on an output port ``x``.
+        controller: the nominal linearizing controller (a LinearizingController; a
+            MultibodyPlant model is wrapped in a MultibodyLinearizingController).
+        xi: xi(x) of the true plant: an XiMap, or a matrix S with xi = S x.
         reference: the sampled reference model (its dt is the hold period).
         num_steps: samples per rollout N (>= 1).
         parameterization: the learned correction's family; ``None`` trains nothing.
@@ -73,34 +78,37 @@ def BuildTrainingDiagram(
     """
     if isinstance(num_steps, bool) or not isinstance(num_steps, int | np.integer) or num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
-    n, q, xi_selector = CheckLoopSizes(plant, model, xi_selector, reference, parameterization)
+    controller, xi_map = AsController(controller), AsXiMap(xi)
+    n, q = CheckLoopSizes(plant, controller, xi_map, reference, parameterization)
     dt = reference.dt
 
     builder = DiagramBuilder()
     builder.AddNamedSystem("plant", plant)
-    xi = builder.AddNamedSystem("xi", MatrixGain(xi_selector))
-    builder.Connect(plant.get_state_output_port(), xi.get_input_port())
+    x_port = PlantStatePort(plant)
+    xi_port = AddXi(builder, xi_map, x_port)
     v_source = builder.AddNamedSystem("virtual_input", SampleSequenceSource(q, num_steps, dt))
     w_source = builder.AddNamedSystem("exploration_noise", SampleSequenceSource(q, num_steps, dt))
-    law = AddLinearizingLaw(builder, model, parameterization, theta)
-    ConnectLawInputs(builder, law, plant.get_state_output_port(), v_source.get_output_port())
+    law = AddLinearizingLaw(builder, controller, parameterization, theta)
+    ConnectLawInputs(builder, law, x_port, v_source.get_output_port())
     u = builder.AddNamedSystem("u", Adder(2, q))
     builder.Connect(law.u_hat.get_output_port(0), u.get_input_port(0))
     builder.Connect(w_source.get_output_port(), u.get_input_port(1))
     zoh = builder.AddNamedSystem("zoh", ZeroOrderHold(dt, q))
     builder.Connect(u.get_output_port(), zoh.get_input_port())
-    builder.Connect(zoh.get_output_port(), plant.get_actuation_input_port())
+    builder.Connect(zoh.get_output_port(), PlantActuationPort(plant))
     loss = builder.AddNamedSystem("loss", LossLogger(reference))
-    builder.Connect(xi.get_output_port(), loss.GetInputPort("xi"))
+    builder.Connect(xi_port, loss.GetInputPort("xi"))
     builder.Connect(v_source.get_output_port(), loss.GetInputPort("v"))
 
     signals = {
-        "x": plant.get_state_output_port(),
-        "xi": xi.get_output_port(),
+        "x": x_port,
+        "xi": xi_port,
         "u_hat": law.u_hat.get_output_port(0),
         "u": zoh.get_output_port(),
         "loss": loss.get_output_port(),
     }
+    if law.controller.HasOutputPort("regularized"):
+        signals["regularized"] = law.controller.GetOutputPort("regularized")
     loggers = {}
     for name, port in signals.items():
         builder.ExportOutput(port, name)
@@ -109,4 +117,6 @@ def BuildTrainingDiagram(
             loggers[name].set_name(f"log_{name}")
     diagram = builder.Build()
     diagram.set_name("training_diagram")
-    return TrainingDiagram(diagram, plant, law, v_source, w_source, loggers, reference, num_steps)
+    return TrainingDiagram(
+        diagram, plant, law, v_source, w_source, loggers, reference, num_steps, xi_map
+    )

@@ -67,6 +67,7 @@ def test_batch_report_uses_only_valid_transitions(affine_correction):
         valid=np.array([[True, False]]),
         scored=np.array([[True, True]]),
         diverged=np.array([True]),
+        regularized=np.zeros((1, 2), bool),
     )
     report = excitation_of_batch(affine_correction, batch)
     assert report.num_samples == 1

@@ -372,7 +372,7 @@ def test_simulate_rejects_bad_duration(factory, reference, duration):
 
 
 def test_build_rejects_bad_sizes(factory, reference):
-    with pytest.raises(ValueError, match="xi_selector"):
+    with pytest.raises(ValueError, match="xi map must be of shape"):
         BuildTrackingDiagram(
             factory.make_plant(factory.true_params()),
             factory.make_plant(factory.true_params()),

@@ -216,7 +216,7 @@ def test_same_rollout_twice_is_bit_identical(nominal_rollouts, factory):
 
 
 def test_rejects_wrong_xi_selector_shape(factory, reference):
-    with pytest.raises(ValueError, match=r"xi_selector must have shape \(4, 4\)"):
+    with pytest.raises(ValueError, match=r"xi map must be of shape \(4, 4\)"):
         BuildTrainingDiagram(
             factory.make_plant(factory.true_params()),
             factory.make_plant(factory.true_params()),

@@ -134,7 +134,9 @@ def initial_state(
     xi_d0 = source.GetOutputPort("xi_d").Eval(source.CreateDefaultContext())
     offset = np.zeros_like(xi_d0)
     offset[np.cumsum((0,) + problem.factory.relative_degree[:-1])] = initial_error
-    return np.linalg.pinv(problem.xi_selector) @ (xi_d0 + offset)
+    box = problem.state_box
+    guess = 0.5 * (np.asarray(box.low) + np.asarray(box.high))  # centre of X
+    return problem.xi_map.state_with_xi(xi_d0 + offset, guess)
 
 
 def track(

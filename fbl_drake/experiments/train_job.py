@@ -191,7 +191,7 @@ def run_training(
         tracking,
         time.perf_counter() - start,
         transitions=sum(int(h["transitions"]) for h in learner.history),
-        divergences=learner.worker.num_divergences,
+        divergences=sum(int(h["diverged"]) for h in learner.history),
         excitation=excitation,
     )
     plot_learning_curve(

@@ -91,6 +91,7 @@ class Learner(abc.ABC):
                 "rollouts": batch.num_rollouts,
                 "transitions": batch.num_transitions,
                 "diverged": int(batch.diverged.sum()),
+                "regularized": int(batch.regularized.sum()),
                 "time_simulation_s": collected - start,
                 "time_update_s": done - collected,
                 **metrics,

@@ -96,6 +96,7 @@ class LeastSquares(Learner):
         self._x_next = np.zeros_like(self._x)
         self._u = np.zeros((0, problem.num_inputs))
         self.ridge = math.nan
+        self._nominal = problem.make_controller("nominal")  # u_m for the relabelling
 
     @property
     def num_transitions(self) -> int:
@@ -128,7 +129,7 @@ class LeastSquares(Learner):
         """(design psi(x_k, a_k), target u_k - u_m(x_k, a_k)) of all stored transitions."""
         p = self.problem
         a = p.reference.achieved_input(p.xi(self._x), p.xi(self._x_next))
-        nominal = self.worker.training.law.controller
+        nominal = self._nominal
         u_m = np.array([nominal.CalcControl(x, ak) for x, ak in zip(self._x, a, strict=True)])
         return p.parameterization.design(self._x, a), self._u - u_m
 

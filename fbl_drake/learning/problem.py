@@ -12,7 +12,7 @@ from fbl_drake.diagrams.training_diagram import BuildTrainingDiagram, TrainingDi
 from fbl_drake.learning.rollout_worker import SerialRolloutWorker
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox
-from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController
+from fbl_drake.systems.linearizing_controller import LinearizingController
 
 CONTROLLERS = ("learned", "nominal", "ideal")
 
@@ -49,7 +49,7 @@ class LinearizationProblem:
         self.num_steps = int(num_steps)
         self.parameterization = parameterization
         self.state_box = state_box or factory.default_state_box()
-        self.xi_selector = factory.xi_selector()
+        self.xi_map = factory.xi_map()
         self.divergence_penalty = divergence_penalty
         self.integrator_accuracy = integrator_accuracy
 
@@ -66,25 +66,24 @@ class LinearizationProblem:
         return self.factory.nominal_params(self.nominal_scale)
 
     def loop_arguments(self, controller: str) -> dict[str, Any]:
-        """The plant, model, xi selector, reference model and correction that a training or
-        tracking diagram of ``controller`` is built from (fresh plants every call)."""
+        """The plant, linearizing controller, xi map, reference model and correction that a
+        training or tracking diagram of ``controller`` is built from (fresh systems every
+        call)."""
         factory = self.factory
         return {
             "plant": factory.make_plant(factory.true_params()),
-            "model": factory.make_plant(self.model_params(controller)),
-            "xi_selector": self.xi_selector,
+            "controller": self.make_controller(controller),
+            "xi": self.xi_map,
             "reference": self.reference,
             "parameterization": self.parameterization if controller == "learned" else None,
         }
 
-    def make_controller(self, controller: str = "nominal") -> MultibodyLinearizingController:
-        """A linearizing controller of the ``nominal`` or ``ideal`` (true) model, for use
-        outside a diagram: ``CalcControl(x, v)`` and ``CalcDecoupling(x) -> (beta, alpha)``
-        with u = beta(x) + alpha(x) v (``learned`` gives the nominal one: the correction is
-        added on top)."""
-        return MultibodyLinearizingController(
-            self.factory.make_plant(self.model_params(controller))
-        )
+    def make_controller(self, controller: str = "nominal") -> LinearizingController:
+        """A linearizing controller of the ``nominal`` or ``ideal`` (true) model, a fresh
+        system usable in a diagram or outside one: ``CalcControl(x, v)`` and
+        ``CalcDecoupling(x) -> (beta, alpha)`` with u = beta(x) + alpha(x) v (``learned``
+        gives the nominal one: the correction is added on top)."""
+        return self.factory.make_controller(self.model_params(controller))
 
     def build_training_diagram(self, controller: str = "learned") -> TrainingDiagram:
         """The training diagram for the ``learned`` (nominal + correction), ``nominal`` or
@@ -99,4 +98,5 @@ class LinearizationProblem:
         )
 
     def xi(self, x: np.ndarray) -> np.ndarray:
-        return x @ self.xi_selector.T
+        """xi(x) of the true plant, for states (n,) or (..., n)."""
+        return self.xi_map.xi(x)

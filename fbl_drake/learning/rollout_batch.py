@@ -21,6 +21,8 @@ class RolloutBatch:
         scored: (R, N) True where the step has a loss: the valid steps and, in a diverged
             rollout, the step that failed (scored with the penalty).
         diverged: (R,) True for rollouts that ended early.
+        regularized: (R, N) True where the linearizing controller regularised a
+            near-singular decoupling matrix at that step (derived controllers only).
     """
 
     x: np.ndarray
@@ -31,6 +33,7 @@ class RolloutBatch:
     valid: np.ndarray
     scored: np.ndarray
     diverged: np.ndarray
+    regularized: np.ndarray
 
     @property
     def num_rollouts(self) -> int:

@@ -70,7 +70,7 @@ class SerialRolloutWorker(RolloutWorker):
         self._context = self._simulator.get_mutable_context()
         self._default_context = diagram.CreateDefaultContext()
         ctx = self._context
-        self._plant_context = training.plant.GetMyContextFromRoot(ctx)
+        self._plant_context = training.plant.GetMyMutableContextFromRoot(ctx)
         self._v_context = training.virtual_input.GetMyContextFromRoot(ctx)
         self._w_context = training.exploration_noise.GetMyContextFromRoot(ctx)
         correction = training.law.correction
@@ -79,8 +79,8 @@ class SerialRolloutWorker(RolloutWorker):
             if correction is None
             else correction.GetTheta(self._default_context_of(correction))
         )
-        self._n = training.plant.num_multibody_states()
-        self._q = training.plant.num_actuators()
+        self._n = training.xi_map.num_states
+        self._q = training.reference.num_inputs
 
     def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
         training, N = self.training, requests.num_steps
@@ -110,6 +110,7 @@ class SerialRolloutWorker(RolloutWorker):
             valid=np.zeros((R, N), bool),
             scored=np.zeros((R, N), bool),
             diverged=np.zeros(R, bool),
+            regularized=np.zeros((R, N), bool),
         )
         pad = np.zeros((training.num_steps - N, q))
         for r in range(R):
@@ -141,7 +142,7 @@ class SerialRolloutWorker(RolloutWorker):
         training, ctx, dt = self.training, self._context, self.training.reference.dt
         N = requests.num_steps
         ctx.SetTimeStateAndParametersFrom(self._default_context)
-        training.plant.SetPositionsAndVelocities(self._plant_context, requests.x0[r])
+        self._plant_context.SetContinuousState(requests.x0[r])
         training.virtual_input.SetTable(self._v_context, np.vstack([requests.v[r], pad]))
         training.exploration_noise.SetTable(self._w_context, np.vstack([requests.w[r], pad]))
         loggers = training.loggers
@@ -178,6 +179,9 @@ class SerialRolloutWorker(RolloutWorker):
         batch.loss[r, :completed] = loss[1 : completed + 1]
         batch.valid[r] = ok
         batch.scored[r, :completed] = True
+        if "regularized" in loggers:
+            flags = loggers["regularized"].FindLog(ctx).data()[0]
+            batch.regularized[r, : min(completed, len(flags))] = flags[:completed] > 0.5
         if failed or completed < N:
             # The step that failed is scored with the penalty; its action is known.
             batch.diverged[r] = True

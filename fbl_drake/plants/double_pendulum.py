@@ -10,8 +10,10 @@ import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
+from fbl_drake.linearization.xi_map import LinearXiMap
 from fbl_drake.models import model_text
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox
+from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController
 
 
 @dataclass(frozen=True)
@@ -112,6 +114,16 @@ class DoublePendulumFactory(PlantFactory):
         r = self._rate_limit
         return StateBox(low=(-math.pi, -math.pi, -r, -r), high=(math.pi, math.pi, r, r))
 
+    def output_map(self, x: np.ndarray) -> np.ndarray:
+        return x[:2]  # y = q
+
+    def make_controller(self, params: DoublePendulumParams) -> MultibodyLinearizingController:
+        """Inverse dynamics of the model (agrees with the derived controller to round-off)."""
+        return MultibodyLinearizingController(self.make_plant(params))
+
     def xi_selector(self) -> np.ndarray:
-        # xi = (q1, q1', q2, q2') from x = (q1, q2, q1', q2').
+        """S with xi = (q1, q1', q2, q2') = S x for x = (q1, q2, q1', q2')."""
         return np.eye(4)[[0, 2, 1, 3]]
+
+    def xi_map(self) -> LinearXiMap:
+        return LinearXiMap(self.xi_selector())

@@ -3,11 +3,20 @@
 from __future__ import annotations
 
 import abc
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import System
+
+from fbl_drake.linearization.derived_linearization import (
+    DerivedLinearization,
+    derive_linearization,
+)
+from fbl_drake.linearization.xi_map import XiMap
+from fbl_drake.systems.derived_linearizing_controller import DerivedLinearizingController
+from fbl_drake.systems.linearizing_controller import LinearizingController
 
 
 @dataclass(frozen=True)
@@ -40,16 +49,27 @@ class StateBox:
 class PlantFactory(abc.ABC):
     """Makes the true plant and nominal models of one plant family from parameters.
 
-    Subclasses fix the structure (state, output, vector relative degree) and build a system
-    from a parameter dataclass, so true plant and nominal model come from the same code.
+    Subclasses fix the structure (state, output map, vector relative degree) and build a
+    continuous-time system from a parameter dataclass, so true plant and nominal model come
+    from the same code. A plant is any Drake System with one actuation input (a
+    MultibodyPlant's, or a port named ``u``) and its state as an output (a MultibodyPlant's
+    state port, or a port named ``x``); its state is its continuous state.
+
+    By default the linearizing controller and xi(x) are derived from the plant's own
+    dynamics and :meth:`output_map` (``fbl_drake.linearization.derived_linearization``);
+    a family may offer a cheaper equivalent (the double pendulum's inverse dynamics, a
+    linear xi). Derivations are cached per parameters and dropped when pickled.
     """
 
     #: Short name used by the CLI and in run folders.
     name: str
-    #: Vector relative degree (gamma_1, ..., gamma_q) of the output.
+    #: Vector relative degree (gamma_1, ..., gamma_q) of the output (checked against the
+    #: derived one).
     relative_degree: tuple[int, ...]
     #: Indices of states that are angles (they enter learned bases as sin/cos).
     angle_indices: tuple[int, ...] = ()
+    #: Condition number of the decoupling matrix above which derived controllers regularise.
+    max_condition: float = 1e6
 
     @abc.abstractmethod
     def true_params(self) -> Any:
@@ -60,12 +80,16 @@ class PlantFactory(abc.ABC):
         """The rough model: the true parameters scaled by ``scale``."""
 
     @abc.abstractmethod
-    def make_plant(self, params: Any) -> MultibodyPlant:
-        """A finalized continuous-time plant built from ``params``."""
+    def make_plant(self, params: Any) -> System:
+        """A continuous-time plant built from ``params``."""
 
     @abc.abstractmethod
     def default_state_box(self) -> StateBox:
         """The default distribution X of initial states."""
+
+    @abc.abstractmethod
+    def output_map(self, x: np.ndarray) -> Sequence:
+        """The outputs y = h(x) as Drake Expressions of the state Variables ``x``."""
 
     @property
     def num_outputs(self) -> int:
@@ -75,7 +99,33 @@ class PlantFactory(abc.ABC):
     def num_states(self) -> int:
         return len(self.default_state_box().low)
 
-    @abc.abstractmethod
-    def xi_selector(self) -> np.ndarray:
-        """Matrix S with xi = S x: the outputs and their derivatives below gamma, stacked per
-        output (y_1, y_1', ..., y_q, ...), for plants where xi is linear in the state."""
+    def linearization(self, params: Any) -> DerivedLinearization:
+        """gamma, xi(x), b(x), A(x) derived from ``make_plant(params)`` (cached).
+
+        Raises:
+            ValueError: if the derived relative degree differs from ``relative_degree``.
+        """
+        cache = self.__dict__.setdefault("_linearizations", {})
+        if params not in cache:
+            samples = self.default_state_box().sample(np.random.default_rng(0), 256)
+            linearization = derive_linearization(self.make_plant(params), self.output_map, samples)
+            if linearization.relative_degree != tuple(self.relative_degree):
+                raise ValueError(
+                    f"{self.name}: derived relative degree {linearization.relative_degree} "
+                    f"differs from the declared {tuple(self.relative_degree)}"
+                )
+            cache[params] = linearization
+        return cache[params]
+
+    def make_controller(self, params: Any) -> LinearizingController:
+        """The linearizing controller of the model with ``params`` (nominal or true)."""
+        return DerivedLinearizingController(self.linearization(params), self.max_condition)
+
+    def xi_map(self) -> XiMap:
+        """xi(x) as the true plant's sensors would measure it (true parameters)."""
+        return self.linearization(self.true_params())
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop("_linearizations", None)  # compiled functions do not pickle; rederived
+        return state

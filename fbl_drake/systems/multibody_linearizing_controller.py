@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import MultibodyForces
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+from fbl_drake.systems.linearizing_controller import LinearizingController
 
 
-class MultibodyLinearizingController(LeafSystem):
+class MultibodyLinearizingController(LinearizingController):
     """Feedback linearization of y = q from a (possibly wrong) MultibodyPlant model.
 
     u = B^-1 [M(q) v + C(q, q') q' - tau_g(q) - tau_fe(q, q')], where tau_fe collects the
@@ -38,7 +39,6 @@ class MultibodyLinearizingController(LeafSystem):
     """
 
     def __init__(self, model: MultibodyPlant):
-        super().__init__()
         if not model.is_finalized():
             raise ValueError("MultibodyLinearizingController needs a finalized MultibodyPlant")
         nq, nv = model.num_positions(), model.num_velocities()
@@ -55,9 +55,7 @@ class MultibodyLinearizingController(LeafSystem):
         self._forces = MultibodyForces(model)
         self._actuation_inv = np.linalg.inv(actuation)
         self._nv = nv
-        self.DeclareVectorInputPort("x", 2 * nv)
-        self.DeclareVectorInputPort("v", nv)
-        self.DeclareVectorOutputPort("u", nv, self._calc_u)
+        super().__init__(2 * nv, nv)
 
     @property
     def model(self) -> MultibodyPlant:
@@ -77,8 +75,3 @@ class MultibodyLinearizingController(LeafSystem):
         beta = self.CalcControl(x, np.zeros(self._nv))
         alpha = self._actuation_inv @ model.CalcMassMatrix(ctx)
         return beta, alpha
-
-    def _calc_u(self, context: Context, output: BasicVector) -> None:
-        x = self.get_input_port(0).Eval(context)
-        v = self.get_input_port(1).Eval(context)
-        output.SetFromVector(self.CalcControl(x, v))

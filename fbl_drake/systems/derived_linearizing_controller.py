@@ -1,0 +1,87 @@
+"""u = A(x)^-1 (v - b(x)) from a linearization derived from the model's own dynamics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context
+
+from fbl_drake.linearization.derived_linearization import DerivedLinearization
+from fbl_drake.systems.linearizing_controller import LinearizingController
+
+#: Default bound on the decoupling matrix's condition number before it is regularised.
+MAX_CONDITION = 1e6
+
+
+class DerivedLinearizingController(LinearizingController):
+    """Feedback linearization of any control-affine model: u = A(x)^-1 (v - b(x)).
+
+    b and A come from :func:`~fbl_drake.linearization.derived_linearization.derive_linearization`
+    on the model (nominal, or the true plant for the ideal controller).
+
+    Near a singular decoupling matrix (zero thrust, roll ±90° for the quadrotor) the exact
+    inverse would return huge inputs or NaN. When the condition number of A(x) exceeds
+    ``max_condition``, its singular values are floored at sigma_max / ``max_condition``
+    before inverting (a truncated pseudo-inverse): the input stays bounded, the law is
+    exact wherever A is well conditioned, and the event is reported on the ``regularized``
+    port (1.0 at that step, else 0.0), which the training diagram logs and the rollout
+    worker counts. A non-finite A or b (a non-finite state) gives a non-finite u, which
+    the rollout worker counts as a divergence.
+
+    Ports:
+        x (input), v (input), u (output): as :class:`LinearizingController`.
+        regularized (output): 1.0 when A(x) was regularised, size 1.
+
+    Args:
+        linearization: the model's derived linearization.
+        max_condition: the largest condition number of A(x) inverted as it is (> 1).
+
+    Raises:
+        ValueError: if ``max_condition`` is not a finite number > 1.
+    """
+
+    def __init__(self, linearization: DerivedLinearization, max_condition: float = MAX_CONDITION):
+        if not (math.isfinite(max_condition) and max_condition > 1):
+            raise ValueError(f"max_condition must be a finite number > 1, got {max_condition!r}")
+        super().__init__(linearization.num_states, linearization.num_inputs)
+        self._linearization = linearization
+        self._max_condition = float(max_condition)
+        self.DeclareVectorOutputPort("regularized", 1, self._calc_regularized)
+
+    @property
+    def linearization(self) -> DerivedLinearization:
+        return self._linearization
+
+    @property
+    def max_condition(self) -> float:
+        return self._max_condition
+
+    def _inverse(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(b(x), the (regularised) inverse of A(x), whether it was regularised)."""
+        b, A = self._linearization.drift_and_decoupling(x)
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            return b, np.full_like(A, np.nan), False
+        U, s, Vt = np.linalg.svd(A)
+        floor = s[0] / self._max_condition
+        regularized = bool(s[-1] <= floor)  # also when A = 0
+        if not regularized:
+            return b, (Vt.T / s) @ U.T, False
+        # Singular values floored at sigma_max / max_condition; A = 0 gives u = 0.
+        s_inv = 1.0 / np.maximum(s, floor) if s[0] > 0 else np.zeros_like(s)
+        return b, (Vt.T * s_inv) @ U.T, True
+
+    def CalcControl(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        b, A_inv, _ = self._inverse(np.asarray(x, float))
+        return A_inv @ (np.asarray(v, float) - b)
+
+    def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        b, A_inv, _ = self._inverse(np.asarray(x, float))
+        return -A_inv @ b, A_inv
+
+    def IsRegularized(self, x: np.ndarray) -> bool:
+        """True when A(x) is conditioned worse than ``max_condition`` (regularised)."""
+        return self._inverse(np.asarray(x, float))[2]
+
+    def _calc_regularized(self, context: Context, output: BasicVector) -> None:
+        output.SetAtIndex(0, float(self.IsRegularized(self._x_port.Eval(context))))

@@ -1,0 +1,55 @@
+"""The one interface of linearizing controllers: ports x, v -> u, and the same maps in numpy."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+
+class LinearizingController(LeafSystem):
+    """u = beta(x) + alpha(x) v, chosen so that the model's outputs obey y^(gamma) = v.
+
+    Every linearizing controller of the library (from a MultibodyPlant's inverse dynamics,
+    or derived from any control-affine model's Lie derivatives) offers this interface, so
+    the training and tracking diagrams, evaluation and the least-squares relabelling take
+    either.
+
+    Ports:
+        x (input): the plant state, size n.
+        v (input): the virtual input, size q.
+        u (output): the plant input, size q.
+
+    Subclasses implement :meth:`CalcControl` and :meth:`CalcDecoupling`.
+
+    Args:
+        num_states: n.
+        num_inputs: q.
+    """
+
+    def __init__(self, num_states: int, num_inputs: int):
+        super().__init__()
+        self._num_states, self._num_inputs = int(num_states), int(num_inputs)
+        self._x_port = self.DeclareVectorInputPort("x", self._num_states)
+        self._v_port = self.DeclareVectorInputPort("v", self._num_inputs)
+        self._u_port = self.DeclareVectorOutputPort("u", self._num_inputs, self._calc_u)
+
+    @property
+    def num_states(self) -> int:
+        return self._num_states
+
+    @property
+    def num_inputs(self) -> int:
+        return self._num_inputs
+
+    def CalcControl(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """u(x, v) for one state and virtual input (numpy, outside any diagram)."""
+        raise NotImplementedError
+
+    def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(beta(x), alpha(x)) with u = beta + alpha v."""
+        raise NotImplementedError
+
+    def _calc_u(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(
+            self.CalcControl(self._x_port.Eval(context), self._v_port.Eval(context))
+        )
