@@ -8,7 +8,7 @@ import numpy as np
 
 
 class AngleFeatures:
-    """z(x) = (sin x_a, cos x_a for angle indices a, then the other states), standardised.
+    """z(x) = (sin x_a, cos x_a for angle indices a, then the other used states), standardised.
 
     The affine standardisation (mean, scale) is fixed at construction from samples of the
     state distribution, so every basis sees features of unit scale.
@@ -18,6 +18,9 @@ class AngleFeatures:
         angle_indices: indices of x that are angles.
         state_samples: (N, n) samples of the state distribution X used for standardising;
             ``None`` leaves the features unscaled.
+        feature_indices: the states that enter the features (default: all); states the
+            dynamics do not depend on (a quadrotor's position and velocity) can be left out.
+            The angle indices must be among them.
     """
 
     def __init__(
@@ -25,8 +28,14 @@ class AngleFeatures:
         num_states: int,
         angle_indices: Sequence[int] = (),
         state_samples: np.ndarray | None = None,
+        feature_indices: Sequence[int] | None = None,
     ):
         angles = tuple(int(i) for i in angle_indices)
+        used = tuple(range(num_states)) if feature_indices is None else tuple(feature_indices)
+        if any(not 0 <= int(i) < num_states for i in used) or len(set(used)) != len(used):
+            raise ValueError(f"feature_indices {used} must be distinct indices below {num_states}")
+        if not set(angles) <= set(used):
+            raise ValueError(f"angle_indices {angles} must be among feature_indices {used}")
         if (
             num_states < 1
             or any(not 0 <= i < num_states for i in angles)
@@ -37,7 +46,7 @@ class AngleFeatures:
             )
         self.num_states = int(num_states)
         self.angle_indices = np.array(angles, dtype=int)
-        self.other_indices = np.array([i for i in range(num_states) if i not in angles], dtype=int)
+        self.other_indices = np.array([int(i) for i in used if i not in angles], dtype=int)
         self.num_features = 2 * len(angles) + len(self.other_indices)
         self.mean = np.zeros(self.num_features)
         self.scale = np.ones(self.num_features)

@@ -24,6 +24,7 @@ def make_parameterization(
     num_functions: int = 150,
     width_scale: float = 1.0,
     degree: int = 2,
+    feature_indices: Sequence[int] | None = None,
 ) -> Parameterization:
     """A linear-in-theta correction on standardised (sin q, cos q, other states) features.
 
@@ -35,12 +36,13 @@ def make_parameterization(
         angle_indices: which states are angles.
         num_inputs: q.
         rng: the generator that places RBF centres.
+        feature_indices: the states that enter the features (default: all).
 
     Raises:
         ValueError: for an unknown ``kind`` or invalid settings.
     """
     state_samples = np.asarray(state_samples, float)
-    features = AngleFeatures(state_samples.shape[1], angle_indices, state_samples)
+    features = AngleFeatures(state_samples.shape[1], angle_indices, state_samples, feature_indices)
     if kind == "rbf":
         basis = GaussianRbfBasis.from_samples(
             features(state_samples), num_functions, width_scale, rng

@@ -17,7 +17,27 @@ from fbl_drake.learning.least_squares import LeastSquaresConfig
 from fbl_drake.learning.reinforce import ReinforceConfig
 
 LEARNERS = ("least-squares", "reinforce")
-REFERENCES = ("sinusoid", "square-wave")
+REFERENCES = ("sinusoid", "square-wave", "figure-eight", "corkscrew")
+ATTITUDES = ("paper", "rigid-body")
+
+#: Each system's defaults where they differ from ExperimentConfig's (the double pendulum's):
+#: dotted keys as in ``-o KEY=VALUE``. A config file or override still wins.
+SYSTEM_DEFAULTS: dict[str, dict[str, Any]] = {
+    "double-pendulum": {},
+    "quadrotor": {
+        # The paper: dt = 0.01 s, 25-step rollouts, nominal mass and inertias x 0.6.
+        "dt": 0.01,
+        "num_steps": 25,
+        "nominal_scale": 0.6,
+        "rate_limit": 2.5,
+        # DESIGN §8: degree 3 in (sin/cos of the angles, rates, thrust and its rate).
+        "basis.kind": "polynomial",
+        "basis.degree": 3,
+        "least_squares.rollouts_per_round": 250,
+        "tracking.reference": "figure-eight",
+        "tracking.duration": 20.0,
+    },
+}
 
 
 @dataclass
@@ -86,13 +106,16 @@ class ExperimentConfig:
     """One training-and-evaluation experiment.
 
     Attributes:
-        system: the plant family (``double-pendulum``).
+        system: the plant family (``double-pendulum`` or ``quadrotor``); its own defaults
+            (``SYSTEM_DEFAULTS``) apply to every setting not given.
         seed: the seed of every random draw of training (basis centres, rollouts).
         learner: ``least-squares`` (default for linear bases) or ``reinforce`` (the paper's).
         nominal_scale: nominal model parameters = true ones times this (paper: 0.5).
         dt: sample period of the zero-order hold (s).
         num_steps: samples per training rollout (paper: 0.25 s / 0.05 s = 5).
-        rate_limit: initial joint rates are drawn from U(-rate_limit, rate_limit).
+        rate_limit: initial rates are drawn from U(-rate_limit, rate_limit): the joint rates
+            of the double pendulum; the thrust rate and angular rates of the quadrotor.
+        attitude: the quadrotor's attitude model, ``paper`` or ``rigid-body``.
         divergence_penalty: the loss a diverged rollout's failing step gets.
         integrator_accuracy: target accuracy of the error-controlled integrator.
         checkpoint_every: epochs between atomic checkpoints.
@@ -105,6 +128,7 @@ class ExperimentConfig:
     dt: float = 0.05
     num_steps: int = 5
     rate_limit: float = 0.5
+    attitude: str = "paper"
     divergence_penalty: float = 100.0
     integrator_accuracy: float = 1e-4
     checkpoint_every: int = 1
@@ -122,6 +146,8 @@ class ExperimentConfig:
             raise ValueError(
                 f"system {self.system!r} unknown; expected one of {tuple(PLANT_FACTORIES)}"
             )
+        if self.attitude not in ATTITUDES:
+            raise ValueError(f"attitude {self.attitude!r} unknown; expected one of {ATTITUDES}")
         if self.learner not in LEARNERS:
             raise ValueError(f"learner {self.learner!r} unknown; expected one of {LEARNERS}")
         if self.basis.kind not in BASIS_KINDS:
@@ -189,7 +215,7 @@ def load_config(
         FileNotFoundError: if ``path`` does not exist.
         ValueError: for malformed YAML, unknown keys, wrongly typed values or invalid settings.
     """
-    config = ExperimentConfig()
+    text = None
     if path is not None:
         path = Path(path)
         if not path.is_file():
@@ -197,7 +223,38 @@ def load_config(
         text = path.read_text(encoding="utf-8")
         if not text.strip():
             raise ValueError(f"config file {path} is empty; expected a YAML mapping of settings")
+    config = defaults_for(_system_of(text, overrides, str(path)))
+    if text is not None:
         config = _parse(text, ExperimentConfig, config, str(path))
+    config = _apply_overrides(config, overrides)
+    return config.validate()
+
+
+def defaults_for(system: str) -> ExperimentConfig:
+    """ExperimentConfig's defaults with ``system``'s own (``SYSTEM_DEFAULTS``) applied."""
+    if system not in SYSTEM_DEFAULTS:
+        raise ValueError(f"system {system!r} unknown; expected one of {tuple(SYSTEM_DEFAULTS)}")
+    items = [f"{key}={value}" for key, value in SYSTEM_DEFAULTS[system].items()]
+    return _apply_overrides(ExperimentConfig(system=system), items)
+
+
+def _system_of(text: str | None, overrides: list[str] | tuple[str, ...], origin: str) -> str:
+    """The system a config is for: the last ``system=`` override, else the file's."""
+    for item in reversed(list(overrides)):
+        key, sep, value = item.partition("=")
+        if sep and key.strip() == "system":
+            return value.strip()
+    if text is not None:
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as error:
+            raise ValueError(f"malformed config {origin}: {error}") from error
+        if isinstance(data, dict) and isinstance(data.get("system"), str):
+            return data["system"]
+    return ExperimentConfig.system
+
+
+def _apply_overrides(config: ExperimentConfig, overrides) -> ExperimentConfig:
     for item in overrides:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
@@ -209,7 +266,7 @@ def load_config(
         for part in reversed(key.strip().split(".")):
             nested = {part: nested}
         config = _parse(yaml.safe_dump(nested), ExperimentConfig, config, f"override {item!r}")
-    return config.validate()
+    return config
 
 
 def dump_config(config: ExperimentConfig) -> str:

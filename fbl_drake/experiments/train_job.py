@@ -5,6 +5,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -24,7 +25,7 @@ from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.least_squares import LeastSquares
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.reinforce import Reinforce
-from fbl_drake.plants import PLANT_FACTORIES
+from fbl_drake.plants import PLANT_FACTORIES, PlantFactory
 
 CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE = (
     "config.yaml",
@@ -34,10 +35,18 @@ CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE = (
 )
 
 
+def build_factory(config: ExperimentConfig) -> PlantFactory:
+    """The plant family of ``config`` with its settings."""
+    options: dict[str, Any] = {"rate_limit": config.rate_limit}
+    if config.system == "quadrotor":
+        options["attitude"] = config.attitude
+    return PLANT_FACTORIES[config.system](**options)
+
+
 def build_problem(config: ExperimentConfig) -> LinearizationProblem:
     """The plant family, nominal model and seeded basis of ``config``."""
     config.validate()
-    factory = PLANT_FACTORIES[config.system](rate_limit=config.rate_limit)
+    factory = build_factory(config)
     rng = np.random.default_rng([config.seed, 1])  # the basis's own stream of the seed
     box = factory.default_state_box()
     samples = box.sample(rng, config.basis.num_state_samples)
@@ -50,6 +59,7 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
         num_functions=config.basis.num_functions,
         width_scale=config.basis.width_scale,
         degree=config.basis.degree,
+        feature_indices=factory.feature_indices,
     )
     return LinearizationProblem(
         factory,

@@ -195,7 +195,7 @@ class DerivedLinearization(XiMap):
         if self.xi_matrix is not None:
             return x @ self.xi_matrix.T
         if x.ndim == 1:
-            return np.array(self._d.xi_fn.scalar(*x, *self._p), float)
+            return np.array(self._d.xi_fn.scalar(*x.tolist(), *self._p), float)  # floats: faster
         flat = x.reshape(-1, self.num_states)
         values = self._d.xi_fn.batch(self._with_parameters(flat))
         return values.reshape(x.shape[:-1] + (self.num_xi,))
@@ -205,7 +205,7 @@ class DerivedLinearization(XiMap):
         x = self._check_state(x)
         q = self.num_inputs
         if x.ndim == 1:
-            values = np.array(self._d.ab_fn.scalar(*x, *self._p), float)
+            values = np.array(self._d.ab_fn.scalar(*x.tolist(), *self._p), float)
             return values[:q], values[q:].reshape(q, q)
         flat = x.reshape(-1, self.num_states)
         values = self._d.ab_fn.batch(self._with_parameters(flat))
@@ -313,6 +313,13 @@ def _multibody_dynamics(plant: MultibodyPlant, x: np.ndarray, u: np.ndarray) -> 
         vdot = np.array([_dot(row, tau) for row in M_inv], dtype=object)
     qdot = symbolic.MapVelocityToQDot(context, x[nq:])
     return np.concatenate([qdot, vdot])
+
+
+def ContextParameters(system: System) -> np.ndarray:
+    """The numeric parameters of ``system``'s default Context, concatenated: the vector a
+    derivation with symbolic parameters is bound to (empty for a MultibodyPlant, whose
+    derivation keeps its model's constants)."""
+    return _parameters_of(system, True)[0]
 
 
 def _parameters_of(system: System, symbolic_parameters: bool) -> tuple[np.ndarray, list[str]]:

@@ -6,8 +6,13 @@ from fbl_drake.plants.double_pendulum import (
     MakeDoublePendulumPlant,
 )
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox
+from fbl_drake.plants.quadrotor import QuadrotorFactory
+from fbl_drake.plants.quadrotor_plant import QuadrotorParams, QuadrotorPlant
 
-PLANT_FACTORIES = {DoublePendulumFactory.name: DoublePendulumFactory}
+PLANT_FACTORIES = {
+    DoublePendulumFactory.name: DoublePendulumFactory,
+    QuadrotorFactory.name: QuadrotorFactory,
+}
 
 __all__ = [
     "PLANT_FACTORIES",
@@ -15,5 +20,8 @@ __all__ = [
     "DoublePendulumParams",
     "MakeDoublePendulumPlant",
     "PlantFactory",
+    "QuadrotorFactory",
+    "QuadrotorParams",
+    "QuadrotorPlant",
     "StateBox",
 ]

@@ -11,6 +11,7 @@ import numpy as np
 from pydrake.systems.framework import System
 
 from fbl_drake.linearization.derived_linearization import (
+    ContextParameters,
     DerivedLinearization,
     derive_linearization,
 )
@@ -68,6 +69,8 @@ class PlantFactory(abc.ABC):
     relative_degree: tuple[int, ...]
     #: Indices of states that are angles (they enter learned bases as sin/cos).
     angle_indices: tuple[int, ...] = ()
+    #: Indices of the states that enter learned bases (None: all of them).
+    feature_indices: tuple[int, ...] | None = None
     #: Condition number of the decoupling matrix above which derived controllers regularise.
     max_condition: float = 1e6
 
@@ -107,8 +110,14 @@ class PlantFactory(abc.ABC):
         """
         cache = self.__dict__.setdefault("_linearizations", {})
         if params not in cache:
+            plant = self.make_plant(params)
+            derived = next(iter(cache.values()), None)
+            if derived is not None and derived.parameter_names:
+                # Parameters are symbols of the first derivation: rebind, don't rederive.
+                cache[params] = derived.with_parameters(ContextParameters(plant))
+                return cache[params]
             samples = self.default_state_box().sample(np.random.default_rng(0), 256)
-            linearization = derive_linearization(self.make_plant(params), self.output_map, samples)
+            linearization = derive_linearization(plant, self.output_map, samples)
             if linearization.relative_degree != tuple(self.relative_degree):
                 raise ValueError(
                     f"{self.name}: derived relative degree {linearization.relative_degree} "

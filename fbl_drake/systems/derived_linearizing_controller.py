@@ -72,6 +72,11 @@ class DerivedLinearizingController(LinearizingController):
         return b, (Vt.T * s_inv) @ U.T, True
 
     def CalcControl(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        b, A = self._linearization.drift_and_decoupling(np.asarray(x, float))
+        if np.all(np.isfinite(A)):
+            U, s, Vt = np.linalg.svd(A)
+            if s[-1] > s[0] / self._max_condition:  # the common case, without forming A^-1
+                return Vt.T @ ((U.T @ (np.asarray(v, float) - b)) / s)
         b, A_inv, _ = self._inverse(np.asarray(x, float))
         return A_inv @ (np.asarray(v, float) - b)
 
