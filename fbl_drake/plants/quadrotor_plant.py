@@ -113,8 +113,9 @@ def _time_derivatives(x: list, u: list, params: list, attitude: str) -> list:
     """ẋ of the quadrotor for any scalar type (float, AutoDiffXd, symbolic Expression).
 
     ``pydrake.math.sin`` / ``cos`` are overloaded for all three scalar types. (``np.sin`` also
-    dispatches to AutoDiffXd and Expression, but on an Expression it reports a spurious
-    floating-point "invalid value" warning.)
+    dispatches to AutoDiffXd and Expression, but on an Expression it emits a RuntimeWarning
+    "invalid value encountered in sin": numpy sees a floating-point flag raised inside
+    Drake's symbolic sin.)
     """
     m, Ix, Iy, Iz, g = params
     _, _, _, pitch, roll, yaw, xdot, ydot, zdot, thrust, thrust_rate, q, r, p = x
