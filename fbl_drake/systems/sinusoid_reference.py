@@ -2,19 +2,30 @@
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
+import functools
+from collections.abc import Mapping, Sequence
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from pydrake.systems.framework import Context
 
 from fbl_drake.linearization.reference_chains import check_relative_degree
+from fbl_drake.systems.closed_form_reference import (
+    ClosedFormReference,
+    ReferenceParameters,
+    sinusoid_chain,
+)
 from fbl_drake.systems.per_output_values import PerOutputValues
 
-_FIELDS = ("amplitude", "frequency", "phase", "offset")
+
+def _output_chain(j: int, t: float, order: int, parameters: ReferenceParameters) -> np.ndarray:
+    chain = sinusoid_chain(
+        t, order, parameters["amplitude"][j], parameters["frequency"][j], parameters["phase"][j]
+    )
+    chain[0] += parameters["offset"][j]
+    return chain
 
 
-class SinusoidReference(LeafSystem):
+class SinusoidReference(ClosedFormReference):
     """Desired outputs y_d,j(t) = offset_j + amplitude_j sin(omega_j t + phase_j).
 
     The derivatives are analytic: y_d,j^(k) = amplitude_j omega_j^k sin(omega_j t + phase_j
@@ -45,25 +56,14 @@ class SinusoidReference(LeafSystem):
         phase: float | Sequence[float] = 0.0,
         offset: float | Sequence[float] = 0.0,
     ):
-        super().__init__()
-        self._gamma = check_relative_degree(relative_degree)
-        q, n = len(self._gamma), sum(self._gamma)
-        self._q = q
-        defaults = self._check(amplitude=amplitude, frequency=frequency, phase=phase, offset=offset)
-        self._indices = {
-            name: self.DeclareNumericParameter(BasicVector(defaults[name])) for name in _FIELDS
-        }
-        depends = {self.time_ticket(), self.all_parameters_ticket()}
-        self.DeclareVectorOutputPort("xi_d", n, self._calc_xi_d, prerequisites_of_calc=depends)
-        self.DeclareVectorOutputPort(
-            "feedforward", q, self._calc_feedforward, prerequisites_of_calc=depends
+        q = len(check_relative_degree(relative_degree))
+        super().__init__(
+            relative_degree,
+            chains=[functools.partial(_output_chain, j) for j in range(q)],
+            parameters=dict(amplitude=amplitude, frequency=frequency, phase=phase, offset=offset),
         )
 
-    @property
-    def relative_degree(self) -> tuple[int, ...]:
-        return self._gamma
-
-    def _check(self, **values) -> dict[str, np.ndarray]:
+    def _check(self, values: Mapping[str, object]) -> dict[str, np.ndarray]:
         checked = {name: PerOutputValues(name, value, self._q) for name, value in values.items()}
         frequency = checked.get("frequency")
         if frequency is not None and np.any(frequency < 0):
@@ -80,31 +80,8 @@ class SinusoidReference(LeafSystem):
     ) -> None:
         """Write the given fields (the others are kept) into this system's context."""
         given = dict(amplitude=amplitude, frequency=frequency, phase=phase, offset=offset)
-        checked = self._check(**{k: v for k, v in given.items() if v is not None})
-        for name, value in checked.items():
-            context.get_mutable_numeric_parameter(self._indices[name]).SetFromVector(value)
+        self.SetReference(context, **{k: v for k, v in given.items() if v is not None})
 
     def GetSinusoid(self, context: Context) -> dict[str, np.ndarray]:
         """The fields held in this system's context, each of size q."""
-        return {
-            name: context.get_numeric_parameter(index).CopyToVector()
-            for name, index in self._indices.items()
-        }
-
-    def _derivative(self, context: Context, j: int, k: int) -> float:
-        """y_d,j^(k) at the context's time."""
-        amplitude, frequency, phase, offset = (
-            context.get_numeric_parameter(self._indices[name]).GetAtIndex(j) for name in _FIELDS
-        )
-        angle = frequency * context.get_time() + phase + 0.5 * k * math.pi
-        value = amplitude * frequency**k * math.sin(angle)
-        return value + offset if k == 0 else value
-
-    def _calc_xi_d(self, context: Context, output: BasicVector) -> None:
-        values = [
-            self._derivative(context, j, k) for j, g in enumerate(self._gamma) for k in range(g)
-        ]
-        output.SetFromVector(values)
-
-    def _calc_feedforward(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector([self._derivative(context, j, g) for j, g in enumerate(self._gamma)])
+        return self.GetReference(context)
