@@ -57,8 +57,8 @@ class TrackingResult:
         times: sample times, shape (N,).
         y: the outputs y_j (the y slots of xi), shape (N, q).
         y_desired: the desired outputs, shape (N, q).
-        rms_error: sqrt of the mean of (y - y_desired)² over samples and outputs; ``inf``
-            if the run diverged.
+        rms_error: sqrt of the mean of (y - y_desired)² over samples and the scored outputs
+            (all by default; the quadrotor's position); ``inf`` if the run diverged.
         diverged: True if the state left the finite bound or the simulator failed; the
             arrays then hold the samples logged before the stop.
     """
@@ -173,6 +173,7 @@ def SimulateTracking(
     duration: float,
     *,
     min_step_size: float = MIN_STEP_SIZE,
+    rms_outputs: tuple[int, ...] | None = None,
 ) -> TrackingResult:
     """Simulate the tracking diagram from plant state ``x0`` for ``duration`` seconds.
 
@@ -188,6 +189,7 @@ def SimulateTracking(
         duration: the simulated time (s, finite, > 0).
         min_step_size: the smallest integrator step (s) of a run that has not diverged;
             healthy runs at dt = 0.05 take steps of 1e-4 s and more.
+        rms_outputs: the outputs whose error ``rms_error`` measures (default: all).
 
     Returns:
         The outputs and desired outputs at the logged samples and their RMS error.
@@ -238,5 +240,6 @@ def SimulateTracking(
     y_desired = xi_d_log.data()[y_slots, :num].T
     if diverged or not np.all(np.isfinite(y)):
         return TrackingResult(times, y, y_desired, math.inf, True)
-    rms_error = float(np.sqrt(np.mean((y - y_desired) ** 2)))
+    scored = slice(None) if rms_outputs is None else list(rms_outputs)
+    rms_error = float(np.sqrt(np.mean((y[:, scored] - y_desired[:, scored]) ** 2)))
     return TrackingResult(times, y, y_desired, rms_error, False)

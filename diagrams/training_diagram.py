@@ -59,8 +59,7 @@ def BuildTrainingDiagram(
     w_k are played back from tables in the Context, so one diagram serves every rollout.
 
     Exported output ports: ``x`` (plant state), ``xi``, ``u_hat``, ``u`` (held input),
-    ``loss``, and ``regularized`` when the controller has that port (a derived controller
-    reports where it regularised a near-singular decoupling matrix).
+    ``loss``.
 
     Args:
         plant: the true (simulated) plant, continuous: a MultibodyPlant, or any System
@@ -107,8 +106,7 @@ def BuildTrainingDiagram(
         "u": zoh.get_output_port(),
         "loss": loss.get_output_port(),
     }
-    if law.controller.HasOutputPort("regularized"):
-        signals["regularized"] = law.controller.GetOutputPort("regularized")
+
     loggers = {}
     for name, port in signals.items():
         builder.ExportOutput(port, name)

@@ -6,7 +6,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from fbl_drake.experiments.config import LEARNERS, REFERENCES, load_config
+from fbl_drake.experiments.config import ATTITUDES, LEARNERS, REFERENCES, load_config
 from fbl_drake.plants import PLANT_FACTORIES
 
 
@@ -45,6 +45,11 @@ def _parser() -> argparse.ArgumentParser:
         help="least-squares (default, for linear bases) or reinforce (the paper's)",
     )
     train.add_argument("--seed", type=int, help="seed of every random draw of training")
+    train.add_argument(
+        "--attitude",
+        choices=ATTITUDES,
+        help="the quadrotor's attitude model: paper (default) or rigid-body",
+    )
     train.add_argument(
         "--epochs",
         type=int,
@@ -94,7 +99,7 @@ def _train(args: argparse.Namespace) -> int:
     from fbl_drake.experiments.train_job import CONFIG_FILE, format_figures, run_training
 
     overrides = list(args.overrides)
-    for key in ("learner", "seed"):
+    for key in ("learner", "seed", "attitude"):
         if getattr(args, key) is not None:
             overrides.append(f"{key}={getattr(args, key)}")
     config_file = args.config
@@ -140,8 +145,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _track(args: argparse.Namespace) -> int:
     from fbl_drake.experiments.evaluation import track
-    from fbl_drake.experiments.figures import plot_tracking
-    from fbl_drake.experiments.train_job import format_figures, load_run
+    from fbl_drake.experiments.train_job import format_figures, load_run, write_tracking_figures
 
     overrides = list(args.overrides)
     if args.reference:
@@ -153,12 +157,9 @@ def _track(args: argparse.Namespace) -> int:
         c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
         for c in ("ideal", "nominal", "learned")
     }
-    path = plot_tracking(
-        results,
-        args.run / "figures" / f"tracking_{config.tracking.reference}.png",
-        title=f"{config.tracking.reference} tracking, {config.system}",
-    )
-    print(f"figure: {path}")
+    stem = args.run / "figures" / f"tracking_{config.tracking.reference}"
+    for path in write_tracking_figures(problem, config, results, stem):
+        print(f"figure: {path}")
     print(format_figures({f"tracking_rms_{c}": r.rms_error for c, r in results.items()}))
     return 0
 

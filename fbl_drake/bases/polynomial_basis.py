@@ -32,8 +32,23 @@ class PolynomialBasis(Basis):
         ]
         self.exponents = np.array(exponents, dtype=int)
         self.num_functions = len(exponents)
+        # Each monomial of degree t >= 1 is a monomial of degree t - 1 (its parent) times
+        # one feature: evaluated degree by degree, one gather and one product each.
+        index = {alpha: k for k, alpha in enumerate(exponents)}
+        self._steps = []
+        for total in range(1, self.degree + 1):
+            ks = [k for k, alpha in enumerate(exponents) if sum(alpha) == total]
+            features = [int(np.flatnonzero(exponents[k])[0]) for k in ks]
+            parents = [
+                index[tuple(a - (i == f) for i, a in enumerate(exponents[k]))]
+                for k, f in zip(ks, features, strict=True)
+            ]
+            self._steps.append((np.array(ks), np.array(parents), np.array(features)))
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
         z = self._check(z)
-        powers = z[..., None, :] ** self.exponents  # (..., K, d)
-        return np.prod(powers, axis=-1)
+        values = np.empty(z.shape[:-1] + (self.num_functions,))
+        values[..., 0] = 1.0
+        for ks, parents, features in self._steps:
+            values[..., ks] = values[..., parents] * z[..., features]
+        return values

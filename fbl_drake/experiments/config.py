@@ -29,7 +29,7 @@ SYSTEM_DEFAULTS: dict[str, dict[str, Any]] = {
         "dt": 0.01,
         "num_steps": 25,
         "nominal_scale": 0.6,
-        "rate_limit": 2.5,
+        "rate_limit": 1.0,
         # DESIGN §8: degree 3 in (sin/cos of the angles, rates, thrust and its rate).
         "basis.kind": "polynomial",
         "basis.degree": 3,
@@ -114,7 +114,8 @@ class ExperimentConfig:
         dt: sample period of the zero-order hold (s).
         num_steps: samples per training rollout (paper: 0.25 s / 0.05 s = 5).
         rate_limit: initial rates are drawn from U(-rate_limit, rate_limit): the joint rates
-            of the double pendulum; the thrust rate and angular rates of the quadrotor.
+            of the double pendulum; the angular rates of the quadrotor (its thrust rate:
+            ±2.5, see QuadrotorFactory).
         attitude: the quadrotor's attitude model, ``paper`` or ``rigid-body``.
         divergence_penalty: the loss a diverged rollout's failing step gets.
         integrator_accuracy: target accuracy of the error-controlled integrator.

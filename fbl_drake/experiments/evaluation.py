@@ -16,6 +16,8 @@ from fbl_drake.experiments.config import EvaluationConfig, TrackingConfig
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import RolloutWorker
+from fbl_drake.systems.corkscrew_reference import CorkscrewReference
+from fbl_drake.systems.figure_eight_reference import FigureEightReference
 from fbl_drake.systems.sinusoid_reference import SinusoidReference
 from fbl_drake.systems.square_wave_reference import SquareWaveReference
 
@@ -109,6 +111,10 @@ def make_reference_source(problem: LinearizationProblem, config: TrackingConfig)
             high=config.offset + config.amplitude,
             period=config.period,
         )
+    if config.reference == "figure-eight":
+        return FigureEightReference(gamma)
+    if config.reference == "corkscrew":
+        return CorkscrewReference(gamma)
     raise ValueError(f"unknown tracking reference {config.reference!r}")
 
 
@@ -146,4 +152,6 @@ def track(
     ``config.initial_error`` on every output)."""
     tracking = build_tracking(problem, controller, theta, config)
     x0 = initial_state(problem, tracking, config.initial_error)
-    return SimulateTracking(tracking, x0, config.duration)
+    return SimulateTracking(
+        tracking, x0, config.duration, rms_outputs=problem.factory.tracking_outputs
+    )

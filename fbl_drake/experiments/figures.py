@@ -4,6 +4,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -40,7 +41,12 @@ def plot_learning_curve(
     return path
 
 
-def plot_tracking(results: Mapping[str, TrackingResult], path: str | Path, title: str = "") -> Path:
+def plot_tracking(
+    results: Mapping[str, TrackingResult],
+    path: str | Path,
+    title: str = "",
+    output_labels: Sequence[str] | None = None,
+) -> Path:
     """Desired and actual outputs of each controller, one panel per output."""
     path = Path(path)
     first = next(iter(results.values()))
@@ -55,13 +61,53 @@ def plot_tracking(results: Mapping[str, TrackingResult], path: str | Path, title
                 else f"{name} (diverged)"
             )
             ax.plot(result.times, result.y[:, j], label=label)
-        lim = 3 * max(1.0, float(abs(first.y_desired[:, j]).max()))
-        ax.set_ylim(-lim, lim)
-        ax.set_ylabel(f"y{j + 1} [rad]")
+        low, high = float(first.y_desired[:, j].min()), float(first.y_desired[:, j].max())
+        pad = max(high - low, 1.0)  # room for a controller that leaves the reference
+        ax.set_ylim(low - pad, high + pad)
+        ax.set_ylabel(output_labels[j] if output_labels else f"y{j + 1}")
         ax.grid(True, alpha=0.3)
     axes[0, 0].legend(fontsize=8, loc="upper right")
     axes[0, 0].set_title(title or "tracking")
     axes[-1, 0].set_xlabel("t [s]")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_tracking_3d(
+    results: Mapping[str, TrackingResult],
+    path: str | Path,
+    title: str = "",
+    position_outputs: Sequence[int] = (0, 1, 2),
+) -> Path:
+    """3-D paths of the desired and each controller's position (the paper's Fig. 3a); a
+    diverged run is drawn up to where it was stopped, within the desired path's box."""
+    path = Path(path)
+    first = next(iter(results.values()))
+    i, j, k = position_outputs
+    fig = plt.figure(figsize=(6.5, 5.5))
+    ax = fig.add_subplot(projection="3d")
+    desired = first.y_desired
+    ax.plot(desired[:, i], desired[:, j], desired[:, k], "k--", lw=1.5, label="desired")
+    low, high = desired[:, [i, j, k]].min(0), desired[:, [i, j, k]].max(0)
+    margin = 0.5 * np.maximum(high - low, 1.0)
+    for name, result in results.items():
+        y = result.y[:, [i, j, k]]
+        inside = np.all((y >= low - margin) & (y <= high + margin), axis=1)
+        shown = y[: int(np.argmin(inside)) if not inside.all() else len(y)]
+        label = (
+            f"{name} (diverged)" if result.diverged else f"{name} (RMS {result.rms_error:.3g} m)"
+        )
+        ax.plot(shown[:, 0], shown[:, 1], shown[:, 2], lw=1.2, label=label)
+    ax.set_xlim(low[0] - margin[0], high[0] + margin[0])
+    ax.set_ylim(low[1] - margin[1], high[1] + margin[1])
+    ax.set_zlim(low[2] - margin[2], high[2] + margin[2])
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(title or "tracking")
+    ax.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

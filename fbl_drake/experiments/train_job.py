@@ -19,7 +19,7 @@ from fbl_drake.bases.make_parameterization import make_parameterization
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
 from fbl_drake.experiments.config import ExperimentConfig, dump_config, load_config
 from fbl_drake.experiments.evaluation import Evaluator, LossEvaluation, build_tracking, track
-from fbl_drake.experiments.figures import plot_learning_curve, plot_tracking
+from fbl_drake.experiments.figures import plot_learning_curve, plot_tracking, plot_tracking_3d
 from fbl_drake.experiments.json_files import dumps_strict
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.least_squares import LeastSquares
@@ -210,16 +210,33 @@ def run_training(
         run_dir / "figures" / "learning_curve.png",
         title=f"{config.system}, {config.learner}",
     )
-    plot_tracking(
-        tracking,
-        run_dir / "figures" / "tracking.png",
-        title=f"{config.tracking.reference} tracking, {config.system}",
-    )
+    write_tracking_figures(problem, config, tracking, run_dir / "figures" / "tracking")
     if render:
         render_run_diagrams(problem, config, learner.theta, run_dir / "figures")
     summary = result.summary()
     (run_dir / EVALUATION_FILE).write_text(dumps_strict(summary, indent=2), encoding="utf-8")
     return result
+
+
+def write_tracking_figures(
+    problem: LinearizationProblem,
+    config: ExperimentConfig,
+    results: dict[str, TrackingResult],
+    stem: Path,
+) -> list[Path]:
+    """The tracking plot ``<stem>.png`` (one panel per output) and, for plants with a
+    3-D position (the quadrotor), its path ``<stem>_3d.png`` (the paper's Fig. 3a)."""
+    factory = problem.factory
+    title = f"{config.tracking.reference} tracking, {config.system}"
+    paths = [
+        plot_tracking(
+            results, stem.with_suffix(".png"), title=title, output_labels=factory.output_labels
+        )
+    ]
+    if factory.tracking_outputs is not None and len(factory.tracking_outputs) == 3:
+        path = stem.with_name(stem.name + "_3d.png")
+        paths.append(plot_tracking_3d(results, path, title, factory.tracking_outputs))
+    return paths
 
 
 def render_run_diagrams(

@@ -179,9 +179,9 @@ class SerialRolloutWorker(RolloutWorker):
         batch.loss[r, :completed] = loss[1 : completed + 1]
         batch.valid[r] = ok
         batch.scored[r, :completed] = True
-        if "regularized" in loggers:
-            flags = loggers["regularized"].FindLog(ctx).data()[0]
-            batch.regularized[r, : min(completed, len(flags))] = flags[:completed] > 0.5
+        if completed:  # where the controller regularised a near-singular A(x_k)
+            controller = training.law.controller
+            batch.regularized[r, :completed] = controller.RegularizedStates(x[:completed])
         if failed or completed < N:
             # The step that failed is scored with the penalty; its action is known.
             batch.diverged[r] = True

@@ -92,6 +92,7 @@ class DoublePendulumFactory(PlantFactory):
     name = "double-pendulum"
     relative_degree = (2, 2)
     angle_indices = (0, 1)
+    output_labels = ("q1 [rad]", "q2 [rad]")
 
     def __init__(self, params: DoublePendulumParams | None = None, rate_limit: float = 0.5):
         self._params = params or DoublePendulumParams()

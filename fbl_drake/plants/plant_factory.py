@@ -71,6 +71,10 @@ class PlantFactory(abc.ABC):
     angle_indices: tuple[int, ...] = ()
     #: Indices of the states that enter learned bases (None: all of them).
     feature_indices: tuple[int, ...] | None = None
+    #: Axis labels of the outputs in figures (None: y1, y2, ...).
+    output_labels: tuple[str, ...] | None = None
+    #: Outputs whose tracking error the tracking RMS measures (None: all of them).
+    tracking_outputs: tuple[int, ...] | None = None
     #: Condition number of the decoupling matrix above which derived controllers regularise.
     max_condition: float = 1e6
 

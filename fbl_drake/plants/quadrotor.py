@@ -26,16 +26,18 @@ class QuadrotorFactory(PlantFactory):
 
     The default distribution X of initial states is the paper's (positions ±2.5,
     pitch and roll ±pi/6, yaw ±pi, velocities, thrust rate and angular rates ±0.3, thrust
-    m (9.81 ± 3)), with the thrust rate and angular rates widened to ±``rate_limit``
-    (default 2.5) so that it covers what the figure-eight and corkscrew tracking runs
-    visit (DESIGN §8: the figure-eight reaches thrust rates of ≈ 2.2 and yaw rates of
-    ≈ 0.8).
+    m (9.81 ± 3)), with the angular rates widened to ±``rate_limit`` (default 1) and the
+    thrust rate to ±``thrust_rate_limit`` (default 2.5), so that it covers what the
+    figure-eight and corkscrew tracking runs visit (measured with the ideal controller:
+    thrust rates up to 2.2, yaw rate 0.79, pitch and roll rates 0.4; the tilt stays
+    within 0.33 rad, inside the paper's ±pi/6).
 
     Args:
         attitude: ``paper`` (angle rates are integrated torques) or ``rigid-body`` (Euler's
             equations and Euler-angle kinematics).
         params: the true parameters (default: m = I = 1, g = 9.81).
-        rate_limit: half-width of the thrust-rate and angular-rate ranges of X.
+        rate_limit: half-width of the angular-rate ranges of X.
+        thrust_rate_limit: half-width of the thrust-rate range of X.
     """
 
     name = "quadrotor"
@@ -43,20 +45,26 @@ class QuadrotorFactory(PlantFactory):
     angle_indices = ANGLES
     #: The dynamics do not depend on position or velocity: the learned bases leave them out.
     feature_indices = ANGLES + THRUST + RATES
+    #: Tracking RMS: the position error (x, y, z), in metres; yaw is tracked but not scored.
+    tracking_outputs = (0, 1, 2)
+    output_labels = ("x [m]", "y [m]", "z [m]", "yaw [rad]")
 
     def __init__(
         self,
         attitude: str = "paper",
         params: QuadrotorParams | None = None,
-        rate_limit: float = 2.5,
+        rate_limit: float = 1.0,
+        thrust_rate_limit: float = 2.5,
     ):
         if attitude not in ATTITUDE_MODELS:
             raise ValueError(f"attitude {attitude!r} unknown; expected one of {ATTITUDE_MODELS}")
-        if not (math.isfinite(rate_limit) and rate_limit >= 0):
-            raise ValueError(f"rate_limit must be finite and >= 0, got {rate_limit}")
+        for name, value in (("rate_limit", rate_limit), ("thrust_rate_limit", thrust_rate_limit)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
         self.attitude = attitude
         self._params = params or QuadrotorParams()
         self._rate_limit = float(rate_limit)
+        self._thrust_rate_limit = float(thrust_rate_limit)
 
     def true_params(self) -> QuadrotorParams:
         return self._params
@@ -72,12 +80,13 @@ class QuadrotorFactory(PlantFactory):
 
     def default_state_box(self) -> StateBox:
         m, g = self._params.m, self._params.gravity
-        r = self._rate_limit
+        r, r_thrust = self._rate_limit, self._thrust_rate_limit
         low = np.full(14, -0.3)
         high = np.full(14, 0.3)
         low[list(POSITION)], high[list(POSITION)] = -2.5, 2.5
         low[3:5], high[3:5] = -math.pi / 6, math.pi / 6
         low[5], high[5] = -math.pi, math.pi
         low[9], high[9] = m * (g - 3.0), m * (g + 3.0)
-        low[[10, *RATES]], high[[10, *RATES]] = -r, r
+        low[10], high[10] = -r_thrust, r_thrust
+        low[list(RATES)], high[list(RATES)] = -r, r
         return StateBox(tuple(low), tuple(high))

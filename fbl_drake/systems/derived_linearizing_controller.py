@@ -25,8 +25,8 @@ class DerivedLinearizingController(LinearizingController):
     ``max_condition``, its singular values are floored at sigma_max / ``max_condition``
     before inverting (a truncated pseudo-inverse): the input stays bounded, the law is
     exact wherever A is well conditioned, and the event is reported on the ``regularized``
-    port (1.0 at that step, else 0.0), which the training diagram logs and the rollout
-    worker counts. A non-finite A or b (a non-finite state) gives a non-finite u, which
+    port (1.0 at that step, else 0.0) and by :meth:`RegularizedStates`, with which the
+    rollout worker counts it per step (``RolloutBatch.regularized``). A non-finite A or b (a non-finite state) gives a non-finite u, which
     the rollout worker counts as a divergence.
 
     Ports:
@@ -87,6 +87,17 @@ class DerivedLinearizingController(LinearizingController):
     def IsRegularized(self, x: np.ndarray) -> bool:
         """True when A(x) is conditioned worse than ``max_condition`` (regularised)."""
         return self._inverse(np.asarray(x, float))[2]
+
+    def RegularizedStates(self, x: np.ndarray) -> np.ndarray:
+        """Vectorised :meth:`IsRegularized` for states (N, n) (one call per rollout)."""
+        x = np.atleast_2d(np.asarray(x, float))
+        _, A = self._linearization.drift_and_decoupling(x)
+        finite = np.all(np.isfinite(A), axis=(1, 2))
+        flags = np.zeros(len(x), bool)
+        if finite.any():
+            s = np.linalg.svd(A[finite], compute_uv=False)
+            flags[finite] = s[:, -1] <= s[:, 0] / self._max_condition
+        return flags
 
     def _calc_regularized(self, context: Context, output: BasicVector) -> None:
         output.SetAtIndex(0, float(self.IsRegularized(self._x_port.Eval(context))))

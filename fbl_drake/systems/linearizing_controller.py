@@ -49,6 +49,11 @@ class LinearizingController(LeafSystem):
         """(beta(x), alpha(x)) with u = beta + alpha v."""
         raise NotImplementedError
 
+    def RegularizedStates(self, x: np.ndarray) -> np.ndarray:
+        """For states (N, n): True where the controller regularised its decoupling matrix
+        rather than inverting it exactly (never, for controllers that do not)."""
+        return np.zeros(len(np.atleast_2d(x)), bool)
+
     def _calc_u(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(
             self.CalcControl(self._x_port.Eval(context), self._v_port.Eval(context))
