@@ -7,9 +7,9 @@ from pydrake.symbolic import MakeVectorVariable
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.primitives import SymbolicVectorSystem
 
-from fbl_drake.linearization.derived_linearization import derive_linearization
+from fbl_drake.linearization.derived_linearization import PlantInputPort, derive_linearization
 from fbl_drake.linearization.reference_chains import brunovsky_matrices
-from fbl_drake.plants import DoublePendulumFactory
+from fbl_drake.plants import DoublePendulumFactory, QuadrotorFactory
 from fbl_drake.systems.derived_linearizing_controller import DerivedLinearizingController
 from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController
 
@@ -61,21 +61,32 @@ def test_vectorised_calls_equal_one_state_calls(factory, samples):
         np.testing.assert_allclose(A[k], Ak, rtol=1e-13)
 
 
-def test_xi_derivative_along_a_simulated_trajectory_is_the_chain_of_integrators(factory):
+FACTORIES = {
+    "double-pendulum": DoublePendulumFactory,
+    "quadrotor-paper": lambda: QuadrotorFactory("paper"),
+    "quadrotor-rigid-body": lambda: QuadrotorFactory("rigid-body"),
+}
+
+
+@pytest.mark.parametrize("name", FACTORIES)
+def test_xi_derivative_along_a_simulated_trajectory_is_the_chain_of_integrators(name):
     # d/dt xi(x(t)) = A_c xi + B_c (b(x) + A(x) u) for the reference chains (A_c, B_c):
-    # checked by central differences of xi along a simulated trajectory under constant u.
-    linearization = factory.linearization(factory.true_params())
+    # checked by central differences of xi along a simulated trajectory under constant u,
+    # at random states, on the nominal model (non-unit parameters).
+    factory = FACTORIES[name]()
+    params = factory.nominal_params(0.6)
+    linearization = factory.linearization(params)
     A_c, B_c = brunovsky_matrices(linearization.relative_degree)
-    plant = factory.make_plant(factory.true_params())
+    plant = factory.make_plant(params)
     rng = np.random.default_rng(2)
     h = 1e-4
     for x0 in factory.default_state_box().sample(rng, 4):
-        u = rng.normal(size=2)
+        u = rng.normal(size=factory.num_outputs)
         simulator = Simulator(plant)
         simulator.get_mutable_integrator().set_target_accuracy(1e-12)
         context = simulator.get_mutable_context()
         context.SetContinuousState(x0)
-        plant.get_actuation_input_port().FixValue(context, u)
+        PlantInputPort(plant).FixValue(context, u)
         xs = []
         for t in (0.0, h, 2 * h):
             simulator.AdvanceTo(t)
