@@ -15,6 +15,7 @@ import torch
 from fbl_drake.learning.checkpoint import load_checkpoint, save_checkpoint
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
+from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import RolloutWorker
 
 #: callback(learner, metrics) after each epoch; returning False stops learning.
@@ -24,8 +25,10 @@ Callback = Callable[["Learner", dict[str, float]], bool | None]
 class Learner(abc.ABC):
     """Learns theta of the problem's correction from rollout batches.
 
-    Subclasses implement :meth:`collect_rollouts` and :meth:`update`; :meth:`learn` ties
-    them with metrics, callbacks and atomic checkpoints. All randomness comes from one
+    The base class owns collection (:meth:`collect_rollouts`) and the loop (:meth:`learn`,
+    with metrics, callbacks and atomic checkpoints); a subclass says how many rollouts an
+    epoch has and how much exploration noise they get (:meth:`num_rollouts`,
+    :meth:`noise_std`) and implements :meth:`update`. All randomness comes from one
     ``numpy.random.Generator`` seeded by ``seed`` and saved in checkpoints, so a resumed run
     continues exactly as an uninterrupted one.
 
@@ -48,10 +51,35 @@ class Learner(abc.ABC):
         self.theta = problem.parameterization.initial_parameters()
         self.epoch = 0
         self.history: list[dict[str, float]] = []
+        #: theta and noise standard deviation of the last :meth:`collect_rollouts` (the
+        #: behaviour policy of that batch, for learners that reuse it over several steps).
+        self.behaviour_theta = self.theta.copy()
+        self.behaviour_noise_std: float | np.ndarray = 0.0
 
     @abc.abstractmethod
+    def num_rollouts(self) -> int:
+        """Rollouts of this epoch's batch."""
+
+    @abc.abstractmethod
+    def noise_std(self) -> float | np.ndarray:
+        """Standard deviation of this epoch's exploration noise w_k (a scalar or one entry
+        per input, input units)."""
+
     def collect_rollouts(self) -> RolloutBatch:
-        """Collect this epoch's batch with the current controller."""
+        """Collect this epoch's batch with the current controller.
+
+        Draws x_0 ~ X, v_k ~ V and w_k ~ N(0, noise_std²) from the learner's generator (in
+        that order), records the behaviour policy (``behaviour_theta``,
+        ``behaviour_noise_std``) and runs the requests through the worker.
+        """
+        p = self.problem
+        noise_std = self.noise_std()
+        requests = RolloutRequests.sample(
+            self.rng, p.state_box, self.num_rollouts(), p.num_steps, p.num_inputs, noise_std
+        )
+        self.behaviour_theta = self.theta.copy()
+        self.behaviour_noise_std = noise_std
+        return self.worker.collect(self.theta, requests)
 
     @abc.abstractmethod
     def update(self, batch: RolloutBatch) -> dict[str, float]:

@@ -11,7 +11,6 @@ from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
-from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import RolloutWorker
 
 
@@ -102,17 +101,11 @@ class LeastSquares(Learner):
     def num_transitions(self) -> int:
         return len(self._x)
 
-    def collect_rollouts(self) -> RolloutBatch:
-        p = self.problem
-        requests = RolloutRequests.sample(
-            self.rng,
-            p.state_box,
-            self.config.rollouts_per_round,
-            p.num_steps,
-            p.num_inputs,
-            self.config.noise_std,
-        )
-        return self.worker.collect(self.theta, requests)
+    def num_rollouts(self) -> int:
+        return self.config.rollouts_per_round
+
+    def noise_std(self) -> float:
+        return self.config.noise_std
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         t = batch.transitions()

@@ -2,7 +2,7 @@
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -10,7 +10,6 @@ import torch
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
-from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import RolloutWorker
 
 SIGMA_SCHEDULES = ("constant", "linear", "exponential")
@@ -63,8 +62,17 @@ class ReinforceConfig:
             raise ValueError(f"reinforce.optimizer {self.optimizer!r} not in {OPTIMIZERS}")
 
 
-def sigma_at(config: ReinforceConfig, epoch: int, epochs: int) -> float:
-    """The exploration standard deviation at ``epoch`` of ``epochs``."""
+class SigmaSchedule(Protocol):
+    """Settings with a sigma schedule (:class:`ReinforceConfig`, PPO's config)."""
+
+    sigma: float
+    sigma_final: float
+    sigma_schedule: str
+
+
+def sigma_at(config: SigmaSchedule, epoch: int, epochs: int) -> float:
+    """The exploration standard deviation at ``epoch`` of ``epochs`` (``constant`` or an
+    unknown schedule: ``config.sigma``)."""
     fraction = 0.0 if epochs <= 1 else min(epoch / (epochs - 1), 1.0)
     if config.sigma_schedule == "linear":
         return config.sigma + fraction * (config.sigma_final - config.sigma)
@@ -106,17 +114,11 @@ class Reinforce(Learner):
     def sigma(self) -> float:
         return sigma_at(self.config, self.epoch, self.planned_epochs)
 
-    def collect_rollouts(self) -> RolloutBatch:
-        p = self.problem
-        requests = RolloutRequests.sample(
-            self.rng,
-            p.state_box,
-            self.config.rollouts_per_epoch,
-            p.num_steps,
-            p.num_inputs,
-            self.sigma(),
-        )
-        return self.worker.collect(self.theta, requests)
+    def num_rollouts(self) -> int:
+        return self.config.rollouts_per_epoch
+
+    def noise_std(self) -> float:
+        return self.sigma()
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         mask = batch.scored
