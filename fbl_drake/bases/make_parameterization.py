@@ -9,10 +9,11 @@ import numpy as np
 from fbl_drake.bases.angle_features import AngleFeatures
 from fbl_drake.bases.gaussian_rbf_basis import GaussianRbfBasis
 from fbl_drake.bases.linear_correction import LinearCorrection
+from fbl_drake.bases.mlp_correction import MlpCorrection
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.bases.polynomial_basis import PolynomialBasis
 
-BASIS_KINDS = ("rbf", "polynomial")
+BASIS_KINDS = ("rbf", "polynomial", "mlp")
 
 
 def make_parameterization(
@@ -25,17 +26,19 @@ def make_parameterization(
     width_scale: float = 1.0,
     degree: int = 2,
     feature_indices: Sequence[int] | None = None,
+    hidden_sizes: Sequence[int] = (64, 64),
 ) -> Parameterization:
-    """A linear-in-theta correction on standardised (sin q, cos q, other states) features.
+    """A correction on standardised (sin q, cos q, other states) features.
 
     Args:
         kind: ``"rbf"`` (Gaussian RBFs with random centres among the samples' features,
             width ``width_scale`` times the median centre distance) or ``"polynomial"``
-            (all monomials up to ``degree``).
+            (all monomials up to ``degree``), both linear in theta; or ``"mlp"`` (a tanh
+            network with ``hidden_sizes``, :class:`MlpCorrection`).
         state_samples: (N, n) samples of X, used to standardise features and place centres.
         angle_indices: which states are angles.
         num_inputs: q.
-        rng: the generator that places RBF centres.
+        rng: the generator that places RBF centres or draws the MLP's initial weights.
         feature_indices: the states that enter the features (default: all).
 
     Raises:
@@ -49,6 +52,8 @@ def make_parameterization(
         )
     elif kind == "polynomial":
         basis = PolynomialBasis(features.num_features, degree)
+    elif kind == "mlp":
+        return MlpCorrection(features, num_inputs, hidden_sizes, rng)
     else:
         raise ValueError(f"unknown basis {kind!r}; expected one of {BASIS_KINDS}")
     return LinearCorrection(features, basis, num_inputs)

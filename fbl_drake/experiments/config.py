@@ -45,11 +45,12 @@ class BasisConfig:
     """The learned correction's basis.
 
     Attributes:
-        kind: ``rbf`` or ``polynomial``.
+        kind: ``rbf``, ``polynomial`` (both linear in theta) or ``mlp`` (a tanh network).
         num_functions: number of RBFs (paper: 150).
         width_scale: RBF width as a multiple of the median distance between centres.
         degree: polynomial degree.
         num_state_samples: samples of X used to standardise features and place centres.
+        hidden_sizes: the MLP's hidden widths (paper: [64, 64] quadrotor, [128, 128] arm).
     """
 
     kind: str = "rbf"
@@ -57,6 +58,7 @@ class BasisConfig:
     width_scale: float = 1.0
     degree: int = 3
     num_state_samples: int = 4096
+    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
 
 
 @dataclass
@@ -190,6 +192,13 @@ class ExperimentConfig:
             raise ValueError(
                 f"basis.num_state_samples ({self.basis.num_state_samples}) must be >= "
                 f"basis.num_functions ({self.basis.num_functions})"
+            )
+        if self.basis.kind == "mlp" and (
+            not self.basis.hidden_sizes or min(self.basis.hidden_sizes) < 1
+        ):
+            raise ValueError(
+                f"basis.hidden_sizes must list one or more widths >= 1 (e.g. [64, 64]), got "
+                f"{self.basis.hidden_sizes!r}"
             )
         if not (math.isfinite(self.rate_limit) and self.rate_limit >= 0):
             raise ValueError(f"rate_limit must be finite and >= 0, got {self.rate_limit!r}")

@@ -60,6 +60,7 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
         width_scale=config.basis.width_scale,
         degree=config.basis.degree,
         feature_indices=factory.feature_indices,
+        hidden_sizes=config.basis.hidden_sizes,
     )
     return LinearizationProblem(
         factory,
