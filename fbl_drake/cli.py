@@ -41,8 +41,9 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("system", choices=sorted(PLANT_FACTORIES), help="the plant family")
     train.add_argument(
         "--learner",
-        choices=LEARNERS,
-        help="least-squares (default, for linear bases) or reinforce (the paper's)",
+        choices=tuple(LEARNERS),
+        help="least-squares (default, for linear bases), reinforce (the paper's) or ppo "
+        "(clipped surrogate, GAE; for any basis, e.g. -o basis.kind=mlp)",
     )
     train.add_argument("--seed", type=int, help="seed of every random draw of training")
     train.add_argument(
@@ -53,7 +54,7 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--epochs",
         type=int,
-        help="epochs (reinforce) or rounds (least-squares); default from the config",
+        help="epochs (reinforce, ppo) or rounds (least-squares); default from the config",
     )
     train.add_argument(
         "--output",
@@ -109,7 +110,8 @@ def _train(args: argparse.Namespace) -> int:
         config_file = config_file or args.output / CONFIG_FILE
     config = load_config(config_file, overrides + [f"system={args.system}"])
     if args.epochs is not None:
-        key = "reinforce.epochs" if config.learner == "reinforce" else "least_squares.rounds"
+        entry = LEARNERS[config.learner]
+        key = f"{entry.config_attribute}.{entry.epochs_setting}"
         config = load_config(
             config_file, overrides + [f"system={args.system}", f"{key}={args.epochs}"]
         )

@@ -99,7 +99,7 @@ def test_overrides_apply_after_the_file_and_in_order(tmp_path):
         ("dt=fast", "fast"),
         ("reinforce.normalize_advantages=maybe", "maybe"),
         ("basis.kind=fourier", "fourier"),
-        ("learner=ppo", "ppo"),
+        ("learner=sac", "sac"),
         ("system=cartpole", "cartpole"),
         ("tracking.reference=triangle", "triangle"),
         ("dt=-0.1", "-0.1"),

@@ -13,10 +13,34 @@ import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from fbl_drake.bases.make_parameterization import BASIS_KINDS
-from fbl_drake.learning.least_squares import LeastSquaresConfig
-from fbl_drake.learning.reinforce import ReinforceConfig
+from fbl_drake.learning.learner import Learner
+from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
+from fbl_drake.learning.ppo import PPO, PPOConfig
+from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
 
-LEARNERS = ("least-squares", "reinforce")
+
+@dataclass(frozen=True)
+class LearnerEntry:
+    """One learner of the registry :data:`LEARNERS`.
+
+    Attributes:
+        learner_class: built as ``learner_class(problem, settings, seed=seed)``.
+        config_attribute: the :class:`ExperimentConfig` field holding its settings.
+        epochs_setting: the field of those settings that the CLI's ``--epochs`` sets.
+    """
+
+    learner_class: type[Learner]
+    config_attribute: str
+    epochs_setting: str
+
+
+#: Every learner by name: a learner is one class, one entry here and one settings field of
+#: ExperimentConfig.
+LEARNERS: dict[str, LearnerEntry] = {
+    "least-squares": LearnerEntry(LeastSquares, "least_squares", "rounds"),
+    "reinforce": LearnerEntry(Reinforce, "reinforce", "epochs"),
+    "ppo": LearnerEntry(PPO, "ppo", "epochs"),
+}
 REFERENCES = ("sinusoid", "square-wave", "figure-eight", "corkscrew")
 ATTITUDES = ("paper", "rigid-body")
 
@@ -111,7 +135,9 @@ class ExperimentConfig:
         system: the plant family (``double-pendulum`` or ``quadrotor``); its own defaults
             (``SYSTEM_DEFAULTS``) apply to every setting not given.
         seed: the seed of every random draw of training (basis centres, rollouts).
-        learner: ``least-squares`` (default for linear bases) or ``reinforce`` (the paper's).
+        learner: ``least-squares`` (default for linear bases), ``reinforce`` (the paper's
+            for the double pendulum) or ``ppo`` (the paper's for the quadrotor); see
+            :data:`LEARNERS`.
         nominal_scale: nominal model parameters = true ones times this (paper: 0.5).
         dt: sample period of the zero-order hold (s).
         num_steps: samples per training rollout (paper: 0.25 s / 0.05 s = 5).
@@ -138,6 +164,7 @@ class ExperimentConfig:
     basis: BasisConfig = field(default_factory=BasisConfig)
     reinforce: ReinforceConfig = field(default_factory=ReinforceConfig)
     least_squares: LeastSquaresConfig = field(default_factory=LeastSquaresConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
@@ -152,7 +179,7 @@ class ExperimentConfig:
         if self.attitude not in ATTITUDES:
             raise ValueError(f"attitude {self.attitude!r} unknown; expected one of {ATTITUDES}")
         if self.learner not in LEARNERS:
-            raise ValueError(f"learner {self.learner!r} unknown; expected one of {LEARNERS}")
+            raise ValueError(f"learner {self.learner!r} unknown; expected one of {tuple(LEARNERS)}")
         if self.basis.kind not in BASIS_KINDS:
             raise ValueError(
                 f"basis.kind {self.basis.kind!r} unknown; expected one of {BASIS_KINDS}"
@@ -202,8 +229,8 @@ class ExperimentConfig:
             )
         if not (math.isfinite(self.rate_limit) and self.rate_limit >= 0):
             raise ValueError(f"rate_limit must be finite and >= 0, got {self.rate_limit!r}")
-        self.reinforce.validate()
-        self.least_squares.validate()
+        for entry in LEARNERS.values():
+            getattr(self, entry.config_attribute).validate()
         return self
 
 

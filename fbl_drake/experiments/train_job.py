@@ -17,14 +17,12 @@ from fbl_drake.analysis.persistency_of_excitation import (
 from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.bases.make_parameterization import make_parameterization
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
-from fbl_drake.experiments.config import ExperimentConfig, dump_config, load_config
+from fbl_drake.experiments.config import LEARNERS, ExperimentConfig, dump_config, load_config
 from fbl_drake.experiments.evaluation import Evaluator, LossEvaluation, build_tracking, track
 from fbl_drake.experiments.figures import plot_learning_curve, plot_tracking, plot_tracking_3d
 from fbl_drake.experiments.json_files import dumps_strict
 from fbl_drake.learning.learner import Learner
-from fbl_drake.learning.least_squares import LeastSquares
 from fbl_drake.learning.problem import LinearizationProblem
-from fbl_drake.learning.reinforce import Reinforce
 from fbl_drake.plants import PLANT_FACTORIES, PlantFactory
 
 CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE = (
@@ -75,10 +73,10 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
 
 
 def make_learner(config: ExperimentConfig, problem: LinearizationProblem) -> Learner:
+    """The learner ``config.learner`` of the registry, with its settings and seed."""
     seed = int(np.random.SeedSequence([config.seed, 2]).generate_state(1)[0])
-    if config.learner == "reinforce":
-        return Reinforce(problem, config.reinforce, seed=seed)
-    return LeastSquares(problem, config.least_squares, seed=seed)
+    entry = LEARNERS[config.learner]
+    return entry.learner_class(problem, getattr(config, entry.config_attribute), seed=seed)
 
 
 @dataclass

@@ -86,7 +86,7 @@ class LeastSquares(Learner):
         if not isinstance(problem.parameterization, LinearCorrection):
             raise ValueError(
                 "least-squares needs a correction linear in theta (rbf or polynomial basis), got "
-                f"{type(problem.parameterization).__name__}; use the reinforce learner instead"
+                f"{type(problem.parameterization).__name__}; use the ppo or reinforce learner instead"
             )
         super().__init__(problem, worker, seed)
         self.config = config

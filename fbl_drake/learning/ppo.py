@@ -1,0 +1,499 @@
+"""PPO: a Gaussian policy around u_hat_theta, GAE(lambda) on a learned value function,
+normalised advantages and the clipped surrogate, several epochs of minibatches per batch."""
+
+import contextlib
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from fbl_drake.bases.angle_features import AngleFeatures
+from fbl_drake.bases.mlp_correction import FlatMlp
+from fbl_drake.bases.parameterization import Parameterization
+from fbl_drake.learning.learner import Learner
+from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.learning.reinforce import SIGMA_SCHEDULES, sigma_at
+from fbl_drake.learning.rollout_batch import RolloutBatch
+from fbl_drake.learning.rollout_worker import RolloutWorker
+
+#: ``learned``: sigma is a trained, state-independent parameter (one per input); the others
+#: are the schedules of :func:`fbl_drake.learning.reinforce.sigma_at`.
+PPO_SIGMA_SCHEDULES = ("learned", *SIGMA_SCHEDULES)
+#: state samples drawn to standardise the value function's features.
+VALUE_FEATURE_SAMPLES = 4096
+
+
+@dataclass
+class PPOConfig:
+    """Settings of :class:`PPO` (checked when constructed and by :meth:`validate`).
+
+    The budget defaults are the paper's quadrotor (2,500 epochs of 50 rollouts).
+
+    Attributes:
+        epochs: epochs (batches) to train.
+        rollouts_per_epoch: rollouts per batch.
+        sigma: the policy's standard deviation at the start (input units).
+        sigma_final: its value at the last epoch (scheduled sigma only).
+        sigma_schedule: ``learned`` (a log-std parameter per input, trained with theta),
+            ``constant``, ``linear`` or ``exponential``.
+        learning_rate: Adam's step size for theta (and the log-std).
+        value_learning_rate: Adam's step size for the value function.
+        gamma: the discount. 0 credits each action with its own step's loss only, which is
+            exact here: l_k depends only on x_k and u_k (DESIGN §8: 0.99 plateaus at
+            0.4..0.8 of the nominal loss on the quadrotor, 0 reaches about 0.01).
+        gae_lambda: GAE's lambda (matters only when gamma > 0).
+        clip_range: epsilon of the clipped surrogate, ratios beyond 1 +- epsilon give no
+            gradient.
+        optimisation_epochs: passes over each batch.
+        minibatch_size: transitions per optimiser step (the last minibatch of a pass may
+            be smaller).
+        entropy_coefficient: weight of the policy's entropy bonus (learned sigma only).
+        max_grad_norm: gradients are clipped to this norm, for the policy and the value
+            function separately.
+        normalize_advantages: standardise advantages over the batch.
+        value_hidden_sizes: hidden widths of the value function's tanh MLP.
+    """
+
+    epochs: int = 2500
+    rollouts_per_epoch: int = 50
+    sigma: float = 1.0
+    sigma_final: float = 1.0
+    sigma_schedule: str = "learned"
+    learning_rate: float = 3e-4
+    value_learning_rate: float = 1e-3
+    gamma: float = 0.0
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    optimisation_epochs: int = 10
+    minibatch_size: int = 250
+    entropy_coefficient: float = 0.0
+    max_grad_norm: float = 0.5
+    normalize_advantages: bool = True
+    value_hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        for name in ("epochs", "rollouts_per_epoch", "optimisation_epochs", "minibatch_size"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"ppo.{name} must be an integer >= 1, got {value!r}")
+        for name in ("sigma", "sigma_final", "learning_rate", "value_learning_rate"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ppo.{name} must be finite and > 0, got {value!r}")
+        for name in ("gamma", "gae_lambda"):
+            value = getattr(self, name)
+            if not 0 <= value <= 1:
+                raise ValueError(
+                    f"ppo.{name} must be in [0, 1], got {value!r} (gamma 0: per-step credit)"
+                )
+        if not 0 < self.clip_range < 1:
+            raise ValueError(
+                f"ppo.clip_range must be in (0, 1) (e.g. 0.2), got {self.clip_range!r}"
+            )
+        if not (math.isfinite(self.max_grad_norm) and self.max_grad_norm > 0):
+            raise ValueError(
+                f"ppo.max_grad_norm must be finite and > 0, got {self.max_grad_norm!r}"
+            )
+        if not (math.isfinite(self.entropy_coefficient) and self.entropy_coefficient >= 0):
+            raise ValueError(
+                f"ppo.entropy_coefficient must be finite and >= 0, got {self.entropy_coefficient!r}"
+            )
+        if self.sigma_schedule not in PPO_SIGMA_SCHEDULES:
+            raise ValueError(
+                f"ppo.sigma_schedule {self.sigma_schedule!r} not in {PPO_SIGMA_SCHEDULES}"
+            )
+        if not self.value_hidden_sizes or min(self.value_hidden_sizes) < 1:
+            raise ValueError(
+                f"ppo.value_hidden_sizes must list one or more widths >= 1 (e.g. [64, 64]), got "
+                f"{self.value_hidden_sizes!r}"
+            )
+
+    @property
+    def learns_sigma(self) -> bool:
+        return self.sigma_schedule == "learned"
+
+
+# The loss pieces ------------------------------------------------------------------------
+
+
+def generalized_advantages(
+    rewards: np.ndarray, values: np.ndarray, alive: np.ndarray, gamma: float, lam: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """GAE(lambda) advantages and returns on an (R, N) grid of rollouts.
+
+    ``alive[r, k]`` marks the steps that happened; a rollout's steps are a prefix of its
+    row. Step k is followed by step k + 1 only if ``alive[r, k + 1]``: after a rollout's
+    last step (the horizon N, whose objective ends there, or the penalised step at which it
+    diverged) nothing is bootstrapped. delta_k = r_k + gamma V_{k+1} - V_k,
+    A_k = delta_k + gamma lambda A_{k+1}, returns A_k + V_k. Entries where ``alive`` is
+    False are 0 (whatever ``rewards`` and ``values`` hold there).
+
+    Args:
+        rewards: (R, N) rewards r_k.
+        values: (R, N) value estimates V(s_k).
+        alive: (R, N) bool.
+        gamma: the discount.
+        lam: GAE's lambda.
+
+    Returns:
+        (advantages, returns), each (R, N).
+    """
+    alive = np.asarray(alive, bool)
+    rewards = np.where(alive, rewards, 0.0)
+    values = np.where(alive, values, 0.0)
+    R, N = rewards.shape
+    advantages = np.zeros((R, N))
+    following = np.zeros(R)  # A_{k+1}
+    for k in reversed(range(N)):
+        if k + 1 < N:
+            continues = alive[:, k + 1]
+            next_value = values[:, k + 1]  # 0 where the rollout has ended
+        else:
+            continues, next_value = np.zeros(R, bool), np.zeros(R)
+        delta = rewards[:, k] + gamma * next_value - values[:, k]
+        following = np.where(alive[:, k], delta + gamma * lam * continues * following, 0.0)
+        advantages[:, k] = following
+    return advantages, np.where(alive, advantages + values, 0.0)
+
+
+def normalised(advantages: np.ndarray) -> np.ndarray:
+    """(A - mean A) / (std A + 1e-8), population std; a single advantage becomes 0."""
+    advantages = np.asarray(advantages, float)
+    return (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+
+def gaussian_log_prob(u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """log N(u; mean, diag(exp(log_std)²)) over the last axis."""
+    z = (u - mean) * torch.exp(-log_std)
+    q = u.shape[-1]
+    return -0.5 * torch.sum(z**2, dim=-1) - torch.sum(log_std) - 0.5 * q * math.log(2 * math.pi)
+
+
+def gaussian_entropy(log_std: torch.Tensor) -> torch.Tensor:
+    """Entropy of N(., diag(exp(log_std)²)): sum(log_std) + q/2 log(2 pi e)."""
+    return torch.sum(log_std) + 0.5 * log_std.numel() * (1.0 + math.log(2 * math.pi))
+
+
+def clipped_surrogate_loss(
+    log_ratio: torch.Tensor, advantages: torch.Tensor, clip_range: float
+) -> torch.Tensor:
+    """-mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A)) with rho = exp(log_ratio)."""
+    ratio = torch.exp(log_ratio)
+    clipped = torch.clamp(ratio, 1.0 - clip_range, 1.0 + clip_range)
+    return -torch.mean(torch.minimum(ratio * advantages, clipped * advantages))
+
+
+def value_loss(predicted: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
+    """mean((V - R)²)."""
+    return torch.mean((predicted - returns) ** 2)
+
+
+@contextlib.contextmanager
+def torch_threads(count: int) -> Iterator[None]:
+    """Run torch's intra-op work on ``count`` threads inside the block, then restore.
+
+    PPO's networks are small: a second thread barely helps, and where the cores are busy
+    (rollout workers, other jobs) OpenMP's waiting threads made updates 5-20x slower on the
+    2-core machine. One thread also makes the numbers independent of the machine's setting.
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+# The trainable state --------------------------------------------------------------------
+
+
+class ValueFunction:
+    """V(x, v): a tanh MLP (:class:`FlatMlp` layout) on the features z(x) concatenated
+    with v (l_k depends on x_k, v_k and u_k), its flat weights a float64 tensor.
+
+    Args:
+        features: the feature map z(x).
+        num_inputs: q.
+        hidden_sizes: hidden widths.
+        rng: the generator of the initial weights (Glorot uniform, zero biases).
+    """
+
+    def __init__(
+        self,
+        features: AngleFeatures,
+        num_inputs: int,
+        hidden_sizes: list[int],
+        rng: np.random.Generator,
+    ):
+        self.features = features
+        self.network = FlatMlp((features.num_features + num_inputs, *hidden_sizes, 1))
+        self.params = torch.tensor(
+            self.network.initial_parameters(rng, output_scale=1.0), requires_grad=True
+        )
+
+    def inputs(self, x: np.ndarray, v: np.ndarray) -> torch.Tensor:
+        """The network's inputs (T, F + q) for states x (T, n) and virtual inputs v (T, q)."""
+        return torch.from_numpy(np.concatenate([self.features(x), v], axis=-1))
+
+    def __call__(self, inputs: torch.Tensor) -> torch.Tensor:
+        """V at ``inputs`` from :meth:`inputs`, shape (T,)."""
+        return self.network.forward_torch(self.params, inputs)[..., 0]
+
+
+class ActorCritic:
+    """PPO's trainable state and its update, independent of any diagram.
+
+    The actor is the Gaussian policy u ~ N(u_hat_theta(x, v), diag(sigma²)) with theta the
+    correction's parameters and log sigma a parameter (learned sigma) or given per batch
+    (scheduled sigma); the critic is a :class:`ValueFunction`. Each has its Adam.
+
+    Args:
+        parameterization: the correction family of theta.
+        theta: the starting theta.
+        value_features: the value function's feature map.
+        config: the settings.
+        rng: the generator of the value function's initial weights.
+    """
+
+    def __init__(
+        self,
+        parameterization: Parameterization,
+        theta: np.ndarray,
+        value_features: AngleFeatures,
+        config: PPOConfig,
+        rng: np.random.Generator,
+    ):
+        self.parameterization = parameterization
+        self.config = config
+        q = parameterization.num_inputs
+        self.theta = torch.tensor(np.asarray(theta, float), requires_grad=True)
+        self.log_std = torch.full(
+            (q,), math.log(config.sigma), dtype=torch.float64, requires_grad=config.learns_sigma
+        )
+        self.value = ValueFunction(value_features, q, list(config.value_hidden_sizes), rng)
+        policy_params = [self.theta] + ([self.log_std] if config.learns_sigma else [])
+        self.policy_optimizer = torch.optim.Adam(policy_params, lr=config.learning_rate)
+        self.value_optimizer = torch.optim.Adam([self.value.params], lr=config.value_learning_rate)
+
+    def sigma(self) -> np.ndarray:
+        """The policy's current standard deviations (q,)."""
+        return np.exp(self.log_std.detach().numpy()).copy()
+
+    def update(
+        self,
+        batch: RolloutBatch,
+        theta: np.ndarray,
+        behaviour_theta: np.ndarray,
+        behaviour_std: float | np.ndarray,
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, dict[str, float]]:
+        """One PPO update on a batch, on one torch thread; returns (the new theta, metrics).
+
+        Args:
+            batch: rollouts collected with the behaviour policy.
+            theta: where the update starts (the learner's current theta).
+            behaviour_theta: theta the batch was collected with.
+            behaviour_std: the collection's noise standard deviation (scalar or (q,)).
+            rng: the generator that shuffles minibatches.
+        """
+        with torch_threads(1):
+            return self._update(batch, theta, behaviour_theta, behaviour_std, rng)
+
+    def _update(
+        self,
+        batch: RolloutBatch,
+        theta: np.ndarray,
+        behaviour_theta: np.ndarray,
+        behaviour_std: float | np.ndarray,
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, dict[str, float]]:
+        cfg, param = self.config, self.parameterization
+        q = param.num_inputs
+        x_grid = batch.x[:, :-1]
+        w_grid = batch.u - batch.u_hat
+        # Steps with a loss (valid, or the penalised step of a divergence) whose data are
+        # finite; a rollout that failed before its first sample gives none.
+        alive = (
+            batch.scored
+            & np.all(np.isfinite(x_grid), axis=-1)
+            & np.all(np.isfinite(batch.u_hat), axis=-1)
+            & np.all(np.isfinite(w_grid), axis=-1)
+        )
+        alive &= np.cumprod(alive, axis=1).astype(bool)  # a prefix of each rollout
+        T = int(alive.sum())
+        if T == 0:
+            return np.asarray(theta, float).copy(), {"sigma": float(np.mean(self.sigma()))}
+        x, v = x_grid[alive], batch.v[alive]
+        w, u_hat, u = w_grid[alive], batch.u_hat[alive], batch.u[alive]
+
+        value_inputs = self.value.inputs(x, v)
+        with torch.no_grad():
+            values = np.zeros(alive.shape)
+            values[alive] = self.value(value_inputs).numpy()
+        rewards = np.where(alive, -batch.loss, 0.0)
+        advantages, returns = generalized_advantages(
+            rewards, values, alive, cfg.gamma, cfg.gae_lambda
+        )
+        advantages, returns = advantages[alive], returns[alive]
+        if cfg.normalize_advantages:
+            advantages = normalised(advantages)
+
+        # The policy mean at a logged step for any theta: the logged mean minus the
+        # behaviour correction plus the current one (the nominal part does not change).
+        offset = u_hat - param.correction(behaviour_theta, x, v)
+        log_std_b = torch.from_numpy(np.log(np.broadcast_to(behaviour_std, (q,))).astype(float))
+        w_t = torch.from_numpy(w)
+        log_prob_old = gaussian_log_prob(w_t, torch.zeros_like(w_t), log_std_b)
+        u_t = torch.from_numpy(u)
+        x_t, v_t, offset_t = torch.from_numpy(x), torch.from_numpy(v), torch.from_numpy(offset)
+        adv_t, ret_t = torch.from_numpy(advantages), torch.from_numpy(returns)
+        if not cfg.learns_sigma:
+            with torch.no_grad():
+                self.log_std.copy_(log_std_b)
+
+        with torch.no_grad():
+            self.theta.copy_(torch.from_numpy(np.asarray(theta, float)))
+
+        def policy_loss(index: torch.Tensor | slice) -> tuple[torch.Tensor, torch.Tensor]:
+            mean = offset_t[index] + param.correction_torch(self.theta, x_t[index], v_t[index])
+            log_ratio = gaussian_log_prob(u_t[index], mean, self.log_std) - log_prob_old[index]
+            return clipped_surrogate_loss(log_ratio, adv_t[index], cfg.clip_range), log_ratio
+
+        with torch.no_grad():
+            loss_start = float(policy_loss(slice(None))[0])
+        policy_params = self.policy_optimizer.param_groups[0]["params"]
+        sums = {"policy_loss": 0.0, "value_loss": 0.0, "grad_norm": 0.0, "clip_fraction": 0.0}
+        steps = 0
+        for _ in range(cfg.optimisation_epochs):
+            order = torch.from_numpy(rng.permutation(T))
+            for start in range(0, T, cfg.minibatch_size):
+                index = order[start : start + cfg.minibatch_size]
+                surrogate, log_ratio = policy_loss(index)
+                entropy = gaussian_entropy(self.log_std)
+                critic_loss = value_loss(self.value(value_inputs[index]), ret_t[index])
+                self.policy_optimizer.zero_grad()
+                self.value_optimizer.zero_grad()
+                # The two losses share no parameters: one backward pass serves both.
+                (surrogate - cfg.entropy_coefficient * entropy + critic_loss).backward()
+                grad_norm = torch.nn.utils.clip_grad_norm_(policy_params, cfg.max_grad_norm)
+                torch.nn.utils.clip_grad_norm_([self.value.params], cfg.max_grad_norm)
+                self.policy_optimizer.step()
+                self.value_optimizer.step()
+
+                with torch.no_grad():
+                    clipped = (torch.abs(torch.exp(log_ratio) - 1.0) > cfg.clip_range).double()
+                sums["policy_loss"] += float(surrogate.detach())
+                sums["value_loss"] += float(critic_loss.detach())
+                sums["grad_norm"] += float(grad_norm)
+                sums["clip_fraction"] += float(clipped.mean())
+                steps += 1
+        with torch.no_grad():
+            loss_end, log_ratio = policy_loss(slice(None))
+            approx_kl = float(torch.mean(torch.exp(log_ratio) - 1.0 - log_ratio))
+        metrics = {k: s / steps for k, s in sums.items()}
+        metrics.update(
+            {
+                "sigma": float(np.mean(self.sigma())),
+                "policy_loss_start": loss_start,
+                "policy_loss_end": float(loss_end),
+                "approx_kl": approx_kl,
+                "entropy": float(gaussian_entropy(self.log_std.detach())),
+                "optimiser_steps": steps,
+            }
+        )
+        return self.theta.detach().numpy().copy(), metrics
+
+    def state_dict(self) -> dict[str, Any]:
+        features = self.value.features
+        return {
+            "log_std": self.log_std.detach().clone(),
+            "value": self.value.params.detach().clone(),
+            "value_feature_mean": torch.from_numpy(features.mean.copy()),
+            "value_feature_scale": torch.from_numpy(features.scale.copy()),
+            "policy_optimizer": self.policy_optimizer.state_dict(),
+            "value_optimizer": self.value_optimizer.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any], theta: np.ndarray) -> None:
+        with torch.no_grad():
+            self.theta.copy_(torch.from_numpy(np.asarray(theta, float)))
+            self.log_std.copy_(state["log_std"])
+            self.value.params.copy_(state["value"])
+        self.value.features.mean = state["value_feature_mean"].numpy().copy()
+        self.value.features.scale = state["value_feature_scale"].numpy().copy()
+        self.policy_optimizer.load_state_dict(state["policy_optimizer"])
+        self.value_optimizer.load_state_dict(state["value_optimizer"])
+
+
+class PPO(Learner):
+    """Proximal policy optimisation of the correction's theta (any parameterization).
+
+    Each epoch collects ``rollouts_per_epoch`` rollouts with u_k = u_hat_theta(x_k, v_k) + w_k,
+    w_k ~ N(0, sigma²), rewards r_k = -l_k, and runs :meth:`ActorCritic.update`: GAE(lambda)
+    with discount ``gamma`` (default 0: per-step credit), normalised advantages, then
+    ``optimisation_epochs`` passes of shuffled minibatches, each one Adam step on the
+    clipped surrogate (minus the entropy bonus) and one on the value loss, with gradient
+    clipping. The policy mean at a logged step is u_hat_logged - Delta u_theta_b(x, v) +
+    Delta u_theta(x, v), theta_b the behaviour parameters, so it is right at every pass;
+    behaviour log-probabilities come from the logged noise w = u - u_hat and the
+    behaviour sigma. Steps with a loss (``batch.scored``: the valid ones and a divergence's
+    penalised step) are the policy's data; a rollout ends at its horizon or divergence
+    without bootstrapping (the objective is the sum of its N steps' losses).
+
+    Args:
+        problem: the learning problem.
+        config: the settings (``config.epochs`` also sets a sigma schedule).
+        worker: the rollout worker (built from ``problem`` when None).
+        seed: the seed of all randomness (rollouts, value initialisation, shuffling).
+    """
+
+    name = "ppo"
+
+    def __init__(
+        self,
+        problem: LinearizationProblem,
+        config: PPOConfig,
+        worker: RolloutWorker | None = None,
+        seed: int = 0,
+    ):
+        config.validate()
+        super().__init__(problem, worker, seed)
+        self.config = config
+        self.planned_epochs = config.epochs
+        samples = problem.state_box.sample(self.rng, VALUE_FEATURE_SAMPLES)
+        features = AngleFeatures(samples.shape[1], problem.factory.angle_indices, samples)
+        self.actor_critic = ActorCritic(
+            problem.parameterization, self.theta, features, config, self.rng
+        )
+
+    def sigma(self) -> np.ndarray:
+        """This epoch's policy standard deviation, one per input."""
+        if self.config.learns_sigma:
+            return self.actor_critic.sigma()
+        scheduled = sigma_at(self.config, self.epoch, self.planned_epochs)
+        return np.full(self.problem.num_inputs, scheduled)
+
+    def num_rollouts(self) -> int:
+        return self.config.rollouts_per_epoch
+
+    def noise_std(self) -> np.ndarray:
+        return self.sigma()
+
+    def update(self, batch: RolloutBatch) -> dict[str, float]:
+        """One PPO update on the batch of the last :meth:`collect_rollouts`."""
+        self.theta, metrics = self.actor_critic.update(
+            batch, self.theta, self.behaviour_theta, self.behaviour_noise_std, self.rng
+        )
+        return metrics
+
+    def _extra_state(self) -> dict[str, Any]:
+        return self.actor_critic.state_dict()
+
+    def _load_extra_state(self, extra: dict[str, Any]) -> None:
+        self.actor_critic.load_state_dict(extra, self.theta)
