@@ -395,3 +395,15 @@ def test_the_update_bench_runs_in_quick_mode(tmp_path):
     assert int(figures["ppo_update.transitions"]) == 50 * 25 - 2 * 12
     assert float(figures["ppo_update.ms_median"]) > 0
     assert float(figures["mlp_correction.numpy_us_per_call"]) > 0
+
+
+def test_a_batch_without_a_usable_step_leaves_theta_and_reports_nan(problem):
+    learner = make(problem, seed=4)
+    batch = learner.collect_rollouts()
+    batch.x[:] = math.nan  # as if every rollout failed before its first sample
+    theta = learner.theta.copy()
+    metrics = learner.update(batch)
+    np.testing.assert_array_equal(learner.theta, theta)
+    assert metrics["optimiser_steps"] == 0 and math.isnan(metrics["policy_loss"])
+    good = make(problem, seed=4)
+    assert set(metrics) == set(good.update(good.collect_rollouts()))

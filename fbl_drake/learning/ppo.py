@@ -24,6 +24,19 @@ from fbl_drake.learning.rollout_worker import RolloutWorker
 PPO_SIGMA_SCHEDULES = ("learned", *SIGMA_SCHEDULES)
 #: state samples drawn to standardise the value function's features.
 VALUE_FEATURE_SAMPLES = 4096
+#: the metrics of an update (NaN where a batch had no usable step).
+UPDATE_METRICS = (
+    "policy_loss",
+    "value_loss",
+    "grad_norm",
+    "clip_fraction",
+    "sigma",
+    "policy_loss_start",
+    "policy_loss_end",
+    "approx_kl",
+    "entropy",
+    "optimiser_steps",
+)
 
 
 @dataclass
@@ -328,7 +341,9 @@ class ActorCritic:
         alive &= np.cumprod(alive, axis=1).astype(bool)  # a prefix of each rollout
         T = int(alive.sum())
         if T == 0:
-            return np.asarray(theta, float).copy(), {"sigma": float(np.mean(self.sigma()))}
+            metrics = dict.fromkeys(UPDATE_METRICS, math.nan)
+            metrics.update(sigma=float(np.mean(self.sigma())), optimiser_steps=0)
+            return np.asarray(theta, float).copy(), metrics
         x, v = x_grid[alive], batch.v[alive]
         w, u_hat, u = w_grid[alive], batch.u_hat[alive], batch.u[alive]
 
