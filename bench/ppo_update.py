@@ -52,6 +52,7 @@ def synthetic_batch(rng: np.random.Generator, sigma: float) -> RolloutBatch:
         valid=valid,
         scored=scored,
         diverged=diverged,
+        regularized=np.zeros((R, N), bool),
     )
 
 

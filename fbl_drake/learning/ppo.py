@@ -481,8 +481,11 @@ class PPO(Learner):
         super().__init__(problem, worker, seed)
         self.config = config
         self.planned_epochs = config.epochs
+        factory = problem.factory
         samples = problem.state_box.sample(self.rng, VALUE_FEATURE_SAMPLES)
-        features = AngleFeatures(samples.shape[1], problem.factory.angle_indices, samples)
+        features = AngleFeatures(
+            samples.shape[1], factory.angle_indices, samples, factory.feature_indices
+        )
         self.actor_critic = ActorCritic(
             problem.parameterization, self.theta, features, config, self.rng
         )
