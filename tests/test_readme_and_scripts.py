@@ -71,3 +71,21 @@ def test_readme_main_job_runs_as_written(tmp_path):
     )
     figures = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
     assert float(figures["normalised_loss"]) < 1e-2
+
+
+def test_quadrotor_bench_runs_in_quick_mode(tmp_path):
+    script = ROOT / "bench" / "quadrotor.py"
+    args = [sys.executable, str(script), "--quick", "--scales", "0.6", "--output", "figs"]
+    out = _run(args, cwd=tmp_path)
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
+    names = {line.split(":")[0] for line in lines}
+    expected = {"linearization_us_per_step"} | {
+        f"scale_0.6.{name}"
+        for name in ("ppo_wall_s", "ppo_normalised_loss", "ls_normalised_loss", "ls_transitions")
+    }
+    for reference in ("figure_eight", "corkscrew"):
+        expected |= {f"scale_0.6.{reference}.rms_{c}" for c in ("ideal", "nominal", "ls", "ppo")}
+    assert expected <= names, expected - names
+    for name in ("fig3a_figure_eight.png", "fig3a_corkscrew.png", "fig3b_learning_curves.png"):
+        assert (tmp_path / "figs" / name).read_bytes().startswith(b"\x89PNG"), name

@@ -1,0 +1,175 @@
+"""Benchmark of the 14-state quadrotor (issue 6): least squares and PPO for each nominal
+scaling, tracking of the figure-eight and the corkscrew, the paper's Fig. 3. Prints one
+``name: value`` per line (``inf`` for a diverged tracking run).
+
+    python bench/quadrotor.py                    # PPO's paper budget: long (see docs/quadrotor.md)
+    python bench/quadrotor.py --ppo-epochs 300   # a reduced PPO budget
+    python bench/quadrotor.py --quick            # a tiny budget, to check the script runs
+
+Figures (``--output``, default ``bench_output/quadrotor``): ``fig3a_<reference>.png``, the
+3-D paths of desired, ideal, nominal, least squares and PPO at scale 0.6 (or the middle
+scale given), and ``fig3b_learning_curves.png``, PPO's held-out normalised loss per epoch
+for every scaling on one plot: the raw held-out loss l (the same held-out set for every
+scaling), so that a better nominal model starts lower, with each scaling's nominal loss
+dashed.
+"""
+
+import argparse
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from fbl_drake.cli import add_config_options  # noqa: E402
+from fbl_drake.experiments.config import load_config  # noqa: E402
+from fbl_drake.experiments.evaluation import Evaluator, track  # noqa: E402
+from fbl_drake.experiments.figures import plot_tracking_3d  # noqa: E402
+from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner  # noqa: E402
+
+SCALES = (0.33, 0.6, 0.8)
+REFERENCES = ("figure_eight", "corkscrew")
+QUICK = [
+    "least_squares.rounds=2",
+    "least_squares.rollouts_per_round=40",
+    "basis.degree=1",
+    "ppo.rollouts_per_epoch=8",
+    "ppo.minibatch_size=50",
+    "ppo.optimisation_epochs=2",
+    "evaluation.num_samples=40",
+    "tracking.duration=0.5",
+]
+
+
+def emit(name: str, value: float | int) -> None:
+    print(format_figures({name: value}), flush=True)
+
+
+def linearization_us_per_step(config_overrides: list[str], repeats: int = 2000) -> float:
+    """Median cost of one derived controller step u = A(x)^-1 (v - b(x)) (µs)."""
+    problem = build_problem(load_config(overrides=config_overrides))
+    controller = problem.make_controller("nominal")
+    rng = np.random.default_rng(0)
+    states = problem.state_box.sample(rng, 64)
+    v = rng.uniform(-1, 1, size=(64, problem.num_inputs))
+    times = []
+    for _ in range(5):
+        start = time.perf_counter()
+        for k in range(repeats):
+            controller.CalcControl(states[k % 64], v[k % 64])
+        times.append((time.perf_counter() - start) / repeats * 1e6)
+    return float(np.median(times))
+
+
+def train(config, every: int):
+    """Train ``config``'s learner; returns (problem, learner, evaluator, wall s, curve),
+    the curve as [(epoch, held-out mean loss)] every ``every`` epochs."""
+    problem = build_problem(config)
+    learner = make_learner(config, problem)
+    evaluator = Evaluator(problem, config.evaluation)
+    curve = [(0, evaluator.mean_loss("learned", learner.theta))]
+    evaluated = 0.0
+
+    def callback(lr, metrics):
+        nonlocal evaluated
+        if lr.epoch % every == 0 or lr.epoch == lr.planned_epochs:
+            start = time.perf_counter()
+            curve.append((lr.epoch, evaluator.mean_loss("learned", lr.theta)))
+            evaluated += time.perf_counter() - start
+
+    start = time.perf_counter()
+    learner.learn(callback=callback)
+    wall = time.perf_counter() - start - evaluated  # training alone
+    return problem, learner, evaluator, wall, curve
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--quick", "--smoke", action="store_true", help="a tiny budget (smoke test)"
+    )
+    parser.add_argument("--scales", type=float, nargs="+", default=list(SCALES))
+    parser.add_argument("--ppo-epochs", type=int, help="PPO epochs (default: the paper's 2,500)")
+    parser.add_argument("--no-ppo", action="store_true", help="least squares only")
+    parser.add_argument("--output", type=Path, default=Path("bench_output/quadrotor"))
+    add_config_options(parser)
+    args = parser.parse_args()
+    base = ["system=quadrotor"] + (QUICK if args.quick else []) + list(args.overrides)
+    if args.quick:
+        args.ppo_epochs = args.ppo_epochs or 2
+    args.output.mkdir(parents=True, exist_ok=True)
+
+    emit("linearization_us_per_step", linearization_us_per_step(base, 200 if args.quick else 2000))
+    curves, paths = {}, {}
+    middle = sorted(args.scales)[len(args.scales) // 2]
+    for scale in args.scales:
+        tag = f"scale_{scale:g}"
+        overrides = base + [f"nominal_scale={scale}"]
+        ls_config = load_config(args.config, overrides + ["learner=least-squares"])
+        problem, ls, evaluator, wall, _ = train(ls_config, every=10**9)
+        losses = evaluator.evaluate(ls.theta)
+        emit(f"{tag}.ls_wall_s", wall)
+        emit(f"{tag}.ls_normalised_loss", losses.normalised)
+        emit(f"{tag}.ls_gap_closed", losses.gap_closed)
+        emit(f"{tag}.ls_transitions", sum(int(h["transitions"]) for h in ls.history))
+        emit(f"{tag}.ideal_normalised_loss", losses.ideal / losses.nominal)
+        thetas = {"ls": ls.theta}
+        ppo_problem = None
+        if not args.no_ppo:
+            ppo_overrides = overrides + ["learner=ppo", "basis.kind=mlp"]
+            if args.ppo_epochs:
+                ppo_overrides.append(f"ppo.epochs={args.ppo_epochs}")
+            ppo_config = load_config(args.config, ppo_overrides)
+            every = max(1, ppo_config.ppo.epochs // 50)
+            ppo_problem, ppo, ppo_eval, ppo_wall, curve = train(ppo_config, every)
+            ppo_losses = ppo_eval.evaluate(ppo.theta)
+            sim = sum(h["time_simulation_s"] for h in ppo.history)
+            emit(f"{tag}.ppo_epochs", ppo.epoch)
+            emit(f"{tag}.ppo_wall_s", ppo_wall)
+            emit(f"{tag}.ppo_simulation_share", sim / max(ppo_wall, 1e-9))
+            emit(f"{tag}.ppo_normalised_loss", ppo_losses.normalised)
+            emit(f"{tag}.ppo_gap_closed", ppo_losses.gap_closed)
+            emit(f"{tag}.ppo_diverged_rollouts", sum(int(h["diverged"]) for h in ppo.history))
+            curves[scale] = (curve, ppo_losses.nominal)
+        for reference in REFERENCES:
+            tracking = load_config(
+                args.config, overrides + [f"tracking.reference={reference.replace('_', '-')}"]
+            ).tracking
+            results = {
+                "ideal": track(problem, "ideal", None, tracking),
+                "nominal": track(problem, "nominal", None, tracking),
+                "least squares": track(problem, "learned", thetas["ls"], tracking),
+            }
+            if ppo_problem is not None:
+                results["ppo"] = track(ppo_problem, "learned", ppo.theta, tracking)
+            for name, key in (("ideal", "ideal"), ("nominal", "nominal"), ("least squares", "ls")):
+                emit(f"{tag}.{reference}.rms_{key}", results[name].rms_error)
+            if "ppo" in results:
+                emit(f"{tag}.{reference}.rms_ppo", results["ppo"].rms_error)
+            if scale == middle:
+                paths[reference] = results
+    for reference, results in paths.items():
+        title = f"{reference.replace('_', '-')} at nominal scale {middle:g}"
+        plot_tracking_3d(results, args.output / f"fig3a_{reference}.png", title)
+    if curves:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for scale, (curve, nominal) in sorted(curves.items()):
+            epochs, values = zip(*curve, strict=True)
+            (line,) = ax.semilogy(epochs, values, "o-", ms=3, label=f"nominal x {scale:g}")
+            ax.axhline(nominal, color=line.get_color(), ls="--", lw=0.8)
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("held-out mean loss  l")
+        ax.set_title("PPO learning curves, quadrotor")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(args.output / "fig3b_learning_curves.png")
+        plt.close(fig)
+    print(f"figures: {args.output}")
+
+
+if __name__ == "__main__":
+    main()
