@@ -30,6 +30,15 @@ def test_readme_python_example_runs(tmp_path):
     assert len(numbers) >= 5  # the first sample is NaN, then five losses
 
 
+def test_readme_derived_linearization_example_runs(tmp_path):
+    blocks = re.findall(r"```python\n(.*?)```", README, flags=re.S)
+    example = next(b for b in blocks if "derive_linearization" in b)
+    script = tmp_path / "derived.py"
+    script.write_text(example, encoding="utf-8")
+    out = _run([sys.executable, str(script)], cwd=tmp_path)
+    assert "(4, 4, 4, 2)" in out
+
+
 def test_readme_names_the_two_commands_and_ci_runs_the_test_command():
     assert "bash scripts/setup.sh && python3 -m fbl_drake train double-pendulum" in README
     assert "python3 -m pytest" in README
