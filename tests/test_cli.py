@@ -343,3 +343,25 @@ def test_every_json_file_a_run_writes_is_strict_json(tmp_path):
     assert evaluation["gram_condition_number"] is None  # null: not finite (documented)
     assert 1 <= evaluation["gram_condition_number_range"] < float("inf")
     assert evaluation["gram_rank"] < evaluation["gram_dimension"]
+
+
+def test_quadrotor_train_track_and_render(tmp_path):
+    output = tmp_path / "quad"
+    code, stdout, stderr = run_cli(
+        "train", "quadrotor", "--output", output, "--no-progress", "--attitude", "rigid-body",
+        "-o", "least_squares.rounds=1", "-o", "least_squares.rollouts_per_round=20",
+        "-o", "basis.degree=1", "-o", "evaluation.num_samples=50",
+        "-o", "tracking.duration=0.5",
+    )  # fmt: skip
+    assert code == 0, stderr
+    figures = figures_of(stdout)
+    assert load_config(output / "config.yaml").attitude == "rigid-body"
+    assert float(figures["tracking_rms_ideal"]) < float(figures["tracking_rms_nominal"])
+    for name in ("tracking.png", "tracking_3d.png", "training_diagram.svg"):
+        assert (output / "figures" / name).is_file(), name
+    svg = (output / "figures" / "training_diagram.svg").read_text()
+    assert "OutputDerivatives" in svg or "xi" in svg
+    code, stdout, stderr = run_cli("track", output, "--reference", "corkscrew")
+    assert code == 0, stderr
+    assert (output / "figures" / "tracking_corkscrew_3d.png").is_file()
+    assert float(figures_of(stdout)["tracking_rms_ideal"]) < 0.05

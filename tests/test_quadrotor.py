@@ -111,3 +111,21 @@ def test_bad_settings_are_clear_errors():
         QuadrotorFactory(rate_limit=-1.0)
     with pytest.raises(ValueError, match="attitude 'sideways' unknown"):
         load_config(overrides=["system=quadrotor", "attitude=sideways"])
+
+
+def test_same_seed_gives_the_same_theta():
+    overrides = [
+        "system=quadrotor",
+        "least_squares.rounds=1",
+        "least_squares.rollouts_per_round=20",
+        "least_squares.noise_std=0.3",
+        "basis.degree=1",
+    ]
+    thetas = []
+    for _ in range(2):
+        config = load_config(overrides=overrides)
+        learner = make_learner(config, build_problem(config))
+        learner.learn()
+        thetas.append(learner.theta)
+    np.testing.assert_array_equal(thetas[0], thetas[1])
+    assert np.any(thetas[0] != 0)
