@@ -1,6 +1,7 @@
 """Cost of one PPO update and of one MLP correction call at the paper's quadrotor sizes
 (50 rollouts x 25 steps = 1,250 transitions, 14 states, 4 inputs, 2 x 64 tanh), on
-synthetic data: no plant is simulated. Prints one ``name: value`` per line.
+synthetic data: no plant is simulated. Prints one ``name: value`` per line, wall and CPU
+times (``*_cpu_*``: this process's CPU time, the cost on an idle core of a shared machine).
 
     python bench/ppo_update.py            # 20 updates, 20,000 correction calls
     python bench/ppo_update.py --quick    # a few of each, to check the script runs
@@ -82,16 +83,21 @@ def main() -> None:
     actor_critic = ActorCritic(correction, theta, features, config, rng)
     batch = synthetic_batch(rng, config.sigma)
 
-    times = []
+    # Wall time and this process's CPU time: on a shared machine the CPU time is what an
+    # update costs on an idle core (the update runs on one torch thread).
+    wall, cpu = [], []
     for _ in range(updates + 1):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         theta_new, metrics = actor_critic.update(batch, theta, theta, config.sigma, rng)
-        times.append(time.perf_counter() - start)
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    wall, cpu = wall[1:], cpu[1:]  # the first warms up
     emit("ppo_update.transitions", int(batch.scored.sum()))
     emit("ppo_update.optimiser_steps", int(metrics["optimiser_steps"]))
-    emit("ppo_update.ms_median", 1e3 * float(np.median(times[1:])))  # the first warms up
-    emit("ppo_update.ms_min", 1e3 * float(np.min(times[1:])))
-    emit("ppo_update.paper_budget_update_s", 2500 * float(np.median(times[1:])))
+    emit("ppo_update.ms_median", 1e3 * float(np.median(wall)))
+    emit("ppo_update.ms_min", 1e3 * float(np.min(wall)))
+    emit("ppo_update.cpu_ms_median", 1e3 * float(np.median(cpu)))
+    emit("ppo_update.paper_budget_update_cpu_s", 2500 * float(np.median(cpu)))
 
     x, v = rng.uniform(-1.0, 1.0, NUM_STATES), sample_unit_ball(rng, (), NUM_INPUTS)
     x_t, v_t, theta_t = torch.from_numpy(x), torch.from_numpy(v), torch.from_numpy(theta)
@@ -105,8 +111,9 @@ def main() -> None:
             "with torch.no_grad(): c.correction_torch(theta_t, x_t, v_t)",
         ),
     ):
-        best = min(timeit.repeat(statement, globals=scope, number=number, repeat=10))
-        emit(name, 1e6 * best / number)
+        for suffix, timer in (("", time.perf_counter), ("_cpu", time.process_time)):
+            runs = timeit.repeat(statement, timer=timer, globals=scope, number=number, repeat=10)
+            emit(name.replace("_us_", f"{suffix}_us_"), 1e6 * min(runs) / number)
 
 
 if __name__ == "__main__":

@@ -231,13 +231,17 @@ def torch_threads(count: int) -> Iterator[None]:
 
 class ValueFunction:
     """V(x, v): a tanh MLP (:class:`FlatMlp` layout) on the features z(x) concatenated
-    with v (l_k depends on x_k, v_k and u_k), its flat weights a float64 tensor.
+    with v (l_k depends on x_k, v_k and u_k), its flat weights one tensor.
+
+    It runs in float32 by default: its values only centre the advantages, and on the
+    2-core machine float32 halves its share of an update (the policy stays float64).
 
     Args:
         features: the feature map z(x).
         num_inputs: q.
         hidden_sizes: hidden widths.
         rng: the generator of the initial weights (Glorot uniform, zero biases).
+        dtype: the network's floating-point type.
     """
 
     def __init__(
@@ -246,16 +250,18 @@ class ValueFunction:
         num_inputs: int,
         hidden_sizes: list[int],
         rng: np.random.Generator,
+        dtype: torch.dtype = torch.float32,
     ):
         self.features = features
+        self.dtype = dtype
         self.network = FlatMlp((features.num_features + num_inputs, *hidden_sizes, 1))
-        self.params = torch.tensor(
-            self.network.initial_parameters(rng, output_scale=1.0), requires_grad=True
-        )
+        initial = self.network.initial_parameters(rng, output_scale=1.0)
+        self.params = torch.tensor(initial, dtype=dtype, requires_grad=True)
 
     def inputs(self, x: np.ndarray, v: np.ndarray) -> torch.Tensor:
         """The network's inputs (T, F + q) for states x (T, n) and virtual inputs v (T, q)."""
-        return torch.from_numpy(np.concatenate([self.features(x), v], axis=-1))
+        z = np.concatenate([self.features(x), v], axis=-1)
+        return torch.from_numpy(z).to(self.dtype)
 
     def __call__(self, inputs: torch.Tensor) -> torch.Tensor:
         """V at ``inputs`` from :meth:`inputs`, shape (T,)."""
@@ -353,7 +359,7 @@ class ActorCritic:
         value_inputs = self.value.inputs(x, v)
         with torch.no_grad():
             values = np.zeros(alive.shape)
-            values[alive] = self.value(value_inputs).numpy()
+            values[alive] = self.value(value_inputs).double().numpy()
         rewards = np.where(alive, -batch.loss, 0.0)
         advantages, returns = generalized_advantages(
             rewards, values, alive, cfg.gamma, cfg.gae_lambda
@@ -370,7 +376,8 @@ class ActorCritic:
         log_prob_old = gaussian_log_prob(w_t, torch.zeros_like(w_t), log_std_b)
         u_t = torch.from_numpy(u)
         x_t, v_t, offset_t = torch.from_numpy(x), torch.from_numpy(v), torch.from_numpy(offset)
-        adv_t, ret_t = torch.from_numpy(advantages), torch.from_numpy(returns)
+        adv_t = torch.from_numpy(advantages)
+        ret_t = torch.from_numpy(returns).to(self.value.dtype)
         if not cfg.learns_sigma:
             with torch.no_grad():
                 self.log_std.copy_(log_std_b)
