@@ -91,7 +91,9 @@ def main() -> None:
     parser.add_argument(
         "--quick", "--smoke", action="store_true", help="a tiny budget (smoke test)"
     )
-    parser.add_argument("--scales", type=float, nargs="+", default=list(SCALES))
+    parser.add_argument(
+        "--scales", type=float, nargs="*", default=list(SCALES), help="none: only the cost per step"
+    )
     parser.add_argument("--ppo-epochs", type=int, help="PPO epochs (default: the paper's 2,500)")
     parser.add_argument("--no-ppo", action="store_true", help="least squares only")
     parser.add_argument("--output", type=Path, default=Path("bench_output/quadrotor"))
@@ -104,7 +106,7 @@ def main() -> None:
 
     emit("linearization_us_per_step", linearization_us_per_step(base, 200 if args.quick else 2000))
     curves, paths = {}, {}
-    middle = sorted(args.scales)[len(args.scales) // 2]
+    middle = sorted(args.scales)[len(args.scales) // 2] if args.scales else None
     for scale in args.scales:
         tag = f"scale_{scale:g}"
         overrides = base + [f"nominal_scale={scale}"]

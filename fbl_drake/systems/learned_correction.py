@@ -27,8 +27,8 @@ class LearnedCorrection(LeafSystem):
         default = parameterization.initial_parameters() if theta is None else theta
         default = parameterization.check_parameters(default)
         self._theta_index = self.DeclareNumericParameter(BasicVector(default))
-        self.DeclareVectorInputPort("x", parameterization.num_states)
-        self.DeclareVectorInputPort("v", parameterization.num_inputs)
+        self._x_port = self.DeclareVectorInputPort("x", parameterization.num_states)
+        self._v_port = self.DeclareVectorInputPort("v", parameterization.num_inputs)
         self.DeclareVectorOutputPort("delta_u", parameterization.num_inputs, self._calc_delta_u)
 
     @property
@@ -45,6 +45,6 @@ class LearnedCorrection(LeafSystem):
 
     def _calc_delta_u(self, context: Context, output: BasicVector) -> None:
         theta = context.get_numeric_parameter(self._theta_index).value()
-        x = self.get_input_port(0).Eval(context)
-        v = self.get_input_port(1).Eval(context)
+        x = self._x_port.Eval(context)
+        v = self._v_port.Eval(context)
         output.SetFromVector(self._parameterization.correction(theta, x, v))

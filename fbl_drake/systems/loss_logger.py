@@ -31,16 +31,16 @@ class LossLogger(LeafSystem):
         self._n, self._q = n, q
         initial = np.concatenate([np.zeros(n + q), [0.0]])  # xi_k, v_k, valid flag
         self._state_index = self.DeclareDiscreteState(initial)
-        self.DeclareVectorInputPort("xi", n)
-        self.DeclareVectorInputPort("v", q)
+        self._xi_port = self.DeclareVectorInputPort("xi", n)
+        self._v_port = self.DeclareVectorInputPort("v", q)
         self.DeclarePeriodicDiscreteUpdateEvent(reference.dt, 0.0, self._sample)
         self.DeclareVectorOutputPort(
             "loss", 1, self._calc_loss, prerequisites_of_calc={self.all_sources_ticket()}
         )
 
     def _sample(self, context: Context, discrete_state) -> None:
-        xi = self.get_input_port(0).Eval(context)
-        v = self.get_input_port(1).Eval(context)
+        xi = self._xi_port.Eval(context)
+        v = self._v_port.Eval(context)
         discrete_state.get_mutable_vector(self._state_index).SetFromVector(
             np.concatenate([xi, v, [1.0]])
         )
@@ -52,5 +52,5 @@ class LossLogger(LeafSystem):
             return
         n = self._n
         xi_k, v_k = held[:n], held[n : n + self._q]
-        xi_next = self.get_input_port(0).Eval(context)
+        xi_next = self._xi_port.Eval(context)
         output.SetAtIndex(0, float(self._reference.loss(xi_k, xi_next, v_k)))

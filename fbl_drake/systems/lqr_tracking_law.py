@@ -60,9 +60,9 @@ class LqrTrackingLaw(LeafSystem):
         self._default_K = np.array(K, float).reshape(q, n)
         self._default_K.setflags(write=False)
         self._K_index = self.DeclareNumericParameter(BasicVector(self._default_K.ravel()))
-        self.DeclareVectorInputPort("xi", n)
-        self.DeclareVectorInputPort("xi_d", n)
-        self.DeclareVectorInputPort("feedforward", q)
+        self._xi_port = self.DeclareVectorInputPort("xi", n)
+        self._xi_d_port = self.DeclareVectorInputPort("xi_d", n)
+        self._feedforward_port = self.DeclareVectorInputPort("feedforward", q)
         self.DeclareVectorOutputPort("v", q, self._calc_v)
 
     @property
@@ -97,7 +97,7 @@ class LqrTrackingLaw(LeafSystem):
 
     def _calc_v(self, context: Context, output: BasicVector) -> None:
         K = context.get_numeric_parameter(self._K_index).value().reshape(self._q, self._n)
-        xi = self.get_input_port(0).Eval(context)
-        xi_d = self.get_input_port(1).Eval(context)
-        feedforward = self.get_input_port(2).Eval(context)
+        xi = self._xi_port.Eval(context)
+        xi_d = self._xi_d_port.Eval(context)
+        feedforward = self._feedforward_port.Eval(context)
         output.SetFromVector(feedforward - K @ (xi - xi_d))
