@@ -90,12 +90,27 @@ class LinearizationProblem:
         ``ideal`` (true model) controller."""
         return BuildTrainingDiagram(**self.loop_arguments(controller), num_steps=self.num_steps)
 
-    def make_worker(self, controller: str = "learned") -> SerialRolloutWorker:
-        return SerialRolloutWorker(
-            self.build_training_diagram(controller),
-            divergence_penalty=self.divergence_penalty,
-            integrator_accuracy=self.integrator_accuracy,
-        )
+    def make_worker(self, controller: str = "learned", **options: Any) -> SerialRolloutWorker:
+        """A serial worker of ``controller``'s training diagram, with the problem's
+        divergence penalty and integrator accuracy unless ``options`` (keyword arguments
+        of :class:`SerialRolloutWorker`, e.g. ``state_bound``) say otherwise."""
+        settings = {
+            "divergence_penalty": self.divergence_penalty,
+            "integrator_accuracy": self.integrator_accuracy,
+            **options,
+        }
+        return SerialRolloutWorker(self.build_training_diagram(controller), **settings)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # A derived xi map holds symbolic expressions and compiled functions, which do not
+        # pickle; the factory derives it again (once) where the problem is unpickled.
+        state = dict(self.__dict__)
+        state.pop("xi_map", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.xi_map = self.factory.xi_map()
 
     def xi(self, x: np.ndarray) -> np.ndarray:
         """xi(x) of the true plant, for states (n,) or (..., n)."""

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -35,6 +36,34 @@ class RolloutBatch:
     diverged: np.ndarray
     regularized: np.ndarray
 
+    @staticmethod
+    def empty(num_rollouts: int, num_steps: int, num_states: int, num_inputs: int) -> RolloutBatch:
+        """A batch of nothing yet: NaN arrays, every flag False (``v`` is NaN too)."""
+        R, N, n, q = num_rollouts, num_steps, num_states, num_inputs
+        return RolloutBatch(
+            x=np.full((R, N + 1, n), np.nan),
+            v=np.full((R, N, q), np.nan),
+            u_hat=np.full((R, N, q), np.nan),
+            u=np.full((R, N, q), np.nan),
+            loss=np.full((R, N), np.nan),
+            valid=np.zeros((R, N), bool),
+            scored=np.zeros((R, N), bool),
+            diverged=np.zeros(R, bool),
+            regularized=np.zeros((R, N), bool),
+        )
+
+    @staticmethod
+    def concatenate(batches: Sequence[RolloutBatch]) -> RolloutBatch:
+        """The rollouts of ``batches`` one after another, in order (no array is shared)."""
+        if not batches:
+            raise ValueError("concatenate needs at least one batch")
+        return RolloutBatch(
+            **{
+                f.name: np.concatenate([getattr(b, f.name) for b in batches])
+                for f in fields(RolloutBatch)
+            }
+        )
+
     @property
     def num_rollouts(self) -> int:
         return self.loss.shape[0]
@@ -54,3 +83,33 @@ class RolloutBatch:
             "u": self.u[mask],
             "loss": self.loss[mask],
         }
+
+
+def score_diverged_steps(batch: RolloutBatch, divergence_penalty: float) -> RolloutBatch:
+    """The batch-wide step of collection, run once on the whole batch (never on a shard):
+    each step at which a rollout diverged scores ``max(divergence_penalty, worst completed
+    loss of the batch)``, so a divergence never looks better than any completed step.
+
+    Workers leave those steps at ``divergence_penalty``; running this on the concatenated
+    shards gives the batch one worker would have returned, bit for bit (a max does not
+    depend on the order of its terms). Changes ``batch`` in place and returns it.
+
+    Args:
+        batch: the whole batch, its diverged steps scored with ``divergence_penalty``.
+        divergence_penalty: the workers' penalty (finite, >= 0).
+    """
+    failed = batch.scored & ~batch.valid
+    if failed.any() and batch.valid.any():
+        batch.loss[failed] = max(divergence_penalty, float(batch.loss[batch.valid].max()))
+    return batch
+
+
+def merge_shards(shards: Sequence[RolloutBatch], divergence_penalty: float) -> RolloutBatch:
+    """The batch of consecutive shards of one request set: concatenated in order, then
+    :func:`score_diverged_steps` on the whole.
+
+    Args:
+        shards: the workers' batches of consecutive slices of the requests, in order.
+        divergence_penalty: the penalty the workers scored diverged steps with.
+    """
+    return score_diverged_steps(RolloutBatch.concatenate(shards), divergence_penalty)

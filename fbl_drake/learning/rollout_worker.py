@@ -9,18 +9,32 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from fbl_drake.diagrams.training_diagram import TrainingDiagram
-from fbl_drake.learning.rollout_batch import RolloutBatch
+from fbl_drake.learning.rollout_batch import RolloutBatch, score_diverged_steps
 from fbl_drake.learning.rollout_requests import RolloutRequests
 
 
 class RolloutWorker(abc.ABC):
-    """The one interface of rollout collection; the same requests give the same batch."""
+    """The one interface of rollout collection; the same requests give the same batch,
+    whichever worker (serial, processes, Ray actors) runs them.
+
+    A worker may hold processes or remote actors: :meth:`close` releases them (a no-op for
+    in-process workers), and a worker is a context manager that closes on exit.
+    """
 
     @abc.abstractmethod
     def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
         """Run every request with correction parameters ``theta`` (None: the correction's
         parameters as built, a zero correction for linear bases; no correction if the
         diagram has none)."""
+
+    def close(self) -> None:  # noqa: B027 (optional hook: in-process workers hold nothing)
+        """Release what the worker holds (processes, actors); safe to call twice."""
+
+    def __enter__(self) -> RolloutWorker:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
 
 
 class SerialRolloutWorker(RolloutWorker):
@@ -31,6 +45,10 @@ class SerialRolloutWorker(RolloutWorker):
     whose integration fails or whose state turns non-finite ends early: its failed step
     gets ``divergence_penalty`` as its loss, or the batch's worst completed loss if that is
     larger, and the rest are masked out.
+
+    :meth:`collect_shard` is collection without that last, batch-wide step
+    (``score_diverged_steps``): parallel workers run it on slices of the requests and
+    merge the slices with ``merge_shards``, which gives this worker's ``collect`` exactly.
 
     Args:
         training: a built training diagram.
@@ -83,6 +101,16 @@ class SerialRolloutWorker(RolloutWorker):
         self._q = training.reference.num_inputs
 
     def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
+        return score_diverged_steps(self.collect_shard(theta, requests), self.divergence_penalty)
+
+    def collect_shard(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
+        """:meth:`collect` without the batch-wide scoring of diverged steps: a diverged
+        rollout's failing step holds ``divergence_penalty`` itself.
+
+        Args:
+            theta: the correction's parameters (None: as built).
+            requests: this shard's rollouts.
+        """
         training, N = self.training, requests.num_steps
         if N > training.num_steps:
             raise ValueError(
@@ -101,24 +129,11 @@ class SerialRolloutWorker(RolloutWorker):
             theta = self._built_theta if theta is None else theta
             correction.SetTheta(self._default_context_of(correction), theta)
         R, n, q = requests.num_rollouts, self._n, self._q
-        batch = RolloutBatch(
-            x=np.full((R, N + 1, n), np.nan),
-            v=requests.v.copy(),
-            u_hat=np.full((R, N, q), np.nan),
-            u=np.full((R, N, q), np.nan),
-            loss=np.full((R, N), np.nan),
-            valid=np.zeros((R, N), bool),
-            scored=np.zeros((R, N), bool),
-            diverged=np.zeros(R, bool),
-            regularized=np.zeros((R, N), bool),
-        )
+        batch = RolloutBatch.empty(R, N, n, q)
+        batch.v[:] = requests.v
         pad = np.zeros((training.num_steps - N, q))
         for r in range(R):
             self._run_one(requests, r, pad, batch)
-        failed = batch.scored & ~batch.valid
-        if failed.any() and batch.valid.any():
-            # A diverged step scores at least as badly as the worst completed step.
-            batch.loss[failed] = max(self.divergence_penalty, float(batch.loss[batch.valid].max()))
         return batch
 
     def _configure_integrator(self) -> None:
