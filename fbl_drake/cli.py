@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from fbl_drake.experiments.config import LEARNERS, REFERENCES, load_config
+from fbl_drake.learning.make_rollout_worker import BACKENDS
 from fbl_drake.plants import PLANT_FACTORIES
 
 
@@ -61,6 +62,20 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="continue the interrupted run in --output from its checkpoint",
     )
+    train.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="rollout worker processes or actors (workers.num_workers); more than 1 "
+        "without --backend means --backend process",
+    )
+    train.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        help="where rollouts run (workers.backend): serial (default), process (local "
+        "processes) or ray (Ray actors; pip install 'fbl-drake[ray]'); the same "
+        "batches on every backend",
+    )
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     train.add_argument("--no-render", action="store_true", help="skip rendering the diagrams")
     add_config_options(train)
@@ -102,6 +117,7 @@ def _train(args: argparse.Namespace) -> int:
         if args.output is None:
             raise ValueError("--resume needs --output DIR, the folder of the run to continue")
         config_file = config_file or args.output / CONFIG_FILE
+    overrides += _workers_overrides(args, config_file, overrides)
     config = load_config(config_file, overrides + [f"system={args.system}"])
     if args.epochs is not None:
         key = "reinforce.epochs" if config.learner == "reinforce" else "least_squares.rounds"
@@ -118,6 +134,28 @@ def _train(args: argparse.Namespace) -> int:
     print(f"run folder: {result.run_dir}")
     print(format_figures(result.summary()))
     return 0
+
+
+def _workers_overrides(
+    args: argparse.Namespace, config_file: Path | None, overrides: list[str]
+) -> list[str]:
+    """``workers.*`` overrides of ``--workers`` and ``--backend``: ``--workers N`` (N > 1)
+    alone selects the process backend unless the config already names process or ray;
+    ``--backend serial`` alone also sets one worker (to resume a parallel run serially)."""
+    items = []
+    if args.backend is not None:
+        items.append(f"workers.backend={args.backend}")
+        if args.backend == "serial" and args.workers is None:
+            items.append("workers.num_workers=1")
+    if args.workers is not None:
+        if args.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {args.workers}")
+        items.append(f"workers.num_workers={args.workers}")
+        if args.backend is None and args.workers > 1:
+            named = load_config(config_file, overrides + [f"system={args.system}"])
+            if named.workers.backend == "serial":
+                items.append("workers.backend=process")
+    return items
 
 
 def _evaluate(args: argparse.Namespace) -> int:

@@ -14,6 +14,7 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from fbl_drake.bases.make_parameterization import BASIS_KINDS
 from fbl_drake.learning.least_squares import LeastSquaresConfig
+from fbl_drake.learning.make_rollout_worker import BACKENDS
 from fbl_drake.learning.reinforce import ReinforceConfig
 
 LEARNERS = ("least-squares", "reinforce")
@@ -102,6 +103,40 @@ class TrackingConfig:
 
 
 @dataclass
+class WorkersConfig:
+    """Where training rollouts run (every backend gives the same batches).
+
+    Attributes:
+        backend: ``serial`` (one Simulator in the main process), ``process`` (local
+            worker processes) or ``ray`` (Ray actors; the ``ray`` extra).
+        num_workers: processes or actors (1 for ``serial``).
+        ray_address: ``ray`` only: an existing cluster's address (``auto``,
+            ``ray://host:10001``); empty starts a local Ray instance.
+    """
+
+    backend: str = "serial"
+    num_workers: int = 1
+    ray_address: str = ""
+
+    def validate(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(
+                f"workers.backend {self.backend!r} unknown; expected one of {BACKENDS}"
+            )
+        if isinstance(self.num_workers, bool) or self.num_workers < 1:
+            raise ValueError(f"workers.num_workers must be >= 1, got {self.num_workers!r}")
+        if self.backend == "serial" and self.num_workers != 1:
+            raise ValueError(
+                f"workers.num_workers={self.num_workers} needs workers.backend=process or "
+                "ray (serial runs one worker)"
+            )
+        if self.ray_address and self.backend != "ray":
+            raise ValueError(
+                f"workers.ray_address {self.ray_address!r} is read by workers.backend=ray only"
+            )
+
+
+@dataclass
 class ExperimentConfig:
     """One training-and-evaluation experiment.
 
@@ -119,6 +154,7 @@ class ExperimentConfig:
         divergence_penalty: the loss a diverged rollout's failing step gets.
         integrator_accuracy: target accuracy of the error-controlled integrator.
         checkpoint_every: epochs between atomic checkpoints.
+        workers: where rollouts run (``serial``, ``process``, ``ray``) and on how many.
     """
 
     system: str = "double-pendulum"
@@ -137,6 +173,7 @@ class ExperimentConfig:
     least_squares: LeastSquaresConfig = field(default_factory=LeastSquaresConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    workers: WorkersConfig = field(default_factory=WorkersConfig)
 
     def validate(self) -> "ExperimentConfig":
         """Check every setting; raise ValueError naming the first bad one."""
@@ -194,6 +231,7 @@ class ExperimentConfig:
             raise ValueError(f"rate_limit must be finite and >= 0, got {self.rate_limit!r}")
         self.reinforce.validate()
         self.least_squares.validate()
+        self.workers.validate()
         return self
 
 

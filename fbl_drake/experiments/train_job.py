@@ -23,8 +23,10 @@ from fbl_drake.experiments.figures import plot_learning_curve, plot_tracking
 from fbl_drake.experiments.json_files import dumps_strict
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.least_squares import LeastSquares
+from fbl_drake.learning.make_rollout_worker import make_rollout_worker
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.reinforce import Reinforce
+from fbl_drake.learning.rollout_worker import RolloutWorker
 from fbl_drake.plants import PLANT_FACTORIES, PlantFactory
 
 CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE = (
@@ -73,11 +75,23 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
     )
 
 
-def make_learner(config: ExperimentConfig, problem: LinearizationProblem) -> Learner:
+def build_worker(config: ExperimentConfig, problem: LinearizationProblem) -> RolloutWorker:
+    """The training rollout worker of ``config.workers`` (serial, processes or Ray actors);
+    close it when done (it is a context manager)."""
+    w = config.workers
+    return make_rollout_worker(
+        problem, w.backend, w.num_workers, "learned", ray_address=w.ray_address
+    )
+
+
+def make_learner(
+    config: ExperimentConfig, problem: LinearizationProblem, worker: RolloutWorker | None = None
+) -> Learner:
+    """The learner of ``config`` (``worker``: its rollout worker; None: a serial one)."""
     seed = int(np.random.SeedSequence([config.seed, 2]).generate_state(1)[0])
     if config.learner == "reinforce":
-        return Reinforce(problem, config.reinforce, seed=seed)
-    return LeastSquares(problem, config.least_squares, seed=seed)
+        return Reinforce(problem, config.reinforce, worker=worker, seed=seed)
+    return LeastSquares(problem, config.least_squares, worker=worker, seed=seed)
 
 
 @dataclass
@@ -127,6 +141,10 @@ def run_training(
         resume: continue from ``run_dir/checkpoint.pt``; the run folder's config must be
             the same as ``config`` (except the epoch count, which may grow).
 
+    Rollouts run on ``config.workers``' backend; its processes or actors are stopped when
+    the job ends, however it ends (the checkpoint then holds the last completed epoch, and
+    ``resume`` may continue on any backend).
+
     Raises:
         FileExistsError: if ``run_dir`` holds a checkpoint and ``resume`` is False.
     """
@@ -142,7 +160,26 @@ def run_training(
     (run_dir / CONFIG_FILE).write_text(dump_config(config), encoding="utf-8")
 
     problem = build_problem(config)
-    learner = make_learner(config, problem)
+    with build_worker(config, problem) as worker:
+        return _train_and_evaluate(
+            config, problem, worker, run_dir, start, resume, progress, render, log
+        )
+
+
+def _train_and_evaluate(
+    config: ExperimentConfig,
+    problem: LinearizationProblem,
+    worker: RolloutWorker,
+    run_dir: Path,
+    start: float,
+    resume: bool,
+    progress: bool,
+    render: bool,
+    log: Callable[[str], None],
+) -> RunResult:
+    """The body of :func:`run_training`, once the run folder and the worker exist."""
+    checkpoint = run_dir / CHECKPOINT_FILE
+    learner = make_learner(config, problem, worker)
     if resume and checkpoint.exists():
         learner.load(checkpoint)
         log(f"resumed {config.learner} from {checkpoint} at epoch {learner.epoch}")
