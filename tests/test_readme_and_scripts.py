@@ -42,7 +42,7 @@ def test_shell_scripts_parse():
         _run(["bash", "-n", str(script)], cwd=ROOT)
 
 
-@pytest.mark.parametrize("script", ["double_pendulum.py", "rbf_width.py"])
+@pytest.mark.parametrize("script", ["double_pendulum.py", "rbf_width.py", "scale.py"])
 def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
     out = _run([sys.executable, str(ROOT / "bench" / script), "--smoke"], cwd=tmp_path)
     lines = [line for line in out.splitlines() if line.strip()]
@@ -58,6 +58,15 @@ def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
             "tracking_rms_nominal",
             "tracking_rms_reinforce",
             "tracking_rms_least_squares",
+        } <= names
+    if script == "scale.py":
+        names = {line.split(":")[0] for line in lines}
+        assert {
+            "dp_reinforce_serial_epoch_s",
+            "dp_reinforce_process_2_transitions_per_s",
+            "dp_reinforce_projected_epoch_s_128",
+            "speedup_process_2",
+            "speedup_ray_2",
         } <= names
 
 

@@ -1,0 +1,181 @@
+"""Benchmark of rollout collection on every backend (issue 9), in one run on this machine.
+Prints one ``name: value`` per line.
+
+    python bench/scale.py              # the full benchmark (several minutes)
+    python bench/scale.py --quick      # tiny sizes, to check the script runs (also --smoke)
+
+For each case (the double pendulum's REINFORCE epoch, 50 rollouts x 5 steps, and its
+least-squares round, 1000 x 5; the quadrotor's 50 x 25 and 250 x 25) and each backend
+(``serial``, ``process`` x1 and x2, ``ray`` x2 where Ray is installed) it times one
+epoch's collection ``--repeats`` times, the backends taken in turn within each repeat so
+that a shared machine's load falls on all of them alike, and prints the medians:
+
+- ``<case>_<backend>_epoch_s`` and ``<case>_<backend>_transitions_per_s``;
+- ``<case>_speedup_<backend>``: the serial epoch time over the backend's;
+- ``<case>_<backend>_startup_s``: starting the workers (paid once per run);
+- ``speedup_process_2``, ``speedup_ray_2``: those of the REINFORCE epoch;
+- ``<case>_projected_epoch_s_<W>`` for W = 8, 32, 128 workers: ``t_r ceil(R / W) + c W``,
+  with ``t_r`` the serial time per rollout and ``c`` the measured per-call overhead of one
+  process (process x1 minus serial). It assumes one idle core per worker, shards whose
+  cost does not shrink with their size (so ``c`` per worker is an upper bound) and a
+  parent that talks to its workers one after another; on a cluster, add a network round
+  trip per worker to ``c``.
+
+With ``--compare`` (and the ``gym`` extra installed) it also trains the project's
+REINFORCE and Stable-Baselines3 PPO through the Gymnasium adapter on the same task with the
+same number of transitions: ``own_*`` and ``sb3_*`` wall time, transitions per second and
+normalised held-out loss (see ``bench/sb3_comparison.py``).
+"""
+
+import argparse
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.train_job import build_problem, format_figures
+from fbl_drake.learning.make_rollout_worker import make_rollout_worker
+from fbl_drake.learning.rollout_requests import RolloutRequests
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+#: (name, system, rollouts per epoch, noise std): the paper's epoch and round sizes.
+CASES = [
+    ("dp_reinforce", "double-pendulum", 50, 3.0),
+    ("dp_least_squares", "double-pendulum", 1000, 0.5),
+    ("quad_reinforce", "quadrotor", 50, 0.5),
+    ("quad_least_squares", "quadrotor", 250, 0.5),
+]
+QUICK_ROLLOUTS = {"dp_reinforce": 8}
+PROJECTED_WORKERS = (8, 32, 128)
+
+
+def emit(name: str, value: float | int) -> None:
+    print(format_figures({name: value}), flush=True)
+
+
+def have_ray() -> bool:
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def backends(quick: bool) -> list[tuple[str, str, int]]:
+    """(label, backend, workers) of every backend to measure."""
+    chosen = [("serial", "serial", 1), ("process_1", "process", 1), ("process_2", "process", 2)]
+    if have_ray() and not quick:
+        chosen.append(("ray_2", "ray", 2))
+    return chosen
+
+
+def measure_case(
+    name: str, system: str, num_rollouts: int, noise_std: float, repeats: int, quick: bool
+) -> dict[str, float]:
+    problem = build_problem(load_config(overrides=[f"system={system}"]))
+    rng = np.random.default_rng(0)
+    # The same requests on every backend; a fresh set for each repeat (and the warm-up).
+    requests = [
+        RolloutRequests.sample(
+            rng, problem.state_box, num_rollouts, problem.num_steps, problem.num_inputs, noise_std
+        )
+        for _ in range(repeats + 1)
+    ]
+    theta = problem.parameterization.initial_parameters()
+    figures: dict[str, float] = {}
+    workers, times, transitions = {}, {}, {}
+    try:
+        for label, backend, count in backends(quick):
+            start = time.perf_counter()
+            workers[label] = make_rollout_worker(problem, backend, count)
+            figures[f"{name}_{label}_startup_s"] = time.perf_counter() - start
+            workers[label].collect(theta, requests[0])  # warm-up
+            times[label] = []
+        for r in range(1, repeats + 1):
+            for label, worker in workers.items():
+                start = time.perf_counter()
+                batch = worker.collect(theta, requests[r])
+                times[label].append(time.perf_counter() - start)
+                transitions[label] = transitions.get(label, 0) + batch.num_transitions
+    finally:
+        for worker in workers.values():
+            worker.close()
+    serial = statistics.median(times["serial"])
+    for label, samples in times.items():
+        epoch = statistics.median(samples)
+        figures[f"{name}_{label}_epoch_s"] = epoch
+        figures[f"{name}_{label}_transitions_per_s"] = transitions[label] / repeats / epoch
+        if label != "serial":
+            figures[f"{name}_speedup_{label}"] = serial / epoch
+    per_rollout = serial / num_rollouts
+    overhead = max(0.0, statistics.median(times["process_1"]) - serial)
+    figures[f"{name}_serial_s_per_rollout"] = per_rollout
+    figures[f"{name}_process_call_overhead_s"] = overhead
+    for count in PROJECTED_WORKERS:
+        projected = per_rollout * math.ceil(num_rollouts / count) + overhead * count
+        figures[f"{name}_projected_epoch_s_{count}"] = projected
+    return figures
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--quick",
+        "--smoke",
+        dest="quick",
+        action="store_true",
+        help="tiny sizes and one repeat: only checks the script runs",
+    )
+    parser.add_argument("--repeats", type=int, default=9, help="timed epochs per backend")
+    parser.add_argument(
+        "--cases",
+        default=",".join(c[0] for c in CASES),
+        help="comma-separated cases to run (default: all)",
+    )
+    parser.add_argument(
+        "--compare",
+        action="store_true",
+        help="also compare the project's REINFORCE with SB3 PPO (needs the gym extra)",
+    )
+    args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
+    chosen = args.cases.split(",")
+    unknown = set(chosen) - {c[0] for c in CASES}
+    if unknown:
+        parser.error(f"unknown cases {sorted(unknown)}; expected some of {[c[0] for c in CASES]}")
+    total = time.perf_counter()
+    repeats = 1 if args.quick else args.repeats
+    emit("repeats", repeats)
+    if not have_ray():
+        print(
+            "ray is not installed: no ray figures (pip install 'fbl-drake[ray]')", file=sys.stderr
+        )
+    for name, system, num_rollouts, noise_std in CASES:
+        if name not in chosen or (args.quick and name not in QUICK_ROLLOUTS):
+            continue
+        rollouts = QUICK_ROLLOUTS[name] if args.quick else num_rollouts
+        figures = measure_case(name, system, rollouts, noise_std, repeats, args.quick)
+        for key, value in figures.items():
+            emit(key, value)
+        if name == "dp_reinforce":
+            emit("speedup_process_2", figures[f"{name}_speedup_process_2"])
+            emit("speedup_ray_2", figures.get(f"{name}_speedup_ray_2", math.nan))
+    if args.compare:
+        from sb3_comparison import compare
+
+        for key, value in compare(quick=args.quick).items():
+            emit(key, value)
+    emit("bench_wall_s", time.perf_counter() - total)
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    main()
