@@ -70,6 +70,20 @@ def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
         } <= names
 
 
+def test_sb3_comparison_runs_in_smoke_mode(tmp_path):
+    pytest.importorskip("stable_baselines3", reason="the gym extra is not installed")
+    out = _run([sys.executable, str(ROOT / "bench" / "sb3_comparison.py"), "--quick"], cwd=tmp_path)
+    figures = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
+    for name in (
+        "own_transitions_per_s",
+        "sb3_transitions_per_s",
+        "own_normalised_loss",
+        "sb3_normalised_loss",
+    ):
+        assert float(figures[name]) > 0, name
+    assert figures["sb3_steps"] == figures["compare_transitions"]
+
+
 @pytest.mark.slow
 def test_readme_main_job_runs_as_written(tmp_path):
     """The README's main job with its default settings (about a minute)."""
