@@ -1,0 +1,113 @@
+"""RayRolloutWorker on a local Ray instance that the tests start and stop: the serial
+batches, errors, a killed actor, and shutdown (the ``ray`` extra)."""
+
+import os
+import time
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ray = pytest.importorskip("ray", reason="the ray extra is not installed")
+
+from fbl_drake.experiments.config import load_config  # noqa: E402
+from fbl_drake.experiments.train_job import build_problem  # noqa: E402
+from fbl_drake.learning.make_rollout_worker import make_rollout_worker  # noqa: E402
+from fbl_drake.learning.process_worker import RolloutWorkerError, WorkerLostWarning  # noqa: E402
+from fbl_drake.learning.ray_worker import RayRolloutWorker  # noqa: E402
+from fbl_drake.learning.rollout_batch import RolloutBatch  # noqa: E402
+from fbl_drake.learning.rollout_requests import RolloutRequests  # noqa: E402
+
+OPTIONS = {"state_bound": 10.0, "divergence_penalty": 1e-3}  # as in test_process_worker.py
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A local Ray instance for this module only."""
+    assert not ray.is_initialized()
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    # Logical CPUs: room for every test's actors at once (module fixtures stay up).
+    ray.init(num_cpus=8, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return build_problem(load_config(overrides=["basis.num_functions=10", "seed=3"]))
+
+
+@pytest.fixture(scope="module")
+def actors(local_ray, problem):
+    worker = RayRolloutWorker(problem, 2, **OPTIONS)
+    yield worker
+    worker.close()
+
+
+def requests_for(problem, seed: int, num_rollouts: int, noise_std: float = 0.0):
+    rng = np.random.default_rng(seed)
+    return RolloutRequests.sample(
+        rng, problem.state_box, num_rollouts, problem.num_steps, problem.num_inputs, noise_std
+    )
+
+
+def assert_batches_identical(a: RolloutBatch, b: RolloutBatch) -> None:
+    for f in fields(RolloutBatch):
+        np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name), err_msg=f.name)
+
+
+def running(pids) -> list[int]:
+    alive = []
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except FileNotFoundError:
+            continue
+        if state not in ("Z", "X"):
+            alive.append(pid)
+    return alive
+
+
+def test_actors_give_the_serial_batch_with_a_diverging_rollout(problem, actors):
+    theta = np.full(problem.parameterization.num_parameters, 30.0)
+    requests = requests_for(problem, seed=0, num_rollouts=9)
+    batch = actors.collect(theta, requests)
+    assert batch.diverged.any() and not batch.diverged.all()
+    assert_batches_identical(
+        batch, problem.make_worker("learned", **OPTIONS).collect(theta, requests)
+    )
+    calm = requests_for(problem, seed=4, num_rollouts=1, noise_std=0.3)
+    assert_batches_identical(
+        actors.collect(None, calm), problem.make_worker("learned", **OPTIONS).collect(None, calm)
+    )
+
+
+def test_an_error_in_an_actor_keeps_its_type(problem, actors):
+    with pytest.raises(ValueError, match="theta"):
+        actors.collect(np.zeros(3), requests_for(problem, seed=0, num_rollouts=4))
+    assert actors.num_workers == 2
+    requests = requests_for(problem, seed=1, num_rollouts=3)
+    assert actors.collect(None, requests).num_rollouts == 3
+
+
+def test_a_killed_actor_is_reported_and_its_shard_rerun(local_ray, problem):
+    requests = requests_for(problem, seed=0, num_rollouts=9)
+    theta = np.full(problem.parameterization.num_parameters, 30.0)
+    serial = problem.make_worker("learned", **OPTIONS).collect(theta, requests)
+    with make_rollout_worker(problem, "ray", 2, **OPTIONS) as worker:
+        pids = worker.pids
+        worker.kill_actor(0)
+        with pytest.warns(WorkerLostWarning, match="Ray actor 0"):
+            batch = worker.collect(theta, requests)
+        assert worker.num_workers == 1
+        assert_batches_identical(batch, serial)
+        worker.kill_actor(1)
+        with pytest.warns(WorkerLostWarning), pytest.raises(RolloutWorkerError, match="every"):
+            worker.collect(theta, requests)
+    deadline = time.monotonic() + 30.0
+    while running(pids) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert running(pids) == [], "actor processes outlived close()"
+    with pytest.raises(RolloutWorkerError, match="closed"):
+        worker.collect(theta, requests)
