@@ -133,7 +133,7 @@ def main() -> None:
         action="store_true",
         help="tiny sizes and one repeat: only checks the script runs",
     )
-    parser.add_argument("--repeats", type=int, default=9, help="timed epochs per backend")
+    parser.add_argument("--repeats", type=int, default=5, help="timed epochs per backend")
     parser.add_argument(
         "--cases",
         default=",".join(c[0] for c in CASES),
