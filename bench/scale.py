@@ -11,12 +11,23 @@ epoch's collection ``--repeats`` times, the backends taken in turn within each r
 that a shared machine's load falls on all of them alike, and prints the medians:
 
 - ``<case>_<backend>_epoch_s`` and ``<case>_<backend>_transitions_per_s``;
-- ``<case>_speedup_<backend>``: the serial epoch time over the backend's;
+- ``<case>_speedup_<backend>``: the serial epoch time over the backend's (wall clock);
+- ``<case>_<backend>_critical_cpu_s`` and ``<case>_cpu_speedup_<backend>``: the CPU
+  seconds on an epoch's critical path (the main process's plus the busiest worker's, from
+  ``/proc``; means over the repeats) and serial's over the backend's: the wall-clock speed-up the split would give
+  if every process had a core to itself. On a machine shared with other jobs, wall time
+  also holds the time a process waits for a core, so both are printed;
 - ``<case>_<backend>_startup_s``: starting the workers (paid once per run);
 - ``speedup_process_2``, ``speedup_ray_2``: those of the REINFORCE epoch;
+- ``<case>_cpu_speedup_ceiling_2`` (and ``cpu_speedup_ceiling_2``, the REINFORCE
+  epoch's): what two processes of a pure-Python loop gain over one on this machine just
+  before the case is measured (2.0 on two idle cores; less when others load the machine);
 - ``<case>_projected_epoch_s_<W>`` for W = 8, 32, 128 workers: ``t_r ceil(R / W) + c W``,
-  with ``t_r`` the serial time per rollout and ``c`` the measured per-call overhead of one
-  process (process x1 minus serial). It assumes one idle core per worker, shards whose
+  with ``t_r`` the serial CPU time per rollout (``<case>_serial_s_per_rollout``) and
+  ``c`` the measured fixed cost of one call to one process
+  (``<case>_process_call_overhead_s``: the median wall time of a one-rollout call on
+  process x1 minus the same on serial; waits for a core on a loaded machine inflate it, so
+  it errs high). It assumes one idle core per worker, shards whose
   cost does not shrink with their size (so ``c`` per worker is an upper bound) and a
   parent that talks to its workers one after another; on a cluster, add a network round
   trip per worker to ``c``.
@@ -29,6 +40,7 @@ normalised held-out loss (see ``bench/sb3_comparison.py``).
 
 import argparse
 import math
+import os
 import statistics
 import sys
 import time
@@ -74,6 +86,37 @@ def backends(quick: bool) -> list[tuple[str, str, int]]:
     return chosen
 
 
+def _busy(iterations: int) -> float:
+    start = time.perf_counter()
+    total = 0
+    for i in range(iterations):
+        total += i
+    return time.perf_counter() - start
+
+
+def measure_ceiling(repeats: int, quick: bool) -> float:
+    """What 2 processes can gain on this machine now: the time of a pure-Python loop alone
+    over its time when 2 copies run at once (2 on idle cores; less when others load the
+    machine), median of ``repeats`` interleaved trials."""
+    import multiprocessing
+
+    iterations = 200_000 if quick else 3_000_000
+    ratios = []
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.map(_busy, [1000, 1000])  # started
+        for _ in range(repeats):
+            alone = pool.apply(_busy, (iterations,))
+            together = max(pool.map(_busy, [iterations, iterations]))
+            ratios.append(2 * alone / together)
+    return statistics.median(ratios)
+
+
+def process_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) process ``pid`` has used (Linux ``/proc``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def measure_case(
     name: str, system: str, num_rollouts: int, noise_std: float, repeats: int, quick: bool
 ) -> dict[str, float]:
@@ -88,32 +131,57 @@ def measure_case(
     ]
     theta = problem.parameterization.initial_parameters()
     figures: dict[str, float] = {}
-    workers, times, transitions = {}, {}, {}
+    workers, times, transitions, critical_cpu = {}, {}, {}, {}
     try:
         for label, backend, count in backends(quick):
             start = time.perf_counter()
             workers[label] = make_rollout_worker(problem, backend, count)
             figures[f"{name}_{label}_startup_s"] = time.perf_counter() - start
             workers[label].collect(theta, requests[0])  # warm-up
-            times[label] = []
+            times[label], critical_cpu[label] = [], []
         for r in range(1, repeats + 1):
             for label, worker in workers.items():
+                pids = getattr(worker, "pids", [])
+                cpu_before = [process_cpu_s(pid) for pid in pids]
+                parent_before = time.process_time()
                 start = time.perf_counter()
                 batch = worker.collect(theta, requests[r])
                 times[label].append(time.perf_counter() - start)
+                parent = time.process_time() - parent_before
+                busiest = max(
+                    (process_cpu_s(pid) - b for pid, b in zip(pids, cpu_before, strict=True)),
+                    default=0.0,
+                )
+                critical_cpu[label].append(parent + busiest)
                 transitions[label] = transitions.get(label, 0) + batch.num_transitions
+        # The fixed cost of one call to one process: a one-rollout request, many times.
+        one = RolloutRequests(requests[0].x0[:1], requests[0].v[:1], requests[0].w[:1])
+        round_trips = {"serial": [], "process_1": []}
+        for _ in range(5 if quick else 40):
+            for label in round_trips:
+                start = time.perf_counter()
+                workers[label].collect(theta, one)
+                round_trips[label].append(time.perf_counter() - start)
     finally:
         for worker in workers.values():
             worker.close()
     serial = statistics.median(times["serial"])
+    # Means: /proc counts CPU time in ticks of 10 ms, too coarse for one small epoch.
+    serial_cpu = statistics.fmean(critical_cpu["serial"])
     for label, samples in times.items():
         epoch = statistics.median(samples)
         figures[f"{name}_{label}_epoch_s"] = epoch
         figures[f"{name}_{label}_transitions_per_s"] = transitions[label] / repeats / epoch
+        figures[f"{name}_{label}_critical_cpu_s"] = statistics.fmean(critical_cpu[label])
         if label != "serial":
             figures[f"{name}_speedup_{label}"] = serial / epoch
-    per_rollout = serial / num_rollouts
-    overhead = max(0.0, statistics.median(times["process_1"]) - serial)
+            figures[f"{name}_cpu_speedup_{label}"] = serial_cpu / statistics.fmean(
+                critical_cpu[label]
+            )
+    per_rollout = serial_cpu / num_rollouts  # on a core of its own
+    overhead = max(
+        0.0, statistics.median(round_trips["process_1"]) - statistics.median(round_trips["serial"])
+    )
     figures[f"{name}_serial_s_per_rollout"] = per_rollout
     figures[f"{name}_process_call_overhead_s"] = overhead
     for count in PROJECTED_WORKERS:
@@ -162,12 +230,14 @@ def main() -> None:
         if name not in chosen or (args.quick and name not in QUICK_ROLLOUTS):
             continue
         rollouts = QUICK_ROLLOUTS[name] if args.quick else num_rollouts
-        figures = measure_case(name, system, rollouts, noise_std, repeats, args.quick)
+        figures = {f"{name}_cpu_speedup_ceiling_2": measure_ceiling(repeats, args.quick)}
+        figures.update(measure_case(name, system, rollouts, noise_std, repeats, args.quick))
         for key, value in figures.items():
             emit(key, value)
         if name == "dp_reinforce":
             emit("speedup_process_2", figures[f"{name}_speedup_process_2"])
             emit("speedup_ray_2", figures.get(f"{name}_speedup_ray_2", math.nan))
+            emit("cpu_speedup_ceiling_2", figures[f"{name}_cpu_speedup_ceiling_2"])
     if args.compare:
         from sb3_comparison import compare
 

@@ -111,3 +111,17 @@ def test_a_killed_actor_is_reported_and_its_shard_rerun(local_ray, problem):
     assert running(pids) == [], "actor processes outlived close()"
     with pytest.raises(RolloutWorkerError, match="closed"):
         worker.collect(theta, requests)
+
+
+def test_train_on_ray_prints_the_serial_run(local_ray, tmp_path):
+    from test_workers_config import SMALL, figures_of, metrics_of, train
+
+    serial, ray_run = tmp_path / "serial", tmp_path / "ray"
+    code, serial_stdout, stderr = train(serial, *SMALL)
+    assert code == 0, stderr
+    code, ray_stdout, stderr = train(ray_run, "--backend", "ray", "--workers", "2", *SMALL)
+    assert code == 0, stderr
+    assert load_config(ray_run / "config.yaml").workers.backend == "ray"
+    assert figures_of(ray_stdout) == figures_of(serial_stdout)
+    assert metrics_of(ray_run) == metrics_of(serial)
+    assert ray.is_initialized(), "a Ray instance the worker did not start is left running"

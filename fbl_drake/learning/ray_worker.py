@@ -49,7 +49,8 @@ class RayRolloutWorker(RolloutWorker):
     Ray job on a cluster) the actors go there; otherwise this worker connects to
     ``address`` (an existing cluster, e.g. ``auto`` or ``ray://head:10001``) or, when
     ``address`` is None, starts a local Ray instance, and shuts down what it started on
-    :meth:`close`. On a cluster, fbl-drake (with its dependencies) must be installed on
+    :meth:`close` (a Ray instance it starts runs its workers at nice 0, not Ray's default
+    15, unless ``RAY_worker_niceness`` says otherwise). On a cluster, fbl-drake (with its dependencies) must be installed on
     every node, or given through Ray's ``runtime_env``.
 
     Failures, as for processes: an error raised in an actor is raised again here (Ray's
@@ -102,6 +103,9 @@ class RayRolloutWorker(RolloutWorker):
         if not ray.is_initialized():
             options = {"include_dashboard": False, "log_to_driver": False}
             os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # offline machines
+            # Ray runs its workers at nice 15 by default, behind everything else on a
+            # shared machine; here the actors are the work.
+            os.environ.setdefault("RAY_worker_niceness", "0")
             if address:
                 options["address"] = address
             else:
