@@ -51,7 +51,7 @@ def test_shell_scripts_parse():
         _run(["bash", "-n", str(script)], cwd=ROOT)
 
 
-@pytest.mark.parametrize("script", ["double_pendulum.py", "rbf_width.py"])
+@pytest.mark.parametrize("script", ["double_pendulum.py", "rbf_width.py", "scale.py"])
 def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
     out = _run([sys.executable, str(ROOT / "bench" / script), "--smoke"], cwd=tmp_path)
     lines = [line for line in out.splitlines() if line.strip()]
@@ -68,6 +68,29 @@ def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
             "tracking_rms_reinforce",
             "tracking_rms_least_squares",
         } <= names
+    if script == "scale.py":
+        names = {line.split(":")[0] for line in lines}
+        assert {
+            "dp_reinforce_serial_epoch_s",
+            "dp_reinforce_process_2_transitions_per_s",
+            "dp_reinforce_projected_epoch_s_128",
+            "speedup_process_2",
+            "speedup_ray_2",
+        } <= names
+
+
+def test_sb3_comparison_runs_in_smoke_mode(tmp_path):
+    pytest.importorskip("stable_baselines3", reason="the gym extra is not installed")
+    out = _run([sys.executable, str(ROOT / "bench" / "sb3_comparison.py"), "--quick"], cwd=tmp_path)
+    figures = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
+    for name in (
+        "own_transitions_per_s",
+        "sb3_transitions_per_s",
+        "own_normalised_loss",
+        "sb3_normalised_loss",
+    ):
+        assert float(figures[name]) > 0, name
+    assert figures["sb3_steps"] == figures["compare_transitions"]
 
 
 @pytest.mark.slow
