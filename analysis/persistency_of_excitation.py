@@ -1,35 +1,188 @@
 """Persistency of excitation: is the learning problem strongly convex for these data?
 
 For a correction linear in theta, u_hat_theta = u_m + Psi(x, v) theta, and the loss of the
-continuous problem P is a quadratic in theta whose Hessian is an expectation of
-Psi^T A_p^T A_p Psi (Lemma 2 of the paper). With A_p invertible on D, that Hessian is
-positive definite exactly when the Gram matrix G = E[psi psi^T] of the design vector
+continuous problem P is a quadratic in theta whose Hessian is 2 W with
+W = E[Psi^T A_p^T A_p Psi] (Lemma 2 of the paper and its proof). With A_p invertible on D,
+W is positive definite exactly when the Gram matrix G = E[psi psi^T] of the design vector
 psi(x, v) = (phi(x), phi(x) v_1, ..., phi(x) v_q) is: the basis is excited by X and V.
+
+The reports here give, for G (from samples of X x V or from logged transitions) or for W
+(with a model's A_p): the spectrum, the numerical rank with its tolerance, the condition
+numbers, a verdict, the near-dependencies named by basis function, design block and input
+channel, and the spread of all of it over bootstrap resamples of the samples.
 """
 
-from dataclasses import dataclass
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 
+from fbl_drake.analysis.continuous_problem import (
+    CHUNK_ROWS,
+    PlantSamples,
+    check_linear,
+    finite_design,
+    loss_quadratic,
+)
+from fbl_drake.analysis.design_names import design_names, parameter_names
 from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.learning.rollout_batch import RolloutBatch
 from fbl_drake.learning.rollout_requests import sample_unit_ball
 from fbl_drake.plants.plant_factory import StateBox
 
+#: Directions with eigenvalue below max eigenvalue / this count as near-dependencies.
+DEFAULT_CONDITION_LIMIT = 1e10
+
+_TOLERANCE_REASON = (
+    "eigenvalues at or below rtol * lambda_max count as zero, rtol = {rtol:.3g}{why}: the "
+    "Gram matrix is formed in double precision, so rounding moves each eigenvalue by up to "
+    "about (dimension * machine epsilon) * lambda_max and one below that cannot be told "
+    "from zero; the loss, whose Hessian it is, has no measurable curvature along it either"
+)
+
 
 @dataclass(frozen=True)
-class ExcitationReport:
-    """The spectrum of the design Gram matrix G = E[psi psi^T] (one output's block).
+class NearDependency:
+    """One (near-)linear dependency among the design's functions, on the samples.
 
-    Attributes:
-        num_samples: samples the expectation was estimated from.
-        dimension: length of psi, K (1 + q).
-        rank: numerical rank of G at tolerance ``tolerance``.
-        min_eigenvalue, max_eigenvalue: extreme eigenvalues of G.
-        condition_number: max / min eigenvalue (inf when singular).
-        range_condition_number: max eigenvalue / the smallest one above ``tolerance``: the
-            conditioning on the numerical range (finite unless G is zero).
-        tolerance: eigenvalues at or below it count as zero.
+    On the samples, ``pivot ~ sum_k coefficient_k f_k``, each f_k scaled to the pivot's
+    RMS: the pivot is reproduced by the others, and removing it (one function per
+    dependency) removes the dependency.
+
+    Attributes
+    ----------
+    pivot : str
+        The function that the others reproduce (a candidate to drop).
+    terms : tuple of (str, float)
+        The other functions taking part, largest share first (at most ten), with their
+        coefficients in units of the pivot's RMS.
+    num_functions : int
+        How many functions besides the pivot carry 99 % of the combination's weight.
+    relative_residual : float
+        RMS of the combination over RMS of the pivot: how nearly the others reproduce it
+        (``nan`` when the pivot itself vanishes on the samples).
+    curvature : float
+        c^T G c / c^T c for the combination's coefficients c: the Gram matrix's
+        eigenvalue-like size along it (0 for an exact dependency, up to round-off).
+    """
+
+    pivot: str
+    terms: tuple[tuple[str, float], ...]
+    num_functions: int
+    relative_residual: float
+    curvature: float
+
+    def describe(self) -> str:
+        """One line in words: ``pivot ~ +1.63 [1] -0.993 [(sin x[0])^2] ...``."""
+        if not math.isfinite(self.relative_residual):
+            return f"{self.pivot} vanishes on every sample (it is never excited)"
+        shown = " ".join(f"{c:+.3g} [{name}]" for name, c in self.terms[:6])
+        more = " ..." if self.num_functions > 6 else ""
+        return (
+            f"{self.pivot} ~ {shown}{more} ({self.num_functions} other function(s) take "
+            f"part; relative RMS error {self.relative_residual:.2g})"
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "pivot": self.pivot,
+            "terms": [[name, c] for name, c in self.terms],
+            "num_functions": self.num_functions,
+            "relative_residual": self.relative_residual,
+            "curvature": self.curvature,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class BootstrapSpread:
+    """How the spectrum varies over resamples of the data: the sampling error of a report.
+
+    The samples are cut into ``num_blocks`` contiguous blocks (consecutive transitions of a
+    rollout stay together, so the spread also holds for correlated logged data); each
+    resample draws that many blocks with replacement.
+
+    Attributes
+    ----------
+    num_resamples, num_blocks : int
+    rank_range : (int, int)
+        Smallest and largest numerical rank over the resamples.
+    min_eigenvalue_interval, condition_number_interval, range_condition_number_interval :
+        (float, float)
+        5 % and 95 % quantiles over the resamples.
+    eigenvalue_bands : (2, dimension) array
+        5 % and 95 % quantiles of each eigenvalue (ascending order).
+    """
+
+    num_resamples: int
+    num_blocks: int
+    rank_range: tuple[int, int]
+    min_eigenvalue_interval: tuple[float, float]
+    condition_number_interval: tuple[float, float]
+    range_condition_number_interval: tuple[float, float]
+    eigenvalue_bands: np.ndarray = field(repr=False)
+
+    def to_dict(self) -> dict:
+        return {
+            "num_resamples": self.num_resamples,
+            "num_blocks": self.num_blocks,
+            "rank_range": list(self.rank_range),
+            "min_eigenvalue_interval": list(self.min_eigenvalue_interval),
+            "condition_number_interval": list(self.condition_number_interval),
+            "range_condition_number_interval": list(self.range_condition_number_interval),
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class ExcitationReport:
+    """The spectrum of a Gram matrix of the design: G = E[psi psi^T] (one output's block,
+    shared by all outputs) or W = E[Psi^T A_p^T A_p Psi] (all of theta).
+
+    Attributes
+    ----------
+    num_samples : int
+        Samples the expectation was estimated from.
+    dimension : int
+        Size of the matrix: K (1 + q) for G, q K (1 + q) for W.
+    rank : int
+        Numerical rank at tolerance ``tolerance``.
+    min_eigenvalue, max_eigenvalue : float
+        Extreme eigenvalues.
+    condition_number : float
+        max / min eigenvalue (inf when the rank is deficient).
+    range_condition_number : float
+        max eigenvalue / the smallest one above ``tolerance``: the conditioning on the
+        numerical range (finite unless the matrix is zero).
+    tolerance : float
+        Eigenvalues at or below it count as zero (``rtol * max_eigenvalue``).
+    rtol : float
+        The relative tolerance.
+    tolerance_reason : str
+        Why that tolerance.
+    eigenvalues : (dimension,) array
+        The spectrum, ascending.
+    matrix : str
+        ``G`` or ``W``.
+    condition_limit : float
+        Directions with eigenvalue below max eigenvalue / condition_limit are reported as
+        near-dependencies.
+    num_near_dependencies : int
+        How many eigenvalues fall below max(tolerance, max eigenvalue / condition_limit).
+    num_dependent_functions : int
+        How many functions, taken in the design's order, the earlier ones reproduce to a
+        mean square at most ``dependency_threshold`` of their own (for exact dependencies
+        this equals the rank deficiency).
+    dependency_threshold : float
+        max(rtol, 1 / condition_limit), loosened by decades (up to 1e-2) until at least
+        as many functions are named as the rank lacks.
+    dependencies : tuple of NearDependency
+        The first of those functions (at most ``max_dependencies`` of the call), each
+        written in terms of earlier ones.
+    bootstrap : BootstrapSpread or None
+        The sampling error, when resamples were asked for.
     """
 
     num_samples: int
@@ -40,11 +193,137 @@ class ExcitationReport:
     condition_number: float
     range_condition_number: float
     tolerance: float
+    rtol: float = math.nan
+    tolerance_reason: str = ""
+    eigenvalues: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    matrix: str = "G"
+    condition_limit: float = DEFAULT_CONDITION_LIMIT
+    num_near_dependencies: int = 0
+    num_dependent_functions: int = 0
+    dependency_threshold: float = math.nan
+    dependencies: tuple[NearDependency, ...] = ()
+    bootstrap: BootstrapSpread | None = None
 
     @property
     def persistently_exciting(self) -> bool:
-        """True when G has full rank: the problem is strongly convex on these data."""
+        """True when the matrix has full numerical rank: strongly convex on these data."""
         return self.rank == self.dimension
+
+    @property
+    def verdict(self) -> str:
+        """The strong-convexity verdict in one sentence, with its caveats."""
+        name = "G = E[psi psi^T]" if self.matrix == "G" else "W = E[Psi^T A_p^T A_p Psi]"
+        deficiency = self.dimension - self.rank
+        if deficiency:
+            text = (
+                f"convex but not strongly convex: {name} has numerical rank {self.rank} of "
+                f"{self.dimension}, so the loss is flat along {deficiency} direction(s) and "
+                "its minimiser is not unique"
+            )
+        elif self.condition_number > self.condition_limit:
+            text = (
+                f"strongly convex in exact arithmetic but ill-conditioned: {name} has full "
+                f"rank with condition number {self.condition_number:.3g} > "
+                f"{self.condition_limit:.3g}; {self.num_near_dependencies} direction(s) are "
+                "nearly flat, so gradient methods crawl along them and fits lean on a ridge"
+            )
+        else:
+            text = (
+                f"strongly convex: {name} is positive definite, condition number "
+                f"{self.condition_number:.3g}"
+            )
+        if self.matrix == "G":
+            text += " (for W the same holds where A_p is invertible)"
+        if self.num_samples < self.dimension:
+            text += (
+                f"; only {self.num_samples} samples for dimension {self.dimension}: the "
+                "sample matrix cannot have full rank, draw more"
+            )
+        spread = self.bootstrap
+        if spread is not None and spread.rank_range[0] != spread.rank_range[1]:
+            text += (
+                f"; the rank varies over bootstrap resamples ({spread.rank_range[0]}.."
+                f"{spread.rank_range[1]}): the verdict rests on too few samples"
+            )
+        return text
+
+    def figures(self, prefix: str = "gram") -> dict[str, float | int]:
+        """The report's figures as ``{prefix}_{name}: value`` (for printing and JSON)."""
+        figures: dict[str, float | int] = {
+            "num_samples": self.num_samples,
+            "dimension": self.dimension,
+            "rank": self.rank,
+            "lambda_min": self.min_eigenvalue,
+            "lambda_max": self.max_eigenvalue,
+            "condition": self.condition_number,
+            "condition_range": self.range_condition_number,
+            "rtol": self.rtol,
+            "tolerance": self.tolerance,
+            "near_dependencies": self.num_near_dependencies,
+            "dependent_functions": self.num_dependent_functions,
+            "dependency_threshold": self.dependency_threshold,
+        }
+        spread = self.bootstrap
+        if spread is not None:
+            figures |= {
+                "bootstrap_resamples": spread.num_resamples,
+                "bootstrap_rank_min": spread.rank_range[0],
+                "bootstrap_rank_max": spread.rank_range[1],
+                "bootstrap_lambda_min_p05": spread.min_eigenvalue_interval[0],
+                "bootstrap_lambda_min_p95": spread.min_eigenvalue_interval[1],
+                "bootstrap_condition_range_p05": spread.range_condition_number_interval[0],
+                "bootstrap_condition_range_p95": spread.range_condition_number_interval[1],
+            }
+        return {f"{prefix}_{name}": value for name, value in figures.items()}
+
+    def describe(self) -> str:
+        """The report as text: verdict, figures, tolerance and the named dependencies."""
+        lines = [f"{self.matrix}: {self.verdict}."]
+        lines.append(
+            f"  {self.num_samples} samples, dimension {self.dimension}, rank {self.rank}; "
+            f"lambda_min {self.min_eigenvalue:.3g}, lambda_max {self.max_eigenvalue:.3g}; "
+            f"condition {self.condition_number:.3g} (on the range: "
+            f"{self.range_condition_number:.3g})"
+        )
+        lines.append(f"  tolerance {self.tolerance:.3g}: {self.tolerance_reason}")
+        spread = self.bootstrap
+        if spread is not None:
+            lo, hi = spread.min_eigenvalue_interval
+            clo, chi = spread.range_condition_number_interval
+            lines.append(
+                f"  sampling error over {spread.num_resamples} bootstrap resamples of "
+                f"{spread.num_blocks} blocks: rank {spread.rank_range[0]}..{spread.rank_range[1]}, "
+                f"lambda_min {lo:.3g}..{hi:.3g}, condition on the range {clo:.3g}..{chi:.3g} "
+                "(5-95 %)"
+            )
+        if self.num_near_dependencies or self.num_dependent_functions:
+            lines.append(
+                f"  {self.num_near_dependencies} eigenvalue(s) below max(tolerance, "
+                f"lambda_max / {self.condition_limit:.3g}); taken in the design's order, "
+                f"{self.num_dependent_functions} function(s) are reproduced by earlier ones "
+                f"to a relative RMS error <= {math.sqrt(self.dependency_threshold):.2g} "
+                "(each shown as a combination of them, coefficients in units of its RMS)"
+                + (":" if self.dependencies else ".")
+            )
+            lines += [f"    - {d.describe()}" for d in self.dependencies]
+            hidden = self.num_dependent_functions - len(self.dependencies)
+            if hidden > 0:
+                lines.append(f"    ... and {hidden} more (raise max_dependencies to list them)")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict:
+        """Plain data (for JSON; non-finite numbers are left to the writer)."""
+        return {
+            "matrix": self.matrix,
+            "verdict": self.verdict,
+            "strongly_convex": self.persistently_exciting,
+            **{k: v for k, v in self.figures(prefix="").items()},
+            "tolerance_reason": self.tolerance_reason,
+            "condition_limit": self.condition_limit,
+            "eigenvalues": [float(e) for e in self.eigenvalues],
+            "dependencies": [d.to_dict() for d in self.dependencies],
+            "bootstrap": None if self.bootstrap is None else self.bootstrap.to_dict(),
+        }
 
 
 def design_gram(parameterization: LinearCorrection, x: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -66,52 +345,171 @@ def design_gram(parameterization: LinearCorrection, x: np.ndarray, v: np.ndarray
     Raises
     ------
     ValueError
-        If ``x`` and ``v`` hold different numbers of samples or none.
+        If ``x`` and ``v`` hold different numbers of samples or none, or the design is
+        not finite at some sample.
+
+    Examples
+    --------
+    >>> design_gram(correction, x, v).shape  # doctest: +SKIP
+    (450, 450)
     """
-    x, v = np.atleast_2d(x), np.atleast_2d(v)
-    if len(x) != len(v) or len(x) == 0:
-        raise ValueError(
-            f"need equally many states and virtual inputs (> 0), got {len(x)} and {len(v)}"
-        )
-    psi = parameterization.design(x, v)
-    return psi.T @ psi / len(psi)
+    x, v = _check_samples(parameterization, x, v)
+    sums, counts = _design_block_sums(parameterization, x, v, num_blocks=1)
+    return sums[0] / counts[0]
 
 
 def excitation_report(
-    parameterization: LinearCorrection, x: np.ndarray, v: np.ndarray, rtol: float | None = None
+    parameterization: LinearCorrection,
+    x: np.ndarray,
+    v: np.ndarray,
+    rtol: float | None = None,
+    *,
+    num_bootstrap: int = 0,
+    num_blocks: int = 20,
+    rng: np.random.Generator | None = None,
+    condition_limit: float = DEFAULT_CONDITION_LIMIT,
+    max_dependencies: int = 20,
+    state_names: Sequence[str] | None = None,
 ) -> ExcitationReport:
-    """Rank and conditioning of the design Gram matrix of samples (x_i, v_i).
+    """Rank, conditioning and named near-dependencies of G = E[psi psi^T] on (x_i, v_i).
 
     Parameters
     ----------
+    parameterization : LinearCorrection
+    x : (N, n) array
+        States, in the order they were collected (blocks of the bootstrap are contiguous).
+    v : (N, q) array
+        Virtual inputs.
     rtol : float, optional
         Relative tolerance of the rank: eigenvalues <= rtol * max eigenvalue are zero.
         Default: dimension times machine epsilon, as ``numpy.linalg.matrix_rank``.
+    num_bootstrap : int
+        Bootstrap resamples for the sampling error (0: none).
+    num_blocks : int
+        Blocks the samples are cut into for the bootstrap (>= 2).
+    rng : numpy.random.Generator, optional
+        Draws the resamples; required when ``num_bootstrap`` > 0.
+    condition_limit : float
+        Directions below max eigenvalue / condition_limit are near-dependencies.
+    max_dependencies : int
+        At most this many dependent functions are named (the first in the design's order).
+    state_names : sequence of str, optional
+        Names of the states in the named dependencies (default ``x[i]``).
+
+    Returns
+    -------
+    ExcitationReport
+
+    Raises
+    ------
+    ValueError
+        For mismatched or empty samples, a non-finite design, or bad settings.
 
     Examples
     --------
     >>> report = excitation_report(correction, x, v)  # doctest: +SKIP
     >>> report.persistently_exciting  # doctest: +SKIP
     True
+    >>> print(report.describe())  # doctest: +SKIP
     """
-    gram = design_gram(parameterization, x, v)
-    eigenvalues = np.linalg.eigvalsh(gram)
-    top = float(eigenvalues[-1])
-    rtol = len(gram) * np.finfo(float).eps if rtol is None else float(rtol)
-    tolerance = rtol * top
-    rank = int(np.sum(eigenvalues > tolerance))
-    rank_start = len(eigenvalues) - rank  # eigenvalues are ascending
-    low = float(eigenvalues[0])
-    return ExcitationReport(
-        num_samples=len(np.atleast_2d(x)),
-        dimension=len(gram),
-        rank=rank,
-        min_eigenvalue=low,
-        max_eigenvalue=top,
-        condition_number=top / low if low > tolerance else float("inf"),
-        range_condition_number=top / float(eigenvalues[rank_start]) if rank else float("inf"),
-        tolerance=float(tolerance),
+    x, v = _check_samples(parameterization, x, v)
+    _check_bootstrap(num_bootstrap, num_blocks, rng, len(x))
+    sums, counts = _design_block_sums(parameterization, x, v, num_blocks if num_bootstrap else 1)
+    return _spectrum_report(
+        sums,
+        counts,
+        design_names(parameterization, state_names, detail=True),
+        design_names(parameterization, state_names),
+        matrix="G",
+        rtol=rtol,
+        num_bootstrap=num_bootstrap,
+        rng=rng,
+        condition_limit=condition_limit,
+        max_dependencies=max_dependencies,
     )
+
+
+def weighted_excitation_report(
+    parameterization: LinearCorrection,
+    samples: PlantSamples,
+    rtol: float | None = None,
+    *,
+    num_bootstrap: int = 0,
+    num_blocks: int = 20,
+    rng: np.random.Generator | None = None,
+    condition_limit: float = DEFAULT_CONDITION_LIMIT,
+    max_dependencies: int = 20,
+    state_names: Sequence[str] | None = None,
+) -> ExcitationReport:
+    """The report of W = E[Psi^T A_p^T A_p Psi], the Hessian / 2 of the loss of P.
+
+    With Delta u = Psi theta, Psi = I_q (x) psi^T (theta stored output by output), W has
+    blocks W_ij = E[(A_p^T A_p)_ij psi psi^T]; its dependencies are named by the input
+    channel of the correction (``du1: ...``) as well.
+
+    Parameters
+    ----------
+    parameterization : LinearCorrection
+    samples : PlantSamples
+        (x, v) with A_p of a model (:func:`~fbl_drake.analysis.continuous_problem.sample_plant`).
+    rtol, num_bootstrap, num_blocks, rng, condition_limit, max_dependencies, state_names
+        As :func:`excitation_report`.
+
+    Returns
+    -------
+    ExcitationReport
+        With ``matrix == "W"`` and dimension q K (1 + q).
+
+    Raises
+    ------
+    ValueError
+        As :func:`excitation_report`.
+
+    Examples
+    --------
+    >>> samples = sample_plant(problem, np.random.default_rng(0), 10_000)  # doctest: +SKIP
+    >>> weighted_excitation_report(problem.parameterization, samples).rank  # doctest: +SKIP
+    """
+    x, v = _check_samples(parameterization, samples.x, samples.v)
+    _check_bootstrap(num_bootstrap, num_blocks, rng, len(x))
+    sums, counts = [], []
+    for rows in _blocks(len(x), num_blocks if num_bootstrap else 1):
+        quadratic = loss_quadratic(parameterization, samples.subset(rows))
+        sums.append(quadratic.W * quadratic.num_samples)
+        counts.append(rows.stop - rows.start)
+    return _spectrum_report(
+        sums,
+        counts,
+        parameter_names(parameterization, state_names, detail=True),
+        parameter_names(parameterization, state_names),
+        matrix="W",
+        rtol=rtol,
+        num_bootstrap=num_bootstrap,
+        rng=rng,
+        condition_limit=condition_limit,
+        max_dependencies=max_dependencies,
+    )
+
+
+def weighted_gram(parameterization: LinearCorrection, samples: PlantSamples) -> np.ndarray:
+    """W = (1/N) sum Psi_i^T A_p,i^T A_p,i Psi_i, shape (q K (1 + q), q K (1 + q)).
+
+    Parameters
+    ----------
+    parameterization : LinearCorrection
+    samples : PlantSamples
+
+    Returns
+    -------
+    array
+
+    Raises
+    ------
+    ValueError
+        If the design is not finite at some sample.
+    """
+    _check_samples(parameterization, samples.x, samples.v)
+    return loss_quadratic(parameterization, samples).W
 
 
 def excitation_of_distribution(
@@ -120,16 +518,306 @@ def excitation_of_distribution(
     num_samples: int,
     rng: np.random.Generator,
     rtol: float | None = None,
+    **options,
 ) -> ExcitationReport:
-    """The report for x ~ X (uniform on ``state_box``) and v uniform on the unit ball."""
+    """The report of G for x ~ X (uniform on ``state_box``) and v uniform on the unit ball.
+
+    Parameters
+    ----------
+    parameterization : LinearCorrection
+    state_box : StateBox
+        The distribution X.
+    num_samples : int
+    rng : numpy.random.Generator
+        Draws the samples (and the bootstrap resamples, if asked for).
+    rtol : float, optional
+    **options
+        Passed to :func:`excitation_report` (``num_bootstrap``, ``state_names``, ...).
+
+    Returns
+    -------
+    ExcitationReport
+
+    Raises
+    ------
+    ValueError
+        As :func:`excitation_report`, or if ``num_samples`` < 1.
+    """
+    if num_samples < 1:
+        raise ValueError(f"num_samples must be >= 1, got {num_samples}")
     x = state_box.sample(rng, num_samples)
     v = sample_unit_ball(rng, (num_samples,), parameterization.num_inputs)
-    return excitation_report(parameterization, x, v, rtol)
+    options.setdefault("rng", rng)
+    return excitation_report(parameterization, x, v, rtol, **options)
 
 
 def excitation_of_batch(
-    parameterization: LinearCorrection, batch: RolloutBatch, rtol: float | None = None
+    parameterization: LinearCorrection, batch: RolloutBatch, rtol: float | None = None, **options
 ) -> ExcitationReport:
-    """The report for the logged transitions (x_k, v_k) of a rollout batch."""
+    """The report of G for the logged transitions (x_k, v_k) of a rollout batch.
+
+    Parameters
+    ----------
+    parameterization : LinearCorrection
+    batch : RolloutBatch
+        Only its valid transitions count.
+    rtol : float, optional
+    **options
+        Passed to :func:`excitation_report`.
+
+    Returns
+    -------
+    ExcitationReport
+
+    Raises
+    ------
+    ValueError
+        If the batch holds no valid transition (and as :func:`excitation_report`).
+    """
     t = batch.transitions()
-    return excitation_report(parameterization, t["x"], t["v"], rtol)
+    return excitation_report(parameterization, t["x"], t["v"], rtol, **options)
+
+
+# Internals --------------------------------------------------------------------------------
+
+
+def _check_samples(
+    parameterization: LinearCorrection, x: np.ndarray, v: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    check_linear(parameterization, parameterization.num_inputs)
+    x, v = np.atleast_2d(np.asarray(x, float)), np.atleast_2d(np.asarray(v, float))
+    if len(x) != len(v) or len(x) == 0:
+        raise ValueError(
+            f"need equally many states and virtual inputs (> 0), got {len(x)} and {len(v)}"
+        )
+    return x, v
+
+
+def _check_bootstrap(
+    num_bootstrap: int, num_blocks: int, rng: np.random.Generator | None, num_samples: int
+) -> None:
+    if num_bootstrap < 0:
+        raise ValueError(f"num_bootstrap must be >= 0, got {num_bootstrap}")
+    if num_bootstrap == 0:
+        return
+    if rng is None:
+        raise ValueError("num_bootstrap > 0 needs rng, a seeded numpy.random.Generator")
+    if not 2 <= num_blocks <= num_samples:
+        raise ValueError(
+            f"num_blocks must be in [2, number of samples = {num_samples}], got {num_blocks}"
+        )
+
+
+def _blocks(num_samples: int, num_blocks: int) -> list[slice]:
+    edges = np.linspace(0, num_samples, num_blocks + 1).round().astype(int)
+    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def _chunks(rows: slice) -> Iterator[slice]:
+    for start in range(rows.start, rows.stop, CHUNK_ROWS):
+        yield slice(start, min(start + CHUNK_ROWS, rows.stop))
+
+
+def _design_block_sums(
+    parameterization: LinearCorrection, x: np.ndarray, v: np.ndarray, num_blocks: int
+) -> tuple[list[np.ndarray], list[int]]:
+    """Per block of samples, sum psi psi^T (evaluated in chunks) and the block's count."""
+    sums, counts = [], []
+    D = parameterization.num_design
+    for rows in _blocks(len(x), num_blocks):
+        upper = np.zeros((D, D), order="F")
+        for chunk in _chunks(rows):
+            psi = finite_design(parameterization, x[chunk], v[chunk], chunk.start)
+            # psi^T psi into the upper triangle (half the work of psi.T @ psi).
+            upper = scipy.linalg.blas.dsyrk(
+                1.0, psi.T, beta=1.0, c=upper, trans=0, overwrite_c=True
+            )
+        sums.append(np.triu(upper) + np.triu(upper, 1).T)
+        counts.append(rows.stop - rows.start)
+    return sums, counts
+
+
+def _rank_figures(eigenvalues: np.ndarray, rtol: float) -> tuple[int, float, float, float]:
+    """(rank, tolerance, condition number, condition number on the range)."""
+    top = float(eigenvalues[-1])
+    tolerance = rtol * top
+    rank = int(np.sum(eigenvalues > tolerance))
+    low = float(eigenvalues[0])
+    condition = top / low if low > tolerance else math.inf
+    smallest_kept = float(eigenvalues[len(eigenvalues) - rank]) if rank else math.nan
+    range_condition = top / smallest_kept if rank else math.inf
+    return rank, tolerance, condition, range_condition
+
+
+def _spectrum_report(
+    sums: list[np.ndarray],
+    counts: list[int],
+    names: list[str],
+    short_names: list[str],
+    *,
+    matrix: str,
+    rtol: float | None,
+    num_bootstrap: int,
+    rng: np.random.Generator | None,
+    condition_limit: float,
+    max_dependencies: int,
+) -> ExcitationReport:
+    if not (math.isfinite(condition_limit) and condition_limit > 1):
+        raise ValueError(f"condition_limit must be finite and > 1, got {condition_limit}")
+    if max_dependencies < 0:
+        raise ValueError(f"max_dependencies must be >= 0, got {max_dependencies}")
+    num_samples = int(sum(counts))
+    gram = sum(sums) / num_samples
+    dimension = len(gram)
+    if rtol is None:
+        rtol, why = dimension * np.finfo(float).eps, " (dimension * machine epsilon)"
+    else:
+        if not (math.isfinite(rtol) and 0 <= rtol < 1):
+            raise ValueError(f"rtol must be in [0, 1), got {rtol}")
+        rtol, why = float(rtol), " (given)"
+    eigenvalues = np.linalg.eigvalsh(gram)
+    rank, tolerance, condition, range_condition = _rank_figures(eigenvalues, rtol)
+    threshold = max(tolerance, float(eigenvalues[-1]) / condition_limit)
+    near = int(np.sum(eigenvalues <= threshold))
+    # Name at least as many dependent functions as the rank lacks: start at the
+    # near-dependency level and loosen by decades until the named ones account for it.
+    relative_threshold = max(rtol, 1.0 / condition_limit)
+    while True:
+        dependent, dependencies = _name_dependencies(
+            gram, relative_threshold, max_dependencies, names, short_names, tolerance
+        )
+        if dependent >= dimension - rank or relative_threshold >= 1e-2:
+            break
+        relative_threshold *= 10.0
+    bootstrap = None
+    if num_bootstrap:
+        bootstrap = _bootstrap(sums, counts, rtol, num_bootstrap, rng)
+    return ExcitationReport(
+        num_samples=num_samples,
+        dimension=dimension,
+        rank=rank,
+        min_eigenvalue=float(eigenvalues[0]),
+        max_eigenvalue=float(eigenvalues[-1]),
+        condition_number=condition,
+        range_condition_number=range_condition,
+        tolerance=float(tolerance),
+        rtol=rtol,
+        tolerance_reason=_TOLERANCE_REASON.format(rtol=rtol, why=why),
+        eigenvalues=eigenvalues,
+        matrix=matrix,
+        condition_limit=float(condition_limit),
+        num_near_dependencies=near,
+        num_dependent_functions=dependent,
+        dependency_threshold=relative_threshold,
+        dependencies=dependencies,
+        bootstrap=bootstrap,
+    )
+
+
+def _name_dependencies(
+    gram: np.ndarray,
+    relative_threshold: float,
+    max_count: int,
+    names: list[str],
+    short_names: list[str],
+    tolerance: float,
+) -> tuple[int, tuple[NearDependency, ...]]:
+    """The functions that earlier ones reproduce, in the design's order.
+
+    A Cholesky factorisation of the Gram matrix in the design's own order (constant and
+    low degrees first, beta's block before alpha's, input channel 1 before 2) skips every
+    function whose mean square left unexplained by the earlier kept ones is at most
+    ``relative_threshold`` of its own: each skipped function is one dependency, written in
+    terms of the earlier functions. Where those are independent the expression is unique,
+    so an exact identity comes out as itself (``(cos x)^2 ~ 1 - (sin x)^2``), not as an
+    arbitrary rotation of the null space that eigenvectors would give.
+
+    Returns the number of such functions and the first ``max_count`` of them, named.
+    """
+    D = len(gram)
+    diagonal = np.diag(gram)
+    kept: list[int] = []
+    factor = np.zeros((D, D))  # lower-triangular Cholesky factor of gram[kept][:, kept]
+    dependencies: list[NearDependency] = []
+    count = 0
+    for k in range(D):
+        m = len(kept)
+        if m:
+            y = scipy.linalg.solve_triangular(
+                factor[:m, :m], gram[kept, k], lower=True, check_finite=False
+            )
+        else:
+            y = np.zeros(0)
+        residual = float(diagonal[k] - y @ y)
+        if diagonal[k] > tolerance and residual > relative_threshold * diagonal[k]:
+            factor[m, :m], factor[m, m] = y, math.sqrt(residual)
+            kept.append(k)
+            continue
+        count += 1
+        if len(dependencies) >= max_count:
+            continue
+        if diagonal[k] <= tolerance:
+            dependencies.append(NearDependency(names[k], (), 0, math.nan, 0.0))
+            continue
+        coefficients = scipy.linalg.solve_triangular(
+            factor[:m, :m].T, y, lower=False, check_finite=False
+        )
+        rms = np.sqrt(np.maximum(diagonal[kept], 0.0))
+        share = coefficients * rms / math.sqrt(diagonal[k])  # f_k ~ sum share_j f_j rms_k/rms_j
+        order = np.argsort(-np.abs(share))
+        weight = share[order] ** 2
+        carried = int(np.searchsorted(np.cumsum(weight), 0.99 * weight.sum()) + 1)
+        terms = tuple((short_names[kept[j]], float(share[j])) for j in order[: min(10, carried)])
+        combination = np.zeros(D)
+        combination[k] = 1.0
+        combination[kept] = -coefficients
+        curvature = float(combination @ gram @ combination) / float(combination @ combination)
+        dependencies.append(
+            NearDependency(
+                names[k],
+                terms,
+                carried,
+                math.sqrt(max(residual, 0.0) / diagonal[k]),
+                curvature,
+            )
+        )
+    return count, tuple(dependencies)
+
+
+def _bootstrap(
+    sums: list[np.ndarray],
+    counts: list[int],
+    rtol: float,
+    num_resamples: int,
+    rng: np.random.Generator,
+) -> BootstrapSpread:
+    M = len(sums)
+    stacked = np.stack(sums)
+    counts_ = np.asarray(counts, float)
+    spectra, ranks, lows, conditions, range_conditions = [], [], [], [], []
+    for _ in range(num_resamples):
+        weights = rng.multinomial(M, np.full(M, 1.0 / M)).astype(float)
+        gram = np.tensordot(weights, stacked, axes=1) / (weights @ counts_)
+        eigenvalues = np.linalg.eigvalsh(gram)
+        rank, _, condition, range_condition = _rank_figures(eigenvalues, rtol)
+        spectra.append(eigenvalues)
+        ranks.append(rank)
+        lows.append(eigenvalues[0])
+        conditions.append(condition)
+        range_conditions.append(range_condition)
+
+    def interval(values: list[float]) -> tuple[float, float]:
+        lo, hi = np.quantile(np.asarray(values, float), [0.05, 0.95], method="inverted_cdf")
+        return float(lo), float(hi)
+
+    return BootstrapSpread(
+        num_resamples=num_resamples,
+        num_blocks=M,
+        rank_range=(int(min(ranks)), int(max(ranks))),
+        min_eigenvalue_interval=interval(lows),
+        condition_number_interval=interval(conditions),
+        range_condition_number_interval=interval(range_conditions),
+        eigenvalue_bands=np.quantile(
+            np.stack(spectra), [0.05, 0.95], axis=0, method="inverted_cdf"
+        ),
+    )

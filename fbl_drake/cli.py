@@ -1,4 +1,4 @@
-"""Command line: ``python -m fbl_drake {train,evaluate,track,render} ...``."""
+"""Command line: ``python -m fbl_drake {train,evaluate,track,render,config,analyse} ...``."""
 
 import argparse
 import sys
@@ -87,6 +87,44 @@ def _parser() -> argparse.ArgumentParser:
     )
     render.add_argument("--format", choices=("svg", "png", "dot"), default="svg")
     add_config_options(render)
+
+    analyse = sub.add_parser(
+        "analyse",
+        help="Gram report, convexity probe or optimum of P for a system or a run folder",
+        description="gram: rank, conditioning, named dependencies and bootstrap error of the "
+        "design's Gram matrix (and of W with --weighted); probe: the loss along random lines "
+        "and on a 2-D slice; optimum: theta* of the continuous problem P beside the "
+        "controllers. Prints a report, writes JSON and figures to --output (default: "
+        "RUN_DIR/analysis or ./analysis-SYSTEM).",
+    )
+    analyse.add_argument("analysis", choices=("gram", "probe", "optimum"))
+    analyse.add_argument("target", help="a system (e.g. double-pendulum) or a run folder")
+    analyse.add_argument("--output", type=Path, metavar="DIR", help="folder to write to")
+    analyse.add_argument("--seed", type=int, default=0, help="seed of the analysis's samples")
+    analyse.add_argument(
+        "--samples", type=int, help="samples of X x V (default: 20 x the matrix's dimension)"
+    )
+    analyse.add_argument("--bootstrap", type=int, default=20, help="gram: bootstrap resamples")
+    analyse.add_argument(
+        "--weighted",
+        action="store_true",
+        help="gram: also W = E[Psi^T A_p^T A_p Psi] with --model's A_p",
+    )
+    analyse.add_argument("--model", choices=("ideal", "nominal"), default="ideal")
+    analyse.add_argument(
+        "--loss", choices=("continuous", "discrete"), default="continuous", help="probe: which"
+    )
+    analyse.add_argument(
+        "--at", choices=("initial", "optimum", "run"), help="probe: the theta probed through"
+    )
+    analyse.add_argument("--lines", type=int, default=4, help="probe: random lines")
+    analyse.add_argument("--points", type=int, default=21, help="probe: points per line")
+    analyse.add_argument("--slice-points", type=int, default=11, help="probe: grid per side")
+    analyse.add_argument(
+        "--radius", type=float, default=1.0, help="probe: RMS move of the correction at the ends"
+    )
+    analyse.add_argument("--rollouts", type=int, default=200, help="probe --loss discrete")
+    add_config_options(analyse)
     return parser
 
 
@@ -179,6 +217,37 @@ def _config(args: argparse.Namespace) -> int:
     return 0
 
 
+def _analyse(args: argparse.Namespace) -> int:
+    from fbl_drake.experiments import analysis_job
+
+    target = analysis_job.load_target(args.target, args.config, tuple(args.overrides), args.output)
+    if args.analysis == "gram":
+        analysis_job.analyse_gram(
+            target,
+            args.samples,
+            args.bootstrap,
+            weighted=args.weighted,
+            model=args.model,
+            seed=args.seed,
+        )
+    elif args.analysis == "optimum":
+        analysis_job.analyse_optimum(target, args.samples, seed=args.seed)
+    else:
+        analysis_job.analyse_probe(
+            target,
+            args.loss,
+            args.at,
+            args.lines,
+            args.points,
+            args.slice_points,
+            args.radius,
+            args.samples or 2000,
+            args.rollouts,
+            seed=args.seed,
+        )
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     commands = {
@@ -187,6 +256,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "track": _track,
         "render": _render,
         "config": _config,
+        "analyse": _analyse,
     }
     try:
         return commands[args.command](args)

@@ -13,6 +13,7 @@ from fbl_drake.analysis.persistency_of_excitation import (
     ExcitationReport,
     excitation_of_distribution,
 )
+from fbl_drake.analysis.visited_transitions import VisitedTransitions
 from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.bases.make_parameterization import make_parameterization
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
@@ -26,11 +27,12 @@ from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.reinforce import Reinforce
 from fbl_drake.plants import PLANT_FACTORIES
 
-CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE = (
+CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE, VISITED_FILE = (
     "config.yaml",
     "checkpoint.pt",
     "metrics.jsonl",
     "evaluation.json",
+    "visited.npz",
 )
 
 
@@ -111,7 +113,9 @@ def run_training(
 
     The folder gets ``config.yaml`` (resolved), ``checkpoint.pt`` (atomic, every
     ``config.checkpoint_every`` epochs), ``metrics.jsonl`` (one line per epoch),
-    ``evaluation.json`` and ``figures/`` (learning curve, tracking, rendered diagrams).
+    ``visited.npz`` (the (x, v) of the training transitions, thinned to at most 100,000,
+    for ``analyse gram RUN_DIR``), ``evaluation.json`` and ``figures/`` (learning curve,
+    tracking, rendered diagrams).
 
     Args:
         resume: continue from ``run_dir/checkpoint.pt``; the run folder's config must be
@@ -139,6 +143,11 @@ def run_training(
     evaluator = Evaluator(problem, config.evaluation, learned_worker=learner.worker)
     nominal_loss = evaluator.mean_loss("nominal")
     epochs = learner.planned_epochs
+    visited_path = run_dir / VISITED_FILE
+    visited = VisitedTransitions()
+    if resume and visited_path.exists():
+        visited = VisitedTransitions.load(visited_path)
+        visited.truncate(min(learner.epoch, visited.num_epochs))
 
     every = config.evaluation.every  # short runs are evaluated after every epoch
     metrics_path = run_dir / METRICS_FILE
@@ -160,6 +169,9 @@ def run_training(
             metrics["heldout_normalised"] = evaluator.mean_loss("learned", lr.theta) / nominal_loss
         with metrics_path.open("a", encoding="utf-8") as f:
             f.write(dumps_strict(metrics) + "\n")
+        visited.add(lr.last_batch)
+        if lr.epoch % config.checkpoint_every == 0 or lr.epoch == epochs:
+            visited.save(visited_path)
         bar.update(1)
         bar.set_postfix(loss=f"{metrics['normalised_batch_loss']:.3g}")
 

@@ -48,6 +48,8 @@ class Learner(abc.ABC):
         self.theta = problem.parameterization.initial_parameters()
         self.epoch = 0
         self.history: list[dict[str, float]] = []
+        #: The batch of the last epoch ``learn`` ran (for callbacks that log data).
+        self.last_batch: RolloutBatch | None = None
 
     @abc.abstractmethod
     def collect_rollouts(self) -> RolloutBatch:
@@ -75,7 +77,7 @@ class Learner(abc.ABC):
             raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
         while self.epoch < epochs:
             start = time.perf_counter()
-            batch = self.collect_rollouts()
+            batch = self.last_batch = self.collect_rollouts()
             collected = time.perf_counter()
             metrics = self.update(batch)
             done = time.perf_counter()
