@@ -274,7 +274,7 @@ class ExcitationReport:
                 "bootstrap_condition_range_p05": spread.range_condition_number_interval[0],
                 "bootstrap_condition_range_p95": spread.range_condition_number_interval[1],
             }
-        return {f"{prefix}_{name}": value for name, value in figures.items()}
+        return {f"{prefix}_{name}" if prefix else name: value for name, value in figures.items()}
 
     def describe(self) -> str:
         """The report as text: verdict, figures, tolerance and the named dependencies."""
@@ -317,7 +317,7 @@ class ExcitationReport:
             "matrix": self.matrix,
             "verdict": self.verdict,
             "strongly_convex": self.persistently_exciting,
-            **{k: v for k, v in self.figures(prefix="").items()},
+            **self.figures(prefix=""),
             "tolerance_reason": self.tolerance_reason,
             "condition_limit": self.condition_limit,
             "eigenvalues": [float(e) for e in self.eigenvalues],
