@@ -6,7 +6,10 @@ so :class:`VisitedTransitions` keeps a systematic sample: transition i (counted 
 whole run) is kept while i is a multiple of the stride, and the stride doubles whenever the
 kept rows would exceed the capacity. The sample stays uniform over the run, in collection
 order (consecutive transitions of a rollout stay together for the block bootstrap), and it
-is deterministic: a resumed run ends with the same rows as an uninterrupted one.
+is deterministic: a run resumed from a checkpoint no newer than the saved sample (the file
+is truncated back to the checkpoint's epoch) ends with the same rows as an uninterrupted
+one. The main job saves it every 50 epochs and after the last, so a run interrupted
+between saves lacks the transitions of the epochs since the last save.
 """
 
 from __future__ import annotations

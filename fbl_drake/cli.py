@@ -42,7 +42,8 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--learner",
         choices=LEARNERS,
-        help="least-squares (default, for linear bases) or reinforce (the paper's)",
+        help="least-squares (default, for linear bases), reinforce (the paper's) or "
+        "natural-gradient",
     )
     train.add_argument("--seed", type=int, help="seed of every random draw of training")
     train.add_argument(
@@ -142,7 +143,10 @@ def _train(args: argparse.Namespace) -> int:
         config_file = config_file or args.output / CONFIG_FILE
     config = load_config(config_file, overrides + [f"system={args.system}"])
     if args.epochs is not None:
-        key = "reinforce.epochs" if config.learner == "reinforce" else "least_squares.rounds"
+        key = {
+            "reinforce": "reinforce.epochs",
+            "natural-gradient": "natural_gradient.epochs",
+        }.get(config.learner, "least_squares.rounds")
         config = load_config(
             config_file, overrides + [f"system={args.system}", f"{key}={args.epochs}"]
         )

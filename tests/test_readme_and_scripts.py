@@ -71,3 +71,34 @@ def test_readme_main_job_runs_as_written(tmp_path):
     )
     figures = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
     assert float(figures["normalised_loss"]) < 1e-2
+
+
+@pytest.mark.parametrize(
+    ("command", "names"),
+    [
+        (
+            ["bench/analysis.py"],
+            {
+                "gram_rank",
+                "gram_dimension",
+                "gram_condition",
+                "gram_lambda_min",
+                "gram_wall_s",
+                "optimum_normalised_loss",
+                "reinforce_normalised_loss",
+                "natural_gradient_normalised_loss",
+                "least_squares_normalised_loss",
+                "default_basis",
+                "default_least_squares_normalised_loss",
+            },
+        ),
+        (["bench/basis_study.py"], {"default_basis", "poly2_optimum_normalised_loss"}),
+        (["-m", "fbl_drake.analysis.theorem_one"], {"exact_basis_max_input_error"}),
+    ],
+)
+def test_analysis_scripts_run_in_quick_mode(command, names, tmp_path):
+    args = [str(ROOT / c) if c.endswith(".py") else c for c in command]
+    out = _run([sys.executable, *args, "--quick"], cwd=tmp_path)
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert lines and all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
+    assert names <= {line.split(":")[0] for line in lines}

@@ -178,17 +178,9 @@ def analyse_optimum(
 
     Writes ``optimum.json`` and ``optimum_theta.npy`` into the target's output folder.
     """
-    from fbl_drake.analysis import compare_with_optimum, problem_optimum, sample_plant
-
-    problem = target.problem
-    parameterization = _linear(problem, "optimum")
-    rng = np.random.default_rng(seed)
-    samples = sample_plant(problem, rng, num_samples or 20 * parameterization.num_parameters)
-    heldout = sample_plant(problem, rng, num_heldout)
-    optimum = problem_optimum(parameterization, samples, heldout)
     learners = {} if target.theta is None else {target.learner.replace("-", "_"): target.theta}
-    comparison = compare_with_optimum(
-        problem, optimum, heldout, heldout_requests(problem, target.config.evaluation), learners
+    comparison = optimum_comparison(
+        target.problem, target.config, learners, num_samples, num_heldout, seed
     )
     log(comparison.describe() + "\n")
     figures = comparison.figures()
@@ -202,9 +194,31 @@ def analyse_optimum(
     }
     json_path.write_text(dumps_strict(document, indent=2), encoding="utf-8")
     theta_path = target.output / "optimum_theta.npy"
-    np.save(theta_path, optimum.theta)
+    np.save(theta_path, comparison.optimum.theta)
     log(f"wrote: {json_path}\nwrote: {theta_path}")
     return document
+
+
+def optimum_comparison(
+    problem: LinearizationProblem,
+    config: ExperimentConfig,
+    learners: dict[str, np.ndarray] | None = None,
+    num_samples: int | None = None,
+    num_heldout: int = 5000,
+    seed: int = 0,
+):
+    """theta* of P with the true plant (``num_samples`` fitting samples, default 20 x the
+    parameters; ``num_heldout`` held-out ones) and the comparison on P and on the main
+    job's held-out l-bar set, with ``learners`` (name -> theta) beside it."""
+    from fbl_drake.analysis import compare_with_optimum, problem_optimum, sample_plant
+
+    parameterization = _linear(problem, "optimum")
+    rng = np.random.default_rng(seed)
+    samples = sample_plant(problem, rng, num_samples or 20 * parameterization.num_parameters)
+    heldout = sample_plant(problem, rng, num_heldout)
+    optimum = problem_optimum(parameterization, samples, heldout)
+    requests = heldout_requests(problem, config.evaluation)
+    return compare_with_optimum(problem, optimum, heldout, requests, learners)
 
 
 def analyse_probe(
@@ -293,7 +307,15 @@ def analyse_probe(
     )
     written = [lines_png]
     if probe.slice is not None:
-        written.append(plot_slice(probe, target.output / f"probe_{loss}_slice.png"))
+        written.append(
+            plot_slice(
+                probe,
+                target.output / f"probe_{loss}_slice.png",
+                title=f"{loss} loss on a 2-D slice through theta = {at}\n"
+                f"{target.config.system}, {_basis_label(target.config)} (dashed: quadratic "
+                f"fit, residual {probe.slice.relative_residual:.2g})",
+            )
+        )
     document = {
         "system": target.config.system,
         "basis": _basis_label(target.config),

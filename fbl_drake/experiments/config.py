@@ -14,9 +14,10 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from fbl_drake.bases.make_parameterization import BASIS_KINDS
 from fbl_drake.learning.least_squares import LeastSquaresConfig
+from fbl_drake.learning.natural_gradient import NaturalGradientConfig
 from fbl_drake.learning.reinforce import ReinforceConfig
 
-LEARNERS = ("least-squares", "reinforce")
+LEARNERS = ("least-squares", "reinforce", "natural-gradient")
 REFERENCES = ("sinusoid", "square-wave")
 
 
@@ -88,7 +89,8 @@ class ExperimentConfig:
     Attributes:
         system: the plant family (``double-pendulum``).
         seed: the seed of every random draw of training (basis centres, rollouts).
-        learner: ``least-squares`` (default for linear bases) or ``reinforce`` (the paper's).
+        learner: ``least-squares`` (default for linear bases), ``reinforce`` (the paper's)
+            or ``natural-gradient`` (REINFORCE preconditioned by the Fisher matrix).
         nominal_scale: nominal model parameters = true ones times this (paper: 0.5).
         dt: sample period of the zero-order hold (s).
         num_steps: samples per training rollout (paper: 0.25 s / 0.05 s = 5).
@@ -110,6 +112,7 @@ class ExperimentConfig:
     checkpoint_every: int = 1
     basis: BasisConfig = field(default_factory=BasisConfig)
     reinforce: ReinforceConfig = field(default_factory=ReinforceConfig)
+    natural_gradient: NaturalGradientConfig = field(default_factory=NaturalGradientConfig)
     least_squares: LeastSquaresConfig = field(default_factory=LeastSquaresConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
@@ -167,6 +170,7 @@ class ExperimentConfig:
         if not (math.isfinite(self.rate_limit) and self.rate_limit >= 0):
             raise ValueError(f"rate_limit must be finite and >= 0, got {self.rate_limit!r}")
         self.reinforce.validate()
+        self.natural_gradient.validate()
         self.least_squares.validate()
         return self
 

@@ -23,6 +23,7 @@ from fbl_drake.experiments.figures import plot_learning_curve, plot_tracking
 from fbl_drake.experiments.json_files import dumps_strict
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.least_squares import LeastSquares
+from fbl_drake.learning.natural_gradient import NaturalGradient
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.reinforce import Reinforce
 from fbl_drake.plants import PLANT_FACTORIES
@@ -34,6 +35,9 @@ CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE, VISITED_FILE = (
     "evaluation.json",
     "visited.npz",
 )
+#: Epochs between saves of the visited (x, v) (and after the last): a run resumed after an
+#: interruption lacks the transitions of the epochs since the last save.
+VISITED_SAVE_EVERY = 50
 
 
 def build_problem(config: ExperimentConfig) -> LinearizationProblem:
@@ -69,6 +73,8 @@ def make_learner(config: ExperimentConfig, problem: LinearizationProblem) -> Lea
     seed = int(np.random.SeedSequence([config.seed, 2]).generate_state(1)[0])
     if config.learner == "reinforce":
         return Reinforce(problem, config.reinforce, seed=seed)
+    if config.learner == "natural-gradient":
+        return NaturalGradient(problem, config.natural_gradient, seed=seed)
     return LeastSquares(problem, config.least_squares, seed=seed)
 
 
@@ -170,8 +176,8 @@ def run_training(
         with metrics_path.open("a", encoding="utf-8") as f:
             f.write(dumps_strict(metrics) + "\n")
         visited.add(lr.last_batch)
-        if lr.epoch % config.checkpoint_every == 0 or lr.epoch == epochs:
-            visited.save(visited_path)
+        if lr.epoch % VISITED_SAVE_EVERY == 0 or lr.epoch == epochs:
+            visited.save(visited_path)  # ~50 ms for 100,000 rows: not every epoch
         bar.update(1)
         bar.set_postfix(loss=f"{metrics['normalised_batch_loss']:.3g}")
 

@@ -1,0 +1,195 @@
+"""Which basis should be the default? For each candidate basis of a plant family: the Gram
+matrix's rank and conditioning under X x V, the normalised l-bar of theta* (the optimum of
+P, the best the basis can do), the normalised l-bar the least-squares learner reaches at its
+default budget, its tracking RMS, and the cost of one correction evaluation (one control
+step). Prints one ``name: value`` per line, then the pick:
+
+    python bench/basis_study.py [--quick] [--figure study.png] [-o KEY=VALUE ...]
+
+The pick: the lowest least-squares l-bar among the bases whose tracking RMS is within 1.5 x
+the ideal controller's; a basis within 10 % of that l-bar and cheaper per step wins the tie.
+"""
+
+import argparse
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from fbl_drake.analysis import excitation_of_distribution
+from fbl_drake.cli import add_config_options
+from fbl_drake.experiments.analysis_job import optimum_comparison
+from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.evaluation import track
+from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
+
+#: label -> basis overrides.
+CANDIDATES = {
+    "rbf50_w0.5": ["basis.kind=rbf", "basis.num_functions=50", "basis.width_scale=0.5"],
+    "rbf50_w1": ["basis.kind=rbf", "basis.num_functions=50", "basis.width_scale=1.0"],
+    "rbf150_w0.25": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=0.25"],
+    "rbf150_w0.5": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=0.5"],
+    "rbf150_w1": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
+    "rbf150_w2": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=2.0"],
+    "rbf300_w0.5": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=0.5"],
+    "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
+    "poly2": ["basis.kind=polynomial", "basis.degree=2"],
+    "poly3": ["basis.kind=polynomial", "basis.degree=3"],
+    "poly4": ["basis.kind=polynomial", "basis.degree=4"],
+}
+QUICK_CANDIDATES = ("rbf50_w1", "poly2")
+QUICK = [
+    "least_squares.rounds=1",
+    "least_squares.rollouts_per_round=60",
+    "evaluation.num_samples=50",
+    "tracking.duration=1.0",
+]
+#: Tracking must stay within this factor of the ideal controller's RMS.
+TRACKING_LIMIT = 1.5
+#: l-bar within this factor of the best counts as a tie, won by the cheaper basis.
+TIE = 1.1
+
+
+@dataclass
+class Row:
+    label: str
+    dimension: int
+    rank: int
+    condition_range: float
+    optimum: float
+    least_squares: float
+    tracking: float
+    step_us: float
+    transitions: int
+
+
+def step_cost_us(parameterization, theta, x: np.ndarray, v: np.ndarray) -> float:
+    """Mean wall time of one correction evaluation at one (x, v) (what a control step
+    pays), in microseconds."""
+    start = time.perf_counter()
+    for xi, vi in zip(x, v, strict=True):
+        parameterization.correction(theta, xi, vi)
+    return (time.perf_counter() - start) / len(x) * 1e6
+
+
+def measure(label: str, overrides: list[str], quick: bool, seed: int) -> tuple[Row, dict]:
+    config = load_config(overrides=overrides)
+    problem = build_problem(config)
+    p = problem.parameterization
+    rng = np.random.default_rng(seed)
+    report = excitation_of_distribution(
+        p, problem.state_box, (5 if quick else 20) * p.num_design, rng
+    )
+    learner = make_learner(config, problem)
+    learner.learn()
+    comparison = optimum_comparison(
+        problem,
+        config,
+        {"least_squares": learner.theta},
+        num_samples=(3 if quick else 20) * p.num_parameters,
+        num_heldout=300 if quick else 5000,
+        seed=seed,
+    )
+    tracking = {
+        c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
+        for c in ("ideal", "learned")
+    }
+    states = problem.state_box.sample(rng, 200 if quick else 2000)
+    v = rng.uniform(-0.5, 0.5, (len(states), problem.num_inputs))
+    row = Row(
+        label=label,
+        dimension=report.dimension,
+        rank=report.rank,
+        condition_range=report.range_condition_number,
+        optimum=comparison.normalised("optimum"),
+        least_squares=comparison.normalised("least_squares"),
+        tracking=tracking["learned"].rms_error,
+        step_us=step_cost_us(p, learner.theta, states, v),
+        transitions=sum(int(h["transitions"]) for h in learner.history),
+    )
+    baselines = {
+        "ideal_normalised_loss": comparison.normalised("ideal"),
+        "tracking_rms_ideal": tracking["ideal"].rms_error,
+    }
+    return row, baselines
+
+
+def pick(rows: list[Row], tracking_ideal: float) -> Row:
+    """The study's rule (module docstring)."""
+    eligible = [
+        r
+        for r in rows
+        if math.isfinite(r.tracking) and r.tracking <= TRACKING_LIMIT * tracking_ideal
+    ] or rows
+    best = min(r.least_squares for r in eligible)
+    ties = [r for r in eligible if r.least_squares <= TIE * best]
+    return min(ties, key=lambda r: r.step_us)
+
+
+def plot(rows: list[Row], baselines: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    index = np.arange(len(rows))
+    ax.bar(index - 0.2, [r.optimum for r in rows], 0.4, label="theta* of P (best of the basis)")
+    ax.bar(index + 0.2, [r.least_squares for r in rows], 0.4, label="least squares, default budget")
+    ax.axhline(
+        baselines["ideal_normalised_loss"], color="k", ls="--", lw=1, label="ideal controller"
+    )
+    ax.set_yscale("log")
+    ax.set_xticks(index, [r.label for r in rows], rotation=35, ha="right")
+    ax.set_ylabel("one-step l-bar / nominal's")
+    ax.set_title("basis study: double pendulum, held-out one-step loss")
+    ax.grid(True, axis="y", which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--quick", "--smoke", action="store_true", help="two bases, tiny budget")
+    parser.add_argument("--only", nargs="+", choices=sorted(CANDIDATES), help="these bases")
+    parser.add_argument("--figure", metavar="PNG", help="write a bar chart of the losses")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the analysis's samples")
+    add_config_options(parser)
+    args = parser.parse_args()
+    labels = args.only or (QUICK_CANDIDATES if args.quick else tuple(CANDIDATES))
+    base = (QUICK if args.quick else []) + list(args.overrides)
+    rows, baselines = [], {}
+    for label in labels:
+        row, baselines = measure(label, base + CANDIDATES[label], args.quick, args.seed)
+        rows.append(row)
+        print(
+            format_figures(
+                {
+                    f"{label}_dimension": row.dimension,
+                    f"{label}_gram_rank": row.rank,
+                    f"{label}_gram_condition_range": row.condition_range,
+                    f"{label}_optimum_normalised_loss": row.optimum,
+                    f"{label}_least_squares_normalised_loss": row.least_squares,
+                    f"{label}_tracking_rms": row.tracking,
+                    f"{label}_step_us": row.step_us,
+                    f"{label}_least_squares_transitions": row.transitions,
+                }
+            ),
+            flush=True,
+        )
+    print(format_figures(baselines))
+    chosen = pick(rows, baselines["tracking_rms_ideal"])
+    print(f"default_basis: {chosen.label}")
+    print(f"default_basis_least_squares_normalised_loss: {chosen.least_squares:.6g}")
+    if args.figure:
+        plot(rows, baselines, args.figure)
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    main()

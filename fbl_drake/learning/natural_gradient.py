@@ -1,0 +1,138 @@
+"""Natural policy gradient for corrections linear in theta: REINFORCE preconditioned by the
+Fisher matrix, with a trust-region step size.
+
+For the Gaussian policy u ~ N(u_hat_theta(x, v), sigma² I) with u_hat_theta = u_m + Psi theta
+(Psi = I_q (x) psi^T, theta output by output), grad_theta log pi = Psi^T (u - u_hat) / sigma²
+and the Fisher matrix is F = E[Psi^T Psi] / sigma² = I_q (x) G / sigma², G = E[psi psi^T]
+over the visited (x, v): the Gram matrix of the persistency-of-excitation report. The
+update solves (F + damping) n = g for each output's block and steps theta += eta n with eta
+chosen so that the batch's mean KL divergence between the old and new policies,
+(1/2) eta² n^T F n, equals ``max_kl``.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fbl_drake.bases.linear_correction import LinearCorrection
+from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
+from fbl_drake.learning.rollout_batch import RolloutBatch
+from fbl_drake.learning.rollout_worker import RolloutWorker
+
+
+@dataclass
+class NaturalGradientConfig(ReinforceConfig):
+    """Settings of :class:`NaturalGradient` (the REINFORCE ones, less the optimiser's, and:)
+
+    The defaults come from a sweep on the double pendulum with the paper's budget and RBF
+    width 1 (docs/analysis.md).
+
+    Attributes:
+        max_kl: the trust region: mean KL divergence between successive policies.
+        damping: added to G's diagonal, relative to G's mean diagonal.
+    """
+
+    sigma: float = 1.0
+    sigma_final: float = 1.0
+    max_kl: float = 0.01
+    damping: float = 1e-3
+
+    def validate(self) -> None:
+        super().validate()
+        for name in ("max_kl", "damping"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"natural_gradient.{name} must be finite and > 0, got {value}")
+
+
+def natural_gradient_step(
+    psi: np.ndarray,
+    residual: np.ndarray,
+    advantage: np.ndarray,
+    sigma: float,
+    max_kl: float,
+    damping: float,
+) -> tuple[np.ndarray, dict[str, float]]:
+    """The trust-region natural-gradient step on one batch.
+
+    Args:
+        psi: (T, D) designs psi(x_k, v_k) of the scored steps.
+        residual: (T, q) u_k - u_hat_k (the exploration that was applied).
+        advantage: (T,) advantages (reward minus baseline, normalised or not).
+        sigma: the policy's standard deviation.
+        max_kl: the step's mean KL divergence.
+        damping: relative damping of G.
+
+    Returns:
+        The step in theta (q D, output by output) and its metrics: the gradient's norm,
+        eta, and the KL the step makes.
+    """
+    T, D = psi.shape
+    # g = E[A grad log pi] = E[A Psi^T (u - u_hat)] / sigma²; block i is E[A psi r_i] / sigma².
+    g = (psi * advantage[:, None]).T @ residual / (T * sigma**2)  # (D, q)
+    G = psi.T @ psi / T
+    fisher = G / sigma**2
+    damped = fisher + damping * np.trace(fisher) / D * np.eye(D)
+    n = np.linalg.solve(damped, g)  # (D, q): each output's block of F^-1 g
+    curvature = float(np.sum(n * (fisher @ n)))  # n^T F n
+    eta = math.sqrt(2.0 * max_kl / curvature) if curvature > 0 else 0.0
+    step = (eta * n).T.ravel()
+    return step, {"grad_norm": float(np.linalg.norm(g)), "eta": eta, "kl": 0.5 * eta**2 * curvature}
+
+
+class NaturalGradient(Reinforce):
+    """REINFORCE's policy, rollouts and per-step credit, with the natural-gradient update.
+
+    Args:
+        problem: the learning problem; its parameterization must be a LinearCorrection.
+        config: the settings.
+        worker: the rollout worker (built from ``problem`` when None).
+        seed: the seed of all randomness.
+
+    Raises:
+        ValueError: if the parameterization is not linear in theta.
+    """
+
+    name = "natural-gradient"
+
+    def __init__(
+        self,
+        problem: LinearizationProblem,
+        config: NaturalGradientConfig,
+        worker: RolloutWorker | None = None,
+        seed: int = 0,
+    ):
+        if not isinstance(problem.parameterization, LinearCorrection):
+            raise ValueError(
+                "natural-gradient needs a correction linear in theta (rbf or polynomial basis), "
+                f"got {type(problem.parameterization).__name__}; use reinforce instead"
+            )
+        super().__init__(problem, config, worker, seed)
+
+    def update(self, batch: RolloutBatch) -> dict[str, float]:
+        mask = batch.scored
+        x, v = batch.x[:, :-1][mask], batch.v[mask]
+        loss = batch.loss[mask]
+        advantage = -loss - np.mean(-loss)
+        if self.config.normalize_advantages:
+            advantage = advantage / (np.std(advantage) + 1e-12)
+        sigma = self.sigma()
+        psi = self.problem.parameterization.design(x, v)
+        step, metrics = natural_gradient_step(
+            psi,
+            batch.u[mask] - batch.u_hat[mask],
+            advantage,
+            sigma,
+            self.config.max_kl,
+            self.config.damping,
+        )
+        self.theta = self.theta + step
+        return {"sigma": sigma, **metrics}
+
+    def _extra_state(self) -> dict:
+        return {}
+
+    def _load_extra_state(self, extra: dict) -> None:
+        pass
