@@ -8,8 +8,13 @@
 - :mod:`~fbl_drake.analysis.problem_optimum`: theta* of P in closed form, scored on P and
   on l-bar beside learners.
 - :mod:`~fbl_drake.analysis.convexity_probe`: the loss along lines and on a 2-D slice.
+- :mod:`~fbl_drake.analysis.near_dependencies`, :mod:`~fbl_drake.analysis.gram_bootstrap`:
+  the named dependencies and the bootstrap sampling error of a report.
+- :mod:`~fbl_drake.analysis.design_names`: names of features, basis functions, design
+  entries and theta.
 - :mod:`~fbl_drake.analysis.figures`: spectrum, lines and slice figures.
 - :mod:`~fbl_drake.analysis.visited_transitions`: the (x, v) a run visited.
+- :mod:`~fbl_drake.analysis.theorem_one`: Theorem 1 on the double pendulum (a script).
 """
 
 from fbl_drake.analysis.continuous_problem import (

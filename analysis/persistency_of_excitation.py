@@ -29,6 +29,8 @@ from fbl_drake.analysis.continuous_problem import (
     loss_quadratic,
 )
 from fbl_drake.analysis.design_names import design_names, parameter_names
+from fbl_drake.analysis.gram_bootstrap import BootstrapSpread, bootstrap_spread, rank_figures
+from fbl_drake.analysis.near_dependencies import NearDependency, name_dependencies
 from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.learning.rollout_batch import RolloutBatch
 from fbl_drake.learning.rollout_requests import sample_unit_ball
@@ -38,102 +40,16 @@ from fbl_drake.plants.plant_factory import StateBox
 DEFAULT_CONDITION_LIMIT = 1e10
 
 _TOLERANCE_REASON = (
-    "eigenvalues at or below rtol * lambda_max count as zero, rtol = {rtol:.3g}{why}: the "
-    "Gram matrix is formed in double precision, so rounding moves each eigenvalue by up to "
-    "about (dimension * machine epsilon) * lambda_max and one below that cannot be told "
-    "from zero; the loss, whose Hessian it is, has no measurable curvature along it either"
+    "eigenvalues at or below rtol * lambda_max count as zero, rtol = dimension * machine "
+    "epsilon = {rtol:.3g} (numpy.linalg.matrix_rank's default): the Gram matrix is formed "
+    "in double precision, so rounding moves each eigenvalue by up to about that much times "
+    "lambda_max and one below it cannot be told from zero; the loss, whose Hessian it is, "
+    "has no measurable curvature along it either"
 )
-
-
-@dataclass(frozen=True)
-class NearDependency:
-    """One (near-)linear dependency among the design's functions, on the samples.
-
-    On the samples, ``pivot ~ sum_k coefficient_k f_k``, each f_k scaled to the pivot's
-    RMS: the pivot is reproduced by the others, and removing it (one function per
-    dependency) removes the dependency.
-
-    Attributes
-    ----------
-    pivot : str
-        The function that the others reproduce (a candidate to drop).
-    terms : tuple of (str, float)
-        The other functions taking part, largest share first (at most ten), with their
-        coefficients in units of the pivot's RMS.
-    num_functions : int
-        How many functions besides the pivot carry 99 % of the combination's weight.
-    relative_residual : float
-        RMS of the combination over RMS of the pivot: how nearly the others reproduce it
-        (``nan`` when the pivot itself vanishes on the samples).
-    curvature : float
-        c^T G c / c^T c for the combination's coefficients c: the Gram matrix's
-        eigenvalue-like size along it (0 for an exact dependency, up to round-off).
-    """
-
-    pivot: str
-    terms: tuple[tuple[str, float], ...]
-    num_functions: int
-    relative_residual: float
-    curvature: float
-
-    def describe(self) -> str:
-        """One line in words: ``pivot ~ +1.63 [1] -0.993 [(sin x[0])^2] ...``."""
-        if not math.isfinite(self.relative_residual):
-            return f"{self.pivot} vanishes on every sample (it is never excited)"
-        shown = " ".join(f"{c:+.3g} [{name}]" for name, c in self.terms[:6])
-        more = " ..." if self.num_functions > 6 else ""
-        return (
-            f"{self.pivot} ~ {shown}{more} ({self.num_functions} other function(s) take "
-            f"part; relative RMS error {self.relative_residual:.2g})"
-        )
-
-    def to_dict(self) -> dict:
-        return {
-            "pivot": self.pivot,
-            "terms": [[name, c] for name, c in self.terms],
-            "num_functions": self.num_functions,
-            "relative_residual": self.relative_residual,
-            "curvature": self.curvature,
-        }
-
-
-@dataclass(frozen=True, eq=False)
-class BootstrapSpread:
-    """How the spectrum varies over resamples of the data: the sampling error of a report.
-
-    The samples are cut into ``num_blocks`` contiguous blocks (consecutive transitions of a
-    rollout stay together, so the spread also holds for correlated logged data); each
-    resample draws that many blocks with replacement.
-
-    Attributes
-    ----------
-    num_resamples, num_blocks : int
-    rank_range : (int, int)
-        Smallest and largest numerical rank over the resamples.
-    min_eigenvalue_interval, condition_number_interval, range_condition_number_interval :
-        (float, float)
-        5 % and 95 % quantiles over the resamples.
-    eigenvalue_bands : (2, dimension) array
-        5 % and 95 % quantiles of each eigenvalue (ascending order).
-    """
-
-    num_resamples: int
-    num_blocks: int
-    rank_range: tuple[int, int]
-    min_eigenvalue_interval: tuple[float, float]
-    condition_number_interval: tuple[float, float]
-    range_condition_number_interval: tuple[float, float]
-    eigenvalue_bands: np.ndarray = field(repr=False)
-
-    def to_dict(self) -> dict:
-        return {
-            "num_resamples": self.num_resamples,
-            "num_blocks": self.num_blocks,
-            "rank_range": list(self.rank_range),
-            "min_eigenvalue_interval": list(self.min_eigenvalue_interval),
-            "condition_number_interval": list(self.condition_number_interval),
-            "range_condition_number_interval": list(self.range_condition_number_interval),
-        }
+_GIVEN_TOLERANCE_REASON = (
+    "eigenvalues at or below rtol * lambda_max count as zero, rtol = {rtol:.3g} as given by "
+    "the caller (the double-precision floor would be {floor:.3g})"
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -637,18 +553,6 @@ def _design_block_sums(
     return sums, counts
 
 
-def _rank_figures(eigenvalues: np.ndarray, rtol: float) -> tuple[int, float, float, float]:
-    """(rank, tolerance, condition number, condition number on the range)."""
-    top = float(eigenvalues[-1])
-    tolerance = rtol * top
-    rank = int(np.sum(eigenvalues > tolerance))
-    low = float(eigenvalues[0])
-    condition = top / low if low > tolerance else math.inf
-    smallest_kept = float(eigenvalues[len(eigenvalues) - rank]) if rank else math.nan
-    range_condition = top / smallest_kept if rank else math.inf
-    return rank, tolerance, condition, range_condition
-
-
 def _spectrum_report(
     sums: list[np.ndarray],
     counts: list[int],
@@ -669,21 +573,23 @@ def _spectrum_report(
     num_samples = int(sum(counts))
     gram = sum(sums) / num_samples
     dimension = len(gram)
+    floor = dimension * np.finfo(float).eps
     if rtol is None:
-        rtol, why = dimension * np.finfo(float).eps, " (dimension * machine epsilon)"
+        rtol, reason = floor, _TOLERANCE_REASON.format(rtol=floor)
     else:
         if not (math.isfinite(rtol) and 0 <= rtol < 1):
             raise ValueError(f"rtol must be in [0, 1), got {rtol}")
-        rtol, why = float(rtol), " (given)"
+        rtol = float(rtol)
+        reason = _GIVEN_TOLERANCE_REASON.format(rtol=rtol, floor=floor)
     eigenvalues = np.linalg.eigvalsh(gram)
-    rank, tolerance, condition, range_condition = _rank_figures(eigenvalues, rtol)
+    rank, tolerance, condition, range_condition = rank_figures(eigenvalues, rtol)
     threshold = max(tolerance, float(eigenvalues[-1]) / condition_limit)
     near = int(np.sum(eigenvalues <= threshold))
     # Name at least as many dependent functions as the rank lacks: start at the
     # near-dependency level and loosen by decades until the named ones account for it.
     relative_threshold = max(rtol, 1.0 / condition_limit)
     while True:
-        dependent, dependencies = _name_dependencies(
+        dependent, dependencies = name_dependencies(
             gram, relative_threshold, max_dependencies, names, short_names, tolerance
         )
         if dependent >= dimension - rank or relative_threshold >= 1e-2:
@@ -691,7 +597,7 @@ def _spectrum_report(
         relative_threshold *= 10.0
     bootstrap = None
     if num_bootstrap:
-        bootstrap = _bootstrap(sums, counts, rtol, num_bootstrap, rng)
+        bootstrap = bootstrap_spread(sums, counts, rtol, num_bootstrap, rng)
     return ExcitationReport(
         num_samples=num_samples,
         dimension=dimension,
@@ -702,7 +608,7 @@ def _spectrum_report(
         range_condition_number=range_condition,
         tolerance=float(tolerance),
         rtol=rtol,
-        tolerance_reason=_TOLERANCE_REASON.format(rtol=rtol, why=why),
+        tolerance_reason=reason,
         eigenvalues=eigenvalues,
         matrix=matrix,
         condition_limit=float(condition_limit),
@@ -711,113 +617,4 @@ def _spectrum_report(
         dependency_threshold=relative_threshold,
         dependencies=dependencies,
         bootstrap=bootstrap,
-    )
-
-
-def _name_dependencies(
-    gram: np.ndarray,
-    relative_threshold: float,
-    max_count: int,
-    names: list[str],
-    short_names: list[str],
-    tolerance: float,
-) -> tuple[int, tuple[NearDependency, ...]]:
-    """The functions that earlier ones reproduce, in the design's order.
-
-    A Cholesky factorisation of the Gram matrix in the design's own order (constant and
-    low degrees first, beta's block before alpha's, input channel 1 before 2) skips every
-    function whose mean square left unexplained by the earlier kept ones is at most
-    ``relative_threshold`` of its own: each skipped function is one dependency, written in
-    terms of the earlier functions. Where those are independent the expression is unique,
-    so an exact identity comes out as itself (``(cos x)^2 ~ 1 - (sin x)^2``), not as an
-    arbitrary rotation of the null space that eigenvectors would give.
-
-    Returns the number of such functions and the first ``max_count`` of them, named.
-    """
-    D = len(gram)
-    diagonal = np.diag(gram)
-    kept: list[int] = []
-    factor = np.zeros((D, D))  # lower-triangular Cholesky factor of gram[kept][:, kept]
-    dependencies: list[NearDependency] = []
-    count = 0
-    for k in range(D):
-        m = len(kept)
-        if m:
-            y = scipy.linalg.solve_triangular(
-                factor[:m, :m], gram[kept, k], lower=True, check_finite=False
-            )
-        else:
-            y = np.zeros(0)
-        residual = float(diagonal[k] - y @ y)
-        if diagonal[k] > tolerance and residual > relative_threshold * diagonal[k]:
-            factor[m, :m], factor[m, m] = y, math.sqrt(residual)
-            kept.append(k)
-            continue
-        count += 1
-        if len(dependencies) >= max_count:
-            continue
-        if diagonal[k] <= tolerance:
-            dependencies.append(NearDependency(names[k], (), 0, math.nan, 0.0))
-            continue
-        coefficients = scipy.linalg.solve_triangular(
-            factor[:m, :m].T, y, lower=False, check_finite=False
-        )
-        rms = np.sqrt(np.maximum(diagonal[kept], 0.0))
-        share = coefficients * rms / math.sqrt(diagonal[k])  # f_k ~ sum share_j f_j rms_k/rms_j
-        order = np.argsort(-np.abs(share))
-        weight = share[order] ** 2
-        carried = int(np.searchsorted(np.cumsum(weight), 0.99 * weight.sum()) + 1)
-        terms = tuple((short_names[kept[j]], float(share[j])) for j in order[: min(10, carried)])
-        combination = np.zeros(D)
-        combination[k] = 1.0
-        combination[kept] = -coefficients
-        curvature = float(combination @ gram @ combination) / float(combination @ combination)
-        dependencies.append(
-            NearDependency(
-                names[k],
-                terms,
-                carried,
-                math.sqrt(max(residual, 0.0) / diagonal[k]),
-                curvature,
-            )
-        )
-    return count, tuple(dependencies)
-
-
-def _bootstrap(
-    sums: list[np.ndarray],
-    counts: list[int],
-    rtol: float,
-    num_resamples: int,
-    rng: np.random.Generator,
-) -> BootstrapSpread:
-    M = len(sums)
-    stacked = np.stack(sums)
-    counts_ = np.asarray(counts, float)
-    spectra, ranks, lows, conditions, range_conditions = [], [], [], [], []
-    for _ in range(num_resamples):
-        weights = rng.multinomial(M, np.full(M, 1.0 / M)).astype(float)
-        gram = np.tensordot(weights, stacked, axes=1) / (weights @ counts_)
-        eigenvalues = np.linalg.eigvalsh(gram)
-        rank, _, condition, range_condition = _rank_figures(eigenvalues, rtol)
-        spectra.append(eigenvalues)
-        ranks.append(rank)
-        lows.append(eigenvalues[0])
-        conditions.append(condition)
-        range_conditions.append(range_condition)
-
-    def interval(values: list[float]) -> tuple[float, float]:
-        lo, hi = np.quantile(np.asarray(values, float), [0.05, 0.95], method="inverted_cdf")
-        return float(lo), float(hi)
-
-    return BootstrapSpread(
-        num_resamples=num_resamples,
-        num_blocks=M,
-        rank_range=(int(min(ranks)), int(max(ranks))),
-        min_eigenvalue_interval=interval(lows),
-        condition_number_interval=interval(conditions),
-        range_condition_number_interval=interval(range_conditions),
-        eigenvalue_bands=np.quantile(
-            np.stack(spectra), [0.05, 0.95], axis=0, method="inverted_cdf"
-        ),
     )

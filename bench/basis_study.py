@@ -64,13 +64,17 @@ class Row:
     transitions: int
 
 
-def step_cost_us(parameterization, theta, x: np.ndarray, v: np.ndarray) -> float:
-    """Mean wall time of one correction evaluation at one (x, v) (what a control step
-    pays), in microseconds."""
-    start = time.perf_counter()
-    for xi, vi in zip(x, v, strict=True):
-        parameterization.correction(theta, xi, vi)
-    return (time.perf_counter() - start) / len(x) * 1e6
+def step_cost_us(parameterization, theta, x: np.ndarray, v: np.ndarray, rounds: int = 5) -> float:
+    """Wall time of one correction evaluation at one (x, v) (what a control step pays), in
+    microseconds: the mean over the states of the fastest of ``rounds`` passes (the
+    fastest pass is the one least disturbed by other work on the machine)."""
+    best = float("inf")
+    for _ in range(rounds):
+        start = time.perf_counter()
+        for xi, vi in zip(x, v, strict=True):
+            parameterization.correction(theta, xi, vi)
+        best = min(best, time.perf_counter() - start)
+    return best / len(x) * 1e6
 
 
 def measure(label: str, overrides: list[str], quick: bool, seed: int) -> tuple[Row, dict]:
@@ -95,7 +99,7 @@ def measure(label: str, overrides: list[str], quick: bool, seed: int) -> tuple[R
         c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
         for c in ("ideal", "learned")
     }
-    states = problem.state_box.sample(rng, 200 if quick else 2000)
+    states = problem.state_box.sample(rng, 50 if quick else 500)
     v = rng.uniform(-0.5, 0.5, (len(states), problem.num_inputs))
     row = Row(
         label=label,

@@ -154,7 +154,7 @@ def test_tolerance_is_reported_with_its_reason(affine_correction):
     assert report.tolerance == pytest.approx(report.rtol * report.max_eigenvalue)
     assert "dimension * machine epsilon" in report.tolerance_reason
     given = excitation_report(affine_correction, x, v, rtol=0.5)
-    assert given.rtol == 0.5 and "(given)" in given.tolerance_reason
+    assert given.rtol == 0.5 and "as given by the caller" in given.tolerance_reason
     ex2, ev2 = np.mean(np.unique(x) ** 2), np.mean(np.unique(v) ** 2)  # 0.378, 0.3125
     expected = sorted([1.0, ex2, ev2, ex2 * ev2])
     np.testing.assert_allclose(report.eigenvalues, expected, rtol=1e-14, atol=1e-15)

@@ -102,3 +102,13 @@ def test_analysis_scripts_run_in_quick_mode(command, names, tmp_path):
     lines = [line for line in out.splitlines() if line.strip()]
     assert lines and all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
     assert names <= {line.split(":")[0] for line in lines}
+
+
+def test_readme_analysis_example_runs(tmp_path):
+    blocks = re.findall(r"```python\n(.*?)```", README, flags=re.S)
+    example = next(b for b in blocks if "fbl_drake.analysis" in b)
+    script = tmp_path / "analysis_example.py"
+    script.write_text(example, encoding="utf-8")
+    out = _run([sys.executable, str(script)], cwd=tmp_path)
+    assert "rank 78 of 84" in out and "(sin q2)^2 ~ +1.63 [1] -1 [(cos q2)^2]" in out
+    assert 0 < float(out.strip().splitlines()[-1]) < 1
