@@ -125,9 +125,9 @@ def main() -> None:
     emit("gram_wall_samples", samples)
 
     # The default basis (whatever the config's defaults are, after -o overrides; in quick
-    # mode an RBF default is cut to 20 functions).
-    if args.quick and load_config(args.config, base).basis.kind == "rbf":
-        base = base + ["basis.num_functions=20"]
+    # mode cut down: an RBF default to 20 functions, a polynomial one to degree 2).
+    if args.quick:
+        base = base + ["basis.num_functions=20", "basis.degree=2"]
     default = load_config(args.config, base)
     b = default.basis
     label = f"rbf{b.num_functions}_w{b.width_scale:g}" if b.kind == "rbf" else f"poly{b.degree}"

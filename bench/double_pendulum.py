@@ -1,5 +1,6 @@
 """Benchmark of the double pendulum (issue 2): REINFORCE with the paper's budget and
-least squares on the same basis, in one process. Prints one ``name: value`` per line.
+least squares on the same basis (the paper's 150 RBFs at width 1, not the library's default
+basis), in one process. Prints one ``name: value`` per line.
 
     python bench/double_pendulum.py            # the full benchmark (a few minutes)
     python bench/double_pendulum.py --smoke    # a tiny budget, to check the script runs
@@ -17,6 +18,7 @@ from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.evaluation import Evaluator, track
 from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
 
+PAPER_BASIS = ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"]
 SMOKE = [
     "reinforce.epochs=3",
     "reinforce.rollouts_per_epoch=10",
@@ -82,7 +84,7 @@ def main() -> None:
     )
     add_config_options(parser)  # applied to both learners
     args = parser.parse_args()
-    overrides = (SMOKE if args.smoke else []) + args.overrides
+    overrides = PAPER_BASIS + (SMOKE if args.smoke else []) + args.overrides
     total = time.perf_counter()
 
     reinforce, base = run_learner("reinforce", args.config, overrides)

@@ -1,8 +1,9 @@
 """How the RBF width decides the fit: for each width scale c (width = c x the median
 distance between centres), the least-squares learner's normalised held-out loss, the
-design Gram matrix's rank and conditioning under X x V, and optionally REINFORCE's result.
+design Gram matrix's rank and conditioning under X x V, and optionally the results of
+REINFORCE and of the natural gradient (each at the paper's budget).
 
-    python bench/rbf_width.py [--widths 0.25 0.5 1 2] [--reinforce] [--smoke]
+    python bench/rbf_width.py [--widths 0.25 0.5 1 2] [--reinforce] [--natural-gradient] [--smoke]
 """
 
 import argparse
@@ -19,6 +20,8 @@ SMOKE = [
     "least_squares.rollouts_per_round=60",
     "reinforce.epochs=2",
     "reinforce.rollouts_per_epoch=10",
+    "natural_gradient.epochs=2",
+    "natural_gradient.rollouts_per_epoch=10",
     "evaluation.num_samples=50",
     "basis.num_functions=20",
 ]
@@ -33,15 +36,24 @@ def main() -> None:
         "--reinforce", action="store_true", help="also run REINFORCE (paper budget) per width"
     )
     parser.add_argument(
+        "--natural-gradient",
+        action="store_true",
+        help="also run the natural gradient (paper budget) per width",
+    )
+    parser.add_argument(
         "--smoke", action="store_true", help="tiny budget: only checks the script runs"
     )
     parser.add_argument("--gram-samples", type=int, default=20000)
     args = parser.parse_args()
     base = SMOKE if args.smoke else []
-    learners = ["least-squares"] + (["reinforce"] if args.reinforce else [])
+    learners = (
+        ["least-squares"]
+        + (["reinforce"] if args.reinforce else [])
+        + (["natural-gradient"] if args.natural_gradient else [])
+    )
     for c in args.widths:
         tag = f"width_{c:g}"
-        config = load_config(overrides=base + [f"basis.width_scale={c}"])
+        config = load_config(overrides=base + ["basis.kind=rbf", f"basis.width_scale={c}"])
         problem = build_problem(config)
         report = excitation_of_distribution(
             problem.parameterization,
@@ -56,7 +68,9 @@ def main() -> None:
         }
         evaluator = Evaluator(problem, config.evaluation)
         for name in learners:
-            cfg = load_config(overrides=base + [f"basis.width_scale={c}", f"learner={name}"])
+            cfg = load_config(
+                overrides=base + ["basis.kind=rbf", f"basis.width_scale={c}", f"learner={name}"]
+            )
             learner = make_learner(cfg, problem)
             learner.learn()
             key = name.replace("-", "_")

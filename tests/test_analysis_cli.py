@@ -15,13 +15,14 @@ from fbl_drake.learning.rollout_batch import RolloutBatch
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
-SMALL = ["-o", "basis.num_functions=10", "--samples", "400"]
+SMALL = ["-o", "basis.kind=rbf", "-o", "basis.num_functions=10", "--samples", "400"]
 TINY_RUN = [
     "--no-render",
     "-o", "least_squares.rounds=2",
     "-o", "least_squares.rollouts_per_round=40",
     "-o", "evaluation.num_samples=40",
     "-o", "tracking.duration=0.5",
+    "-o", "basis.kind=rbf",
     "-o", "basis.num_functions=10",
 ]  # fmt: skip
 

@@ -37,7 +37,7 @@ def test_step_is_the_hand_computed_inverse_fisher_times_gradient():
 
 @pytest.fixture(scope="module")
 def problem():
-    return build_problem(load_config(overrides=["basis.num_functions=10"]))
+    return build_problem(load_config(overrides=["basis.kind=rbf", "basis.num_functions=10"]))
 
 
 def test_learner_update_is_the_step_on_its_batch_with_the_gram_as_fisher(problem):
@@ -70,6 +70,7 @@ def test_natural_gradient_is_a_learner_of_the_config_and_deterministic(problem):
     config = load_config(
         overrides=[
             "learner=natural-gradient",
+            "basis.kind=rbf",
             "basis.num_functions=10",
             "natural_gradient.epochs=2",
             "natural_gradient.rollouts_per_epoch=5",

@@ -19,6 +19,7 @@ SMALL = [
     "-o", "least_squares.rollouts_per_round=100",
     "-o", "evaluation.num_samples=100",
     "-o", "tracking.duration=1.0",
+    "-o", "basis.kind=rbf",
     "-o", "basis.num_functions=30",
 ]  # fmt: skip
 SUMMARY_NAMES = (
@@ -239,7 +240,7 @@ def test_track_a_square_wave_plots_and_prints(run_dir):
 def test_render_writes_dot_files(tmp_path):
     code, stdout, stderr = run_cli(
         "render", "double-pendulum", "--output", tmp_path, "--format", "dot",
-        "-o", "basis.num_functions=5",
+        "-o", "basis.kind=rbf", "-o", "basis.num_functions=5",
     )  # fmt: skip
     assert code == 0, stderr
     for name in ("training_diagram.dot", "tracking_diagram.dot"):

@@ -52,7 +52,7 @@ def test_a_partial_file_keeps_the_other_defaults(tmp_path):
     config = load_config(path)
     assert config.seed == 7
     assert config.basis.num_functions == 20
-    assert config.basis.kind == "rbf"  # not in the file: the default
+    assert config.basis.kind == "polynomial"  # not in the file: the default
     assert config.reinforce == ReinforceConfig()
 
 

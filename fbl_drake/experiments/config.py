@@ -25,18 +25,23 @@ REFERENCES = ("sinusoid", "square-wave")
 class BasisConfig:
     """The learned correction's basis.
 
+    The default, polynomials of degree 4 on (sin q, cos q, q'), is the basis study's pick
+    for the double pendulum (``bench/basis_study.py``, docs/analysis.md): the least-squares
+    learner reaches a held-out l-bar 2e-7 of the nominal's with it, against 3.9e-4 with
+    the paper's 150 RBFs (``-o basis.kind=rbf``, what the REINFORCE reproduction uses).
+
     Attributes:
-        kind: ``rbf`` or ``polynomial``.
+        kind: ``polynomial`` or ``rbf``.
         num_functions: number of RBFs (paper: 150).
         width_scale: RBF width as a multiple of the median distance between centres.
         degree: polynomial degree.
         num_state_samples: samples of X used to standardise features and place centres.
     """
 
-    kind: str = "rbf"
+    kind: str = "polynomial"
     num_functions: int = 150
     width_scale: float = 1.0
-    degree: int = 3
+    degree: int = 4
     num_state_samples: int = 4096
 
 
