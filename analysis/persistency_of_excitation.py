@@ -159,7 +159,8 @@ class ExcitationReport:
         if spread is not None and spread.rank_range[0] != spread.rank_range[1]:
             text += (
                 f"; the rank varies over bootstrap resamples ({spread.rank_range[0]}.."
-                f"{spread.rank_range[1]}): the verdict rests on too few samples"
+                f"{spread.rank_range[1]}): eigenvalues sit at the tolerance, so the number "
+                "of flat directions is uncertain by that much"
             )
         return text
 

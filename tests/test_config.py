@@ -112,7 +112,7 @@ def test_overrides_apply_after_the_file_and_in_order(tmp_path):
         ("reinforce.optimizer=rmsprop", "rmsprop"),
         ("least_squares.holdout_fraction=1.5", "holdout_fraction"),
         ("seed", "KEY=VALUE"),
-        ("basis.num_functions=1", "basis.num_functions"),
+        ("basis.num_functions=0", "basis.num_functions"),
     ],
 )
 def test_bad_overrides_raise_value_error_naming_the_value(override, named):
