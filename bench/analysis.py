@@ -9,6 +9,14 @@ l-bar; the wall time of a Gram report of 150 RBFs on 100,000 samples. One figure
     python bench/analysis.py --quick   # a tiny budget, to check the script runs
 """
 
+# ruff: noqa: E402
+import os
+
+# One BLAS thread: on a 2-core machine shared with other jobs, OpenBLAS's threads spin
+# against them and a 450 x 450 eigendecomposition takes 0.7 s instead of 0.05 s. Set
+# OPENBLAS_NUM_THREADS yourself to measure otherwise.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import time
 

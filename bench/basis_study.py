@@ -10,6 +10,14 @@ The pick: the lowest least-squares l-bar among the bases whose tracking RMS is w
 the ideal controller's; a basis within 10 % of that l-bar and cheaper per step wins the tie.
 """
 
+# ruff: noqa: E402
+import os
+
+# One BLAS thread: on a 2-core machine shared with other jobs, OpenBLAS's threads spin
+# against them and a 450 x 450 eigendecomposition takes 0.7 s instead of 0.05 s. Set
+# OPENBLAS_NUM_THREADS yourself to measure otherwise.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import math
 import time
