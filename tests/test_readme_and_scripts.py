@@ -121,3 +121,44 @@ def test_quadrotor_bench_runs_in_quick_mode(tmp_path):
     assert expected <= names, expected - names
     for name in ("fig3a_figure_eight.png", "fig3a_corkscrew.png", "fig3b_learning_curves.png"):
         assert (tmp_path / "figs" / name).read_bytes().startswith(b"\x89PNG"), name
+
+
+@pytest.mark.parametrize(
+    ("command", "names"),
+    [
+        (
+            ["bench/analysis.py"],
+            {
+                "gram_rank",
+                "gram_dimension",
+                "gram_condition",
+                "gram_lambda_min",
+                "gram_wall_s",
+                "optimum_normalised_loss",
+                "reinforce_normalised_loss",
+                "natural_gradient_normalised_loss",
+                "least_squares_normalised_loss",
+                "default_basis",
+                "default_least_squares_normalised_loss",
+            },
+        ),
+        (["bench/basis_study.py"], {"default_basis", "poly2_optimum_normalised_loss"}),
+        (["-m", "fbl_drake.analysis.theorem_one"], {"exact_basis_max_input_error"}),
+    ],
+)
+def test_analysis_scripts_run_in_quick_mode(command, names, tmp_path):
+    args = [str(ROOT / c) if c.endswith(".py") else c for c in command]
+    out = _run([sys.executable, *args, "--quick"], cwd=tmp_path)
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert lines and all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
+    assert names <= {line.split(":")[0] for line in lines}
+
+
+def test_readme_analysis_example_runs(tmp_path):
+    blocks = re.findall(r"```python\n(.*?)```", README, flags=re.S)
+    example = next(b for b in blocks if "fbl_drake.analysis" in b)
+    script = tmp_path / "analysis_example.py"
+    script.write_text(example, encoding="utf-8")
+    out = _run([sys.executable, str(script)], cwd=tmp_path)
+    assert "rank 78 of 84" in out and "(sin q2)^2 ~ +1.63 [1] -1 [(cos q2)^2]" in out
+    assert 0 < float(out.strip().splitlines()[-1]) < 1

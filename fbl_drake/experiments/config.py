@@ -16,6 +16,7 @@ from fbl_drake.bases.make_parameterization import BASIS_KINDS
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
 from fbl_drake.learning.make_rollout_worker import BACKENDS
+from fbl_drake.learning.natural_gradient import NaturalGradient, NaturalGradientConfig
 from fbl_drake.learning.ppo import PPO, PPOConfig
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
 
@@ -41,6 +42,7 @@ LEARNERS: dict[str, LearnerEntry] = {
     "least-squares": LearnerEntry(LeastSquares, "least_squares", "rounds"),
     "reinforce": LearnerEntry(Reinforce, "reinforce", "epochs"),
     "ppo": LearnerEntry(PPO, "ppo", "epochs"),
+    "natural-gradient": LearnerEntry(NaturalGradient, "natural_gradient", "epochs"),
 }
 REFERENCES = ("sinusoid", "square-wave", "figure-eight", "corkscrew")
 ATTITUDES = ("paper", "rigid-body")
@@ -69,8 +71,13 @@ SYSTEM_DEFAULTS: dict[str, dict[str, Any]] = {
 class BasisConfig:
     """The learned correction's basis.
 
+    The default, polynomials of degree 4 on (sin q, cos q, q'), is the basis study's pick
+    for the double pendulum (``bench/basis_study.py``, docs/analysis.md): the least-squares
+    learner reaches a held-out l-bar 2e-7 of the nominal's with it, against 3.9e-4 with
+    the paper's 150 RBFs (``-o basis.kind=rbf``, what the REINFORCE reproduction uses).
+
     Attributes:
-        kind: ``rbf``, ``polynomial`` (both linear in theta) or ``mlp`` (a tanh network).
+        kind: ``polynomial`` or ``rbf`` (both linear in theta) or ``mlp`` (a tanh network).
         num_functions: number of RBFs (paper: 150).
         width_scale: RBF width as a multiple of the median distance between centres.
         degree: polynomial degree.
@@ -78,10 +85,10 @@ class BasisConfig:
         hidden_sizes: the MLP's hidden widths (paper: [64, 64] quadrotor, [128, 128] arm).
     """
 
-    kind: str = "rbf"
+    kind: str = "polynomial"
     num_functions: int = 150
     width_scale: float = 1.0
-    degree: int = 3
+    degree: int = 4
     num_state_samples: int = 4096
     hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
 
@@ -171,7 +178,8 @@ class ExperimentConfig:
             (``SYSTEM_DEFAULTS``) apply to every setting not given.
         seed: the seed of every random draw of training (basis centres, rollouts).
         learner: ``least-squares`` (default for linear bases), ``reinforce`` (the paper's
-            for the double pendulum) or ``ppo`` (the paper's for the quadrotor); see
+            for the double pendulum) or ``ppo`` (the paper's for the quadrotor) or ``natural-gradient``
+            (REINFORCE preconditioned by the Fisher matrix); see
             :data:`LEARNERS`.
         nominal_scale: nominal model parameters = true ones times this (paper: 0.5).
         dt: sample period of the zero-order hold (s).
@@ -199,6 +207,7 @@ class ExperimentConfig:
     checkpoint_every: int = 1
     basis: BasisConfig = field(default_factory=BasisConfig)
     reinforce: ReinforceConfig = field(default_factory=ReinforceConfig)
+    natural_gradient: NaturalGradientConfig = field(default_factory=NaturalGradientConfig)
     least_squares: LeastSquaresConfig = field(default_factory=LeastSquaresConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)

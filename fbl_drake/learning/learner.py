@@ -55,6 +55,8 @@ class Learner(abc.ABC):
         #: behaviour policy of that batch, for learners that reuse it over several steps).
         self.behaviour_theta = self.theta.copy()
         self.behaviour_noise_std: float | np.ndarray = 0.0
+        #: The batch of the last epoch ``learn`` ran (for callbacks that log data).
+        self.last_batch: RolloutBatch | None = None
 
     @abc.abstractmethod
     def num_rollouts(self) -> int:
@@ -103,7 +105,7 @@ class Learner(abc.ABC):
             raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
         while self.epoch < epochs:
             start = time.perf_counter()
-            batch = self.collect_rollouts()
+            batch = self.last_batch = self.collect_rollouts()
             collected = time.perf_counter()
             metrics = self.update(batch)
             done = time.perf_counter()
