@@ -237,6 +237,7 @@ def test_batch_without_valid_transitions_is_rejected(affine_correction):
         valid=np.array([[False]]),
         scored=np.array([[True]]),
         diverged=np.array([True]),
+        regularized=np.zeros((1, 1), bool),
     )
     with pytest.raises(ValueError, match="equally many"):
         excitation_of_batch(affine_correction, batch)

@@ -161,6 +161,7 @@ def batch_of(x: np.ndarray) -> RolloutBatch:
         valid=np.ones((1, steps), bool),
         scored=np.ones((1, steps), bool),
         diverged=np.zeros(1, bool),
+        regularized=np.zeros((1, steps), bool),
     )
 
 

@@ -348,8 +348,8 @@ def test_the_registry_builds_every_learner_from_its_config_entry():
         assert entry.learner_class.name == name
         settings = getattr(config, entry.config_attribute)
         assert hasattr(settings, entry.epochs_setting)
-        if name == "least-squares":
-            continue  # needs a correction linear in theta
+        if name in ("least-squares", "natural-gradient"):
+            continue  # need a correction linear in theta
         learner = make_learner(dataclasses.replace(config, learner=name), problem)
         assert isinstance(learner, entry.learner_class)
     assert LEARNERS["ppo"].learner_class is PPO

@@ -40,7 +40,9 @@ STARTUP_S = 240.0
 
 @pytest.fixture(scope="module")
 def problem():
-    return build_problem(load_config(overrides=["basis.num_functions=10", "seed=3"]))
+    # The paper's RBFs (pinned: the divergence cases below were chosen for them).
+    overrides = ["basis.kind=rbf", "basis.num_functions=10", "seed=3"]
+    return build_problem(load_config(overrides=overrides))
 
 
 @pytest.fixture(scope="module")
@@ -347,7 +349,7 @@ CTRL_C_SCRIPT = textwrap.dedent(
     from fbl_drake.learning.rollout_requests import RolloutRequests
 
     if __name__ == "__main__":
-        problem = build_problem(load_config(overrides=["basis.num_functions=10"]))
+        problem = build_problem(load_config(overrides=["basis.kind=rbf", "basis.num_functions=10"]))
         rng = np.random.default_rng(0)
         requests = RolloutRequests.sample(rng, problem.state_box, 400, 5, 2, 0.1)
         with ProcessRolloutWorker(problem, 2, startup_timeout_s=240.0) as worker:
