@@ -72,7 +72,7 @@ def plot_spectrum(
     ax.set_ylim(bottom=max(SPECTRUM_FLOOR, ax.get_ylim()[0]))
     ax.set_title(title or "Gram spectrum")
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(loc="lower left", fontsize=8, framealpha=0.85)
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.85)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

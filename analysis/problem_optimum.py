@@ -82,8 +82,8 @@ class ProblemOptimum:
 
     def figures(self, prefix: str = "optimum") -> dict[str, float | int]:
         return {
-            f"{prefix}_continuous_loss": self.loss,
-            f"{prefix}_continuous_loss_heldout": self.heldout_loss,
+            f"{prefix}_fitted_continuous_loss": self.loss,
+            f"{prefix}_heldout_continuous_loss": self.heldout_loss,
             f"{prefix}_continuous_normalised_loss": self.normalised_loss,
             f"{prefix}_max_correction_error": self.max_correction_error,
             f"{prefix}_rms_correction_error": self.rms_correction_error,

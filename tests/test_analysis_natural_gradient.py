@@ -101,3 +101,22 @@ def test_natural_gradient_lowers_the_loss_on_a_small_budget(problem):
     learner.learn()
     after = worker.collect(learner.theta, requests).loss.mean()
     assert after < 0.9 * before
+
+
+def test_running_fisher_average_and_its_checkpoint(problem, tmp_path):
+    config = NaturalGradientConfig(epochs=2, rollouts_per_epoch=5, fisher_decay=0.75)
+    learner = NaturalGradient(problem, config, seed=1)
+    grams = []
+    for _ in range(2):
+        batch = learner.collect_rollouts()
+        mask = batch.scored
+        grams.append(design_gram(problem.parameterization, batch.x[:, :-1][mask], batch.v[mask]))
+        learner.update(batch)
+        learner.epoch += 1
+    np.testing.assert_allclose(learner._gram, 0.75 * grams[0] + 0.25 * grams[1], rtol=1e-12)
+    learner.save(tmp_path / "checkpoint.pt")
+    restored = NaturalGradient(problem, config, seed=1)
+    restored.load(tmp_path / "checkpoint.pt")
+    np.testing.assert_array_equal(restored._gram, learner._gram)
+    with pytest.raises(ValueError, match="fisher_decay"):
+        NaturalGradient(problem, NaturalGradientConfig(fisher_decay=1.0))

@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.learning.problem import LinearizationProblem
@@ -32,12 +33,16 @@ class NaturalGradientConfig(ReinforceConfig):
     Attributes:
         max_kl: the trust region: mean KL divergence between successive policies.
         damping: added to G's diagonal, relative to G's mean diagonal.
+        fisher_decay: G is a running average over epochs, G <- decay G + (1 - decay)
+            G_batch (0: the batch's alone; one batch of 250 transitions estimates a
+            450 x 450 G poorly).
     """
 
     sigma: float = 1.0
     sigma_final: float = 1.0
     max_kl: float = 0.01
     damping: float = 1e-3
+    fisher_decay: float = 0.0
 
     def validate(self) -> None:
         super().validate()
@@ -45,6 +50,10 @@ class NaturalGradientConfig(ReinforceConfig):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"natural_gradient.{name} must be finite and > 0, got {value}")
+        if not 0 <= self.fisher_decay < 1:
+            raise ValueError(
+                f"natural_gradient.fisher_decay must be in [0, 1), got {self.fisher_decay}"
+            )
 
 
 def natural_gradient_step(
@@ -54,6 +63,7 @@ def natural_gradient_step(
     sigma: float,
     max_kl: float,
     damping: float,
+    gram: np.ndarray | None = None,
 ) -> tuple[np.ndarray, dict[str, float]]:
     """The trust-region natural-gradient step on one batch.
 
@@ -64,6 +74,7 @@ def natural_gradient_step(
         sigma: the policy's standard deviation.
         max_kl: the step's mean KL divergence.
         damping: relative damping of G.
+        gram: G = E[psi psi^T] to use (default: the batch's, psi^T psi / T).
 
     Returns:
         The step in theta (q D, output by output) and its metrics: the gradient's norm,
@@ -72,7 +83,7 @@ def natural_gradient_step(
     T, D = psi.shape
     # g = E[A grad log pi] = E[A Psi^T (u - u_hat)] / sigma²; block i is E[A psi r_i] / sigma².
     g = (psi * advantage[:, None]).T @ residual / (T * sigma**2)  # (D, q)
-    G = psi.T @ psi / T
+    G = psi.T @ psi / T if gram is None else gram
     fisher = G / sigma**2
     damped = fisher + damping * np.trace(fisher) / D * np.eye(D)
     n = np.linalg.solve(damped, g)  # (D, q): each output's block of F^-1 g
@@ -110,6 +121,7 @@ class NaturalGradient(Reinforce):
                 f"got {type(problem.parameterization).__name__}; use reinforce instead"
             )
         super().__init__(problem, config, worker, seed)
+        self._gram: np.ndarray | None = None  # the running average of G
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         mask = batch.scored
@@ -120,6 +132,9 @@ class NaturalGradient(Reinforce):
             advantage = advantage / (np.std(advantage) + 1e-12)
         sigma = self.sigma()
         psi = self.problem.parameterization.design(x, v)
+        gram = psi.T @ psi / len(psi)
+        decay = self.config.fisher_decay
+        self._gram = gram if self._gram is None else decay * self._gram + (1 - decay) * gram
         step, metrics = natural_gradient_step(
             psi,
             batch.u[mask] - batch.u_hat[mask],
@@ -127,12 +142,14 @@ class NaturalGradient(Reinforce):
             sigma,
             self.config.max_kl,
             self.config.damping,
+            self._gram,
         )
         self.theta = self.theta + step
         return {"sigma": sigma, **metrics}
 
     def _extra_state(self) -> dict:
-        return {}
+        gram = None if self._gram is None else torch.from_numpy(self._gram.copy())
+        return {"gram": gram}
 
     def _load_extra_state(self, extra: dict) -> None:
-        pass
+        self._gram = None if extra["gram"] is None else extra["gram"].numpy().copy()
