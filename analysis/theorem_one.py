@@ -176,7 +176,7 @@ def theorem_one_in_practice(
         "dependent_rank": report.rank,
         "dependent_deficiency": report.dimension - report.rank,
         "dependent_named_functions": report.num_dependent_functions,
-        "dependent_pivots_named": ",".join(sorted(named)),
+        "dependent_pivots_named": ",".join(sorted(n.replace(" ", "_") for n in named)),
     }
     return figures
 

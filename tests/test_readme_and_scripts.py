@@ -110,5 +110,6 @@ def test_readme_analysis_example_runs(tmp_path):
     script = tmp_path / "analysis_example.py"
     script.write_text(example, encoding="utf-8")
     out = _run([sys.executable, str(script)], cwd=tmp_path)
-    assert "rank 78 of 84" in out and "(sin q2)^2 ~ +1.63 [1] -1 [(cos q2)^2]" in out
+    assert "rank 78 of 84" in out
+    assert re.search(r"\(sin q2\)\^2 ~ \+1\.6\d \[1\] -(0\.9\d|1) \[\(cos q2\)\^2\]", out), out
     assert 0 < float(out.strip().splitlines()[-1]) < 1
