@@ -35,7 +35,9 @@ def local_ray():
 
 @pytest.fixture(scope="module")
 def problem():
-    return build_problem(load_config(overrides=["basis.num_functions=10", "seed=3"]))
+    # The paper's RBFs (pinned: the divergence case below was chosen for them).
+    overrides = ["basis.kind=rbf", "basis.num_functions=10", "seed=3"]
+    return build_problem(load_config(overrides=overrides))
 
 
 @pytest.fixture(scope="module")
