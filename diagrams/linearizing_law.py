@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import DiagramBuilder, InputPort, OutputPort, System
+from pydrake.systems.framework import Context, DiagramBuilder, InputPort, OutputPort, System
 from pydrake.systems.primitives import Adder, MatrixGain
 
 from fbl_drake.bases.parameterization import Parameterization
@@ -58,6 +58,16 @@ def PlantStatePort(plant: System) -> OutputPort:
         f"plant {plant.get_name()!r} needs an output port named 'x' holding its state "
         f"(or exactly one output port); it has {plant.num_output_ports()}"
     )
+
+
+def SetPlantState(plant: System, plant_context: Context, x: np.ndarray) -> None:
+    """Set the plant's state to x in its own context: through the plant's
+    ``SetPlantState(context, x)`` when it has internal states beyond x (the arm's
+    actuators), else as its continuous state."""
+    if hasattr(plant, "SetPlantState"):
+        plant.SetPlantState(plant_context, x)
+    else:
+        plant_context.SetContinuousState(x)
 
 
 def PlantActuationPort(plant: System) -> InputPort:

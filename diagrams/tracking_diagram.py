@@ -23,6 +23,7 @@ from fbl_drake.diagrams.linearizing_law import (
     LinearizingLaw,
     PlantActuationPort,
     PlantStatePort,
+    SetPlantState,
 )
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.linearization.xi_map import XiMap
@@ -61,6 +62,7 @@ class TrackingResult:
             (all by default; the quadrotor's position); ``inf`` if the run diverged.
         diverged: True if the state left the finite bound or the simulator failed; the
             arrays then hold the samples logged before the stop.
+        u: the plant input held from each sample time, shape (N, q) (None if not logged).
     """
 
     times: np.ndarray
@@ -68,6 +70,34 @@ class TrackingResult:
     y_desired: np.ndarray
     rms_error: float
     diverged: bool
+    u: np.ndarray | None = None
+
+    def error_norms(self, outputs: tuple[int, ...] | None = None) -> np.ndarray:
+        """||y - y_desired||_2 over ``outputs`` (default: all) at each sample, shape (N,)."""
+        scored = slice(None) if outputs is None else list(outputs)
+        return np.linalg.norm(self.y[:, scored] - self.y_desired[:, scored], axis=1)
+
+    def total_l2_error(
+        self, outputs: tuple[int, ...] | None = None, start: float = -math.inf, stop=math.inf
+    ) -> float:
+        """The total l2 tracking error: the time integral of ||y - y_desired||_2 over
+        ``outputs`` (default: all), by the samples' hold rule (each sample's norm times
+        the sample period), over sample times in [start, stop); ``inf`` if the run
+        diverged (the paper's Fig. 2b measure)."""
+        if self.diverged:
+            return math.inf
+        if len(self.times) < 2:
+            return 0.0
+        period = float(self.times[1] - self.times[0])
+        inside = (self.times >= start) & (self.times < stop)
+        return float(np.sum(self.error_norms(outputs)[inside]) * period)
+
+    def share_at_limits(self, limits: np.ndarray) -> float:
+        """The share of control steps at which some input's magnitude reached ``limits``
+        (nan if the inputs were not logged or no step ran)."""
+        if self.u is None or len(self.u) == 0:
+            return math.nan
+        return float(np.mean(np.any(np.abs(self.u) >= np.asarray(limits) * (1 - 1e-12), axis=1)))
 
 
 def _check_reference_source(source: LeafSystem, num_xi: int, q: int) -> None:
@@ -100,7 +130,7 @@ def BuildTrackingDiagram(
     continuous plant, so v_k is computed from xi(t_k) and the reference at t_k.
 
     Exported output ports: ``x`` (plant state), ``xi``, ``xi_d``, ``v``, ``u`` (held input).
-    ``x`` and ``xi_d`` are logged every dt (loggers ``"x"``, ``"xi_d"``).
+    ``x``, ``xi_d`` and ``u`` are logged every dt (loggers ``"x"``, ``"xi_d"``, ``"u"``).
 
     Args:
         plant: the true (simulated) plant, continuous (as for BuildTrainingDiagram).
@@ -150,7 +180,7 @@ def BuildTrackingDiagram(
     loggers = {}
     for name, port in signals.items():
         builder.ExportOutput(port, name)
-        if name in ("x", "xi_d"):
+        if name in ("x", "xi_d", "u"):
             loggers[name] = LogVectorOutput(port, builder, reference.dt)
             loggers[name].set_name(f"log_{name}")
     diagram = builder.Build()
@@ -213,12 +243,14 @@ def SimulateTracking(
     integrator.set_requested_minimum_step_size(min_step_size)
     integrator.set_throw_on_minimum_step_size_violation(True)
     context = simulator.get_mutable_context()
-    plant.GetMyMutableContextFromRoot(context).SetContinuousState(x0_array)
+    SetPlantState(plant, plant.GetMyMutableContextFromRoot(context), x0_array)
     diverged = False
+
+    x_port = PlantStatePort(plant)
 
     def monitor(root_context) -> EventStatus:
         nonlocal diverged
-        x = plant.GetMyContextFromRoot(root_context).get_continuous_state_vector().CopyToVector()
+        x = x_port.Eval(plant.GetMyContextFromRoot(root_context))
         if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > DIVERGENCE_BOUND:
             diverged = True
             return EventStatus.ReachedTermination(diagram, "plant state diverged")
@@ -238,8 +270,10 @@ def SimulateTracking(
     times = x_log.sample_times()[:num]
     y = tracking.xi_map.xi(x_log.data()[:, :num].T)[:, y_slots]
     y_desired = xi_d_log.data()[y_slots, :num].T
+    # Logged inputs are one sample late (the value held over the previous interval).
+    u = tracking.loggers["u"].FindLog(context).data().T[1 : num + 1]
     if diverged or not np.all(np.isfinite(y)):
-        return TrackingResult(times, y, y_desired, math.inf, True)
+        return TrackingResult(times, y, y_desired, math.inf, True, u)
     scored = slice(None) if rms_outputs is None else list(rms_outputs)
     rms_error = float(np.sqrt(np.mean((y[:, scored] - y_desired[:, scored]) ** 2)))
-    return TrackingResult(times, y, y_desired, rms_error, False)
+    return TrackingResult(times, y, y_desired, rms_error, False, u)

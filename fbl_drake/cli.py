@@ -204,25 +204,26 @@ def _workers_overrides(
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from fbl_drake.experiments.evaluation import Evaluator, track
+    from fbl_drake.experiments.evaluation import Evaluator, track, tracking_figures
     from fbl_drake.experiments.train_job import format_figures, load_run
 
     config, problem, learner = load_run(args.run, tuple(args.overrides))
     losses = Evaluator(problem, config.evaluation, learned_worker=learner.worker).evaluate(
         learner.theta
     )
+    results = {
+        c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
+        for c in ("ideal", "nominal", "learned")
+    }
+    factory = problem.factory
     figures = losses.figures()
-    for controller in ("ideal", "nominal", "learned"):
-        theta = learner.theta if controller == "learned" else None
-        figures[f"tracking_rms_{controller}"] = track(
-            problem, controller, theta, config.tracking
-        ).rms_error
+    figures.update(tracking_figures(results, factory.tracking_outputs, factory.effort_limits))
     print(format_figures(figures))
     return 0
 
 
 def _track(args: argparse.Namespace) -> int:
-    from fbl_drake.experiments.evaluation import track
+    from fbl_drake.experiments.evaluation import track, tracking_figures
     from fbl_drake.experiments.train_job import format_figures, load_run, write_tracking_figures
 
     overrides = list(args.overrides)
@@ -238,7 +239,10 @@ def _track(args: argparse.Namespace) -> int:
     stem = args.run / "figures" / f"tracking_{config.tracking.reference}"
     for path in write_tracking_figures(problem, config, results, stem):
         print(f"figure: {path}")
-    print(format_figures({f"tracking_rms_{c}": r.rms_error for c, r in results.items()}))
+    factory = problem.factory
+    print(
+        format_figures(tracking_figures(results, factory.tracking_outputs, factory.effort_limits))
+    )
     return 0
 
 

@@ -282,7 +282,7 @@ def test_tracking_diagram_ports(factory, reference):
     }
     assert sizes == {"x": 4, "xi": 4, "xi_d": 4, "v": 2, "u": 2}
     assert diagram.num_input_ports() == 0
-    assert set(tracking.loggers) == {"x", "xi_d"}
+    assert set(tracking.loggers) == {"x", "xi_d", "u"}
     names = {system.get_name() for system in diagram.GetSystems()}
     assert {"plant", "xi", "reference", "tracking_law", "zoh"} <= names
 

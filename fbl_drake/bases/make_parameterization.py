@@ -27,6 +27,7 @@ def make_parameterization(
     degree: int = 2,
     feature_indices: Sequence[int] | None = None,
     hidden_sizes: Sequence[int] = (64, 64),
+    input_scale: Sequence[float] | None = None,
 ) -> Parameterization:
     """A correction on standardised (sin q, cos q, other states) features.
 
@@ -40,6 +41,9 @@ def make_parameterization(
         num_inputs: q.
         rng: the generator that places RBF centres or draws the MLP's initial weights.
         feature_indices: the states that enter the features (default: all).
+        input_scale: ``mlp`` only: the network's outputs are in these units per input
+            (see :class:`MlpCorrection`); linear bases need none (least squares is
+            invariant to it).
 
     Raises:
         ValueError: for an unknown ``kind`` or invalid settings.
@@ -53,7 +57,7 @@ def make_parameterization(
     elif kind == "polynomial":
         basis = PolynomialBasis(features.num_features, degree)
     elif kind == "mlp":
-        return MlpCorrection(features, num_inputs, hidden_sizes, rng)
+        return MlpCorrection(features, num_inputs, hidden_sizes, rng, input_scale=input_scale)
     else:
         raise ValueError(f"unknown basis {kind!r}; expected one of {BASIS_KINDS}")
     return LinearCorrection(features, basis, num_inputs)

@@ -125,6 +125,10 @@ class MlpCorrection(Parameterization):
             (128, 128) for the arm).
         rng: the generator of the initial weights.
         output_scale: the output layer's initial weights relative to Glorot's (> 0).
+        input_scale: s, one per input (> 0; default ones): Delta u = s * (beta_theta +
+            alpha_theta v) row by row, so that a network output of 1 means the same to
+            every input (for an arm: a unit joint acceleration, whatever the joint's
+            inertia), and one learning rate suits inputs of very different size.
     """
 
     is_linear = False
@@ -136,6 +140,7 @@ class MlpCorrection(Parameterization):
         hidden_sizes: Sequence[int],
         rng: np.random.Generator,
         output_scale: float = 0.01,
+        input_scale: Sequence[float] | None = None,
     ):
         if num_inputs < 1:
             raise ValueError(f"num_inputs must be >= 1, got {num_inputs}")
@@ -149,6 +154,11 @@ class MlpCorrection(Parameterization):
         self.features = features
         self.num_states = features.num_states
         self.num_inputs = q = int(num_inputs)
+        scale = np.ones(q) if input_scale is None else np.asarray(input_scale, float)
+        if scale.shape != (q,) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
+            raise ValueError(f"input_scale must be {q} finite values > 0, got {input_scale!r}")
+        self.input_scale = scale
+        self._scale_torch = torch.from_numpy(scale.copy())
         self.hidden_sizes = hidden
         self.network = FlatMlp((features.num_features, *hidden, q + q * q))
         self.num_parameters = self.network.num_parameters
@@ -179,7 +189,8 @@ class MlpCorrection(Parameterization):
         """beta + alpha v from the network's outputs o (..., q + q²)."""
         q = self.num_inputs
         alpha = o[..., q:].reshape(*o.shape[:-1], q, q)
-        return o[..., :q] + (alpha * v[..., None, :]).sum(-1)
+        scale = self._scale_torch.to(o.dtype) if isinstance(o, torch.Tensor) else self.input_scale
+        return scale * (o[..., :q] + (alpha * v[..., None, :]).sum(-1))
 
     def correction(self, theta: np.ndarray, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         x, v = np.asarray(x, float), np.asarray(v, float)
@@ -192,7 +203,7 @@ class MlpCorrection(Parameterization):
         z = self._features(x)
         if x.ndim == 1 and v.ndim == 1:  # one control step: the fast path
             q, o = self.num_inputs, self.network.forward_vector(theta, z)
-            return o[:q] + np.dot(o[q:].reshape(q, q), v)
+            return self.input_scale * (o[:q] + np.dot(o[q:].reshape(q, q), v))
         return self._combine(self.network.forward(theta, z), v)
 
     def correction_torch(

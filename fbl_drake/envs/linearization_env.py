@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium import spaces
 from pydrake.systems.analysis import Simulator
 
+from fbl_drake.diagrams.linearizing_law import SetPlantState
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_requests import sample_unit_ball
 
@@ -76,9 +77,9 @@ class LinearizationEnv(gymnasium.Env):
         self._training = training
         self._n, self._q = training.xi_map.num_states, training.reference.num_inputs
         self._N, self._dt = problem.num_steps, training.reference.dt
-        high = np.concatenate([np.full(self._n, self.state_bound), np.ones(self._q)]).astype(
-            np.float32
-        )
+        high = np.concatenate(
+            [np.full(self._n, self.state_bound), np.full(self._q, problem.virtual_input_radius)]
+        ).astype(np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (self._q,), np.float32)
         self._simulator = Simulator(training.diagram)
@@ -106,11 +107,12 @@ class LinearizationEnv(gymnasium.Env):
         rng = self.np_random
         x0 = self.problem.state_box.sample(rng, 1)[0]
         self._v[:] = 0.0
-        self._v[: self._N] = sample_unit_ball(rng, (self._N,), self._q)
+        radius = self.problem.virtual_input_radius
+        self._v[: self._N] = radius * sample_unit_ball(rng, (self._N,), self._q)
         self._w[:] = 0.0
         training, ctx = self._training, self._context
         ctx.SetTimeStateAndParametersFrom(self._default_context)
-        self._plant_context.SetContinuousState(x0)
+        SetPlantState(self._training.plant, self._plant_context, x0)
         training.virtual_input.SetTable(self._v_context, self._v)
         training.exploration_noise.SetTable(self._w_context, self._w)
         for logger in training.loggers.values():

@@ -19,6 +19,7 @@ from fbl_drake.learning.make_rollout_worker import BACKENDS
 from fbl_drake.learning.natural_gradient import NaturalGradient, NaturalGradientConfig
 from fbl_drake.learning.ppo import PPO, PPOConfig
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
+from fbl_drake.plants.arm_effects import ArmEffects
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,42 @@ SYSTEM_DEFAULTS: dict[str, dict[str, Any]] = {
         "least_squares.rollouts_per_round": 250,
         "tracking.reference": "figure-eight",
         "tracking.duration": 20.0,
+    },
+    "arm": {
+        # The paper: one-step rollouts of 0.05 s, 1,250 per epoch, 100 epochs of PPO on an
+        # MLP of 2 x 128 tanh; the nominal model is the description as it is.
+        "nominal_scale": 1.0,
+        "num_steps": 1,
+        # The description's 0.7 damping on the light wrist makes the arm stiff for explicit
+        # integration; 1e-3 moves a 0.05 s step by < 4e-4 rad/s (bench/arm.py) at 0.6x
+        # the integrator steps of 1e-4.
+        "integrator_accuracy": 1e-3,
+        # LQR on the 0.5 rad square-wave steps asks for |v_i| up to about 2.7 per joint.
+        "virtual_input_radius": 3.0,
+        "learner": "ppo",
+        "basis.kind": "mlp",
+        "basis.hidden_sizes": [128, 128],
+        "ppo.epochs": 100,
+        "ppo.rollouts_per_epoch": 1250,
+        # Square-wave set points around ArmFactory.reference_centre, period 5 s, 20 s.
+        "tracking.reference": "square-wave",
+        "tracking.amplitude": 0.25,
+        # LQR weights 30 : 1 (the paper's 10 : 1 leaves the 0.5 rad steps unsettled after
+        # the 2.5 s half-period).
+        "tracking.state_cost": 30.0,
+        "tracking.period": 5.0,
+        "tracking.duration": 20.0,
+    },
+}
+#: Defaults of one learner on one system, applied after SYSTEM_DEFAULTS when that learner
+#: is chosen (by a config file, ``-o learner=...`` or ``--learner``).
+SYSTEM_LEARNER_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
+    # The arm's least-squares comparison: the paper's linear-in-theta basis (RBFs) and as
+    # many transitions as PPO's budget (3 rounds of 41,667 one-step rollouts: 125,001).
+    ("arm", "least-squares"): {
+        "basis.kind": "rbf",
+        "least_squares.rounds": 3,
+        "least_squares.rollouts_per_round": 41667,
     },
 }
 
@@ -174,8 +211,9 @@ class ExperimentConfig:
     """One training-and-evaluation experiment.
 
     Attributes:
-        system: the plant family (``double-pendulum`` or ``quadrotor``); its own defaults
-            (``SYSTEM_DEFAULTS``) apply to every setting not given.
+        system: the plant family (``double-pendulum``, ``quadrotor`` or ``arm``); its own
+            defaults (``SYSTEM_DEFAULTS``, and ``SYSTEM_LEARNER_DEFAULTS`` for its learner)
+            apply to every setting not given.
         seed: the seed of every random draw of training (basis centres, rollouts).
         learner: ``least-squares`` (default for linear bases), ``reinforce`` (the paper's
             for the double pendulum) or ``ppo`` (the paper's for the quadrotor) or ``natural-gradient``
@@ -190,8 +228,11 @@ class ExperimentConfig:
         attitude: the quadrotor's attitude model, ``paper`` or ``rigid-body``.
         divergence_penalty: the loss a diverged rollout's failing step gets.
         integrator_accuracy: target accuracy of the error-controlled integrator.
+        virtual_input_radius: training and held-out v_k are uniform on the ball of this
+            radius (the paper: 1); it should cover the v that tracking asks for.
         checkpoint_every: epochs between atomic checkpoints.
         workers: where rollouts run (``serial``, ``process``, ``ray``) and on how many.
+        arm: the arm's unmodelled effects (``arm.effects``, their parameters and seed).
     """
 
     system: str = "double-pendulum"
@@ -204,6 +245,7 @@ class ExperimentConfig:
     attitude: str = "paper"
     divergence_penalty: float = 100.0
     integrator_accuracy: float = 1e-4
+    virtual_input_radius: float = 1.0
     checkpoint_every: int = 1
     basis: BasisConfig = field(default_factory=BasisConfig)
     reinforce: ReinforceConfig = field(default_factory=ReinforceConfig)
@@ -213,6 +255,7 @@ class ExperimentConfig:
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     workers: WorkersConfig = field(default_factory=WorkersConfig)
+    arm: ArmEffects = field(default_factory=ArmEffects)
 
     def validate(self) -> "ExperimentConfig":
         """Check every setting; raise ValueError naming the first bad one."""
@@ -238,6 +281,7 @@ class ExperimentConfig:
             "nominal_scale": self.nominal_scale,
             "dt": self.dt,
             "integrator_accuracy": self.integrator_accuracy,
+            "virtual_input_radius": self.virtual_input_radius,
             "basis.width_scale": self.basis.width_scale,
             "tracking.duration": self.tracking.duration,
             "tracking.period": self.tracking.period,
@@ -278,6 +322,7 @@ class ExperimentConfig:
         for entry in LEARNERS.values():
             getattr(self, entry.config_attribute).validate()
         self.workers.validate()
+        self.arm.validate()
         return self
 
 
@@ -307,35 +352,44 @@ def load_config(
         text = path.read_text(encoding="utf-8")
         if not text.strip():
             raise ValueError(f"config file {path} is empty; expected a YAML mapping of settings")
-    config = defaults_for(_system_of(text, overrides, str(path)))
+    system = _setting_of("system", text, overrides, str(path))
+    config = defaults_for(system, _setting_of("learner", text, overrides, str(path)))
     if text is not None:
         config = _parse(text, ExperimentConfig, config, str(path))
     config = _apply_overrides(config, overrides)
     return config.validate()
 
 
-def defaults_for(system: str) -> ExperimentConfig:
-    """ExperimentConfig's defaults with ``system``'s own (``SYSTEM_DEFAULTS``) applied."""
+def defaults_for(system: str, learner: str | None = None) -> ExperimentConfig:
+    """ExperimentConfig's defaults with ``system``'s own (``SYSTEM_DEFAULTS``) applied, then
+    those of ``learner`` on it (``SYSTEM_LEARNER_DEFAULTS``; None: the system's default
+    learner)."""
     if system not in SYSTEM_DEFAULTS:
         raise ValueError(f"system {system!r} unknown; expected one of {tuple(SYSTEM_DEFAULTS)}")
     items = [f"{key}={value}" for key, value in SYSTEM_DEFAULTS[system].items()]
-    return _apply_overrides(ExperimentConfig(system=system), items)
+    config = _apply_overrides(ExperimentConfig(system=system), items)
+    learner = config.learner if learner is None else learner
+    extra = SYSTEM_LEARNER_DEFAULTS.get((system, learner), {})
+    return _apply_overrides(config, [f"{key}={value}" for key, value in extra.items()])
 
 
-def _system_of(text: str | None, overrides: list[str] | tuple[str, ...], origin: str) -> str:
-    """The system a config is for: the last ``system=`` override, else the file's."""
+def _setting_of(
+    name: str, text: str | None, overrides: list[str] | tuple[str, ...], origin: str
+) -> str | None:
+    """A top-level setting (``system``, ``learner``) of a config: the last ``name=``
+    override, else the file's; None when neither gives it (``system``: its default)."""
     for item in reversed(list(overrides)):
         key, sep, value = item.partition("=")
-        if sep and key.strip() == "system":
+        if sep and key.strip() == name:
             return value.strip()
     if text is not None:
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as error:
             raise ValueError(f"malformed config {origin}: {error}") from error
-        if isinstance(data, dict) and isinstance(data.get("system"), str):
-            return data["system"]
-    return ExperimentConfig.system
+        if isinstance(data, dict) and isinstance(data.get(name), str):
+            return data[name]
+    return ExperimentConfig.system if name == "system" else None
 
 
 def _apply_overrides(config: ExperimentConfig, overrides) -> ExperimentConfig:

@@ -23,10 +23,17 @@ from fbl_drake.systems.square_wave_reference import SquareWaveReference
 
 
 def heldout_requests(problem: LinearizationProblem, config: EvaluationConfig) -> RolloutRequests:
-    """A fixed, seeded set of one-step (x, v) samples from X and V, without noise."""
+    """A fixed, seeded set of one-step (x, v) samples from X and V (the problem's ball of
+    virtual inputs), without noise."""
     rng = np.random.default_rng(config.seed)
     return RolloutRequests.sample(
-        rng, problem.state_box, config.num_samples, 1, problem.num_inputs, 0.0
+        rng,
+        problem.state_box,
+        config.num_samples,
+        1,
+        problem.num_inputs,
+        0.0,
+        problem.virtual_input_radius,
     )
 
 
@@ -98,17 +105,21 @@ class Evaluator:
 
 
 def make_reference_source(problem: LinearizationProblem, config: TrackingConfig) -> LeafSystem:
-    """The reference of ``config`` on every output."""
-    gamma = problem.factory.relative_degree
+    """The reference of ``config`` on every output, around the plant family's
+    ``reference_centre`` (zero if it has none) plus ``config.offset``."""
+    factory = problem.factory
+    gamma = factory.relative_degree
+    centre = np.zeros(len(gamma)) if factory.reference_centre is None else factory.reference_centre
+    offset = np.asarray(centre, float) + config.offset
     if config.reference == "sinusoid":
         return SinusoidReference(
-            gamma, amplitude=config.amplitude, frequency=config.frequency, offset=config.offset
+            gamma, amplitude=config.amplitude, frequency=config.frequency, offset=offset
         )
     if config.reference == "square-wave":
         return SquareWaveReference(
             gamma,
-            low=config.offset - config.amplitude,
-            high=config.offset + config.amplitude,
+            low=offset - config.amplitude,
+            high=offset + config.amplitude,
             period=config.period,
         )
     if config.reference == "figure-eight":
@@ -155,3 +166,22 @@ def track(
     return SimulateTracking(
         tracking, x0, config.duration, rms_outputs=problem.factory.tracking_outputs
     )
+
+
+def tracking_figures(
+    results: dict[str, TrackingResult],
+    outputs: tuple[int, ...] | None = None,
+    effort_limits: np.ndarray | None = None,
+) -> dict[str, float]:
+    """Per controller: ``tracking_rms_<name>``, ``tracking_l2_<name>`` (the total l2 error
+    over ``outputs``, see :meth:`TrackingResult.total_l2_error`) and, for a plant with
+    effort limits, ``effort_limit_share_<name>`` (the share of control steps at a limit)."""
+    figures: dict[str, float] = {}
+    for name, result in results.items():
+        figures[f"tracking_rms_{name}"] = result.rms_error
+    for name, result in results.items():
+        figures[f"tracking_l2_{name}"] = result.total_l2_error(outputs)
+    if effort_limits is not None:
+        for name, result in results.items():
+            figures[f"effort_limit_share_{name}"] = result.share_at_limits(effort_limits)
+    return figures

@@ -1,4 +1,5 @@
-"""Figures of a run: the learning curve and the tracking plot (the paper's Fig. 2a)."""
+"""Figures of a run: the learning curve, the tracking plots (the paper's Fig. 2a, 3a) and
+the tracking error over time (its Fig. 2b)."""
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -108,6 +109,56 @@ def plot_tracking_3d(
     ax.set_zlabel("z [m]")
     ax.set_title(title or "tracking")
     ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_tracking_error(
+    results: Mapping[str, TrackingResult],
+    path: str | Path,
+    title: str = "",
+    outputs: Sequence[int] | None = None,
+    period: float | None = None,
+) -> Path:
+    """||y - y_desired||_2 over time for each controller on one plot, its total (the time
+    integral) in the legend (the paper's Fig. 2b); with ``period`` (a square wave's), a
+    second panel gives each controller's total per period."""
+    path = Path(path)
+    scored = None if outputs is None else tuple(outputs)
+    rows = 2 if period else 1
+    fig, axes = plt.subplots(rows, 1, figsize=(7, 3.2 * rows), squeeze=False)
+    ax = axes[0, 0]
+    for name, result in results.items():
+        total = result.total_l2_error(scored)
+        label = f"{name} (diverged)" if result.diverged else f"{name} (total {total:.3g})"
+        ax.plot(result.times, result.error_norms(scored), label=label)
+    ax.set_yscale("log")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("||y - y_d||_2")
+    ax.set_title(title or "tracking error")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    if period:
+        ax = axes[1, 0]
+        end = max(float(r.times[-1]) for r in results.values() if len(r.times))
+        count = max(1, int(np.ceil((end + 1e-9) / period)))
+        width = 0.8 / max(len(results), 1)
+        for i, (name, result) in enumerate(results.items()):
+            totals = [
+                result.total_l2_error(scored, k * period, (k + 1) * period) for k in range(count)
+            ]
+            shown = [t if np.isfinite(t) else np.nan for t in totals]
+            ax.bar(
+                np.arange(count) + (i - (len(results) - 1) / 2) * width, shown, width, label=name
+            )
+        ax.set_xticks(np.arange(count), [f"{k + 1}" for k in range(count)])
+        ax.set_xlabel(f"square-wave period ({period:g} s each)")
+        ax.set_ylabel("total l2 error per period")
+        ax.set_yscale("log")
+        ax.grid(True, axis="y", which="both", alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -19,8 +19,19 @@ from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.bases.make_parameterization import make_parameterization
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
 from fbl_drake.experiments.config import LEARNERS, ExperimentConfig, dump_config, load_config
-from fbl_drake.experiments.evaluation import Evaluator, LossEvaluation, build_tracking, track
-from fbl_drake.experiments.figures import plot_learning_curve, plot_tracking, plot_tracking_3d
+from fbl_drake.experiments.evaluation import (
+    Evaluator,
+    LossEvaluation,
+    build_tracking,
+    track,
+    tracking_figures,
+)
+from fbl_drake.experiments.figures import (
+    plot_learning_curve,
+    plot_tracking,
+    plot_tracking_3d,
+    plot_tracking_error,
+)
 from fbl_drake.experiments.json_files import dumps_strict
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker
@@ -45,6 +56,8 @@ def build_factory(config: ExperimentConfig) -> PlantFactory:
     options: dict[str, Any] = {"rate_limit": config.rate_limit}
     if config.system == "quadrotor":
         options["attitude"] = config.attitude
+    if config.system == "arm":
+        options["effects"] = config.arm
     return PLANT_FACTORIES[config.system](**options)
 
 
@@ -66,6 +79,7 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
         degree=config.basis.degree,
         feature_indices=factory.feature_indices,
         hidden_sizes=config.basis.hidden_sizes,
+        input_scale=factory.input_scale,
     )
     return LinearizationProblem(
         factory,
@@ -76,6 +90,7 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
         state_box=box,
         divergence_penalty=config.divergence_penalty,
         integrator_accuracy=config.integrator_accuracy,
+        virtual_input_radius=config.virtual_input_radius,
     )
 
 
@@ -111,11 +126,20 @@ class RunResult:
     transitions: int
     divergences: int
     excitation: ExcitationReport | None = None
+    #: The outputs the tracking figures score (None: all).
+    tracking_outputs: tuple[int, ...] | None = None
+    #: The plant's effort limits (None: it has none).
+    effort_limits: np.ndarray | None = None
+    #: Training steps whose applied input was at an effort limit.
+    steps_at_effort_limit: int = 0
 
     def summary(self) -> dict[str, float]:
         figures = self.losses.figures()
-        for name, result in self.tracking.items():
-            figures[f"tracking_rms_{name}"] = result.rms_error
+        figures.update(tracking_figures(self.tracking, self.tracking_outputs, self.effort_limits))
+        if self.effort_limits is not None:
+            figures["effort_limit_share_training"] = self.steps_at_effort_limit / max(
+                self.transitions, 1
+            )
         if self.excitation is not None:
             figures["gram_rank"] = self.excitation.rank
             figures["gram_dimension"] = self.excitation.dimension
@@ -256,6 +280,9 @@ def _train_and_evaluate(
         transitions=sum(int(h["transitions"]) for h in learner.history),
         divergences=sum(int(h["diverged"]) for h in learner.history),
         excitation=excitation,
+        tracking_outputs=problem.factory.tracking_outputs,
+        effort_limits=problem.factory.effort_limits,
+        steps_at_effort_limit=sum(int(h.get("at_effort_limit", 0)) for h in learner.history),
     )
     plot_learning_curve(
         learner.history,
@@ -277,14 +304,23 @@ def write_tracking_figures(
     results: dict[str, TrackingResult],
     stem: Path,
 ) -> list[Path]:
-    """The tracking plot ``<stem>.png`` (one panel per output) and, for plants with a
-    3-D position (the quadrotor), its path ``<stem>_3d.png`` (the paper's Fig. 3a)."""
+    """The tracking plot ``<stem>.png`` (one panel per output), the error over time
+    ``<stem>_error.png`` (the paper's Fig. 2b; per period for a square wave) and, for
+    plants with a 3-D position (the quadrotor), its path ``<stem>_3d.png`` (Fig. 3a)."""
     factory = problem.factory
     title = f"{config.tracking.reference} tracking, {config.system}"
+    period = config.tracking.period if config.tracking.reference == "square-wave" else None
     paths = [
         plot_tracking(
             results, stem.with_suffix(".png"), title=title, output_labels=factory.output_labels
-        )
+        ),
+        plot_tracking_error(
+            results,
+            stem.with_name(stem.name + "_error.png"),
+            title=f"{title}: tracking error",
+            outputs=factory.tracking_outputs,
+            period=period,
+        ),
     ]
     if factory.tracking_outputs is not None and len(factory.tracking_outputs) == 3:
         path = stem.with_name(stem.name + "_3d.png")

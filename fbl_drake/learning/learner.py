@@ -70,18 +70,33 @@ class Learner(abc.ABC):
     def collect_rollouts(self) -> RolloutBatch:
         """Collect this epoch's batch with the current controller.
 
-        Draws x_0 ~ X, v_k ~ V and w_k ~ N(0, noise_std²) from the learner's generator (in
+        Draws x_0 ~ X, v_k ~ V (the ball of ``problem.virtual_input_radius``) and w_k ~ N(0, noise_std²) from the learner's generator (in
         that order), records the behaviour policy (``behaviour_theta``,
         ``behaviour_noise_std``) and runs the requests through the worker.
         """
         p = self.problem
         noise_std = self.noise_std()
         requests = RolloutRequests.sample(
-            self.rng, p.state_box, self.num_rollouts(), p.num_steps, p.num_inputs, noise_std
+            self.rng,
+            p.state_box,
+            self.num_rollouts(),
+            p.num_steps,
+            p.num_inputs,
+            noise_std,
+            p.virtual_input_radius,
         )
         self.behaviour_theta = self.theta.copy()
         self.behaviour_noise_std = noise_std
         return self.worker.collect(self.theta, requests)
+
+    def _steps_at_effort_limit(self, batch: RolloutBatch) -> int:
+        """Scored steps whose applied input reached the plant's effort limits (0 if the
+        plant has none)."""
+        limits = self.problem.factory.effort_limits
+        if limits is None:
+            return 0
+        at_limit = np.any(np.abs(batch.u) >= np.asarray(limits) * (1 - 1e-12), axis=-1)
+        return int(np.sum(at_limit & batch.scored))
 
     @abc.abstractmethod
     def update(self, batch: RolloutBatch) -> dict[str, float]:
@@ -122,6 +137,7 @@ class Learner(abc.ABC):
                 "transitions": batch.num_transitions,
                 "diverged": int(batch.diverged.sum()),
                 "regularized": int(batch.regularized.sum()),
+                "at_effort_limit": self._steps_at_effort_limit(batch),
                 "time_simulation_s": collected - start,
                 "time_update_s": done - collected,
                 **metrics,

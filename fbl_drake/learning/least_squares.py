@@ -21,7 +21,8 @@ class LeastSquaresConfig:
     Attributes:
         rounds: rounds of collection and fitting (the learner's epochs).
         rollouts_per_round: rollouts collected each round (epoch).
-        noise_std: exploration noise added to the applied input (input units).
+        noise_std: exploration noise added to the applied input, in units of the plant's
+            ``input_scale`` (input units when it has none).
         holdout_fraction: share of transitions held out to choose the ridge weight.
         ridge_min, ridge_max, ridge_count: the log-spaced grid of ridge weights tried.
     """
@@ -104,8 +105,8 @@ class LeastSquares(Learner):
     def num_rollouts(self) -> int:
         return self.config.rollouts_per_round
 
-    def noise_std(self) -> float:
-        return self.config.noise_std
+    def noise_std(self) -> np.ndarray:
+        return self.config.noise_std * self.problem.input_scale
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         t = batch.transitions()

@@ -51,7 +51,8 @@ class PPOConfig:
     Attributes:
         epochs: epochs (batches) to train.
         rollouts_per_epoch: rollouts per batch.
-        sigma: the policy's standard deviation at the start (input units).
+        sigma: the policy's standard deviation at the start, in units of the plant's
+            ``input_scale`` (input units when it has none).
         sigma_final: its value at the last epoch (scheduled sigma only).
         sigma_schedule: ``learned`` (a log-std parameter per input, trained with theta),
             ``constant``, ``linear`` or ``exponential``.
@@ -281,6 +282,8 @@ class ActorCritic:
         value_features: the value function's feature map.
         config: the settings.
         rng: the generator of the value function's initial weights.
+        input_scale: the initial sigma is ``config.sigma`` times this, per input (default
+            ones).
     """
 
     def __init__(
@@ -290,14 +293,14 @@ class ActorCritic:
         value_features: AngleFeatures,
         config: PPOConfig,
         rng: np.random.Generator,
+        input_scale: np.ndarray | None = None,
     ):
         self.parameterization = parameterization
         self.config = config
         q = parameterization.num_inputs
         self.theta = torch.tensor(np.asarray(theta, float), requires_grad=True)
-        self.log_std = torch.full(
-            (q,), math.log(config.sigma), dtype=torch.float64, requires_grad=config.learns_sigma
-        )
+        scale = np.ones(q) if input_scale is None else np.asarray(input_scale, float)
+        self.log_std = torch.tensor(np.log(config.sigma * scale), requires_grad=config.learns_sigma)
         self.value = ValueFunction(value_features, q, list(config.value_hidden_sizes), rng)
         policy_params = [self.theta] + ([self.log_std] if config.learns_sigma else [])
         self.policy_optimizer = torch.optim.Adam(policy_params, lr=config.learning_rate)
@@ -497,7 +500,7 @@ class PPO(Learner):
             samples.shape[1], factory.angle_indices, samples, factory.feature_indices
         )
         self.actor_critic = ActorCritic(
-            problem.parameterization, self.theta, features, config, self.rng
+            problem.parameterization, self.theta, features, config, self.rng, problem.input_scale
         )
 
     def sigma(self) -> np.ndarray:
@@ -505,7 +508,7 @@ class PPO(Learner):
         if self.config.learns_sigma:
             return self.actor_critic.sigma()
         scheduled = sigma_at(self.config, self.epoch, self.planned_epochs)
-        return np.full(self.problem.num_inputs, scheduled)
+        return scheduled * self.problem.input_scale
 
     def num_rollouts(self) -> int:
         return self.config.rollouts_per_epoch

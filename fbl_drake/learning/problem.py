@@ -28,6 +28,8 @@ class LinearizationProblem:
         parameterization: the learned correction's family.
         state_box: the distribution X of initial states (default: the factory's).
         divergence_penalty, integrator_accuracy: passed to the rollout workers.
+        virtual_input_radius: V, the distribution of virtual inputs, is uniform on the ball
+            of this radius (the paper: 1); it should cover the v that tracking asks for.
     """
 
     def __init__(
@@ -40,9 +42,15 @@ class LinearizationProblem:
         state_box: StateBox | None = None,
         divergence_penalty: float = 100.0,
         integrator_accuracy: float = 1e-4,
+        virtual_input_radius: float = 1.0,
     ):
         if not (math.isfinite(nominal_scale) and nominal_scale > 0):
             raise ValueError(f"nominal_scale must be finite and > 0, got {nominal_scale}")
+        if not (math.isfinite(virtual_input_radius) and virtual_input_radius > 0):
+            raise ValueError(
+                f"virtual_input_radius must be finite and > 0, got {virtual_input_radius}"
+            )
+        self.virtual_input_radius = float(virtual_input_radius)
         self.factory = factory
         self.nominal_scale = float(nominal_scale)
         self.reference = ReferenceModel(factory.relative_degree, dt)
@@ -56,6 +64,12 @@ class LinearizationProblem:
     @property
     def num_inputs(self) -> int:
         return self.factory.num_outputs
+
+    @property
+    def input_scale(self) -> np.ndarray:
+        """The plant family's input scale (ones if it gives none), shape (q,)."""
+        scale = self.factory.input_scale
+        return np.ones(self.num_inputs) if scale is None else np.asarray(scale, float)
 
     def model_params(self, controller: str):
         """Parameters of the model a controller linearizes (nominal or true)."""

@@ -59,9 +59,11 @@ class RolloutRequests:
         num_steps: int,
         num_inputs: int,
         noise_std: float | np.ndarray = 0.0,
+        v_radius: float = 1.0,
     ) -> RolloutRequests:
-        """x0 ~ X (the box), v_k uniform on the unit ball, w_k ~ N(0, noise_std²)."""
+        """x0 ~ X (the box), v_k uniform on the ball of radius ``v_radius`` (V), w_k ~
+        N(0, noise_std²)."""
         x0 = state_box.sample(rng, num_rollouts)
-        v = sample_unit_ball(rng, (num_rollouts, num_steps), num_inputs)
+        v = v_radius * sample_unit_ball(rng, (num_rollouts, num_steps), num_inputs)
         w = rng.standard_normal((num_rollouts, num_steps, num_inputs)) * noise_std
         return RolloutRequests(x0, v, w)

@@ -8,6 +8,7 @@ import math
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
+from fbl_drake.diagrams.linearizing_law import SetPlantState
 from fbl_drake.diagrams.training_diagram import TrainingDiagram
 from fbl_drake.learning.rollout_batch import RolloutBatch, score_diverged_steps
 from fbl_drake.learning.rollout_requests import RolloutRequests
@@ -157,7 +158,7 @@ class SerialRolloutWorker(RolloutWorker):
         training, ctx, dt = self.training, self._context, self.training.reference.dt
         N = requests.num_steps
         ctx.SetTimeStateAndParametersFrom(self._default_context)
-        self._plant_context.SetContinuousState(requests.x0[r])
+        SetPlantState(training.plant, self._plant_context, requests.x0[r])
         training.virtual_input.SetTable(self._v_context, np.vstack([requests.v[r], pad]))
         training.exploration_noise.SetTable(self._w_context, np.vstack([requests.w[r], pad]))
         loggers = training.loggers

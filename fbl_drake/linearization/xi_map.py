@@ -64,3 +64,10 @@ class LinearXiMap(XiMap):
         if x.shape[-1:] != (self.num_states,):
             raise ValueError(f"expected states of size {self.num_states}, got shape {x.shape}")
         return x @ self.xi_matrix.T
+
+    @classmethod
+    def mechanical(cls, num_positions: int) -> LinearXiMap:
+        """xi = (q_1, q_1', ..., q_m, q_m') for a mechanical state x = (q, q') and y = q."""
+        m = int(num_positions)
+        order = [i for j in range(m) for i in (j, m + j)]
+        return cls(np.eye(2 * m)[order])

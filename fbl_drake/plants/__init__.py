@@ -1,5 +1,8 @@
 """True plants and nominal models, each family behind one PlantFactory."""
 
+from fbl_drake.plants.arm import ArmFactory
+from fbl_drake.plants.arm_effects import ArmEffects
+from fbl_drake.plants.arm_plant import ArmParams, ArmPlant, MakeArmModel
 from fbl_drake.plants.double_pendulum import (
     DoublePendulumFactory,
     DoublePendulumParams,
@@ -12,12 +15,18 @@ from fbl_drake.plants.quadrotor_plant import QuadrotorParams, QuadrotorPlant
 PLANT_FACTORIES = {
     DoublePendulumFactory.name: DoublePendulumFactory,
     QuadrotorFactory.name: QuadrotorFactory,
+    ArmFactory.name: ArmFactory,
 }
 
 __all__ = [
     "PLANT_FACTORIES",
+    "ArmEffects",
+    "ArmFactory",
+    "ArmParams",
+    "ArmPlant",
     "DoublePendulumFactory",
     "DoublePendulumParams",
+    "MakeArmModel",
     "MakeDoublePendulumPlant",
     "PlantFactory",
     "QuadrotorFactory",

@@ -124,7 +124,7 @@ class DoublePendulumFactory(PlantFactory):
 
     def xi_selector(self) -> np.ndarray:
         """S with xi = (q1, q1', q2, q2') = S x for x = (q1, q2, q1', q2')."""
-        return np.eye(4)[[0, 2, 1, 3]]
+        return self.xi_map().xi_matrix
 
     def xi_map(self) -> LinearXiMap:
-        return LinearXiMap(self.xi_selector())
+        return LinearXiMap.mechanical(2)

@@ -54,7 +54,9 @@ class PlantFactory(abc.ABC):
     continuous-time system from a parameter dataclass, so true plant and nominal model come
     from the same code. A plant is any Drake System with one actuation input (a
     MultibodyPlant's, or a port named ``u``) and its state as an output (a MultibodyPlant's
-    state port, or a port named ``x``); its state is its continuous state.
+    state port, or a port named ``x``); its continuous state is that state, unless it
+    defines ``SetPlantState(context, x)`` to set its state from x (a plant with internal
+    states, such as the arm's actuators).
 
     By default the linearizing controller and xi(x) are derived from the plant's own
     dynamics and :meth:`output_map` (``fbl_drake.linearization.derived_linearization``);
@@ -77,6 +79,14 @@ class PlantFactory(abc.ABC):
     tracking_outputs: tuple[int, ...] | None = None
     #: Condition number of the decoupling matrix above which derived controllers regularise.
     max_condition: float = 1e6
+    #: The outputs' centre for set-point and sinusoid references (None: zero).
+    reference_centre: tuple[float, ...] | None = None
+    #: Typical size of each input per unit of virtual input (None: ones). MLP corrections
+    #: and PPO's and least squares' exploration noise are in these units, so that one
+    #: setting suits inputs of very different size (an arm's shoulder and wrist).
+    input_scale: tuple[float, ...] | None = None
+    #: Limits |u_i| <= limit_i the plant applies to its inputs (None: none).
+    effort_limits: np.ndarray | None = None
 
     @abc.abstractmethod
     def true_params(self) -> Any:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import MultibodyForces
@@ -12,8 +14,11 @@ from fbl_drake.systems.linearizing_controller import LinearizingController
 class MultibodyLinearizingController(LinearizingController):
     """Feedback linearization of y = q from a (possibly wrong) MultibodyPlant model.
 
-    u = B^-1 [M(q) v + C(q, q') q' - tau_g(q) - tau_fe(q, q')], where tau_fe collects the
-    model's force elements and joint damping, so the model's q'' equals v. Built on the
+    u = B^-1 [M(q) v + C(q, q') q' - tau_g(q) - tau_fe(q, q') - tau_e(x)], where tau_fe
+    collects the model's force elements and joint damping, and tau_e the generalized forces
+    the model feels from outside the MultibodyPlant (``generalized_forces``, e.g. a
+    :class:`~fbl_drake.systems.joint_friction.JointFriction` block's), so the model's q''
+    equals v. Built on the
     nominal model this is the nominal controller u_m = beta_m + alpha_m v; built on the true
     plant it is the ideal controller.
 
@@ -36,9 +41,15 @@ class MultibodyLinearizingController(LinearizingController):
     Raises:
         ValueError: if the model is not finalized, has nq != nv, or its actuation matrix is
             not square and invertible (the decoupling matrix would be singular).
+        generalized_forces: tau_e(x), applied generalized forces of the model besides its
+            force elements (numpy, size nv); None: none.
     """
 
-    def __init__(self, model: MultibodyPlant):
+    def __init__(
+        self,
+        model: MultibodyPlant,
+        generalized_forces: Callable[[np.ndarray], np.ndarray] | None = None,
+    ):
         if not model.is_finalized():
             raise ValueError("MultibodyLinearizingController needs a finalized MultibodyPlant")
         nq, nv = model.num_positions(), model.num_velocities()
@@ -55,6 +66,7 @@ class MultibodyLinearizingController(LinearizingController):
         self._forces = MultibodyForces(model)
         self._actuation_inv = np.linalg.inv(actuation)
         self._nv = nv
+        self._generalized_forces = generalized_forces
         super().__init__(2 * nv, nv)
 
     @property
@@ -67,6 +79,8 @@ class MultibodyLinearizingController(LinearizingController):
         model.SetPositionsAndVelocities(ctx, x)
         model.CalcForceElementsContribution(ctx, self._forces)
         tau = model.CalcInverseDynamics(ctx, v, self._forces)
+        if self._generalized_forces is not None:
+            tau = tau - self._generalized_forces(x)
         return self._actuation_inv @ tau if nv else tau
 
     def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,121 @@
+"""Benchmark of the 7-DOF arm (issue 8): PPO with the paper's budget and least squares with
+as many transitions, the square-wave tracking of the paper's Fig. 2b. Prints one
+``name: value`` per line (``inf`` for a diverged tracking run).
+
+    python bench/arm.py                 # the paper's budget (PPO 100 x 1,250 one-step rollouts)
+    python bench/arm.py --workers 2     # the same on two worker processes (same numbers)
+    python bench/arm.py --quick         # a tiny budget, to check the script runs
+
+Each learner trains through the main job (``fbl_drake train arm``) into a run folder under
+``--output`` (default ``bench_output/arm``), whose ``figures/`` hold its own plots; the
+bench adds ``fig2b_tracking_error.png`` (the total l2 error over time and per period of
+ideal, nominal, PPO and least squares on one plot) and ``fig2b_joints.png`` (per-joint
+angle traces).
+
+``wall_s`` is PPO's training time (collection plus updates over all epochs), without the
+held-out evaluations and tracking runs of the main job (``run_wall_s``).
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.figures import plot_tracking, plot_tracking_error
+from fbl_drake.experiments.train_job import RunResult, format_figures, run_training
+from fbl_drake.plants import ArmFactory
+
+QUICK = [
+    "ppo.epochs=2",
+    "ppo.rollouts_per_epoch=20",
+    "ppo.minibatch_size=20",
+    "ppo.optimisation_epochs=2",
+    "least_squares.rounds=2",
+    "least_squares.rollouts_per_round=40",
+    "basis.num_functions=20",
+    "basis.num_state_samples=200",
+    "evaluation.num_samples=40",
+    "tracking.duration=1.0",
+]
+
+
+def emit(name: str, value: float | int) -> None:
+    print(format_figures({name: value}), flush=True)
+
+
+def train(learner: str, overrides: list[str], output: Path) -> tuple[RunResult, float]:
+    """One run of the main job; returns its result and its training time (s)."""
+    config = load_config(overrides=["system=arm", f"learner={learner}", *overrides])
+    run_dir = output / learner
+    if (run_dir / "checkpoint.pt").exists():
+        (run_dir / "checkpoint.pt").unlink()  # a bench run starts afresh
+    result = run_training(config, run_dir, progress=False, render=False, log=lambda _: None)
+    lines = (run_dir / "metrics.jsonl").read_text(encoding="utf-8").splitlines()
+    rows = [json.loads(line) for line in lines if line.strip()]
+    training = sum(r["time_simulation_s"] + r["time_update_s"] for r in rows)
+    return result, training
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="a tiny budget (smoke test)")
+    parser.add_argument("--workers", type=int, default=1, help="rollout worker processes")
+    parser.add_argument("--no-ls", action="store_true", help="PPO only")
+    parser.add_argument("--output", type=Path, default=Path("bench_output/arm"))
+    parser.add_argument("-o", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    args = parser.parse_args()
+    overrides = (QUICK if args.quick else []) + list(args.overrides)
+    if args.workers > 1:
+        overrides += ["workers.backend=process", f"workers.num_workers={args.workers}"]
+    args.output.mkdir(parents=True, exist_ok=True)
+
+    ppo, ppo_training = train("ppo", overrides, args.output)
+    figures = ppo.summary()
+    emit("wall_s", ppo_training)
+    emit("run_wall_s", ppo.wall_time_s)
+    emit("transitions", ppo.transitions)
+    emit("transitions_per_s", ppo.transitions / ppo_training if ppo_training > 0 else 0.0)
+    emit("diverged_rollouts", ppo.divergences)
+    emit("nominal_loss", figures["nominal_loss"])
+    emit("ideal_loss", figures["ideal_loss"])
+    emit("ideal_normalised_loss", figures["ideal_loss"] / figures["nominal_loss"])
+    emit("normalised_loss", figures["normalised_loss"])
+    emit("gap_closed", figures["gap_closed"])
+    for name in ("ideal", "nominal", "learned"):
+        emit(f"tracking_l2_{name}", figures[f"tracking_l2_{name}"])
+    emit("effort_limit_share", figures["effort_limit_share_training"])
+    for name in ("ideal", "nominal", "learned"):
+        emit(f"effort_limit_share_tracking_{name}", figures[f"effort_limit_share_{name}"])
+    results = {
+        "ideal": ppo.tracking["ideal"],
+        "nominal": ppo.tracking["nominal"],
+        "ppo": ppo.tracking["learned"],
+    }
+    if not args.no_ls:
+        ls, ls_training = train("least-squares", overrides, args.output)
+        ls_figures = ls.summary()
+        emit("ls_wall_s", ls_training)
+        emit("ls_transitions", ls.transitions)
+        emit("ls_normalised_loss", ls_figures["normalised_loss"])
+        emit("ls_gap_closed", ls_figures["gap_closed"])
+        emit("tracking_l2_ls", ls_figures["tracking_l2_learned"])
+        emit("ls_effort_limit_share", ls_figures["effort_limit_share_training"])
+        emit("effort_limit_share_tracking_ls", ls_figures["effort_limit_share_learned"])
+        results["least squares"] = ls.tracking["learned"]
+    config = load_config(overrides=["system=arm", *overrides])
+    labels = ArmFactory.output_labels
+    title = f"arm, square wave (period {config.tracking.period:g} s)"
+    error_path = plot_tracking_error(
+        results,
+        args.output / "fig2b_tracking_error.png",
+        title=title,
+        period=config.tracking.period,
+    )
+    joints_path = plot_tracking(
+        results, args.output / "fig2b_joints.png", title=title, output_labels=labels
+    )
+    print(f"figure: {error_path}\nfigure: {joints_path}")
+
+
+if __name__ == "__main__":
+    main()

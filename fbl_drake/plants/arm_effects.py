@@ -1,0 +1,98 @@
+"""The unmodelled effects of the simulated arm, as experiment settings."""
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fbl_drake.plants.arm_plant import LINKS, NUM_JOINTS, ArmParams
+
+
+@dataclass
+class ArmEffects:
+    """What the simulated arm has that the description lacks: each effect documented,
+    configurable, seeded and switchable off (``-o arm.effects=[]`` gives the description).
+
+    Read by Drake's typed YAML loader as ``ExperimentConfig.arm`` (so this module has no
+    ``from __future__ import annotations``).
+
+    Attributes:
+        effects: the effects that are on, any of ``actuator_lag``, ``springs``,
+            ``friction``, ``inertial_errors``.
+        actuator_bandwidth: the torque loop's bandwidth (Hz, > 0): first-order lag with
+            time constant 1 / (2 pi f) between the held command and the joint torque.
+        stiffness: joint springs (N·m/rad, >= 0) per joint; the default is a
+            gravity-assist spring at s1 and a weak one at e1 (an assumption, not from the
+            facts sheet).
+        rest_angles: the springs' rest angles (rad).
+        viscous: viscous friction (N·m·s/rad, >= 0) per joint, beyond the description's
+            0.7 damping.
+        coulomb: Coulomb friction (N·m, >= 0) per joint.
+        friction_smoothing: Coulomb ramp half-width (rad/s, > 0).
+        mass_error: each link's mass (and inertia) times 1 + U(-e, e) (0 <= e < 1).
+        com_error: each link's centre of mass moved by U(-e, e) m per axis (>= 0).
+        seed: the seed of the inertial errors.
+    """
+
+    effects: list[str] = field(
+        default_factory=lambda: ["actuator_lag", "springs", "friction", "inertial_errors"]
+    )
+    actuator_bandwidth: float = 20.0
+    stiffness: list[float] = field(default_factory=lambda: [0.0, 30.0, 0.0, 5.0, 0.0, 0.0, 0.0])
+    rest_angles: list[float] = field(default_factory=lambda: [0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0])
+    viscous: list[float] = field(default_factory=lambda: [0.5, 0.5, 0.5, 0.3, 0.1, 0.1, 0.05])
+    coulomb: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0, 0.5, 0.2, 0.2, 0.1])
+    friction_smoothing: float = 0.2
+    mass_error: float = 0.15
+    com_error: float = 0.01
+    seed: int = 0
+
+    EFFECTS = ("actuator_lag", "springs", "friction", "inertial_errors")
+
+    def validate(self) -> "ArmEffects":
+        """Check the settings; raise ValueError naming the first bad one."""
+        unknown = [e for e in self.effects if e not in self.EFFECTS]
+        if unknown or len(set(self.effects)) != len(self.effects):
+            raise ValueError(
+                f"arm.effects {self.effects!r} must be distinct names from {self.EFFECTS}"
+            )
+        if not (math.isfinite(self.actuator_bandwidth) and self.actuator_bandwidth > 0):
+            raise ValueError(
+                f"arm.actuator_bandwidth must be finite and > 0 (Hz), got "
+                f"{self.actuator_bandwidth}; remove actuator_lag from arm.effects to switch "
+                "the lag off"
+            )
+        if not (0 <= self.mass_error < 1):
+            raise ValueError(
+                f"arm.mass_error must be in [0, 1) (a relative error; 1 or more can make a "
+                f"mass non-positive), got {self.mass_error}"
+            )
+        if not (math.isfinite(self.com_error) and self.com_error >= 0):
+            raise ValueError(f"arm.com_error must be finite and >= 0 (m), got {self.com_error}")
+        try:
+            self.to_params()
+        except ValueError as error:
+            raise ValueError(str(error).replace("ArmParams.", "arm.")) from None
+        return self
+
+    def to_params(self) -> ArmParams:
+        """The true arm's parameters (the inertial errors drawn from ``seed``)."""
+        on = set(self.effects)
+        rng = np.random.default_rng([self.seed, 8])
+        factors = 1.0 + rng.uniform(-self.mass_error, self.mass_error, len(LINKS))
+        offsets = rng.uniform(-self.com_error, self.com_error, (len(LINKS), 3))
+        zeros, default = (0.0,) * NUM_JOINTS, ArmParams()
+        return ArmParams(
+            mass_factors=tuple(factors.tolist())
+            if "inertial_errors" in on
+            else default.mass_factors,
+            com_offsets=tuple(map(tuple, offsets.tolist()))
+            if "inertial_errors" in on
+            else default.com_offsets,
+            stiffness=tuple(map(float, self.stiffness)) if "springs" in on else zeros,
+            rest_angles=tuple(map(float, self.rest_angles)) if "springs" in on else zeros,
+            viscous=tuple(map(float, self.viscous)) if "friction" in on else zeros,
+            coulomb=tuple(map(float, self.coulomb)) if "friction" in on else zeros,
+            friction_smoothing=float(self.friction_smoothing),
+            actuator_bandwidth=float(self.actuator_bandwidth) if "actuator_lag" in on else None,
+        )
