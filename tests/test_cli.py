@@ -366,3 +366,50 @@ def test_quadrotor_train_track_and_render(tmp_path):
     assert code == 0, stderr
     assert (output / "figures" / "tracking_corkscrew_3d.png").is_file()
     assert float(figures_of(stdout)["tracking_rms_ideal"]) < 0.05
+
+
+def test_arm_train_with_both_learners_evaluate_and_track(tmp_path):
+    small = (
+        "-o", "evaluation.num_samples=30", "-o", "tracking.duration=3.0",
+        "-o", "basis.num_state_samples=200",
+    )  # fmt: skip
+    ppo = tmp_path / "arm-ppo"
+    code, stdout, stderr = run_cli(
+        "train", "arm", "--output", ppo, "--no-progress", "--epochs", "2",
+        "-o", "ppo.rollouts_per_epoch=16", "-o", "ppo.minibatch_size=16",
+        "-o", "basis.hidden_sizes=[16, 16]", *small,
+    )  # fmt: skip
+    assert code == 0, stderr
+    config = load_config(ppo / "config.yaml")
+    assert (config.learner, config.basis.kind, config.num_steps) == ("ppo", "mlp", 1)
+    figures = figures_of(stdout)
+    # The square wave's first step (at 2.5 s) is inside the run; the ideal tracks best.
+    assert float(figures["tracking_l2_ideal"]) < float(figures["tracking_l2_nominal"])
+    assert 0 <= float(figures["effort_limit_share_training"]) <= 1
+    for name in ("tracking.png", "tracking_error.png", "learning_curve.png"):
+        assert (ppo / "figures" / name).is_file(), name
+
+    ls = tmp_path / "arm-ls"
+    code, stdout, stderr = run_cli(
+        "train", "arm", "--learner", "least-squares", "--output", ls, "--no-progress",
+        "-o", "least_squares.rounds=1", "-o", "least_squares.rollouts_per_round=30",
+        "-o", "basis.num_functions=10", *small,
+    )  # fmt: skip
+    assert code == 0, stderr
+    assert load_config(ls / "config.yaml").basis.kind == "rbf"  # the learner's own default
+
+    code, stdout, stderr = run_cli("evaluate", ls)
+    assert code == 0, stderr
+    assert "tracking_l2_learned" in figures_of(stdout)
+    code, stdout, stderr = run_cli("track", ls, "--duration", "1.0")
+    assert code == 0, stderr
+    assert (ls / "figures" / "tracking_square-wave_error.png").is_file()
+
+
+def test_arm_effects_are_configurable_from_the_command_line(tmp_path):
+    code, stdout, stderr = run_cli(
+        "train", "arm", "--output", tmp_path / "bad", "--no-progress",
+        "-o", "arm.actuator_bandwidth=-3",
+    )  # fmt: skip
+    assert code != 0
+    assert "arm.actuator_bandwidth must be finite and > 0" in stderr

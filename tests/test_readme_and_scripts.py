@@ -164,3 +164,20 @@ def test_readme_analysis_example_runs(tmp_path):
     # sin^2 + cos^2 = 1 named (coefficients in RMS units, to sampling accuracy).
     assert re.search(r"\(sin q2\)\^2 ~ \+1\.6\d \[1\] -(1|0\.9\d+) \[\(cos q2\)\^2\]", out), out
     assert 0 < float(out.strip().splitlines()[-1]) < 1
+
+
+def test_arm_bench_runs_in_quick_mode(tmp_path):
+    args = [sys.executable, str(ROOT / "bench" / "arm.py"), "--quick", "--output", "figs"]
+    out = _run(args, cwd=tmp_path)
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
+    figures = dict(line.split(": ", 1) for line in lines)
+    expected = {
+        "wall_s", "transitions_per_s", "normalised_loss", "gap_closed", "tracking_l2_ideal",
+        "tracking_l2_nominal", "tracking_l2_learned", "ls_normalised_loss", "tracking_l2_ls",
+        "effort_limit_share",
+    }  # fmt: skip
+    assert expected <= set(figures), expected - set(figures)
+    assert 0 <= float(figures["effort_limit_share"]) <= 1
+    for name in ("fig2b_tracking_error.png", "fig2b_joints.png"):
+        assert (tmp_path / "figs" / name).read_bytes().startswith(b"\x89PNG"), name
