@@ -5,6 +5,11 @@ as many transitions, the square-wave tracking of the paper's Fig. 2b. Prints one
     python bench/arm.py                 # the paper's budget (PPO 100 x 1,250 one-step rollouts)
     python bench/arm.py --workers 2     # the same on two worker processes (same numbers)
     python bench/arm.py --quick         # a tiny budget, to check the script runs
+    python bench/arm.py --learners ppo  # one learner; --reuse then reads a finished run
+
+The two learners can run as two processes (``--learners ppo`` and ``--learners
+least-squares``), and a last ``--reuse`` call prints every figure from their run folders
+(their tracking runs are simulated again from the checkpoints: they are deterministic).
 
 Each learner trains through the main job (``fbl_drake train arm``) into a run folder under
 ``--output`` (default ``bench_output/arm``), whose ``figures/`` hold its own plots; the
@@ -18,11 +23,13 @@ held-out evaluations and tracking runs of the main job (``run_wall_s``).
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.evaluation import track
 from fbl_drake.experiments.figures import plot_tracking, plot_tracking_error
-from fbl_drake.experiments.train_job import RunResult, format_figures, run_training
+from fbl_drake.experiments.train_job import format_figures, load_run, run_training
 from fbl_drake.plants import ArmFactory
 
 QUICK = [
@@ -43,24 +50,44 @@ def emit(name: str, value: float | int) -> None:
     print(format_figures({name: value}), flush=True)
 
 
-def train(learner: str, overrides: list[str], output: Path) -> tuple[RunResult, float]:
-    """One run of the main job; returns its result and its training time (s)."""
-    config = load_config(overrides=["system=arm", f"learner={learner}", *overrides])
+def train(
+    learner: str, overrides: list[str], output: Path, reuse: bool
+) -> tuple[dict[str, float], dict, float]:
+    """One run of the main job (or, with ``reuse``, the finished one in its folder);
+    returns its figures, its tracking results and its training time (s)."""
     run_dir = output / learner
-    if (run_dir / "checkpoint.pt").exists():
-        (run_dir / "checkpoint.pt").unlink()  # a bench run starts afresh
-    result = run_training(config, run_dir, progress=False, render=False, log=lambda _: None)
+    if reuse and (run_dir / "evaluation.json").is_file():
+        config, problem, trained = load_run(run_dir)
+        figures = json.loads((run_dir / "evaluation.json").read_text(encoding="utf-8"))
+        figures = {k: math.inf if v is None else v for k, v in figures.items()}
+        tracking = {
+            c: track(problem, c, trained.theta if c == "learned" else None, config.tracking)
+            for c in ("ideal", "nominal", "learned")
+        }
+    else:
+        config = load_config(overrides=["system=arm", f"learner={learner}", *overrides])
+        if (run_dir / "checkpoint.pt").exists():
+            (run_dir / "checkpoint.pt").unlink()  # a bench run starts afresh
+        result = run_training(config, run_dir, progress=False, render=False, log=lambda _: None)
+        figures, tracking = result.summary(), result.tracking
     lines = (run_dir / "metrics.jsonl").read_text(encoding="utf-8").splitlines()
     rows = [json.loads(line) for line in lines if line.strip()]
     training = sum(r["time_simulation_s"] + r["time_update_s"] for r in rows)
-    return result, training
+    return figures, tracking, training
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a tiny budget (smoke test)")
     parser.add_argument("--workers", type=int, default=1, help="rollout worker processes")
-    parser.add_argument("--no-ls", action="store_true", help="PPO only")
+    parser.add_argument(
+        "--learners",
+        default="ppo,least-squares",
+        help="comma-separated: ppo, least-squares (default both)",
+    )
+    parser.add_argument(
+        "--reuse", action="store_true", help="read finished runs in --output instead of training"
+    )
     parser.add_argument("--output", type=Path, default=Path("bench_output/arm"))
     parser.add_argument("-o", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
@@ -69,39 +96,44 @@ def main() -> None:
         overrides += ["workers.backend=process", f"workers.num_workers={args.workers}"]
     args.output.mkdir(parents=True, exist_ok=True)
 
-    ppo, ppo_training = train("ppo", overrides, args.output)
-    figures = ppo.summary()
-    emit("wall_s", ppo_training)
-    emit("run_wall_s", ppo.wall_time_s)
-    emit("transitions", ppo.transitions)
-    emit("transitions_per_s", ppo.transitions / ppo_training if ppo_training > 0 else 0.0)
-    emit("diverged_rollouts", ppo.divergences)
-    emit("nominal_loss", figures["nominal_loss"])
-    emit("ideal_loss", figures["ideal_loss"])
-    emit("ideal_normalised_loss", figures["ideal_loss"] / figures["nominal_loss"])
-    emit("normalised_loss", figures["normalised_loss"])
-    emit("gap_closed", figures["gap_closed"])
-    for name in ("ideal", "nominal", "learned"):
-        emit(f"tracking_l2_{name}", figures[f"tracking_l2_{name}"])
-    emit("effort_limit_share", figures["effort_limit_share_training"])
-    for name in ("ideal", "nominal", "learned"):
-        emit(f"effort_limit_share_tracking_{name}", figures[f"effort_limit_share_{name}"])
-    results = {
-        "ideal": ppo.tracking["ideal"],
-        "nominal": ppo.tracking["nominal"],
-        "ppo": ppo.tracking["learned"],
-    }
-    if not args.no_ls:
-        ls, ls_training = train("least-squares", overrides, args.output)
-        ls_figures = ls.summary()
-        emit("ls_wall_s", ls_training)
-        emit("ls_transitions", ls.transitions)
-        emit("ls_normalised_loss", ls_figures["normalised_loss"])
-        emit("ls_gap_closed", ls_figures["gap_closed"])
-        emit("tracking_l2_ls", ls_figures["tracking_l2_learned"])
-        emit("ls_effort_limit_share", ls_figures["effort_limit_share_training"])
-        emit("effort_limit_share_tracking_ls", ls_figures["effort_limit_share_learned"])
-        results["least squares"] = ls.tracking["learned"]
+    learners = [name.strip() for name in args.learners.split(",") if name.strip()]
+    unknown = set(learners) - {"ppo", "least-squares"}
+    if unknown:
+        parser.error(f"--learners {sorted(unknown)} unknown; expected ppo, least-squares")
+    results = {}
+    if "ppo" in learners:
+        figures, tracking, training = train("ppo", overrides, args.output, args.reuse)
+        emit("wall_s", training)
+        emit("transitions", figures["transitions"])
+        emit("transitions_per_s", figures["transitions"] / training if training > 0 else 0.0)
+        emit("diverged_rollouts", figures["diverged_rollouts"])
+        emit("nominal_loss", figures["nominal_loss"])
+        emit("ideal_loss", figures["ideal_loss"])
+        emit("ideal_normalised_loss", figures["ideal_loss"] / figures["nominal_loss"])
+        emit("normalised_loss", figures["normalised_loss"])
+        emit("gap_closed", figures["gap_closed"])
+        for name in ("ideal", "nominal", "learned"):
+            emit(f"tracking_l2_{name}", tracking[name].total_l2_error())
+        emit("effort_limit_share", figures["effort_limit_share_training"])
+        limits = ArmFactory().effort_limits
+        for name in ("ideal", "nominal", "learned"):
+            emit(f"effort_limit_share_tracking_{name}", tracking[name].share_at_limits(limits))
+        results.update(
+            ideal=tracking["ideal"], nominal=tracking["nominal"], ppo=tracking["learned"]
+        )
+    if "least-squares" in learners:
+        figures, tracking, training = train("least-squares", overrides, args.output, args.reuse)
+        emit("ls_wall_s", training)
+        emit("ls_transitions", figures["transitions"])
+        emit("ls_normalised_loss", figures["normalised_loss"])
+        emit("ls_gap_closed", figures["gap_closed"])
+        emit("tracking_l2_ls", tracking["learned"].total_l2_error())
+        emit("ls_effort_limit_share", figures["effort_limit_share_training"])
+        limits = ArmFactory().effort_limits
+        emit("effort_limit_share_tracking_ls", tracking["learned"].share_at_limits(limits))
+        results.setdefault("ideal", tracking["ideal"])
+        results.setdefault("nominal", tracking["nominal"])
+        results["least squares"] = tracking["learned"]
     config = load_config(overrides=["system=arm", *overrides])
     labels = ArmFactory.output_labels
     title = f"arm, square wave (period {config.tracking.period:g} s)"
