@@ -27,9 +27,9 @@ import math
 from pathlib import Path
 
 from fbl_drake.experiments.config import load_config
-from fbl_drake.experiments.evaluation import track
+from fbl_drake.experiments.evaluation import Evaluator, track
 from fbl_drake.experiments.figures import plot_tracking, plot_tracking_error
-from fbl_drake.experiments.train_job import format_figures, load_run, run_training
+from fbl_drake.experiments.train_job import build_problem, format_figures, load_run, run_training
 from fbl_drake.plants import ArmFactory
 
 QUICK = [
@@ -76,6 +76,15 @@ def train(
     return figures, tracking, training
 
 
+def ideal_without_lag(overrides: list[str]) -> float:
+    """The ideal controller's held-out loss on the arm without its actuator lag (the hold's
+    floor), on the same held-out set."""
+    config = load_config(overrides=["system=arm", *overrides])
+    effects = [e for e in config.arm.effects if e != "actuator_lag"]
+    config = load_config(overrides=["system=arm", *overrides, f"arm.effects={effects}"])
+    return Evaluator(build_problem(config), config.evaluation).mean_loss("ideal")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a tiny budget (smoke test)")
@@ -110,6 +119,10 @@ def main() -> None:
         emit("nominal_loss", figures["nominal_loss"])
         emit("ideal_loss", figures["ideal_loss"])
         emit("ideal_normalised_loss", figures["ideal_loss"] / figures["nominal_loss"])
+        emit(
+            "ideal_normalised_loss_without_lag",
+            ideal_without_lag(overrides) / figures["nominal_loss"],
+        )
         emit("normalised_loss", figures["normalised_loss"])
         emit("gap_closed", figures["gap_closed"])
         for name in ("ideal", "nominal", "learned"):
