@@ -61,6 +61,7 @@ class TrackingResult:
             (all by default; the quadrotor's position); ``inf`` if the run diverged.
         diverged: True if the state left the finite bound or the simulator failed; the
             arrays then hold the samples logged before the stop.
+        x: the plant states at the samples, shape (N, n) (what an animation draws).
     """
 
     times: np.ndarray
@@ -68,6 +69,7 @@ class TrackingResult:
     y_desired: np.ndarray
     rms_error: float
     diverged: bool
+    x: np.ndarray | None = None
 
 
 def _check_reference_source(source: LeafSystem, num_xi: int, q: int) -> None:
@@ -236,10 +238,11 @@ def SimulateTracking(
     num = min(x_log.num_samples(), xi_d_log.num_samples())
     y_slots = np.cumsum((0,) + tracking.reference.relative_degree[:-1])
     times = x_log.sample_times()[:num]
-    y = tracking.xi_map.xi(x_log.data()[:, :num].T)[:, y_slots]
+    x = x_log.data()[:, :num].T
+    y = tracking.xi_map.xi(x)[:, y_slots]
     y_desired = xi_d_log.data()[y_slots, :num].T
     if diverged or not np.all(np.isfinite(y)):
-        return TrackingResult(times, y, y_desired, math.inf, True)
+        return TrackingResult(times, y, y_desired, math.inf, True, x)
     scored = slice(None) if rms_outputs is None else list(rms_outputs)
     rms_error = float(np.sqrt(np.mean((y[:, scored] - y_desired[:, scored]) ** 2)))
-    return TrackingResult(times, y, y_desired, rms_error, False)
+    return TrackingResult(times, y, y_desired, rms_error, False, x)

@@ -22,7 +22,7 @@ from fbl_drake.experiments.config import LEARNERS, ExperimentConfig, dump_config
 from fbl_drake.experiments.evaluation import Evaluator, LossEvaluation, build_tracking, track
 from fbl_drake.experiments.figures import plot_learning_curve, plot_tracking, plot_tracking_3d
 from fbl_drake.experiments.json_files import dumps_strict
-from fbl_drake.learning.learner import Learner
+from fbl_drake.learning.learner import Callback, Learner
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_worker import RolloutWorker
@@ -136,6 +136,7 @@ def run_training(
     progress: bool = True,
     render: bool = True,
     log: Callable[[str], None] = print,
+    callback: Callback | None = None,
 ) -> RunResult:
     """Train ``config.learner``, evaluate, and write the run folder ``run_dir``.
 
@@ -148,6 +149,11 @@ def run_training(
     Args:
         resume: continue from ``run_dir/checkpoint.pt``; the run folder's config must be
             the same as ``config`` (except the epoch count, which may grow).
+        callback: called as ``callback(learner, metrics)`` after each epoch, once the job
+            has added its own metrics (``normalised_batch_loss``, and
+            ``heldout_normalised`` on evaluated epochs) and written the epoch's line of
+            ``metrics.jsonl``; returning False stops training there (the checkpoint
+            holds that epoch, and evaluation follows as after the last one).
 
     Rollouts run on ``config.workers``' backend; its processes or actors are stopped when
     the job ends, however it ends (the checkpoint then holds the last completed epoch, and
@@ -170,7 +176,7 @@ def run_training(
     problem = build_problem(config)
     with build_worker(config, problem) as worker:
         return _train_and_evaluate(
-            config, problem, worker, run_dir, start, resume, progress, render, log
+            config, problem, worker, run_dir, start, resume, progress, render, log, callback
         )
 
 
@@ -184,6 +190,7 @@ def _train_and_evaluate(
     progress: bool,
     render: bool,
     log: Callable[[str], None],
+    user_callback: Callback | None = None,
 ) -> RunResult:
     """The body of :func:`run_training`, once the run folder and the worker exist."""
     checkpoint = run_dir / CHECKPOINT_FILE
@@ -214,17 +221,19 @@ def _train_and_evaluate(
         dynamic_ncols=True,
     )
 
-    def callback(lr: Learner, metrics: dict[str, float]) -> None:
+    def callback(lr: Learner, metrics: dict[str, float]) -> bool | None:
         metrics["normalised_batch_loss"] = metrics["batch_loss"] / nominal_loss
         if lr.epoch % every == 0 or lr.epoch in (1, epochs) or epochs <= every:
             metrics["heldout_normalised"] = evaluator.mean_loss("learned", lr.theta) / nominal_loss
         with metrics_path.open("a", encoding="utf-8") as f:
             f.write(dumps_strict(metrics) + "\n")
+        stop = user_callback is not None and user_callback(lr, metrics) is False
         visited.add(lr.last_batch)
-        if lr.epoch % VISITED_SAVE_EVERY == 0 or lr.epoch == epochs:
+        if lr.epoch % VISITED_SAVE_EVERY == 0 or lr.epoch == epochs or stop:
             visited.save(visited_path)  # ~50 ms for 100,000 rows: not every epoch
         bar.update(1)
         bar.set_postfix(loss=f"{metrics['normalised_batch_loss']:.3g}")
+        return False if stop else None
 
     learner.learn(
         epochs,
