@@ -94,6 +94,13 @@ def _parser() -> argparse.ArgumentParser:
     track.add_argument("run", type=Path, help="a run folder written by train")
     track.add_argument("--reference", choices=REFERENCES, help="override tracking.reference")
     track.add_argument("--duration", type=float, help="override tracking.duration (s)")
+    track.add_argument(
+        "--meshcat-html",
+        type=Path,
+        metavar="FILE",
+        help="also write the learned controller's run as a self-contained Meshcat "
+        "animation (HTML), the plant beside its desired trajectory",
+    )
     add_config_options(track)
 
     config = sub.add_parser(
@@ -238,6 +245,11 @@ def _track(args: argparse.Namespace) -> int:
     stem = args.run / "figures" / f"tracking_{config.tracking.reference}"
     for path in write_tracking_figures(problem, config, results, stem):
         print(f"figure: {path}")
+    if args.meshcat_html is not None:
+        from fbl_drake.experiments.animation import write_tracking_animation
+
+        path = write_tracking_animation(problem.factory, results["learned"], args.meshcat_html)
+        print(f"animation: {path}")
     print(format_figures({f"tracking_rms_{c}": r.rms_error for c, r in results.items()}))
     return 0
 
