@@ -1,40 +1,13 @@
 """Meshcat animations of tracking runs: the recorded frames in the HTML, the CLI option."""
 
-import base64
-import io
-import re
-
-import msgpack
 import numpy as np
 import pytest
+from meshcat_html import keyframes
 
 from fbl_drake.cli import main
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
 from fbl_drake.experiments import animation
 from fbl_drake.plants import DoublePendulumFactory, QuadrotorFactory
-
-
-def recorded_animation(html: str) -> dict:
-    """The ``set_animation`` command that ``Meshcat.StaticHtml()`` embedded (msgpack in a
-    base64 data URL), as a dict."""
-    for payload in re.findall(r'octet-binary;base64,([^"]+)"', html):
-        unpacker = msgpack.Unpacker(
-            io.BytesIO(base64.b64decode(payload)), raw=False, strict_map_key=False
-        )
-        message = next(unpacker)
-        if isinstance(message, dict) and message.get("type") == "set_animation":
-            return message
-    raise AssertionError("the HTML holds no recorded animation")
-
-
-def keyframes(html: str) -> dict[str, list[tuple[float, list[float]]]]:
-    """Meshcat path -> (time, position) keyframes of its position track."""
-    tracks = {}
-    for entry in recorded_animation(html)["animations"]:
-        for track in entry["clip"]["tracks"]:
-            if track["name"] == ".position":
-                tracks[entry["path"]] = [(k["time"], k["value"]) for k in track["keys"]]
-    return tracks
 
 
 def fake_run(times: np.ndarray, x: np.ndarray, y_desired: np.ndarray) -> TrackingResult:

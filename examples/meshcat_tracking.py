@@ -1,0 +1,77 @@
+"""The quadrotor tracking its figure-eight, as a Meshcat animation (any drawn family).
+
+What it shows: a plant family trained from a config built in code (least squares on the
+quadrotor's degree-3 polynomial basis, nominal mass and inertias at 60 %), then the
+tracking diagram (reference -> LQR tracking law on the reference model -> linearizing law
+-> hold -> plant) run with the ideal, nominal and learned controllers on the family's
+default reference (the quadrotor: a figure-eight for 20 s). The learned controller's run
+is replayed into Drake's Meshcat (served on loopback only), recorded, and saved with
+``Meshcat.StaticHtml()`` as one self-contained HTML file: open it in a browser, no server
+needed. The desired path is drawn beside the plant, a green marker on the desired
+position. The tracking plots and the 3-D path are written beside it.
+
+``--system`` picks any plant family with a Meshcat drawing
+(``fbl_drake.experiments.animation.DRAWINGS``): ``double-pendulum`` tracks its sinusoid.
+
+Run: ``python examples/meshcat_tracking.py [--system quadrotor] [--quick] [--output DIR]``
+(about a minute for the quadrotor; ``--quick`` or ``FBL_EXAMPLES_QUICK=1``: a tiny training
+budget and a 2 s run).
+"""
+
+import argparse
+import os
+from pathlib import Path
+
+from fbl_drake.experiments.animation import DRAWINGS, write_tracking_animation
+from fbl_drake.experiments.config import LEARNERS, load_config
+from fbl_drake.experiments.evaluation import track
+from fbl_drake.experiments.train_job import build_problem, make_learner, write_tracking_figures
+from fbl_drake.plants import PLANT_FACTORIES
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    drawn = sorted(set(DRAWINGS) & set(PLANT_FACTORIES))
+    parser.add_argument("--system", choices=drawn, default="quadrotor")
+    parser.add_argument("--output", type=Path, default=Path("runs/examples/meshcat_tracking"))
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        default=os.environ.get("FBL_EXAMPLES_QUICK") == "1",
+        help="a tiny training budget and a 2 s run (the smoke test's)",
+    )
+    args = parser.parse_args(argv)
+    output = args.output / args.system
+    output.mkdir(parents=True, exist_ok=True)
+
+    overrides = [f"system={args.system}", "learner=least-squares"]
+    if args.quick:
+        overrides += [
+            "least_squares.rounds=1",
+            "least_squares.rollouts_per_round=20",
+            "basis.degree=1",
+            "tracking.duration=2.0",
+        ]
+    config = load_config(overrides=overrides)
+    problem = build_problem(config)
+    entry = LEARNERS[config.learner]
+    settings = getattr(config, entry.config_attribute)
+    print(f"training {config.learner} on {args.system}: {settings}")
+    learner = make_learner(config, problem)
+    learner.learn()
+
+    results = {
+        c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
+        for c in ("ideal", "nominal", "learned")
+    }
+    for name, result in results.items():
+        print(f"tracking_rms_{name}: {result.rms_error:.6g}")
+    stem = output / f"tracking_{config.tracking.reference}"
+    for path in write_tracking_figures(problem, config, results, stem):
+        print(f"figure: {path}")
+    html = write_tracking_animation(problem.factory, results["learned"], stem.with_suffix(".html"))
+    print(f"animation: {html}")
+
+
+if __name__ == "__main__":
+    main()
