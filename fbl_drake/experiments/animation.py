@@ -177,10 +177,14 @@ def _pendulum_links(meshcat: Meshcat, prefix: str, l1: float, l2: float, color: 
 
 @register_drawing("double-pendulum")
 def draw_double_pendulum(meshcat: Meshcat, factory: PlantFactory, result: TrackingResult) -> Pose:
-    """The double pendulum swinging in the x-z plane (q = 0 hangs down), a translucent
-    green copy at the desired angles, and the desired path of the second mass."""
+    """The double pendulum swinging in the x-z plane (q = 0 hangs down) from a pivot above
+    the ground grid, a translucent green copy at the desired angles, and the desired path
+    of the second mass."""
     params = factory.true_params()
     l1, l2 = float(params.l1), float(params.l2)
+    pivot = np.array([0.0, 0.0, l1 + l2 + 0.2])  # hanging above Meshcat's ground grid
+    for root in ("plant", "desired"):
+        meshcat.SetTransform(root, RigidTransform(pivot))
     meshcat.SetObject("plant/pivot", Sphere(0.05), JOINT_COLOR)
     _pendulum_links(meshcat, "plant", l1, l2, PLANT_COLOR)
     _pendulum_links(meshcat, "desired", l1, l2, DESIRED_COLOR)
@@ -190,7 +194,7 @@ def draw_double_pendulum(meshcat: Meshcat, factory: PlantFactory, result: Tracki
         elbow = np.array([-l1 * np.sin(q[0]), 0.0, -l1 * np.cos(q[0])])
         return elbow + [-l2 * np.sin(q[0] + q[1]), 0.0, -l2 * np.cos(q[0] + q[1])]
 
-    path = np.array([tip(q) for q in result.y_desired]).T
+    path = np.array([tip(q) for q in result.y_desired]).T  # in the frame of "desired"
     meshcat.SetLine("desired/tip_path", path, 2.0, DESIRED_COLOR)
 
     def joints(prefix: str, q: np.ndarray) -> dict[str, RigidTransform]:
