@@ -182,6 +182,8 @@ def theorem_one_in_practice(
 
 
 def main(argv: Sequence[str] | None = None) -> None:
+    """Run the script (``python -m fbl_drake.analysis.theorem_one [--quick] [--seed N]``)
+    and print its figures as ``name: value`` lines."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

@@ -302,6 +302,12 @@ def _analyse(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command of ``python -m fbl_drake`` with ``argv`` (default: ``sys.argv[1:]``).
+
+    Returns:
+        The exit code: 0 on success, 2 for a usage, config or file error (printed to
+        stderr), 130 when interrupted.
+    """
     args = _parser().parse_args(argv)
     commands = {
         "train": _train,

@@ -1,0 +1,2 @@
+"""The LeafSystems of fbl-drake: linearizing controllers, the learned correction, sample
+sources, the loss logger, the LQR tracking law and references."""
