@@ -39,12 +39,13 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
 from fbl_drake.plants.plant_factory import PlantFactory
 
-#: pose(x, y_desired) -> {Meshcat path: transform} for one logged sample.
+#: The transforms of the moving Meshcat paths at one logged sample, from its state and desired
+#: outputs, as returned by a drawing.
 Pose = Callable[[np.ndarray, np.ndarray], dict[str, RigidTransform]]
-#: drawing(meshcat, factory, result) -> pose: adds a family's geometry and static lines.
+#: A family's drawing, which adds its geometry and static lines and returns its pose function.
 Drawing = Callable[[Meshcat, PlantFactory, TrackingResult], Pose]
 
-#: The drawing of each plant family, by ``PlantFactory.name`` (see :func:`register_drawing`).
+#: The drawing of each plant family, by ``PlantFactory.name`` (see ``register_drawing``).
 DRAWINGS: dict[str, Drawing] = {}
 
 PLANT_COLOR = Rgba(0.25, 0.45, 0.85, 1.0)

@@ -35,7 +35,7 @@ CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE, VISITED_FILE = (
     "evaluation.json",
     "visited.npz",
 )
-#: Epochs between saves of the visited (x, v) (and after the last): a run resumed after an
+#: Epochs between saves of the visited (x, v), and after the last; a run resumed after an
 #: interruption lacks the transitions of the epochs since the last save.
 VISITED_SAVE_EVERY = 50
 

@@ -1,0 +1,43 @@
+"""The Sphinx docs build with warnings as errors, and the API pages name every module."""
+
+import importlib.util
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from test_docstrings import public_modules
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+def test_every_module_has_a_place_in_the_api_reference():
+    text = "\n".join(p.read_text(encoding="utf-8") for p in (DOCS / "api").glob("*.rst"))
+    documented = set(re.findall(r"\.\. automodule:: (\S+)", text))
+    missing = [m for m in public_modules() if m not in documented and m != "fbl_drake"]
+    assert not missing, f"add to docs/api/<layer>.rst: {missing}"
+
+
+def test_the_docs_build_without_warnings(tmp_path):
+    if (
+        importlib.util.find_spec("sphinx") is None
+        or importlib.util.find_spec("myst_parser") is None
+    ):
+        if os.environ.get("CI"):
+            pytest.fail("CI must build the docs: install the docs extra (.ci/run does)")
+        pytest.skip("the docs extra is not installed: pip install -e '.[docs]'")
+    result = subprocess.run(
+        [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html",
+         str(DOCS), str(tmp_path / "html")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-6000:]
+    for page in ("index", "architecture", "double_pendulum", "quadrotor", "examples"):
+        assert (tmp_path / "html" / f"{page}.html").is_file(), page
+    experiments = (tmp_path / "html" / "api" / "experiments.html").read_text(encoding="utf-8")
+    assert "write_tracking_animation" in experiments
