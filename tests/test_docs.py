@@ -41,3 +41,16 @@ def test_the_docs_build_without_warnings(tmp_path):
         assert (tmp_path / "html" / f"{page}.html").is_file(), page
     experiments = (tmp_path / "html" / "api" / "experiments.html").read_text(encoding="utf-8")
     assert "write_tracking_animation" in experiments
+
+
+def test_the_readme_links_the_examples_the_tutorial_and_the_docs():
+    readme = (DOCS.parent / "README.md").read_text(encoding="utf-8")
+    targets = re.findall(r"\]\(([^)#]+)\)", readme)
+    local = [t for t in targets if "://" not in t]
+    for target in local:
+        assert (DOCS.parent / target).exists(), target
+    for script in (DOCS.parent / "examples").glob("*.py"):
+        assert f"examples/{script.name}" in local, script.name
+    assert "docs/tutorial.ipynb" in local
+    assert "sphinx -W -b html docs docs/_build/html" in readme
+    assert "--meshcat-html FILE" in readme
