@@ -186,6 +186,9 @@ def draw_double_pendulum(meshcat: Meshcat, factory: PlantFactory, result: Tracki
     pivot = np.array([0.0, 0.0, l1 + l2 + 0.2])  # hanging above Meshcat's ground grid
     for root in ("plant", "desired"):
         meshcat.SetTransform(root, RigidTransform(pivot))
+    reach = l1 + l2
+    # Looking along +y at the x-z plane the pendulum swings in.
+    meshcat.SetCameraPose(pivot + [0.0, -2.5 * reach, 0.0], pivot - [0.0, 0.0, 0.4 * reach])
     meshcat.SetObject("plant/pivot", Sphere(0.05), JOINT_COLOR)
     _pendulum_links(meshcat, "plant", l1, l2, PLANT_COLOR)
     _pendulum_links(meshcat, "desired", l1, l2, DESIRED_COLOR)
