@@ -63,6 +63,7 @@ class TrackingResult:
         diverged: True if the state left the finite bound or the simulator failed; the
             arrays then hold the samples logged before the stop.
         u: the plant input held from each sample time, shape (N, q) (None if not logged).
+        x: the plant states at the samples, shape (N, n) (what an animation draws).
     """
 
     times: np.ndarray
@@ -71,6 +72,7 @@ class TrackingResult:
     rms_error: float
     diverged: bool
     u: np.ndarray | None = None
+    x: np.ndarray | None = None
 
     def error_norms(self, outputs: tuple[int, ...] | None = None) -> np.ndarray:
         """||y - y_desired||_2 over ``outputs`` (default: all) at each sample, shape (N,)."""
@@ -268,12 +270,13 @@ def SimulateTracking(
     num = min(x_log.num_samples(), xi_d_log.num_samples())
     y_slots = np.cumsum((0,) + tracking.reference.relative_degree[:-1])
     times = x_log.sample_times()[:num]
-    y = tracking.xi_map.xi(x_log.data()[:, :num].T)[:, y_slots]
+    x = x_log.data()[:, :num].T
+    y = tracking.xi_map.xi(x)[:, y_slots]
     y_desired = xi_d_log.data()[y_slots, :num].T
     # Logged inputs are one sample late (the value held over the previous interval).
     u = tracking.loggers["u"].FindLog(context).data().T[1 : num + 1]
     if diverged or not np.all(np.isfinite(y)):
-        return TrackingResult(times, y, y_desired, math.inf, True, u)
+        return TrackingResult(times, y, y_desired, math.inf, True, u, x)
     scored = slice(None) if rms_outputs is None else list(rms_outputs)
     rms_error = float(np.sqrt(np.mean((y[:, scored] - y_desired[:, scored]) ** 2)))
-    return TrackingResult(times, y, y_desired, rms_error, False, u)
+    return TrackingResult(times, y, y_desired, rms_error, False, u, x)

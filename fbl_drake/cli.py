@@ -94,6 +94,13 @@ def _parser() -> argparse.ArgumentParser:
     track.add_argument("run", type=Path, help="a run folder written by train")
     track.add_argument("--reference", choices=REFERENCES, help="override tracking.reference")
     track.add_argument("--duration", type=float, help="override tracking.duration (s)")
+    track.add_argument(
+        "--meshcat-html",
+        type=Path,
+        metavar="FILE",
+        help="also write the learned controller's run as a self-contained Meshcat "
+        "animation (HTML), the plant beside its desired trajectory",
+    )
     add_config_options(track)
 
     config = sub.add_parser(
@@ -239,6 +246,11 @@ def _track(args: argparse.Namespace) -> int:
     stem = args.run / "figures" / f"tracking_{config.tracking.reference}"
     for path in write_tracking_figures(problem, config, results, stem):
         print(f"figure: {path}")
+    if args.meshcat_html is not None:
+        from fbl_drake.experiments.animation import write_tracking_animation
+
+        path = write_tracking_animation(problem.factory, results["learned"], args.meshcat_html)
+        print(f"animation: {path}")
     factory = problem.factory
     print(
         format_figures(tracking_figures(results, factory.tracking_outputs, factory.effort_limits))
@@ -294,6 +306,12 @@ def _analyse(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command of ``python -m fbl_drake`` with ``argv`` (default: ``sys.argv[1:]``).
+
+    Returns:
+        The exit code: 0 on success, 2 for a usage, config or file error (printed to
+        stderr), 130 when interrupted.
+    """
     args = _parser().parse_args(argv)
     commands = {
         "train": _train,
