@@ -101,3 +101,23 @@ def test_track_writes_the_meshcat_animation_of_a_run(tmp_path):
     tracks = keyframes(html_path.read_text(encoding="utf-8"))
     assert len(tracks["/drake/plant/link1"]) == 21  # 1 s at dt = 0.05, both ends
     assert len(tracks["/drake/desired/link1"]) == 21
+
+
+def test_arm_frames_put_the_hand_where_the_kinematics_do(tmp_path):
+    from fbl_drake.plants import ArmFactory, MakeArmModel
+
+    times = np.arange(6) * 0.05
+    q = np.tile(np.asarray(ArmFactory.reference_centre), (6, 1))
+    q[:, 1] += np.linspace(0.0, 0.5, 6)  # s1 moves
+    x = np.hstack([q, np.zeros_like(q)])
+    html = animation.write_tracking_animation(
+        ArmFactory(), fake_run(times, x, q), tmp_path / "arm.html"
+    ).read_text(encoding="utf-8")
+    tracks = keyframes(html)
+    hand = tracks["/drake/plant/right_hand"]
+    assert len(hand) == len(tracks["/drake/desired/right_upper_shoulder"]) == 6
+    model = MakeArmModel()
+    context = model.CreateDefaultContext()
+    model.SetPositions(context, q[-1])
+    expected = model.EvalBodyPoseInWorld(context, model.GetBodyByName("right_hand"))
+    assert hand[-1][1] == pytest.approx(expected.translation(), abs=1e-9)

@@ -242,3 +242,53 @@ def draw_quadrotor(meshcat: Meshcat, factory: PlantFactory, result: TrackingResu
         }
 
     return pose
+
+
+@register_drawing("arm")
+def draw_arm(meshcat: Meshcat, factory: PlantFactory, result: TrackingResult) -> Pose:
+    """Baxter's right arm as rods between its joints and spheres at them (the kinematics of
+    the shipped description), a translucent green copy at the desired joint angles, and the
+    desired path of the hand."""
+    from fbl_drake.plants.arm_plant import JOINTS, MakeArmModel
+
+    model = MakeArmModel()
+    context = model.CreateDefaultContext()
+    # Each body that carries a joint to its child: the fixed offset of that joint's frame.
+    offsets = {}
+    for name in (*JOINTS, "right_hand"):
+        frame = model.GetJointByName(name).frame_on_parent()
+        offsets[frame.body().name()] = frame.GetFixedPoseInBodyFrame().translation()
+    bodies = [model.GetBodyByName(name) for name in offsets]
+    hand = model.GetBodyByName("right_hand")
+    for root, color in (("plant", PLANT_COLOR), ("desired", DESIRED_COLOR)):
+        for body in bodies:
+            offset = offsets[body.name()]
+            length = float(np.linalg.norm(offset))
+            path = f"{root}/{body.name()}"
+            meshcat.SetObject(
+                f"{path}/joint", Sphere(0.035), JOINT_COLOR if root == "plant" else color
+            )
+            if length > 1e-9:
+                meshcat.SetObject(f"{path}/rod", Cylinder(0.025, length), color)
+                axis = RotationMatrix.MakeFromOneVector(offset / length, 2)
+                meshcat.SetTransform(f"{path}/rod", RigidTransform(axis, offset / 2))
+        meshcat.SetObject(f"{root}/right_hand/joint", Sphere(0.04), color)
+
+    def body_poses(root: str, q: np.ndarray) -> dict[str, RigidTransform]:
+        model.SetPositions(context, q)
+        return {
+            f"{root}/{body.name()}": model.EvalBodyPoseInWorld(context, body)
+            for body in (*bodies, hand)
+        }
+
+    hand_path = np.array(
+        [body_poses("desired", q)["desired/right_hand"].translation() for q in result.y_desired]
+    )
+    meshcat.SetLine("desired/hand_path", hand_path.T.copy(), 2.0, DESIRED_COLOR)
+    centre = hand_path.mean(axis=0) if len(hand_path) else np.zeros(3)
+    meshcat.SetCameraPose(centre + [1.6, -1.2, 0.9], centre)
+
+    def pose(x: np.ndarray, y_desired: np.ndarray) -> dict[str, RigidTransform]:
+        return {**body_poses("plant", x[:7]), **body_poses("desired", y_desired[:7])}
+
+    return pose
