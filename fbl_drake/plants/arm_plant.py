@@ -148,9 +148,9 @@ def ArmModelText(params: ArmParams) -> str:
 
 def MakeArmModel(params: ArmParams | None = None) -> MultibodyPlant:
     """The arm's rigid-body model as a finalized continuous MultibodyPlant: the description
-    with ``params``' inertias, joint springs (Drake ``RevoluteSpring``s) and gravity. Joint
-    damping 0.7 and the effort limits come from the model file; friction beyond that
-    damping and the actuator lag are not in it (:class:`ArmPlant` adds them).
+    with the inertias of ``params``, joint springs (Drake ``RevoluteSpring`` elements) and
+    gravity. Joint damping 0.7 and the effort limits come from the model file; friction
+    beyond that damping and the actuator lag are not in it (:class:`ArmPlant` adds them).
 
     State x = (q, q') of the seven joints in :data:`JOINTS` order; input: joint torques.
     """
