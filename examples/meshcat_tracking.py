@@ -11,7 +11,9 @@ needed. The desired path is drawn beside the plant, a green marker on the desire
 position. The tracking plots and the 3-D path are written beside it.
 
 ``--system`` picks any plant family with a Meshcat drawing
-(``fbl_drake.experiments.animation.DRAWINGS``): ``double-pendulum`` tracks its sinusoid.
+(``fbl_drake.experiments.animation.DRAWINGS``): ``double-pendulum`` tracks its sinusoid,
+``arm`` (Baxter's right arm, least squares on 150 RBFs from 6,000 one-step rollouts, a few
+minutes) its square-wave set points.
 
 Run: ``python examples/meshcat_tracking.py [--system quadrotor] [--quick] [--output DIR]``
 (about a minute for the quadrotor; ``--quick`` or ``FBL_EXAMPLES_QUICK=1``: a tiny training
@@ -45,11 +47,17 @@ def main(argv=None) -> None:
     output.mkdir(parents=True, exist_ok=True)
 
     overrides = [f"system={args.system}", "learner=least-squares"]
+    if args.system == "arm":
+        # RBFs on 3 x 2,000 one-step rollouts rather than the arm's 125,000 transitions.
+        overrides += ["least_squares.rollouts_per_round=2000"]
     if args.quick:
         overrides += [
             "least_squares.rounds=1",
             "least_squares.rollouts_per_round=20",
             "basis.degree=1",
+            "basis.num_functions=10",
+            "basis.num_state_samples=200",
+            "evaluation.num_samples=20",
             "tracking.duration=2.0",
         ]
     config = load_config(overrides=overrides)

@@ -92,6 +92,13 @@ def test_meshcat_tracking(tmp_path):
     assert (tmp_path / "out" / "quadrotor" / "tracking_figure-eight_3d.png").is_file()
 
 
+def test_meshcat_tracking_of_the_arm(tmp_path):
+    figures = run_example("meshcat_tracking", tmp_path, "--system", "arm")
+    tracks = keyframes((tmp_path / figures["animation"]).read_text(encoding="utf-8"))
+    assert len(tracks["/drake/plant/right_hand"]) == 41  # 2 s at dt = 0.05
+    assert (tmp_path / "out" / "arm" / "tracking_square-wave_error.png").is_file()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "name",
