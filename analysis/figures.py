@@ -158,7 +158,7 @@ def plot_slice(probe: ConvexityProbe, path: str | Path, title: str = "") -> Path
         title
         or f"{probe.loss_name} loss on a 2-D slice\n(dashed: quadratic fit, residual "
         f"{s.relative_residual:.2g})",
-        fontsize=10,
+        fontsize=9,
     )
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()

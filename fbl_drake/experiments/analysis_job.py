@@ -312,8 +312,8 @@ def analyse_probe(
                 probe,
                 target.output / f"probe_{loss}_slice.png",
                 title=f"{loss} loss on a 2-D slice through theta = {at}\n"
-                f"{target.config.system}, {_basis_label(target.config)} (dashed: quadratic "
-                f"fit, residual {probe.slice.relative_residual:.2g})",
+                f"{target.config.system}, {_basis_label(target.config)}\n"
+                f"dashed: quadratic fit (residual {probe.slice.relative_residual:.2g})",
             )
         )
     document = {
