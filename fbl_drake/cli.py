@@ -111,6 +111,7 @@ def _parser() -> argparse.ArgumentParser:
 
     analyse = sub.add_parser(
         "analyse",
+        aliases=["analyze"],
         help="Gram report, convexity probe or optimum of P for a system or a run folder",
         description="gram: rank, conditioning, named dependencies and bootstrap error of the "
         "design's Gram matrix (and of W with --weighted); probe: the loss along random lines "
@@ -298,6 +299,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "render": _render,
         "config": _config,
         "analyse": _analyse,
+        "analyze": _analyse,
     }
     try:
         return commands[args.command](args)
