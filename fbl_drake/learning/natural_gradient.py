@@ -27,8 +27,8 @@ from fbl_drake.learning.rollout_worker import RolloutWorker
 class NaturalGradientConfig(ReinforceConfig):
     """Settings of :class:`NaturalGradient` (the REINFORCE ones, less the optimiser's, and:)
 
-    The defaults come from a sweep on the double pendulum with the paper's budget and RBF
-    width 1 (docs/analysis.md).
+    The defaults come from a small sweep on the double pendulum with the paper's budget
+    (500 epochs x 50 rollouts) and 150 RBFs of widths 0.25..2 (docs/analysis.md).
 
     Attributes:
         max_kl: the trust region: mean KL divergence between successive policies.
@@ -42,7 +42,7 @@ class NaturalGradientConfig(ReinforceConfig):
     sigma_final: float = 1.0
     max_kl: float = 0.01
     damping: float = 1e-3
-    fisher_decay: float = 0.0
+    fisher_decay: float = 0.99
 
     def validate(self) -> None:
         super().validate()
