@@ -4,6 +4,7 @@ design Gram matrix's rank and conditioning under X x V, and optionally the resul
 REINFORCE and of the natural gradient (each at the paper's budget).
 
     python bench/rbf_width.py [--widths 0.25 0.5 1 2] [--reinforce] [--natural-gradient] [--smoke]
+                              [--config FILE] [-o KEY=VALUE ...]
 """
 
 import argparse
@@ -11,6 +12,7 @@ import argparse
 import numpy as np
 
 from fbl_drake.analysis import excitation_of_distribution
+from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.evaluation import Evaluator
 from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
@@ -44,8 +46,9 @@ def main() -> None:
         "--smoke", action="store_true", help="tiny budget: only checks the script runs"
     )
     parser.add_argument("--gram-samples", type=int, default=20000)
+    add_config_options(parser)  # applied to every width and learner
     args = parser.parse_args()
-    base = SMOKE if args.smoke else []
+    base = (SMOKE if args.smoke else []) + list(args.overrides)
     learners = (
         ["least-squares"]
         + (["reinforce"] if args.reinforce else [])
@@ -53,7 +56,7 @@ def main() -> None:
     )
     for c in args.widths:
         tag = f"width_{c:g}"
-        config = load_config(overrides=base + ["basis.kind=rbf", f"basis.width_scale={c}"])
+        config = load_config(args.config, base + ["basis.kind=rbf", f"basis.width_scale={c}"])
         problem = build_problem(config)
         report = excitation_of_distribution(
             problem.parameterization,
@@ -69,7 +72,7 @@ def main() -> None:
         evaluator = Evaluator(problem, config.evaluation)
         for name in learners:
             cfg = load_config(
-                overrides=base + ["basis.kind=rbf", f"basis.width_scale={c}", f"learner={name}"]
+                args.config, base + ["basis.kind=rbf", f"basis.width_scale={c}", f"learner={name}"]
             )
             learner = make_learner(cfg, problem)
             learner.learn()
