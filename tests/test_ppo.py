@@ -348,10 +348,15 @@ def test_the_registry_builds_every_learner_from_its_config_entry():
         assert entry.learner_class.name == name
         settings = getattr(config, entry.config_attribute)
         assert hasattr(settings, entry.epochs_setting)
-        if name in ("least-squares", "natural-gradient"):
-            continue  # need a correction linear in theta
+        if entry.learner_class.needs_linear_correction:
+            # The base Learner refuses the MLP before it builds a worker, naming itself.
+            with pytest.raises(ValueError, match=f"{name} needs a correction linear in theta"):
+                make_learner(dataclasses.replace(config, learner=name), problem)
+            continue
         learner = make_learner(dataclasses.replace(config, learner=name), problem)
         assert isinstance(learner, entry.learner_class)
+    linear_only = {n for n, e in LEARNERS.items() if e.learner_class.needs_linear_correction}
+    assert linear_only == {"least-squares", "natural-gradient"}
     assert LEARNERS["ppo"].learner_class is PPO
 
 

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.learning.checkpoint import load_checkpoint, save_checkpoint
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
@@ -36,15 +37,30 @@ class Learner(abc.ABC):
         problem: the learning problem.
         worker: the rollout worker (built from ``problem`` when None).
         seed: the seed of the learner's generator.
+
+    Raises:
+        ValueError: if the learner ``needs_linear_correction`` and the problem's
+            parameterization is not a ``LinearCorrection``.
     """
 
     name: str = "learner"
     #: epochs ``learn()`` runs when not told otherwise (set by subclasses from their config).
     planned_epochs: int = 1
+    #: True for learners whose update needs the design psi(x, v) of a correction linear in
+    #: theta (a ``LinearCorrection``: rbf or polynomial basis); checked at construction.
+    needs_linear_correction: bool = False
 
     def __init__(
         self, problem: LinearizationProblem, worker: RolloutWorker | None = None, seed: int = 0
     ):
+        if self.needs_linear_correction and not isinstance(
+            problem.parameterization, LinearCorrection
+        ):
+            raise ValueError(
+                f"{self.name} needs a correction linear in theta (rbf or polynomial basis), got "
+                f"{type(problem.parameterization).__name__}; choose such a basis, or a learner "
+                "that takes any parameterization (reinforce, ppo)"
+            )
         self.problem = problem
         self.worker = worker if worker is not None else problem.make_worker("learned")
         self.rng = np.random.default_rng(seed)

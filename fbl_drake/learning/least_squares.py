@@ -7,7 +7,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
@@ -74,6 +73,7 @@ class LeastSquares(Learner):
     """
 
     name = "least-squares"
+    needs_linear_correction = True
 
     def __init__(
         self,
@@ -83,11 +83,6 @@ class LeastSquares(Learner):
         seed: int = 0,
     ):
         config.validate()
-        if not isinstance(problem.parameterization, LinearCorrection):
-            raise ValueError(
-                "least-squares needs a correction linear in theta (rbf or polynomial basis), got "
-                f"{type(problem.parameterization).__name__}; use the ppo or reinforce learner instead"
-            )
         super().__init__(problem, worker, seed)
         self.config = config
         self.planned_epochs = config.rounds

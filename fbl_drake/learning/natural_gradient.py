@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
 from fbl_drake.learning.rollout_batch import RolloutBatch
@@ -107,6 +106,7 @@ class NaturalGradient(Reinforce):
     """
 
     name = "natural-gradient"
+    needs_linear_correction = True
 
     def __init__(
         self,
@@ -115,11 +115,6 @@ class NaturalGradient(Reinforce):
         worker: RolloutWorker | None = None,
         seed: int = 0,
     ):
-        if not isinstance(problem.parameterization, LinearCorrection):
-            raise ValueError(
-                "natural-gradient needs a correction linear in theta (rbf or polynomial basis), "
-                f"got {type(problem.parameterization).__name__}; use reinforce instead"
-            )
         super().__init__(problem, config, worker, seed)
         self._gram: np.ndarray | None = None  # the running average of G
 
