@@ -15,7 +15,7 @@ channel, and the spread of all of it over bootstrap resamples of the samples.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -330,19 +330,18 @@ def excitation_report(
     >>> print(report.describe())  # doctest: +SKIP
     """
     x, v = _check_samples(parameterization, x, v)
-    _check_bootstrap(num_bootstrap, num_blocks, rng, len(x))
-    sums, counts = _design_block_sums(parameterization, x, v, num_blocks if num_bootstrap else 1)
-    return _spectrum_report(
-        sums,
-        counts,
-        design_names(parameterization, state_names, detail=True),
-        design_names(parameterization, state_names),
-        matrix="G",
-        rtol=rtol,
-        num_bootstrap=num_bootstrap,
-        rng=rng,
-        condition_limit=condition_limit,
-        max_dependencies=max_dependencies,
+    return _gram_report(
+        parameterization,
+        "G",
+        len(x),
+        lambda num: _design_block_sums(parameterization, x, v, num),
+        rtol,
+        num_bootstrap,
+        num_blocks,
+        rng,
+        condition_limit,
+        max_dependencies,
+        state_names,
     )
 
 
@@ -388,23 +387,18 @@ def weighted_excitation_report(
     >>> weighted_excitation_report(problem.parameterization, samples).rank  # doctest: +SKIP
     """
     x, v = _check_samples(parameterization, samples.x, samples.v)
-    _check_bootstrap(num_bootstrap, num_blocks, rng, len(x))
-    sums, counts = [], []
-    for rows in _blocks(len(x), num_blocks if num_bootstrap else 1):
-        quadratic = loss_quadratic(parameterization, samples.subset(rows))
-        sums.append(quadratic.W * quadratic.num_samples)
-        counts.append(rows.stop - rows.start)
-    return _spectrum_report(
-        sums,
-        counts,
-        parameter_names(parameterization, state_names, detail=True),
-        parameter_names(parameterization, state_names),
-        matrix="W",
-        rtol=rtol,
-        num_bootstrap=num_bootstrap,
-        rng=rng,
-        condition_limit=condition_limit,
-        max_dependencies=max_dependencies,
+    return _gram_report(
+        parameterization,
+        "W",
+        len(x),
+        lambda num: _weighted_block_sums(parameterization, samples, num),
+        rtol,
+        num_bootstrap,
+        num_blocks,
+        rng,
+        condition_limit,
+        max_dependencies,
+        state_names,
     )
 
 
@@ -535,9 +529,13 @@ def _chunks(rows: slice) -> Iterator[slice]:
         yield slice(start, min(start + CHUNK_ROWS, rows.stop))
 
 
+#: Per block of samples, the sum of the block's matrix terms and the block's count.
+BlockSums = tuple[list[np.ndarray], list[int]]
+
+
 def _design_block_sums(
     parameterization: LinearCorrection, x: np.ndarray, v: np.ndarray, num_blocks: int
-) -> tuple[list[np.ndarray], list[int]]:
+) -> BlockSums:
     """Per block of samples, sum psi psi^T (evaluated in chunks) and the block's count."""
     sums, counts = [], []
     D = parameterization.num_design
@@ -554,32 +552,50 @@ def _design_block_sums(
     return sums, counts
 
 
-def _spectrum_report(
-    sums: list[np.ndarray],
-    counts: list[int],
-    names: list[str],
-    short_names: list[str],
-    *,
+def _weighted_block_sums(
+    parameterization: LinearCorrection, samples: PlantSamples, num_blocks: int
+) -> BlockSums:
+    """Per block of samples, N_block * W of the block and the block's count N_block."""
+    sums, counts = [], []
+    for rows in _blocks(samples.num_samples, num_blocks):
+        quadratic = loss_quadratic(parameterization, samples.subset(rows))
+        sums.append(quadratic.W * quadratic.num_samples)
+        counts.append(rows.stop - rows.start)
+    return sums, counts
+
+
+def _gram_report(
+    parameterization: LinearCorrection,
     matrix: str,
+    num_samples: int,
+    block_sums: Callable[[int], BlockSums],
     rtol: float | None,
     num_bootstrap: int,
+    num_blocks: int,
     rng: np.random.Generator | None,
     condition_limit: float,
     max_dependencies: int,
+    state_names: Sequence[str] | None,
 ) -> ExcitationReport:
+    """The report of G (``matrix="G"``, named by design entry) or W (by parameter), from
+    ``block_sums(number of blocks)``: one block, or ``num_blocks`` for the bootstrap."""
     if not (math.isfinite(condition_limit) and condition_limit > 1):
         raise ValueError(f"condition_limit must be finite and > 1, got {condition_limit}")
     if max_dependencies < 0:
         raise ValueError(f"max_dependencies must be >= 0, got {max_dependencies}")
-    num_samples = int(sum(counts))
+    if rtol is not None and not (math.isfinite(rtol) and 0 <= rtol < 1):
+        raise ValueError(f"rtol must be in [0, 1), got {rtol}")
+    _check_bootstrap(num_bootstrap, num_blocks, rng, num_samples)
+    namer = design_names if matrix == "G" else parameter_names
+    names = namer(parameterization, state_names, detail=True)
+    short_names = namer(parameterization, state_names)
+    sums, counts = block_sums(num_blocks if num_bootstrap else 1)
     gram = sum(sums) / num_samples
     dimension = len(gram)
     floor = dimension * np.finfo(float).eps
     if rtol is None:
         rtol, reason = floor, _TOLERANCE_REASON.format(rtol=floor)
     else:
-        if not (math.isfinite(rtol) and 0 <= rtol < 1):
-            raise ValueError(f"rtol must be in [0, 1), got {rtol}")
         rtol = float(rtol)
         reason = _GIVEN_TOLERANCE_REASON.format(rtol=rtol, floor=floor)
     eigenvalues = np.linalg.eigvalsh(gram)
