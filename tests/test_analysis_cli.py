@@ -81,7 +81,7 @@ def test_gram_weighted_names_dependencies_of_a_polynomial_basis(tmp_path):
     # 28 monomials of 6 features, two identities sin² + cos² = 1: 2 x 3 in G, 2 x 3 x 2 in W.
     assert (figures["gram_dimension"], figures["gram_rank"]) == ("84", "78")
     assert (figures["weighted_gram_dimension"], figures["weighted_gram_rank"]) == ("168", "156")
-    assert "(sin x[1])^2 ~ +1.6" in out and "du2: (sin x[0])^2" in out
+    assert "(sin joint2_q)^2 ~ +1.6" in out and "du2: (sin joint1_q)^2" in out
 
 
 def test_optimum_and_probe_of_a_system(tmp_path):
@@ -96,8 +96,8 @@ def test_optimum_and_probe_of_a_system(tmp_path):
     assert np.load(tmp_path / "optimum_theta.npy").shape == (60,)
     assert strict_json(tmp_path / "optimum.json")["figures"]["optimum_dimension"] == 60
 
-    code, out, err = run_cli(
-        "analyse", "probe", "double-pendulum", "--output", tmp_path, *SMALL,
+    code, out, err = run_cli(  # analyze: the alias
+        "analyze", "probe", "double-pendulum", "--output", tmp_path, *SMALL,
         "--lines", "2", "--points", "7", "--slice-points", "5",
     )  # fmt: skip
     assert code == 0, err
