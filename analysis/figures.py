@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import contextlib
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import matplotlib
@@ -16,6 +17,21 @@ from fbl_drake.analysis.persistency_of_excitation import ExcitationReport  # noq
 
 #: Relative eigenvalues at or below zero are drawn at this floor.
 SPECTRUM_FLOOR = 1e-20
+#: Resolution of every PNG written here.
+DPI = 120
+
+
+@contextlib.contextmanager
+def _figure(path: str | Path, size: tuple[float, float]) -> Iterator[tuple[plt.Figure, plt.Axes]]:
+    """A figure with one axes; on leaving, laid out and written to ``path``, then closed
+    (closed without writing when the body raises)."""
+    fig, ax = plt.subplots(figsize=size)
+    try:
+        yield fig, ax
+        fig.tight_layout()
+        fig.savefig(path, dpi=DPI)
+    finally:
+        plt.close(fig)
 
 
 def plot_spectrum(
@@ -47,11 +63,17 @@ def plot_spectrum(
     """
     if not reports:
         raise ValueError("plot_spectrum needs at least one report")
-    path = Path(path)
-    fig, ax = plt.subplots(figsize=(7, 4.2))
     for label, report in reports.items():
         if report.eigenvalues.size == 0:
             raise ValueError(f"report {label!r} holds no eigenvalues")
+    path = Path(path)
+    with _figure(path, (7, 4.2)) as (_, ax):
+        _draw_spectra(ax, reports, title)
+    return path
+
+
+def _draw_spectra(ax: plt.Axes, reports: Mapping[str, ExcitationReport], title: str) -> None:
+    for label, report in reports.items():
         top = report.max_eigenvalue
         relative = np.maximum(report.eigenvalues[::-1] / top, SPECTRUM_FLOOR)
         index = np.arange(1, relative.size + 1)
@@ -73,10 +95,6 @@ def plot_spectrum(
     ax.set_title(title or "Gram spectrum")
     ax.grid(True, which="major", alpha=0.3)
     ax.legend(loc="upper right", fontsize=8, framealpha=0.85)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
 
 
 def plot_lines(probe: ConvexityProbe, path: str | Path, title: str = "") -> Path:
@@ -94,7 +112,12 @@ def plot_lines(probe: ConvexityProbe, path: str | Path, title: str = "") -> Path
     Path
     """
     path = Path(path)
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    with _figure(path, (6.5, 4.2)) as (_, ax):
+        _draw_lines(ax, probe, title)
+    return path
+
+
+def _draw_lines(ax: plt.Axes, probe: ConvexityProbe, title: str) -> None:
     fine = np.linspace(-1.0, 1.0, 201)
     for k, line in enumerate(probe.lines):
         c0, c1, c2 = line.coefficients
@@ -113,10 +136,6 @@ def plot_lines(probe: ConvexityProbe, path: str | Path, title: str = "") -> Path
     ax.set_title(title or f"{probe.loss_name} loss along random lines (dashed: quadratic fits)")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, loc="best", framealpha=0.85)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
 
 
 def plot_slice(probe: ConvexityProbe, path: str | Path, title: str = "") -> Path:
@@ -141,12 +160,18 @@ def plot_slice(probe: ConvexityProbe, path: str | Path, title: str = "") -> Path
     """
     if probe.slice is None:
         raise ValueError("the probe has no 2-D slice (probe_convexity with slice_points=0)")
-    s = probe.slice
     path = Path(path)
+    with _figure(path, (6, 5)) as (fig, ax):
+        _draw_slice(fig, ax, probe, title)
+    return path
+
+
+def _draw_slice(fig: plt.Figure, ax: plt.Axes, probe: ConvexityProbe, title: str) -> None:
+    s = probe.slice
     A, B = np.meshgrid(s.a, s.b, indexing="ij")
     c = s.coefficients
+    # The fit on the probed grid, as the losses: where the loss is quadratic, they coincide.
     fit = c[0] + c[1] * A + c[2] * B + c[3] * A * A + c[4] * A * B + c[5] * B * B
-    fig, ax = plt.subplots(figsize=(6, 5))
     filled = ax.contourf(A, B, s.losses, levels=20, cmap="viridis")
     ax.contour(A, B, fit, levels=filled.levels, colors="white", linewidths=0.7, linestyles="--")
     fig.colorbar(filled, ax=ax, label=f"{probe.loss_name} loss")
@@ -161,7 +186,3 @@ def plot_slice(probe: ConvexityProbe, path: str | Path, title: str = "") -> Path
         fontsize=9,
     )
     ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
