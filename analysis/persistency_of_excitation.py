@@ -38,6 +38,10 @@ from fbl_drake.plants.plant_factory import StateBox
 
 #: Directions with eigenvalue below max eigenvalue / this count as near-dependencies.
 DEFAULT_CONDITION_LIMIT = 1e10
+#: The bootstrap keeps one matrix sum per block of samples and stacks them once: at most
+#: this many bytes for those 2 x num_blocks matrices (W of the quadrotor's degree-3 basis,
+#: 7,280 x 7,280, would take 17 GiB with 20 blocks).
+MAX_BOOTSTRAP_BYTES = 4 * 2**30
 
 _TOLERANCE_REASON = (
     "eigenvalues at or below rtol * lambda_max count as zero, rtol = dimension * machine "
@@ -505,7 +509,11 @@ def _check_samples(
 
 
 def _check_bootstrap(
-    num_bootstrap: int, num_blocks: int, rng: np.random.Generator | None, num_samples: int
+    num_bootstrap: int,
+    num_blocks: int,
+    rng: np.random.Generator | None,
+    num_samples: int,
+    dimension: int,
 ) -> None:
     if num_bootstrap < 0:
         raise ValueError(f"num_bootstrap must be >= 0, got {num_bootstrap}")
@@ -516,6 +524,14 @@ def _check_bootstrap(
     if not 2 <= num_blocks <= num_samples:
         raise ValueError(
             f"num_blocks must be in [2, number of samples = {num_samples}], got {num_blocks}"
+        )
+    needed = 2 * num_blocks * dimension**2 * np.dtype(float).itemsize
+    if needed > MAX_BOOTSTRAP_BYTES:
+        raise ValueError(
+            f"the bootstrap of a {dimension} x {dimension} matrix over {num_blocks} blocks "
+            f"needs {needed / 2**30:.1f} GiB for its block sums, more than the "
+            f"{MAX_BOOTSTRAP_BYTES / 2**30:g} GiB allowed (MAX_BOOTSTRAP_BYTES): set "
+            "num_bootstrap=0 (analyse gram --bootstrap 0), fewer blocks, or a smaller basis"
         )
 
 
@@ -585,7 +601,10 @@ def _gram_report(
         raise ValueError(f"max_dependencies must be >= 0, got {max_dependencies}")
     if rtol is not None and not (math.isfinite(rtol) and 0 <= rtol < 1):
         raise ValueError(f"rtol must be in [0, 1), got {rtol}")
-    _check_bootstrap(num_bootstrap, num_blocks, rng, num_samples)
+    dimension = parameterization.num_design
+    if matrix == "W":
+        dimension *= parameterization.num_inputs
+    _check_bootstrap(num_bootstrap, num_blocks, rng, num_samples, dimension)
     namer = design_names if matrix == "G" else parameter_names
     names = namer(parameterization, state_names, detail=True)
     short_names = namer(parameterization, state_names)

@@ -227,6 +227,20 @@ def test_bad_input_gets_a_clear_error(affine_correction, x, v, options, message)
         excitation_report(affine_correction, x, v, **options)
 
 
+def test_a_bootstrap_too_large_for_memory_is_refused_before_any_work(
+    affine_correction, monkeypatch
+):
+    from fbl_drake.analysis import persistency_of_excitation
+
+    # 2 copies x 20 blocks x 4 x 4 doubles = 5,120 bytes, over a limit of 5,000.
+    monkeypatch.setattr(persistency_of_excitation, "MAX_BOOTSTRAP_BYTES", 5000)
+    x, v = np.zeros((40, 1)), np.zeros((40, 1))
+    with pytest.raises(ValueError, match=r"4 x 4 matrix over 20 blocks .* --bootstrap 0"):
+        excitation_report(affine_correction, x, v, num_bootstrap=2, rng=np.random.default_rng(0))
+    # Without the bootstrap the same call runs.
+    assert excitation_report(affine_correction, x, v).dimension == 4
+
+
 def test_batch_without_valid_transitions_is_rejected(affine_correction):
     batch = RolloutBatch(
         x=np.full((1, 2, 1), np.nan),
