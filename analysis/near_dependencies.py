@@ -99,32 +99,18 @@ def name_dependencies(
         How many functions are dependent, and the first ``max_count`` of them, named.
     """
     D = len(gram)
-    diagonal = np.diag(gram)
-    kept: list[int] = []
-    factor = np.zeros((D, D))  # lower-triangular Cholesky factor of gram[kept][:, kept]
+    diagonal = np.diag(gram).copy()
+    factor, keep, residuals = _cholesky_skipping(gram, diagonal, relative_threshold, tolerance)
+    dependent = np.flatnonzero(~keep)
     dependencies: list[NearDependency] = []
-    count = 0
-    for k in range(D):
-        m = len(kept)
-        if m:
-            y = scipy.linalg.solve_triangular(
-                factor[:m, :m], gram[kept, k], lower=True, check_finite=False
-            )
-        else:
-            y = np.zeros(0)
-        residual = float(diagonal[k] - y @ y)
-        if diagonal[k] > tolerance and residual > relative_threshold * diagonal[k]:
-            factor[m, :m], factor[m, m] = y, math.sqrt(residual)
-            kept.append(k)
-            continue
-        count += 1
-        if len(dependencies) >= max_count:
-            continue
+    for k in dependent[:max_count]:
         if diagonal[k] <= tolerance:
             dependencies.append(NearDependency(names[k], (), 0, math.nan, 0.0))
             continue
+        kept = np.flatnonzero(keep[:k])
+        y = factor[k, kept]  # the pivot's row of the factor: its coordinates in the kept ones
         coefficients = scipy.linalg.solve_triangular(
-            factor[:m, :m].T, y, lower=False, check_finite=False
+            factor[np.ix_(kept, kept)].T, y, lower=False, check_finite=False
         )
         rms = np.sqrt(np.maximum(diagonal[kept], 0.0))
         share = coefficients * rms / math.sqrt(diagonal[k])  # f_k ~ sum share_j f_j rms_k/rms_j
@@ -141,8 +127,54 @@ def name_dependencies(
                 names[k],
                 terms,
                 carried,
-                math.sqrt(max(residual, 0.0) / diagonal[k]),
+                math.sqrt(max(residuals[k], 0.0) / diagonal[k]),
                 curvature,
             )
         )
+    count = int(dependent.size)
     return count, tuple(dependencies)
+
+
+#: Columns factorised together before the rest of the matrix is updated (one matrix
+#: product per block instead of one triangular solve per column).
+_BLOCK = 128
+
+
+def _cholesky_skipping(
+    gram: np.ndarray, diagonal: np.ndarray, relative_threshold: float, tolerance: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cholesky factor of ``gram`` in its own order, skipping each function that the kept
+    earlier ones reproduce: blocked and right-looking, so the work is matrix products.
+
+    Function k is kept when its mean square exceeds ``tolerance`` and the part of it the
+    earlier kept functions leave unexplained (the residual, its Schur complement) exceeds
+    ``relative_threshold`` times its mean square.
+
+    Returns
+    -------
+    (factor, keep, residuals)
+        The lower-triangular factor, whose column k is zero for a skipped function (so
+        row k, restricted to the kept columns before k, gives k's coordinates in them); the
+        kept mask; each function's residual when it was reached.
+    """
+    D = len(gram)
+    schur = np.array(gram, dtype=float, order="F")  # updated by the kept columns so far
+    factor = np.zeros((D, D), order="F")
+    keep = np.zeros(D, dtype=bool)
+    residuals = np.zeros(D)
+    for start in range(0, D, _BLOCK):
+        stop = min(start + _BLOCK, D)
+        for k in range(start, stop):
+            residual = residuals[k] = schur[k, k]
+            if not (diagonal[k] > tolerance and residual > relative_threshold * diagonal[k]):
+                continue
+            keep[k] = True
+            column = schur[k:, k] / math.sqrt(residual)
+            factor[k:, k] = column
+            # The rest of this block's columns, on every row below k.
+            schur[k + 1 :, k + 1 : stop] -= np.outer(column[1:], column[1 : stop - k])
+        kept = np.flatnonzero(keep[start:stop]) + start
+        if kept.size and stop < D:
+            below = factor[stop:, kept]
+            schur[stop:, stop:] -= below @ below.T
+    return factor, keep, residuals
