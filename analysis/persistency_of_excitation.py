@@ -40,7 +40,7 @@ from fbl_drake.plants.plant_factory import StateBox
 DEFAULT_CONDITION_LIMIT = 1e10
 #: The bootstrap keeps one matrix sum per block of samples and stacks them once: at most
 #: this many bytes for those 2 x num_blocks matrices (W of the quadrotor's degree-3 basis,
-#: 7,280 x 7,280, would take 17 GiB with 20 blocks).
+#: 7,280 x 7,280, would take 15.8 GiB with 20 blocks).
 MAX_BOOTSTRAP_BYTES = 4 * 2**30
 
 _TOLERANCE_REASON = (

@@ -118,6 +118,11 @@ class NaturalGradient(Reinforce):
         super().__init__(problem, config, worker, seed)
         self._gram: np.ndarray | None = None  # the running average of G
 
+    def _make_optimizer(self) -> None:
+        # The step is F^-1 g scaled to the trust region: no torch optimiser (building one
+        # would also import torch's compiler stack, seconds, for nothing).
+        return None
+
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         mask = batch.scored
         x, v = batch.x[:, :-1][mask], batch.v[mask]

@@ -108,8 +108,13 @@ class Reinforce(Learner):
         self._theta_t = torch.zeros(
             problem.parameterization.num_parameters, dtype=torch.float64, requires_grad=True
         )
-        optimizer = torch.optim.Adam if config.optimizer == "adam" else torch.optim.SGD
-        self.optimizer = optimizer([self._theta_t], lr=config.learning_rate)
+        self.optimizer = self._make_optimizer()
+
+    def _make_optimizer(self) -> torch.optim.Optimizer | None:
+        """The optimiser of :meth:`update` on ``_theta_t`` (None for a subclass that steps
+        without one)."""
+        optimizer = torch.optim.Adam if self.config.optimizer == "adam" else torch.optim.SGD
+        return optimizer([self._theta_t], lr=self.config.learning_rate)
 
     def sigma(self) -> float:
         return sigma_at(self.config, self.epoch, self.planned_epochs)
