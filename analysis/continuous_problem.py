@@ -145,21 +145,26 @@ def plant_samples(
     for name, values in (("x", x), ("v", v)):
         if not np.all(np.isfinite(values)):
             raise ValueError(f"plant_samples: {name} holds non-finite values")
-    truth = problem.make_controller(model)
-    nominal = problem.make_controller("nominal")
-    N = len(x)
-    a_p, b_p, u_m = np.empty((N, q, q)), np.empty((N, q)), np.empty((N, q))
-    for i in range(N):
-        beta, alpha = (np.asarray(m, float) for m in truth.CalcDecoupling(x[i]))
-        if not np.all(np.isfinite(alpha)) or np.linalg.cond(alpha) > 1e12:
-            raise ValueError(
-                f"the {model} model's decoupling matrix is singular at sample {i}, x = {x[i]}"
-            )
-        a_p[i] = np.linalg.inv(alpha)
-        b_p[i] = -a_p[i] @ beta
-        beta_m, alpha_m = (np.asarray(m, float) for m in nominal.CalcDecoupling(x[i]))
-        u_m[i] = beta_m + alpha_m @ v[i]
+    beta, alpha = problem.make_controller(model).CalcDecouplings(x)
+    finite = np.all(np.isfinite(alpha), axis=(1, 2))
+    singular = ~finite
+    singular[finite] = np.linalg.cond(alpha[finite]) > 1e12
+    if singular.any():
+        i = int(np.argmax(singular))
+        raise ValueError(
+            f"the {model} model's decoupling matrix is singular at sample {i}, x = {x[i]}"
+        )
+    a_p = np.linalg.inv(alpha)
+    b_p = -_apply(a_p, beta)
+    beta_m, alpha_m = problem.make_controller("nominal").CalcDecouplings(x)
+    u_m = beta_m + _apply(alpha_m, v)
     return PlantSamples(x, v, a_p, b_p, u_m, model)
+
+
+def _apply(matrices: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """matrices[i] @ vectors[i] for each i (a stacked matmul: the same digits as one
+    sample at a time, which einsum does not give)."""
+    return (matrices @ vectors[..., None])[..., 0]
 
 
 def sample_plant(

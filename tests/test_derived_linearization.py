@@ -175,3 +175,25 @@ def test_regularised_near_singular_decoupling_is_bounded_and_reported():
     np.testing.assert_allclose(controller.CalcControl(np.array([0.0, 2.0]), np.array([1.0])), [0.5])
     with pytest.raises(ValueError, match="max_condition"):
         DerivedLinearizingController(lin, max_condition=0.5)
+
+
+def test_decouplings_of_many_states_equal_one_state_calls_floored_or_not():
+    factory = QuadrotorFactory("paper")
+    controller = factory.make_controller(factory.true_params())
+    states = factory.default_state_box().sample(np.random.default_rng(2), 40)
+    # At zero thrust A(x) is singular: CalcDecoupling floors its singular values.
+    states[:3, 9] = 0.0
+    assert controller.RegularizedStates(states).tolist()[:4] == [True, True, True, False]
+    beta, alpha = controller.CalcDecouplings(states)
+    assert beta.shape == (40, 4) and alpha.shape == (40, 4, 4)
+    for k, x in enumerate(states):
+        beta_k, alpha_k = controller.CalcDecoupling(x)
+        np.testing.assert_array_equal(beta[k], beta_k)
+        np.testing.assert_array_equal(alpha[k], alpha_k)
+    # The base class's state-by-state version gives the same for any controller.
+    pendulum = DoublePendulumFactory()
+    multibody = MultibodyLinearizingController(pendulum.make_plant(pendulum.true_params()))
+    pendulum_states = pendulum.default_state_box().sample(np.random.default_rng(3), 6)
+    beta, alpha = multibody.CalcDecouplings(pendulum_states)
+    np.testing.assert_array_equal(alpha[4], multibody.CalcDecoupling(pendulum_states[4])[1])
+    assert beta.shape == (6, 2) and alpha.shape == (6, 2, 2)

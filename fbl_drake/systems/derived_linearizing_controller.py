@@ -84,6 +84,26 @@ class DerivedLinearizingController(LinearizingController):
         b, A_inv, _ = self._inverse(np.asarray(x, float))
         return -A_inv @ b, A_inv
 
+    def CalcDecouplings(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Vectorised :meth:`CalcDecoupling` for states (N, n): one evaluation of b and A,
+        one batched SVD, the same floor as :meth:`CalcDecoupling` state by state."""
+        x = np.atleast_2d(np.asarray(x, float))
+        b, A = self._linearization.drift_and_decoupling(x)
+        A_inv = np.full_like(A, np.nan)
+        finite = np.all(np.isfinite(A), axis=(1, 2)) & np.all(np.isfinite(b), axis=1)
+        if finite.any():
+            U, s, Vt = np.linalg.svd(A[finite])
+            V, Ut = np.swapaxes(Vt, 1, 2), np.swapaxes(U, 1, 2)
+            floor = s[:, :1] / self._max_condition
+            regularized = s[:, -1:] <= floor
+            s_inv = np.where(s[:, :1] > 0, 1.0 / np.maximum(s, floor), 0.0)
+            with np.errstate(divide="ignore", invalid="ignore"):  # rows that are floored
+                exact = (V / s[:, None, :]) @ Ut
+            floored = (V * s_inv[:, None, :]) @ Ut
+            A_inv[finite] = np.where(regularized[:, :, None], floored, exact)
+        beta = -np.einsum("nij,nj->ni", A_inv, b)
+        return beta, A_inv
+
     def IsRegularized(self, x: np.ndarray) -> bool:
         """True when A(x) is conditioned worse than ``max_condition`` (regularised)."""
         return self._inverse(np.asarray(x, float))[2]

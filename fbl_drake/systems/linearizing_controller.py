@@ -49,6 +49,16 @@ class LinearizingController(LeafSystem):
         """(beta(x), alpha(x)) with u = beta + alpha v."""
         raise NotImplementedError
 
+    def CalcDecouplings(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`CalcDecoupling` for states (N, n): beta (N, q) and alpha (N, q, q).
+
+        This one calls :meth:`CalcDecoupling` state by state; a subclass may vectorise it.
+        """
+        pairs = [self.CalcDecoupling(state) for state in np.atleast_2d(np.asarray(x, float))]
+        beta = np.array([np.asarray(b, float) for b, _ in pairs])
+        alpha = np.array([np.asarray(a, float) for _, a in pairs])
+        return beta, alpha
+
     def RegularizedStates(self, x: np.ndarray) -> np.ndarray:
         """For states (N, n): True where the controller regularised its decoupling matrix
         rather than inverting it exactly (never, for controllers that do not)."""
