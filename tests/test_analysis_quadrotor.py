@@ -97,12 +97,14 @@ def test_probe_finds_the_continuous_loss_quadratic_and_the_discrete_one_near_it(
 
 
 def test_optimum_beats_the_nominal_controller_on_p_and_on_the_sampled_loop(quadrotor, tmp_path):
-    document, printed = run(analyse_optimum, quadrotor, tmp_path, num_samples=1500)
+    document, printed = run(
+        analyse_optimum, quadrotor, tmp_path, num_samples=1500, num_heldout=1000
+    )
     figures = document["figures"]
     assert figures["optimum_dimension"] == 4 * NUM_DESIGN
     assert figures["optimum_samples"] == 1500
-    # Degree 2 leaves about 6 % of L(0) on P (measured: 0.09 with these 1,500 samples,
-    # 0.057 with 6,000): far below the nominal controller, above the ideal one.
+    # Degree 2 leaves about 6 % of L(0) on P (on 5,000 held-out samples: 0.09 fitted on
+    # 1,500, 0.057 on 6,000): far below the nominal controller, above the ideal one.
     assert figures["optimum_continuous_normalised_loss"] < 0.2
     assert figures["nominal_normalised_loss"] == 1
     assert figures["ideal_normalised_loss"] < figures["optimum_normalised_loss"] < 0.2
