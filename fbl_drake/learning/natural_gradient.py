@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
 from fbl_drake.learning.rollout_batch import RolloutBatch
@@ -27,8 +26,8 @@ from fbl_drake.learning.rollout_worker import RolloutWorker
 class NaturalGradientConfig(ReinforceConfig):
     """Settings of :class:`NaturalGradient` (the REINFORCE ones, less the optimiser's, and:)
 
-    The defaults come from a sweep on the double pendulum with the paper's budget and RBF
-    width 1 (docs/analysis.md).
+    The defaults come from a small sweep on the double pendulum with the paper's budget
+    (500 epochs x 50 rollouts) and 150 RBFs of widths 0.25..2 (docs/analysis.md).
 
     Attributes:
         max_kl: the trust region: mean KL divergence between successive policies.
@@ -42,7 +41,7 @@ class NaturalGradientConfig(ReinforceConfig):
     sigma_final: float = 1.0
     max_kl: float = 0.01
     damping: float = 1e-3
-    fisher_decay: float = 0.0
+    fisher_decay: float = 0.99
 
     def validate(self) -> None:
         super().validate()
@@ -107,6 +106,7 @@ class NaturalGradient(Reinforce):
     """
 
     name = "natural-gradient"
+    needs_linear_correction = True
 
     def __init__(
         self,
@@ -115,13 +115,13 @@ class NaturalGradient(Reinforce):
         worker: RolloutWorker | None = None,
         seed: int = 0,
     ):
-        if not isinstance(problem.parameterization, LinearCorrection):
-            raise ValueError(
-                "natural-gradient needs a correction linear in theta (rbf or polynomial basis), "
-                f"got {type(problem.parameterization).__name__}; use reinforce instead"
-            )
         super().__init__(problem, config, worker, seed)
         self._gram: np.ndarray | None = None  # the running average of G
+
+    def _make_optimizer(self) -> None:
+        # The step is F^-1 g scaled to the trust region: no torch optimiser (building one
+        # would also import torch's compiler stack, seconds, for nothing).
+        return None
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         mask = batch.scored
