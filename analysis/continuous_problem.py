@@ -173,7 +173,8 @@ def sample_plant(
     num_samples: int,
     model: str = "ideal",
 ) -> PlantSamples:
-    """:func:`plant_samples` at x ~ X (the problem's state box) and v uniform on the unit ball.
+    """:func:`plant_samples` at x ~ X (the problem's state box) and v uniform on the ball V
+    (radius ``problem.virtual_input_radius``).
 
     Parameters
     ----------
@@ -196,7 +197,7 @@ def sample_plant(
     if num_samples < 1:
         raise ValueError(f"num_samples must be >= 1, got {num_samples}")
     x = problem.state_box.sample(rng, num_samples)
-    v = sample_unit_ball(rng, (num_samples,), problem.num_inputs)
+    v = problem.virtual_input_radius * sample_unit_ball(rng, (num_samples,), problem.num_inputs)
     return plant_samples(problem, x, v, model)
 
 

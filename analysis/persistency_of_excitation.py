@@ -433,9 +433,11 @@ def excitation_of_distribution(
     num_samples: int,
     rng: np.random.Generator,
     rtol: float | None = None,
+    v_radius: float = 1.0,
     **options,
 ) -> ExcitationReport:
-    """The report of G for x ~ X (uniform on ``state_box``) and v uniform on the unit ball.
+    """The report of G for x ~ X (uniform on ``state_box``) and v uniform on the ball of
+    radius ``v_radius`` (V; the problem's ``virtual_input_radius``).
 
     Parameters
     ----------
@@ -446,6 +448,8 @@ def excitation_of_distribution(
     rng : numpy.random.Generator
         Draws the samples (and the bootstrap resamples, if asked for).
     rtol : float, optional
+    v_radius : float, optional
+        The radius of V (default 1, the unit ball).
     **options
         Passed to :func:`excitation_report` (``num_bootstrap``, ``state_names``, ...).
 
@@ -461,7 +465,7 @@ def excitation_of_distribution(
     if num_samples < 1:
         raise ValueError(f"num_samples must be >= 1, got {num_samples}")
     x = state_box.sample(rng, num_samples)
-    v = sample_unit_ball(rng, (num_samples,), parameterization.num_inputs)
+    v = v_radius * sample_unit_ball(rng, (num_samples,), parameterization.num_inputs)
     options.setdefault("rng", rng)
     return excitation_report(parameterization, x, v, rtol, **options)
 

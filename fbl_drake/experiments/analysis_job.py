@@ -137,7 +137,12 @@ def analyse_gram(
     start = time.perf_counter()
     reports = {
         "G (x ~ X, v ~ V)": excitation_of_distribution(
-            parameterization, problem.state_box, n, rng, **options
+            parameterization,
+            problem.state_box,
+            n,
+            rng,
+            v_radius=problem.virtual_input_radius,
+            **options,
         )
     }
     if target.run_dir is not None:
@@ -293,7 +298,12 @@ def analyse_probe(
         if not 1 <= num_steps <= problem.num_steps:
             raise ValueError(f"num_steps must be in [1, {problem.num_steps}], got {num_steps}")
         requests = RolloutRequests.sample(
-            rng, problem.state_box, num_rollouts, num_steps, problem.num_inputs
+            rng,
+            problem.state_box,
+            num_rollouts,
+            num_steps,
+            problem.num_inputs,
+            v_radius=problem.virtual_input_radius,
         )
         objective = discrete_objective(problem, requests)
     probe = probe_convexity(

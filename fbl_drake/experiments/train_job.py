@@ -280,6 +280,7 @@ def _train_and_evaluate(
             problem.state_box,
             20 * problem.parameterization.num_design,
             np.random.default_rng(config.evaluation.seed),
+            v_radius=problem.virtual_input_radius,
         )
     result = RunResult(
         run_dir,
