@@ -143,7 +143,7 @@ def plot_tracking_error(
     if period:
         ax = axes[1, 0]
         end = max(float(r.times[-1]) for r in results.values() if len(r.times))
-        count = max(1, int(np.ceil((end + 1e-9) / period)))
+        count = max(1, int(np.ceil(end / period - 1e-9)))  # a last lone sample is no period
         width = 0.8 / max(len(results), 1)
         for i, (name, result) in enumerate(results.items()):
             totals = [
