@@ -158,12 +158,14 @@ def test_each_effect_alone_raises_the_nominal_loss(effect):
     assert with_effect > floor * 1.01, (effect, with_effect, floor)
 
 
-def test_the_lag_keeps_the_ideal_controller_off_the_floor():
+def test_the_lag_raises_the_ideal_controller_above_the_floor_by_little():
     all_on = ArmFactory()
     lag_off = ArmFactory(ArmEffects(effects=["springs", "friction", "inertial_errors"]))
     (ideal_lag,) = _losses(all_on, ("ideal",))
     (ideal_no_lag,) = _losses(lag_off, ("ideal",))
-    assert ideal_lag > 5 * ideal_no_lag
+    # The actuators start at the torque that holds the motion, and the ideal command
+    # differs from it by M v only: the lag costs it a few per cent (7 % on these samples).
+    assert 1.02 * ideal_no_lag < ideal_lag < 1.5 * ideal_no_lag
 
 
 @pytest.mark.parametrize(
