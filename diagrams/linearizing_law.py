@@ -70,6 +70,12 @@ def SetPlantState(plant: System, plant_context: Context, x: np.ndarray) -> None:
         plant_context.SetContinuousState(x)
 
 
+def at_effort_limits(u: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """For inputs (..., q): True where some input's magnitude reached its limit (to
+    round-off), the rule by which training and tracking count steps at an effort limit."""
+    return np.any(np.abs(u) >= np.asarray(limits) * (1 - 1e-12), axis=-1)
+
+
 def PlantActuationPort(plant: System) -> InputPort:
     """A plant's actuation input (see :func:`PlantInputPort`)."""
     return PlantInputPort(plant)

@@ -24,6 +24,7 @@ from fbl_drake.diagrams.linearizing_law import (
     PlantActuationPort,
     PlantStatePort,
     SetPlantState,
+    at_effort_limits,
 )
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.linearization.xi_map import XiMap
@@ -99,7 +100,7 @@ class TrackingResult:
         (nan if the inputs were not logged or no step ran)."""
         if self.u is None or len(self.u) == 0:
             return math.nan
-        return float(np.mean(np.any(np.abs(self.u) >= np.asarray(limits) * (1 - 1e-12), axis=1)))
+        return float(np.mean(at_effort_limits(self.u, limits)))
 
 
 def _check_reference_source(source: LeafSystem, num_xi: int, q: int) -> None:

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from fbl_drake.bases.linear_correction import LinearCorrection
+from fbl_drake.diagrams.linearizing_law import at_effort_limits
 from fbl_drake.learning.checkpoint import load_checkpoint, save_checkpoint
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
@@ -111,8 +112,7 @@ class Learner(abc.ABC):
         limits = self.problem.factory.effort_limits
         if limits is None:
             return 0
-        at_limit = np.any(np.abs(batch.u) >= np.asarray(limits) * (1 - 1e-12), axis=-1)
-        return int(np.sum(at_limit & batch.scored))
+        return int(np.sum(at_effort_limits(batch.u, limits) & batch.scored))
 
     @abc.abstractmethod
     def update(self, batch: RolloutBatch) -> dict[str, float]:
