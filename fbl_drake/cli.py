@@ -1,7 +1,9 @@
 """Command line: ``python -m fbl_drake {train,evaluate,track,render,config,analyse} ...``."""
 
 import argparse
+import signal
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -306,14 +308,36 @@ def _analyse(args: argparse.Namespace) -> int:
     return 0
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill PID``) received while a command runs: it stops the command the way
+    Ctrl-C does (the last checkpoint kept, worker processes stopped)."""
+
+
+def _raise_terminated(signum, frame) -> None:
+    raise Terminated(f"received {signal.Signals(signum).name}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command of ``python -m fbl_drake`` with ``argv`` (default: ``sys.argv[1:]``).
 
+    While the command runs (in the main thread), SIGTERM is handled like Ctrl-C: a
+    training run keeps its last checkpoint and stops its worker processes before exiting.
+
     Returns:
         The exit code: 0 on success, 2 for a usage, config or file error (printed to
-        stderr), 130 when interrupted.
+        stderr), 130 when interrupted by Ctrl-C, 143 when stopped by SIGTERM.
     """
     args = _parser().parse_args(argv)
+    if threading.current_thread() is not threading.main_thread():
+        return _run(args)
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        return _run(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run(args: argparse.Namespace) -> int:
     commands = {
         "train": _train,
         "evaluate": _evaluate,
@@ -328,13 +352,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, FileExistsError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as interrupt:
+        terminated = isinstance(interrupt, Terminated)
         print(
-            "interrupted: the last checkpoint is kept; continue with "
-            "`train SYSTEM --resume --output DIR`",
+            f"{'terminated' if terminated else 'interrupted'}: the last checkpoint is kept; "
+            "continue with `train SYSTEM --resume --output DIR`",
             file=sys.stderr,
         )
-        return 130
+        return 143 if terminated else 130
 
 
 if __name__ == "__main__":

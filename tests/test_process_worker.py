@@ -7,12 +7,14 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 import warnings
 from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.train_job import build_problem
@@ -339,8 +341,12 @@ def test_a_run_under_processes_resumes_under_serial_to_the_same_result(problem, 
     assert losses[0] == losses[1]
 
 
+# The script turns Ctrl-C on itself: a process started in the background by a
+# non-interactive shell (`pytest ... &`, some CI runners) inherits SIGINT ignored, and
+# Python then leaves it ignored, so without this line the SIGINT below would do nothing.
 CTRL_C_SCRIPT = textwrap.dedent(
     """
+    import signal
     import sys
     import numpy as np
     from fbl_drake.experiments.config import load_config
@@ -349,6 +355,7 @@ CTRL_C_SCRIPT = textwrap.dedent(
     from fbl_drake.learning.rollout_requests import RolloutRequests
 
     if __name__ == "__main__":
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         problem = build_problem(load_config(overrides=["basis.kind=rbf", "basis.num_functions=10"]))
         rng = np.random.default_rng(0)
         requests = RolloutRequests.sample(rng, problem.state_box, 400, 5, 2, 0.1)
@@ -380,3 +387,58 @@ def test_ctrl_c_stops_every_process(tmp_path):
     assert "interrupted" in out, err
     assert "KeyboardInterrupt" in err
     assert running_children(pids) == [], "worker processes outlived their parent"
+
+
+def descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (children, grandchildren, ...), read from ``/proc``."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(parent, []).append(int(entry.name))
+    found, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
+
+
+def test_sigterm_stops_a_training_run_like_ctrl_c(tmp_path):
+    """``kill PID`` of ``train --workers 2``: the run exits with 143 and its message, its
+    checkpoint holds the epochs completed, and no worker process (nor the fork server)
+    outlives it."""
+    output = tmp_path / "run"
+    command = [sys.executable, "-m", "fbl_drake", "train", "double-pendulum"]
+    command += ["--learner", "reinforce", "--workers", "2", "--no-progress", "--no-render"]
+    command += ["--output", str(output), "-o", "reinforce.epochs=10000"]
+    parent = subprocess.Popen(
+        command,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # a stray signal to the group cannot reach the test
+    )
+    try:
+        deadline = time.monotonic() + STARTUP_S
+        metrics = output / "metrics.jsonl"
+        while not (metrics.exists() and metrics.read_text().count("\n") >= 2):
+            assert parent.poll() is None, parent.communicate()
+            assert time.monotonic() < deadline, "no epoch finished"
+            time.sleep(0.2)
+        pids = descendants(parent.pid)
+        assert len(running_children(pids)) >= 2, pids  # the fork server and two workers
+        parent.send_signal(signal.SIGTERM)
+        _, err = parent.communicate(timeout=120)
+    finally:
+        parent.kill()
+    assert parent.returncode == 143, err
+    assert err.strip().splitlines()[-1].startswith("terminated: the last checkpoint is kept")
+    deadline = time.monotonic() + 10.0
+    while running_children(pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert running_children(pids) == [], "processes outlived the terminated run"
+    assert torch.load(output / "checkpoint.pt", weights_only=True)["epoch"] >= 1
