@@ -5,6 +5,7 @@ scaling, tracking of the figure-eight and the corkscrew, the paper's Fig. 3. Pri
     python bench/quadrotor.py                    # PPO's paper budget: long (see docs/quadrotor.md)
     python bench/quadrotor.py --ppo-epochs 300   # a reduced PPO budget
     python bench/quadrotor.py --quick            # a tiny budget, to check the script runs
+    python bench/quadrotor.py --workers 2        # PPO's rollouts in two processes (same numbers)
 
 Figures (``--output``, default ``bench_output/quadrotor``): ``fig3a_<reference>.png``, the
 3-D paths of desired, ideal, nominal, least squares and PPO at scale 0.6 (or the middle
@@ -28,7 +29,12 @@ from fbl_drake.cli import add_config_options  # noqa: E402
 from fbl_drake.experiments.config import load_config  # noqa: E402
 from fbl_drake.experiments.evaluation import Evaluator, track  # noqa: E402
 from fbl_drake.experiments.figures import plot_tracking_3d  # noqa: E402
-from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner  # noqa: E402
+from fbl_drake.experiments.train_job import (  # noqa: E402
+    build_problem,
+    build_worker,
+    format_figures,
+    make_learner,
+)
 
 SCALES = (0.33, 0.6, 0.8)
 REFERENCES = ("figure_eight", "corkscrew")
@@ -68,9 +74,7 @@ def train(config, every: int):
     """Train ``config``'s learner; returns (problem, learner, evaluator, wall s, curve),
     the curve as [(epoch, held-out mean loss)] every ``every`` epochs."""
     problem = build_problem(config)
-    learner = make_learner(config, problem)
     evaluator = Evaluator(problem, config.evaluation)
-    curve = [(0, evaluator.mean_loss("learned", learner.theta))]
     evaluated = 0.0
 
     def callback(lr, metrics):
@@ -80,9 +84,12 @@ def train(config, every: int):
             curve.append((lr.epoch, evaluator.mean_loss("learned", lr.theta)))
             evaluated += time.perf_counter() - start
 
-    start = time.perf_counter()
-    learner.learn(callback=callback)
-    wall = time.perf_counter() - start - evaluated  # training alone
+    with build_worker(config, problem) as worker:  # config.workers: serial or processes
+        learner = make_learner(config, problem, worker)
+        curve = [(0, evaluator.mean_loss("learned", learner.theta))]
+        start = time.perf_counter()  # worker start-up excluded: paid once per run
+        learner.learn(callback=callback)
+        wall = time.perf_counter() - start - evaluated  # training alone
     return problem, learner, evaluator, wall, curve
 
 
@@ -96,6 +103,9 @@ def main() -> None:
     )
     parser.add_argument("--ppo-epochs", type=int, help="PPO epochs (default: the paper's 2,500)")
     parser.add_argument("--no-ppo", action="store_true", help="least squares only")
+    parser.add_argument(
+        "--workers", type=int, default=1, help="PPO's rollout worker processes (default 1: serial)"
+    )
     parser.add_argument("--output", type=Path, default=Path("bench_output/quadrotor"))
     add_config_options(parser)
     args = parser.parse_args()
@@ -121,7 +131,9 @@ def main() -> None:
         thetas = {"ls": ls.theta}
         ppo_problem = None
         if not args.no_ppo:
-            ppo_overrides = overrides + ["learner=ppo", "basis.kind=mlp"]
+            ppo_overrides = overrides + ["learner=ppo"]  # the MLP: the system's PPO default
+            if args.workers > 1:
+                ppo_overrides += ["workers.backend=process", f"workers.num_workers={args.workers}"]
             if args.ppo_epochs:
                 ppo_overrides.append(f"ppo.epochs={args.ppo_epochs}")
             ppo_config = load_config(args.config, ppo_overrides)
@@ -131,7 +143,10 @@ def main() -> None:
             sim = sum(h["time_simulation_s"] for h in ppo.history)
             emit(f"{tag}.ppo_epochs", ppo.epoch)
             emit(f"{tag}.ppo_wall_s", ppo_wall)
+            update = sum(h["time_update_s"] for h in ppo.history)
             emit(f"{tag}.ppo_simulation_share", sim / max(ppo_wall, 1e-9))
+            emit(f"{tag}.ppo_update_share", update / max(ppo_wall, 1e-9))
+            emit(f"{tag}.ppo_s_per_epoch", ppo_wall / max(ppo.epoch, 1))
             emit(f"{tag}.ppo_normalised_loss", ppo_losses.normalised)
             emit(f"{tag}.ppo_gap_closed", ppo_losses.gap_closed)
             emit(f"{tag}.ppo_diverged_rollouts", sum(int(h["diverged"]) for h in ppo.history))

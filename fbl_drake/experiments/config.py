@@ -94,6 +94,8 @@ SYSTEM_DEFAULTS: dict[str, dict[str, Any]] = {
 #: Defaults of one learner on one system, applied after SYSTEM_DEFAULTS when that learner
 #: is chosen (by a config file, ``-o learner=...`` or ``--learner``).
 SYSTEM_LEARNER_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
+    # The paper's quadrotor correction for PPO: an MLP of 2 x 64 tanh (basis.hidden_sizes).
+    ("quadrotor", "ppo"): {"basis.kind": "mlp"},
     # The arm's least-squares comparison: the paper's linear-in-theta basis (RBFs) and as
     # many transitions as PPO's budget (3 rounds of 41,667 one-step rollouts: 125,001).
     ("arm", "least-squares"): {
