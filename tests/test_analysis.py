@@ -255,3 +255,20 @@ def test_batch_without_valid_transitions_is_rejected(affine_correction):
     )
     with pytest.raises(ValueError, match="equally many"):
         excitation_of_batch(affine_correction, batch)
+
+
+@pytest.mark.parametrize(
+    ("system", "first", "last"),
+    [
+        ("double-pendulum", "joint1_q", "joint2_w"),
+        ("quadrotor", "x", "p"),
+        ("arm", "right_s0_q", "right_w2_w"),
+    ],
+)
+def test_every_plant_family_names_its_states(system, first, last):
+    from fbl_drake.plants import PLANT_FACTORIES
+
+    factory = PLANT_FACTORIES[system]()
+    names = factory.state_names()
+    assert len(names) == factory.num_states == len(set(names))
+    assert (names[0], names[-1]) == (first, last)

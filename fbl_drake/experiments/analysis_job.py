@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pydrake.multibody.plant import MultibodyPlant
 
 from fbl_drake.experiments.config import ExperimentConfig, load_config
 from fbl_drake.experiments.evaluation import heldout_requests
@@ -22,8 +21,7 @@ from fbl_drake.experiments.train_job import (
 )
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_requests import RolloutRequests
-from fbl_drake.plants import PLANT_FACTORIES, PlantFactory, QuadrotorFactory
-from fbl_drake.plants.quadrotor_plant import STATE_NAMES as QUADROTOR_STATE_NAMES
+from fbl_drake.plants import PLANT_FACTORIES
 
 ANALYSES = ("gram", "probe", "optimum")
 PROBE_LOSSES = ("continuous", "discrete")
@@ -44,23 +42,8 @@ class AnalysisTarget:
     @property
     def state_names(self) -> list[str] | None:
         """The names the reports give the states (None: ``x[i]``)."""
-        return plant_state_names(self.problem.factory)
-
-
-#: State names of the families whose plant does not name its states (a MultibodyPlant
-#: does: ``joint1_q``, ...).
-STATE_NAMES = {QuadrotorFactory.name: QUADROTOR_STATE_NAMES}
-
-
-def plant_state_names(factory: PlantFactory) -> list[str] | None:
-    """The family's state names: its ``state_names``, those of :data:`STATE_NAMES`, or its
-    MultibodyPlant's ``GetStateNames``; None when there are none."""
-    names = getattr(factory, "state_names", None) or STATE_NAMES.get(factory.name)
-    if names is None:
-        plant = factory.make_plant(factory.true_params())
-        if isinstance(plant, MultibodyPlant):
-            names = plant.GetStateNames(add_model_instance_prefix=False)
-    return None if names is None else list(names)
+        names = self.problem.factory.state_names()
+        return None if names is None else list(names)
 
 
 def load_target(

@@ -98,6 +98,11 @@ class ArmFactory(PlantFactory):
     def output_map(self, x: np.ndarray) -> np.ndarray:
         return x[:NUM_JOINTS]  # y = q
 
+    def state_names(self) -> tuple[str, ...]:
+        """The arm's MultibodyPlant's: ``right_s0_q``, ..., ``right_s0_v``, ...."""
+        plant = self.make_plant(self.true_params()).multibody_plant
+        return tuple(plant.GetStateNames(add_model_instance_prefix=False))
+
     def make_controller(self, params: ArmParams) -> MultibodyLinearizingController:
         """Inverse dynamics of ``params``' rigid-body model (the actuator lag left out)."""
         return MakeArmController(params.rigid_body())

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import System
 
 from fbl_drake.linearization.derived_linearization import (
@@ -107,6 +108,15 @@ class PlantFactory(abc.ABC):
     @abc.abstractmethod
     def output_map(self, x: np.ndarray) -> Sequence:
         """The outputs y = h(x) as Drake Expressions of the state Variables ``x``."""
+
+    def state_names(self) -> tuple[str, ...] | None:
+        """The states' names, as reports and figures give them (None: ``x[i]``). By
+        default a MultibodyPlant's (``joint1_q``, ..., ``joint1_v``, ...); families whose
+        plant is another system name them themselves."""
+        plant = self.make_plant(self.true_params())
+        if isinstance(plant, MultibodyPlant):
+            return tuple(plant.GetStateNames(add_model_instance_prefix=False))
+        return None
 
     @property
     def num_outputs(self) -> int:

@@ -9,6 +9,7 @@ import numpy as np
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox
 from fbl_drake.plants.quadrotor_plant import (
     ATTITUDE_MODELS,
+    STATE_NAMES,
     QuadrotorParams,
     QuadrotorPlant,
 )
@@ -77,6 +78,10 @@ class QuadrotorFactory(PlantFactory):
 
     def output_map(self, x: np.ndarray) -> np.ndarray:
         return x[[0, 1, 2, 5]]  # y = (x, y, z, yaw)
+
+    def state_names(self) -> tuple[str, ...]:
+        """The plant's ``STATE_NAMES``: positions, angles, their rates, thrust and its rate."""
+        return tuple(STATE_NAMES)
 
     def default_state_box(self) -> StateBox:
         m, g = self._params.m, self._params.gravity
