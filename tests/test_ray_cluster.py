@@ -1,0 +1,107 @@
+"""Training on an existing Ray cluster given its address (the ``ray`` extra): the test
+starts a Ray head node the way a user does (``ray start --head``), trains on it through
+the command line, and stops it."""
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ray = pytest.importorskip("ray", reason="the ray extra is not installed")
+
+from fbl_drake.experiments.config import load_config  # noqa: E402
+
+RAY = Path(sys.executable).with_name("ray")
+START_S = 120.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def descendants(pid: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(parent, []).append(int(entry.name))
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """A one-node Ray cluster of 2 CPUs, started by ``ray start --head --block`` in its own
+    process group and stopped (with every process it started) at the end."""
+    if not RAY.exists():
+        pytest.skip(f"the ray command is not installed next to {sys.executable}")
+    assert not ray.is_initialized()
+    port = free_port()
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    log = tmp_path_factory.mktemp("ray-head") / "head.log"
+    with log.open("w") as out:
+        head = subprocess.Popen(
+            [str(RAY), "start", "--head", "--block", f"--port={port}", "--num-cpus=2"]
+            + ["--include-dashboard=false", "--disable-usage-stats"],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,
+        )
+    address = f"127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + START_S
+        while True:
+            assert head.poll() is None, log.read_text()
+            status = subprocess.run(
+                [str(RAY), "status", f"--address={address}"], capture_output=True, env=env
+            )
+            if status.returncode == 0:
+                break
+            assert time.monotonic() < deadline, f"no Ray head at {address}:\n{log.read_text()}"
+            time.sleep(1.0)
+        yield address, head
+    finally:
+        head.terminate()  # --block: stops the node's processes, then exits
+        try:
+            head.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, 9)
+            head.wait()
+
+
+def test_train_on_an_existing_cluster_prints_the_serial_run(cluster, tmp_path):
+    from test_workers_config import SMALL, figures_of, metrics_of, train
+
+    address, head = cluster
+    serial, on_cluster = tmp_path / "serial", tmp_path / "cluster"
+    code, serial_stdout, stderr = train(serial, *SMALL)
+    assert code == 0, stderr
+    before = descendants(os.getpid())
+    code, cluster_stdout, stderr = train(
+        on_cluster, "--backend", "ray", "--workers", "2", "-o", f"workers.ray_address={address}",
+        *SMALL,
+    )  # fmt: skip
+    assert code == 0, stderr
+    assert load_config(on_cluster / "config.yaml").workers.ray_address == address
+    assert figures_of(cluster_stdout) == figures_of(serial_stdout)
+    assert metrics_of(on_cluster) == metrics_of(serial)
+    # The run connected and disconnected: no Ray of its own left here, the cluster still up.
+    assert not ray.is_initialized()
+    assert head.poll() is None, "closing the worker stopped the user's cluster"
+    status = subprocess.run([str(RAY), "status", f"--address={address}"], capture_output=True)
+    assert status.returncode == 0, status.stderr
+    assert descendants(os.getpid()) - before == set(), "the run left processes of its own"
