@@ -5,6 +5,8 @@ default budget, its tracking RMS, and the cost of one correction evaluation (one
 step). Prints one ``name: value`` per line, then the pick:
 
     python bench/basis_study.py [--quick] [--figure study.png] [-o KEY=VALUE ...]
+    python bench/basis_study.py --system quadrotor --optimum-samples 5
+    python bench/basis_study.py --system arm --workers 2 -o least_squares.rounds=1
 
 The pick: the lowest least-squares l-bar among the bases whose tracking RMS is within 1.5 x
 the ideal controller's; a basis within 10 % of that l-bar and cheaper per step wins the tie.
@@ -30,23 +32,52 @@ from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.analysis_job import optimum_comparison
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.evaluation import track
-from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
+from fbl_drake.experiments.train_job import (
+    build_problem,
+    build_worker,
+    format_figures,
+    make_learner,
+)
 
-#: label -> basis overrides.
+#: system -> label -> basis overrides.
 CANDIDATES = {
-    "rbf50_w0.5": ["basis.kind=rbf", "basis.num_functions=50", "basis.width_scale=0.5"],
-    "rbf50_w1": ["basis.kind=rbf", "basis.num_functions=50", "basis.width_scale=1.0"],
-    "rbf150_w0.25": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=0.25"],
-    "rbf150_w0.5": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=0.5"],
-    "rbf150_w1": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
-    "rbf150_w2": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=2.0"],
-    "rbf300_w0.5": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=0.5"],
-    "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
-    "poly2": ["basis.kind=polynomial", "basis.degree=2"],
-    "poly3": ["basis.kind=polynomial", "basis.degree=3"],
-    "poly4": ["basis.kind=polynomial", "basis.degree=4"],
+    "double-pendulum": {
+        "rbf50_w0.5": ["basis.kind=rbf", "basis.num_functions=50", "basis.width_scale=0.5"],
+        "rbf50_w1": ["basis.kind=rbf", "basis.num_functions=50", "basis.width_scale=1.0"],
+        "rbf150_w0.25": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=0.25"],
+        "rbf150_w0.5": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=0.5"],
+        "rbf150_w1": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
+        "rbf150_w2": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=2.0"],
+        "rbf300_w0.5": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=0.5"],
+        "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
+        "poly2": ["basis.kind=polynomial", "basis.degree=2"],
+        "poly3": ["basis.kind=polynomial", "basis.degree=3"],
+        "poly4": ["basis.kind=polynomial", "basis.degree=4"],
+    },
+    # Polynomials in (sin/cos of the angles, rates, thrust, thrust rate): DESIGN §8's
+    # degree 3 against lower degrees, and RBFs over the same 13 features.
+    "quadrotor": {
+        "poly1": ["basis.kind=polynomial", "basis.degree=1"],
+        "poly2": ["basis.kind=polynomial", "basis.degree=2"],
+        "poly3": ["basis.kind=polynomial", "basis.degree=3"],
+        "rbf150_w1": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
+        "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
+    },
+    # 21 features (sin/cos of 7 angles, 7 rates): RBFs of several sizes and widths against
+    # polynomials of degree 1 and 2.
+    "arm": {
+        "rbf150_w0.5": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=0.5"],
+        "rbf150_w1": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
+        "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
+        "poly1": ["basis.kind=polynomial", "basis.degree=1"],
+        "poly2": ["basis.kind=polynomial", "basis.degree=2"],
+    },
 }
-QUICK_CANDIDATES = ("rbf50_w1", "poly2")
+QUICK_CANDIDATES = {
+    "double-pendulum": ("rbf50_w1", "poly2"),
+    "quadrotor": ("poly1", "rbf150_w1"),
+    "arm": ("poly1", "rbf150_w1"),
+}
 QUICK = [
     "least_squares.rounds=1",
     "least_squares.rollouts_per_round=60",
@@ -85,7 +116,9 @@ def step_cost_us(parameterization, theta, x: np.ndarray, v: np.ndarray, rounds: 
     return best / len(x) * 1e6
 
 
-def measure(label: str, overrides: list[str], quick: bool, seed: int) -> tuple[Row, dict]:
+def measure(
+    label: str, overrides: list[str], quick: bool, seed: int, optimum_samples: float
+) -> tuple[Row, dict]:
     config = load_config(overrides=overrides)
     problem = build_problem(config)
     p = problem.parameterization
@@ -93,13 +126,14 @@ def measure(label: str, overrides: list[str], quick: bool, seed: int) -> tuple[R
     report = excitation_of_distribution(
         p, problem.state_box, (5 if quick else 20) * p.num_design, rng
     )
-    learner = make_learner(config, problem)
-    learner.learn()
+    with build_worker(config, problem) as worker:  # config.workers: serial or processes
+        learner = make_learner(config, problem, worker)
+        learner.learn()
     comparison = optimum_comparison(
         problem,
         config,
         {"least_squares": learner.theta},
-        num_samples=(3 if quick else 20) * p.num_parameters,
+        num_samples=int((3 if quick else optimum_samples) * p.num_parameters),
         num_heldout=300 if quick else 5000,
         seed=seed,
     )
@@ -139,7 +173,7 @@ def pick(rows: list[Row], tracking_ideal: float) -> Row:
     return min(ties, key=lambda r: r.step_us)
 
 
-def plot(rows: list[Row], baselines: dict, path: str) -> None:
+def plot(rows: list[Row], baselines: dict, path: str, system: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -155,7 +189,7 @@ def plot(rows: list[Row], baselines: dict, path: str) -> None:
     ax.set_yscale("log")
     ax.set_xticks(index, [r.label for r in rows], rotation=35, ha="right")
     ax.set_ylabel("one-step l-bar / nominal's")
-    ax.set_title("basis study: double pendulum, held-out one-step loss")
+    ax.set_title(f"basis study: {system}, held-out one-step loss")
     ax.grid(True, axis="y", which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -168,16 +202,37 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--quick", "--smoke", action="store_true", help="two bases, tiny budget")
-    parser.add_argument("--only", nargs="+", choices=sorted(CANDIDATES), help="these bases")
+    parser.add_argument(
+        "--system", choices=sorted(CANDIDATES), default="double-pendulum", help="plant family"
+    )
+    parser.add_argument("--only", nargs="+", metavar="BASIS", help="these of the candidates")
+    parser.add_argument(
+        "--optimum-samples",
+        type=float,
+        default=20.0,
+        metavar="K",
+        help="samples of X x V for theta*, per parameter (default 20)",
+    )
+    parser.add_argument(
+        "--workers", type=int, default=1, help="least squares' rollout processes (default 1)"
+    )
     parser.add_argument("--figure", metavar="PNG", help="write a bar chart of the losses")
     parser.add_argument("--seed", type=int, default=0, help="seed of the analysis's samples")
     add_config_options(parser)
     args = parser.parse_args()
-    labels = args.only or (QUICK_CANDIDATES if args.quick else tuple(CANDIDATES))
-    base = (QUICK if args.quick else []) + list(args.overrides)
+    candidates = CANDIDATES[args.system]
+    unknown = sorted(set(args.only or ()) - set(candidates))
+    if unknown:
+        parser.error(f"--only {unknown}: not candidates of {args.system}: {sorted(candidates)}")
+    labels = args.only or (QUICK_CANDIDATES[args.system] if args.quick else tuple(candidates))
+    base = [f"system={args.system}"] + (QUICK if args.quick else []) + list(args.overrides)
+    if args.workers > 1:
+        base += ["workers.backend=process", f"workers.num_workers={args.workers}"]
     rows, baselines = [], {}
     for label in labels:
-        row, baselines = measure(label, base + CANDIDATES[label], args.quick, args.seed)
+        row, baselines = measure(
+            label, base + candidates[label], args.quick, args.seed, args.optimum_samples
+        )
         rows.append(row)
         print(
             format_figures(
@@ -199,7 +254,7 @@ def main() -> None:
     print(f"default_basis: {chosen.label}")
     print(f"default_basis_least_squares_normalised_loss: {chosen.least_squares:.6g}")
     if args.figure:
-        plot(rows, baselines, args.figure)
+        plot(rows, baselines, args.figure, args.system)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,8 @@ ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 
 from fbl_drake.experiments.config import load_config  # noqa: E402
 
-RAY = Path(sys.executable).with_name("ray")
+#: The ``ray`` command of this interpreter's Ray (the console script may not be on PATH).
+RAY = [sys.executable, "-m", "ray.scripts.scripts"]
 START_S = 120.0
 
 
@@ -46,16 +47,15 @@ def descendants(pid: int) -> set[int]:
 def cluster(tmp_path_factory):
     """A one-node Ray cluster of 2 CPUs, started by ``ray start --head --block`` in its own
     process group and stopped (with every process it started) at the end."""
-    if not RAY.exists():
-        pytest.skip(f"the ray command is not installed next to {sys.executable}")
     assert not ray.is_initialized()
     port = free_port()
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
-    log = tmp_path_factory.mktemp("ray-head") / "head.log"
+    folder = tmp_path_factory.mktemp("ray-head")
+    log = folder / "head.log"
     with log.open("w") as out:
         head = subprocess.Popen(
-            [str(RAY), "start", "--head", "--block", f"--port={port}", "--num-cpus=2"]
-            + ["--include-dashboard=false", "--disable-usage-stats"],
+            [*RAY, "start", "--head", "--block", f"--port={port}", "--num-cpus=2"]
+            + ["--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={folder}"],
             stdout=out,
             stderr=subprocess.STDOUT,
             env=env,
@@ -67,13 +67,13 @@ def cluster(tmp_path_factory):
         while True:
             assert head.poll() is None, log.read_text()
             status = subprocess.run(
-                [str(RAY), "status", f"--address={address}"], capture_output=True, env=env
+                [*RAY, "status", f"--address={address}"], capture_output=True, env=env
             )
             if status.returncode == 0:
                 break
             assert time.monotonic() < deadline, f"no Ray head at {address}:\n{log.read_text()}"
             time.sleep(1.0)
-        yield address, head
+        yield address, head, folder / "session_latest" / "logs"
     finally:
         head.terminate()  # --block: stops the node's processes, then exits
         try:
@@ -86,7 +86,7 @@ def cluster(tmp_path_factory):
 def test_train_on_an_existing_cluster_prints_the_serial_run(cluster, tmp_path):
     from test_workers_config import SMALL, figures_of, metrics_of, train
 
-    address, head = cluster
+    address, head, logs = cluster
     serial, on_cluster = tmp_path / "serial", tmp_path / "cluster"
     code, serial_stdout, stderr = train(serial, *SMALL)
     assert code == 0, stderr
@@ -101,7 +101,8 @@ def test_train_on_an_existing_cluster_prints_the_serial_run(cluster, tmp_path):
     assert metrics_of(on_cluster) == metrics_of(serial)
     # The run connected and disconnected: no Ray of its own left here, the cluster still up.
     assert not ray.is_initialized()
+    assert list(logs.glob("python-core-driver-*.log")), "the run did not connect to the cluster"
     assert head.poll() is None, "closing the worker stopped the user's cluster"
-    status = subprocess.run([str(RAY), "status", f"--address={address}"], capture_output=True)
+    status = subprocess.run([*RAY, "status", f"--address={address}"], capture_output=True)
     assert status.returncode == 0, status.stderr
     assert descendants(os.getpid()) - before == set(), "the run left processes of its own"
