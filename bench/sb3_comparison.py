@@ -1,19 +1,31 @@
-"""The project's REINFORCE against Stable-Baselines3 PPO through the Gymnasium adapter, on
-the same task (the double pendulum, the paper's 5-step rollouts) with the same number of
-transitions, scored on the same held-out set. Prints one ``name: value`` per line; also
-run by ``bench/scale.py --compare``.
+"""The project's learner against Stable-Baselines3 PPO through the Gymnasium adapter, on
+the same task with the same number of transitions, scored on the same held-out set. Prints
+one ``name: value`` per line; the double pendulum's is also run by ``bench/scale.py
+--compare``.
 
-    python bench/sb3_comparison.py            # the paper's REINFORCE budget (125,000 steps)
-    python bench/sb3_comparison.py --quick    # a tiny budget, to check the script runs
+    python bench/sb3_comparison.py                       # double pendulum, REINFORCE's budget
+    python bench/sb3_comparison.py --system quadrotor    # the quadrotor, PPO against PPO
+    python bench/sb3_comparison.py --quick               # a tiny budget, to check it runs
 
-Both run in this one process, serially. The project's learner: its REINFORCE with the
-config's defaults (500 epochs x 50 rollouts x 5 steps). SB3: PPO with its default
-hyper-parameters (MLP 64x64, 10 epochs per update, Adam 3e-4, ``gamma=0.99``) except
-n_steps = 2500 and minibatches of 100 (so that its updates end at 125,000 steps), on ``LinearizationEnv`` (action: the correction Delta u, scaled by
-``ACTION_SCALE``), for as many environment steps as REINFORCE logged transitions. SB3's
-held-out loss: its deterministic policy's Delta u(x, v) applied through the nominal
-training diagram (u = u_m + Delta u) for one step from each held-out (x, v), divided by the
-nominal controller's loss, as ``normalised_loss`` is for the project's learner.
+Both run in this one process, serially.
+
+- ``double-pendulum``: the project's REINFORCE with the config's defaults (500 epochs x 50
+  rollouts x 5 steps = 125,000 transitions) against SB3's PPO with its default
+  hyper-parameters (MLP 64x64, 10 epochs per update, Adam 3e-4, ``gamma=0.99``) except
+  n_steps = 2500 and minibatches of 100 (so that its updates end at 125,000 steps).
+- ``quadrotor``: the project's PPO (the paper's MLP 2 x 64 tanh on sin/cos features, its
+  config's settings) for ``--epochs`` epochs (default 200 of 50 rollouts x 25 steps,
+  250,000 transitions; the paper's budget is 2,500) against SB3's PPO with the *same* PPO
+  settings (rollout of one epoch, minibatch, optimisation epochs, learning rate, gamma,
+  GAE lambda, clip range, gradient clipping) and its own default MlpPolicy (64x64 tanh on
+  the raw observation): the same algorithm in two implementations.
+
+SB3 acts on ``LinearizationEnv`` (action: the correction Delta u, scaled per input by the
+99th percentile of the ideal correction |u_ideal - u_nominal| on the held-out set), for as
+many environment steps as the project's learner logged transitions. SB3's held-out loss:
+its deterministic policy's Delta u(x, v) applied through the nominal training diagram
+(u = u_m + Delta u) for one step from each held-out (x, v), divided by the nominal
+controller's loss, as ``normalised_loss`` is for the project's learner.
 """
 
 import argparse
@@ -26,27 +38,52 @@ from fbl_drake.experiments.evaluation import Evaluator, heldout_requests
 from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
 from fbl_drake.learning.rollout_requests import RolloutRequests
 
-#: Input units of an action of 1: the ideal correction's 99th percentile on the held-out
-#: set is (23.6, 8.6) N m for the double pendulum at half its masses and lengths.
-ACTION_SCALE = 30.0
-QUICK = [
-    "reinforce.epochs=3",
-    "reinforce.rollouts_per_epoch=10",
-    "evaluation.num_samples=50",
-    "basis.num_functions=20",
-]
+#: The project's learner on each system.
+LEARNER = {"double-pendulum": "reinforce", "quadrotor": "ppo"}
+QUICK = {
+    "double-pendulum": [
+        "reinforce.epochs=3",
+        "reinforce.rollouts_per_epoch=10",
+        "basis.num_functions=20",
+    ],
+    "quadrotor": ["ppo.epochs=2", "ppo.rollouts_per_epoch=4", "ppo.minibatch_size=50"],
+}
+#: The quadrotor's default budget here (epochs of PPO; the paper's is 2,500).
+QUADROTOR_EPOCHS = 200
 
 
-def compare(quick: bool = False) -> dict[str, float]:
+def action_scale(problem, requests: RolloutRequests) -> np.ndarray:
+    """Per input, the 99th percentile of the ideal correction |u_ideal - u_nominal| over
+    ``requests``' first steps: an action of 1 then reaches what the correction must."""
+    ideal, nominal = problem.make_controller("ideal"), problem.make_controller("nominal")
+    gaps = [
+        np.abs(ideal.CalcControl(x, v) - nominal.CalcControl(x, v))
+        for x, v in zip(requests.x0, requests.v[:, 0], strict=True)
+    ]
+    return np.percentile(np.array(gaps), 99.0, axis=0)
+
+
+def compare(
+    quick: bool = False, system: str = "double-pendulum", epochs: int | None = None
+) -> dict[str, float]:
     """Train both, return the figures (``own_*``, ``sb3_*``)."""
     from stable_baselines3 import PPO
 
     from fbl_drake.envs import LinearizationEnv
 
-    config = load_config(overrides=(QUICK if quick else []) + ["learner=reinforce"])
+    learner_name = LEARNER[system]
+    overrides = [f"system={system}", f"learner={learner_name}"]
+    overrides += (QUICK[system] + ["evaluation.num_samples=50"]) if quick else []
+    if epochs is None and system == "quadrotor" and not quick:
+        epochs = QUADROTOR_EPOCHS
+    if epochs is not None:
+        overrides.append(f"{learner_name.replace('-', '_')}.epochs={epochs}")
+    config = load_config(overrides=overrides)
     problem = build_problem(config)
     evaluator = Evaluator(problem, config.evaluation)
     nominal = evaluator.mean_loss("nominal")
+    held = heldout_requests(problem, config.evaluation)
+    scale = action_scale(problem, held)
 
     learner = make_learner(config, problem)
     start = time.perf_counter()
@@ -55,27 +92,43 @@ def compare(quick: bool = False) -> dict[str, float]:
     transitions = sum(int(h["transitions"]) for h in learner.history)
     own_loss = evaluator.mean_loss("learned", learner.theta) / nominal
 
-    env = LinearizationEnv(problem, action_scale=ACTION_SCALE)
-    # n_steps 2500 (500 episodes) instead of 2048 so that PPO's rollouts end exactly at
-    # the paper's 125,000 transitions; minibatches of 100 (25 per epoch).
-    settings = {"n_steps": 50, "batch_size": 25, "n_epochs": 1} if quick else {}
-    if not quick:
-        settings = {"n_steps": 2500, "batch_size": 100}
-    model = PPO("MlpPolicy", env, seed=config.seed, device="cpu", gamma=0.99, **settings)
+    env = LinearizationEnv(problem, action_scale=scale)
+    if quick:
+        settings = {"n_steps": 50, "batch_size": 25, "n_epochs": 1, "gamma": 0.99}
+    elif system == "quadrotor":  # the project's PPO settings, in SB3's names
+        ppo = config.ppo
+        settings = {
+            "n_steps": ppo.rollouts_per_epoch * problem.num_steps,
+            "batch_size": ppo.minibatch_size,
+            "n_epochs": ppo.optimisation_epochs,
+            "learning_rate": ppo.learning_rate,
+            "gamma": ppo.gamma,
+            "gae_lambda": ppo.gae_lambda,
+            "clip_range": ppo.clip_range,
+            "ent_coef": ppo.entropy_coefficient,
+            "max_grad_norm": ppo.max_grad_norm,
+        }
+    else:
+        # n_steps 2500 (500 episodes) instead of 2048 so that PPO's rollouts end exactly
+        # at the paper's 125,000 transitions; minibatches of 100 (25 per epoch).
+        settings = {"n_steps": 2500, "batch_size": 100, "gamma": 0.99}
+    model = PPO("MlpPolicy", env, seed=config.seed, device="cpu", **settings)
     start = time.perf_counter()
     model.learn(total_timesteps=transitions)
     sb3_wall = time.perf_counter() - start
     sb3_steps = int(model.num_timesteps)
 
-    held = heldout_requests(problem, config.evaluation)
     observations = np.concatenate([held.x0, held.v[:, 0]], axis=1).astype(np.float32)
     actions, _ = model.predict(observations, deterministic=True)
-    delta_u = ACTION_SCALE * np.clip(actions.astype(float), -1.0, 1.0)
+    delta_u = scale * np.clip(actions.astype(float), -1.0, 1.0)
     requests = RolloutRequests(held.x0, held.v, delta_u[:, None, :])
     sb3_batch = problem.make_worker("nominal").collect(None, requests)
     sb3_loss = float(np.mean(sb3_batch.loss)) / nominal
     return {
+        "compare_system": system,
+        "compare_learner": learner_name,
         "compare_transitions": transitions,
+        "sb3_action_scale": " ".join(f"{a:.3g}" for a in scale),
         "own_wall_s": own_wall,
         "own_transitions_per_s": transitions / own_wall,
         "own_normalised_loss": own_loss,
@@ -92,8 +145,14 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--quick", "--smoke", dest="quick", action="store_true", help="tiny budget")
+    parser.add_argument("--system", choices=sorted(LEARNER), default="double-pendulum")
+    parser.add_argument(
+        "--epochs",
+        type=int,
+        help=f"the project's learner's epochs (quadrotor default {QUADROTOR_EPOCHS})",
+    )
     args = parser.parse_args()
-    for name, value in compare(quick=args.quick).items():
+    for name, value in compare(args.quick, args.system, args.epochs).items():
         print(format_figures({name: value}), flush=True)
 
 

@@ -41,12 +41,14 @@ def test_gymnasium_checker_passes(env):
     check_env(env, skip_render_check=True)
 
 
-def test_an_episode_scores_what_the_training_diagram_logs(problem, env):
+@pytest.mark.parametrize("scale", [SCALE, (3.0, 0.5)], ids=["one", "per-input"])
+def test_an_episode_scores_what_the_training_diagram_logs(problem, scale):
+    env = LinearizationEnv(problem, action_scale=scale)
     actions = np.random.default_rng(0).uniform(-1, 1, (problem.num_steps, 2)).astype(np.float32)
     info, observations, rewards, ends = run_episode(env, 3, actions)
     assert ends == [(False, False)] * (problem.num_steps - 1) + [(False, True)]
     # The nominal diagram with noise w = Delta u gives the same losses and states.
-    w = SCALE * actions.astype(float)
+    w = np.asarray(scale) * actions.astype(float)
     requests = RolloutRequests(info["x0"][None], info["v"][None], w[None])
     batch = problem.make_worker("nominal").collect(None, requests)
     np.testing.assert_array_equal(-rewards, batch.loss[0])
@@ -93,6 +95,8 @@ def test_bad_settings_raise(problem):
         LinearizationEnv(problem, action="torque")
     with pytest.raises(ValueError, match="action_scale"):
         LinearizationEnv(problem, action_scale=0.0)
+    with pytest.raises(ValueError, match="action_scale has 3 entries; expected 1 or one"):
+        LinearizationEnv(problem, action_scale=(1.0, 2.0, 3.0))
 
 
 def test_a_few_sb3_ppo_steps_run(env):

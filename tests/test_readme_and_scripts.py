@@ -79,9 +79,11 @@ def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
         } <= names
 
 
-def test_sb3_comparison_runs_in_smoke_mode(tmp_path):
+@pytest.mark.parametrize(("system", "inputs"), [("double-pendulum", 2), ("quadrotor", 4)])
+def test_sb3_comparison_runs_in_smoke_mode(system, inputs, tmp_path):
     pytest.importorskip("stable_baselines3", reason="the gym extra is not installed")
-    out = _run([sys.executable, str(ROOT / "bench" / "sb3_comparison.py"), "--quick"], cwd=tmp_path)
+    script = str(ROOT / "bench" / "sb3_comparison.py")
+    out = _run([sys.executable, script, "--quick", "--system", system], cwd=tmp_path)
     figures = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
     for name in (
         "own_transitions_per_s",
@@ -90,7 +92,10 @@ def test_sb3_comparison_runs_in_smoke_mode(tmp_path):
         "sb3_normalised_loss",
     ):
         assert float(figures[name]) > 0, name
-    assert figures["sb3_steps"] == figures["compare_transitions"]
+    assert figures["compare_system"] == system
+    # SB3 collects whole rollouts of n_steps: at least the project's transitions.
+    assert int(figures["sb3_steps"]) >= int(figures["compare_transitions"])
+    assert len(figures["sb3_action_scale"].split()) == inputs
 
 
 @pytest.mark.slow

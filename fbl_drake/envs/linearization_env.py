@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium
@@ -50,7 +51,7 @@ class LinearizationEnv(gymnasium.Env):
     Args:
         problem: the learning problem (its nominal model, dt, N, X and penalty).
         action: ``correction`` (Δu) or ``input`` (u).
-        action_scale: input units of an action of 1.
+        action_scale: input units of an action of 1: one number, or one per input.
         state_bound: states beyond this magnitude count as diverged.
     """
 
@@ -60,22 +61,28 @@ class LinearizationEnv(gymnasium.Env):
         self,
         problem: LinearizationProblem,
         action: str = "correction",
-        action_scale: float = 10.0,
+        action_scale: float | Sequence[float] = 10.0,
         state_bound: float = 1e6,
     ):
         if action not in ACTIONS:
             raise ValueError(f"action {action!r} unknown; expected one of {ACTIONS}")
-        if not (math.isfinite(action_scale) and action_scale > 0):
+        scale = np.asarray(action_scale, float).reshape(-1)
+        if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
             raise ValueError(f"action_scale must be finite and > 0, got {action_scale}")
         if not (math.isfinite(state_bound) and state_bound > 0):
             raise ValueError(f"state_bound must be finite and > 0, got {state_bound}")
         self.problem = problem
         self.action = action
         self.state_bound = float(state_bound)
-        self.action_scale = float(action_scale)
         training = problem.build_training_diagram("nominal")
         self._training = training
         self._n, self._q = training.xi_map.num_states, training.reference.num_inputs
+        if scale.size not in (1, self._q):
+            raise ValueError(
+                f"action_scale has {scale.size} entries; expected 1 or one per input ({self._q})"
+            )
+        #: Input units of an action of 1, per input (q,).
+        self.action_scale = np.broadcast_to(scale, (self._q,)).copy()
         self._N, self._dt = problem.num_steps, training.reference.dt
         high = np.concatenate(
             [np.full(self._n, self.state_bound), np.full(self._q, problem.virtual_input_radius)]
