@@ -178,6 +178,8 @@ def test_the_lag_raises_the_ideal_controller_above_the_floor_by_little():
         ({"effects": ["springs", "backlash"]}, "arm.effects"),
         ({"coulomb": [1.0] * 6}, "coulomb must be 7"),
         ({"friction_smoothing": 0.0}, "friction_smoothing must be finite and > 0"),
+        ({"joint_range": 0.0}, "joint_range must be > 0"),
+        ({"joint_range": float("nan")}, "joint_range must be > 0"),
     ],
 )
 def test_bad_arm_settings_get_clear_errors(settings, message):
@@ -213,3 +215,32 @@ def test_input_scale_is_positive_per_joint():
     scale = np.asarray(ArmFactory().input_scale)
     assert scale.shape == (7,) and np.all(scale > 0)
     assert scale[0] > 10 * scale[6]  # the shoulder is far heavier than the wrist
+
+
+def test_joint_range_puts_x_around_the_reference_centre_inside_the_limits():
+    whole, near = ArmFactory().default_state_box(), ArmFactory(joint_range=0.5).default_state_box()
+    centre = np.asarray(ArmFactory.reference_centre)
+    low, high = np.asarray(near.low[:7]), np.asarray(near.high[:7])
+    np.testing.assert_allclose(low, np.maximum(centre - 0.5, whole.low[:7]))
+    np.testing.assert_allclose(high, np.minimum(centre + 0.5, whole.high[:7]))
+    assert np.all(low >= np.asarray(whole.low[:7])) and np.all(high <= whole.high[:7])
+    assert near.low[7:] == whole.low[7:] and near.high[7:] == whole.high[7:]  # rates as before
+    # The setting reaches the factory through the config, and .inf round-trips.
+    from fbl_drake.experiments.config import load_config
+    from fbl_drake.experiments.train_job import build_factory
+
+    config = load_config(overrides=["system=arm", "arm.joint_range=0.5"])
+    assert build_factory(config).default_state_box() == near
+    default = load_config(overrides=["system=arm"])
+    assert default.arm.joint_range == float("inf")
+    assert build_factory(default).default_state_box() == whole
+
+
+def test_joint_range_survives_the_run_folders_config_file(tmp_path):
+    from fbl_drake.experiments.config import dump_config, load_config
+
+    for value in ("0.5", ".inf"):
+        config = load_config(overrides=["system=arm", f"arm.joint_range={value}"])
+        path = tmp_path / "config.yaml"
+        path.write_text(dump_config(config))
+        assert load_config(path).arm.joint_range == float(value.replace(".inf", "inf"))

@@ -58,6 +58,7 @@ def build_factory(config: ExperimentConfig) -> PlantFactory:
         options["attitude"] = config.attitude
     if config.system == "arm":
         options["effects"] = config.arm
+        options["joint_range"] = config.arm.joint_range
     return PLANT_FACTORIES[config.system](**options)
 
 

@@ -32,12 +32,15 @@ class ArmFactory(PlantFactory):
     inverse dynamics of its rigid-body part (springs, friction, inertias) without the lag.
 
     The default distribution X: joint angles uniform inside the joint limits shrunk by
-    ``joint_margin`` at each end, joint rates U(-rate_limit, rate_limit).
+    ``joint_margin`` at each end (and, with a finite ``joint_range``, within that of
+    :attr:`reference_centre`), joint rates U(-rate_limit, rate_limit).
 
     Args:
         effects: the unmodelled effects (default: all on, :class:`ArmEffects`' values).
         rate_limit: half-width of the joint-rate range of X (rad/s).
         joint_margin: distance kept from each joint limit in X (rad).
+        joint_range: half-width of X's joint-angle range around :attr:`reference_centre`
+            (rad; inf: the whole range inside the limits).
     """
 
     name = "arm"
@@ -55,10 +58,13 @@ class ArmFactory(PlantFactory):
         effects: ArmEffects | None = None,
         rate_limit: float = 0.5,
         joint_margin: float = 0.05,
+        joint_range: float = math.inf,
     ):
         for label, value in (("rate_limit", rate_limit), ("joint_margin", joint_margin)):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{label} must be finite and >= 0, got {value}")
+        if not joint_range > 0:
+            raise ValueError(f"joint_range must be > 0 (rad, inf for all), got {joint_range}")
         self.effects = (effects or ArmEffects()).validate()
         self._true = self.effects.to_params()
         self._rate_limit = float(rate_limit)
@@ -67,6 +73,9 @@ class ArmFactory(PlantFactory):
         self._upper = model.GetPositionUpperLimits() - joint_margin
         if np.any(self._lower >= self._upper):
             raise ValueError(f"joint_margin {joint_margin} leaves no room inside the joint limits")
+        centre = np.asarray(self.reference_centre)
+        self._lower = np.maximum(self._lower, centre - joint_range)
+        self._upper = np.minimum(self._upper, centre + joint_range)
         self.effort_limits = EffortLimits(model)
         # Input scale: the torque per unit joint acceleration, M_ii at the reference centre
         # plus half the description's damping times the hold (the light wrist's torque

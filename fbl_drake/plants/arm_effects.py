@@ -11,7 +11,9 @@ from fbl_drake.plants.arm_plant import LINKS, NUM_JOINTS, ArmParams
 @dataclass
 class ArmEffects:
     """What the simulated arm has that the description lacks: each effect documented,
-    configurable, seeded and switchable off (``-o arm.effects=[]`` gives the description).
+    configurable, seeded and switchable off (``-o arm.effects=[]`` gives the description);
+    and, the one setting of the ``arm`` section that is not an effect, where X puts the
+    joints (``joint_range``).
 
     Read by Drake's typed YAML loader as ``ExperimentConfig.arm`` (so this module has no
     ``from __future__ import annotations``).
@@ -32,6 +34,9 @@ class ArmEffects:
         mass_error: each link's mass (and inertia) times 1 + U(-e, e) (0 <= e < 1).
         com_error: each link's centre of mass moved by U(-e, e) m per axis (>= 0).
         seed: the seed of the inertial errors.
+        joint_range: X's joint angles are uniform within ``joint_range`` (rad, > 0) of
+            ``ArmFactory.reference_centre``, inside the joint limits less their margin
+            (``.inf``, the default: the whole range inside the limits).
     """
 
     effects: list[str] = field(
@@ -46,6 +51,7 @@ class ArmEffects:
     mass_error: float = 0.15
     com_error: float = 0.01
     seed: int = 0
+    joint_range: float = math.inf
 
     EFFECTS = ("actuator_lag", "springs", "friction", "inertial_errors")
 
@@ -69,6 +75,11 @@ class ArmEffects:
             )
         if not (math.isfinite(self.com_error) and self.com_error >= 0):
             raise ValueError(f"arm.com_error must be finite and >= 0 (m), got {self.com_error}")
+        if not self.joint_range > 0:  # also NaN
+            raise ValueError(
+                f"arm.joint_range must be > 0 (rad; .inf for the whole joint range), got "
+                f"{self.joint_range}"
+            )
         try:
             self.to_params()
         except ValueError as error:
