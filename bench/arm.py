@@ -21,6 +21,14 @@ angle traces).
 held-out evaluations and tracking runs of the main job (``run_wall_s``).
 """
 
+# ruff: noqa: E402
+import os
+
+# One BLAS thread unless set: numpy's OpenBLAS threads in the training process spin on the
+# cores the rollout workers need (the quadrotor's PPO: 0.307 s per epoch on two workers
+# with one thread, 0.373 s with OpenBLAS's default; docs/quadrotor.md).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import json
 import math

@@ -6,16 +6,29 @@ scaling, tracking of the figure-eight and the corkscrew, the paper's Fig. 3. Pri
     python bench/quadrotor.py --ppo-epochs 300   # a reduced PPO budget
     python bench/quadrotor.py --quick            # a tiny budget, to check the script runs
     python bench/quadrotor.py --workers 2        # PPO's rollouts in two processes (same numbers)
+    python bench/quadrotor.py --scales 0.33 --output A   # one scaling per process, then
+    python bench/quadrotor.py --curves A B C --output D  # Fig. 3b of the curves they saved
 
 Figures (``--output``, default ``bench_output/quadrotor``): ``fig3a_<reference>.png``, the
 3-D paths of desired, ideal, nominal, least squares and PPO at scale 0.6 (or the middle
 scale given), and ``fig3b_learning_curves.png``, PPO's held-out normalised loss per epoch
 for every scaling on one plot: the raw held-out loss l (the same held-out set for every
 scaling), so that a better nominal model starts lower, with each scaling's nominal loss
-dashed.
+dashed. Each scaling's curve is also saved as ``curve_scale_<S>.json`` (epochs, held-out
+losses, the nominal's), so that runs of one scaling each can be drawn on one plot
+afterwards (``--curves``).
 """
 
+# ruff: noqa: E402
+import os
+
+# One BLAS thread unless set: numpy's OpenBLAS threads in the training process spin on the
+# cores the rollout workers need (the quadrotor's PPO: 0.307 s per epoch on two workers
+# with one thread, 0.373 s with OpenBLAS's default; docs/quadrotor.md).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -107,8 +120,20 @@ def main() -> None:
         "--workers", type=int, default=1, help="PPO's rollout worker processes (default 1: serial)"
     )
     parser.add_argument("--output", type=Path, default=Path("bench_output/quadrotor"))
+    parser.add_argument(
+        "--curves",
+        type=Path,
+        nargs="+",
+        metavar="DIR",
+        help="only draw fig3b_learning_curves.png from the curves earlier runs saved in DIRs",
+    )
     add_config_options(parser)
     args = parser.parse_args()
+    if args.curves:
+        args.output.mkdir(parents=True, exist_ok=True)
+        plot_learning_curves(load_curves(args.curves), args.output / "fig3b_learning_curves.png")
+        print(f"figures: {args.output}")
+        return
     base = ["system=quadrotor"] + (QUICK if args.quick else []) + list(args.overrides)
     if args.quick:
         args.ppo_epochs = args.ppo_epochs or 2
@@ -151,6 +176,7 @@ def main() -> None:
             emit(f"{tag}.ppo_gap_closed", ppo_losses.gap_closed)
             emit(f"{tag}.ppo_diverged_rollouts", sum(int(h["diverged"]) for h in ppo.history))
             curves[scale] = (curve, ppo_losses.nominal)
+            save_curve(args.output / f"curve_scale_{scale:g}.json", curve, ppo_losses.nominal)
         for reference in REFERENCES:
             tracking = load_config(
                 args.config, overrides + [f"tracking.reference={reference.replace('_', '-')}"]
@@ -172,20 +198,46 @@ def main() -> None:
         title = f"{reference.replace('_', '-')} at nominal scale {middle:g}"
         plot_tracking_3d(results, args.output / f"fig3a_{reference}.png", title)
     if curves:
-        fig, ax = plt.subplots(figsize=(6, 4))
-        for scale, (curve, nominal) in sorted(curves.items()):
-            epochs, values = zip(*curve, strict=True)
-            (line,) = ax.semilogy(epochs, values, "o-", ms=3, label=f"nominal x {scale:g}")
-            ax.axhline(nominal, color=line.get_color(), ls="--", lw=0.8)
-        ax.set_xlabel("epoch")
-        ax.set_ylabel("held-out mean loss  l")
-        ax.set_title("PPO learning curves, quadrotor")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(args.output / "fig3b_learning_curves.png")
-        plt.close(fig)
+        plot_learning_curves(curves, args.output / "fig3b_learning_curves.png")
     print(f"figures: {args.output}")
+
+
+def save_curve(path: Path, curve: list[tuple[int, float]], nominal: float) -> None:
+    epochs, losses = zip(*curve, strict=True)
+    document = {"epochs": list(epochs), "losses": list(losses), "nominal_loss": nominal}
+    path.write_text(json.dumps(document, indent=1), encoding="utf-8")
+
+
+def load_curves(folders: list[Path]) -> dict[float, tuple[list, float]]:
+    """The curves saved by earlier runs in ``folders``, by scaling."""
+    curves = {}
+    for folder in folders:
+        files = sorted(folder.glob("curve_scale_*.json"))
+        if not files:
+            raise SystemExit(f"error: no curve_scale_*.json in {folder}")
+        for path in files:
+            document = json.loads(path.read_text(encoding="utf-8"))
+            scale = float(path.stem.removeprefix("curve_scale_"))
+            pairs = list(zip(document["epochs"], document["losses"], strict=True))
+            curves[scale] = (pairs, float(document["nominal_loss"]))
+    return curves
+
+
+def plot_learning_curves(curves: dict[float, tuple[list, float]], path: Path) -> None:
+    """Fig. 3b: each scaling's held-out loss per epoch, its nominal's loss dashed."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for scale, (curve, nominal) in sorted(curves.items()):
+        epochs, values = zip(*curve, strict=True)
+        (line,) = ax.semilogy(epochs, values, "o-", ms=3, label=f"nominal x {scale:g}")
+        ax.axhline(nominal, color=line.get_color(), ls="--", lw=0.8)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("held-out mean loss  l")
+    ax.set_title("PPO learning curves, quadrotor")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """Every command in the README and every script runs (in a smoke mode where it trains)."""
 
+import json
 import re
 import subprocess
 import sys
@@ -126,6 +127,11 @@ def test_quadrotor_bench_runs_in_quick_mode(tmp_path):
     assert expected <= names, expected - names
     for name in ("fig3a_figure_eight.png", "fig3a_corkscrew.png", "fig3b_learning_curves.png"):
         assert (tmp_path / "figs" / name).read_bytes().startswith(b"\x89PNG"), name
+    # The saved curve draws Fig. 3b again, alone or beside other runs' curves.
+    curve = json.loads((tmp_path / "figs" / "curve_scale_0.6.json").read_text())
+    assert curve["epochs"] == [0, 1, 2] and len(curve["losses"]) == 3
+    _run([sys.executable, str(script), "--curves", "figs", "--output", "merged"], cwd=tmp_path)
+    assert (tmp_path / "merged" / "fig3b_learning_curves.png").read_bytes().startswith(b"\x89PNG")
 
 
 @pytest.mark.parametrize(
