@@ -231,9 +231,9 @@ def test_joint_range_puts_x_around_the_reference_centre_inside_the_limits():
 
     config = load_config(overrides=["system=arm", "arm.joint_range=0.5"])
     assert build_factory(config).default_state_box() == near
-    default = load_config(overrides=["system=arm"])
-    assert default.arm.joint_range == float("inf")
-    assert build_factory(default).default_state_box() == whole
+    assert load_config(overrides=["system=arm"]).arm.joint_range == 0.5  # SYSTEM_DEFAULTS
+    everywhere = load_config(overrides=["system=arm", "arm.joint_range=.inf"])
+    assert build_factory(everywhere).default_state_box() == whole
 
 
 def test_joint_range_survives_the_run_folders_config_file(tmp_path):

@@ -76,6 +76,11 @@ SYSTEM_DEFAULTS: dict[str, dict[str, Any]] = {
         "integrator_accuracy": 1e-3,
         # LQR on the 0.5 rad square-wave steps asks for |v_i| up to about 2.7 per joint.
         "virtual_input_radius": 3.0,
+        # X: the joints within 0.5 rad of the tracking set's centre (the set points are
+        # +-0.25 rad; the ideal controller's tracking stays within 0.27). Over the whole
+        # joint range PPO's MLP won its average far from where tracking runs, and its
+        # controller went unstable (docs/arm.md).
+        "arm.joint_range": 0.5,
         "learner": "ppo",
         "basis.kind": "mlp",
         "basis.hidden_sizes": [128, 128],

@@ -109,6 +109,9 @@ class RayRolloutWorker(RolloutWorker):
             if address:
                 options["address"] = address
             else:
+                # "local": a new instance even if `ray start` left an address behind in
+                # Ray's temp folder (ray.init() would try to join that cluster).
+                options["address"] = "local"
                 options["num_cpus"] = max(
                     os.cpu_count() or 1, int(np.ceil(num_workers * num_cpus_per_worker))
                 )
