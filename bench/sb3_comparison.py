@@ -9,8 +9,9 @@ one ``name: value`` per line; the double pendulum's is also run by ``bench/scale
 
 Both run in this one process, serially.
 
-- ``double-pendulum``: the project's REINFORCE with the config's defaults (500 epochs x 50
-  rollouts x 5 steps = 125,000 transitions) against SB3's PPO with its default
+- ``double-pendulum``: the project's REINFORCE on the paper's 150 RBFs (as
+  ``bench/double_pendulum.py``) with the config's defaults (500 epochs x 50 rollouts x 5
+  steps = 125,000 transitions) against SB3's PPO with its default
   hyper-parameters (MLP 64x64, 10 epochs per update, Adam 3e-4, ``gamma=0.99``) except
   n_steps = 2500 and minibatches of 100 (so that its updates end at 125,000 steps).
 - ``quadrotor``: the project's PPO (the paper's MLP 2 x 64 tanh on sin/cos features, its
@@ -48,6 +49,12 @@ QUICK = {
     ],
     "quadrotor": ["ppo.epochs=2", "ppo.rollouts_per_epoch=4", "ppo.minibatch_size=50"],
 }
+#: REINFORCE's basis on the double pendulum: the paper's 150 RBFs at width 1, as in
+#: bench/double_pendulum.py (on the library's default polynomial basis REINFORCE's sigma = 3
+#: noise makes a quarter of the rollouts diverge: normalised 7.3).
+PAPER_BASIS = {
+    "double-pendulum": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"]
+}
 #: The quadrotor's default budget here (epochs of PPO; the paper's is 2,500).
 QUADROTOR_EPOCHS = 200
 
@@ -72,7 +79,7 @@ def compare(
     from fbl_drake.envs import LinearizationEnv
 
     learner_name = LEARNER[system]
-    overrides = [f"system={system}", f"learner={learner_name}"]
+    overrides = [f"system={system}", f"learner={learner_name}"] + PAPER_BASIS.get(system, [])
     overrides += (QUICK[system] + ["evaluation.num_samples=50"]) if quick else []
     if epochs is None and system == "quadrotor" and not quick:
         epochs = QUADROTOR_EPOCHS
