@@ -14,11 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from fbl_drake.cli import add_config_options
-from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.config import PAPER_RBF_BASIS, load_config
 from fbl_drake.experiments.evaluation import Evaluator, track
 from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
 
-PAPER_BASIS = ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"]
 SMOKE = [
     "reinforce.epochs=3",
     "reinforce.rollouts_per_epoch=10",
@@ -84,7 +83,7 @@ def main() -> None:
     )
     add_config_options(parser)  # applied to both learners
     args = parser.parse_args()
-    overrides = PAPER_BASIS + (SMOKE if args.smoke else []) + args.overrides
+    overrides = list(PAPER_RBF_BASIS) + (SMOKE if args.smoke else []) + args.overrides
     total = time.perf_counter()
 
     reinforce, base = run_learner("reinforce", args.config, overrides)

@@ -35,14 +35,14 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from fbl_drake.cli import add_config_options  # noqa: E402
-from fbl_drake.experiments.config import load_config  # noqa: E402
-from fbl_drake.experiments.evaluation import Evaluator, track  # noqa: E402
-from fbl_drake.experiments.figures import plot_tracking_3d  # noqa: E402
-from fbl_drake.experiments.train_job import (  # noqa: E402
+from fbl_drake.cli import add_config_options
+from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.evaluation import Evaluator, track
+from fbl_drake.experiments.figures import plot_tracking_3d
+from fbl_drake.experiments.train_job import (
     build_problem,
     build_worker,
     format_figures,

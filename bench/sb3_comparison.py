@@ -34,7 +34,7 @@ import time
 
 import numpy as np
 
-from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.config import LEARNERS, PAPER_RBF_BASIS, load_config
 from fbl_drake.experiments.evaluation import Evaluator, heldout_requests
 from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
 from fbl_drake.learning.rollout_requests import RolloutRequests
@@ -49,12 +49,10 @@ QUICK = {
     ],
     "quadrotor": ["ppo.epochs=2", "ppo.rollouts_per_epoch=4", "ppo.minibatch_size=50"],
 }
-#: REINFORCE's basis on the double pendulum: the paper's 150 RBFs at width 1, as in
-#: bench/double_pendulum.py (on the library's default polynomial basis REINFORCE's sigma = 3
-#: noise makes a quarter of the rollouts diverge: normalised 7.3).
-PAPER_BASIS = {
-    "double-pendulum": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"]
-}
+#: REINFORCE's basis on the double pendulum: the paper's RBFs, as in bench/double_pendulum.py
+#: (on the library's default polynomial basis REINFORCE's sigma = 3 noise makes a quarter of
+#: the rollouts diverge: normalised 7.3).
+BASIS = {"double-pendulum": list(PAPER_RBF_BASIS)}
 #: The quadrotor's default budget here (epochs of PPO; the paper's is 2,500).
 QUADROTOR_EPOCHS = 200
 
@@ -79,12 +77,12 @@ def compare(
     from fbl_drake.envs import LinearizationEnv
 
     learner_name = LEARNER[system]
-    overrides = [f"system={system}", f"learner={learner_name}"] + PAPER_BASIS.get(system, [])
+    overrides = [f"system={system}", f"learner={learner_name}"] + BASIS.get(system, [])
     overrides += (QUICK[system] + ["evaluation.num_samples=50"]) if quick else []
     if epochs is None and system == "quadrotor" and not quick:
         epochs = QUADROTOR_EPOCHS
     if epochs is not None:
-        overrides.append(f"{learner_name.replace('-', '_')}.epochs={epochs}")
+        overrides.append(f"{LEARNERS[learner_name].config_attribute}.epochs={epochs}")
     config = load_config(overrides=overrides)
     problem = build_problem(config)
     evaluator = Evaluator(problem, config.evaluation)

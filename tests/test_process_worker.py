@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from process_tree import descendants
 
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.train_job import build_problem
@@ -387,24 +388,6 @@ def test_ctrl_c_stops_every_process(tmp_path):
     assert "interrupted" in out, err
     assert "KeyboardInterrupt" in err
     assert running_children(pids) == [], "worker processes outlived their parent"
-
-
-def descendants(pid: int) -> list[int]:
-    """Every process below ``pid`` (children, grandchildren, ...), read from ``/proc``."""
-    children: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            children.setdefault(parent, []).append(int(entry.name))
-    found, todo = [], [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            found.append(child)
-            todo.append(child)
-    return found
 
 
 def test_sigterm_stops_a_training_run_like_ctrl_c(tmp_path):

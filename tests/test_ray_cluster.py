@@ -7,9 +7,9 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
+from process_tree import descendants
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 
@@ -24,23 +24,6 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def descendants(pid: int) -> set[int]:
-    children: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            children.setdefault(parent, []).append(int(entry.name))
-    found, todo = set(), [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            found.add(child)
-            todo.append(child)
-    return found
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +73,7 @@ def test_train_on_an_existing_cluster_prints_the_serial_run(cluster, tmp_path):
     serial, on_cluster = tmp_path / "serial", tmp_path / "cluster"
     code, serial_stdout, stderr = train(serial, *SMALL)
     assert code == 0, stderr
-    before = descendants(os.getpid())
+    before = set(descendants(os.getpid()))
     code, cluster_stdout, stderr = train(
         on_cluster, "--backend", "ray", "--workers", "2", "-o", f"workers.ray_address={address}",
         *SMALL,
@@ -105,4 +88,4 @@ def test_train_on_an_existing_cluster_prints_the_serial_run(cluster, tmp_path):
     assert head.poll() is None, "closing the worker stopped the user's cluster"
     status = subprocess.run([*RAY, "status", f"--address={address}"], capture_output=True)
     assert status.returncode == 0, status.stderr
-    assert descendants(os.getpid()) - before == set(), "the run left processes of its own"
+    assert set(descendants(os.getpid())) - before == set(), "the run left processes of its own"

@@ -46,6 +46,9 @@ LEARNERS: dict[str, LearnerEntry] = {
     "natural-gradient": LearnerEntry(NaturalGradient, "natural_gradient", "epochs"),
 }
 REFERENCES = ("sinusoid", "square-wave", "figure-eight", "corkscrew")
+#: The paper's double-pendulum basis as overrides: 150 Gaussian RBFs at width 1 (what the
+#: REINFORCE reproduction and the SB3 comparison use; the library's default is polynomial).
+PAPER_RBF_BASIS = ("basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0")
 ATTITUDES = ("paper", "rigid-body")
 
 #: Each system's defaults where they differ from ExperimentConfig's (the double pendulum's):

@@ -109,8 +109,7 @@ class ArmFactory(PlantFactory):
 
     def state_names(self) -> tuple[str, ...]:
         """The arm's MultibodyPlant's: ``right_s0_q``, ..., ``right_s0_v``, ...."""
-        plant = self.make_plant(self.true_params()).multibody_plant
-        return tuple(plant.GetStateNames(add_model_instance_prefix=False))
+        return tuple(MakeArmModel().GetStateNames(add_model_instance_prefix=False))
 
     def make_controller(self, params: ArmParams) -> MultibodyLinearizingController:
         """Inverse dynamics of ``params``' rigid-body model (the actuator lag left out)."""
