@@ -14,8 +14,10 @@ least-squares``), and a last ``--reuse`` call prints every figure from their run
 Each learner trains through the main job (``fbl_drake train arm``) into a run folder under
 ``--output`` (default ``bench_output/arm``), whose ``figures/`` hold its own plots; the
 bench adds ``fig2b_tracking_error.png`` (the total l2 error over time and per period of
-ideal, nominal, PPO and least squares on one plot) and ``fig2b_joints.png`` (per-joint
-angle traces).
+ideal, nominal, PPO, least squares and the desired linear system on one plot) and
+``fig2b_joints.png`` (per-joint angle traces). ``tracking_l2_linear`` is the desired linear
+system's own error (the reference chain under the same LQR law): the floor of every
+controller's ``tracking_l2``.
 
 ``wall_s`` is PPO's training time (collection plus updates over all epochs), without the
 held-out evaluations and tracking runs of the main job (``run_wall_s``).
@@ -35,7 +37,7 @@ import math
 from pathlib import Path
 
 from fbl_drake.experiments.config import load_config
-from fbl_drake.experiments.evaluation import Evaluator, track
+from fbl_drake.experiments.evaluation import Evaluator, track_all
 from fbl_drake.experiments.figures import plot_tracking, plot_tracking_error
 from fbl_drake.experiments.train_job import build_problem, format_figures, load_run, run_training
 from fbl_drake.plants import ArmFactory
@@ -68,10 +70,7 @@ def train(
         config, problem, trained = load_run(run_dir)
         figures = json.loads((run_dir / "evaluation.json").read_text(encoding="utf-8"))
         figures = {k: math.inf if v is None else v for k, v in figures.items()}
-        tracking = {
-            c: track(problem, c, trained.theta if c == "learned" else None, config.tracking)
-            for c in ("ideal", "nominal", "learned")
-        }
+        tracking = track_all(problem, trained.theta, config.tracking)
     else:
         config = load_config(overrides=["system=arm", f"learner={learner}", *overrides])
         if (run_dir / "checkpoint.pt").exists():
@@ -140,7 +139,10 @@ def main() -> None:
         for name in ("ideal", "nominal", "learned"):
             emit(f"effort_limit_share_tracking_{name}", tracking[name].share_at_limits(limits))
         results.update(
-            ideal=tracking["ideal"], nominal=tracking["nominal"], ppo=tracking["learned"]
+            ideal=tracking["ideal"],
+            nominal=tracking["nominal"],
+            ppo=tracking["learned"],
+            linear=tracking["linear"],
         )
     if "least-squares" in learners:
         figures, tracking, training = train("least-squares", overrides, args.output, args.reuse)
@@ -155,6 +157,11 @@ def main() -> None:
         results.setdefault("ideal", tracking["ideal"])
         results.setdefault("nominal", tracking["nominal"])
         results["least squares"] = tracking["learned"]
+        results.setdefault("linear", tracking["linear"])
+    # The desired linear system: the floor the reference model and LQR put under every
+    # controller (no law can make the arm track better than the system it linearizes to).
+    results["linear"] = results.pop("linear")  # drawn last, dotted
+    emit("tracking_l2_linear", results["linear"].total_l2_error())
     config = load_config(overrides=["system=arm", *overrides])
     labels = ArmFactory.output_labels
     title = f"arm, square wave (period {config.tracking.period:g} s)"

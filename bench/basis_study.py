@@ -31,7 +31,7 @@ from fbl_drake.analysis import excitation_of_distribution
 from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.analysis_job import optimum_comparison
 from fbl_drake.experiments.config import load_config
-from fbl_drake.experiments.evaluation import track
+from fbl_drake.experiments.evaluation import track_all
 from fbl_drake.experiments.train_job import (
     build_problem,
     build_worker,
@@ -137,10 +137,7 @@ def measure(
         num_heldout=300 if quick else 5000,
         seed=seed,
     )
-    tracking = {
-        c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
-        for c in ("ideal", "learned")
-    }
+    tracking = track_all(problem, learner.theta, config.tracking, ("ideal", "learned"))
     states = problem.state_box.sample(rng, 50 if quick else 500)
     v = rng.uniform(-0.5, 0.5, (len(states), problem.num_inputs))
     row = Row(

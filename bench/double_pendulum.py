@@ -15,7 +15,7 @@ import numpy as np
 
 from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.config import PAPER_RBF_BASIS, load_config
-from fbl_drake.experiments.evaluation import Evaluator, track
+from fbl_drake.experiments.evaluation import Evaluator, track_all
 from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
 
 SMOKE = [
@@ -48,10 +48,7 @@ def run_learner(
     rollouts = sum(h["rollouts"] for h in history)
     evaluator = Evaluator(problem, config.evaluation)
     losses = evaluator.evaluate(learner.theta)
-    tracking = {
-        c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
-        for c in ("ideal", "nominal", "learned")
-    }
+    tracking = track_all(problem, learner.theta, config.tracking)
     figures = {
         "wall_s": wall,
         "rollouts_per_s": rollouts / wall,

@@ -10,10 +10,11 @@ scaling, tracking of the figure-eight and the corkscrew, the paper's Fig. 3. Pri
     python bench/quadrotor.py --curves A B C --output D  # Fig. 3b of the curves they saved
 
 Figures (``--output``, default ``bench_output/quadrotor``): ``fig3a_<reference>.png``, the
-3-D paths of desired, ideal, nominal, least squares and PPO at scale 0.6 (or the middle
-scale given), and ``fig3b_learning_curves.png``, PPO's held-out normalised loss per epoch
-for every scaling on one plot: the raw held-out loss l (the same held-out set for every
-scaling), so that a better nominal model starts lower, with each scaling's nominal loss
+3-D paths of desired, ideal, nominal, least squares, PPO and the desired linear system
+(``rms_linear``: the reference chain under the same LQR law, every controller's floor) at
+scale 0.6 (or the middle scale given), and ``fig3b_learning_curves.png``, PPO's held-out
+normalised loss per epoch for every scaling on one plot: the raw held-out loss l (the same
+held-out set for every scaling), so that a better nominal model starts lower, with each scaling's nominal loss
 dashed. Each scaling's curve is also saved as ``curve_scale_<S>.json`` (epochs, held-out
 losses, the nominal's), so that runs of one scaling each can be drawn on one plot
 afterwards (``--curves``).
@@ -40,7 +41,7 @@ import numpy as np
 
 from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.config import load_config
-from fbl_drake.experiments.evaluation import Evaluator, track
+from fbl_drake.experiments.evaluation import Evaluator, track, track_linear_reference
 from fbl_drake.experiments.figures import plot_tracking_3d
 from fbl_drake.experiments.train_job import (
     build_problem,
@@ -188,7 +189,9 @@ def main() -> None:
             }
             if ppo_problem is not None:
                 results["ppo"] = track(ppo_problem, "learned", ppo.theta, tracking)
-            for name, key in (("ideal", "ideal"), ("nominal", "nominal"), ("least squares", "ls")):
+            results["linear"] = track_linear_reference(problem, tracking)  # the floor
+            named = (("ideal", "ideal"), ("nominal", "nominal"), ("least squares", "ls"))
+            for name, key in (*named, ("linear", "linear")):
                 emit(f"{tag}.{reference}.rms_{key}", results[name].rms_error)
             if "ppo" in results:
                 emit(f"{tag}.{reference}.rms_ppo", results["ppo"].rms_error)

@@ -40,7 +40,7 @@ from fbl_drake.experiments.animation import (
     write_tracking_animation,
 )
 from fbl_drake.experiments.config import EvaluationConfig, TrackingConfig
-from fbl_drake.experiments.evaluation import Evaluator, track
+from fbl_drake.experiments.evaluation import Evaluator, track_all
 from fbl_drake.experiments.figures import plot_tracking
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
 from fbl_drake.learning.problem import LinearizationProblem
@@ -164,10 +164,7 @@ def main(argv=None) -> None:
     tracking = TrackingConfig(
         reference="sinusoid", amplitude=1.0, duration=3.0 if args.quick else 10.0
     )
-    results = {
-        c: track(problem, c, learner.theta if c == "learned" else None, tracking)
-        for c in ("ideal", "nominal", "learned")
-    }
+    results = track_all(problem, learner.theta, tracking)
     for name, result in results.items():
         print(f"tracking_rms_{name}: {result.rms_error:.6g}")
     figure = plot_tracking(

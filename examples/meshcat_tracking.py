@@ -26,7 +26,7 @@ from pathlib import Path
 
 from fbl_drake.experiments.animation import DRAWINGS, write_tracking_animation
 from fbl_drake.experiments.config import LEARNERS, load_config
-from fbl_drake.experiments.evaluation import track
+from fbl_drake.experiments.evaluation import track_all
 from fbl_drake.experiments.train_job import build_problem, make_learner, write_tracking_figures
 from fbl_drake.plants import PLANT_FACTORIES
 
@@ -68,10 +68,7 @@ def main(argv=None) -> None:
     learner = make_learner(config, problem)
     learner.learn()
 
-    results = {
-        c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
-        for c in ("ideal", "nominal", "learned")
-    }
+    results = track_all(problem, learner.theta, config.tracking)
     for name, result in results.items():
         print(f"tracking_rms_{name}: {result.rms_error:.6g}")
     stem = output / f"tracking_{config.tracking.reference}"

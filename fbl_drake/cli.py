@@ -214,17 +214,14 @@ def _workers_overrides(
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from fbl_drake.experiments.evaluation import Evaluator, track, tracking_figures
+    from fbl_drake.experiments.evaluation import Evaluator, track_all, tracking_figures
     from fbl_drake.experiments.train_job import format_figures, load_run
 
     config, problem, learner = load_run(args.run, tuple(args.overrides))
     losses = Evaluator(problem, config.evaluation, learned_worker=learner.worker).evaluate(
         learner.theta
     )
-    results = {
-        c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
-        for c in ("ideal", "nominal", "learned")
-    }
+    results = track_all(problem, learner.theta, config.tracking)
     factory = problem.factory
     figures = losses.figures()
     figures.update(tracking_figures(results, factory.tracking_outputs, factory.effort_limits))
@@ -233,7 +230,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _track(args: argparse.Namespace) -> int:
-    from fbl_drake.experiments.evaluation import track, tracking_figures
+    from fbl_drake.experiments.evaluation import track_all, tracking_figures
     from fbl_drake.experiments.train_job import format_figures, load_run, write_tracking_figures
 
     overrides = list(args.overrides)
@@ -242,10 +239,7 @@ def _track(args: argparse.Namespace) -> int:
     if args.duration is not None:
         overrides.append(f"tracking.duration={args.duration}")
     config, problem, learner = load_run(args.run, tuple(overrides))
-    results = {
-        c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
-        for c in ("ideal", "nominal", "learned")
-    }
+    results = track_all(problem, learner.theta, config.tracking)
     stem = args.run / "figures" / f"tracking_{config.tracking.reference}"
     for path in write_tracking_figures(problem, config, results, stem):
         print(f"figure: {path}")

@@ -250,6 +250,47 @@ def test_a_scheduled_sigma_follows_the_shared_schedule(problem):
     assert not learner.actor_critic.log_std.requires_grad
 
 
+def test_a_scheduled_learning_rate_reaches_both_optimisers(problem):
+    learner = make(
+        problem,
+        seed=3,
+        learning_rate=2e-3,
+        learning_rate_final=5e-4,
+        learning_rate_schedule="linear",
+        value_learning_rate=4e-3,
+        epochs=3,
+    )
+    for epoch, expected in enumerate((2e-3, 1.25e-3, 5e-4)):
+        learner.learn(epoch + 1)
+        assert learner.history[-1]["learning_rate"] == pytest.approx(expected)
+        policy_lr = learner.actor_critic.policy_optimizer.param_groups[0]["lr"]
+        value_lr = learner.actor_critic.value_optimizer.param_groups[0]["lr"]
+        assert policy_lr == pytest.approx(expected)
+        assert value_lr == pytest.approx(2 * expected)  # the configured 2:1 ratio kept
+
+
+def test_a_constant_learning_rate_is_the_configured_one(problem):
+    learner = make(problem, seed=3, learning_rate=2e-3, learning_rate_final=5e-4, epochs=2)
+    learner.learn()
+    assert [h["learning_rate"] for h in learner.history] == [2e-3, 2e-3]
+
+
+def test_target_kl_stops_the_update_at_the_first_minibatch_beyond_it(problem):
+    # The first minibatch is scored at the behaviour policy itself (KL 0) and always steps;
+    # a tiny target stops at the next one, no target runs every pass.
+    stopped = make(problem, seed=3, target_kl=1e-12, epochs=1)
+    stopped.learn()
+    assert stopped.history[-1]["optimiser_steps"] == 1
+    assert stopped.history[-1]["kl_stopped"] == 1
+    free = make(problem, seed=3, epochs=1)
+    free.learn()
+    transitions = free.history[-1]["transitions"]
+    per_pass = math.ceil(transitions / SMALL["minibatch_size"])
+    assert free.history[-1]["optimiser_steps"] == SMALL["optimisation_epochs"] * per_pass
+    assert free.history[-1]["kl_stopped"] == 0
+    assert not np.array_equal(stopped.theta, free.theta)
+
+
 # Determinism, checkpoints, resume -----------------------------------------------------------
 
 
@@ -277,13 +318,14 @@ def test_checkpoint_round_trip_restores_every_piece_of_state(problem, tmp_path):
 
 @pytest.mark.parametrize("stop_at", [1, 2])
 def test_a_resumed_run_gives_exactly_the_uninterrupted_numbers(problem, tmp_path, stop_at):
-    full = make(problem, seed=5, epochs=3)
+    schedule = {"learning_rate_schedule": "linear", "learning_rate_final": 2e-4}
+    full = make(problem, seed=5, epochs=3, **schedule)
     full.learn()
     path = tmp_path / "checkpoint.pt"
-    interrupted = make(problem, seed=5, epochs=3)
+    interrupted = make(problem, seed=5, epochs=3, **schedule)
     interrupted.learn(callback=lambda lr, m: lr.epoch < stop_at, checkpoint_path=path)
     assert interrupted.epoch == stop_at
-    resumed = make(problem, seed=5, epochs=3)
+    resumed = make(problem, seed=5, epochs=3, **schedule)
     resumed.load(path)
     resumed.learn()
     np.testing.assert_array_equal(resumed.theta, full.theta)
@@ -311,6 +353,10 @@ def test_a_resumed_run_gives_exactly_the_uninterrupted_numbers(problem, tmp_path
         ({"max_grad_norm": 0.0}, "ppo.max_grad_norm"),
         ({"entropy_coefficient": -1.0}, "ppo.entropy_coefficient"),
         ({"sigma_schedule": "cosine"}, "ppo.sigma_schedule"),
+        ({"learning_rate_final": 0.0}, "ppo.learning_rate_final"),
+        ({"target_kl": 0.0}, "ppo.target_kl"),
+        ({"target_kl": math.nan}, "ppo.target_kl"),
+        ({"learning_rate_schedule": "cosine"}, "ppo.learning_rate_schedule"),
         ({"value_hidden_sizes": []}, "ppo.value_hidden_sizes"),
     ],
 )

@@ -388,3 +388,55 @@ def test_build_rejects_bad_sizes(factory, reference):
         _tracking(factory, reference, source=ConstantVectorSource(np.zeros(4)))
     with pytest.raises(ValueError, match="state_cost"):
         _tracking(factory, reference, state_cost=0.0)
+
+
+# ------------------------------------------------------------- the desired linear system
+
+
+@pytest.fixture(scope="module")
+def dp_problem():
+    from fbl_drake.experiments.config import load_config
+    from fbl_drake.experiments.train_job import build_problem
+
+    config = load_config(overrides=["tracking.duration=4"])
+    return build_problem(config), config.tracking
+
+
+def test_the_linear_reference_run_is_the_lqr_closed_loop_of_the_chain(dp_problem):
+    """A constant set point and an initial error: y_k is the y slots of
+    (Abar - Bbar K)^k xi_0 plus the set point, computed here by matrix powers."""
+    import dataclasses
+
+    from fbl_drake.experiments.evaluation import track_linear_reference
+
+    problem, tracking = dp_problem
+    config = dataclasses.replace(
+        tracking, reference="square-wave", amplitude=0.0, offset=0.3, initial_error=0.2
+    )
+    result = track_linear_reference(problem, config)
+    reference = problem.reference
+    K = LqrTrackingLaw(reference, config.state_cost, config.input_cost).K
+    closed = reference.Abar - reference.Bbar @ K
+    error = np.zeros(reference.num_xi)
+    error[[0, 2]] = 0.2
+    expected = np.array(
+        [(np.linalg.matrix_power(closed, k) @ error)[[0, 2]] for k in range(len(result.times))]
+    )
+    np.testing.assert_allclose(result.y - result.y_desired, expected, atol=1e-12)
+    np.testing.assert_allclose(result.y_desired, 0.3 + np.zeros_like(result.y_desired))
+    assert result.times[-1] == pytest.approx(config.duration)
+    assert result.u is None and not result.diverged
+
+
+def test_the_linear_reference_is_the_floor_under_the_ideal_controller(dp_problem):
+    from fbl_drake.experiments.evaluation import track_all, tracking_figures
+
+    problem, tracking = dp_problem
+    results = track_all(problem, None, tracking, ("ideal", "linear"))
+    linear, ideal = results["linear"], results["ideal"]
+    np.testing.assert_array_equal(linear.times, ideal.times)
+    np.testing.assert_allclose(linear.y_desired, ideal.y_desired, atol=1e-12)
+    # The ideal law linearizes up to the hold's residual: close to, and above, the floor.
+    assert linear.total_l2_error() < ideal.total_l2_error() < 20 * linear.total_l2_error()
+    figures = tracking_figures(results, effort_limits=np.ones(2))
+    assert "tracking_l2_linear" in figures and "effort_limit_share_linear" not in figures

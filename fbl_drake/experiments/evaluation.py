@@ -18,6 +18,7 @@ from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import RolloutWorker
 from fbl_drake.systems.corkscrew_reference import CorkscrewReference
 from fbl_drake.systems.figure_eight_reference import FigureEightReference
+from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
 from fbl_drake.systems.sinusoid_reference import SinusoidReference
 from fbl_drake.systems.square_wave_reference import SquareWaveReference
 
@@ -168,6 +169,62 @@ def track(
     )
 
 
+def track_linear_reference(problem: LinearizationProblem, config: TrackingConfig) -> TrackingResult:
+    """The desired linear system's own tracking run: the sampled chain of integrators
+    xi_{k+1} = Abar xi_k + Bbar v_k under the same LQR law, reference and start as
+    :func:`track`, i.e. what a perfectly linearized plant does (the paper's Fig. 2b
+    "desired linear system"). Its error is the floor that the reference model and the LQR
+    weights put under every controller's: no linearizing law can track better than the
+    system it makes the plant into."""
+    source = make_reference_source(problem, config)
+    law = LqrTrackingLaw(problem.reference, config.state_cost, config.input_cost)
+    source_context = source.CreateDefaultContext()
+    xi_d_port, feedforward_port = source.GetOutputPort("xi_d"), source.GetOutputPort("feedforward")
+    reference = problem.reference
+    gamma = problem.factory.relative_degree
+    y_slots = np.cumsum((0,) + tuple(gamma[:-1]))
+    dt = reference.dt
+    num = int(math.floor(config.duration / dt + 1e-9)) + 1
+    times = dt * np.arange(num)
+    xi = np.zeros((num, reference.num_xi))
+    xi_d = np.zeros_like(xi)
+    v = np.zeros((num, reference.num_inputs))
+    for k, t in enumerate(times):
+        source_context.SetTime(float(t))
+        xi_d[k] = xi_d_port.Eval(source_context)
+        if k == 0:
+            xi[0] = xi_d[0]
+            xi[0, y_slots] += config.initial_error
+        v[k] = feedforward_port.Eval(source_context) - law.K @ (xi[k] - xi_d[k])
+        if k + 1 < num:
+            xi[k + 1] = reference.Abar @ xi[k] + reference.Bbar @ v[k]
+    y, y_desired = xi[:, y_slots], xi_d[:, y_slots]
+    outputs = problem.factory.tracking_outputs
+    scored = slice(None) if outputs is None else list(outputs)
+    rms_error = float(np.sqrt(np.mean((y[:, scored] - y_desired[:, scored]) ** 2)))
+    return TrackingResult(times, y, y_desired, rms_error, False)
+
+
+#: The controllers :func:`track_all` runs, in order; ``linear`` is the desired linear system.
+TRACKED = ("ideal", "nominal", "learned", "linear")
+
+
+def track_all(
+    problem: LinearizationProblem,
+    theta: np.ndarray | None,
+    config: TrackingConfig,
+    controllers: tuple[str, ...] = TRACKED,
+) -> dict[str, TrackingResult]:
+    """Tracking runs of ``controllers`` (``ideal``, ``nominal``, ``learned`` with ``theta``,
+    and ``linear``: :func:`track_linear_reference`), by name."""
+    return {
+        c: track_linear_reference(problem, config)
+        if c == "linear"
+        else track(problem, c, theta if c == "learned" else None, config)
+        for c in controllers
+    }
+
+
 def tracking_figures(
     results: dict[str, TrackingResult],
     outputs: tuple[int, ...] | None = None,
@@ -183,5 +240,7 @@ def tracking_figures(
         figures[f"tracking_l2_{name}"] = result.total_l2_error(outputs)
     if effort_limits is not None:
         for name, result in results.items():
+            if result.u is None:  # the desired linear system has no plant input
+                continue
             figures[f"effort_limit_share_{name}"] = result.share_at_limits(effort_limits)
     return figures

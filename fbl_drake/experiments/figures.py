@@ -12,6 +12,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from fbl_drake.diagrams.tracking_diagram import TrackingResult  # noqa: E402
 
+#: How a controller's curve is drawn beyond matplotlib's colour cycle: the desired linear
+#: system (``linear``, the floor of every controller) dotted grey, as in the paper's Fig. 2b.
+LINE_STYLES = {"linear": {"color": "0.35", "ls": ":", "lw": 1.6}}
+#: Legend names where the result's key is terse.
+LINE_NAMES = {"linear": "desired linear system"}
+
+
+def _name(name: str) -> str:
+    return LINE_NAMES.get(name, name)
+
 
 def plot_learning_curve(
     history: Sequence[Mapping[str, float]], nominal_loss: float, path: str | Path, title: str = ""
@@ -57,11 +67,11 @@ def plot_tracking(
         ax.plot(first.times, first.y_desired[:, j], "k--", lw=1.5, label="desired")
         for name, result in results.items():
             label = (
-                f"{name} (RMS {result.rms_error:.3g})"
+                f"{_name(name)} (RMS {result.rms_error:.3g})"
                 if not result.diverged
-                else f"{name} (diverged)"
+                else f"{_name(name)} (diverged)"
             )
-            ax.plot(result.times, result.y[:, j], label=label)
+            ax.plot(result.times, result.y[:, j], label=label, **LINE_STYLES.get(name, {}))
         low, high = float(first.y_desired[:, j].min()), float(first.y_desired[:, j].max())
         pad = max(high - low, 1.0)  # room for a controller that leaves the reference
         ax.set_ylim(low - pad, high + pad)
@@ -98,9 +108,12 @@ def plot_tracking_3d(
         inside = np.all((y >= low - margin) & (y <= high + margin), axis=1)
         shown = y[: int(np.argmin(inside)) if not inside.all() else len(y)]
         label = (
-            f"{name} (diverged)" if result.diverged else f"{name} (RMS {result.rms_error:.3g} m)"
+            f"{_name(name)} (diverged)"
+            if result.diverged
+            else f"{_name(name)} (RMS {result.rms_error:.3g} m)"
         )
-        ax.plot(shown[:, 0], shown[:, 1], shown[:, 2], lw=1.2, label=label)
+        style = {"lw": 1.2, **LINE_STYLES.get(name, {})}
+        ax.plot(shown[:, 0], shown[:, 1], shown[:, 2], label=label, **style)
     ax.set_xlim(low[0] - margin[0], high[0] + margin[0])
     ax.set_ylim(low[1] - margin[1], high[1] + margin[1])
     ax.set_zlim(low[2] - margin[2], high[2] + margin[2])
@@ -132,8 +145,10 @@ def plot_tracking_error(
     ax = axes[0, 0]
     for name, result in results.items():
         total = result.total_l2_error(scored)
-        label = f"{name} (diverged)" if result.diverged else f"{name} (total {total:.3g})"
-        ax.plot(result.times, result.error_norms(scored), label=label)
+        label = (
+            f"{_name(name)} (diverged)" if result.diverged else f"{_name(name)} (total {total:.3g})"
+        )
+        ax.plot(result.times, result.error_norms(scored), label=label, **LINE_STYLES.get(name, {}))
     ax.set_yscale("log")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("||y - y_d||_2")
@@ -151,7 +166,11 @@ def plot_tracking_error(
             ]
             shown = [t if np.isfinite(t) else np.nan for t in totals]
             ax.bar(
-                np.arange(count) + (i - (len(results) - 1) / 2) * width, shown, width, label=name
+                np.arange(count) + (i - (len(results) - 1) / 2) * width,
+                shown,
+                width,
+                label=_name(name),
+                **({"color": LINE_STYLES[name]["color"]} if name in LINE_STYLES else {}),
             )
         ax.set_xticks(np.arange(count), [f"{k + 1}" for k in range(count)])
         ax.set_xlabel(f"square-wave period ({period:g} s each)")

@@ -23,7 +23,7 @@ from fbl_drake.experiments.evaluation import (
     Evaluator,
     LossEvaluation,
     build_tracking,
-    track,
+    track_all,
     tracking_figures,
 )
 from fbl_drake.experiments.figures import (
@@ -269,10 +269,7 @@ def _train_and_evaluate(
     bar.close()
 
     losses = evaluator.evaluate(learner.theta)
-    tracking = {
-        c: track(problem, c, learner.theta if c == "learned" else None, config.tracking)
-        for c in ("ideal", "nominal", "learned")
-    }
+    tracking = track_all(problem, learner.theta, config.tracking)
     excitation = None
     if isinstance(problem.parameterization, LinearCorrection):
         # Persistency of excitation of the basis under X x V (one block of the Hessian of P).

@@ -15,7 +15,7 @@ from fbl_drake.bases.mlp_correction import FlatMlp
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.problem import LinearizationProblem
-from fbl_drake.learning.reinforce import SIGMA_SCHEDULES, sigma_at
+from fbl_drake.learning.reinforce import SIGMA_SCHEDULES, scheduled, sigma_at
 from fbl_drake.learning.rollout_batch import RolloutBatch
 from fbl_drake.learning.rollout_worker import RolloutWorker
 
@@ -36,6 +36,7 @@ UPDATE_METRICS = (
     "approx_kl",
     "entropy",
     "optimiser_steps",
+    "kl_stopped",
 )
 
 
@@ -56,7 +57,11 @@ class PPOConfig:
         sigma_final: its value at the last epoch (scheduled sigma only).
         sigma_schedule: ``learned`` (a log-std parameter per input, trained with theta),
             ``constant``, ``linear`` or ``exponential``.
-        learning_rate: Adam's step size for theta (and the log-std).
+        learning_rate: Adam's step size for theta (and the log-std) at the first epoch.
+        learning_rate_final: the step size at the last epoch (scheduled step size only).
+        learning_rate_schedule: ``constant``, ``linear`` or ``exponential``, from
+            ``learning_rate`` to ``learning_rate_final`` over ``epochs``; the value
+            function's step size follows in proportion.
         value_learning_rate: Adam's step size for the value function.
         gamma: the discount. 0 credits each action with its own step's loss only, which is
             exact here: l_k depends only on x_k and u_k (DESIGN §8: 0.99 plateaus at
@@ -70,6 +75,9 @@ class PPOConfig:
         entropy_coefficient: weight of the policy's entropy bonus (learned sigma only).
         max_grad_norm: gradients are clipped to this norm, for the policy and the value
             function separately.
+        target_kl: early stopping of an update (as SB3 and CleanRL): the optimisation passes
+            stop at the first minibatch whose approximate KL divergence from the behaviour
+            policy exceeds 1.5 x this (``.inf``, the default: never).
         normalize_advantages: standardise advantages over the batch.
         value_hidden_sizes: hidden widths of the value function's tanh MLP.
     """
@@ -80,6 +88,8 @@ class PPOConfig:
     sigma_final: float = 1.0
     sigma_schedule: str = "learned"
     learning_rate: float = 1e-3
+    learning_rate_final: float = 1e-3
+    learning_rate_schedule: str = "constant"
     value_learning_rate: float = 1e-3
     gamma: float = 0.0
     gae_lambda: float = 0.95
@@ -88,6 +98,7 @@ class PPOConfig:
     minibatch_size: int = 625
     entropy_coefficient: float = 0.0
     max_grad_norm: float = 0.5
+    target_kl: float = math.inf
     normalize_advantages: bool = True
     value_hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
 
@@ -99,7 +110,13 @@ class PPOConfig:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ValueError(f"ppo.{name} must be an integer >= 1, got {value!r}")
-        for name in ("sigma", "sigma_final", "learning_rate", "value_learning_rate"):
+        for name in (
+            "sigma",
+            "sigma_final",
+            "learning_rate",
+            "learning_rate_final",
+            "value_learning_rate",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ppo.{name} must be finite and > 0, got {value!r}")
@@ -117,9 +134,18 @@ class PPOConfig:
             raise ValueError(
                 f"ppo.max_grad_norm must be finite and > 0, got {self.max_grad_norm!r}"
             )
+        if not (self.target_kl > 0):  # also catches NaN; .inf turns it off
+            raise ValueError(
+                f"ppo.target_kl must be > 0 (.inf: no early stop), got {self.target_kl!r}"
+            )
         if not (math.isfinite(self.entropy_coefficient) and self.entropy_coefficient >= 0):
             raise ValueError(
                 f"ppo.entropy_coefficient must be finite and >= 0, got {self.entropy_coefficient!r}"
+            )
+        if self.learning_rate_schedule not in SIGMA_SCHEDULES:
+            raise ValueError(
+                f"ppo.learning_rate_schedule {self.learning_rate_schedule!r} not in "
+                f"{SIGMA_SCHEDULES}"
             )
         if self.sigma_schedule not in PPO_SIGMA_SCHEDULES:
             raise ValueError(
@@ -310,6 +336,15 @@ class ActorCritic:
         """The policy's current standard deviations (q,)."""
         return np.exp(self.log_std.detach().numpy()).copy()
 
+    def set_learning_rate(self, learning_rate: float) -> None:
+        """Set the policy's Adam step size, and the value function's in proportion (its
+        configured ratio to ``config.learning_rate``)."""
+        ratio = self.config.value_learning_rate / self.config.learning_rate
+        for group in self.policy_optimizer.param_groups:
+            group["lr"] = learning_rate
+        for group in self.value_optimizer.param_groups:
+            group["lr"] = learning_rate * ratio
+
     def update(
         self,
         batch: RolloutBatch,
@@ -397,12 +432,18 @@ class ActorCritic:
             loss_start = float(policy_loss(slice(None))[0])
         policy_params = self.policy_optimizer.param_groups[0]["params"]
         sums = {"policy_loss": 0.0, "value_loss": 0.0, "grad_norm": 0.0, "clip_fraction": 0.0}
-        steps = 0
+        steps, kl_stopped = 0, False
         for _ in range(cfg.optimisation_epochs):
             order = torch.from_numpy(rng.permutation(T))
             for start in range(0, T, cfg.minibatch_size):
                 index = order[start : start + cfg.minibatch_size]
                 surrogate, log_ratio = policy_loss(index)
+                if math.isfinite(cfg.target_kl):
+                    with torch.no_grad():
+                        kl = float(torch.mean(torch.exp(log_ratio) - 1.0 - log_ratio))
+                    if kl > 1.5 * cfg.target_kl:
+                        kl_stopped = True
+                        break
                 entropy = gaussian_entropy(self.log_std)
                 critic_loss = value_loss(self.value(value_inputs[index]), ret_t[index])
                 self.policy_optimizer.zero_grad()
@@ -421,10 +462,12 @@ class ActorCritic:
                 sums["grad_norm"] += float(grad_norm)
                 sums["clip_fraction"] += float(clipped.mean())
                 steps += 1
+            if kl_stopped:
+                break
         with torch.no_grad():
             loss_end, log_ratio = policy_loss(slice(None))
             approx_kl = float(torch.mean(torch.exp(log_ratio) - 1.0 - log_ratio))
-        metrics = {k: s / steps for k, s in sums.items()}
+        metrics = {k: s / steps if steps else math.nan for k, s in sums.items()}
         metrics.update(
             {
                 "sigma": float(np.mean(self.sigma())),
@@ -433,6 +476,7 @@ class ActorCritic:
                 "approx_kl": approx_kl,
                 "entropy": float(gaussian_entropy(self.log_std.detach())),
                 "optimiser_steps": steps,
+                "kl_stopped": int(kl_stopped),
             }
         )
         return self.theta.detach().numpy().copy(), metrics
@@ -516,11 +560,26 @@ class PPO(Learner):
     def noise_std(self) -> np.ndarray:
         return self.sigma()
 
+    def learning_rate(self) -> float:
+        """This epoch's step size for theta (``config.learning_rate_schedule``)."""
+        cfg = self.config
+        return scheduled(
+            cfg.learning_rate_schedule,
+            cfg.learning_rate,
+            cfg.learning_rate_final,
+            self.epoch,
+            self.planned_epochs,
+        )
+
     def update(self, batch: RolloutBatch) -> dict[str, float]:
-        """One PPO update on the batch of the last :meth:`collect_rollouts`."""
+        """One PPO update on the batch of the last :meth:`collect_rollouts`, at this
+        epoch's step size."""
+        learning_rate = self.learning_rate()
+        self.actor_critic.set_learning_rate(learning_rate)
         self.theta, metrics = self.actor_critic.update(
             batch, self.theta, self.behaviour_theta, self.behaviour_noise_std, self.rng
         )
+        metrics["learning_rate"] = learning_rate
         return metrics
 
     def _extra_state(self) -> dict[str, Any]:

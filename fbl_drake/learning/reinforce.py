@@ -70,15 +70,22 @@ class SigmaSchedule(Protocol):
     sigma_schedule: str
 
 
+def scheduled(schedule: str, start: float, final: float, epoch: int, epochs: int) -> float:
+    """A value going from ``start`` at epoch 0 to ``final`` at epoch ``epochs - 1`` (held
+    there after): ``linear``, ``exponential`` (geometric) or ``constant`` (``start``; also
+    for an unknown schedule)."""
+    fraction = 0.0 if epochs <= 1 else min(epoch / (epochs - 1), 1.0)
+    if schedule == "linear":
+        return start + fraction * (final - start)
+    if schedule == "exponential":
+        return start * (final / start) ** fraction
+    return start
+
+
 def sigma_at(config: SigmaSchedule, epoch: int, epochs: int) -> float:
     """The exploration standard deviation at ``epoch`` of ``epochs`` (``constant`` or an
     unknown schedule: ``config.sigma``)."""
-    fraction = 0.0 if epochs <= 1 else min(epoch / (epochs - 1), 1.0)
-    if config.sigma_schedule == "linear":
-        return config.sigma + fraction * (config.sigma_final - config.sigma)
-    if config.sigma_schedule == "exponential":
-        return config.sigma * (config.sigma_final / config.sigma) ** fraction
-    return config.sigma
+    return scheduled(config.sigma_schedule, config.sigma, config.sigma_final, epoch, epochs)
 
 
 class Reinforce(Learner):
