@@ -123,7 +123,8 @@ def test_quadrotor_bench_runs_in_quick_mode(tmp_path):
         for name in ("ppo_wall_s", "ppo_normalised_loss", "ls_normalised_loss", "ls_transitions")
     }
     for reference in ("figure_eight", "corkscrew"):
-        expected |= {f"scale_0.6.{reference}.rms_{c}" for c in ("ideal", "nominal", "ls", "ppo")}
+        controllers = ("ideal", "nominal", "ls", "ppo", "linear")
+        expected |= {f"scale_0.6.{reference}.rms_{c}" for c in controllers}
     assert expected <= names, expected - names
     for name in ("fig3a_figure_eight.png", "fig3a_corkscrew.png", "fig3b_learning_curves.png"):
         assert (tmp_path / "figs" / name).read_bytes().startswith(b"\x89PNG"), name
@@ -186,7 +187,7 @@ def test_arm_bench_runs_in_quick_mode(tmp_path):
     expected = {
         "wall_s", "transitions_per_s", "normalised_loss", "gap_closed", "tracking_l2_ideal",
         "tracking_l2_nominal", "tracking_l2_learned", "ls_normalised_loss", "tracking_l2_ls",
-        "effort_limit_share",
+        "effort_limit_share", "tracking_l2_linear",
     }  # fmt: skip
     assert expected <= set(figures), expected - set(figures)
     assert 0 <= float(figures["effort_limit_share"]) <= 1
