@@ -36,7 +36,7 @@ import json
 import math
 from pathlib import Path
 
-from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.config import load_config, process_worker_overrides
 from fbl_drake.experiments.evaluation import Evaluator, track_all
 from fbl_drake.experiments.figures import plot_tracking, plot_tracking_error
 from fbl_drake.experiments.train_job import build_problem, format_figures, load_run, run_training
@@ -108,8 +108,7 @@ def main() -> None:
     parser.add_argument("-o", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
     overrides = (QUICK if args.quick else []) + list(args.overrides)
-    if args.workers > 1:
-        overrides += ["workers.backend=process", f"workers.num_workers={args.workers}"]
+    overrides += process_worker_overrides(args.workers)
     args.output.mkdir(parents=True, exist_ok=True)
 
     learners = [name.strip() for name in args.learners.split(",") if name.strip()]

@@ -30,7 +30,7 @@ import numpy as np
 from fbl_drake.analysis import excitation_of_distribution
 from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.analysis_job import optimum_comparison
-from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.config import load_config, process_worker_overrides
 from fbl_drake.experiments.evaluation import track_all
 from fbl_drake.experiments.train_job import (
     build_problem,
@@ -223,8 +223,7 @@ def main() -> None:
         parser.error(f"--only {unknown}: not candidates of {args.system}: {sorted(candidates)}")
     labels = args.only or (QUICK_CANDIDATES[args.system] if args.quick else tuple(candidates))
     base = [f"system={args.system}"] + (QUICK if args.quick else []) + list(args.overrides)
-    if args.workers > 1:
-        base += ["workers.backend=process", f"workers.num_workers={args.workers}"]
+    base += process_worker_overrides(args.workers)
     rows, baselines = [], {}
     for label in labels:
         row, baselines = measure(

@@ -40,7 +40,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from fbl_drake.cli import add_config_options
-from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.config import load_config, process_worker_overrides
 from fbl_drake.experiments.evaluation import Evaluator, track, track_linear_reference
 from fbl_drake.experiments.figures import plot_tracking_3d
 from fbl_drake.experiments.train_job import (
@@ -158,8 +158,7 @@ def main() -> None:
         ppo_problem = None
         if not args.no_ppo:
             ppo_overrides = overrides + ["learner=ppo"]  # the MLP: the system's PPO default
-            if args.workers > 1:
-                ppo_overrides += ["workers.backend=process", f"workers.num_workers={args.workers}"]
+            ppo_overrides += process_worker_overrides(args.workers)
             if args.ppo_epochs:
                 ppo_overrides.append(f"ppo.epochs={args.ppo_epochs}")
             ppo_config = load_config(args.config, ppo_overrides)

@@ -127,3 +127,36 @@ def test_train_on_ray_prints_the_serial_run(local_ray, tmp_path):
     assert figures_of(ray_stdout) == figures_of(serial_stdout)
     assert metrics_of(ray_run) == metrics_of(serial)
     assert ray.is_initialized(), "a Ray instance the worker did not start is left running"
+
+
+class _Stop(Exception):
+    pass
+
+
+@pytest.mark.parametrize(
+    ("given", "environment", "expected"),
+    [
+        (None, "ray://head:10001", "ray://head:10001"),  # as ray.init: RAY_ADDRESS
+        ("auto", "ray://head:10001", "auto"),  # an address given wins
+        (None, None, "local"),  # neither: a new local instance
+    ],
+)
+def test_the_address_comes_from_the_argument_then_ray_address(
+    problem, monkeypatch, given, environment, expected
+):
+    calls = []
+
+    def fake_init(**options):
+        calls.append(options)
+        raise _Stop
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", fake_init)
+    if environment is None:
+        monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    else:
+        monkeypatch.setenv("RAY_ADDRESS", environment)
+    with pytest.raises(_Stop):
+        RayRolloutWorker(problem, 2, address=given)
+    assert calls[0]["address"] == expected
+    assert ("num_cpus" in calls[0]) == (expected == "local")  # a cluster keeps its own

@@ -9,7 +9,7 @@ import multiprocessing
 import pytest
 
 from fbl_drake.cli import main
-from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.config import load_config, process_worker_overrides
 from fbl_drake.experiments.train_job import build_problem, build_worker
 from fbl_drake.learning.checkpoint import load_checkpoint
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker
@@ -157,3 +157,9 @@ def test_a_run_interrupted_under_processes_resumes_under_serial(serial_run, tmp_
     serial_output, serial_stdout = serial_run
     assert figures_of(stdout) == figures_of(serial_stdout)
     assert metrics_of(output) == metrics_of(serial_output)
+
+
+def test_process_worker_overrides_select_processes_beyond_one_worker():
+    assert process_worker_overrides(1) == []
+    workers = load_config(overrides=process_worker_overrides(3)).workers
+    assert (workers.backend, workers.num_workers) == ("process", 3)

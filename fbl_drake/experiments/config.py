@@ -370,6 +370,14 @@ def load_config(
     return config.validate()
 
 
+def process_worker_overrides(num_workers: int) -> list[str]:
+    """The overrides that collect rollouts on ``num_workers`` local processes (none for
+    one: the serial worker), as ``--workers N`` of the command line does."""
+    if num_workers <= 1:
+        return []
+    return ["workers.backend=process", f"workers.num_workers={num_workers}"]
+
+
 def defaults_for(system: str, learner: str | None = None) -> ExperimentConfig:
     """ExperimentConfig's defaults with ``system``'s own (``SYSTEM_DEFAULTS``) applied, then
     those of ``learner`` on it (``SYSTEM_LEARNER_DEFAULTS``; None: the system's default

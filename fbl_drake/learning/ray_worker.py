@@ -47,11 +47,13 @@ class RayRolloutWorker(RolloutWorker):
 
     Ray is used as found: if it is already initialised (``ray.init`` by the caller, or a
     Ray job on a cluster) the actors go there; otherwise this worker connects to
-    ``address`` (an existing cluster, e.g. ``auto`` or ``ray://head:10001``) or, when
-    ``address`` is None, starts a local Ray instance, and shuts down what it started on
-    :meth:`close` (a Ray instance it starts runs its workers at nice 0, not Ray's default
-    15, unless ``RAY_worker_niceness`` says otherwise). On a cluster, fbl-drake (with its dependencies) must be installed on
-    every node, or given through Ray's ``runtime_env``.
+    ``address`` (an existing cluster, e.g. ``auto`` or ``ray://head:10001``; None: the
+    ``RAY_ADDRESS`` environment variable's, as ``ray.init``) or, when neither gives one,
+    starts a local Ray instance, and shuts down what it started on :meth:`close` (a Ray
+    instance it starts runs its workers at nice 0, not Ray's default 15, unless
+    ``RAY_worker_niceness`` says otherwise). On a cluster, fbl-drake (with its
+    dependencies) must be installed on every node, or given through Ray's
+    ``runtime_env``.
 
     Failures, as for processes: an error raised in an actor is raised again here (Ray's
     ``RayTaskError`` is an instance of the original type, whose traceback it carries); an
@@ -62,7 +64,9 @@ class RayRolloutWorker(RolloutWorker):
         problem: the learning problem (pickled once, put in Ray's object store).
         num_workers: the number of actors (>= 1).
         controller: ``learned``, ``nominal`` or ``ideal``.
-        address: an existing cluster's address; None: use the running Ray, else start one.
+        address: an existing cluster's address; None: use the running Ray, else the
+            cluster of the ``RAY_ADDRESS`` environment variable (as ``ray.init``), else
+            start a local instance.
         num_cpus_per_worker: CPUs Ray reserves per actor.
         startup_timeout_s: how long the actors may take to start and build their workers.
         call_timeout_s: an actor that has not answered a call within this many seconds is
@@ -106,6 +110,8 @@ class RayRolloutWorker(RolloutWorker):
             # Ray runs its workers at nice 15 by default, behind everything else on a
             # shared machine; here the actors are the work.
             os.environ.setdefault("RAY_worker_niceness", "0")
+            # As ray.init: no address given, the RAY_ADDRESS environment variable's.
+            address = address or os.environ.get("RAY_ADDRESS") or None
             if address:
                 options["address"] = address
             else:
