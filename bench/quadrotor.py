@@ -14,8 +14,8 @@ Figures (``--output``, default ``bench_output/quadrotor``): ``fig3a_<reference>.
 (``rms_linear``: the reference chain under the same LQR law, every controller's floor) at
 scale 0.6 (or the middle scale given), and ``fig3b_learning_curves.png``, PPO's held-out
 normalised loss per epoch for every scaling on one plot: the raw held-out loss l (the same
-held-out set for every scaling), so that a better nominal model starts lower, with each scaling's nominal loss
-dashed. Each scaling's curve is also saved as ``curve_scale_<S>.json`` (epochs, held-out
+held-out set for every scaling), so that a better nominal model starts lower, with each
+scaling's nominal loss dashed. Each scaling's curve is also saved as ``curve_scale_<S>.json`` (epochs, held-out
 losses, the nominal's), so that runs of one scaling each can be drawn on one plot
 afterwards (``--curves``).
 """

@@ -269,7 +269,7 @@ def SimulateTracking(
     x_log = tracking.loggers["x"].FindLog(context)
     xi_d_log = tracking.loggers["xi_d"].FindLog(context)
     num = min(x_log.num_samples(), xi_d_log.num_samples())
-    y_slots = np.cumsum((0,) + tracking.reference.relative_degree[:-1])
+    y_slots = tracking.reference.y_slots
     times = x_log.sample_times()[:num]
     x = x_log.data()[:, :num].T
     y = tracking.xi_map.xi(x)[:, y_slots]

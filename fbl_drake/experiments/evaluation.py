@@ -148,13 +148,20 @@ def initial_state(
 ) -> np.ndarray:
     """The state whose xi equals the reference's xi_d(0), with ``initial_error`` added to
     every output."""
-    source = tracking.reference_source
-    xi_d0 = source.GetOutputPort("xi_d").Eval(source.CreateDefaultContext())
-    offset = np.zeros_like(xi_d0)
-    offset[np.cumsum((0,) + problem.factory.relative_degree[:-1])] = initial_error
+    xi0 = initial_xi(problem, tracking.reference_source, initial_error)
     box = problem.state_box
     guess = 0.5 * (np.asarray(box.low) + np.asarray(box.high))  # centre of X
-    return problem.xi_map.state_with_xi(xi_d0 + offset, guess)
+    return problem.xi_map.state_with_xi(xi0, guess)
+
+
+def initial_xi(
+    problem: LinearizationProblem, source: LeafSystem, initial_error: float
+) -> np.ndarray:
+    """The reference's xi_d(0) with ``initial_error`` added to every output: where every
+    tracking run starts."""
+    xi0 = np.array(source.GetOutputPort("xi_d").Eval(source.CreateDefaultContext()), float)
+    xi0[problem.reference.y_slots] += initial_error
+    return xi0
 
 
 def track(
@@ -181,20 +188,17 @@ def track_linear_reference(problem: LinearizationProblem, config: TrackingConfig
     source_context = source.CreateDefaultContext()
     xi_d_port, feedforward_port = source.GetOutputPort("xi_d"), source.GetOutputPort("feedforward")
     reference = problem.reference
-    gamma = problem.factory.relative_degree
-    y_slots = np.cumsum((0,) + tuple(gamma[:-1]))
+    y_slots = reference.y_slots
     dt = reference.dt
     num = int(math.floor(config.duration / dt + 1e-9)) + 1
     times = dt * np.arange(num)
     xi = np.zeros((num, reference.num_xi))
+    xi[0] = initial_xi(problem, source, config.initial_error)
     xi_d = np.zeros_like(xi)
     v = np.zeros((num, reference.num_inputs))
     for k, t in enumerate(times):
         source_context.SetTime(float(t))
         xi_d[k] = xi_d_port.Eval(source_context)
-        if k == 0:
-            xi[0] = xi_d[0]
-            xi[0, y_slots] += config.initial_error
         v[k] = feedforward_port.Eval(source_context) - law.K @ (xi[k] - xi_d[k])
         if k + 1 < num:
             xi[k + 1] = reference.Abar @ xi[k] + reference.Bbar @ v[k]

@@ -218,6 +218,13 @@ def gaussian_log_prob(u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor
     return -0.5 * torch.sum(z**2, dim=-1) - torch.sum(log_std) - 0.5 * q * math.log(2 * math.pi)
 
 
+def approximate_kl(log_ratio: torch.Tensor) -> float:
+    """mean(rho - 1 - log rho) with rho = exp(log_ratio): the low-variance estimate of the
+    KL divergence of the behaviour policy from the current one (as SB3, CleanRL)."""
+    with torch.no_grad():
+        return float(torch.mean(torch.exp(log_ratio) - 1.0 - log_ratio))
+
+
 def gaussian_entropy(log_std: torch.Tensor) -> torch.Tensor:
     """Entropy of N(., diag(exp(log_std)²)): sum(log_std) + q/2 log(2 pi e)."""
     return torch.sum(log_std) + 0.5 * log_std.numel() * (1.0 + math.log(2 * math.pi))
@@ -438,12 +445,9 @@ class ActorCritic:
             for start in range(0, T, cfg.minibatch_size):
                 index = order[start : start + cfg.minibatch_size]
                 surrogate, log_ratio = policy_loss(index)
-                if math.isfinite(cfg.target_kl):
-                    with torch.no_grad():
-                        kl = float(torch.mean(torch.exp(log_ratio) - 1.0 - log_ratio))
-                    if kl > 1.5 * cfg.target_kl:
-                        kl_stopped = True
-                        break
+                if math.isfinite(cfg.target_kl) and approximate_kl(log_ratio) > 1.5 * cfg.target_kl:
+                    kl_stopped = True
+                    break
                 entropy = gaussian_entropy(self.log_std)
                 critic_loss = value_loss(self.value(value_inputs[index]), ret_t[index])
                 self.policy_optimizer.zero_grad()
@@ -466,7 +470,7 @@ class ActorCritic:
                 break
         with torch.no_grad():
             loss_end, log_ratio = policy_loss(slice(None))
-            approx_kl = float(torch.mean(torch.exp(log_ratio) - 1.0 - log_ratio))
+            approx_kl = approximate_kl(log_ratio)
         metrics = {k: s / steps if steps else math.nan for k, s in sums.items()}
         metrics.update(
             {

@@ -96,6 +96,11 @@ class ReferenceModel:
     def num_inputs(self) -> int:
         return len(self.relative_degree)
 
+    @property
+    def y_slots(self) -> np.ndarray:
+        """The index of each output y_j within xi (the first slot of its chain), shape (q,)."""
+        return np.cumsum((0,) + self.relative_degree[:-1])
+
     def loss(self, xi: np.ndarray, xi_next: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The per-step loss ||Bbar v - (xi_next - Abar xi)||², vectorised over leading axes."""
         residual = v @ self.Bbar.T - (xi_next - xi @ self.Abar.T)
