@@ -20,6 +20,15 @@ RAY = [sys.executable, "-m", "ray.scripts.scripts"]
 START_S = 120.0
 
 
+def token_auth() -> bool:
+    """Whether this Ray has token authentication (and its ``ray get-auth-token``)."""
+    try:
+        from ray._raylet import AuthenticationTokenLoader  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -35,6 +44,12 @@ def cluster(tmp_path_factory):
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     folder = tmp_path_factory.mktemp("ray-head")
     log = folder / "head.log"
+    if token_auth():
+        # Ray >= 2.61 starts a head node with token authentication and asks for the token
+        # first: made once in ~/.ray/auth_token (kept if there is one, which is what a bare
+        # ``ray.init()`` also uses), read by the head and by the run that connects.
+        made = subprocess.run([*RAY, "get-auth-token", "--generate"], capture_output=True, env=env)
+        assert made.returncode == 0, made.stderr.decode()
     with log.open("w") as out:
         head = subprocess.Popen(
             [*RAY, "start", "--head", "--block", f"--port={port}", "--num-cpus=2"]
@@ -88,4 +103,7 @@ def test_train_on_an_existing_cluster_prints_the_serial_run(cluster, tmp_path):
     assert head.poll() is None, "closing the worker stopped the user's cluster"
     status = subprocess.run([*RAY, "status", f"--address={address}"], capture_output=True)
     assert status.returncode == 0, status.stderr
-    assert set(descendants(os.getpid())) - before == set(), "the run left processes of its own"
+    # The cluster's own processes (its raylet keeps a pool of workers, and stops a finished
+    # job's workers in its own time) are below the head; anything else new is the run's.
+    left = set(descendants(os.getpid())) - before - set(descendants(head.pid))
+    assert left == set(), "the run left processes of its own"
