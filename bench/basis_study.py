@@ -222,7 +222,11 @@ def main() -> None:
     if unknown:
         parser.error(f"--only {unknown}: not candidates of {args.system}: {sorted(candidates)}")
     labels = args.only or (QUICK_CANDIDATES[args.system] if args.quick else tuple(candidates))
-    base = [f"system={args.system}"] + (QUICK if args.quick else []) + list(args.overrides)
+    # Least squares whatever the system's default learner (the arm's is PPO): its
+    # system-learner defaults (the arm's RBFs, rounds and round size) apply, then QUICK's
+    # budget and the user's overrides, then each candidate's basis.
+    base = [f"system={args.system}", "learner=least-squares"]
+    base += (QUICK if args.quick else []) + list(args.overrides)
     base += process_worker_overrides(args.workers)
     rows, baselines = [], {}
     for label in labels:

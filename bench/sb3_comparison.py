@@ -34,6 +34,7 @@ import time
 
 import numpy as np
 
+from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.config import LEARNERS, PAPER_RBF_BASIS, load_config
 from fbl_drake.experiments.evaluation import Evaluator, heldout_requests
 from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
@@ -69,26 +70,41 @@ def action_scale(problem, requests: RolloutRequests) -> np.ndarray:
 
 
 def compare(
-    quick: bool = False, system: str = "double-pendulum", epochs: int | None = None
+    quick: bool = False,
+    system: str = "double-pendulum",
+    epochs: int | None = None,
+    overrides: list[str] = (),
+    sb3_scale: str = "ideal",
 ) -> dict[str, float]:
-    """Train both, return the figures (``own_*``, ``sb3_*``)."""
+    """Train both, return the figures (``own_*``, ``sb3_*``). ``overrides`` (``KEY=VALUE``)
+    change the config after the bench's own settings: on the quadrotor SB3 takes its PPO
+    settings from it, so ``ppo.*`` overrides reach both. ``sb3_scale`` is SB3's action
+    scale: ``ideal`` (per input, the 99th percentile of the ideal correction, which knows
+    the true plant) or ``input`` (the plant's ``input_scale`` times the project's initial
+    sigma, what the project's learner starts from)."""
     from stable_baselines3 import PPO
 
     from fbl_drake.envs import LinearizationEnv
 
     learner_name = LEARNER[system]
-    overrides = [f"system={system}", f"learner={learner_name}"] + BASIS.get(system, [])
-    overrides += (QUICK[system] + ["evaluation.num_samples=50"]) if quick else []
+    extra = [f"system={system}", f"learner={learner_name}"] + BASIS.get(system, [])
+    extra += (QUICK[system] + ["evaluation.num_samples=50"]) if quick else []
     if epochs is None and system == "quadrotor" and not quick:
         epochs = QUADROTOR_EPOCHS
     if epochs is not None:
-        overrides.append(f"{LEARNERS[learner_name].config_attribute}.epochs={epochs}")
-    config = load_config(overrides=overrides)
+        extra.append(f"{LEARNERS[learner_name].config_attribute}.epochs={epochs}")
+    config = load_config(overrides=[*extra, *overrides])
     problem = build_problem(config)
     evaluator = Evaluator(problem, config.evaluation)
     nominal = evaluator.mean_loss("nominal")
     held = heldout_requests(problem, config.evaluation)
-    scale = action_scale(problem, held)
+    if sb3_scale == "ideal":
+        scale = action_scale(problem, held)
+    elif sb3_scale == "input":
+        sigma = getattr(config, LEARNERS[learner_name].config_attribute).sigma
+        scale = sigma * np.asarray(problem.input_scale, dtype=float)
+    else:
+        raise ValueError(f"sb3_scale must be 'ideal' or 'input', got {sb3_scale!r}")
 
     learner = make_learner(config, problem)
     start = time.perf_counter()
@@ -133,6 +149,7 @@ def compare(
         "compare_system": system,
         "compare_learner": learner_name,
         "compare_transitions": transitions,
+        "sb3_action_scale_kind": sb3_scale,
         "sb3_action_scale": " ".join(f"{a:.3g}" for a in scale),
         "own_wall_s": own_wall,
         "own_transitions_per_s": transitions / own_wall,
@@ -156,8 +173,19 @@ def main() -> None:
         type=int,
         help=f"the project's learner's epochs (quadrotor default {QUADROTOR_EPOCHS})",
     )
+    parser.add_argument(
+        "--sb3-action-scale",
+        choices=("ideal", "input"),
+        default="ideal",
+        help="SB3's action scale per input: the 99th percentile of the ideal correction "
+        "(knows the true plant; the default) or input_scale x the project's initial sigma",
+    )
+    add_config_options(parser)
     args = parser.parse_args()
-    for name, value in compare(args.quick, args.system, args.epochs).items():
+    if args.config is not None:
+        parser.error("--config is not supported here; use -o KEY=VALUE")
+    figures = compare(args.quick, args.system, args.epochs, args.overrides, args.sb3_action_scale)
+    for name, value in figures.items():
         print(format_figures({name: value}), flush=True)
 
 

@@ -166,6 +166,16 @@ def test_analysis_scripts_run_in_quick_mode(command, names, tmp_path):
     assert names <= {line.split(":")[0] for line in lines}
 
 
+def test_basis_study_fits_by_least_squares_whatever_the_systems_learner(tmp_path):
+    # The arm's default learner is PPO (100 epochs of 1,250 rollouts); the study's rows are
+    # least squares': QUICK's one round of 60 one-step rollouts.
+    script = str(ROOT / "bench" / "basis_study.py")
+    out = _run([sys.executable, script, "--quick", "--system", "arm", "--only", "poly1"], tmp_path)
+    figures = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
+    assert figures["poly1_least_squares_transitions"] == "60", out
+    assert figures["default_basis"] == "poly1", out
+
+
 def test_readme_analysis_example_runs(tmp_path):
     blocks = re.findall(r"```python\n(.*?)```", README, flags=re.S)
     example = next(b for b in blocks if "fbl_drake.analysis" in b)
