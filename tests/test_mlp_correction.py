@@ -100,6 +100,65 @@ def test_correction_shapes_and_numpy_torch_agreement(features, shape):
         np.testing.assert_allclose(rows, numpy_out.reshape(-1, Q), rtol=1e-12, atol=1e-13)
 
 
+# The joint form: one network of (z(x), v) ------------------------------------------------
+
+
+def test_the_joint_form_is_one_hand_written_network_of_x_and_v(features):
+    mlp = make(features, hidden=(5,), structure="joint", input_scale=[2.0, 0.5])
+    F = features.num_features
+    assert mlp.network.layer_sizes == (F + Q, 5, Q) and mlp.structure == "joint"
+    theta = np.random.default_rng(3).standard_normal(mlp.num_parameters)
+    W0, b0 = theta[: 5 * (F + Q)].reshape(5, F + Q), theta[5 * (F + Q) : 5 * (F + Q) + 5]
+    W1 = theta[5 * (F + Q) + 5 : 5 * (F + Q) + 5 + 5 * Q].reshape(Q, 5)
+    b1 = theta[5 * (F + Q) + 5 + 5 * Q :]
+    x, v = random_xv(np.random.default_rng(4))
+    expected = np.array([2.0, 0.5]) * (
+        W1 @ np.tanh(W0 @ np.concatenate([features(x), v]) + b0) + b1
+    )
+    np.testing.assert_allclose(mlp.correction(theta, x, v), expected, rtol=1e-12)
+
+
+@pytest.mark.parametrize("shape", [(7,), (3, 5)])
+def test_the_joint_form_agrees_in_numpy_torch_batched_and_broadcast(features, shape):
+    mlp = make(features, structure="joint")
+    rng = np.random.default_rng(5)
+    theta = rng.standard_normal(mlp.num_parameters) * 0.3
+    x, v = random_xv(rng, shape)
+    out = mlp.correction(theta, x, v)
+    assert out.shape == (*shape, Q)
+    torch_out = mlp.correction_torch(*(torch.from_numpy(a) for a in (theta, x, v)))
+    np.testing.assert_allclose(torch_out.numpy(), out, rtol=1e-12, atol=1e-12)
+    pairs = zip(x.reshape(-1, N_STATES), v.reshape(-1, Q), strict=True)
+    rows = [mlp.correction(theta, a, b) for a, b in pairs]
+    np.testing.assert_allclose(np.array(rows), out.reshape(-1, Q), rtol=1e-12, atol=1e-13)
+    # One state for many v (and back): the leading shapes broadcast, as in the affine form.
+    many = mlp.correction(theta, x.reshape(-1, N_STATES)[0], v.reshape(-1, Q))
+    np.testing.assert_allclose(many[0], out.reshape(-1, Q)[0], rtol=1e-12)
+
+
+def test_the_joint_form_is_not_affine_in_v_and_gets_gradients_everywhere(features):
+    mlp = make(features, structure="joint")
+    rng = np.random.default_rng(6)
+    theta = rng.standard_normal(mlp.num_parameters) * 0.5
+    x, v = random_xv(rng, (10,))
+    mid = mlp.correction(theta, x, 0.5 * v)
+    ends = 0.5 * (mlp.correction(theta, x, v) + mlp.correction(theta, x, np.zeros_like(v)))
+    assert np.max(np.abs(mid - ends)) > 1e-6  # a tanh network of v: curved along v
+    grads = _layer_gradients(mlp, mlp.initial_parameters())
+    assert all(np.any(g != 0) for g in grads.values())
+
+
+def test_the_config_selects_the_joint_form_and_rejects_an_unknown_one():
+    overrides = ["basis.kind=mlp", "basis.hidden_sizes=[8]", "basis.mlp_structure=joint"]
+    mlp = build_problem(load_config(overrides=overrides)).parameterization
+    assert mlp.structure == "joint" and mlp.network.layer_sizes[0] == mlp.features.num_features + 2
+    assert load_config().basis.mlp_structure == "affine"
+    with pytest.raises(ValueError, match=r"basis.mlp_structure 'bilinear' unknown.*'affine'"):
+        load_config(overrides=["basis.mlp_structure=bilinear"])
+    with pytest.raises(ValueError, match="MLP structure 'x' unknown"):
+        make(mlp.features, structure="x")
+
+
 def test_the_correction_is_affine_in_v(features):
     mlp = make(features)
     rng = np.random.default_rng(6)

@@ -4,7 +4,7 @@ from fbl_drake.bases.angle_features import AngleFeatures
 from fbl_drake.bases.basis import Basis
 from fbl_drake.bases.gaussian_rbf_basis import GaussianRbfBasis
 from fbl_drake.bases.linear_correction import LinearCorrection
-from fbl_drake.bases.mlp_correction import FlatMlp, MlpCorrection
+from fbl_drake.bases.mlp_correction import MLP_STRUCTURES, FlatMlp, MlpCorrection
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.bases.polynomial_basis import PolynomialBasis
 
@@ -14,6 +14,7 @@ __all__ = [
     "GaussianRbfBasis",
     "FlatMlp",
     "LinearCorrection",
+    "MLP_STRUCTURES",
     "MlpCorrection",
     "Parameterization",
     "PolynomialBasis",

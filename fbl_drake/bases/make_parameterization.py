@@ -28,6 +28,7 @@ def make_parameterization(
     feature_indices: Sequence[int] | None = None,
     hidden_sizes: Sequence[int] = (64, 64),
     input_scale: Sequence[float] | None = None,
+    mlp_structure: str = "affine",
 ) -> Parameterization:
     """A correction on standardised (sin q, cos q, other states) features.
 
@@ -44,6 +45,8 @@ def make_parameterization(
         input_scale: ``mlp`` only: the network's outputs are in these units per input
             (see :class:`MlpCorrection`); linear bases need none (least squares is
             invariant to it).
+        mlp_structure: ``mlp`` only: ``affine`` (beta(x) + alpha(x) v, the paper's) or
+            ``joint`` (one network of (x, v)); see :class:`MlpCorrection`.
 
     Raises:
         ValueError: for an unknown ``kind`` or invalid settings.
@@ -57,7 +60,14 @@ def make_parameterization(
     elif kind == "polynomial":
         basis = PolynomialBasis(features.num_features, degree)
     elif kind == "mlp":
-        return MlpCorrection(features, num_inputs, hidden_sizes, rng, input_scale=input_scale)
+        return MlpCorrection(
+            features,
+            num_inputs,
+            hidden_sizes,
+            rng,
+            input_scale=input_scale,
+            structure=mlp_structure,
+        )
     else:
         raise ValueError(f"unknown basis {kind!r}; expected one of {BASIS_KINDS}")
     return LinearCorrection(features, basis, num_inputs)

@@ -105,13 +105,23 @@ class FlatMlp:
         return theta
 
 
-class MlpCorrection(Parameterization):
-    """Delta u = beta_theta(x) + alpha_theta(x) v from one tanh MLP on z(x).
+#: The forms of :class:`MlpCorrection`.
+MLP_STRUCTURES = ("affine", "joint")
 
-    The network maps the standardised features z(x) (sin/cos of the angles, the other
-    states) through ``hidden_sizes`` tanh layers to q + q² outputs o: beta_theta = o[:q]
-    and alpha_theta = o[q:] read row-major as a q x q matrix (alpha[i, j] = o[q + i q + j]).
-    theta is the :class:`FlatMlp` layout of the layers (z -> hidden_1 -> ... -> q + q²).
+
+class MlpCorrection(Parameterization):
+    """Delta u = beta_theta(x) + alpha_theta(x) v from one tanh MLP on z(x) (``affine``,
+    the paper's), or Delta u = f_theta(z(x), v) from one tanh MLP on both (``joint``).
+
+    ``affine``: the network maps the standardised features z(x) (sin/cos of the angles,
+    the other states) through ``hidden_sizes`` tanh layers to q + q² outputs o: beta_theta
+    = o[:q] and alpha_theta = o[q:] read row-major as a q x q matrix (alpha[i, j] =
+    o[q + i q + j]). theta is the :class:`FlatMlp` layout of the layers (z -> hidden_1 ->
+    ... -> q + q²). The form of the exact correction (affine in v), as the paper writes it.
+
+    ``joint``: the network maps (z(x), v) to q outputs, Delta u itself: the generic policy
+    network of an RL library (Stable-Baselines3's MlpPolicy on the observation (x, v)),
+    which must learn the affine dependence on v instead of being given it.
 
     Initial theta: Glorot-uniform hidden layers, zero biases and an output layer drawn the
     same way times ``output_scale``, all from ``rng``: the correction starts near zero
@@ -129,6 +139,7 @@ class MlpCorrection(Parameterization):
             alpha_theta v) row by row, so that a network output of 1 means the same to
             every input (for an arm: a unit joint acceleration, whatever the joint's
             inertia), and one learning rate suits inputs of very different size.
+        structure: ``affine`` (default) or ``joint`` (above).
     """
 
     is_linear = False
@@ -141,7 +152,12 @@ class MlpCorrection(Parameterization):
         rng: np.random.Generator,
         output_scale: float = 0.01,
         input_scale: Sequence[float] | None = None,
+        structure: str = "affine",
     ):
+        if structure not in MLP_STRUCTURES:
+            raise ValueError(
+                f"MLP structure {structure!r} unknown; expected one of {MLP_STRUCTURES}"
+            )
         if num_inputs < 1:
             raise ValueError(f"num_inputs must be >= 1, got {num_inputs}")
         hidden = tuple(int(h) for h in hidden_sizes)
@@ -160,7 +176,12 @@ class MlpCorrection(Parameterization):
         self.input_scale = scale
         self._scale_torch = torch.from_numpy(scale.copy())
         self.hidden_sizes = hidden
-        self.network = FlatMlp((features.num_features, *hidden, q + q * q))
+        self.structure = structure
+        self.joint = structure == "joint"
+        if self.joint:
+            self.network = FlatMlp((features.num_features + q, *hidden, q))
+        else:
+            self.network = FlatMlp((features.num_features, *hidden, q + q * q))
         self.num_parameters = self.network.num_parameters
         self._initial = self.network.initial_parameters(rng, output_scale)
         # The features' affine map, applied in _features without AngleFeatures' checks
@@ -201,6 +222,13 @@ class MlpCorrection(Parameterization):
             )
         theta = np.asarray(theta, float)
         z = self._features(x)
+        if self.joint:
+            if x.ndim == 1 and v.ndim == 1:  # one control step: the fast path
+                return self.input_scale * self.network.forward_vector(theta, np.concatenate([z, v]))
+            lead = np.broadcast_shapes(z.shape[:-1], v.shape[:-1])
+            z = np.broadcast_to(z, (*lead, z.shape[-1]))
+            inputs = np.concatenate([z, np.broadcast_to(v, (*lead, v.shape[-1]))], axis=-1)
+            return self.input_scale * self.network.forward(theta, inputs)
         if x.ndim == 1 and v.ndim == 1:  # one control step: the fast path
             q, o = self.num_inputs, self.network.forward_vector(theta, z)
             return self.input_scale * (o[:q] + np.dot(o[q:].reshape(q, q), v))
@@ -209,6 +237,12 @@ class MlpCorrection(Parameterization):
     def correction_torch(
         self, theta: torch.Tensor, x: torch.Tensor, v: torch.Tensor
     ) -> torch.Tensor:
-        z = torch.from_numpy(self._features(x.detach().numpy().astype(float)))
-        out = self.network.forward_torch(theta, z.to(theta.dtype))
-        return self._combine(out, v.to(theta.dtype))
+        z = torch.from_numpy(self._features(x.detach().numpy().astype(float))).to(theta.dtype)
+        v = v.to(theta.dtype)
+        if self.joint:
+            lead = torch.broadcast_shapes(z.shape[:-1], v.shape[:-1])
+            z, v = z.expand(*lead, z.shape[-1]), v.expand(*lead, v.shape[-1])
+            out = self.network.forward_torch(theta, torch.cat([z, v], -1))
+            return self._scale_torch.to(theta.dtype) * out
+        out = self.network.forward_torch(theta, z)
+        return self._combine(out, v)

@@ -13,6 +13,7 @@ import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from fbl_drake.bases.make_parameterization import BASIS_KINDS
+from fbl_drake.bases.mlp_correction import MLP_STRUCTURES
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
 from fbl_drake.learning.make_rollout_worker import BACKENDS
@@ -130,6 +131,8 @@ class BasisConfig:
         degree: polynomial degree.
         num_state_samples: samples of X used to standardise features and place centres.
         hidden_sizes: the MLP's hidden widths (paper: [64, 64] quadrotor, [128, 128] arm).
+        mlp_structure: the MLP's form: ``affine`` (beta(x) + alpha(x) v, the paper's) or
+            ``joint`` (one network of (x, v), as an RL library's policy network).
     """
 
     kind: str = "polynomial"
@@ -138,6 +141,7 @@ class BasisConfig:
     degree: int = 4
     num_state_samples: int = 4096
     hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    mlp_structure: str = "affine"
 
 
 @dataclass
@@ -282,6 +286,11 @@ class ExperimentConfig:
         if self.basis.kind not in BASIS_KINDS:
             raise ValueError(
                 f"basis.kind {self.basis.kind!r} unknown; expected one of {BASIS_KINDS}"
+            )
+        if self.basis.mlp_structure not in MLP_STRUCTURES:
+            raise ValueError(
+                f"basis.mlp_structure {self.basis.mlp_structure!r} unknown; expected one of "
+                f"{MLP_STRUCTURES}"
             )
         if self.tracking.reference not in REFERENCES:
             raise ValueError(

@@ -81,6 +81,7 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
         feature_indices=factory.feature_indices,
         hidden_sizes=config.basis.hidden_sizes,
         input_scale=factory.input_scale,
+        mlp_structure=config.basis.mlp_structure,
     )
     return LinearizationProblem(
         factory,
