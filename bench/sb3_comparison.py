@@ -14,16 +14,21 @@ Both run in this one process, serially.
   steps = 125,000 transitions) against SB3's PPO with its default
   hyper-parameters (MLP 64x64, 10 epochs per update, Adam 3e-4, ``gamma=0.99``) except
   n_steps = 2500 and minibatches of 100 (so that its updates end at 125,000 steps).
-- ``quadrotor``: the project's PPO (the paper's MLP 2 x 64 tanh on sin/cos features, its
-  config's settings) for ``--epochs`` epochs (default 200 of 50 rollouts x 25 steps,
-  250,000 transitions; the paper's budget is 2,500) against SB3's PPO with the *same* PPO
-  settings (rollout of one epoch, minibatch, optimisation epochs, learning rate, gamma,
-  GAE lambda, clip range, gradient clipping) and its own default MlpPolicy (64x64 tanh on
-  the raw observation): the same algorithm in two implementations.
+- ``quadrotor``: the project's PPO for ``--epochs`` epochs (default 200 of 50 rollouts x
+  25 steps, 250,000 transitions; the paper's budget is 2,500) against SB3's PPO with the
+  *same* PPO settings (rollout of one epoch, minibatch, optimisation epochs, learning rate,
+  gamma, GAE lambda, clip range, gradient clipping), the same policy form and the same
+  start: the project's correction is its ``joint`` MLP (one 2 x 64 tanh network of (x, v),
+  as SB3's default MlpPolicy on the observation; ``-o basis.mlp_structure=affine`` gives
+  the paper's beta(x) + alpha(x) v), and SB3's action scale is the plant's input scale
+  times the project's initial sigma, so that both explore with sigma = 1 input unit at the
+  start: the same algorithm in two implementations.
 
-SB3 acts on ``LinearizationEnv`` (action: the correction Delta u, scaled per input by the
-99th percentile of the ideal correction |u_ideal - u_nominal| on the held-out set), for as
-many environment steps as the project's learner logged transitions. SB3's held-out loss:
+SB3 acts on ``LinearizationEnv`` (action: the correction Delta u, scaled per input:
+``--sb3-action-scale input`` as above, the quadrotor's default; ``ideal``, the double
+pendulum's default, the 99th percentile of the ideal correction |u_ideal - u_nominal| on
+the held-out set, which knows the true plant), for as many environment steps as the
+project's learner logged transitions. SB3's held-out loss:
 its deterministic policy's Delta u(x, v) applied through the nominal training diagram
 (u = u_m + Delta u) for one step from each held-out (x, v), divided by the nominal
 controller's loss, as ``normalised_loss`` is for the project's learner.
@@ -50,10 +55,14 @@ QUICK = {
     ],
     "quadrotor": ["ppo.epochs=2", "ppo.rollouts_per_epoch=4", "ppo.minibatch_size=50"],
 }
-#: REINFORCE's basis on the double pendulum: the paper's RBFs, as in bench/double_pendulum.py
-#: (on the library's default polynomial basis REINFORCE's sigma = 3 noise makes a quarter of
-#: the rollouts diverge: normalised 7.3).
-BASIS = {"double-pendulum": list(PAPER_RBF_BASIS)}
+#: The bench's settings of the project's learner, before the user's ``-o`` overrides. The
+#: double pendulum's REINFORCE runs on the paper's RBFs, as in bench/double_pendulum.py (on
+#: the library's default polynomial basis its sigma = 3 noise makes a quarter of the
+#: rollouts diverge: normalised 7.3); the quadrotor's PPO on the MLP of (x, v) that SB3's
+#: MlpPolicy also is.
+SETTINGS = {"double-pendulum": list(PAPER_RBF_BASIS), "quadrotor": ["basis.mlp_structure=joint"]}
+#: SB3's action scale on each system (``--sb3-action-scale``).
+SB3_SCALE = {"double-pendulum": "ideal", "quadrotor": "input"}
 #: The quadrotor's default budget here (epochs of PPO; the paper's is 2,500).
 QUADROTOR_EPOCHS = 200
 
@@ -74,20 +83,21 @@ def compare(
     system: str = "double-pendulum",
     epochs: int | None = None,
     overrides: list[str] = (),
-    sb3_scale: str = "ideal",
+    sb3_scale: str | None = None,
 ) -> dict[str, float]:
     """Train both, return the figures (``own_*``, ``sb3_*``). ``overrides`` (``KEY=VALUE``)
     change the config after the bench's own settings: on the quadrotor SB3 takes its PPO
     settings from it, so ``ppo.*`` overrides reach both. ``sb3_scale`` is SB3's action
     scale: ``ideal`` (per input, the 99th percentile of the ideal correction, which knows
     the true plant) or ``input`` (the plant's ``input_scale`` times the project's initial
-    sigma, what the project's learner starts from)."""
+    sigma, what the project's learner starts from); None: the system's ``SB3_SCALE``."""
+    sb3_scale = sb3_scale or SB3_SCALE[system]
     from stable_baselines3 import PPO
 
     from fbl_drake.envs import LinearizationEnv
 
     learner_name = LEARNER[system]
-    extra = [f"system={system}", f"learner={learner_name}"] + BASIS.get(system, [])
+    extra = [f"system={system}", f"learner={learner_name}"] + SETTINGS[system]
     extra += (QUICK[system] + ["evaluation.num_samples=50"]) if quick else []
     if epochs is None and system == "quadrotor" and not quick:
         epochs = QUADROTOR_EPOCHS
@@ -149,6 +159,8 @@ def compare(
         "compare_system": system,
         "compare_learner": learner_name,
         "compare_transitions": transitions,
+        "own_basis": config.basis.kind
+        + (f"_{config.basis.mlp_structure}" if config.basis.kind == "mlp" else ""),
         "sb3_action_scale_kind": sb3_scale,
         "sb3_action_scale": " ".join(f"{a:.3g}" for a in scale),
         "own_wall_s": own_wall,
@@ -176,9 +188,9 @@ def main() -> None:
     parser.add_argument(
         "--sb3-action-scale",
         choices=("ideal", "input"),
-        default="ideal",
         help="SB3's action scale per input: the 99th percentile of the ideal correction "
-        "(knows the true plant; the default) or input_scale x the project's initial sigma",
+        "(knows the true plant; the double pendulum's default) or input_scale x the "
+        "project's initial sigma (the quadrotor's default)",
     )
     add_config_options(parser)
     args = parser.parse_args()

@@ -97,6 +97,10 @@ def test_sb3_comparison_runs_in_smoke_mode(system, inputs, tmp_path):
     # SB3 collects whole rollouts of n_steps: at least the project's transitions.
     assert int(figures["sb3_steps"]) >= int(figures["compare_transitions"])
     assert len(figures["sb3_action_scale"].split()) == inputs
+    if system == "quadrotor":  # the same policy form and start as SB3's (its docstring)
+        assert figures["own_basis"] == "mlp_joint"
+        assert figures["sb3_action_scale_kind"] == "input"
+        assert figures["sb3_action_scale"] == "1 1 1 1"  # sigma 1 x the input scale of ones
 
 
 @pytest.mark.slow
