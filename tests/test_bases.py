@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -186,6 +187,29 @@ def test_polynomial_order_is_fixed_and_batched():
 @pytest.mark.parametrize(("d", "degree"), [(1, 0), (3, 1), (3, 3), (6, 2)])
 def test_polynomial_counts(d, degree):
     assert PolynomialBasis(d, degree).num_functions == math.comb(d + degree, degree)
+
+
+@pytest.mark.parametrize(("d", "degree"), [(1, 3), (4, 4), (6, 3)])
+def test_polynomial_order_is_that_of_the_filtered_product(d, degree):
+    """The monomials' order (theta's layout, so saved runs) is degree by degree, each in
+    ascending lexicographic order: what filtering ``itertools.product`` gives."""
+    expected = [
+        alpha
+        for total in range(degree + 1)
+        for alpha in itertools.product(range(total + 1), repeat=d)
+        if sum(alpha) == total
+    ]
+    np.testing.assert_array_equal(PolynomialBasis(d, degree).exponents, np.array(expected))
+
+
+def test_polynomial_of_many_features_is_built_without_visiting_every_tuple():
+    # The arm's 21 features at degree 2: 253 monomials, where (degree + 1)^21 = 1e10 tuples
+    # took the old enumeration (filtering itertools.product) hours.
+    basis = PolynomialBasis(21, 2)
+    assert basis.num_functions == math.comb(23, 2)
+    assert (
+        np.all(basis.exponents.sum(axis=1) <= 2) and len({tuple(e) for e in basis.exponents}) == 253
+    )
 
 
 @pytest.mark.parametrize("degree", [-1, 1.5, "2"])

@@ -2,11 +2,24 @@
 
 from __future__ import annotations
 
-import itertools
+from collections.abc import Iterator
 
 import numpy as np
 
 from fbl_drake.bases.basis import Basis
+
+
+def _exponents_of_degree(num_features: int, total: int) -> Iterator[tuple[int, ...]]:
+    """The exponent tuples of ``num_features`` entries summing to ``total``, in ascending
+    lexicographic order (the first feature's exponent varies slowest): the
+    C(total + d - 1, d - 1) of them, without visiting the (total + 1)^d tuples of
+    ``itertools.product`` (3^21 for the arm's 21 features at degree 2)."""
+    if num_features == 1:
+        yield (total,)
+        return
+    for first in range(total + 1):
+        for rest in _exponents_of_degree(num_features - 1, total - first):
+            yield (first, *rest)
 
 
 class PolynomialBasis(Basis):
@@ -27,8 +40,7 @@ class PolynomialBasis(Basis):
         exponents = [
             alpha
             for total in range(self.degree + 1)
-            for alpha in itertools.product(range(total + 1), repeat=self.num_features)
-            if sum(alpha) == total
+            for alpha in _exponents_of_degree(self.num_features, total)
         ]
         self.exponents = np.array(exponents, dtype=int)
         self.num_functions = len(exponents)
