@@ -36,6 +36,7 @@ controller's loss, as ``normalised_loss`` is for the project's learner.
 
 import argparse
 import time
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -82,7 +83,7 @@ def compare(
     quick: bool = False,
     system: str = "double-pendulum",
     epochs: int | None = None,
-    overrides: list[str] = (),
+    overrides: Sequence[str] = (),
     sb3_scale: str | None = None,
 ) -> dict[str, float]:
     """Train both, return the figures (``own_*``, ``sb3_*``). ``overrides`` (``KEY=VALUE``)

@@ -177,8 +177,7 @@ class MlpCorrection(Parameterization):
         self._scale_torch = torch.from_numpy(scale.copy())
         self.hidden_sizes = hidden
         self.structure = structure
-        self.joint = structure == "joint"
-        if self.joint:
+        if structure == "joint":
             self.network = FlatMlp((features.num_features + q, *hidden, q))
         else:
             self.network = FlatMlp((features.num_features, *hidden, q + q * q))
@@ -222,7 +221,7 @@ class MlpCorrection(Parameterization):
             )
         theta = np.asarray(theta, float)
         z = self._features(x)
-        if self.joint:
+        if self.structure == "joint":
             if x.ndim == 1 and v.ndim == 1:  # one control step: the fast path
                 return self.input_scale * self.network.forward_vector(theta, np.concatenate([z, v]))
             lead = np.broadcast_shapes(z.shape[:-1], v.shape[:-1])
@@ -239,7 +238,7 @@ class MlpCorrection(Parameterization):
     ) -> torch.Tensor:
         z = torch.from_numpy(self._features(x.detach().numpy().astype(float))).to(theta.dtype)
         v = v.to(theta.dtype)
-        if self.joint:
+        if self.structure == "joint":
             lead = torch.broadcast_shapes(z.shape[:-1], v.shape[:-1])
             z, v = z.expand(*lead, z.shape[-1]), v.expand(*lead, v.shape[-1])
             out = self.network.forward_torch(theta, torch.cat([z, v], -1))
