@@ -197,3 +197,36 @@ def test_decouplings_of_many_states_equal_one_state_calls_floored_or_not():
     beta, alpha = multibody.CalcDecouplings(pendulum_states)
     np.testing.assert_array_equal(alpha[4], multibody.CalcDecoupling(pendulum_states[4])[1])
     assert beta.shape == (6, 2) and alpha.shape == (6, 2, 2)
+
+
+def test_control_equals_the_truncated_pseudo_inverse_at_every_conditioning():
+    # CalcControl decides "regularise or not" without an SVD where a Frobenius bound
+    # proves A well conditioned; everywhere it must give the SVD's truncated inverse.
+    # Lowering the thrust shrinks two singular values of the quadrotor's A(x): the sweep
+    # runs from well conditioned, through the band where the Frobenius bound is above
+    # max_condition but the condition number is not, to regularised.
+    factory = QuadrotorFactory("paper")
+    controller = factory.make_controller(factory.true_params())
+    lin, limit = controller.linearization, controller.max_condition
+    state = factory.default_state_box().sample(np.random.default_rng(9), 1)[0]
+    v = np.array([0.3, -1.2, 0.8, 0.5])
+    kinds = set()
+    for thrust in np.geomspace(1e-9, 20.0, 400):
+        x = state.copy()
+        x[9] = thrust
+        b, A = lin.drift_and_decoupling(x)
+        U, s, Vt = np.linalg.svd(A)
+        s_inv = 1.0 / np.maximum(s, s[0] / limit)
+        expected = Vt.T @ (s_inv * (U.T @ (v - b)))
+        frobenius = np.linalg.norm(A) * np.linalg.norm(np.linalg.inv(A))
+        regularised = s[-1] <= s[0] / limit
+        kinds.add("regularised" if regularised else "bound" if frobenius >= limit else "fast")
+        assert controller.IsRegularized(x) == regularised
+        np.testing.assert_allclose(
+            controller.CalcControl(x, v), expected, rtol=1e-9, atol=1e-12 * np.abs(expected).max()
+        )
+    assert kinds == {"fast", "bound", "regularised"}
+    # A non-finite state gives a non-finite input (the worker counts a divergence).
+    x = state.copy()
+    x[3] = np.nan
+    assert not np.all(np.isfinite(controller.CalcControl(x, v)))

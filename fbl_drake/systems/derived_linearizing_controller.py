@@ -72,13 +72,22 @@ class DerivedLinearizingController(LinearizingController):
         return b, (Vt.T * s_inv) @ U.T, True
 
     def CalcControl(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        b, A = self._linearization.drift_and_decoupling(np.asarray(x, float))
-        if np.all(np.isfinite(A)):
-            U, s, Vt = np.linalg.svd(A)
-            if s[-1] > s[0] / self._max_condition:  # the common case, without forming A^-1
-                return Vt.T @ ((U.T @ (np.asarray(v, float) - b)) / s)
-        b, A_inv, _ = self._inverse(np.asarray(x, float))
-        return A_inv @ (np.asarray(v, float) - b)
+        x, v = np.asarray(x, float), np.asarray(v, float)
+        b, A = self._linearization.drift_and_decoupling(x)
+        # The common case, once per control step, without an SVD (a third of the cost):
+        # cond_2(A) <= ||A||_F ||A^-1||_F, so a Frobenius product below max_condition
+        # proves A is not regularised, the same decision as the SVD's. Otherwise (or A
+        # singular or non-finite: the product is NaN or inv raises) the SVD decides.
+        try:
+            A_inv = np.linalg.inv(A)
+        except np.linalg.LinAlgError:
+            A_inv = None
+        if A_inv is not None:
+            product = math.sqrt(float(np.vdot(A, A)) * float(np.vdot(A_inv, A_inv)))
+            if product < self._max_condition:
+                return A_inv @ (v - b)
+        b, A_inv, _ = self._inverse(x)
+        return A_inv @ (v - b)
 
     def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         b, A_inv, _ = self._inverse(np.asarray(x, float))
