@@ -304,3 +304,25 @@ def test_check_parameters(correction):
         correction.check_parameters(np.zeros(71))
     with pytest.raises(ValueError, match="non-finite"):
         correction.check_parameters(np.full(72, np.nan))
+
+
+def test_one_state_fast_paths_equal_the_batched_forms(features, rbf, state_samples):
+    # The per-control-step paths (one x, one v) of the features, the RBFs and the linear
+    # correction compute the batched forms' values, for RBFs and polynomials alike.
+    rng = np.random.default_rng(24)
+    x = state_samples[:7]
+    v = rng.uniform(-1.0, 1.0, (7, 2))
+    z = features(x)
+    for k in range(7):
+        np.testing.assert_allclose(features(x[k]), z[k], rtol=1e-15, atol=1e-15)
+        np.testing.assert_allclose(rbf(z[k]), rbf(z)[k], rtol=1e-13, atol=1e-300)
+    for basis in (rbf, PolynomialBasis(6, 2)):
+        linear = LinearCorrection(features, basis, 2)
+        theta = rng.normal(size=linear.num_parameters)
+        batched = linear.correction(theta, x, v)
+        by_design = linear.design(x, v) @ theta.reshape(2, -1).T
+        for k in range(7):
+            one = linear.correction(theta, x[k], v[k])
+            assert one.shape == (2,)
+            np.testing.assert_allclose(one, batched[k], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(one, by_design[k], rtol=1e-12, atol=1e-12)

@@ -136,3 +136,15 @@ def test_invalid_sample_period(dt):
 
 def test_repr(double_integrators):
     assert repr(double_integrators) == "ReferenceModel(relative_degree=(2, 2), dt=0.05)"
+
+
+def test_loss_of_one_step_equals_the_batched_loss(double_integrators):
+    ref = double_integrators
+    rng = np.random.default_rng(8)
+    xi, xi_next = rng.normal(size=(2, 6, 4))
+    v = rng.normal(size=(6, 2))
+    batched = ref.loss(xi, xi_next, v)
+    for k in range(6):
+        one = ref.loss(xi[k], xi_next[k], v[k])
+        assert np.ndim(one) == 0
+        np.testing.assert_allclose(one, batched[k], rtol=1e-13)

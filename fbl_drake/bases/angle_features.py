@@ -67,4 +67,13 @@ class AngleFeatures:
             raise ValueError(
                 f"AngleFeatures expects states of length {self.num_states}, got shape {x.shape}"
             )
+        if x.ndim == 1:  # one state, once per control step: the same values, in place
+            k, raw = len(self.angle_indices), np.empty(self.num_features)
+            a = x[self.angle_indices]
+            np.sin(a, out=raw[:k])
+            np.cos(a, out=raw[k : 2 * k])
+            raw[2 * k :] = x[self.other_indices]
+            raw -= self.mean
+            raw /= self.scale
+            return raw
         return (self._raw(x) - self.mean) / self.scale

@@ -54,5 +54,15 @@ class GaussianRbfBasis(Basis):
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
         z = self._check(z)
-        sq = np.sum(z * z, axis=-1, keepdims=True) - 2.0 * (z @ self.centres.T) + self._centre_sq
-        return np.exp(-np.maximum(sq, 0.0) * self._inv_two_w2)
+        if z.ndim == 1:  # one point, once per control step: the same formula, in place
+            sq = self.centres @ z
+            sq *= -2.0
+            sq += float(z @ z)
+            sq += self._centre_sq
+        else:
+            sq = (
+                np.sum(z * z, axis=-1, keepdims=True) - 2.0 * (z @ self.centres.T) + self._centre_sq
+            )
+        np.maximum(sq, 0.0, out=sq)
+        sq *= -self._inv_two_w2
+        return np.exp(sq, out=sq)

@@ -51,7 +51,15 @@ class LinearCorrection(Parameterization):
         return np.concatenate(blocks, axis=-1)
 
     def correction(self, theta: np.ndarray, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        weights = np.reshape(theta, (self.num_inputs, self.num_design))
+        x, v = np.asarray(x, float), np.asarray(v, float)
+        q = self.num_inputs
+        if x.ndim == 1 and v.shape == (q,):  # one control step: the fast path
+            # Theta_i psi = (1, v) . (the (1 + q) blocks of theta_i times phi): one
+            # (q (1 + q), K) product with phi, without forming psi's K (1 + q) entries.
+            phi = self.basis(self.features(x))
+            blocks = np.reshape(theta, (q * (1 + q), self.basis.num_functions)) @ phi
+            return blocks.reshape(q, 1 + q) @ np.concatenate(([1.0], v))
+        weights = np.reshape(theta, (q, self.num_design))
         return self.design(x, v) @ weights.T
 
     def correction_torch(

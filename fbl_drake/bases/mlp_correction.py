@@ -183,27 +183,9 @@ class MlpCorrection(Parameterization):
             self.network = FlatMlp((features.num_features, *hidden, q + q * q))
         self.num_parameters = self.network.num_parameters
         self._initial = self.network.initial_parameters(rng, output_scale)
-        # The features' affine map, applied in _features without AngleFeatures' checks
-        # (the per-control-step path).
-        self._angles, self._others = features.angle_indices, features.other_indices
-        self._mean, self._scale = features.mean, features.scale
 
     def initial_parameters(self) -> np.ndarray:
         return self._initial.copy()
-
-    def _features(self, x: np.ndarray) -> np.ndarray:
-        if x.ndim == 1:
-            k, raw = len(self._angles), np.empty(len(self._mean))
-            a = x[self._angles]
-            np.sin(a, out=raw[:k])
-            np.cos(a, out=raw[k : 2 * k])
-            raw[2 * k :] = x[self._others]
-            raw -= self._mean
-            raw /= self._scale
-            return raw
-        a = x[..., self._angles]
-        raw = np.concatenate([np.sin(a), np.cos(a), x[..., self._others]], axis=-1)
-        return (raw - self._mean) / self._scale
 
     def _combine(self, o: Array, v: Array) -> Array:
         """beta + alpha v from the network's outputs o (..., q + q²)."""
@@ -220,7 +202,7 @@ class MlpCorrection(Parameterization):
                 f"got {x.shape} and {v.shape}"
             )
         theta = np.asarray(theta, float)
-        z = self._features(x)
+        z = self.features(x)
         if self.structure == "joint":
             if x.ndim == 1 and v.ndim == 1:  # one control step: the fast path
                 return self.input_scale * self.network.forward_vector(theta, np.concatenate([z, v]))
@@ -236,7 +218,7 @@ class MlpCorrection(Parameterization):
     def correction_torch(
         self, theta: torch.Tensor, x: torch.Tensor, v: torch.Tensor
     ) -> torch.Tensor:
-        z = torch.from_numpy(self._features(x.detach().numpy().astype(float))).to(theta.dtype)
+        z = torch.from_numpy(self.features(x.detach().numpy().astype(float))).to(theta.dtype)
         v = v.to(theta.dtype)
         if self.structure == "joint":
             lead = torch.broadcast_shapes(z.shape[:-1], v.shape[:-1])

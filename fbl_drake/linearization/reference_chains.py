@@ -103,6 +103,11 @@ class ReferenceModel:
 
     def loss(self, xi: np.ndarray, xi_next: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The per-step loss ||Bbar v - (xi_next - Abar xi)||², vectorised over leading axes."""
+        if np.ndim(xi) == np.ndim(xi_next) == np.ndim(v) == 1:  # one step, in the loop: in place
+            residual = self.Bbar @ v
+            residual -= xi_next
+            residual += self.Abar @ xi
+            return residual @ residual
         residual = v @ self.Bbar.T - (xi_next - xi @ self.Abar.T)
         return np.sum(residual * residual, axis=-1)
 
