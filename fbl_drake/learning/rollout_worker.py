@@ -135,6 +135,9 @@ class SerialRolloutWorker(RolloutWorker):
         pad = np.zeros((training.num_steps - N, q))
         for r in range(R):
             self._run_one(requests, r, pad, batch)
+        if batch.valid.any():  # where the controller regularised a near-singular A(x_k)
+            states = batch.x[:, :N][batch.valid]
+            batch.regularized[batch.valid] = training.law.controller.RegularizedStates(states)
         return batch
 
     def _configure_integrator(self) -> None:
@@ -175,19 +178,20 @@ class SerialRolloutWorker(RolloutWorker):
         u_hat = loggers["u_hat"].FindLog(ctx).data().T
         u = loggers["u"].FindLog(ctx).data().T
         loss = loggers["loss"].FindLog(ctx).data()[0]
-        steps = min(len(x) - 1, N)
+        steps = max(min(len(x), len(u), len(loss)) - 1, 0)
+        steps = min(steps, N)
+        # Step k is completed when x_{k+1}, u_k (logged at t_{k+1}) and l_k are finite and
+        # the state within bounds, and every step before it is.
+        x_next, u_next, loss_next = x[1 : steps + 1], u[1 : steps + 1], loss[1 : steps + 1]
+        finite = (
+            np.all(np.isfinite(x_next), axis=1)
+            & np.all(np.abs(x_next) < self.state_bound, axis=1)
+            & np.all(np.isfinite(u_next), axis=1)
+            & np.isfinite(loss_next)
+        )
+        completed = steps if finite.all() else int(np.argmin(finite))
         ok = np.zeros(N, bool)
-        for k in range(steps):
-            finite = (
-                np.all(np.isfinite(x[k + 1]))
-                and np.all(np.abs(x[k + 1]) < self.state_bound)
-                and np.all(np.isfinite(u[k + 1]))
-                and math.isfinite(loss[k + 1])
-            )
-            if not finite:
-                break
-            ok[k] = True
-        completed = int(ok.sum())
+        ok[:completed] = True
         logged = min(completed + 1, len(x))  # x_0 is missing only if Initialize failed
         batch.x[r, :logged] = x[:logged]
         batch.u_hat[r, :completed] = u_hat[:completed]
@@ -195,9 +199,6 @@ class SerialRolloutWorker(RolloutWorker):
         batch.loss[r, :completed] = loss[1 : completed + 1]
         batch.valid[r] = ok
         batch.scored[r, :completed] = True
-        if completed:  # where the controller regularised a near-singular A(x_k)
-            controller = training.law.controller
-            batch.regularized[r, :completed] = controller.RegularizedStates(x[:completed])
         if failed or completed < N:
             # The step that failed is scored with the penalty; its action is known.
             batch.diverged[r] = True
