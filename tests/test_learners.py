@@ -385,3 +385,31 @@ def test_sigma_schedules_have_the_documented_end_points():
     assert sigma_at(linear, 5, 11) == pytest.approx(1.25)
     assert sigma_at(exponential, 5, 11) == pytest.approx(1.0)  # the geometric mean
     assert sigma_at(linear, 0, 1) == pytest.approx(2.0)  # a one-epoch run uses sigma
+
+
+def test_reinforce_updates_on_one_torch_thread_and_restores_the_setting(problem, monkeypatch):
+    # OpenMP's waiting threads made the update 15x slower right after a collection on a
+    # busy 2-core machine; the update runs on one thread, whatever the process's setting,
+    # and leaves that setting as it found it.
+    learner = make(problem, "reinforce")
+    batch = learner.collect_rollouts()
+    seen, original = [], torch.optim.Adam.step
+
+    def step(self, *args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", step)
+    before, thetas = torch.get_num_threads(), []
+    try:
+        for threads in (2, 1):
+            torch.set_num_threads(threads)
+            learner.theta = np.zeros_like(learner.theta)
+            learner.optimizer = learner._make_optimizer()
+            learner.update(batch)
+            thetas.append(learner.theta.copy())
+            assert torch.get_num_threads() == threads
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [1, 1]
+    np.testing.assert_array_equal(thetas[0], thetas[1])

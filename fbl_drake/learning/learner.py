@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import abc
+import contextlib
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,24 @@ from fbl_drake.learning.rollout_worker import RolloutWorker
 
 #: callback(learner, metrics) after each epoch; returning False stops learning.
 Callback = Callable[["Learner", dict[str, float]], bool | None]
+
+
+@contextlib.contextmanager
+def torch_threads(count: int) -> Iterator[None]:
+    """Run torch's intra-op work on ``count`` threads inside the block, then restore.
+
+    The learners' updates are small: a second thread barely helps, and where the cores are
+    busy (rollout workers, other jobs), or just after a collection, OpenMP's waiting threads
+    made updates 5-20x slower on the 2-core machine (REINFORCE's epoch on the paper's RBFs:
+    33 ms instead of 2 ms). One thread also makes the numbers independent of the machine's
+    setting.
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 class Learner(abc.ABC):

@@ -1,9 +1,7 @@
 """PPO: a Gaussian policy around u_hat_theta, GAE(lambda) on a learned value function,
 normalised advantages and the clipped surrogate, several epochs of minibatches per batch."""
 
-import contextlib
 import math
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -13,7 +11,7 @@ import torch
 from fbl_drake.bases.angle_features import AngleFeatures
 from fbl_drake.bases.mlp_correction import FlatMlp
 from fbl_drake.bases.parameterization import Parameterization
-from fbl_drake.learning.learner import Learner
+from fbl_drake.learning.learner import Learner, torch_threads
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.reinforce import SIGMA_SCHEDULES, scheduled, sigma_at
 from fbl_drake.learning.rollout_batch import RolloutBatch
@@ -242,22 +240,6 @@ def clipped_surrogate_loss(
 def value_loss(predicted: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
     """mean((V - R)²)."""
     return torch.mean((predicted - returns) ** 2)
-
-
-@contextlib.contextmanager
-def torch_threads(count: int) -> Iterator[None]:
-    """Run torch's intra-op work on ``count`` threads inside the block, then restore.
-
-    PPO's networks are small: a second thread barely helps, and where the cores are busy
-    (rollout workers, other jobs) OpenMP's waiting threads made updates 5-20x slower on the
-    2-core machine. One thread also makes the numbers independent of the machine's setting.
-    """
-    before = torch.get_num_threads()
-    torch.set_num_threads(count)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 # The trainable state --------------------------------------------------------------------

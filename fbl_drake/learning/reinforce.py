@@ -7,7 +7,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from fbl_drake.learning.learner import Learner
+from fbl_drake.learning.learner import Learner, torch_threads
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
 from fbl_drake.learning.rollout_worker import RolloutWorker
@@ -133,6 +133,11 @@ class Reinforce(Learner):
         return self.sigma()
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:
+        """One gradient step on the batch, on one torch thread (:func:`torch_threads`)."""
+        with torch_threads(1):
+            return self._update(batch)
+
+    def _update(self, batch: RolloutBatch) -> dict[str, float]:
         mask = batch.scored
         x, v = batch.x[:, :-1][mask], batch.v[mask]
         u, u_hat, loss = batch.u[mask], batch.u_hat[mask], batch.loss[mask]
