@@ -7,7 +7,11 @@ one ``name: value`` per line; the double pendulum's is also run by ``bench/scale
     python bench/sb3_comparison.py --system quadrotor    # the quadrotor, PPO against PPO
     python bench/sb3_comparison.py --quick               # a tiny budget, to check it runs
 
-Both run in this one process, serially.
+Both run in this one process, serially; ``--workers N`` runs both on N cores instead: the
+project's learner collects on N worker processes (its batches are the serial ones exactly,
+so its l-bar does not change) and SB3 steps N copies of the environment in a
+``SubprocVecEnv`` (each rollout of ``n_steps`` split over them; its environments' seeds
+differ from the serial run's, so its l-bar does).
 
 - ``double-pendulum``: the project's REINFORCE on the paper's 150 RBFs (as
   ``bench/double_pendulum.py``) with the config's defaults (500 epochs x 50 rollouts x 5
@@ -35,15 +39,26 @@ controller's loss, as ``normalised_loss`` is for the project's learner.
 """
 
 import argparse
+import functools
 import time
 from collections.abc import Sequence
 
 import numpy as np
 
 from fbl_drake.cli import add_config_options
-from fbl_drake.experiments.config import LEARNERS, PAPER_RBF_BASIS, load_config
+from fbl_drake.experiments.config import (
+    LEARNERS,
+    PAPER_RBF_BASIS,
+    load_config,
+    process_worker_overrides,
+)
 from fbl_drake.experiments.evaluation import Evaluator, heldout_requests
-from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
+from fbl_drake.experiments.train_job import (
+    build_problem,
+    build_worker,
+    format_figures,
+    make_learner,
+)
 from fbl_drake.learning.rollout_requests import RolloutRequests
 
 #: The project's learner on each system.
@@ -79,23 +94,35 @@ def action_scale(problem, requests: RolloutRequests) -> np.ndarray:
     return np.percentile(np.array(gaps), 99.0, axis=0)
 
 
+def make_env(config, scale: np.ndarray, problem=None):
+    """The adapter on ``problem``, or on ``config``'s problem built here (a SubprocVecEnv
+    worker builds its own: pydrake objects do not pickle)."""
+    from fbl_drake.envs import LinearizationEnv
+
+    return LinearizationEnv(problem or build_problem(config), action_scale=scale)
+
+
 def compare(
     quick: bool = False,
     system: str = "double-pendulum",
     epochs: int | None = None,
     overrides: Sequence[str] = (),
     sb3_scale: str | None = None,
+    workers: int = 1,
 ) -> dict[str, float]:
     """Train both, return the figures (``own_*``, ``sb3_*``). ``overrides`` (``KEY=VALUE``)
     change the config after the bench's own settings: on the quadrotor SB3 takes its PPO
     settings from it, so ``ppo.*`` overrides reach both. ``sb3_scale`` is SB3's action
     scale: ``ideal`` (per input, the 99th percentile of the ideal correction, which knows
     the true plant) or ``input`` (the plant's ``input_scale`` times the project's initial
-    sigma, what the project's learner starts from); None: the system's ``SB3_SCALE``."""
+    sigma, what the project's learner starts from); None: the system's ``SB3_SCALE``.
+    ``workers``: cores for each (module docstring)."""
     sb3_scale = sb3_scale or SB3_SCALE[system]
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     from stable_baselines3 import PPO
-
-    from fbl_drake.envs import LinearizationEnv
+    from stable_baselines3.common.logger import Logger
+    from stable_baselines3.common.vec_env import SubprocVecEnv
 
     learner_name = LEARNER[system]
     extra = [f"system={system}", f"learner={learner_name}"] + SETTINGS[system]
@@ -104,7 +131,7 @@ def compare(
         epochs = QUADROTOR_EPOCHS
     if epochs is not None:
         extra.append(f"{LEARNERS[learner_name].config_attribute}.epochs={epochs}")
-    config = load_config(overrides=[*extra, *overrides])
+    config = load_config(overrides=[*extra, *overrides, *process_worker_overrides(workers)])
     problem = build_problem(config)
     evaluator = Evaluator(problem, config.evaluation)
     nominal = evaluator.mean_loss("nominal")
@@ -117,14 +144,20 @@ def compare(
     else:
         raise ValueError(f"sb3_scale must be 'ideal' or 'input', got {sb3_scale!r}")
 
-    learner = make_learner(config, problem)
-    start = time.perf_counter()
-    learner.learn()
-    own_wall = time.perf_counter() - start
+    with build_worker(config, problem) as worker:  # serial, or `workers` processes
+        learner = make_learner(config, problem, worker)
+        start = time.perf_counter()
+        learner.learn()
+        own_wall = time.perf_counter() - start
     transitions = sum(int(h["transitions"]) for h in learner.history)
     own_loss = evaluator.mean_loss("learned", learner.theta) / nominal
 
-    env = LinearizationEnv(problem, action_scale=scale)
+    if workers == 1:
+        env = make_env(config, scale, problem)
+    else:
+        env = SubprocVecEnv(
+            [functools.partial(make_env, config, scale)] * workers, start_method="forkserver"
+        )
     if quick:
         settings = {"n_steps": 50, "batch_size": 25, "n_epochs": 1, "gamma": 0.99}
     elif system == "quadrotor":  # the project's PPO settings, in SB3's names
@@ -144,11 +177,17 @@ def compare(
         # n_steps 2500 (500 episodes) instead of 2048 so that PPO's rollouts end exactly
         # at the paper's 125,000 transitions; minibatches of 100 (25 per epoch).
         settings = {"n_steps": 2500, "batch_size": 100, "gamma": 0.99}
+    if settings["n_steps"] % workers:
+        raise ValueError(f"a rollout of {settings['n_steps']} steps does not split over {workers}")
+    settings["n_steps"] //= workers  # per environment: the same rollout size in all
     model = PPO("MlpPolicy", env, seed=config.seed, device="cpu", **settings)
+    # A logger that writes nowhere: SB3's default makes an empty /tmp/SB3-<date> folder.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     start = time.perf_counter()
     model.learn(total_timesteps=transitions)
     sb3_wall = time.perf_counter() - start
     sb3_steps = int(model.num_timesteps)
+    env.close()
 
     observations = np.concatenate([held.x0, held.v[:, 0]], axis=1).astype(np.float32)
     actions, _ = model.predict(observations, deterministic=True)
@@ -160,6 +199,7 @@ def compare(
         "compare_system": system,
         "compare_learner": learner_name,
         "compare_transitions": transitions,
+        "compare_workers": workers,
         "own_basis": config.basis.kind
         + (f"_{config.basis.mlp_structure}" if config.basis.kind == "mlp" else ""),
         "sb3_action_scale_kind": sb3_scale,
@@ -193,11 +233,23 @@ def main() -> None:
         "(knows the true plant; the double pendulum's default) or input_scale x the "
         "project's initial sigma (the quadrotor's default)",
     )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="cores for each: the project's rollout processes and SB3's SubprocVecEnv "
+        "environments (default 1: both serial)",
+    )
     add_config_options(parser)
     args = parser.parse_args()
     if args.config is not None:
         parser.error("--config is not supported here; use -o KEY=VALUE")
-    figures = compare(args.quick, args.system, args.epochs, args.overrides, args.sb3_action_scale)
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    figures = compare(
+        args.quick, args.system, args.epochs, args.overrides, args.sb3_action_scale, args.workers
+    )
     for name, value in figures.items():
         print(format_figures({name: value}), flush=True)
 

@@ -101,7 +101,10 @@ def test_bad_settings_raise(problem):
 
 def test_a_few_sb3_ppo_steps_run(env):
     sb3 = pytest.importorskip("stable_baselines3", reason="the gym extra is not installed")
+    from stable_baselines3.common.logger import Logger
+
     model = sb3.PPO("MlpPolicy", env, n_steps=40, batch_size=20, n_epochs=1, seed=0, device="cpu")
+    model.set_logger(Logger(folder=None, output_formats=[]))  # no /tmp/SB3-<date> folder
     model.learn(total_timesteps=80)
     action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)

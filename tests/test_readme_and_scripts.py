@@ -103,6 +103,21 @@ def test_sb3_comparison_runs_in_smoke_mode(system, inputs, tmp_path):
         assert figures["sb3_action_scale"] == "1 1 1 1"  # sigma 1 x the input scale of ones
 
 
+def test_sb3_comparison_on_two_cores_keeps_the_projects_numbers(tmp_path):
+    # --workers 2: the project's learner collects on two processes, whose batches are the
+    # serial ones exactly, so its l-bar is the serial run's; SB3 steps two environments.
+    pytest.importorskip("stable_baselines3", reason="the gym extra is not installed")
+    script = str(ROOT / "bench" / "sb3_comparison.py")
+    runs = {}
+    for workers in ("1", "2"):
+        out = _run([sys.executable, script, "--quick", "--workers", workers], cwd=tmp_path)
+        runs[workers] = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
+    assert runs["2"]["compare_workers"] == "2" and runs["1"]["compare_workers"] == "1"
+    assert runs["2"]["own_normalised_loss"] == runs["1"]["own_normalised_loss"]
+    assert int(runs["2"]["sb3_steps"]) >= int(runs["2"]["compare_transitions"])
+    assert float(runs["2"]["sb3_normalised_loss"]) > 0
+
+
 @pytest.mark.slow
 def test_readme_main_job_runs_as_written(tmp_path):
     """The README's main job with its default settings (about a minute)."""
