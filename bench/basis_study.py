@@ -53,6 +53,9 @@ CANDIDATES = {
         "poly2": ["basis.kind=polynomial", "basis.degree=2"],
         "poly3": ["basis.kind=polynomial", "basis.degree=3"],
         "poly4": ["basis.kind=polynomial", "basis.degree=4"],
+        # The same spans without the monomials sin² + cos² = 1 makes dependent.
+        "poly3_c1": ["basis.kind=polynomial", "basis.degree=3", "basis.cos_degree=1"],
+        "poly4_c1": ["basis.kind=polynomial", "basis.degree=4", "basis.cos_degree=1"],
     },
     # Polynomials in (sin/cos of the angles, rates, thrust, thrust rate): DESIGN §8's
     # degree 3 against lower degrees, and RBFs over the same 13 features.
@@ -60,6 +63,7 @@ CANDIDATES = {
         "poly1": ["basis.kind=polynomial", "basis.degree=1"],
         "poly2": ["basis.kind=polynomial", "basis.degree=2"],
         "poly3": ["basis.kind=polynomial", "basis.degree=3"],
+        "poly3_c1": ["basis.kind=polynomial", "basis.degree=3", "basis.cos_degree=1"],
         "rbf150_w1": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
         "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
     },
@@ -71,6 +75,7 @@ CANDIDATES = {
         "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
         "poly1": ["basis.kind=polynomial", "basis.degree=1"],
         "poly2": ["basis.kind=polynomial", "basis.degree=2"],
+        "poly2_c1": ["basis.kind=polynomial", "basis.degree=2", "basis.cos_degree=1"],
     },
 }
 QUICK_CANDIDATES = {

@@ -272,3 +272,44 @@ def test_every_plant_family_names_its_states(system, first, last):
     names = factory.state_names()
     assert len(names) == factory.num_states == len(set(names))
     assert (names[0], names[-1]) == (first, last)
+
+
+def test_capping_cos_powers_keeps_the_span_and_gives_a_full_rank_gram():
+    # The double pendulum's default polynomials of degree 4 on (sin q, cos q, q'): the
+    # identities sin² + cos² = 1 leave flat directions; cos_degree=1 drops exactly those
+    # monomials, spans the same functions, and G is positive definite.
+    from fbl_drake.bases.make_parameterization import make_parameterization
+    from fbl_drake.plants import DoublePendulumFactory
+
+    factory = DoublePendulumFactory()
+    box = factory.default_state_box()
+    samples = box.sample(np.random.default_rng(0), 4096)
+    bases = {
+        cos: make_parameterization(
+            "polynomial",
+            samples,
+            factory.angle_indices,
+            2,
+            np.random.default_rng(1),
+            degree=4,
+            cos_degree=cos,
+        )
+        for cos in (None, 1)
+    }
+    rng = np.random.default_rng(2)
+    full = excitation_of_distribution(bases[None], box, 20 * bases[None].num_design, rng)
+    capped = excitation_of_distribution(bases[1], box, 20 * bases[1].num_design, rng)
+    assert capped.dimension == capped.rank == full.rank < full.dimension
+    assert capped.persistently_exciting and not full.persistently_exciting
+    assert capped.num_near_dependencies == 0
+    # Every function of the full basis is a combination of the capped basis's.
+    x = box.sample(rng, 3000)
+    v = rng.uniform(-1.0, 1.0, (3000, 2))
+    phi_full, phi_capped = bases[None].design(x, v), bases[1].design(x, v)
+    coefficients = np.linalg.lstsq(phi_capped, phi_full, rcond=None)[0]
+    residual = np.linalg.norm(phi_capped @ coefficients - phi_full) / np.linalg.norm(phi_full)
+    assert residual < 1e-9
+    with pytest.raises(ValueError, match="cos_degree is a polynomial setting"):
+        make_parameterization("rbf", samples, factory.angle_indices, 2, rng, cos_degree=1)
+    with pytest.raises(ValueError, match="cos_degree must be an integer >= 0 or None"):
+        make_parameterization("polynomial", samples, factory.angle_indices, 2, rng, cos_degree=-1)

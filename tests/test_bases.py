@@ -326,3 +326,19 @@ def test_one_state_fast_paths_equal_the_batched_forms(features, rbf, state_sampl
             assert one.shape == (2,)
             np.testing.assert_allclose(one, batched[k], rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(one, by_design[k], rtol=1e-12, atol=1e-12)
+
+
+def test_polynomial_caps_keep_the_order_and_bound_each_power():
+    full, capped = PolynomialBasis(3, 3), PolynomialBasis(3, 3, (3, 1, 3))
+    kept = [tuple(a) for a in full.exponents if a[1] <= 1]
+    assert [tuple(a) for a in capped.exponents] == kept
+    assert capped.num_functions == 20 - 4 and capped.max_exponents == (3, 1, 3)
+    z = np.random.default_rng(25).normal(size=(5, 3))
+    columns = [k for k, a in enumerate(full.exponents) if a[1] <= 1]
+    np.testing.assert_allclose(capped(z), full(z)[:, columns], rtol=1e-14)
+
+
+@pytest.mark.parametrize("caps", [(1, 1), (1, -1, 2), (1, 1.5, 2), (True, 1, 1)])
+def test_polynomial_rejects_bad_caps(caps):
+    with pytest.raises(ValueError, match="max_exponents must be 3 integers >= 0"):
+        PolynomialBasis(3, 2, caps)

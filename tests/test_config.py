@@ -113,6 +113,8 @@ def test_overrides_apply_after_the_file_and_in_order(tmp_path):
         ("least_squares.holdout_fraction=1.5", "holdout_fraction"),
         ("seed", "KEY=VALUE"),
         ("basis.num_functions=0", "basis.num_functions"),
+        ("basis.cos_degree=-1", "basis.cos_degree"),
+        ("basis.cos_degree=two", "two"),
     ],
 )
 def test_bad_overrides_raise_value_error_naming_the_value(override, named):
@@ -197,3 +199,10 @@ def test_an_empty_config_file_is_rejected_with_a_clear_message(tmp_path):
     path.write_text("\n", encoding="utf-8")
     with pytest.raises(ValueError, match="empty"):
         load_config(path)
+
+
+def test_cos_degree_is_a_polynomial_setting():
+    assert load_config(overrides=["basis.cos_degree=1"]).basis.cos_degree == 1
+    assert load_config().basis.cos_degree is None
+    with pytest.raises(ValueError, match="basis.cos_degree is read by basis.kind=polynomial"):
+        load_config(overrides=["basis.kind=rbf", "basis.cos_degree=1"])

@@ -29,6 +29,7 @@ def make_parameterization(
     hidden_sizes: Sequence[int] = (64, 64),
     input_scale: Sequence[float] | None = None,
     mlp_structure: str = "affine",
+    cos_degree: int | None = None,
 ) -> Parameterization:
     """A correction on standardised (sin q, cos q, other states) features.
 
@@ -47,10 +48,21 @@ def make_parameterization(
             invariant to it).
         mlp_structure: ``mlp`` only: ``affine`` (beta(x) + alpha(x) v, the paper's) or
             ``joint`` (one network of (x, v)); see :class:`MlpCorrection`.
+        cos_degree: ``polynomial`` only: the largest power of each cos q feature (None: up
+            to ``degree``). 1 keeps the span and drops the monomials that
+            sin² + cos² = 1 makes linearly dependent (a full-rank Gram matrix); 0 drops
+            cos q altogether (a smaller span).
 
     Raises:
         ValueError: for an unknown ``kind`` or invalid settings.
     """
+    if cos_degree is not None:
+        if isinstance(cos_degree, bool) or not isinstance(cos_degree, int | np.integer):
+            raise ValueError(f"cos_degree must be an integer >= 0 or None, got {cos_degree!r}")
+        if cos_degree < 0:
+            raise ValueError(f"cos_degree must be an integer >= 0 or None, got {cos_degree!r}")
+        if kind != "polynomial":
+            raise ValueError(f"cos_degree is a polynomial setting; the basis is {kind!r}")
     state_samples = np.asarray(state_samples, float)
     features = AngleFeatures(state_samples.shape[1], angle_indices, state_samples, feature_indices)
     if kind == "rbf":
@@ -58,7 +70,11 @@ def make_parameterization(
             features(state_samples), num_functions, width_scale, rng
         )
     elif kind == "polynomial":
-        basis = PolynomialBasis(features.num_features, degree)
+        caps = [degree] * features.num_features
+        k = len(features.angle_indices)  # the features are (sin q, cos q, other states)
+        if cos_degree is not None:
+            caps[k : 2 * k] = [min(degree, cos_degree)] * k
+        basis = PolynomialBasis(features.num_features, degree, caps)
     elif kind == "mlp":
         return MlpCorrection(
             features,

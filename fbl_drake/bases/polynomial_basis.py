@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 
@@ -25,22 +25,39 @@ def _exponents_of_degree(num_features: int, total: int) -> Iterator[tuple[int, .
 class PolynomialBasis(Basis):
     """Monomials z^alpha with |alpha| <= degree, the constant 1 first.
 
+    ``max_exponents`` caps the power of each feature: on angle features, capping every
+    cos q at 1 keeps the span (cos² q = 1 - sin² q, also for standardised features, which
+    are affine in sin q and cos q) and drops exactly the monomials that sin² + cos² = 1
+    makes linearly dependent, so that the Gram matrix is positive definite
+    (``make_parameterization(cos_degree=1)``).
+
     Args:
         num_features: dimension d of z.
         degree: the largest total degree (>= 0).
+        max_exponents: the largest power of each feature (d integers >= 0; default: no cap
+            below ``degree``).
     """
 
-    def __init__(self, num_features: int, degree: int):
+    def __init__(self, num_features: int, degree: int, max_exponents: Sequence[int] | None = None):
         if isinstance(degree, bool) or not isinstance(degree, int | np.integer) or degree < 0:
             raise ValueError(f"polynomial degree must be an integer >= 0, got {degree!r}")
         if num_features < 1:
             raise ValueError(f"num_features must be >= 1, got {num_features}")
         self.num_features = int(num_features)
         self.degree = int(degree)
+        caps = (self.degree,) * self.num_features if max_exponents is None else max_exponents
+        if len(caps) != self.num_features or any(
+            isinstance(c, bool) or not isinstance(c, int | np.integer) or c < 0 for c in caps
+        ):
+            raise ValueError(
+                f"max_exponents must be {self.num_features} integers >= 0, got {max_exponents!r}"
+            )
+        self.max_exponents = tuple(int(c) for c in caps)
         exponents = [
             alpha
             for total in range(self.degree + 1)
             for alpha in _exponents_of_degree(self.num_features, total)
+            if all(a <= c for a, c in zip(alpha, self.max_exponents, strict=True))
         ]
         self.exponents = np.array(exponents, dtype=int)
         self.num_functions = len(exponents)

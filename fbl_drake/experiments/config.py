@@ -133,6 +133,9 @@ class BasisConfig:
         hidden_sizes: the MLP's hidden widths (paper: [64, 64] quadrotor, [128, 128] arm).
         mlp_structure: the MLP's form: ``affine`` (beta(x) + alpha(x) v, the paper's) or
             ``joint`` (one network of (x, v), as an RL library's policy network).
+        cos_degree: polynomials only: the largest power of each cos q feature (null: up
+            to ``degree``; 1 keeps the span and drops the monomials that
+            sin² + cos² = 1 makes dependent, so that the Gram matrix has full rank).
     """
 
     kind: str = "polynomial"
@@ -142,6 +145,7 @@ class BasisConfig:
     num_state_samples: int = 4096
     hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
     mlp_structure: str = "affine"
+    cos_degree: int | None = None
 
 
 @dataclass
@@ -291,6 +295,18 @@ class ExperimentConfig:
             raise ValueError(
                 f"basis.mlp_structure {self.basis.mlp_structure!r} unknown; expected one of "
                 f"{MLP_STRUCTURES}"
+            )
+        cos_degree = self.basis.cos_degree
+        if cos_degree is not None and (
+            isinstance(cos_degree, bool) or not isinstance(cos_degree, int) or cos_degree < 0
+        ):
+            raise ValueError(
+                f"basis.cos_degree must be an integer >= 0 or null, got {cos_degree!r}"
+            )
+        if cos_degree is not None and self.basis.kind != "polynomial":
+            raise ValueError(
+                f"basis.cos_degree is read by basis.kind=polynomial only; basis.kind is "
+                f"{self.basis.kind!r}"
             )
         if self.tracking.reference not in REFERENCES:
             raise ValueError(

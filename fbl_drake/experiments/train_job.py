@@ -82,6 +82,7 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
         hidden_sizes=config.basis.hidden_sizes,
         input_scale=factory.input_scale,
         mlp_structure=config.basis.mlp_structure,
+        cos_degree=config.basis.cos_degree,
     )
     return LinearizationProblem(
         factory,
