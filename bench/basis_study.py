@@ -50,9 +50,9 @@ CANDIDATES = {
         "rbf150_w2": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=2.0"],
         "rbf300_w0.5": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=0.5"],
         "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
-        "poly2": ["basis.kind=polynomial", "basis.degree=2"],
-        "poly3": ["basis.kind=polynomial", "basis.degree=3"],
-        "poly4": ["basis.kind=polynomial", "basis.degree=4"],
+        "poly2": ["basis.kind=polynomial", "basis.degree=2", "basis.cos_degree=null"],
+        "poly3": ["basis.kind=polynomial", "basis.degree=3", "basis.cos_degree=null"],
+        "poly4": ["basis.kind=polynomial", "basis.degree=4", "basis.cos_degree=null"],
         # The same spans without the monomials sin² + cos² = 1 makes dependent.
         "poly3_c1": ["basis.kind=polynomial", "basis.degree=3", "basis.cos_degree=1"],
         "poly4_c1": ["basis.kind=polynomial", "basis.degree=4", "basis.cos_degree=1"],
@@ -60,9 +60,9 @@ CANDIDATES = {
     # Polynomials in (sin/cos of the angles, rates, thrust, thrust rate): DESIGN §8's
     # degree 3 against lower degrees, and RBFs over the same 13 features.
     "quadrotor": {
-        "poly1": ["basis.kind=polynomial", "basis.degree=1"],
-        "poly2": ["basis.kind=polynomial", "basis.degree=2"],
-        "poly3": ["basis.kind=polynomial", "basis.degree=3"],
+        "poly1": ["basis.kind=polynomial", "basis.degree=1", "basis.cos_degree=null"],
+        "poly2": ["basis.kind=polynomial", "basis.degree=2", "basis.cos_degree=null"],
+        "poly3": ["basis.kind=polynomial", "basis.degree=3", "basis.cos_degree=null"],
         "poly3_c1": ["basis.kind=polynomial", "basis.degree=3", "basis.cos_degree=1"],
         "rbf150_w1": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
         "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
@@ -73,8 +73,8 @@ CANDIDATES = {
         "rbf150_w0.5": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=0.5"],
         "rbf150_w1": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
         "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
-        "poly1": ["basis.kind=polynomial", "basis.degree=1"],
-        "poly2": ["basis.kind=polynomial", "basis.degree=2"],
+        "poly1": ["basis.kind=polynomial", "basis.degree=1", "basis.cos_degree=null"],
+        "poly2": ["basis.kind=polynomial", "basis.degree=2", "basis.cos_degree=null"],
         "poly2_c1": ["basis.kind=polynomial", "basis.degree=2", "basis.cos_degree=1"],
     },
 }

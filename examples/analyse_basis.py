@@ -1,7 +1,9 @@
 """Analyse a basis: the Gram report, a convexity probe and the optimum of P, with figures.
 
 What it shows: the questions ``fbl_drake.analysis`` answers before any training, for the
-double pendulum and a polynomial basis of degree 2 in (sin q, cos q, q'):
+double pendulum and a polynomial basis of degree 2 in (sin q, cos q, q') with every
+monomial kept (``basis.cos_degree=null``; the library's default caps each cos q at the
+first power, which drops exactly the dependent functions this report names):
 
 1. Persistency of excitation: the spectrum of G = E[psi psi^T] under X x V, its rank
    with the tolerance used, the conditioning on its range, the verdict on strong
@@ -51,7 +53,8 @@ def main(argv=None) -> None:
     args.output.mkdir(parents=True, exist_ok=True)
     num_samples = 1000 if args.quick else 4000
 
-    problem = build_problem(load_config(overrides=["basis.kind=polynomial", "basis.degree=2"]))
+    overrides = ["basis.kind=polynomial", "basis.degree=2", "basis.cos_degree=null"]
+    problem = build_problem(load_config(overrides=overrides))
     rng = np.random.default_rng(0)
 
     # 1. The Gram matrix of the design under X x V.

@@ -309,7 +309,5 @@ def test_capping_cos_powers_keeps_the_span_and_gives_a_full_rank_gram():
     coefficients = np.linalg.lstsq(phi_capped, phi_full, rcond=None)[0]
     residual = np.linalg.norm(phi_capped @ coefficients - phi_full) / np.linalg.norm(phi_full)
     assert residual < 1e-9
-    with pytest.raises(ValueError, match="cos_degree is a polynomial setting"):
-        make_parameterization("rbf", samples, factory.angle_indices, 2, rng, cos_degree=1)
     with pytest.raises(ValueError, match="cos_degree must be an integer >= 0 or None"):
         make_parameterization("polynomial", samples, factory.angle_indices, 2, rng, cos_degree=-1)

@@ -73,8 +73,8 @@ def test_gram_of_a_system_prints_writes_json_and_the_spectrum(tmp_path):
 def test_gram_weighted_names_dependencies_of_a_polynomial_basis(tmp_path):
     code, out, err = run_cli(
         "analyse", "gram", "double-pendulum", "--output", tmp_path, "--weighted",
-        "-o", "basis.kind=polynomial", "-o", "basis.degree=2", "--samples", "600",
-        "--bootstrap", "0",
+        "-o", "basis.kind=polynomial", "-o", "basis.degree=2", "-o", "basis.cos_degree=null",
+        "--samples", "600", "--bootstrap", "0",
     )  # fmt: skip
     assert code == 0, err
     figures = figures_of(out)

@@ -325,12 +325,13 @@ def _reject_constant(token: str):
 
 
 def test_every_json_file_a_run_writes_is_strict_json(tmp_path):
-    # A polynomial basis in (sin q, cos q) holds sin² + cos² = 1: its Gram matrix is
-    # rank-deficient, so the full-space condition number is infinite.
+    # A polynomial basis in (sin q, cos q) with every monomial holds sin² + cos² = 1: its
+    # Gram matrix is rank-deficient, so the full-space condition number is infinite.
     output = tmp_path / "run"
     code, stdout, stderr = train(
-        output, "--no-render", *SMALL, "-o", "basis.kind=polynomial", "-o", "basis.degree=2"
-    )
+        output, "--no-render", *SMALL, "-o", "basis.kind=polynomial", "-o", "basis.degree=2",
+        "-o", "basis.cos_degree=null",
+    )  # fmt: skip
     assert code == 0, stderr
     assert figures_of(stdout)["gram_condition_number"] == "inf"
     files = sorted(output.rglob("*.json")) + sorted(output.rglob("*.jsonl"))

@@ -203,6 +203,9 @@ def test_an_empty_config_file_is_rejected_with_a_clear_message(tmp_path):
 
 def test_cos_degree_is_a_polynomial_setting():
     assert load_config(overrides=["basis.cos_degree=1"]).basis.cos_degree == 1
-    assert load_config().basis.cos_degree is None
-    with pytest.raises(ValueError, match="basis.cos_degree is read by basis.kind=polynomial"):
-        load_config(overrides=["basis.kind=rbf", "basis.cos_degree=1"])
+    assert load_config().basis.cos_degree == 1  # the double pendulum's default
+    quadrotor = load_config(overrides=["system=quadrotor"])
+    assert (quadrotor.basis.degree, quadrotor.basis.cos_degree) == (3, None)
+    assert load_config(overrides=["basis.cos_degree=null"]).basis.cos_degree is None
+    # Read by polynomials only, as basis.degree is: an RBF override leaves it set.
+    assert load_config(overrides=["basis.kind=rbf", "basis.cos_degree=1"]).basis.kind == "rbf"

@@ -48,8 +48,8 @@ def make_parameterization(
             invariant to it).
         mlp_structure: ``mlp`` only: ``affine`` (beta(x) + alpha(x) v, the paper's) or
             ``joint`` (one network of (x, v)); see :class:`MlpCorrection`.
-        cos_degree: ``polynomial`` only: the largest power of each cos q feature (None: up
-            to ``degree``). 1 keeps the span and drops the monomials that
+        cos_degree: ``polynomial`` only (the other kinds ignore it, as they ignore
+            ``degree``): the largest power of each cos q feature (None: up to ``degree``). 1 keeps the span and drops the monomials that
             sin² + cos² = 1 makes linearly dependent (a full-rank Gram matrix); 0 drops
             cos q altogether (a smaller span).
 
@@ -61,8 +61,6 @@ def make_parameterization(
             raise ValueError(f"cos_degree must be an integer >= 0 or None, got {cos_degree!r}")
         if cos_degree < 0:
             raise ValueError(f"cos_degree must be an integer >= 0 or None, got {cos_degree!r}")
-        if kind != "polynomial":
-            raise ValueError(f"cos_degree is a polynomial setting; the basis is {kind!r}")
     state_samples = np.asarray(state_samples, float)
     features = AngleFeatures(state_samples.shape[1], angle_indices, state_samples, feature_indices)
     if kind == "rbf":

@@ -4,6 +4,7 @@ No ``from __future__ import annotations`` here or in modules of config dataclass
 Drake's typed YAML loader reads the field types, which must not be strings.
 """
 
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,6 +66,10 @@ SYSTEM_DEFAULTS: dict[str, dict[str, Any]] = {
         # DESIGN §8: degree 3 in (sin/cos of the angles, rates, thrust and its rate).
         "basis.kind": "polynomial",
         "basis.degree": 3,
+        # Every monomial: capping cos at 1 (the double pendulum's) gave the same l-bar
+        # (0.3 % lower) and tracking (0.8 % worse) with a Gram matrix conditioned 4.5e9
+        # instead of 811 on its range (the small angles make cos ~ 1 - sin²/2 nearly).
+        "basis.cos_degree": None,
         "least_squares.rollouts_per_round": 250,
         "tracking.reference": "figure-eight",
         "tracking.duration": 20.0,
@@ -119,10 +124,12 @@ SYSTEM_LEARNER_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
 class BasisConfig:
     """The learned correction's basis.
 
-    The default, polynomials of degree 4 on (sin q, cos q, q'), is the basis study's pick
-    for the double pendulum (``bench/basis_study.py``, docs/analysis.md): the least-squares
-    learner reaches a held-out l-bar 2e-7 of the nominal's with it, against 3.9e-4 with
-    the paper's 150 RBFs (``-o basis.kind=rbf``, what the REINFORCE reproduction uses).
+    The default, polynomials of degree 4 on (sin q, cos q, q') with every cos q to at most
+    the first power (``cos_degree: 1``: the same span and l-bar as all 630 monomials with
+    465, and a full-rank Gram matrix), is the basis study's pick for the double pendulum (``bench/basis_study.py``, docs/analysis.md): the
+    least-squares learner reaches a held-out l-bar 2e-7 of the nominal's with it, against
+    3.9e-4 with the paper's 150 RBFs (``-o basis.kind=rbf``, what the REINFORCE
+    reproduction uses).
 
     Attributes:
         kind: ``polynomial`` or ``rbf`` (both linear in theta) or ``mlp`` (a tanh network).
@@ -134,8 +141,9 @@ class BasisConfig:
         mlp_structure: the MLP's form: ``affine`` (beta(x) + alpha(x) v, the paper's) or
             ``joint`` (one network of (x, v), as an RL library's policy network).
         cos_degree: polynomials only: the largest power of each cos q feature (null: up
-            to ``degree``; 1 keeps the span and drops the monomials that
-            sin² + cos² = 1 makes dependent, so that the Gram matrix has full rank).
+            to ``degree``, every monomial; 1, the default, keeps the span and drops the
+            monomials that sin² + cos² = 1 makes dependent, so that the Gram matrix has
+            full rank).
     """
 
     kind: str = "polynomial"
@@ -145,7 +153,7 @@ class BasisConfig:
     num_state_samples: int = 4096
     hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
     mlp_structure: str = "affine"
-    cos_degree: int | None = None
+    cos_degree: int | None = 1
 
 
 @dataclass
@@ -303,11 +311,6 @@ class ExperimentConfig:
             raise ValueError(
                 f"basis.cos_degree must be an integer >= 0 or null, got {cos_degree!r}"
             )
-        if cos_degree is not None and self.basis.kind != "polynomial":
-            raise ValueError(
-                f"basis.cos_degree is read by basis.kind=polynomial only; basis.kind is "
-                f"{self.basis.kind!r}"
-            )
         if self.tracking.reference not in REFERENCES:
             raise ValueError(
                 f"tracking.reference {self.tracking.reference!r} unknown; expected one of {REFERENCES}"
@@ -409,11 +412,11 @@ def defaults_for(system: str, learner: str | None = None) -> ExperimentConfig:
     learner)."""
     if system not in SYSTEM_DEFAULTS:
         raise ValueError(f"system {system!r} unknown; expected one of {tuple(SYSTEM_DEFAULTS)}")
-    items = [f"{key}={value}" for key, value in SYSTEM_DEFAULTS[system].items()]
+    items = [f"{key}={json.dumps(value)}" for key, value in SYSTEM_DEFAULTS[system].items()]
     config = _apply_overrides(ExperimentConfig(system=system), items)
     learner = config.learner if learner is None else learner
     extra = SYSTEM_LEARNER_DEFAULTS.get((system, learner), {})
-    return _apply_overrides(config, [f"{key}={value}" for key, value in extra.items()])
+    return _apply_overrides(config, [f"{key}={json.dumps(value)}" for key, value in extra.items()])
 
 
 def _setting_of(
