@@ -138,7 +138,10 @@ def main() -> None:
         base = base + ["basis.num_functions=20", "basis.degree=2"]
     default = load_config(args.config, base)
     b = default.basis
-    label = f"rbf{b.num_functions}_w{b.width_scale:g}" if b.kind == "rbf" else f"poly{b.degree}"
+    if b.kind == "rbf":
+        label = f"rbf{b.num_functions}_w{b.width_scale:g}"
+    else:  # the basis study's names: poly4_c1 caps cos q at the first power
+        label = f"poly{b.degree}" + ("" if b.cos_degree is None else f"_c{b.cos_degree}")
     emit("default_basis", label)
     default_optimum = basis_figures(default, args.quick, "default_")
     final, transitions, _ = learner_figures(
