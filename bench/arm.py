@@ -50,6 +50,7 @@ QUICK = [
     "least_squares.rounds=2",
     "least_squares.rollouts_per_round=40",
     "basis.num_functions=20",
+    "basis.degree=1",
     "basis.num_state_samples=200",
     "evaluation.num_samples=40",
     "tracking.duration=1.0",

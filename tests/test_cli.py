@@ -394,10 +394,11 @@ def test_arm_train_with_both_learners_evaluate_and_track(tmp_path):
     code, stdout, stderr = run_cli(
         "train", "arm", "--learner", "least-squares", "--output", ls, "--no-progress",
         "-o", "least_squares.rounds=1", "-o", "least_squares.rollouts_per_round=30",
-        "-o", "basis.num_functions=10", *small,
+        "-o", "basis.degree=1", *small,
     )  # fmt: skip
     assert code == 0, stderr
-    assert load_config(ls / "config.yaml").basis.kind == "rbf"  # the learner's own default
+    basis = load_config(ls / "config.yaml").basis  # the learner's own default (the study's)
+    assert (basis.kind, basis.cos_degree) == ("polynomial", 1)
 
     code, stdout, stderr = run_cli("evaluate", ls)
     assert code == 0, stderr

@@ -110,10 +110,14 @@ SYSTEM_DEFAULTS: dict[str, dict[str, Any]] = {
 SYSTEM_LEARNER_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
     # The paper's quadrotor correction for PPO: an MLP of 2 x 64 tanh (basis.hidden_sizes).
     ("quadrotor", "ppo"): {"basis.kind": "mlp"},
-    # The arm's least-squares comparison: the paper's linear-in-theta basis (RBFs) and as
-    # many transitions as PPO's budget (3 rounds of 41,667 one-step rollouts: 125,001).
+    # The arm's least-squares comparison: as many transitions as PPO's budget (3 rounds of
+    # 41,667 one-step rollouts: 125,001), on the arm's basis study's pick (bench/
+    # basis_study.py --system arm, docs/analysis.md): polynomials of degree 2 with each cos
+    # q to the first power (l-bar 0.0111 against 0.0140 for the 150 RBFs it replaces,
+    # `-o basis.kind=rbf`, which track 1.4 x worse).
     ("arm", "least-squares"): {
-        "basis.kind": "rbf",
+        "basis.kind": "polynomial",
+        "basis.degree": 2,
         "least_squares.rounds": 3,
         "least_squares.rollouts_per_round": 41667,
     },
