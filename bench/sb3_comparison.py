@@ -44,6 +44,7 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
+import torch
 
 from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.config import (
@@ -59,6 +60,7 @@ from fbl_drake.experiments.train_job import (
     format_figures,
     make_learner,
 )
+from fbl_drake.learning.learner import torch_threads
 from fbl_drake.learning.rollout_requests import RolloutRequests
 
 #: The project's learner on each system.
@@ -109,6 +111,7 @@ def compare(
     overrides: Sequence[str] = (),
     sb3_scale: str | None = None,
     workers: int = 1,
+    sb3_torch_threads: int | None = None,
 ) -> dict[str, float]:
     """Train both, return the figures (``own_*``, ``sb3_*``). ``overrides`` (``KEY=VALUE``)
     change the config after the bench's own settings: on the quadrotor SB3 takes its PPO
@@ -116,7 +119,9 @@ def compare(
     scale: ``ideal`` (per input, the 99th percentile of the ideal correction, which knows
     the true plant) or ``input`` (the plant's ``input_scale`` times the project's initial
     sigma, what the project's learner starts from); None: the system's ``SB3_SCALE``.
-    ``workers``: cores for each (module docstring)."""
+    ``workers``: cores for each (module docstring). ``sb3_torch_threads``: torch's threads
+    during SB3's run (None: as the process has them, one per core, what SB3 gets by
+    default; the project's learners update on one thread)."""
     sb3_scale = sb3_scale or SB3_SCALE[system]
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
@@ -183,9 +188,11 @@ def compare(
     model = PPO("MlpPolicy", env, seed=config.seed, device="cpu", **settings)
     # A logger that writes nowhere: SB3's default makes an empty /tmp/SB3-<date> folder.
     model.set_logger(Logger(folder=None, output_formats=[]))
-    start = time.perf_counter()
-    model.learn(total_timesteps=transitions)
-    sb3_wall = time.perf_counter() - start
+    threads = torch.get_num_threads() if sb3_torch_threads is None else sb3_torch_threads
+    with torch_threads(threads):
+        start = time.perf_counter()
+        model.learn(total_timesteps=transitions)
+        sb3_wall = time.perf_counter() - start
     sb3_steps = int(model.num_timesteps)
     env.close()
 
@@ -200,6 +207,7 @@ def compare(
         "compare_learner": learner_name,
         "compare_transitions": transitions,
         "compare_workers": workers,
+        "sb3_torch_threads": threads,
         "own_basis": config.basis.kind
         + (f"_{config.basis.mlp_structure}" if config.basis.kind == "mlp" else ""),
         "sb3_action_scale_kind": sb3_scale,
@@ -234,6 +242,13 @@ def main() -> None:
         "project's initial sigma (the quadrotor's default)",
     )
     parser.add_argument(
+        "--sb3-torch-threads",
+        type=int,
+        metavar="N",
+        help="torch's threads during SB3's run (default: as the process has them, one per "
+        "core; the project's learners update on one)",
+    )
+    parser.add_argument(
         "--workers",
         type=int,
         default=1,
@@ -247,8 +262,16 @@ def main() -> None:
         parser.error("--config is not supported here; use -o KEY=VALUE")
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
+    if args.sb3_torch_threads is not None and args.sb3_torch_threads < 1:
+        parser.error(f"--sb3-torch-threads must be >= 1, got {args.sb3_torch_threads}")
     figures = compare(
-        args.quick, args.system, args.epochs, args.overrides, args.sb3_action_scale, args.workers
+        args.quick,
+        args.system,
+        args.epochs,
+        args.overrides,
+        args.sb3_action_scale,
+        args.workers,
+        args.sb3_torch_threads,
     )
     for name, value in figures.items():
         print(format_figures({name: value}), flush=True)
