@@ -49,18 +49,19 @@ def make_parameterization(
         mlp_structure: ``mlp`` only: ``affine`` (beta(x) + alpha(x) v, the paper's) or
             ``joint`` (one network of (x, v)); see :class:`MlpCorrection`.
         cos_degree: ``polynomial`` only (the other kinds ignore it, as they ignore
-            ``degree``): the largest power of each cos q feature (None: up to ``degree``). 1 keeps the span and drops the monomials that
-            sin² + cos² = 1 makes linearly dependent (a full-rank Gram matrix); 0 drops
-            cos q altogether (a smaller span).
+            ``degree``): the largest power of each cos q feature (None: up to ``degree``).
+            1 keeps the span and drops the monomials that sin² + cos² = 1 makes linearly
+            dependent (a full-rank Gram matrix); 0 drops cos q altogether (a smaller span).
 
     Raises:
         ValueError: for an unknown ``kind`` or invalid settings.
     """
-    if cos_degree is not None:
-        if isinstance(cos_degree, bool) or not isinstance(cos_degree, int | np.integer):
-            raise ValueError(f"cos_degree must be an integer >= 0 or None, got {cos_degree!r}")
-        if cos_degree < 0:
-            raise ValueError(f"cos_degree must be an integer >= 0 or None, got {cos_degree!r}")
+    if cos_degree is not None and (
+        isinstance(cos_degree, bool)
+        or not isinstance(cos_degree, int | np.integer)
+        or cos_degree < 0
+    ):
+        raise ValueError(f"cos_degree must be an integer >= 0 or None, got {cos_degree!r}")
     state_samples = np.asarray(state_samples, float)
     features = AngleFeatures(state_samples.shape[1], angle_indices, state_samples, feature_indices)
     if kind == "rbf":

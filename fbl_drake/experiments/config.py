@@ -130,10 +130,10 @@ class BasisConfig:
 
     The default, polynomials of degree 4 on (sin q, cos q, q') with every cos q to at most
     the first power (``cos_degree: 1``: the same span and l-bar as all 630 monomials with
-    465, and a full-rank Gram matrix), is the basis study's pick for the double pendulum (``bench/basis_study.py``, docs/analysis.md): the
-    least-squares learner reaches a held-out l-bar 2e-7 of the nominal's with it, against
-    3.9e-4 with the paper's 150 RBFs (``-o basis.kind=rbf``, what the REINFORCE
-    reproduction uses).
+    465, and a full-rank Gram matrix), is the basis study's pick for the double pendulum
+    (``bench/basis_study.py``, docs/analysis.md): the least-squares learner reaches a
+    held-out l-bar 2e-7 of the nominal's with it, against 3.9e-4 with the paper's 150 RBFs
+    (``-o basis.kind=rbf``, what the REINFORCE reproduction uses).
 
     Attributes:
         kind: ``polynomial`` or ``rbf`` (both linear in theta) or ``mlp`` (a tanh network).
@@ -416,11 +416,15 @@ def defaults_for(system: str, learner: str | None = None) -> ExperimentConfig:
     learner)."""
     if system not in SYSTEM_DEFAULTS:
         raise ValueError(f"system {system!r} unknown; expected one of {tuple(SYSTEM_DEFAULTS)}")
-    items = [f"{key}={json.dumps(value)}" for key, value in SYSTEM_DEFAULTS[system].items()]
-    config = _apply_overrides(ExperimentConfig(system=system), items)
+    config = _apply_overrides(ExperimentConfig(system=system), _items(SYSTEM_DEFAULTS[system]))
     learner = config.learner if learner is None else learner
     extra = SYSTEM_LEARNER_DEFAULTS.get((system, learner), {})
-    return _apply_overrides(config, [f"{key}={json.dumps(value)}" for key, value in extra.items()])
+    return _apply_overrides(config, _items(extra))
+
+
+def _items(settings: dict[str, Any]) -> list[str]:
+    """``KEY=VALUE`` overrides of a settings dict, each value as YAML (None is ``null``)."""
+    return [f"{key}={json.dumps(value)}" for key, value in settings.items()]
 
 
 def _setting_of(
