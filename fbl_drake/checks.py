@@ -1,0 +1,102 @@
+"""The library's value checks, in one place.
+
+Each function checks one value where it enters the library (a config setting, a public
+constructor's argument) and returns it, converted, or raises ValueError with a message
+that names the setting, what is expected and the value given:
+``nominal_scale must be a finite number > 0, got -1``. Code behind those boundaries
+trusts its inputs and does not check again.
+"""
+
+import math
+from collections.abc import Collection
+from numbers import Integral, Real
+
+import numpy as np
+
+__all__ = [
+    "at_least",
+    "finite",
+    "finite_array",
+    "greater_than",
+    "integer",
+    "non_negative",
+    "one_of",
+    "positive",
+]
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, Real) and not isinstance(value, bool)
+
+
+def _fail(name: str, expected: str, value: object, unit: str) -> ValueError:
+    unit = f" ({unit})" if unit else ""
+    return ValueError(f"{name} must be {expected}{unit}, got {value!r}")
+
+
+def finite(name: str, value: object, unit: str = "") -> float:
+    """``value`` as a float; it must be a finite number."""
+    if not (_is_number(value) and math.isfinite(value)):
+        raise _fail(name, "finite", value, unit)
+    return float(value)
+
+
+def positive(name: str, value: object, unit: str = "") -> float:
+    """``value`` as a float; it must be a finite number > 0."""
+    if not (_is_number(value) and math.isfinite(value) and value > 0):
+        raise _fail(name, "a finite number > 0", value, unit)
+    return float(value)
+
+
+def non_negative(name: str, value: object, unit: str = "") -> float:
+    """``value`` as a float; it must be a finite number >= 0."""
+    if not (_is_number(value) and math.isfinite(value) and value >= 0):
+        raise _fail(name, "finite and >= 0", value, unit)
+    return float(value)
+
+
+def greater_than(name: str, value: float, bound: float, unit: str = "") -> float:
+    """``value``, which must be > ``bound`` (infinite values allowed: check :func:`finite`
+    first where they are not)."""
+    if not (_is_number(value) and value > bound):
+        raise _fail(name, f"> {bound:g}", value, unit)
+    return value
+
+
+def at_least(name: str, value: float, minimum: float, unit: str = "") -> float:
+    """``value``, which must be >= ``minimum`` (a number; integers keep their type)."""
+    if not (_is_number(value) and value >= minimum):
+        raise _fail(name, f">= {minimum:g}", value, unit)
+    return value
+
+
+def integer(name: str, value: object, minimum: int = 1) -> int:
+    """``value`` as an int; it must be a whole number (not a bool) >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, Integral) or value < minimum:
+        raise _fail(name, f"an integer >= {minimum}", value, "")
+    return int(value)
+
+
+def one_of(name: str, value: object, choices: Collection) -> object:
+    """``value``, which must be one of ``choices``."""
+    if value not in choices:
+        raise ValueError(f"{name} {value!r} unknown; expected one of {tuple(choices)}")
+    return value
+
+
+def finite_array(
+    name: str, value: object, shape: tuple[int | None, ...] | None = None
+) -> np.ndarray:
+    """``value`` as a float array of ``shape`` (None entries: any size), every entry finite."""
+    array = np.asarray(value, dtype=float)
+    if shape is not None and (
+        array.ndim != len(shape)
+        or any(
+            want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
+        )
+    ):
+        expected = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name} must have shape {expected}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got non-finite entries: {array}")
+    return array
