@@ -372,9 +372,41 @@ def derive_linearization(
             if an output is never reached by the input; if the relative degree changes
             across the samples; if the decoupling matrix is singular at a sample.
     """
+    samples, n, q = _checked_samples(system, state_samples)
+    default_p, names = _bound_parameters(system, symbolic_parameters, parameters, parameter_names)
+    x = MakeVectorVariable(n, "x")
+    u = MakeVectorVariable(q, "u")
+    p = MakeVectorVariable(len(default_p), "p") if len(default_p) else np.zeros(0, dtype=object)
+    zero = _ZeroTest(list(x) + list(u) + list(p), np.random.default_rng(seed))
+    f, g = _control_affine_split(system, x, u, p, zero)
+    h = _outputs(output, x, q)
+    symbols = [to_sympy(v) for v in list(x) + list(p)]
+    arguments = np.hstack([samples, np.broadcast_to(default_p, (len(samples), len(default_p)))])
+    chains = [
+        _lie_chain(j, hj, f, g, x, zero, symbols, arguments, samples) for j, hj in enumerate(h)
+    ]
+    gamma = [chain.relative_degree for chain in chains]
+    xi = [e for chain in chains for e in chain.xi]
+    derivation = _Derivation(
+        tuple(gamma),
+        n,
+        q,
+        tuple(names),
+        xi,
+        [chain.drift for chain in chains],
+        np.array([chain.decoupling_row for chain in chains], dtype=object),
+        _linear_matrix(xi, x, zero),
+        symbols,
+    )
+    linearization = DerivedLinearization(derivation, default_p)
+    _check_decoupling(linearization, samples, max_condition)
+    return linearization
+
+
+def _checked_samples(system: System, state_samples: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """The state samples as an (N, n) float array, with n and the number of inputs q."""
     samples = np.atleast_2d(np.asarray(state_samples, float))
-    input_port = PlantInputPort(system)
-    q = input_port.size()
+    q = PlantInputPort(system).size()
     n = (
         system.num_multibody_states()
         if isinstance(system, MultibodyPlant)
@@ -384,85 +416,113 @@ def derive_linearization(
         raise ValueError(f"state_samples must have shape (N >= 1, {n}), got {samples.shape}")
     if not np.all(np.isfinite(samples)):
         raise ValueError("state_samples must be finite")
-    default_p, names = _parameters_of(system, symbolic_parameters)
+    return samples, n, q
+
+
+def _bound_parameters(
+    system: System,
+    symbolic_parameters: bool,
+    parameters: np.ndarray | None,
+    parameter_names: Sequence[str] | None,
+) -> tuple[np.ndarray, list[str]]:
+    """The parameter values the derivation is bound to, and their names."""
+    values, names = _parameters_of(system, symbolic_parameters)
     if parameters is not None:
         parameters = np.asarray(parameters, float).ravel()
-        if parameters.shape != default_p.shape:
+        if parameters.shape != values.shape:
             raise ValueError(
-                f"parameters must have {len(default_p)} entries, got shape {parameters.shape}"
+                f"parameters must have {len(values)} entries, got shape {parameters.shape}"
             )
-        default_p = parameters
-    if not np.all(np.isfinite(default_p)):
+        values = parameters
+    if not np.all(np.isfinite(values)):
         raise ValueError(
             f"the plant's parameters must be finite to derive its linearization, got "
-            f"{default_p} (set them in its default context or pass parameters=)"
+            f"{values} (set them in its default context or pass parameters=)"
         )
     if parameter_names is not None:
-        if len(parameter_names) != len(default_p):
+        if len(parameter_names) != len(values):
             raise ValueError(
-                f"parameter_names has {len(parameter_names)} names for {len(default_p)} parameters"
+                f"parameter_names has {len(parameter_names)} names for {len(values)} parameters"
             )
         names = list(parameter_names)
-    x = MakeVectorVariable(n, "x")
-    u = MakeVectorVariable(q, "u")
-    p = MakeVectorVariable(len(default_p), "p") if len(default_p) else np.zeros(0, dtype=object)
-    zero = _ZeroTest(list(x) + list(u) + list(p), np.random.default_rng(seed))
+    return values, names
 
+
+def _control_affine_split(
+    system: System, x: np.ndarray, u: np.ndarray, p: np.ndarray, zero: _ZeroTest
+) -> tuple[np.ndarray, np.ndarray]:
+    """f(x) and g(x) of x' = f(x) + g(x) u, checked control-affine."""
     xdot = np.array([_expr(e) for e in _symbolic_dynamics(system, x, u, p)], dtype=object)
     f = zero.prune(np.array([e.Substitute(dict.fromkeys(u, 0.0)) for e in xdot], dtype=object))
     g = zero.prune(Jacobian(xdot, u))
     if not all(zero.is_zero(e) for e in Jacobian(g.ravel(), u).ravel()):
         raise ValueError(f"plant {system.get_name()!r} is not control-affine in its input u")
+    return f, g
 
+
+def _outputs(output: OutputMap, x: np.ndarray, q: int) -> list[Expression]:
+    """h(x) as Expressions, as many as inputs."""
     h = [_expr(e) for e in output(x)]
     if len(h) != q:
         raise ValueError(
             f"the output map gives {len(h)} outputs; feedback linearization needs as many "
             f"as inputs ({q})"
         )
-    symbols = [to_sympy(v) for v in list(x) + list(p)]
-    arguments = np.hstack([samples, np.broadcast_to(default_p, (len(samples), len(default_p)))])
+    return h
 
-    gamma, xi, drift, rows = [], [], [], []
-    for j, hj in enumerate(h):
-        lie = hj
-        for order in range(1, n + 1):
-            xi.append(lie)
-            grad = zero.prune(Jacobian([lie], x)[0])
-            lg = [_dot(grad, g[:, i]) for i in range(q)]
-            lg = list(zero.prune(np.array(lg, dtype=object)))
-            reached = _reached(lg, symbols, arguments)
-            if reached.all():
-                gamma.append(order)
-                drift.append(_dot(grad, f))
-                rows.append(lg)
-                break
-            if reached.any():
-                k = int(np.argmax(reached)), int(np.argmin(reached))
-                raise ValueError(
-                    f"the relative degree of output {j} is not defined on the state set: the "
-                    f"input enters its derivative {order} at {int(reached.sum())} of "
-                    f"{len(reached)} samples (e.g. x = {samples[k[0]].round(3).tolist()}) but "
-                    f"not at the others (e.g. x = {samples[k[1]].round(3).tolist()})"
-                )
-            lie = zero.prune(np.array([_dot(grad, f)], dtype=object))[0]
-        else:
+
+@dataclass(frozen=True)
+class _LieChain:
+    """One output's chain h_j, L_f h_j, ... up to where the input enters."""
+
+    relative_degree: int
+    xi: list[Expression]
+    drift: Expression
+    decoupling_row: list[Expression]
+
+
+def _lie_chain(
+    j: int,
+    hj: Expression,
+    f: np.ndarray,
+    g: np.ndarray,
+    x: np.ndarray,
+    zero: _ZeroTest,
+    symbols: list,
+    arguments: np.ndarray,
+    samples: np.ndarray,
+) -> _LieChain:
+    """Lie derivatives of output ``j`` until L_g L_f^(k-1) h_j is non-zero at every sample.
+
+    Raises:
+        ValueError: if that happens at some samples only, or never within n derivatives.
+    """
+    n, q = len(x), g.shape[1]
+    lie, xi = hj, []
+    for order in range(1, n + 1):
+        xi.append(lie)
+        grad = zero.prune(Jacobian([lie], x)[0])
+        lg = [_dot(grad, g[:, i]) for i in range(q)]
+        lg = list(zero.prune(np.array(lg, dtype=object)))
+        reached = _reached(lg, symbols, arguments)
+        if reached.all():
+            return _LieChain(order, xi, _dot(grad, f), lg)
+        if reached.any():
+            k = int(np.argmax(reached)), int(np.argmin(reached))
             raise ValueError(
-                f"output {j} is never reached by the input: L_g L_f^k h_{j} = 0 for k < {n}"
+                f"the relative degree of output {j} is not defined on the state set: the "
+                f"input enters its derivative {order} at {int(reached.sum())} of "
+                f"{len(reached)} samples (e.g. x = {samples[k[0]].round(3).tolist()}) but "
+                f"not at the others (e.g. x = {samples[k[1]].round(3).tolist()})"
             )
-    decoupling = np.array(rows, dtype=object)
-    derivation = _Derivation(
-        tuple(gamma),
-        n,
-        q,
-        tuple(names),
-        xi,
-        drift,
-        decoupling,
-        _linear_matrix(xi, x, zero),
-        symbols,
-    )
-    linearization = DerivedLinearization(derivation, default_p)
+        lie = zero.prune(np.array([_dot(grad, f)], dtype=object))[0]
+    raise ValueError(f"output {j} is never reached by the input: L_g L_f^k h_{j} = 0 for k < {n}")
+
+
+def _check_decoupling(
+    linearization: DerivedLinearization, samples: np.ndarray, max_condition: float
+) -> None:
+    """Raises ValueError where A(x) has a condition number >= ``max_condition``."""
     _, A = linearization.drift_and_decoupling(samples)
     cond = np.linalg.cond(A)
     bad = ~(np.isfinite(cond) & (cond < max_condition))
@@ -473,7 +533,6 @@ def derive_linearization(
             f"{max_condition:.3g}) at {int(bad.sum())} of {len(samples)} samples, e.g. "
             f"x = {samples[k].round(3).tolist()}: the vector relative degree is not defined there"
         )
-    return linearization
 
 
 def _reached(lg: list[Expression], symbols: list, arguments: np.ndarray) -> np.ndarray:
