@@ -134,11 +134,7 @@ def plant_samples(
     """
     if model not in MODELS:
         raise ValueError(f"unknown model {model!r}; expected one of {MODELS}")
-    x, v = np.atleast_2d(np.asarray(x, float)), np.atleast_2d(np.asarray(v, float))
-    if len(x) != len(v) or len(x) == 0:
-        raise ValueError(
-            f"need equally many states and virtual inputs (> 0), got {len(x)} and {len(v)}"
-        )
+    x, v = paired_samples(x, v)
     q = problem.num_inputs
     if v.shape[1] != q:
         raise ValueError(f"virtual inputs must have {q} entries, got shape {v.shape}")
@@ -333,6 +329,22 @@ def check_linear(parameterization: Parameterization, num_inputs: int) -> LinearC
             f"the correction has {parameterization.num_inputs} inputs, the samples {num_inputs}"
         )
     return parameterization
+
+
+def paired_samples(x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """States and virtual inputs as 2-D float arrays, as many of each (at least one).
+
+    Raises
+    ------
+    ValueError
+        If their numbers differ or there are none.
+    """
+    x, v = np.atleast_2d(np.asarray(x, float)), np.atleast_2d(np.asarray(v, float))
+    if len(x) != len(v) or len(x) == 0:
+        raise ValueError(
+            f"need equally many states and virtual inputs (> 0), got {len(x)} and {len(v)}"
+        )
+    return x, v
 
 
 def finite_design(

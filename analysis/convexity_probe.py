@@ -17,7 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fbl_drake.analysis.continuous_problem import PlantSamples, continuous_loss
+from fbl_drake.analysis.continuous_problem import (
+    PlantSamples,
+    continuous_loss,
+    paired_samples,
+)
 from fbl_drake.analysis.problem_optimum import discrete_loss
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.learning.problem import LinearizationProblem
@@ -181,6 +185,17 @@ class ConvexityProbe:
         )
         return "\n".join(lines)
 
+    def to_dict(self) -> dict:
+        """Plain data (for JSON; non-finite numbers are left to the writer): the loss's
+        name, the figures, and each line's steps and the slice's grid (of a, as of b) with
+        their losses, fits and residuals (the slice None without one)."""
+        return {
+            "loss": self.loss_name,
+            "figures": self.figures(),
+            "lines": [_fitted_data("steps", line.steps, line) for line in self.lines],
+            "slice": None if self.slice is None else _fitted_data("grid", self.slice.a, self.slice),
+        }
+
 
 def continuous_objective(parameterization: Parameterization, samples: PlantSamples) -> Objective:
     """theta -> L(theta), the loss of P on fixed samples (exact for every theta).
@@ -285,6 +300,18 @@ def probe_convexity(
     True
     """
     theta = parameterization.check_parameters(theta)
+    _check_probe_settings(num_lines, num_points, slice_points, radius)
+    x, v = paired_samples(x, v)
+    centre = _Centre(parameterization, objective, theta, x, v, radius, loss_name)
+    steps = np.linspace(-1.0, 1.0, num_points)
+    lines = tuple(_probe_line(centre, rng, steps) for _ in range(num_lines))
+    slice_ = _probe_slice(centre, rng, slice_points) if slice_points else None
+    return ConvexityProbe(loss_name, theta, float(radius), lines, slice_)
+
+
+def _check_probe_settings(
+    num_lines: int, num_points: int, slice_points: int, radius: float
+) -> None:
     if num_lines < 1:
         raise ValueError(f"num_lines must be >= 1, got {num_lines}")
     if num_points < 5:
@@ -293,63 +320,92 @@ def probe_convexity(
         raise ValueError(f"slice_points must be 0 (no slice) or >= 3, got {slice_points}")
     if not (math.isfinite(radius) and radius > 0):
         raise ValueError(f"radius must be finite and > 0, got {radius}")
-    x, v = np.atleast_2d(np.asarray(x, float)), np.atleast_2d(np.asarray(v, float))
-    if len(x) != len(v) or len(x) == 0:
-        raise ValueError(
-            f"need equally many states and virtual inputs (> 0), got {len(x)} and {len(v)}"
-        )
-    base = parameterization.correction(theta, x, v)
 
-    def scaled(direction: np.ndarray) -> np.ndarray:
+
+class _Centre:
+    """theta0 of a probe: scales directions around it and evaluates the loss."""
+
+    def __init__(
+        self,
+        parameterization: Parameterization,
+        objective: Objective,
+        theta: np.ndarray,
+        x: np.ndarray,
+        v: np.ndarray,
+        radius: float,
+        loss_name: str,
+    ):
+        self.parameterization = parameterization
+        self.objective = objective
+        self.theta = theta
+        self.x, self.v = x, v
+        self.radius = radius
+        self.loss_name = loss_name
+        self.base = parameterization.correction(theta, x, v)
+
+    def random_direction(self, rng: np.random.Generator) -> np.ndarray:
+        """A Gaussian direction in theta, scaled by :meth:`scaled`."""
+        return self.scaled(rng.standard_normal(self.parameterization.num_parameters))
+
+    def scaled(self, direction: np.ndarray) -> np.ndarray:
+        """``direction`` scaled so that theta0 + it moves the correction by RMS ``radius``
+        (a few fixed-point steps: a network's correction is not linear in theta)."""
         scale = 1.0
         for _ in range(4):
-            moved = parameterization.correction(theta + scale * direction, x, v) - base
+            moved = (
+                self.parameterization.correction(self.theta + scale * direction, self.x, self.v)
+                - self.base
+            )
             rms = float(np.sqrt(np.mean(moved * moved)))
             if rms == 0:
                 raise ValueError("a probe direction does not move the correction on these samples")
-            scale *= radius / rms
+            scale *= self.radius / rms
         return scale * direction
 
-    def value(point: np.ndarray) -> float:
-        loss = float(objective(point))
+    def value(self, point: np.ndarray) -> float:
+        """The loss at ``point``, checked finite."""
+        loss = float(self.objective(point))
         if not math.isfinite(loss):
-            raise ValueError(f"the {loss_name} loss is not finite at a probe point")
+            raise ValueError(f"the {self.loss_name} loss is not finite at a probe point")
         return loss
 
-    steps = np.linspace(-1.0, 1.0, num_points)
-    lines = []
-    for _ in range(num_lines):
-        direction = scaled(rng.standard_normal(parameterization.num_parameters))
-        losses = np.array([value(theta + t * direction) for t in steps])
-        basis = np.stack([np.ones_like(steps), steps, steps**2], axis=1)
-        coefficients, residual = _fit(basis, losses)
-        lines.append(
-            LineProbe(steps, losses, direction, coefficients, residual, np.diff(losses, 2))
-        )
-    slice_ = None
-    if slice_points:
-        first, second = rng.standard_normal((2, parameterization.num_parameters))
-        second -= (second @ first) / (first @ first) * first
-        d1, d2 = scaled(first), scaled(second)
-        grid = np.linspace(-1.0, 1.0, slice_points)
-        losses = np.array([[value(theta + a * d1 + b * d2) for b in grid] for a in grid])
-        A, B = np.meshgrid(grid, grid, indexing="ij")
-        a, b = A.ravel(), B.ravel()
-        basis = np.stack([np.ones_like(a), a, b, a * a, a * b, b * b], axis=1)
-        coefficients, residual = _fit(basis, losses.ravel())
-        hessian = np.array(
-            [[2 * coefficients[3], coefficients[4]], [coefficients[4], 2 * coefficients[5]]]
-        )
-        slice_ = SliceProbe(
-            grid,
-            grid,
-            losses,
-            np.stack([d1, d2]),
-            coefficients,
-            residual,
-            np.linalg.eigvalsh(hessian),
-        )
-    return ConvexityProbe(loss_name, theta, float(radius), tuple(lines), slice_)
+
+def _probe_line(centre: _Centre, rng: np.random.Generator, steps: np.ndarray) -> LineProbe:
+    """The loss along one random line and its quadratic fit."""
+    direction = centre.random_direction(rng)
+    losses = np.array([centre.value(centre.theta + t * direction) for t in steps])
+    basis = np.stack([np.ones_like(steps), steps, steps**2], axis=1)
+    coefficients, residual = _fit(basis, losses)
+    return LineProbe(steps, losses, direction, coefficients, residual, np.diff(losses, 2))
+
+
+def _probe_slice(centre: _Centre, rng: np.random.Generator, slice_points: int) -> SliceProbe:
+    """The loss on a grid of a 2-D slice (orthogonal random directions) and its fit."""
+    first, second = rng.standard_normal((2, centre.parameterization.num_parameters))
+    second -= (second @ first) / (first @ first) * first
+    d1, d2 = centre.scaled(first), centre.scaled(second)
+    grid = np.linspace(-1.0, 1.0, slice_points)
+    losses = np.array([[centre.value(centre.theta + a * d1 + b * d2) for b in grid] for a in grid])
+    A, B = np.meshgrid(grid, grid, indexing="ij")
+    a, b = A.ravel(), B.ravel()
+    basis = np.stack([np.ones_like(a), a, b, a * a, a * b, b * b], axis=1)
+    coefficients, residual = _fit(basis, losses.ravel())
+    hessian = np.array(
+        [[2 * coefficients[3], coefficients[4]], [coefficients[4], 2 * coefficients[5]]]
+    )
+    return SliceProbe(
+        grid, grid, losses, np.stack([d1, d2]), coefficients, residual, np.linalg.eigvalsh(hessian)
+    )
+
+
+def _fitted_data(name: str, points: np.ndarray, probe: LineProbe | SliceProbe) -> dict:
+    """``{name: points, losses, fit, relative_residual}`` of a line or slice, as lists."""
+    return {
+        name: points.tolist(),
+        "losses": probe.losses.tolist(),
+        "fit": probe.coefficients.tolist(),
+        "relative_residual": probe.relative_residual,
+    }
 
 
 def _fit(basis: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, float]:

@@ -27,6 +27,7 @@ from fbl_drake.analysis.continuous_problem import (
     check_linear,
     finite_design,
     loss_quadratic,
+    paired_samples,
 )
 from fbl_drake.analysis.design_names import design_names, parameter_names
 from fbl_drake.analysis.gram_bootstrap import BootstrapSpread, bootstrap_spread, rank_figures
@@ -334,18 +335,15 @@ def excitation_report(
     >>> print(report.describe())  # doctest: +SKIP
     """
     x, v = _check_samples(parameterization, x, v)
+    settings = _ReportSettings(
+        rtol, num_bootstrap, num_blocks, rng, condition_limit, max_dependencies, state_names
+    )
     return _gram_report(
         parameterization,
         "G",
         len(x),
         lambda num: _design_block_sums(parameterization, x, v, num),
-        rtol,
-        num_bootstrap,
-        num_blocks,
-        rng,
-        condition_limit,
-        max_dependencies,
-        state_names,
+        settings,
     )
 
 
@@ -391,18 +389,15 @@ def weighted_excitation_report(
     >>> weighted_excitation_report(problem.parameterization, samples).rank  # doctest: +SKIP
     """
     x, v = _check_samples(parameterization, samples.x, samples.v)
+    settings = _ReportSettings(
+        rtol, num_bootstrap, num_blocks, rng, condition_limit, max_dependencies, state_names
+    )
     return _gram_report(
         parameterization,
         "W",
         len(x),
         lambda num: _weighted_block_sums(parameterization, samples, num),
-        rtol,
-        num_bootstrap,
-        num_blocks,
-        rng,
-        condition_limit,
-        max_dependencies,
-        state_names,
+        settings,
     )
 
 
@@ -504,12 +499,7 @@ def _check_samples(
     parameterization: LinearCorrection, x: np.ndarray, v: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     check_linear(parameterization, parameterization.num_inputs)
-    x, v = np.atleast_2d(np.asarray(x, float)), np.atleast_2d(np.asarray(v, float))
-    if len(x) != len(v) or len(x) == 0:
-        raise ValueError(
-            f"need equally many states and virtual inputs (> 0), got {len(x)} and {len(v)}"
-        )
-    return x, v
+    return paired_samples(x, v)
 
 
 def _check_bootstrap(
@@ -584,63 +574,62 @@ def _weighted_block_sums(
     return sums, counts
 
 
+@dataclass(frozen=True)
+class _ReportSettings:
+    """The settings :func:`excitation_report` and :func:`weighted_excitation_report` share
+    (checked here, except the bootstrap's, which need the matrix's dimension)."""
+
+    rtol: float | None
+    num_bootstrap: int
+    num_blocks: int
+    rng: np.random.Generator | None
+    condition_limit: float
+    max_dependencies: int
+    state_names: Sequence[str] | None
+
+    def __post_init__(self) -> None:
+        condition_limit, rtol = self.condition_limit, self.rtol
+        if not (math.isfinite(condition_limit) and condition_limit > 1):
+            raise ValueError(f"condition_limit must be finite and > 1, got {condition_limit}")
+        if self.max_dependencies < 0:
+            raise ValueError(f"max_dependencies must be >= 0, got {self.max_dependencies}")
+        if rtol is not None and not (math.isfinite(rtol) and 0 <= rtol < 1):
+            raise ValueError(f"rtol must be in [0, 1), got {rtol}")
+
+
 def _gram_report(
     parameterization: LinearCorrection,
     matrix: str,
     num_samples: int,
     block_sums: Callable[[int], BlockSums],
-    rtol: float | None,
-    num_bootstrap: int,
-    num_blocks: int,
-    rng: np.random.Generator | None,
-    condition_limit: float,
-    max_dependencies: int,
-    state_names: Sequence[str] | None,
+    settings: _ReportSettings,
 ) -> ExcitationReport:
     """The report of G (``matrix="G"``, named by design entry) or W (by parameter), from
     ``block_sums(number of blocks)``: one block, or ``num_blocks`` for the bootstrap."""
-    if not (math.isfinite(condition_limit) and condition_limit > 1):
-        raise ValueError(f"condition_limit must be finite and > 1, got {condition_limit}")
-    if max_dependencies < 0:
-        raise ValueError(f"max_dependencies must be >= 0, got {max_dependencies}")
-    if rtol is not None and not (math.isfinite(rtol) and 0 <= rtol < 1):
-        raise ValueError(f"rtol must be in [0, 1), got {rtol}")
     dimension = parameterization.num_design
     if matrix == "W":
         dimension *= parameterization.num_inputs
-    _check_bootstrap(num_bootstrap, num_blocks, rng, num_samples, dimension)
+    num_bootstrap, rng = settings.num_bootstrap, settings.rng
+    _check_bootstrap(num_bootstrap, settings.num_blocks, rng, num_samples, dimension)
     namer = design_names if matrix == "G" else parameter_names
-    names = namer(parameterization, state_names, detail=True)
-    short_names = namer(parameterization, state_names)
-    sums, counts = block_sums(num_blocks if num_bootstrap else 1)
+    names = namer(parameterization, settings.state_names, detail=True)
+    short_names = namer(parameterization, settings.state_names)
+    sums, counts = block_sums(settings.num_blocks if num_bootstrap else 1)
     gram = sum(sums) / num_samples
-    dimension = len(gram)
-    floor = dimension * np.finfo(float).eps
-    if rtol is None:
-        rtol, reason = floor, _TOLERANCE_REASON.format(rtol=floor)
-    else:
-        rtol = float(rtol)
-        reason = _GIVEN_TOLERANCE_REASON.format(rtol=rtol, floor=floor)
+    rtol, reason = _relative_tolerance(settings.rtol, len(gram))
     eigenvalues = np.linalg.eigvalsh(gram)
     rank, tolerance, condition, range_condition = rank_figures(eigenvalues, rtol)
+    condition_limit = settings.condition_limit
     threshold = max(tolerance, float(eigenvalues[-1]) / condition_limit)
-    near = int(np.sum(eigenvalues <= threshold))
-    # Name at least as many dependent functions as the rank lacks: start at the
-    # near-dependency level and loosen by decades until the named ones account for it.
-    relative_threshold = max(rtol, 1.0 / condition_limit)
-    while True:
-        dependent, dependencies = name_dependencies(
-            gram, relative_threshold, max_dependencies, names, short_names, tolerance
-        )
-        if dependent >= dimension - rank or relative_threshold >= 1e-2:
-            break
-        relative_threshold *= 10.0
+    dependent, dependencies, relative_threshold = _named_dependencies(
+        gram, rank, tolerance, rtol, settings, names, short_names
+    )
     bootstrap = None
     if num_bootstrap:
         bootstrap = bootstrap_spread(sums, counts, rtol, num_bootstrap, rng)
     return ExcitationReport(
         num_samples=num_samples,
-        dimension=dimension,
+        dimension=len(gram),
         rank=rank,
         min_eigenvalue=float(eigenvalues[0]),
         max_eigenvalue=float(eigenvalues[-1]),
@@ -652,9 +641,42 @@ def _gram_report(
         eigenvalues=eigenvalues,
         matrix=matrix,
         condition_limit=float(condition_limit),
-        num_near_dependencies=near,
+        num_near_dependencies=int(np.sum(eigenvalues <= threshold)),
         num_dependent_functions=dependent,
         dependency_threshold=relative_threshold,
         dependencies=dependencies,
         bootstrap=bootstrap,
     )
+
+
+def _relative_tolerance(rtol: float | None, dimension: int) -> tuple[float, str]:
+    """The rank's relative tolerance (default: the double-precision floor) and why."""
+    floor = dimension * np.finfo(float).eps
+    if rtol is None:
+        return floor, _TOLERANCE_REASON.format(rtol=floor)
+    rtol = float(rtol)
+    return rtol, _GIVEN_TOLERANCE_REASON.format(rtol=rtol, floor=floor)
+
+
+def _named_dependencies(
+    gram: np.ndarray,
+    rank: int,
+    tolerance: float,
+    rtol: float,
+    settings: _ReportSettings,
+    names: list[str],
+    short_names: list[str],
+) -> tuple[int, tuple[NearDependency, ...], float]:
+    """The dependent functions, the first of them named, and the relative threshold used.
+
+    Names at least as many dependent functions as the rank lacks: starts at the
+    near-dependency level and loosens by decades (up to 1e-2) until they account for it.
+    """
+    relative_threshold = max(rtol, 1.0 / settings.condition_limit)
+    while True:
+        dependent, dependencies = name_dependencies(
+            gram, relative_threshold, settings.max_dependencies, names, short_names, tolerance
+        )
+        if dependent >= len(gram) - rank or relative_threshold >= 1e-2:
+            return dependent, dependencies, relative_threshold
+        relative_threshold *= 10.0

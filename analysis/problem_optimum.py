@@ -277,6 +277,10 @@ class OptimumComparison:
             lines.append(f"  {name:>14}: {value:.4g} ({self.normalised(name):.3g}{extra})")
         return "\n".join(lines)
 
+    def to_dict(self) -> dict:
+        """Plain data (for JSON; non-finite numbers are left to the writer): the figures."""
+        return {"figures": self.figures()}
+
 
 def compare_with_optimum(
     problem: LinearizationProblem,

@@ -118,67 +118,84 @@ def theorem_one_in_practice(
     problem = LinearizationProblem(factory, 0.5, 0.05, 5, exact, state_box=box)
     samples = sample_plant(problem, rng, num_samples)
     heldout = sample_plant(problem, rng, num_heldout)
-    figures: dict[str, float | int] = {}
-
-    # (a) the exact span: unique theta*, u reproduced to round-off.
-    optimum = problem_optimum(exact, samples, heldout)
-    report = weighted_excitation_report(exact, samples)
-    figures |= {
-        "exact_basis_dimension": report.dimension,
-        "exact_basis_rank": report.rank,
-        "exact_basis_condition": report.condition_number,
-        "exact_basis_max_input_error": ideal_input_error(exact, optimum.theta, heldout),
-        "exact_basis_normalised_loss": optimum.normalised_loss,
-    }
+    figures = _span_figures("exact_basis", exact, samples, heldout, unique=True)
     rng_basis = np.random.default_rng(rng.integers(2**32))
     state_samples = box.sample(rng_basis, 4096)
     cubic = make_parameterization(
         "polynomial", state_samples, factory.angle_indices, 2, rng_basis, degree=3
     )
-    optimum = problem_optimum(cubic, samples, heldout)
-    report = weighted_excitation_report(cubic, samples)
-    figures |= {
-        "cubic_dimension": report.dimension,
-        "cubic_rank": report.rank,
-        "cubic_max_input_error": ideal_input_error(cubic, optimum.theta, heldout),
-    }
-
-    # (b) the paper's RBFs: a floor, the same with twice the samples and held out.
+    figures |= _span_figures("cubic", cubic, samples, heldout, unique=False)
     rbf = make_parameterization(
         "rbf", state_samples, factory.angle_indices, 2, rng_basis, num_functions=num_rbf
     )
     more = sample_plant(problem, rng, num_samples)
+    figures |= _rbf_floor_figures(rbf, samples, more, heldout)
+    figures |= _dependent_figures(unscaled_correction(EXACT_MONOMIALS + DEPENDENT_EXTRA), samples)
+    return figures
+
+
+def _span_figures(
+    name: str,
+    correction: LinearCorrection,
+    samples: PlantSamples,
+    heldout: PlantSamples,
+    unique: bool,
+) -> dict[str, float | int]:
+    """(a) a basis holding the exact correction's span: theta* reproduces u to round-off;
+    for the exact basis (``unique``) W is well conditioned and theta* unique, so its
+    condition number and loss are reported too."""
+    optimum = problem_optimum(correction, samples, heldout)
+    report = weighted_excitation_report(correction, samples)
+    figures: dict[str, float | int] = {
+        f"{name}_dimension": report.dimension,
+        f"{name}_rank": report.rank,
+    }
+    if unique:
+        figures[f"{name}_condition"] = report.condition_number
+    figures[f"{name}_max_input_error"] = ideal_input_error(correction, optimum.theta, heldout)
+    if unique:
+        figures[f"{name}_normalised_loss"] = optimum.normalised_loss
+    return figures
+
+
+def _rbf_floor_figures(
+    rbf: LinearCorrection, samples: PlantSamples, more: PlantSamples, heldout: PlantSamples
+) -> dict[str, float | int]:
+    """(b) the paper's RBFs: a floor, the same with twice the samples and held out."""
     first = problem_optimum(rbf, samples, heldout)
-    both = problem_optimum(
-        rbf,
-        PlantSamples(
-            np.concatenate([samples.x, more.x]),
-            np.concatenate([samples.v, more.v]),
-            np.concatenate([samples.a_p, more.a_p]),
-            np.concatenate([samples.b_p, more.b_p]),
-            np.concatenate([samples.u_nominal, more.u_nominal]),
-        ),
-        heldout,
-    )
-    figures |= {
+    both = problem_optimum(rbf, _joined(samples, more), heldout)
+    return {
         "rbf_normalised_loss_fitted": first.loss / first.nominal_loss,
         "rbf_normalised_loss_heldout": first.normalised_loss,
         "rbf_normalised_loss_heldout_twice_the_samples": both.normalised_loss,
         "rbf_max_input_error": ideal_input_error(rbf, first.theta, heldout),
     }
 
-    # (c) dependent on purpose: one dependency in phi, so 1 + q in G and q (1 + q) in W.
-    dependent = unscaled_correction(EXACT_MONOMIALS + DEPENDENT_EXTRA)
+
+def _dependent_figures(
+    dependent: LinearCorrection, samples: PlantSamples
+) -> dict[str, float | int | str]:
+    """(c) dependent on purpose: one dependency in phi, so 1 + q in G and q (1 + q) in W."""
     report = weighted_excitation_report(dependent, samples, state_names=STATE_NAMES)
     named = {d.pivot.split(": ", 1)[1].split(" * ")[0] for d in report.dependencies}
-    figures |= {
+    return {
         "dependent_dimension": report.dimension,
         "dependent_rank": report.rank,
         "dependent_deficiency": report.dimension - report.rank,
         "dependent_named_functions": report.num_dependent_functions,
         "dependent_pivots_named": ",".join(sorted(n.replace(" ", "") for n in named)),
     }
-    return figures
+
+
+def _joined(first: PlantSamples, second: PlantSamples) -> PlantSamples:
+    """The samples of both, ``first``'s before ``second``'s."""
+    return PlantSamples(
+        np.concatenate([first.x, second.x]),
+        np.concatenate([first.v, second.v]),
+        np.concatenate([first.a_p, second.a_p]),
+        np.concatenate([first.b_p, second.b_p]),
+        np.concatenate([first.u_nominal, second.u_nominal]),
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> None:

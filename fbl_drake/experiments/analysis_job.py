@@ -99,55 +99,15 @@ def analyse_gram(
 
     Writes ``gram.json`` and ``gram_spectrum.png`` into the target's output folder.
     """
-    from fbl_drake.analysis import (
-        VisitedTransitions,
-        excitation_of_distribution,
-        excitation_report,
-        plot_spectrum,
-        sample_plant,
-        weighted_excitation_report,
-    )
+    from fbl_drake.analysis import plot_spectrum
 
-    problem = target.problem
-    parameterization = _linear(problem, "gram")
-    rng = np.random.default_rng(seed)
-    n = num_samples or 20 * parameterization.num_design
     options = {
         "num_bootstrap": num_bootstrap,
         "num_blocks": num_blocks,
         "state_names": target.state_names,
     }
     start = time.perf_counter()
-    reports = {
-        "G (x ~ X, v ~ V)": excitation_of_distribution(
-            parameterization,
-            problem.state_box,
-            n,
-            rng,
-            v_radius=problem.virtual_input_radius,
-            **options,
-        )
-    }
-    if target.run_dir is not None:
-        path = target.run_dir / VISITED_FILE
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"run folder {target.run_dir} holds no {VISITED_FILE}: no logged (x, v) to "
-                "analyse (it was trained before train saved them); train it again"
-            )
-        visited = VisitedTransitions.load(path)
-        if len(visited) == 0:
-            raise ValueError(f"{path} holds no transitions (every rollout diverged?)")
-        reports["G (the run's visited x, v)"] = excitation_report(
-            parameterization, visited.x, visited.v, rng=rng, **options
-        )
-    if weighted:
-        samples = sample_plant(
-            problem, rng, num_samples or 20 * parameterization.num_parameters, model
-        )
-        reports[f"W ({model} model's A_p)"] = weighted_excitation_report(
-            parameterization, samples, rng=rng, **options
-        )
+    reports = _gram_reports(target, num_samples, weighted, model, seed, options)
     wall = time.perf_counter() - start
     figures: dict = {}
     for label, report in reports.items():
@@ -161,16 +121,74 @@ def analyse_gram(
         target.output / "gram_spectrum.png",
         title=f"Gram spectra, {target.config.system}, {_basis_label(target.config)}",
     )
-    document = {
-        "system": target.config.system,
-        "basis": _basis_label(target.config),
-        "figures": figures,
-        "reports": {label: report.to_dict() for label, report in reports.items()},
-    }
-    json_path = target.output / "gram.json"
-    json_path.write_text(dumps_strict(document, indent=2), encoding="utf-8")
-    log(f"wrote: {json_path}\nwrote: {picture}")
+    document = _document(
+        target,
+        figures=figures,
+        reports={label: report.to_dict() for label, report in reports.items()},
+    )
+    log(f"wrote: {_write_json(target.output / 'gram.json', document)}\nwrote: {picture}")
     return document
+
+
+def _gram_reports(
+    target: AnalysisTarget,
+    num_samples: int | None,
+    weighted: bool,
+    model: str,
+    seed: int,
+    options: dict,
+) -> dict:
+    """Label -> ExcitationReport: G under X x V, of the run's visited (x, v) for a run
+    folder, and W with ``model``'s A_p when ``weighted``."""
+    from fbl_drake.analysis import (
+        excitation_of_distribution,
+        excitation_report,
+        sample_plant,
+        weighted_excitation_report,
+    )
+
+    problem = target.problem
+    parameterization = _linear(problem, "gram")
+    rng = np.random.default_rng(seed)
+    reports = {
+        "G (x ~ X, v ~ V)": excitation_of_distribution(
+            parameterization,
+            problem.state_box,
+            num_samples or 20 * parameterization.num_design,
+            rng,
+            v_radius=problem.virtual_input_radius,
+            **options,
+        )
+    }
+    if target.run_dir is not None:
+        visited = _visited(target.run_dir)
+        reports["G (the run's visited x, v)"] = excitation_report(
+            parameterization, visited.x, visited.v, rng=rng, **options
+        )
+    if weighted:
+        samples = sample_plant(
+            problem, rng, num_samples or 20 * parameterization.num_parameters, model
+        )
+        reports[f"W ({model} model's A_p)"] = weighted_excitation_report(
+            parameterization, samples, rng=rng, **options
+        )
+    return reports
+
+
+def _visited(run_dir: Path):
+    """The run's logged transitions (VisitedTransitions), at least one."""
+    from fbl_drake.analysis import VisitedTransitions
+
+    path = run_dir / VISITED_FILE
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"run folder {run_dir} holds no {VISITED_FILE}: no logged (x, v) to "
+            "analyse (it was trained before train saved them); train it again"
+        )
+    visited = VisitedTransitions.load(path)
+    if len(visited) == 0:
+        raise ValueError(f"{path} holds no transitions (every rollout diverged?)")
+    return visited
 
 
 def analyse_optimum(
@@ -189,16 +207,10 @@ def analyse_optimum(
         target.problem, target.config, learners, num_samples, num_heldout, seed
     )
     log(comparison.describe() + "\n")
-    figures = comparison.figures()
-    log(format_figures(figures))
+    document = _document(target, **comparison.to_dict())
+    log(format_figures(document["figures"]))
     target.output.mkdir(parents=True, exist_ok=True)
-    json_path = target.output / "optimum.json"
-    document = {
-        "system": target.config.system,
-        "basis": _basis_label(target.config),
-        "figures": figures,
-    }
-    json_path.write_text(dumps_strict(document, indent=2), encoding="utf-8")
+    json_path = _write_json(target.output / "optimum.json", document)
     theta_path = target.output / "optimum_theta.npy"
     np.save(theta_path, comparison.optimum.theta)
     log(f"wrote: {json_path}\nwrote: {theta_path}")
@@ -249,15 +261,7 @@ def analyse_probe(
     ``optimum`` (theta* of P, linear bases) or ``run`` (a run folder's theta; the default
     for run folders). Writes ``probe_<loss>.json`` and two PNGs.
     """
-    from fbl_drake.analysis import (
-        continuous_objective,
-        discrete_objective,
-        plot_lines,
-        plot_slice,
-        probe_convexity,
-        problem_optimum,
-        sample_plant,
-    )
+    from fbl_drake.analysis import probe_convexity, sample_plant
 
     if loss not in PROBE_LOSSES:
         raise ValueError(f"unknown probe loss {loss!r}; expected one of {PROBE_LOSSES}")
@@ -267,28 +271,8 @@ def analyse_probe(
     problem, parameterization = target.problem, target.problem.parameterization
     rng = np.random.default_rng(seed)
     samples = sample_plant(problem, rng, num_samples)
-    if at == "run":
-        if target.theta is None:
-            raise ValueError("--at run needs a run folder, not a system")
-        theta = target.theta
-    elif at == "optimum":
-        theta = problem_optimum(_linear(problem, "probe --at optimum"), samples).theta
-    else:
-        theta = parameterization.initial_parameters()
-    if loss == "continuous":
-        objective = continuous_objective(parameterization, samples)
-    else:
-        if not 1 <= num_steps <= problem.num_steps:
-            raise ValueError(f"num_steps must be in [1, {problem.num_steps}], got {num_steps}")
-        requests = RolloutRequests.sample(
-            rng,
-            problem.state_box,
-            num_rollouts,
-            num_steps,
-            problem.num_inputs,
-            v_radius=problem.virtual_input_radius,
-        )
-        objective = discrete_objective(problem, requests)
+    theta = _probe_centre(target, at, samples)
+    objective = _probe_objective(problem, loss, samples, rng, num_rollouts, num_steps)
     probe = probe_convexity(
         parameterization,
         objective,
@@ -307,55 +291,91 @@ def analyse_probe(
         f"{'linear' if parameterization.is_linear else 'not linear'} in theta)"
     )
     log(probe.describe() + "\n")
-    figures = probe.figures()
-    log(format_figures(figures))
+    log(format_figures(probe.figures()))
     target.output.mkdir(parents=True, exist_ok=True)
-    lines_png = plot_lines(
-        probe,
-        target.output / f"probe_{loss}_lines.png",
-        title=f"{loss} loss along random lines through theta = {at}\n"
-        f"{target.config.system}, {_basis_label(target.config)} (dashed: quadratic fits)",
+    pictures = _plot_probe(target, probe, at)
+    document = _document(target, at=at, **probe.to_dict())
+    json_path = _write_json(target.output / f"probe_{loss}.json", document)
+    for path in [json_path, *pictures]:
+        log(f"wrote: {path}")
+    return document
+
+
+def _probe_centre(target: AnalysisTarget, at: str, samples) -> np.ndarray:
+    """The theta a probe goes through: the run's, theta* of P on ``samples``, or the
+    parameterization's initial one."""
+    from fbl_drake.analysis import problem_optimum
+
+    if at == "run":
+        if target.theta is None:
+            raise ValueError("--at run needs a run folder, not a system")
+        return target.theta
+    if at == "optimum":
+        return problem_optimum(_linear(target.problem, "probe --at optimum"), samples).theta
+    return target.problem.parameterization.initial_parameters()
+
+
+def _probe_objective(
+    problem: LinearizationProblem,
+    loss: str,
+    samples,
+    rng: np.random.Generator,
+    num_rollouts: int,
+    num_steps: int,
+):
+    """theta -> the loss probed: P on ``samples``, or the mean l-bar of rollouts drawn
+    from ``rng``."""
+    from fbl_drake.analysis import continuous_objective, discrete_objective
+
+    if loss == "continuous":
+        return continuous_objective(problem.parameterization, samples)
+    if not 1 <= num_steps <= problem.num_steps:
+        raise ValueError(f"num_steps must be in [1, {problem.num_steps}], got {num_steps}")
+    requests = RolloutRequests.sample(
+        rng,
+        problem.state_box,
+        num_rollouts,
+        num_steps,
+        problem.num_inputs,
+        v_radius=problem.virtual_input_radius,
     )
-    written = [lines_png]
+    return discrete_objective(problem, requests)
+
+
+def _plot_probe(target: AnalysisTarget, probe, at: str) -> list[Path]:
+    """The lines' PNG and, when the probe has a slice, the slice's."""
+    from fbl_drake.analysis import plot_lines, plot_slice
+
+    loss = probe.loss_name
+    where = f"{target.config.system}, {_basis_label(target.config)}"
+    pictures = [
+        plot_lines(
+            probe,
+            target.output / f"probe_{loss}_lines.png",
+            title=f"{loss} loss along random lines through theta = {at}\n"
+            f"{where} (dashed: quadratic fits)",
+        )
+    ]
     if probe.slice is not None:
-        written.append(
+        pictures.append(
             plot_slice(
                 probe,
                 target.output / f"probe_{loss}_slice.png",
-                title=f"{loss} loss on a 2-D slice through theta = {at}\n"
-                f"{target.config.system}, {_basis_label(target.config)}\n"
+                title=f"{loss} loss on a 2-D slice through theta = {at}\n{where}\n"
                 f"dashed: quadratic fit (residual {probe.slice.relative_residual:.2g})",
             )
         )
-    document = {
-        "system": target.config.system,
-        "basis": _basis_label(target.config),
-        "loss": loss,
-        "at": at,
-        "figures": figures,
-        "lines": [
-            {
-                "steps": line.steps.tolist(),
-                "losses": line.losses.tolist(),
-                "fit": line.coefficients.tolist(),
-                "relative_residual": line.relative_residual,
-            }
-            for line in probe.lines
-        ],
-        "slice": None
-        if probe.slice is None
-        else {
-            "grid": probe.slice.a.tolist(),
-            "losses": probe.slice.losses.tolist(),
-            "fit": probe.slice.coefficients.tolist(),
-            "relative_residual": probe.slice.relative_residual,
-        },
-    }
-    json_path = target.output / f"probe_{loss}.json"
-    json_path.write_text(dumps_strict(document, indent=2), encoding="utf-8")
-    for path in [json_path, *written]:
-        log(f"wrote: {path}")
-    return document
+    return pictures
+
+
+def _document(target: AnalysisTarget, **content) -> dict:
+    """What every analysis file holds: the system and basis, then ``content``."""
+    return {"system": target.config.system, "basis": _basis_label(target.config), **content}
+
+
+def _write_json(path: Path, document: dict) -> Path:
+    path.write_text(dumps_strict(document, indent=2), encoding="utf-8")
+    return path
 
 
 def _linear(problem: LinearizationProblem, what: str):
