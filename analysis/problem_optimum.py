@@ -18,6 +18,7 @@ import numpy as np
 
 from fbl_drake.analysis.continuous_problem import (
     CHUNK_ROWS,
+    LossQuadratic,
     PlantSamples,
     check_linear,
     continuous_loss,
@@ -144,6 +145,32 @@ def problem_optimum(
     if not top > 0:
         raise ValueError("W is zero on these samples: the basis is never excited")
     cutoff = len(eigenvalues) * np.finfo(float).eps * top
+    candidates = _ridge_solutions(quadratic, eigenvalues, vectors, cutoff, ridges)
+    losses = _losses(parameterization, np.stack(candidates), samples)
+    best = int(np.argmin(losses))
+    theta = candidates[best]
+    return ProblemOptimum(
+        theta=theta,
+        loss=float(losses[best]),
+        nominal_loss=quadratic.d,
+        **_scores(parameterization, theta, samples, heldout),
+        ridge=ridges[best],
+        rank=int(np.sum(eigenvalues > cutoff)),
+        num_samples=samples.num_samples,
+        num_heldout=0 if heldout is None else heldout.num_samples,
+        dimension=len(eigenvalues),
+    )
+
+
+def _ridge_solutions(
+    quadratic: LossQuadratic,
+    eigenvalues: np.ndarray,
+    vectors: np.ndarray,
+    cutoff: float,
+    ridges: tuple[float, ...],
+) -> list[np.ndarray]:
+    """The solution of W theta = F for each ridge weight (0: the pseudo-inverse, which
+    drops eigenvalues at or below ``cutoff``), from the eigendecomposition of W."""
     scale = float(np.trace(quadratic.W)) / len(eigenvalues)
     projected = vectors.T @ quadratic.F
     candidates = []
@@ -155,30 +182,30 @@ def problem_optimum(
         else:
             coefficients = projected / (np.maximum(eigenvalues, 0.0) + ridge * scale)
         candidates.append(vectors @ coefficients)
-    losses = _losses(parameterization, np.stack(candidates), samples)
-    best = int(np.argmin(losses))
-    theta = candidates[best]
+    return candidates
+
+
+def _scores(
+    parameterization: LinearCorrection,
+    theta: np.ndarray,
+    samples: PlantSamples,
+    heldout: PlantSamples | None,
+) -> dict[str, float]:
+    """theta*'s held-out losses (nan without held-out samples) and its correction error
+    on the held-out samples (the fitting ones without)."""
     scored = heldout if heldout is not None else samples
     error = parameterization.correction(theta, scored.x, scored.v) - scored.target_correction
     nominal = parameterization.initial_parameters()
-    return ProblemOptimum(
-        theta=theta,
-        loss=float(losses[best]),
-        nominal_loss=quadratic.d,
-        heldout_loss=math.nan
+    return {
+        "heldout_loss": math.nan
         if heldout is None
         else continuous_loss(parameterization, theta, heldout),
-        heldout_nominal_loss=(
+        "heldout_nominal_loss": (
             math.nan if heldout is None else continuous_loss(parameterization, nominal, heldout)
         ),
-        max_correction_error=float(np.max(np.abs(error))),
-        rms_correction_error=float(np.sqrt(np.mean(error * error))),
-        ridge=ridges[best],
-        rank=int(np.sum(eigenvalues > cutoff)),
-        num_samples=samples.num_samples,
-        num_heldout=0 if heldout is None else heldout.num_samples,
-        dimension=len(eigenvalues),
-    )
+        "max_correction_error": float(np.max(np.abs(error))),
+        "rms_correction_error": float(np.sqrt(np.mean(error * error))),
+    }
 
 
 def discrete_loss(

@@ -142,6 +142,7 @@ def test_comparison_puts_learners_beside_the_optimum(pendulum):
     assert comparison.discrete["ideal"] < comparison.discrete["nominal"]
     figures = comparison.figures()
     assert figures["zero_gap_to_optimum"] == pytest.approx(comparison.gap("zero"))
+    assert comparison.to_dict() == {"figures": figures}
     assert "optimum of P" in comparison.describe()
     with pytest.raises(ValueError, match="reserved"):
         compare_with_optimum(problem, optimum, heldout, requests, {"ideal": zero})

@@ -186,3 +186,26 @@ def test_bad_settings_get_a_clear_error(pendulum, options, message):
             p, continuous_objective(p, samples), np.zeros(2), samples.x, samples.v,
             np.random.default_rng(0),
         )  # fmt: skip
+
+
+def test_to_dict_holds_the_figures_lines_and_slice_as_plain_data(pendulum):
+    problem, samples = pendulum
+    p = problem.parameterization
+    objective = continuous_objective(p, samples)
+    args = (p, objective, p.initial_parameters(), samples.x, samples.v)
+    rng = np.random.default_rng(0)
+    probe = probe_convexity(*args, rng, num_lines=2, num_points=5, slice_points=3)
+    data = probe.to_dict()
+    assert data["loss"] == "continuous" and data["figures"] == probe.figures()
+    assert [line["steps"] for line in data["lines"]] == [
+        line.steps.tolist() for line in probe.lines
+    ]
+    assert data["lines"][1]["losses"] == probe.lines[1].losses.tolist()
+    assert data["lines"][0]["fit"] == probe.lines[0].coefficients.tolist()
+    assert data["slice"]["grid"] == probe.slice.a.tolist()
+    assert data["slice"]["losses"] == probe.slice.losses.tolist()
+    assert data["slice"]["relative_residual"] == probe.slice.relative_residual
+    flat = probe_convexity(
+        *args, np.random.default_rng(0), num_lines=1, num_points=5, slice_points=0
+    )
+    assert flat.to_dict()["slice"] is None
