@@ -23,6 +23,7 @@ Run: ``python examples/bring_your_own_plant.py [--quick] [--output DIR]`` (about
 
 import argparse
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,7 +58,8 @@ class VanDerPolParams:
     mass: float = 1.0
 
 
-@TemplateSystem.define("ForcedVanDerPol_")
+# scope given: pydrake would otherwise find this module with inspect.stack() (slow).
+@TemplateSystem.define("ForcedVanDerPol_", scope=sys.modules[__name__])
 def ForcedVanDerPol_(T):
     class ForcedVanDerPolImpl(LeafSystem_[T]):
         """Forced Van der Pol oscillator; ports ``u`` (1) -> ``x`` (2)."""

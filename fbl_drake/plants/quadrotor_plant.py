@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import sys
 from dataclasses import astuple, dataclass, fields
 
 import numpy as np
@@ -159,7 +160,9 @@ def _time_derivatives(x: list, u: list, params: list, attitude: str) -> list:
     ]
 
 
-@TemplateSystem.define("QuadrotorPlant_")
+# scope given: without it pydrake finds the module by inspect.stack(), which read the source
+# of every frame and cost about 1 s of each process's import here.
+@TemplateSystem.define("QuadrotorPlant_", scope=sys.modules[__name__])
 def QuadrotorPlant_(T):
     class QuadrotorPlantImpl(LeafSystem_[T]):
         """The paper's 14-state quadrotor with thrust by dynamic extension.
