@@ -1,17 +1,17 @@
-"""The linearizing law u_hat = u_m(x, v) + Delta u_theta(x, v), xi(x) and the plant's ports,
+"""The linearizing law u_hat = u_m(x, v) + Delta u_theta(x, v), xi(x) and the plant's state,
 added to a builder: what the training and tracking diagrams share."""
 
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Context, DiagramBuilder, InputPort, OutputPort, System
+from pydrake.systems.framework import Context, DiagramBuilder, OutputPort, System
 from pydrake.systems.primitives import Adder, MatrixGain
 
 from fbl_drake.bases.parameterization import Parameterization
-from fbl_drake.linearization.derived_linearization import PlantInputPort
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.linearization.xi_map import LinearXiMap, XiMap
+from fbl_drake.plant_interface import PlantInputPort, PlantStatePort
 from fbl_drake.systems.learned_correction import LearnedCorrection
 from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController
@@ -24,7 +24,7 @@ class LinearizingLaw:
 
     controller: LinearizingController
     correction: LearnedCorrection | None
-    u_hat: object  # the system whose output port 0 is u_hat
+    u_hat: OutputPort
 
 
 def AsController(model: LinearizingController | MultibodyPlant) -> LinearizingController:
@@ -45,40 +45,17 @@ def AsXiMap(xi: XiMap | np.ndarray) -> XiMap:
     return xi if isinstance(xi, XiMap) else LinearXiMap(xi)
 
 
-def PlantStatePort(plant: System) -> OutputPort:
-    """A plant's state output: a MultibodyPlant's state port, else the port named ``x``,
-    else its only output port."""
-    if isinstance(plant, MultibodyPlant):
-        return plant.get_state_output_port()
-    if plant.HasOutputPort("x"):
-        return plant.GetOutputPort("x")
-    if plant.num_output_ports() == 1:
-        return plant.get_output_port(0)
-    raise ValueError(
-        f"plant {plant.get_name()!r} needs an output port named 'x' holding its state "
-        f"(or exactly one output port); it has {plant.num_output_ports()}"
-    )
-
-
 def SetPlantState(plant: System, plant_context: Context, x: np.ndarray) -> None:
     """Set the plant's state to x in its own context: through the plant's
     ``SetPlantState(context, x)`` when it has internal states beyond x (the arm's
-    actuators), else as its continuous state."""
+    actuators), else as its continuous state, or its discrete state if it has no
+    continuous one (the desired linear system of a tracking run)."""
     if hasattr(plant, "SetPlantState"):
         plant.SetPlantState(plant_context, x)
+    elif plant_context.num_continuous_states() == 0:
+        plant_context.SetDiscreteState(x)
     else:
         plant_context.SetContinuousState(x)
-
-
-def at_effort_limits(u: np.ndarray, limits: np.ndarray) -> np.ndarray:
-    """For inputs (..., q): True where some input's magnitude reached its limit (to
-    round-off), the rule by which training and tracking count steps at an effort limit."""
-    return np.any(np.abs(u) >= np.asarray(limits) * (1 - 1e-12), axis=-1)
-
-
-def PlantActuationPort(plant: System) -> InputPort:
-    """A plant's actuation input (see :func:`PlantInputPort`)."""
-    return PlantInputPort(plant)
 
 
 def AddLinearizingLaw(
@@ -101,7 +78,7 @@ def AddLinearizingLaw(
     """
     controller = builder.AddNamedSystem(f"{name}/nominal", AsController(controller))
     if parameterization is None:
-        return LinearizingLaw(controller, None, controller)
+        return LinearizingLaw(controller, None, controller.GetOutputPort("u"))
     correction = builder.AddNamedSystem(
         f"{name}/correction", LearnedCorrection(parameterization, theta)
     )
@@ -109,10 +86,12 @@ def AddLinearizingLaw(
     adder = builder.AddNamedSystem(f"{name}/u_hat", Adder(2, q))
     builder.Connect(controller.GetOutputPort("u"), adder.get_input_port(0))
     builder.Connect(correction.get_output_port(), adder.get_input_port(1))
-    return LinearizingLaw(controller, correction, adder)
+    return LinearizingLaw(controller, correction, adder.get_output_port())
 
 
-def ConnectLawInputs(builder: DiagramBuilder, law: LinearizingLaw, x_port, v_port) -> None:
+def ConnectLawInputs(
+    builder: DiagramBuilder, law: LinearizingLaw, x_port: OutputPort, v_port: OutputPort
+) -> None:
     """Wire the state and virtual input into every block of the law."""
     for system in (law.controller, law.correction):
         if system is not None:
@@ -148,7 +127,7 @@ def CheckLoopSizes(
         ValueError: naming the first mismatch.
     """
     n = PlantStatePort(plant).size()
-    q = PlantActuationPort(plant).size()
+    q = PlantInputPort(plant).size()
     if (xi_map.num_xi, xi_map.num_states) != (reference.num_xi, n):
         shape = (xi_map.num_xi, xi_map.num_states)
         raise ValueError(

@@ -3,15 +3,23 @@
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem, System
-from pydrake.systems.primitives import LogVectorOutput, VectorLogSink, ZeroOrderHold
+from pydrake.systems.framework import (
+    Context,
+    Diagram,
+    DiagramBuilder,
+    EventStatus,
+    LeafSystem,
+    OutputPort,
+    System,
+)
+from pydrake.systems.primitives import LinearSystem, LogVectorOutput, VectorLogSink, ZeroOrderHold
 
+from fbl_drake import checks
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.diagrams.linearizing_law import (
     AddLinearizingLaw,
@@ -21,34 +29,41 @@ from fbl_drake.diagrams.linearizing_law import (
     CheckLoopSizes,
     ConnectLawInputs,
     LinearizingLaw,
-    PlantActuationPort,
-    PlantStatePort,
     SetPlantState,
-    at_effort_limits,
 )
+from fbl_drake.diagrams.simulation import MIN_STEP_SIZE, STATE_BOUND, ConfigureSimulator
 from fbl_drake.linearization.reference_chains import ReferenceModel
-from fbl_drake.linearization.xi_map import XiMap
+from fbl_drake.linearization.xi_map import LinearXiMap, XiMap
+from fbl_drake.plant_interface import PlantInputPort, PlantStatePort
+from fbl_drake.plants.plant_factory import at_effort_limits
 from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
 
-#: A plant state with an entry beyond this magnitude counts as diverged.
-DIVERGENCE_BOUND = 1e6
-#: Default smallest integrator step (s); error control wanting a smaller one means divergence.
-MIN_STEP_SIZE = 1e-6
+#: The signals every tracking diagram logs every dt (``u`` only where there is a plant input).
+LOGGED = ("x", "xi_d", "u")
 
 
 @dataclass
 class TrackingDiagram:
-    """The built tracking diagram and the handles a simulation needs."""
+    """The built tracking diagram and the handles a simulation needs.
+
+    ``plant`` is the simulated system: the true plant, or (from
+    :func:`BuildLinearTrackingDiagram`) the desired linear system itself, which has no
+    linearizing law (``law`` None) and whose state is xi.
+    """
 
     diagram: Diagram
     plant: System
-    law: LinearizingLaw
+    law: LinearizingLaw | None
     tracking_law: LqrTrackingLaw
     reference_source: LeafSystem
     loggers: dict[str, VectorLogSink]
     reference: ReferenceModel
     xi_map: XiMap
+
+
+def _scored(outputs: tuple[int, ...] | None) -> slice | list[int]:
+    return slice(None) if outputs is None else list(outputs)
 
 
 @dataclass
@@ -63,8 +78,10 @@ class TrackingResult:
             (all by default; the quadrotor's position); ``inf`` if the run diverged.
         diverged: True if the state left the finite bound or the simulator failed; the
             arrays then hold the samples logged before the stop.
-        u: the plant input held from each sample time, shape (N, q) (None if not logged).
-        x: the plant states at the samples, shape (N, n) (what an animation draws).
+        u: the plant input held from each sample time, shape (N, q) (None if not logged:
+            the desired linear system has none).
+        x: the simulated system's states at the samples, shape (N, n) (what an animation
+            draws; the desired linear system's state is xi).
     """
 
     times: np.ndarray
@@ -75,9 +92,29 @@ class TrackingResult:
     u: np.ndarray | None = None
     x: np.ndarray | None = None
 
+    @classmethod
+    def from_samples(
+        cls,
+        times: np.ndarray,
+        y: np.ndarray,
+        y_desired: np.ndarray,
+        outputs: tuple[int, ...] | None = None,
+        diverged: bool = False,
+        u: np.ndarray | None = None,
+        x: np.ndarray | None = None,
+    ) -> TrackingResult:
+        """The result of these samples, its ``rms_error`` over ``outputs`` (default: all);
+        a run that diverged, or whose outputs are not finite, is marked diverged with
+        ``rms_error = inf``."""
+        if diverged or not np.all(np.isfinite(y)):
+            return cls(times, y, y_desired, math.inf, True, u, x)
+        scored = _scored(outputs)
+        rms_error = float(np.sqrt(np.mean((y[:, scored] - y_desired[:, scored]) ** 2)))
+        return cls(times, y, y_desired, rms_error, False, u, x)
+
     def error_norms(self, outputs: tuple[int, ...] | None = None) -> np.ndarray:
         """||y - y_desired||_2 over ``outputs`` (default: all) at each sample, shape (N,)."""
-        scored = slice(None) if outputs is None else list(outputs)
+        scored = _scored(outputs)
         return np.linalg.norm(self.y[:, scored] - self.y_desired[:, scored], axis=1)
 
     def total_l2_error(
@@ -113,6 +150,39 @@ def _check_reference_source(source: LeafSystem, num_xi: int, q: int) -> None:
         actual = source.GetOutputPort(name).size()
         if actual != size:
             raise ValueError(f"reference_source port {name!r} has size {actual}, expected {size}")
+
+
+def _AddTrackingLaw(
+    builder: DiagramBuilder,
+    reference: ReferenceModel,
+    reference_source: LeafSystem,
+    xi_port: OutputPort,
+    state_cost: float,
+    input_cost: float,
+) -> tuple[LeafSystem, LqrTrackingLaw]:
+    """Add the reference source and the LQR tracking law fed by it and ``xi_port``."""
+    _check_reference_source(reference_source, reference.num_xi, reference.num_inputs)
+    source = builder.AddNamedSystem("reference", reference_source)
+    tracking_law = builder.AddNamedSystem(
+        "tracking_law", LqrTrackingLaw(reference, state_cost, input_cost)
+    )
+    builder.Connect(xi_port, tracking_law.GetInputPort("xi"))
+    builder.Connect(source.GetOutputPort("xi_d"), tracking_law.GetInputPort("xi_d"))
+    builder.Connect(source.GetOutputPort("feedforward"), tracking_law.GetInputPort("feedforward"))
+    return source, tracking_law
+
+
+def _ExportAndLog(
+    builder: DiagramBuilder, signals: dict[str, OutputPort], dt: float
+) -> dict[str, VectorLogSink]:
+    """Export every signal under its name and log those of :data:`LOGGED` every ``dt``."""
+    loggers = {}
+    for name, port in signals.items():
+        builder.ExportOutput(port, name)
+        if name in LOGGED:
+            loggers[name] = LogVectorOutput(port, builder, dt)
+            loggers[name].set_name(f"log_{name}")
+    return loggers
 
 
 def BuildTrackingDiagram(
@@ -153,39 +223,29 @@ def BuildTrackingDiagram(
             a finite number > 0.
     """
     controller, xi_map = AsController(controller), AsXiMap(xi)
-    n, q = CheckLoopSizes(plant, controller, xi_map, reference, parameterization)
-    _check_reference_source(reference_source, reference.num_xi, q)
+    _, q = CheckLoopSizes(plant, controller, xi_map, reference, parameterization)
 
     builder = DiagramBuilder()
     builder.AddNamedSystem("plant", plant)
     x_port = PlantStatePort(plant)
     xi_port = AddXi(builder, xi_map, x_port)
-    source = builder.AddNamedSystem("reference", reference_source)
-    tracking_law = builder.AddNamedSystem(
-        "tracking_law", LqrTrackingLaw(reference, state_cost, input_cost)
+    source, tracking_law = _AddTrackingLaw(
+        builder, reference, reference_source, xi_port, state_cost, input_cost
     )
-    builder.Connect(xi_port, tracking_law.GetInputPort("xi"))
-    builder.Connect(source.GetOutputPort("xi_d"), tracking_law.GetInputPort("xi_d"))
-    builder.Connect(source.GetOutputPort("feedforward"), tracking_law.GetInputPort("feedforward"))
+    v_port = tracking_law.GetOutputPort("v")
     law = AddLinearizingLaw(builder, controller, parameterization, theta)
-    ConnectLawInputs(builder, law, x_port, tracking_law.GetOutputPort("v"))
+    ConnectLawInputs(builder, law, x_port, v_port)
     zoh = builder.AddNamedSystem("zoh", ZeroOrderHold(reference.dt, q))
-    builder.Connect(law.u_hat.get_output_port(0), zoh.get_input_port())
-    builder.Connect(zoh.get_output_port(), PlantActuationPort(plant))
-
+    builder.Connect(law.u_hat, zoh.get_input_port())
+    builder.Connect(zoh.get_output_port(), PlantInputPort(plant))
     signals = {
         "x": x_port,
         "xi": xi_port,
         "xi_d": source.GetOutputPort("xi_d"),
-        "v": tracking_law.GetOutputPort("v"),
+        "v": v_port,
         "u": zoh.get_output_port(),
     }
-    loggers = {}
-    for name, port in signals.items():
-        builder.ExportOutput(port, name)
-        if name in ("x", "xi_d", "u"):
-            loggers[name] = LogVectorOutput(port, builder, reference.dt)
-            loggers[name].set_name(f"log_{name}")
+    loggers = _ExportAndLog(builder, signals, reference.dt)
     diagram = builder.Build()
     diagram.set_name("tracking_diagram")
     return TrackingDiagram(
@@ -193,11 +253,121 @@ def BuildTrackingDiagram(
     )
 
 
-def _check_positive(name: str, value: float) -> float:
-    is_number = isinstance(value, numbers.Real) and not isinstance(value, bool)
-    if not (is_number and math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
+def BuildLinearTrackingDiagram(
+    reference: ReferenceModel,
+    reference_source: LeafSystem,
+    state_cost: float = 10.0,
+    input_cost: float = 1.0,
+) -> TrackingDiagram:
+    """The desired linear system under the same tracking law: what a perfectly linearized
+    plant does (the paper's Fig. 2b "desired linear system").
+
+    The sampled chain of integrators xi_{k+1} = Abar xi_k + Bbar v_k is Drake's discrete
+    ``LinearSystem`` (period ``reference.dt``, output xi), fed by the LQR law of
+    :func:`BuildTrackingDiagram`; its state is xi, so the diagram's ``xi_map`` is the
+    identity. Exported output ports: ``x`` (= ``xi``), ``xi``, ``xi_d``, ``v``; ``x`` and
+    ``xi_d`` are logged every dt.
+
+    Args:
+        reference: the sampled reference model (Abar, Bbar, dt).
+        reference_source: a system with outputs ``xi_d`` (|gamma|) and ``feedforward`` (q).
+        state_cost: LQR weight of the tracking error.
+        input_cost: LQR weight of the virtual input.
+
+    Raises:
+        ValueError: if the reference source lacks a port or has the wrong sizes, or a cost
+            is not a finite number > 0.
+    """
+    n, q = reference.num_xi, reference.num_inputs
+    builder = DiagramBuilder()
+    chain = builder.AddNamedSystem(
+        "linear_system",
+        LinearSystem(
+            np.asarray(reference.Abar),
+            np.asarray(reference.Bbar),
+            np.eye(n),
+            np.zeros((n, q)),
+            reference.dt,
+        ),
+    )
+    xi_port = chain.get_output_port()
+    source, tracking_law = _AddTrackingLaw(
+        builder, reference, reference_source, xi_port, state_cost, input_cost
+    )
+    v_port = tracking_law.GetOutputPort("v")
+    builder.Connect(v_port, chain.get_input_port())
+    signals = {"x": xi_port, "xi": xi_port, "xi_d": source.GetOutputPort("xi_d"), "v": v_port}
+    loggers = _ExportAndLog(builder, signals, reference.dt)
+    diagram = builder.Build()
+    diagram.set_name("linear_tracking_diagram")
+    return TrackingDiagram(
+        diagram,
+        chain,
+        None,
+        tracking_law,
+        reference_source,
+        loggers,
+        reference,
+        LinearXiMap(np.eye(n)),
+    )
+
+
+class _DivergenceMonitor:
+    """A Simulator monitor that ends the run once the plant state is non-finite or beyond
+    :data:`STATE_BOUND` in magnitude, and remembers that it did."""
+
+    def __init__(self, tracking: TrackingDiagram):
+        self._plant, self._diagram = tracking.plant, tracking.diagram
+        self._x_port = PlantStatePort(tracking.plant)
+        self.diverged = False
+
+    def __call__(self, root_context: Context) -> EventStatus:
+        x = self._x_port.Eval(self._plant.GetMyContextFromRoot(root_context))
+        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > STATE_BOUND:
+            self.diverged = True
+            return EventStatus.ReachedTermination(self._diagram, "plant state diverged")
+        return EventStatus.Succeeded()
+
+
+def _RunTracking(
+    tracking: TrackingDiagram, x0: np.ndarray, duration: float, min_step_size: float
+) -> tuple[Context, bool]:
+    """Simulate from ``x0`` for ``duration`` s; (the root context, whether it diverged)."""
+    simulator = Simulator(tracking.diagram)
+    ConfigureSimulator(simulator, min_step_size=min_step_size)
+    context = simulator.get_mutable_context()
+    plant = tracking.plant
+    SetPlantState(plant, plant.GetMyMutableContextFromRoot(context), x0)
+    monitor = _DivergenceMonitor(tracking)
+    simulator.set_monitor(monitor)
+    try:
+        simulator.Initialize()
+        simulator.AdvanceTo(duration)
+    except RuntimeError:
+        return context, True
+    return context, monitor.diverged
+
+
+def _ReadTrackingLogs(
+    tracking: TrackingDiagram,
+    context: Context,
+    diverged: bool,
+    rms_outputs: tuple[int, ...] | None,
+) -> TrackingResult:
+    """The logged samples of a run in ``context`` as a :class:`TrackingResult`."""
+    x_log = tracking.loggers["x"].FindLog(context)
+    xi_d_log = tracking.loggers["xi_d"].FindLog(context)
+    num = min(x_log.num_samples(), xi_d_log.num_samples())
+    y_slots = tracking.reference.y_slots
+    times = x_log.sample_times()[:num]
+    x = x_log.data()[:, :num].T
+    y = tracking.xi_map.xi(x)[:, y_slots]
+    y_desired = xi_d_log.data()[y_slots, :num].T
+    u = None
+    if "u" in tracking.loggers:
+        # Logged inputs are one sample late (the value held over the previous interval).
+        u = tracking.loggers["u"].FindLog(context).data().T[1 : num + 1]
+    return TrackingResult.from_samples(times, y, y_desired, rms_outputs, diverged, u, x)
 
 
 def SimulateTracking(
@@ -211,13 +381,14 @@ def SimulateTracking(
     """Simulate the tracking diagram from plant state ``x0`` for ``duration`` seconds.
 
     The run stops early, and is marked diverged with ``rms_error = inf``, when the plant
-    state becomes non-finite or exceeds ``DIVERGENCE_BOUND`` in magnitude, or when the
-    simulator raises a RuntimeError. The integrator's error control may not take steps below
-    ``min_step_size`` (it raises instead): a plant spun up by a badly wrong model otherwise
-    creeps along at nanosecond steps for minutes before its state reaches the bound.
+    state becomes non-finite or exceeds ``STATE_BOUND`` in magnitude, or when the
+    simulator raises a RuntimeError. The integrator is set up by
+    :func:`~fbl_drake.diagrams.simulation.ConfigureSimulator`: its error control may not
+    take steps below ``min_step_size`` (it raises instead).
 
     Args:
-        tracking: a diagram from :func:`BuildTrackingDiagram`.
+        tracking: a diagram from :func:`BuildTrackingDiagram` or
+            :func:`BuildLinearTrackingDiagram`.
         x0: the initial plant state, size n, finite.
         duration: the simulated time (s, finite, > 0).
         min_step_size: the smallest integrator step (s) of a run that has not diverged;
@@ -231,53 +402,13 @@ def SimulateTracking(
         ValueError: if ``x0`` has the wrong size or is not finite, or ``duration`` or
             ``min_step_size`` is not a finite number > 0.
     """
-    plant, diagram = tracking.plant, tracking.diagram
     n = tracking.xi_map.num_states
     x0_array = np.asarray(x0, float)
     if x0_array.shape != (n,):
         raise ValueError(f"x0 must have {n} entries, got shape {x0_array.shape}: {x0!r}")
     if not np.all(np.isfinite(x0_array)):
         raise ValueError(f"x0 must be finite, got {x0!r}")
-    duration = _check_positive("duration", duration)
-    min_step_size = _check_positive("min_step_size", min_step_size)
-
-    simulator = Simulator(diagram)
-    integrator = simulator.get_mutable_integrator()
-    integrator.set_requested_minimum_step_size(min_step_size)
-    integrator.set_throw_on_minimum_step_size_violation(True)
-    context = simulator.get_mutable_context()
-    SetPlantState(plant, plant.GetMyMutableContextFromRoot(context), x0_array)
-    diverged = False
-
-    x_port = PlantStatePort(plant)
-
-    def monitor(root_context) -> EventStatus:
-        nonlocal diverged
-        x = x_port.Eval(plant.GetMyContextFromRoot(root_context))
-        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > DIVERGENCE_BOUND:
-            diverged = True
-            return EventStatus.ReachedTermination(diagram, "plant state diverged")
-        return EventStatus.Succeeded()
-
-    simulator.set_monitor(monitor)
-    try:
-        simulator.Initialize()
-        simulator.AdvanceTo(duration)
-    except RuntimeError:
-        diverged = True
-
-    x_log = tracking.loggers["x"].FindLog(context)
-    xi_d_log = tracking.loggers["xi_d"].FindLog(context)
-    num = min(x_log.num_samples(), xi_d_log.num_samples())
-    y_slots = tracking.reference.y_slots
-    times = x_log.sample_times()[:num]
-    x = x_log.data()[:, :num].T
-    y = tracking.xi_map.xi(x)[:, y_slots]
-    y_desired = xi_d_log.data()[y_slots, :num].T
-    # Logged inputs are one sample late (the value held over the previous interval).
-    u = tracking.loggers["u"].FindLog(context).data().T[1 : num + 1]
-    if diverged or not np.all(np.isfinite(y)):
-        return TrackingResult(times, y, y_desired, math.inf, True, u, x)
-    scored = slice(None) if rms_outputs is None else list(rms_outputs)
-    rms_error = float(np.sqrt(np.mean((y[:, scored] - y_desired[:, scored]) ** 2)))
-    return TrackingResult(times, y, y_desired, rms_error, False, u, x)
+    duration = checks.positive("duration", duration)
+    min_step_size = checks.positive("min_step_size", min_step_size)
+    context, diverged = _RunTracking(tracking, x0_array, duration, min_step_size)
+    return _ReadTrackingLogs(tracking, context, diverged, rms_outputs)

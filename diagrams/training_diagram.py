@@ -18,11 +18,10 @@ from fbl_drake.diagrams.linearizing_law import (
     CheckLoopSizes,
     ConnectLawInputs,
     LinearizingLaw,
-    PlantActuationPort,
-    PlantStatePort,
 )
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.linearization.xi_map import XiMap
+from fbl_drake.plant_interface import PlantInputPort, PlantStatePort
 from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.loss_logger import LossLogger
 from fbl_drake.systems.sample_sequence_source import SampleSequenceSource
@@ -87,24 +86,25 @@ def BuildTrainingDiagram(
     xi_port = AddXi(builder, xi_map, x_port)
     v_source = builder.AddNamedSystem("virtual_input", SampleSequenceSource(q, num_steps, dt))
     w_source = builder.AddNamedSystem("exploration_noise", SampleSequenceSource(q, num_steps, dt))
+    v_port, w_port = v_source.GetOutputPort("y"), w_source.GetOutputPort("y")
     law = AddLinearizingLaw(builder, controller, parameterization, theta)
-    ConnectLawInputs(builder, law, x_port, v_source.get_output_port())
+    ConnectLawInputs(builder, law, x_port, v_port)
     u = builder.AddNamedSystem("u", Adder(2, q))
-    builder.Connect(law.u_hat.get_output_port(0), u.get_input_port(0))
-    builder.Connect(w_source.get_output_port(), u.get_input_port(1))
+    builder.Connect(law.u_hat, u.get_input_port(0))
+    builder.Connect(w_port, u.get_input_port(1))
     zoh = builder.AddNamedSystem("zoh", ZeroOrderHold(dt, q))
     builder.Connect(u.get_output_port(), zoh.get_input_port())
-    builder.Connect(zoh.get_output_port(), PlantActuationPort(plant))
+    builder.Connect(zoh.get_output_port(), PlantInputPort(plant))
     loss = builder.AddNamedSystem("loss", LossLogger(reference))
     builder.Connect(xi_port, loss.GetInputPort("xi"))
-    builder.Connect(v_source.get_output_port(), loss.GetInputPort("v"))
+    builder.Connect(v_port, loss.GetInputPort("v"))
 
     signals = {
         "x": x_port,
         "xi": xi_port,
-        "u_hat": law.u_hat.get_output_port(0),
+        "u_hat": law.u_hat,
         "u": zoh.get_output_port(),
-        "loss": loss.get_output_port(),
+        "loss": loss.GetOutputPort("loss"),
     }
 
     loggers = {}

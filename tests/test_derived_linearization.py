@@ -7,8 +7,9 @@ from pydrake.symbolic import MakeVectorVariable
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.primitives import SymbolicVectorSystem
 
-from fbl_drake.linearization.derived_linearization import PlantInputPort, derive_linearization
+from fbl_drake.linearization.derived_linearization import derive_linearization
 from fbl_drake.linearization.reference_chains import brunovsky_matrices
+from fbl_drake.plant_interface import PlantInputPort
 from fbl_drake.plants import DoublePendulumFactory, QuadrotorFactory
 from fbl_drake.systems.derived_linearizing_controller import DerivedLinearizingController
 from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController

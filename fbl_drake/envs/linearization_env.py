@@ -12,6 +12,7 @@ from gymnasium import spaces
 from pydrake.systems.analysis import Simulator
 
 from fbl_drake.diagrams.linearizing_law import SetPlantState
+from fbl_drake.diagrams.simulation import STATE_BOUND, ConfigureSimulator
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_requests import sample_unit_ball
 
@@ -62,7 +63,7 @@ class LinearizationEnv(gymnasium.Env):
         problem: LinearizationProblem,
         action: str = "correction",
         action_scale: float | Sequence[float] = 10.0,
-        state_bound: float = 1e6,
+        state_bound: float = STATE_BOUND,
     ):
         if action not in ACTIONS:
             raise ValueError(f"action {action!r} unknown; expected one of {ACTIONS}")
@@ -95,11 +96,6 @@ class LinearizationEnv(gymnasium.Env):
         self._plant_context = training.plant.GetMyMutableContextFromRoot(self._context)
         self._v_context = training.virtual_input.GetMyContextFromRoot(self._context)
         self._w_context = training.exploration_noise.GetMyContextFromRoot(self._context)
-        integrator = self._simulator.get_mutable_integrator()
-        self._integrator_settings = (
-            problem.integrator_accuracy,
-            integrator.get_maximum_step_size(),
-        )
         padded = training.num_steps
         self._v = np.zeros((padded, self._q))
         self._w = np.zeros((padded, self._q))
@@ -124,13 +120,7 @@ class LinearizationEnv(gymnasium.Env):
         training.exploration_noise.SetTable(self._w_context, self._w)
         for logger in training.loggers.values():
             logger.FindMutableLog(ctx).Clear()
-        accuracy, max_step = self._integrator_settings
-        integrator = self._simulator.get_mutable_integrator()
-        integrator.Reset()
-        integrator.set_target_accuracy(accuracy)
-        integrator.set_maximum_step_size(max_step)
-        integrator.set_requested_minimum_step_size(1e-6)
-        integrator.set_throw_on_minimum_step_size_violation(True)
+        ConfigureSimulator(self._simulator, self.problem.integrator_accuracy)
         self._k, self._x, self._done = 0, x0, False
         # Initialize() waits for the first action: the hold samples u_0 = u_m + w_0.
         return self._observation(), {"x0": x0.copy(), "v": self._v[: self._N].copy()}

@@ -202,11 +202,8 @@ def track_linear_reference(problem: LinearizationProblem, config: TrackingConfig
         v[k] = feedforward_port.Eval(source_context) - law.K @ (xi[k] - xi_d[k])
         if k + 1 < num:
             xi[k + 1] = reference.Abar @ xi[k] + reference.Bbar @ v[k]
-    y, y_desired = xi[:, y_slots], xi_d[:, y_slots]
     outputs = problem.factory.tracking_outputs
-    scored = slice(None) if outputs is None else list(outputs)
-    rms_error = float(np.sqrt(np.mean((y[:, scored] - y_desired[:, scored]) ** 2)))
-    return TrackingResult(times, y, y_desired, rms_error, False)
+    return TrackingResult.from_samples(times, xi[:, y_slots], xi_d[:, y_slots], outputs)
 
 
 #: The controllers :func:`track_all` runs, in order; ``linear`` is the desired linear system.

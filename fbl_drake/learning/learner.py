@@ -14,12 +14,12 @@ import numpy as np
 import torch
 
 from fbl_drake.bases.linear_correction import LinearCorrection
-from fbl_drake.diagrams.linearizing_law import at_effort_limits
 from fbl_drake.learning.checkpoint import load_checkpoint, save_checkpoint
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
 from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import RolloutWorker
+from fbl_drake.plants.plant_factory import at_effort_limits
 
 #: callback(learner, metrics) after each epoch; returning False stops learning.
 Callback = Callable[["Learner", dict[str, float]], bool | None]

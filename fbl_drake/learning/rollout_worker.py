@@ -9,6 +9,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from fbl_drake.diagrams.linearizing_law import SetPlantState
+from fbl_drake.diagrams.simulation import MIN_STEP_SIZE, STATE_BOUND, ConfigureSimulator
 from fbl_drake.diagrams.training_diagram import TrainingDiagram
 from fbl_drake.learning.rollout_batch import RolloutBatch, score_diverged_steps
 from fbl_drake.learning.rollout_requests import RolloutRequests
@@ -65,8 +66,8 @@ class SerialRolloutWorker(RolloutWorker):
         training: TrainingDiagram,
         divergence_penalty: float = 100.0,
         integrator_accuracy: float = 1e-4,
-        state_bound: float = 1e6,
-        min_step_size: float = 1e-6,
+        state_bound: float = STATE_BOUND,
+        min_step_size: float = MIN_STEP_SIZE,
     ):
         if not (math.isfinite(divergence_penalty) and divergence_penalty >= 0):
             raise ValueError(
@@ -80,12 +81,7 @@ class SerialRolloutWorker(RolloutWorker):
         self.num_divergences = 0
         diagram = training.diagram
         self._simulator = Simulator(diagram)
-        integrator = self._simulator.get_mutable_integrator()
-        self._integrator_settings = (
-            integrator_accuracy,
-            integrator.get_maximum_step_size(),
-            float(min_step_size),
-        )
+        self._integrator_settings = (integrator_accuracy, float(min_step_size))
         self._context = self._simulator.get_mutable_context()
         self._default_context = diagram.CreateDefaultContext()
         ctx = self._context
@@ -141,16 +137,9 @@ class SerialRolloutWorker(RolloutWorker):
         return batch
 
     def _configure_integrator(self) -> None:
-        """Reset the integrator and apply the settings. Run before every rollout: a reused
-        integrator otherwise starts from the step size the previous rollout ended with,
-        and the same request would give numbers that depend on what ran before it."""
-        accuracy, max_step, min_step = self._integrator_settings
-        integrator = self._simulator.get_mutable_integrator()
-        integrator.Reset()
-        integrator.set_target_accuracy(accuracy)
-        integrator.set_maximum_step_size(max_step)
-        integrator.set_requested_minimum_step_size(min_step)
-        integrator.set_throw_on_minimum_step_size_violation(True)
+        """Reset the integrator and apply the settings (:func:`ConfigureSimulator`), before
+        every rollout."""
+        ConfigureSimulator(self._simulator, *self._integrator_settings)
 
     def _default_context_of(self, system):
         return system.GetMyMutableContextFromRoot(self._default_context)

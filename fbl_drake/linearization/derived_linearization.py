@@ -40,9 +40,10 @@ from pydrake.math import inv as symbolic_inverse
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import MultibodyForces_
 from pydrake.symbolic import Expression, Jacobian, MakeVectorVariable, Variable, to_sympy
-from pydrake.systems.framework import InputPort, System
+from pydrake.systems.framework import System
 
 from fbl_drake.linearization.xi_map import XiMap
+from fbl_drake.plant_interface import ContextParameterNames, PlantInputPort
 
 #: An output map: state Variables (a numpy object array of size n) -> q Expressions.
 OutputMap = Callable[[np.ndarray], Sequence]
@@ -51,25 +52,6 @@ OutputMap = Callable[[np.ndarray], Sequence]
 _ZERO_POINTS = 3
 #: Largest multibody plant whose mass matrix is inverted symbolically.
 _MAX_SYMBOLIC_DOF = 3
-
-
-def PlantInputPort(system: System) -> InputPort:
-    """The actuation input of a plant: a MultibodyPlant's actuation port, else the input
-    port named ``u``, else the system's only vector input port.
-
-    Raises:
-        ValueError: if none of these exists.
-    """
-    if isinstance(system, MultibodyPlant):
-        return system.get_actuation_input_port()
-    if system.HasInputPort("u"):
-        return system.GetInputPort("u")
-    if system.num_input_ports() == 1:
-        return system.get_input_port(0)
-    raise ValueError(
-        f"plant {system.get_name()!r} needs an input port named 'u' (or exactly one input "
-        f"port); it has {system.num_input_ports()}"
-    )
 
 
 @dataclass(frozen=True)
@@ -315,23 +297,10 @@ def _multibody_dynamics(plant: MultibodyPlant, x: np.ndarray, u: np.ndarray) -> 
     return np.concatenate([qdot, vdot])
 
 
-def ContextParameters(system: System) -> np.ndarray:
-    """The numeric parameters of ``system``'s default Context, concatenated: the vector a
-    derivation with symbolic parameters is bound to (empty for a MultibodyPlant, whose
-    derivation keeps its model's constants)."""
-    return _parameters_of(system, True)[0]
-
-
 def _parameters_of(system: System, symbolic_parameters: bool) -> tuple[np.ndarray, list[str]]:
-    if isinstance(system, MultibodyPlant) or not symbolic_parameters:
+    if not symbolic_parameters:
         return np.zeros(0), []
-    context = system.CreateDefaultContext()
-    values, names = [], []
-    for i in range(context.num_numeric_parameter_groups()):
-        group = context.get_numeric_parameter(i).CopyToVector()
-        values.extend(group)
-        names.extend(f"p{i}[{k}]" for k in range(len(group)))
-    return np.array(values, float), names
+    return ContextParameterNames(system)
 
 
 def derive_linearization(

@@ -12,11 +12,11 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import System
 
 from fbl_drake.linearization.derived_linearization import (
-    ContextParameters,
     DerivedLinearization,
     derive_linearization,
 )
 from fbl_drake.linearization.xi_map import XiMap
+from fbl_drake.plant_interface import ContextParameters
 from fbl_drake.systems.derived_linearizing_controller import DerivedLinearizingController
 from fbl_drake.systems.linearizing_controller import LinearizingController
 
@@ -162,3 +162,10 @@ class PlantFactory(abc.ABC):
         state = dict(self.__dict__)
         state.pop("_linearizations", None)  # compiled functions do not pickle; rederived
         return state
+
+
+def at_effort_limits(u: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """For inputs (..., q): True where some input's magnitude reached its limit (to
+    round-off), the rule by which training and tracking count steps at a plant's
+    :attr:`PlantFactory.effort_limits`."""
+    return np.any(np.abs(u) >= np.asarray(limits) * (1 - 1e-12), axis=-1)

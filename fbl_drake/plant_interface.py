@@ -1,0 +1,73 @@
+"""How the library reads any plant: its actuation input, its state output, its parameters.
+
+Drake port helpers used by the linearization (which derives from a plant's input and
+parameters) and by the diagrams (which wire a plant's ports), so they sit below both
+layers: neither imports upward to reach them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import InputPort, OutputPort, System
+
+__all__ = ["ContextParameters", "PlantInputPort", "PlantStatePort"]
+
+
+def PlantInputPort(system: System) -> InputPort:
+    """The actuation input of a plant: a MultibodyPlant's actuation port, else the input
+    port named ``u``, else the system's only vector input port.
+
+    Raises:
+        ValueError: if none of these exists.
+    """
+    if isinstance(system, MultibodyPlant):
+        return system.get_actuation_input_port()
+    if system.HasInputPort("u"):
+        return system.GetInputPort("u")
+    if system.num_input_ports() == 1:
+        return system.get_input_port(0)
+    raise ValueError(
+        f"plant {system.get_name()!r} needs an input port named 'u' (or exactly one input "
+        f"port); it has {system.num_input_ports()}"
+    )
+
+
+def PlantStatePort(plant: System) -> OutputPort:
+    """A plant's state output: a MultibodyPlant's state port, else the port named ``x``,
+    else its only output port.
+
+    Raises:
+        ValueError: if none of these exists.
+    """
+    if isinstance(plant, MultibodyPlant):
+        return plant.get_state_output_port()
+    if plant.HasOutputPort("x"):
+        return plant.GetOutputPort("x")
+    if plant.num_output_ports() == 1:
+        return plant.get_output_port(0)
+    raise ValueError(
+        f"plant {plant.get_name()!r} needs an output port named 'x' holding its state "
+        f"(or exactly one output port); it has {plant.num_output_ports()}"
+    )
+
+
+def ContextParameters(system: System) -> np.ndarray:
+    """The numeric parameters of ``system``'s default Context, concatenated: the vector a
+    derivation with symbolic parameters is bound to (empty for a MultibodyPlant, whose
+    derivation keeps its model's constants)."""
+    return ContextParameterNames(system)[0]
+
+
+def ContextParameterNames(system: System) -> tuple[np.ndarray, list[str]]:
+    """:func:`ContextParameters` and their names ``p{group}[{index}]`` (none for a
+    MultibodyPlant)."""
+    if isinstance(system, MultibodyPlant):
+        return np.zeros(0), []
+    context = system.CreateDefaultContext()
+    values, names = [], []
+    for i in range(context.num_numeric_parameter_groups()):
+        group = context.get_numeric_parameter(i).CopyToVector()
+        values.extend(group)
+        names.extend(f"p{i}[{k}]" for k in range(len(group)))
+    return np.array(values, float), names
