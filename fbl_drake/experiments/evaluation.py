@@ -7,6 +7,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from fbl_drake.diagrams.tracking_diagram import (
+    BuildLinearTrackingDiagram,
     BuildTrackingDiagram,
     SimulateTracking,
     TrackingDiagram,
@@ -18,7 +19,6 @@ from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import RolloutWorker
 from fbl_drake.systems.corkscrew_reference import CorkscrewReference
 from fbl_drake.systems.figure_eight_reference import FigureEightReference
-from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
 from fbl_drake.systems.sinusoid_reference import SinusoidReference
 from fbl_drake.systems.square_wave_reference import SquareWaveReference
 
@@ -184,26 +184,13 @@ def track_linear_reference(problem: LinearizationProblem, config: TrackingConfig
     weights put under every controller's: no linearizing law can track better than the
     system it makes the plant into."""
     source = make_reference_source(problem, config)
-    law = LqrTrackingLaw(problem.reference, config.state_cost, config.input_cost)
-    source_context = source.CreateDefaultContext()
-    xi_d_port, feedforward_port = source.GetOutputPort("xi_d"), source.GetOutputPort("feedforward")
-    reference = problem.reference
-    y_slots = reference.y_slots
-    dt = reference.dt
-    num = int(math.floor(config.duration / dt + 1e-9)) + 1
-    times = dt * np.arange(num)
-    xi = np.zeros((num, reference.num_xi))
-    xi[0] = initial_xi(problem, source, config.initial_error)
-    xi_d = np.zeros_like(xi)
-    v = np.zeros((num, reference.num_inputs))
-    for k, t in enumerate(times):
-        source_context.SetTime(float(t))
-        xi_d[k] = xi_d_port.Eval(source_context)
-        v[k] = feedforward_port.Eval(source_context) - law.K @ (xi[k] - xi_d[k])
-        if k + 1 < num:
-            xi[k + 1] = reference.Abar @ xi[k] + reference.Bbar @ v[k]
-    outputs = problem.factory.tracking_outputs
-    return TrackingResult.from_samples(times, xi[:, y_slots], xi_d[:, y_slots], outputs)
+    tracking = BuildLinearTrackingDiagram(
+        problem.reference, source, config.state_cost, config.input_cost
+    )
+    xi0 = initial_xi(problem, source, config.initial_error)
+    return SimulateTracking(
+        tracking, xi0, config.duration, rms_outputs=problem.factory.tracking_outputs
+    )
 
 
 #: The controllers :func:`track_all` runs, in order; ``linear`` is the desired linear system.
