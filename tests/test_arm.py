@@ -87,6 +87,30 @@ def test_ideal_controller_compensates_springs_and_friction():
         np.testing.assert_allclose(ideal.CalcControl(x, v), expected, atol=1e-9)
 
 
+def test_the_arm_controller_with_friction_converts_to_autodiff():
+    """Springs and friction (JointFriction.CalcFriction on AutoDiffXd states) carry their
+    derivatives: the converted controller's du/dx matches central differences."""
+    from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
+
+    params = ArmEffects(effects=["springs", "friction"]).to_params()
+    ideal = MakeArmController(params)
+    converted = ideal.ToAutoDiffXd()
+    context = converted.CreateDefaultContext()
+    x = _random_states(1, seed=4)[0]
+    x[7:] = np.linspace(-1.5, 1.5, 7) + 0.01  # off the Coulomb ramp's kinks at ±0.2 rad/s
+    v = np.full(7, 0.3)
+    z = InitializeAutoDiff(x)[:, 0]
+    converted.GetInputPort("x").FixValue(context, z)
+    converted.GetInputPort("v").FixValue(context, v)
+    jacobian = ExtractGradient(converted.GetOutputPort("u").Eval(context))
+    step, columns = 1e-6, []
+    for i in range(14):
+        dx = np.zeros(14)
+        dx[i] = step
+        columns.append((ideal.CalcControl(x + dx, v) - ideal.CalcControl(x - dx, v)) / (2 * step))
+    np.testing.assert_allclose(jacobian, np.array(columns).T, rtol=1e-5, atol=1e-5)
+
+
 def test_joint_friction_block_matches_its_numpy_form():
     friction = JointFriction([0.5, 0.1], [1.0, 0.2], 0.2, 2)
     context = friction.CreateDefaultContext()

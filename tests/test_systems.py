@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.controllers import InverseDynamics
@@ -13,6 +14,7 @@ from pydrake.systems.controllers import InverseDynamics
 from fbl_drake.bases import AngleFeatures, LinearCorrection, PolynomialBasis
 from fbl_drake.linearization import ReferenceModel
 from fbl_drake.plants import DoublePendulumFactory, DoublePendulumParams, MakeDoublePendulumPlant
+from fbl_drake.systems.derived_linearizing_controller import DerivedLinearizingController
 from fbl_drake.systems.learned_correction import LearnedCorrection
 from fbl_drake.systems.loss_logger import LossLogger
 from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController
@@ -149,6 +151,115 @@ def test_controller_rejects_unactuated_plant():
 def test_controller_rejects_unfinalized_plant():
     with pytest.raises(ValueError, match="finalized"):
         MultibodyLinearizingController(MultibodyPlant(time_step=0.0))
+
+
+def _autodiff_control(controller, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """u and du/d(x, v) of ``controller.ToAutoDiffXd()`` through its port u."""
+    converted = controller.ToAutoDiffXd()
+    context = converted.CreateDefaultContext()
+    z = InitializeAutoDiff(np.concatenate([x, v]))
+    n = len(x)
+    converted.GetInputPort("x").FixValue(context, z[:n, 0])
+    converted.GetInputPort("v").FixValue(context, z[n:, 0])
+    u = converted.GetOutputPort("u").Eval(context)
+    return ExtractValue(u)[:, 0], ExtractGradient(u)
+
+
+def _central_differences(controller, x: np.ndarray, v: np.ndarray, step=1e-6) -> np.ndarray:
+    z = np.concatenate([x, v])
+    n, columns = len(x), []
+    for i in range(len(z)):
+        plus, minus = z.copy(), z.copy()
+        plus[i] += step
+        minus[i] -= step
+        up = controller.CalcControl(plus[:n], plus[n:])
+        down = controller.CalcControl(minus[:n], minus[n:])
+        columns.append((up - down) / (2 * step))
+    return np.array(columns).T
+
+
+def test_controller_converts_to_autodiff_with_the_right_derivatives(controller, states):
+    rng = np.random.default_rng(8)
+    for x in states:
+        v = rng.normal(size=2)
+        u, jacobian = _autodiff_control(controller, x, v)
+        np.testing.assert_allclose(u, controller.CalcControl(x, v), rtol=1e-13, atol=1e-13)
+        # du/dv is the decoupling matrix; du/dx against central differences.
+        np.testing.assert_allclose(jacobian[:, 4:], controller.CalcDecoupling(x)[1], rtol=1e-12)
+        expected = _central_differences(controller, x, v)
+        np.testing.assert_allclose(jacobian, expected, rtol=1e-6, atol=1e-6)
+
+
+def test_autodiff_derivatives_match_the_derived_controller():
+    """The double pendulum's derived controller (its own symbolic Lie derivatives) and the
+    converted multibody controller give the same Jacobian of u."""
+    factory = DoublePendulumFactory()
+    params = factory.true_params()
+    multibody = MultibodyLinearizingController(factory.make_plant(params))
+    derived = DerivedLinearizingController(factory.linearization(params))
+    x, v = np.array([0.4, -1.1, 0.7, -0.3]), np.array([0.2, -0.5])
+    _, jacobian = _autodiff_control(multibody, x, v)
+    np.testing.assert_allclose(jacobian, _central_differences(derived, x, v), atol=1e-6)
+
+
+def test_two_contexts_evaluated_interleaved_give_what_each_gives_alone(controller):
+    rng = np.random.default_rng(12)
+    pairs = {name: [(rng.uniform(-3, 3, 4), rng.normal(size=2)) for _ in range(5)] for name in "ab"}
+    u_port = controller.GetOutputPort("u")
+
+    def evaluate(context, x, v):
+        controller.GetInputPort("x").FixValue(context, x)
+        controller.GetInputPort("v").FixValue(context, v)
+        return np.array(u_port.Eval(context))
+
+    alone = {}
+    for name, sequence in pairs.items():
+        context = controller.CreateDefaultContext()
+        alone[name] = [evaluate(context, x, v) for x, v in sequence]
+    contexts = {name: controller.CreateDefaultContext() for name in "ab"}
+    for k in range(5):
+        for name in "ab":
+            np.testing.assert_array_equal(evaluate(contexts[name], *pairs[name][k]), alone[name][k])
+        # Each context still holds its own model state: re-evaluating a gives a's value.
+        np.testing.assert_array_equal(u_port.Eval(contexts["a"]), alone["a"][k])
+    clone = contexts["a"].Clone()
+    np.testing.assert_array_equal(evaluate(clone, *pairs["b"][0]), alone["b"][0])
+    np.testing.assert_array_equal(u_port.Eval(contexts["a"]), alone["a"][-1])
+
+
+def test_contexts_and_numpy_calls_on_two_threads_give_the_serial_values(controller):
+    import sys
+    import threading
+
+    rng = np.random.default_rng(13)
+    work = [[(rng.uniform(-3, 3, 4), rng.normal(size=2)) for _ in range(200)] for _ in range(2)]
+    serial = [[controller.CalcControl(x, v) for x, v in pairs] for pairs in work]
+    results: list[list] = [[], [], [], []]
+
+    def through_context(i):
+        context = controller.CreateDefaultContext()
+        for x, v in work[i]:
+            controller.GetInputPort("x").FixValue(context, x)
+            controller.GetInputPort("v").FixValue(context, v)
+            results[i].append(np.array(controller.GetOutputPort("u").Eval(context)))
+
+    def through_numpy(i):
+        results[2 + i] = [controller.CalcControl(x, v) for x, v in work[i]]
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=f, args=(i,)) for f in (through_context, through_numpy)
+                   for i in range(2)]  # fmt: skip
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        sys.setswitchinterval(interval)
+    for i in range(2):
+        np.testing.assert_array_equal(np.array(results[i]), np.array(serial[i]))
+        np.testing.assert_array_equal(np.array(results[2 + i]), np.array(serial[i]))
 
 
 # --- LearnedCorrection ---------------------------------------------------------------------

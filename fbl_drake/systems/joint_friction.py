@@ -81,7 +81,9 @@ class JointFriction(Diagram):
         self._n = n
 
     def CalcFriction(self, x: np.ndarray) -> np.ndarray:
-        """tau_f for states (2n,) or (..., 2n), in numpy."""
-        qdot = np.asarray(x, float)[..., self._n :]
+        """tau_f for states (2n,) or (..., 2n), in numpy (floats, or an object array of
+        AutoDiffXd for a scalar-converted controller)."""
+        x = np.asarray(x)
+        qdot = (x if x.dtype == object else x.astype(float))[..., self._n :]
         ramp = np.clip(qdot / self.smoothing, -1.0, 1.0)
         return -self.viscous * qdot - self.coulomb * ramp

@@ -3,68 +3,95 @@
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from pydrake.autodiffutils import AutoDiffXd
+from pydrake.common.cpp_template import TemplateClass
+from pydrake.systems.framework import BasicVector_, Context, LeafSystem_, SystemScalarConverter
+
+#: The scalar types a linearizing controller may be instantiated for.
+SCALARS = (float, AutoDiffXd)
 
 
-class LinearizingController(LeafSystem):
-    """u = beta(x) + alpha(x) v, chosen so that the model's outputs obey y^(gamma) = v.
+@TemplateClass.define("LinearizingController_", param_list=[(T,) for T in SCALARS])
+def LinearizingController_(param):
+    (T,) = param
 
-    Every linearizing controller of the library (from a MultibodyPlant's inverse dynamics,
-    or derived from any control-affine model's Lie derivatives) offers this interface, so
-    the training and tracking diagrams, evaluation and the least-squares relabelling take
-    either.
+    class LinearizingControllerImpl(LeafSystem_[T]):
+        """u = beta(x) + alpha(x) v, chosen so that the model's outputs obey y^(gamma) = v.
 
-    Ports:
-        x (input): the plant state, size n.
-        v (input): the virtual input, size q.
-        u (output): the plant input, size q.
+        Every linearizing controller of the library (from a MultibodyPlant's inverse
+        dynamics, or derived from any control-affine model's Lie derivatives) offers this
+        interface, so the training and tracking diagrams, evaluation and the least-squares
+        relabelling take either. ``LinearizingController_[T]`` is its instantiation for the
+        scalar type T (float, AutoDiffXd) of a scalar-convertible controller;
+        ``LinearizingController`` is the float one.
 
-    Subclasses implement :meth:`CalcControl` and :meth:`CalcDecoupling`.
+        Ports:
+            x (input): the plant state, size n.
+            v (input): the virtual input, size q.
+            u (output): the plant input, size q.
 
-    Args:
-        num_states: n.
-        num_inputs: q.
-    """
+        Subclasses implement :meth:`CalcControl` and :meth:`CalcDecoupling`.
 
-    def __init__(self, num_states: int, num_inputs: int):
-        super().__init__()
-        self._num_states, self._num_inputs = int(num_states), int(num_inputs)
-        self._x_port = self.DeclareVectorInputPort("x", self._num_states)
-        self._v_port = self.DeclareVectorInputPort("v", self._num_inputs)
-        self._u_port = self.DeclareVectorOutputPort("u", self._num_inputs, self._calc_u)
-
-    @property
-    def num_states(self) -> int:
-        return self._num_states
-
-    @property
-    def num_inputs(self) -> int:
-        return self._num_inputs
-
-    def CalcControl(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """u(x, v) for one state and virtual input (numpy, outside any diagram)."""
-        raise NotImplementedError
-
-    def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(beta(x), alpha(x)) with u = beta + alpha v."""
-        raise NotImplementedError
-
-    def CalcDecouplings(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`CalcDecoupling` for states (N, n): beta (N, q) and alpha (N, q, q).
-
-        This one calls :meth:`CalcDecoupling` state by state; a subclass may vectorise it.
+        Args:
+            num_states: n.
+            num_inputs: q.
+            converter: the scalar converter of a scalar-convertible subclass (None: none).
         """
-        pairs = [self.CalcDecoupling(state) for state in np.atleast_2d(np.asarray(x, float))]
-        beta = np.array([np.asarray(b, float) for b, _ in pairs])
-        alpha = np.array([np.asarray(a, float) for _, a in pairs])
-        return beta, alpha
 
-    def RegularizedStates(self, x: np.ndarray) -> np.ndarray:
-        """For states (N, n): True where the controller regularised its decoupling matrix
-        rather than inverting it exactly (never, for controllers that do not)."""
-        return np.zeros(len(np.atleast_2d(x)), bool)
+        def __init__(
+            self,
+            num_states: int,
+            num_inputs: int,
+            converter: SystemScalarConverter | None = None,
+        ):
+            if converter is None:
+                LeafSystem_[T].__init__(self)
+            else:
+                LeafSystem_[T].__init__(self, converter)
+            self._num_states, self._num_inputs = int(num_states), int(num_inputs)
+            self._x_port = self.DeclareVectorInputPort("x", self._num_states)
+            self._v_port = self.DeclareVectorInputPort("v", self._num_inputs)
+            self._u_port = self.DeclareVectorOutputPort("u", self._num_inputs, self._calc_u)
 
-    def _calc_u(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(
-            self.CalcControl(self._x_port.Eval(context), self._v_port.Eval(context))
-        )
+        @property
+        def num_states(self) -> int:
+            return self._num_states
+
+        @property
+        def num_inputs(self) -> int:
+            return self._num_inputs
+
+        def CalcControl(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+            """u(x, v) for one state and virtual input (numpy, outside any diagram)."""
+            raise NotImplementedError
+
+        def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """(beta(x), alpha(x)) with u = beta + alpha v."""
+            raise NotImplementedError
+
+        def CalcDecouplings(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """:meth:`CalcDecoupling` for states (N, n): beta (N, q) and alpha (N, q, q).
+
+            This one calls :meth:`CalcDecoupling` state by state; a subclass may vectorise
+            it.
+            """
+            pairs = [self.CalcDecoupling(state) for state in np.atleast_2d(np.asarray(x, float))]
+            beta = np.array([np.asarray(b, float) for b, _ in pairs])
+            alpha = np.array([np.asarray(a, float) for _, a in pairs])
+            return beta, alpha
+
+        def RegularizedStates(self, x: np.ndarray) -> np.ndarray:
+            """For states (N, n): True where the controller regularised its decoupling
+            matrix rather than inverting it exactly (never, for controllers that do not)."""
+            return np.zeros(len(np.atleast_2d(x)), bool)
+
+        def _calc_u(self, context: Context, output: BasicVector_[T]) -> None:
+            output.SetFromVector(
+                self.CalcControl(self._x_port.Eval(context), self._v_port.Eval(context))
+            )
+
+    return LinearizingControllerImpl
+
+
+#: The float instantiation, the base of every controller in a training or tracking diagram.
+LinearizingController = LinearizingController_[float]

@@ -2,90 +2,155 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import MultibodyForces
+from pydrake.multibody.tree import MultibodyForces_
+from pydrake.systems.framework import BasicVector_, Context, ValueProducer
+from pydrake.systems.scalar_conversion import TemplateSystem
 
-from fbl_drake.systems.linearizing_controller import LinearizingController
+from fbl_drake.systems.linearizing_controller import SCALARS, LinearizingController_
 
 
-class MultibodyLinearizingController(LinearizingController):
-    """Feedback linearization of y = q from a (possibly wrong) MultibodyPlant model.
+class _ModelAtState:
+    """A context of the model set to one state x, and the model's force elements at x."""
 
-    u = B^-1 [M(q) v + C(q, q') q' - tau_g(q) - tau_fe(q, q') - tau_e(x)], where tau_fe
-    collects the model's force elements and joint damping, and tau_e the generalized forces
-    the model feels from outside the MultibodyPlant (``generalized_forces``, e.g. a
-    :class:`~fbl_drake.systems.joint_friction.JointFriction` block's), so the model's q''
-    equals v. Built on the
-    nominal model this is the nominal controller u_m = beta_m + alpha_m v; built on the true
-    plant it is the ideal controller.
+    def __init__(self, context: Context, forces) -> None:
+        self.context, self.forces = context, forces
 
-    Ports:
-        x (input): the plant state (q, q'), size 2 nq.
-        v (input): the virtual input, size nq.
-        u (output): joint torques, size nq.
 
-    It computes what Drake's ``InverseDynamics`` (mode ``kInverseDynamics``) computes, to
-    round-off (a test checks this), with the port names of this library, the actuation
-    matrix inverted, and :meth:`CalcControl` / :meth:`CalcDecoupling` for use outside a
-    diagram. The model's parameters are fixed when the block is built: it evaluates them in
-    a scratch context of its own that every call overwrites with (x, v), so outputs never go
-    stale, but one block must not be evaluated from two threads at once.
+@TemplateSystem.define("MultibodyLinearizingController_", T_list=SCALARS)
+def MultibodyLinearizingController_(T):
+    class MultibodyLinearizingControllerImpl(LinearizingController_[T]):
+        """Feedback linearization of y = q from a (possibly wrong) MultibodyPlant model.
 
-    Args:
-        model: a finalized continuous MultibodyPlant with q' = v and a square, invertible
-            actuation matrix.
+        u = B^-1 [M(q) v + C(q, q') q' - tau_g(q) - tau_fe(q, q') - tau_e(x)], where tau_fe
+        collects the model's force elements and joint damping, and tau_e the generalized
+        forces the model feels from outside the MultibodyPlant (``generalized_forces``,
+        e.g. a :class:`~fbl_drake.systems.joint_friction.JointFriction` block's), so the
+        model's q'' equals v. Built on the nominal model this is the nominal controller
+        u_m = beta_m + alpha_m v; built on the true plant it is the ideal controller.
 
-    Raises:
-        ValueError: if the model is not finalized, has nq != nv, or its actuation matrix is
-            not square and invertible (the decoupling matrix would be singular).
-        generalized_forces: tau_e(x), applied generalized forces of the model besides its
-            force elements (numpy, size nv); None: none.
-    """
+        Ports:
+            x (input): the plant state (q, q'), size 2 nq.
+            v (input): the virtual input, size nq.
+            u (output): joint torques, size nq.
 
-    def __init__(
-        self,
-        model: MultibodyPlant,
-        generalized_forces: Callable[[np.ndarray], np.ndarray] | None = None,
-    ):
-        if not model.is_finalized():
-            raise ValueError("MultibodyLinearizingController needs a finalized MultibodyPlant")
-        nq, nv = model.num_positions(), model.num_velocities()
-        if nq != nv:
-            raise ValueError(f"model must have q' = v (nq == nv), got nq={nq}, nv={nv}")
-        actuation = model.MakeActuationMatrix()
-        if actuation.shape != (nv, nv) or abs(np.linalg.det(actuation)) < 1e-12:
-            raise ValueError(
-                f"actuation matrix of shape {actuation.shape} must be square and invertible: "
-                "the model is not fully actuated, so the decoupling matrix is singular"
+        It computes what Drake's ``InverseDynamics`` (mode ``kInverseDynamics``) computes,
+        to round-off (a test checks this), with the port names of this library, the
+        actuation matrix inverted, and :meth:`CalcControl` / :meth:`CalcDecoupling` for
+        use outside a diagram. The model's parameters are fixed when the block is built.
+        Each Context of the block holds its own context of the model, in a cache entry
+        that follows the input x (so outputs never go stale), and the numpy methods use
+        one model context per thread: two contexts, or two threads, never share one.
+        Scalar-convertible: ``ToAutoDiffXd()`` converts the model too (a
+        ``generalized_forces`` function must then accept AutoDiffXd states, as
+        :meth:`JointFriction.CalcFriction` does).
+
+        Args:
+            model: a finalized continuous MultibodyPlant with q' = v and a square,
+                invertible actuation matrix.
+            generalized_forces: tau_e(x), applied generalized forces of the model besides
+                its force elements (numpy, size nv); None: none.
+
+        Raises:
+            ValueError: if the model is not finalized, has nq != nv, or its actuation
+                matrix is not square and invertible (the decoupling matrix would be
+                singular).
+        """
+
+        def _construct(
+            self,
+            model: MultibodyPlant,
+            generalized_forces: Callable[[np.ndarray], np.ndarray] | None = None,
+            converter=None,
+        ) -> None:
+            if not model.is_finalized():
+                raise ValueError("MultibodyLinearizingController needs a finalized MultibodyPlant")
+            nq, nv = model.num_positions(), model.num_velocities()
+            if nq != nv:
+                raise ValueError(f"model must have q' = v (nq == nv), got nq={nq}, nv={nv}")
+            actuation = model.MakeActuationMatrix()
+            if actuation.shape != (nv, nv) or abs(np.linalg.det(actuation)) < 1e-12:
+                raise ValueError(
+                    f"actuation matrix of shape {actuation.shape} must be square and "
+                    "invertible: the model is not fully actuated, so the decoupling matrix "
+                    "is singular"
+                )
+            Impl._setup(self, model, np.linalg.inv(actuation), generalized_forces, converter)
+
+        def _construct_copy(self, other, converter=None) -> None:
+            model = other._model.ToScalarType[T]()
+            Impl._setup(self, model, other._actuation_inv, other._generalized_forces, converter)
+
+        def _setup(self, model, actuation_inv, generalized_forces, converter) -> None:
+            nv = model.num_velocities()
+            LinearizingController_[T].__init__(self, 2 * nv, nv, converter=converter)
+            self._model = model
+            self._actuation_inv = actuation_inv
+            self._nv = nv
+            self._generalized_forces = generalized_forces
+            self._per_thread = threading.local()
+            self._model_at_x = self.DeclareCacheEntry(
+                "the model's context at x",
+                ValueProducer(
+                    allocate=lambda: AbstractValue.Make(self._new_model_at_state()),
+                    calc=self._calc_model_at_x,
+                ),
+                prerequisites_of_calc={self.input_port_ticket(self._x_port.get_index())},
             )
-        self._model = model
-        self._model_context = model.CreateDefaultContext()
-        self._forces = MultibodyForces(model)
-        self._actuation_inv = np.linalg.inv(actuation)
-        self._nv = nv
-        self._generalized_forces = generalized_forces
-        super().__init__(2 * nv, nv)
 
-    @property
-    def model(self) -> MultibodyPlant:
-        return self._model
+        @property
+        def model(self) -> MultibodyPlant:
+            return self._model
 
-    def CalcControl(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """u(x, v) for one state and virtual input (numpy, outside any diagram)."""
-        model, ctx, nv = self._model, self._model_context, self._nv
-        model.SetPositionsAndVelocities(ctx, x)
-        model.CalcForceElementsContribution(ctx, self._forces)
-        tau = model.CalcInverseDynamics(ctx, v, self._forces)
-        if self._generalized_forces is not None:
-            tau = tau - self._generalized_forces(x)
-        return self._actuation_inv @ tau if nv else tau
+        def _new_model_at_state(self) -> _ModelAtState:
+            return _ModelAtState(
+                self._model.CreateDefaultContext(), MultibodyForces_[T](self._model)
+            )
 
-    def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(beta(x), alpha(x)) with u = beta + alpha v."""
-        model, ctx = self._model, self._model_context
-        beta = self.CalcControl(x, np.zeros(self._nv))
-        alpha = self._actuation_inv @ model.CalcMassMatrix(ctx)
-        return beta, alpha
+        def _set_state(self, scratch: _ModelAtState, x: np.ndarray) -> _ModelAtState:
+            self._model.SetPositionsAndVelocities(scratch.context, x)
+            self._model.CalcForceElementsContribution(scratch.context, scratch.forces)
+            return scratch
+
+        def _calc_model_at_x(self, context: Context, value: AbstractValue) -> None:
+            self._set_state(value.get_mutable_value(), self._x_port.Eval(context))
+
+        def _thread_scratch(self, x: np.ndarray) -> _ModelAtState:
+            scratch = getattr(self._per_thread, "scratch", None)
+            if scratch is None:
+                scratch = self._per_thread.scratch = self._new_model_at_state()
+            return self._set_state(scratch, x)
+
+        def _control(self, scratch: _ModelAtState, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+            tau = self._model.CalcInverseDynamics(scratch.context, v, scratch.forces)
+            if self._generalized_forces is not None:
+                tau = tau - self._generalized_forces(x)
+            return self._actuation_inv @ tau if self._nv else tau
+
+        def CalcControl(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+            """u(x, v) for one state and virtual input (numpy, outside any diagram)."""
+            return self._control(self._thread_scratch(x), x, v)
+
+        def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """(beta(x), alpha(x)) with u = beta + alpha v."""
+            scratch = self._thread_scratch(x)
+            beta = self._control(scratch, x, np.zeros(self._nv))
+            alpha = self._actuation_inv @ self._model.CalcMassMatrix(scratch.context)
+            return beta, alpha
+
+        def _calc_u(self, context: Context, output: BasicVector_[T]) -> None:
+            x = self._x_port.Eval(context)
+            scratch = self._model_at_x.Eval(context)
+            output.SetFromVector(self._control(scratch, x, self._v_port.Eval(context)))
+
+    Impl = MultibodyLinearizingControllerImpl
+    return Impl
+
+
+#: The float instantiation: ``MultibodyLinearizingController(model, generalized_forces=None)``.
+MultibodyLinearizingController = MultibodyLinearizingController_[None]
