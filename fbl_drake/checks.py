@@ -17,6 +17,7 @@ __all__ = [
     "at_least",
     "finite",
     "finite_array",
+    "finite_number",
     "greater_than",
     "integer",
     "non_negative",
@@ -38,6 +39,14 @@ def finite(name: str, value: object, unit: str = "") -> float:
     """``value`` as a float; it must be a finite number."""
     if not (_is_number(value) and math.isfinite(value)):
         raise _fail(name, "finite", value, unit)
+    return float(value)
+
+
+def finite_number(name: str, value: object, unit: str = "") -> float:
+    """``value`` as a float; it must be a finite number (the wording of settings that
+    could be mistaken for a string or a bool: ``level must be a finite number``)."""
+    if not (_is_number(value) and math.isfinite(value)):
+        raise _fail(name, "a finite number", value, unit)
     return float(value)
 
 

@@ -13,6 +13,9 @@ def test_accepted_values_come_back_converted():
     assert checks.positive("dt", 1) == 1.0 and isinstance(checks.positive("dt", 1), float)
     assert checks.non_negative("rate_limit", 0) == 0.0
     assert checks.finite("offset", -2.5) == -2.5
+    assert checks.finite_number("level", 3) == 3.0 and isinstance(
+        checks.finite_number("l", 3), float
+    )
     assert checks.greater_than("joint_range", math.inf, 0) == math.inf
     assert checks.at_least("epochs", 3, 1) == 3
     assert checks.integer("num_steps", np.int64(4)) == 4
@@ -28,6 +31,8 @@ def test_accepted_values_come_back_converted():
         (checks.positive, True, "dt must be a finite number > 0, got True"),
         (checks.positive, "1", "dt must be a finite number > 0, got '1'"),
         (checks.non_negative, -1.0, "dt must be finite and >= 0, got -1.0"),
+        (checks.finite_number, math.inf, "dt must be a finite number, got inf"),
+        (checks.finite_number, "0.5", "dt must be a finite number, got '0.5'"),
         (checks.finite, math.inf, "dt must be finite, got inf"),
         (checks.integer, 0, "dt must be an integer >= 1, got 0"),
         (checks.integer, 2.0, "dt must be an integer >= 1, got 2.0"),

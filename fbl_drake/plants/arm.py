@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from fbl_drake import checks
 from fbl_drake.linearization.xi_map import LinearXiMap
 from fbl_drake.plants.arm_effects import ArmEffects
 from fbl_drake.plants.arm_plant import (
@@ -61,10 +62,8 @@ class ArmFactory(PlantFactory):
         joint_range: float = math.inf,
     ):
         for label, value in (("rate_limit", rate_limit), ("joint_margin", joint_margin)):
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{label} must be finite and >= 0, got {value}")
-        if not joint_range > 0:
-            raise ValueError(f"joint_range must be > 0 (rad, inf for all), got {joint_range}")
+            checks.non_negative(label, value)
+        checks.greater_than("joint_range", joint_range, 0, unit="rad, inf for all")
         self.effects = (effects or ArmEffects()).validate()
         self._true = self.effects.to_params()
         self._rate_limit = float(rate_limit)
@@ -90,9 +89,7 @@ class ArmFactory(PlantFactory):
         return self._true
 
     def nominal_params(self, scale: float) -> ArmParams:
-        if not (math.isfinite(scale) and scale > 0):
-            raise ValueError(f"nominal model scale must be finite and > 0, got {scale}")
-        return ArmParams().scaled(scale)
+        return ArmParams().scaled(checks.positive("scale", scale))
 
     def make_plant(self, params: ArmParams) -> ArmPlant:
         return ArmPlant(params)

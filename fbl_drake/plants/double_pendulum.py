@@ -10,6 +10,7 @@ import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
+from fbl_drake import checks
 from fbl_drake.linearization.xi_map import LinearXiMap
 from fbl_drake.models import model_text
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox
@@ -37,18 +38,11 @@ class DoublePendulumParams:
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
-            if not math.isfinite(value):
-                raise ValueError(f"DoublePendulumParams.{name} must be finite, got {value}")
+            checks.finite(f"DoublePendulumParams.{name}", value)
         for name in ("m1", "m2", "l1", "l2"):
-            if getattr(self, name) <= 0:
-                raise ValueError(
-                    f"DoublePendulumParams.{name} must be > 0, got {getattr(self, name)}"
-                )
+            checks.greater_than(f"DoublePendulumParams.{name}", getattr(self, name), 0)
         for name in ("damping1", "damping2", "gravity"):
-            if getattr(self, name) < 0:
-                raise ValueError(
-                    f"DoublePendulumParams.{name} must be >= 0, got {getattr(self, name)}"
-                )
+            checks.at_least(f"DoublePendulumParams.{name}", getattr(self, name), 0)
 
     def scaled(self, mass: float, length: float) -> DoublePendulumParams:
         """Masses times ``mass`` and lengths times ``length``; friction and gravity kept."""
@@ -96,16 +90,13 @@ class DoublePendulumFactory(PlantFactory):
 
     def __init__(self, params: DoublePendulumParams | None = None, rate_limit: float = 0.5):
         self._params = params or DoublePendulumParams()
-        if not (math.isfinite(rate_limit) and rate_limit >= 0):
-            raise ValueError(f"rate_limit must be finite and >= 0, got {rate_limit}")
-        self._rate_limit = float(rate_limit)
+        self._rate_limit = checks.non_negative("rate_limit", rate_limit)
 
     def true_params(self) -> DoublePendulumParams:
         return self._params
 
     def nominal_params(self, scale: float) -> DoublePendulumParams:
-        if not (math.isfinite(scale) and scale > 0):
-            raise ValueError(f"nominal model scale must be finite and > 0, got {scale}")
+        scale = checks.positive("scale", scale)
         return self._params.scaled(mass=scale, length=scale)
 
     def make_plant(self, params: DoublePendulumParams) -> MultibodyPlant:

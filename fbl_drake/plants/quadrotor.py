@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from fbl_drake import checks
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox
 from fbl_drake.plants.quadrotor_plant import (
     ATTITUDE_MODELS,
@@ -60,8 +61,7 @@ class QuadrotorFactory(PlantFactory):
         if attitude not in ATTITUDE_MODELS:
             raise ValueError(f"attitude {attitude!r} unknown; expected one of {ATTITUDE_MODELS}")
         for name, value in (("rate_limit", rate_limit), ("thrust_rate_limit", thrust_rate_limit)):
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+            checks.non_negative(name, value)
         self.attitude = attitude
         self._params = params or QuadrotorParams()
         self._rate_limit = float(rate_limit)

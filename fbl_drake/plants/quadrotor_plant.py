@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-import numbers
 from dataclasses import astuple, dataclass, fields
 
 import numpy as np
@@ -12,6 +10,8 @@ from pydrake.math import cos, sin
 from pydrake.symbolic import Expression
 from pydrake.systems.framework import BasicVector_, Context, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
+
+from fbl_drake import checks
 
 #: The 14 state entries, in order (see the class docstring of ``QuadrotorPlant_``).
 STATE_NAMES = (
@@ -63,18 +63,11 @@ class QuadrotorParams:
 
     def __post_init__(self) -> None:
         for field in fields(self):
-            value = getattr(self, field.name)
-            is_number = isinstance(value, numbers.Real) and not isinstance(value, bool)
-            if not (is_number and math.isfinite(value)):
-                raise ValueError(
-                    f"QuadrotorParams.{field.name} must be a finite number, got {value!r}"
-                )
-            object.__setattr__(self, field.name, float(value))
+            value = checks.finite_number(f"QuadrotorParams.{field.name}", getattr(self, field.name))
+            object.__setattr__(self, field.name, value)
         for name in ("m", "Ix", "Iy", "Iz"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"QuadrotorParams.{name} must be > 0, got {getattr(self, name)}")
-        if self.gravity < 0:
-            raise ValueError(f"QuadrotorParams.gravity must be >= 0, got {self.gravity}")
+            checks.greater_than(f"QuadrotorParams.{name}", getattr(self, name), 0)
+        checks.at_least("QuadrotorParams.gravity", self.gravity, 0)
 
     def scaled(self, scale: float) -> QuadrotorParams:
         """Mass and the three inertias times ``scale`` (finite, > 0); gravity kept.
@@ -84,9 +77,7 @@ class QuadrotorParams:
         Raises:
             ValueError: if ``scale`` is not a finite number > 0.
         """
-        is_number = isinstance(scale, numbers.Real) and not isinstance(scale, bool)
-        if not (is_number and math.isfinite(scale) and scale > 0):
-            raise ValueError(f"scale must be a finite number > 0, got {scale!r}")
+        scale = checks.positive("scale", scale)
         return QuadrotorParams(
             m=self.m * scale,
             Ix=self.Ix * scale,

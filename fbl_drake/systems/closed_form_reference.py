@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
+from fbl_drake import checks
 from fbl_drake.linearization.reference_chains import check_relative_degree
 
 #: The parameters a chain function reads: name -> float (scalar parameters) or array.
@@ -40,12 +40,8 @@ def check_finite_number(name: str, value: object, minimum: float | None = None) 
     Raises:
         ValueError: naming ``name`` otherwise.
     """
-    is_number = isinstance(value, numbers.Real) and not isinstance(value, bool)
-    if not (is_number and math.isfinite(value)):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    if minimum is not None and value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value!r}")
-    return float(value)
+    number = checks.finite_number(name, value)
+    return number if minimum is None else float(checks.at_least(name, number, minimum))
 
 
 def check_num_outputs(relative_degree: Sequence[int], outputs: Sequence[str]) -> tuple[int, ...]:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder, MatrixGain, Saturation
+
+from fbl_drake import checks
 
 
 def _nonnegative(name: str, values: Sequence[float], n: int) -> np.ndarray:
@@ -53,8 +54,7 @@ class JointFriction(Diagram):
         n = int(num_joints)
         if n < 1:
             raise ValueError(f"num_joints must be >= 1, got {num_joints!r}")
-        if not (math.isfinite(smoothing) and smoothing > 0):
-            raise ValueError(f"friction smoothing must be finite and > 0 (rad/s), got {smoothing}")
+        smoothing = checks.positive("friction smoothing", smoothing, "rad/s")
         self.viscous = _nonnegative("viscous friction", viscous, n)
         self.coulomb = _nonnegative("Coulomb friction", coulomb, n)
         self.smoothing = float(smoothing)

@@ -2,21 +2,12 @@
 
 from __future__ import annotations
 
-import math
-import numbers
-
 import numpy as np
 from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
+from fbl_drake import checks
 from fbl_drake.linearization.reference_chains import ReferenceModel
-
-
-def _check_cost(name: str, value: float) -> float:
-    is_number = isinstance(value, numbers.Real) and not isinstance(value, bool)
-    if not (is_number and math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
 
 
 class LqrTrackingLaw(LeafSystem):
@@ -46,8 +37,8 @@ class LqrTrackingLaw(LeafSystem):
         self, reference: ReferenceModel, state_cost: float = 10.0, input_cost: float = 1.0
     ):
         super().__init__()
-        self._state_cost = _check_cost("state_cost", state_cost)
-        self._input_cost = _check_cost("input_cost", input_cost)
+        self._state_cost = checks.positive("state_cost", state_cost)
+        self._input_cost = checks.positive("input_cost", input_cost)
         self._reference = reference
         n, q = reference.num_xi, reference.num_inputs
         self._n, self._q = n, q

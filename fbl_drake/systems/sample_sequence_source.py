@@ -7,6 +7,8 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
+from fbl_drake import checks
+
 
 class SampleSequenceSource(LeafSystem):
     """Output y(t) = table[k] for t in [k dt, (k+1) dt), the last row held afterwards.
@@ -26,8 +28,7 @@ class SampleSequenceSource(LeafSystem):
 
     def __init__(self, size: int, num_samples: int, period: float):
         super().__init__()
-        if not (math.isfinite(period) and period > 0):
-            raise ValueError(f"sample period must be finite and > 0, got {period}")
+        period = checks.positive("sample period", period)
         if size < 1 or num_samples < 1:
             raise ValueError(f"size and num_samples must be >= 1, got {size}, {num_samples}")
         self._size, self._num_samples, self._period = int(size), int(num_samples), float(period)

@@ -3,21 +3,14 @@
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Sequence
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
+from fbl_drake import checks
 from fbl_drake.linearization.reference_chains import check_relative_degree
 from fbl_drake.systems.per_output_values import PerOutputValues
-
-
-def _check_period(period: float) -> float:
-    is_number = isinstance(period, numbers.Real) and not isinstance(period, bool)
-    if not (is_number and math.isfinite(period) and period > 0):
-        raise ValueError(f"period must be a finite number > 0, got {period!r}")
-    return float(period)
 
 
 class SquareWaveReference(LeafSystem):
@@ -59,7 +52,9 @@ class SquareWaveReference(LeafSystem):
         self._high_index = self.DeclareNumericParameter(
             BasicVector(PerOutputValues("high", high, q))
         )
-        self._period_index = self.DeclareNumericParameter(BasicVector([_check_period(period)]))
+        self._period_index = self.DeclareNumericParameter(
+            BasicVector([checks.positive("period", period)])
+        )
         depends = {self.time_ticket(), self.all_parameters_ticket()}
         self.DeclareVectorOutputPort("xi_d", n, self._calc_xi_d, prerequisites_of_calc=depends)
         self.DeclareVectorOutputPort(
@@ -85,7 +80,7 @@ class SquareWaveReference(LeafSystem):
             high = PerOutputValues("high", high, self._q)
             context.get_mutable_numeric_parameter(self._high_index).SetFromVector(high)
         if period is not None:
-            period = _check_period(period)
+            period = checks.positive("period", period)
             context.get_mutable_numeric_parameter(self._period_index).SetAtIndex(0, period)
 
     def GetSquareWave(self, context: Context) -> dict[str, np.ndarray | float]:
