@@ -52,7 +52,20 @@ def test_shell_scripts_parse():
         _run(["bash", "-n", str(script)], cwd=ROOT)
 
 
-@pytest.mark.parametrize("script", ["double_pendulum.py", "rbf_width.py", "scale.py"])
+#: Each bench script's smoke run costs a fresh interpreter, the problem's build and its
+#: learners (scale.py: worker processes too): the double pendulum's stays in the default run,
+#: the others in the slow job (``pytest -m slow``, which ``.ci/run`` runs after it).
+SLOW = pytest.mark.slow
+
+
+@pytest.mark.parametrize(
+    "script",
+    [
+        "double_pendulum.py",
+        pytest.param("rbf_width.py", marks=SLOW),
+        pytest.param("scale.py", marks=SLOW),
+    ],
+)
 def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
     out = _run([sys.executable, str(ROOT / "bench" / script), "--smoke"], cwd=tmp_path)
     lines = [line for line in out.splitlines() if line.strip()]
@@ -80,6 +93,7 @@ def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
         } <= names
 
 
+@SLOW  # SB3 and the project trained side by side (the Gym adapter: tests/test_gym_env.py)
 @pytest.mark.parametrize(("system", "inputs"), [("double-pendulum", 2), ("quadrotor", 4)])
 def test_sb3_comparison_runs_in_smoke_mode(system, inputs, tmp_path):
     pytest.importorskip("stable_baselines3", reason="the gym extra is not installed")
@@ -103,6 +117,8 @@ def test_sb3_comparison_runs_in_smoke_mode(system, inputs, tmp_path):
         assert figures["sb3_action_scale"] == "1 1 1 1"  # sigma 1 x the input scale of ones
 
 
+@SLOW  # two comparisons; the process workers' batches equal the serial ones in
+# tests/test_process_worker.py
 def test_sb3_comparison_on_two_cores_keeps_the_projects_numbers(tmp_path):
     # --workers 2: the project's learner collects on two processes, whose batches are the
     # serial ones exactly, so its l-bar is the serial run's; SB3 steps two environments.
@@ -130,6 +146,7 @@ def test_readme_main_job_runs_as_written(tmp_path):
     assert float(figures["normalised_loss"]) < 1e-2
 
 
+@SLOW  # two learners, two references x five controllers, a second process
 def test_quadrotor_bench_runs_in_quick_mode(tmp_path):
     script = ROOT / "bench" / "quadrotor.py"
     args = [sys.executable, str(script), "--quick", "--scales", "0.6", "--output", "figs"]
@@ -173,7 +190,9 @@ def test_quadrotor_bench_runs_in_quick_mode(tmp_path):
                 "default_least_squares_normalised_loss",
             },
         ),
-        (["bench/basis_study.py"], {"default_basis", "poly2_optimum_normalised_loss"}),
+        pytest.param(
+            ["bench/basis_study.py"], {"default_basis", "poly2_optimum_normalised_loss"}, marks=SLOW
+        ),
         (["-m", "fbl_drake.analysis.theorem_one"], {"exact_basis_max_input_error"}),
     ],
 )
@@ -185,6 +204,7 @@ def test_analysis_scripts_run_in_quick_mode(command, names, tmp_path):
     assert names <= {line.split(":")[0] for line in lines}
 
 
+@SLOW  # a bench script's run on the arm
 def test_basis_study_fits_by_least_squares_whatever_the_systems_learner(tmp_path):
     # The arm's default learner is PPO (100 epochs of 1,250 rollouts); the study's rows are
     # least squares': QUICK's one round of 60 one-step rollouts.
@@ -207,6 +227,7 @@ def test_readme_analysis_example_runs(tmp_path):
     assert 0 < float(out.strip().splitlines()[-1]) < 1
 
 
+@SLOW  # PPO and least squares on the arm, tracking, figures
 def test_arm_bench_runs_in_quick_mode(tmp_path):
     args = [sys.executable, str(ROOT / "bench" / "arm.py"), "--quick", "--output", "figs"]
     out = _run(args, cwd=tmp_path)
