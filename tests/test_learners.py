@@ -1,6 +1,7 @@
 """Learners on a small budget: learning sanity, determinism, checkpoints, resume, bad settings."""
 
 import io
+import math
 import os
 import pickle
 
@@ -14,8 +15,10 @@ from fbl_drake.experiments.evaluation import Evaluator
 from fbl_drake.experiments.train_job import build_problem
 from fbl_drake.learning.checkpoint import FORMAT, load_checkpoint, save_checkpoint
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
+from fbl_drake.learning.natural_gradient import NaturalGradient, NaturalGradientConfig
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig, sigma_at
+from fbl_drake.learning.rollout_batch import RolloutBatch
 from fbl_drake.learning.rollout_requests import RolloutRequests
 
 WALL_TIME_FIELDS = ("time_simulation_s", "time_update_s")
@@ -33,10 +36,13 @@ def evaluator(problem):
 
 
 def make(problem, name: str, seed: int = 0, epochs: int = 3):
-    """A small learner of either kind."""
+    """A small learner of the kind ``name``."""
     if name == "reinforce":
         config = ReinforceConfig(epochs=epochs, rollouts_per_epoch=8)
         return Reinforce(problem, config, seed=seed)
+    if name == "natural-gradient":
+        config = NaturalGradientConfig(epochs=epochs, rollouts_per_epoch=8, fisher_decay=0.5)
+        return NaturalGradient(problem, config, seed=seed)
     return LeastSquares(
         problem, LeastSquaresConfig(rounds=epochs, rollouts_per_round=20), seed=seed
     )
@@ -116,6 +122,46 @@ def test_reinforce_lowers_its_rollout_loss_on_a_seeded_run():
     batch_losses = [row["batch_loss"] for row in history]
     assert np.mean(batch_losses[-5:]) < 0.95 * np.mean(batch_losses[:5])
     assert all(row["sigma"] == 3.0 and np.isfinite(row["grad_norm"]) for row in history)
+
+
+# The scored steps ------------------------------------------------------------------------
+
+
+def _small_batch():
+    """Two rollouts of three steps (n = 2, q = 1): the first scored at steps 0, 1, the
+    second at step 0 only (a divergence's penalised step)."""
+    batch = RolloutBatch.empty(2, 3, 2, 1)
+    batch.x[:] = np.arange(16.0).reshape(2, 4, 2)
+    batch.v[:] = np.arange(6.0).reshape(2, 3, 1)
+    batch.u_hat[:] = 10 + np.arange(6.0).reshape(2, 3, 1)
+    batch.u[:] = batch.u_hat + 0.5
+    batch.loss[:] = [[1.0, 2.0, 9.0], [6.0, 9.0, 9.0]]
+    batch.scored[:] = [[True, True, False], [True, False, False]]
+    return batch
+
+
+def test_scored_steps_are_the_scored_rows_with_per_step_advantages():
+    steps = _small_batch().scored_steps()
+    assert len(steps) == 3
+    np.testing.assert_array_equal(steps.x, [[0.0, 1.0], [2.0, 3.0], [8.0, 9.0]])
+    np.testing.assert_array_equal(steps.v[:, 0], [0.0, 1.0, 3.0])
+    np.testing.assert_array_equal(steps.loss, [1.0, 2.0, 6.0])
+    np.testing.assert_array_equal(steps.exploration, np.full((3, 1), 0.5))
+    # The reward -l_k minus its mean over the scored steps (mean loss 3).
+    np.testing.assert_array_equal(steps.advantages(normalize=False), [2.0, 1.0, -3.0])
+    normalized = steps.advantages(normalize=True)
+    assert np.mean(normalized) == pytest.approx(0.0, abs=1e-15)
+    assert np.std(normalized) == pytest.approx(1.0, rel=1e-9)
+
+
+def test_finite_prefix_steps_end_each_rollout_at_its_first_unusable_step():
+    batch = _small_batch()
+    batch.scored[0, 2] = True
+    batch.u_hat[0, 1] = math.nan  # rollout 0: step 1 unusable, so step 2 is dropped too
+    steps = batch.scored_steps(finite_prefix=True)
+    np.testing.assert_array_equal(steps.mask, [[True, False, False], [True, False, False]])
+    np.testing.assert_array_equal(steps.loss, [1.0, 6.0])
+    assert len(batch.scored_steps()) == 4  # without it: every scored step
 
 
 # Determinism -----------------------------------------------------------------------------
@@ -203,7 +249,7 @@ def _interrupted_then_resumed(problem, name, tmp_path, stop="callback", n=4, k=2
 
 
 @pytest.mark.parametrize("stop", ["callback", "learn(k)"])
-@pytest.mark.parametrize("name", LEARNERS)
+@pytest.mark.parametrize("name", [*LEARNERS, "natural-gradient"])
 def test_a_resumed_run_gives_exactly_the_uninterrupted_theta(problem, name, stop, tmp_path):
     # Regression: the rollout worker once carried the integrator's step size from one
     # rollout to the next, so a resumed learner (a fresh worker) was off by 1e-8..4e-5.
@@ -212,6 +258,8 @@ def test_a_resumed_run_gives_exactly_the_uninterrupted_theta(problem, name, stop
     assert without_wall_time(resumed.history) == without_wall_time(full.history)
     if name == "reinforce":
         assert_same_state(resumed.optimizer.state_dict(), full.optimizer.state_dict())
+    if name == "natural-gradient":  # the running Fisher average comes back too
+        np.testing.assert_array_equal(resumed._gram, full._gram)
     assert resumed.rng.bit_generator.state == full.rng.bit_generator.state
 
 

@@ -27,6 +27,7 @@ from fbl_drake.learning.ppo import (
     gaussian_entropy,
     gaussian_log_prob,
     generalized_advantages,
+    minibatches,
     normalised,
     value_loss,
 )
@@ -105,6 +106,19 @@ def test_normalised_advantages_have_zero_mean_and_unit_std():
     a = normalised(np.array([1.0, 2.0, 3.0, 4.0]))
     np.testing.assert_allclose(a, np.array([-1.5, -0.5, 0.5, 1.5]) / math.sqrt(1.25), rtol=1e-7)
     assert normalised(np.array([3.0])) == pytest.approx([0.0])
+
+
+def test_minibatches_shuffle_each_pass_from_the_generator_and_draw_no_more_when_stopped():
+    rng, twin = np.random.default_rng(3), np.random.default_rng(3)
+    indices = list(minibatches(rng, 10, 4, 2))
+    assert [len(index) for index in indices] == [4, 4, 2, 4, 4, 2]
+    for first in (0, 3):  # each pass is one permutation, drawn in turn
+        np.testing.assert_array_equal(torch.cat(indices[first : first + 3]), twin.permutation(10))
+    assert rng.bit_generator.state == twin.bit_generator.state
+    rng, twin = np.random.default_rng(3), np.random.default_rng(3)
+    next(minibatches(rng, 10, 4, 2))  # an update stopped in its first pass
+    twin.permutation(10)
+    assert rng.bit_generator.state == twin.bit_generator.state
 
 
 def test_clipped_surrogate_matches_a_hand_computation_and_its_gradient():

@@ -8,7 +8,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -23,6 +23,13 @@ from fbl_drake.learning.rollout_worker import RolloutWorker
 
 #: callback(learner, metrics) after each epoch; returning False stops learning.
 Callback = Callable[["Learner", dict[str, float]], bool | None]
+
+
+class LearnerSettings(Protocol):
+    """A learner's settings: a dataclass that checks itself."""
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad setting."""
 
 
 @contextlib.contextmanager
@@ -46,21 +53,24 @@ def torch_threads(count: int) -> Iterator[None]:
 class Learner(abc.ABC):
     """Learns theta of the problem's correction from rollout batches.
 
-    The base class owns collection (:meth:`collect_rollouts`) and the loop (:meth:`learn`,
-    with metrics, callbacks and atomic checkpoints); a subclass says how many rollouts an
-    epoch has and how much exploration noise they get (:meth:`num_rollouts`,
-    :meth:`noise_std`) and implements :meth:`update`. All randomness comes from one
-    ``numpy.random.Generator`` seeded by ``seed`` and saved in checkpoints, so a resumed run
-    continues exactly as an uninterrupted one.
+    The base class owns construction (the settings checked, the worker, the generator, the
+    starting theta), collection (:meth:`collect_rollouts`) and the loop (:meth:`learn`,
+    with metrics, callbacks and atomic checkpoints); a subclass builds its own state in
+    :meth:`_setup` (where it sets ``planned_epochs``), says how many rollouts an epoch has
+    and how much exploration noise they get (:meth:`num_rollouts`, :meth:`noise_std`) and
+    implements :meth:`update`. All randomness comes from one ``numpy.random.Generator``
+    seeded by ``seed`` and saved in checkpoints, so a resumed run continues exactly as an
+    uninterrupted one.
 
     Args:
         problem: the learning problem.
+        config: the learner's settings (a dataclass with ``validate()``, called first).
         worker: the rollout worker (built from ``problem`` when None).
         seed: the seed of the learner's generator.
 
     Raises:
-        ValueError: if the learner ``needs_linear_correction`` and the problem's
-            parameterization is not a ``LinearCorrection``.
+        ValueError: if a setting is bad, or if the learner ``needs_linear_correction`` and
+            the problem's parameterization is not a ``LinearCorrection``.
     """
 
     name: str = "learner"
@@ -71,8 +81,13 @@ class Learner(abc.ABC):
     needs_linear_correction: bool = False
 
     def __init__(
-        self, problem: LinearizationProblem, worker: RolloutWorker | None = None, seed: int = 0
+        self,
+        problem: LinearizationProblem,
+        config: LearnerSettings,
+        worker: RolloutWorker | None = None,
+        seed: int = 0,
     ):
+        config.validate()
         if self.needs_linear_correction and not isinstance(
             problem.parameterization, LinearCorrection
         ):
@@ -93,6 +108,12 @@ class Learner(abc.ABC):
         self.behaviour_noise_std: float | np.ndarray = 0.0
         #: The batch of the last epoch ``learn`` ran (for callbacks that log data).
         self.last_batch: RolloutBatch | None = None
+        self.config = config
+        self._setup()
+
+    def _setup(self) -> None:  # noqa: B027 (optional hook)
+        """Build the learner's own state (optimisers, networks, data) once the base's exists
+        (``self.config``, ``self.rng``, ``self.theta``), and set ``planned_epochs``."""
 
     @abc.abstractmethod
     def num_rollouts(self) -> int:

@@ -8,9 +8,7 @@ import numpy as np
 import torch
 
 from fbl_drake.learning.learner import Learner
-from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
-from fbl_drake.learning.rollout_worker import RolloutWorker
 
 
 @dataclass
@@ -63,30 +61,18 @@ class LeastSquares(Learner):
     u_hat_theta(x_k, a_k) = u_k by ridge regression over all transitions so far, the ridge
     weight chosen on held-out transitions.
 
-    Args:
-        problem: the learning problem; its parameterization must be a LinearCorrection.
-        config: the settings.
-        worker: the rollout worker (built from ``problem`` when None).
-        seed: the seed of all randomness.
-
-    Raises:
-        ValueError: if the parameterization is not linear in theta.
+    Built as every :class:`Learner`, with a :class:`LeastSquaresConfig` (whose ``rounds``
+    are the epochs) and a problem whose parameterization is linear in theta; the seed also
+    draws the held-out split.
     """
 
     name = "least-squares"
     needs_linear_correction = True
+    config: LeastSquaresConfig
 
-    def __init__(
-        self,
-        problem: LinearizationProblem,
-        config: LeastSquaresConfig,
-        worker: RolloutWorker | None = None,
-        seed: int = 0,
-    ):
-        config.validate()
-        super().__init__(problem, worker, seed)
-        self.config = config
-        self.planned_epochs = config.rounds
+    def _setup(self) -> None:
+        problem = self.problem
+        self.planned_epochs = self.config.rounds
         self._x = np.zeros((0, problem.factory.num_states))
         self._x_next = np.zeros_like(self._x)
         self._u = np.zeros((0, problem.num_inputs))

@@ -16,10 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from fbl_drake.learning.problem import LinearizationProblem
-from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
+from fbl_drake.learning.learner import Learner
+from fbl_drake.learning.reinforce import ReinforceConfig, sigma_at
 from fbl_drake.learning.rollout_batch import RolloutBatch
-from fbl_drake.learning.rollout_worker import RolloutWorker
 
 
 @dataclass
@@ -92,57 +91,44 @@ def natural_gradient_step(
     return step, {"grad_norm": float(np.linalg.norm(g)), "eta": eta, "kl": 0.5 * eta**2 * curvature}
 
 
-class NaturalGradient(Reinforce):
-    """REINFORCE's policy, rollouts and per-step credit, with the natural-gradient update.
+class NaturalGradient(Learner):
+    """REINFORCE's policy, rollouts and per-step credit (:func:`sigma_at`,
+    :meth:`ScoredSteps.advantages`), with the natural-gradient step instead of an
+    optimiser's.
 
-    Args:
-        problem: the learning problem; its parameterization must be a LinearCorrection.
-        config: the settings.
-        worker: the rollout worker (built from ``problem`` when None).
-        seed: the seed of all randomness.
-
-    Raises:
-        ValueError: if the parameterization is not linear in theta.
+    Built as every :class:`Learner`, with a :class:`NaturalGradientConfig` (whose
+    ``epochs`` also set the sigma schedule) and a problem whose parameterization is linear
+    in theta.
     """
 
     name = "natural-gradient"
     needs_linear_correction = True
+    config: NaturalGradientConfig
 
-    def __init__(
-        self,
-        problem: LinearizationProblem,
-        config: NaturalGradientConfig,
-        worker: RolloutWorker | None = None,
-        seed: int = 0,
-    ):
-        super().__init__(problem, config, worker, seed)
-        self._gram: np.ndarray | None = None  # the running average of G
-
-    def _make_optimizer(self) -> None:
+    def _setup(self) -> None:
+        self.planned_epochs = self.config.epochs
         # The step is F^-1 g scaled to the trust region: no torch optimiser (building one
         # would also import torch's compiler stack, seconds, for nothing).
-        return None
+        self._gram: np.ndarray | None = None  # the running average of G
+
+    def noise_std(self) -> float:
+        """This epoch's policy sigma, on REINFORCE's schedule (:func:`sigma_at`)."""
+        return sigma_at(self.config, self.epoch, self.planned_epochs)
+
+    def num_rollouts(self) -> int:
+        return self.config.rollouts_per_epoch
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:
-        mask = batch.scored
-        x, v = batch.x[:, :-1][mask], batch.v[mask]
-        loss = batch.loss[mask]
-        advantage = -loss - np.mean(-loss)
-        if self.config.normalize_advantages:
-            advantage = advantage / (np.std(advantage) + 1e-12)
-        sigma = self.sigma()
-        psi = self.problem.parameterization.design(x, v)
+        cfg = self.config
+        steps = batch.scored_steps()
+        advantage = steps.advantages(cfg.normalize_advantages)
+        sigma = self.noise_std()
+        psi = self.problem.parameterization.design(steps.x, steps.v)
         gram = psi.T @ psi / len(psi)
-        decay = self.config.fisher_decay
+        decay = cfg.fisher_decay
         self._gram = gram if self._gram is None else decay * self._gram + (1 - decay) * gram
         step, metrics = natural_gradient_step(
-            psi,
-            batch.u[mask] - batch.u_hat[mask],
-            advantage,
-            sigma,
-            self.config.max_kl,
-            self.config.damping,
-            self._gram,
+            psi, steps.exploration, advantage, sigma, cfg.max_kl, cfg.damping, self._gram
         )
         self.theta = self.theta + step
         return {"sigma": sigma, **metrics}

@@ -2,6 +2,7 @@
 normalised advantages and the clipped surrogate, several epochs of minibatches per batch."""
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -12,10 +13,8 @@ from fbl_drake.bases.angle_features import AngleFeatures
 from fbl_drake.bases.mlp_correction import FlatMlp
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.learning.learner import Learner, torch_threads
-from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.reinforce import SIGMA_SCHEDULES, scheduled, sigma_at
-from fbl_drake.learning.rollout_batch import RolloutBatch
-from fbl_drake.learning.rollout_worker import RolloutWorker
+from fbl_drake.learning.rollout_batch import RolloutBatch, ScoredSteps
 
 #: ``learned``: sigma is a trained, state-independent parameter (one per input); the others
 #: are the schedules of :func:`fbl_drake.learning.reinforce.sigma_at`.
@@ -242,6 +241,48 @@ def value_loss(predicted: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
     return torch.mean((predicted - returns) ** 2)
 
 
+def minibatches(
+    rng: np.random.Generator, size: int, minibatch_size: int, passes: int
+) -> Iterator[torch.Tensor]:
+    """Indices of ``passes`` shuffled passes over ``range(size)``, ``minibatch_size`` at a
+    time (the last minibatch of a pass may be smaller). Each pass's permutation is drawn
+    from ``rng`` when its first minibatch is asked for, so stopping early draws no more."""
+    for _ in range(passes):
+        order = torch.from_numpy(rng.permutation(size))
+        for start in range(0, size, minibatch_size):
+            yield order[start : start + minibatch_size]
+
+
+@dataclass
+class UpdateData:
+    """A batch's usable steps as PPO's update reads them, T rows each (SB3's rollout
+    buffer samples, for the whole batch).
+
+    Attributes:
+        x: (T, n) states.
+        v: (T, q) virtual inputs.
+        u: (T, q) applied inputs.
+        offset: (T, q) the logged mean minus the behaviour correction (the policy mean
+            at any theta is this plus Delta u_theta(x, v)).
+        log_prob_old: (T,) the behaviour policy's log-probabilities of the applied noise.
+        advantages: (T,) GAE advantages (normalised if configured).
+        returns: (T,) the value function's targets, in its dtype.
+        value_inputs: (T, F + q) the value function's inputs.
+    """
+
+    # The policy's: its mean and log-probabilities at the steps,
+    x: torch.Tensor
+    v: torch.Tensor
+    u: torch.Tensor
+    offset: torch.Tensor
+    log_prob_old: torch.Tensor
+    # the surrogate's weights,
+    advantages: torch.Tensor
+    # and the value function's.
+    returns: torch.Tensor
+    value_inputs: torch.Tensor
+
+
 # The trainable state --------------------------------------------------------------------
 
 
@@ -352,120 +393,134 @@ class ActorCritic:
             rng: the generator that shuffles minibatches.
         """
         with torch_threads(1):
-            return self._update(batch, theta, behaviour_theta, behaviour_std, rng)
+            steps = batch.scored_steps(finite_prefix=True)
+            if len(steps) == 0:
+                metrics = dict.fromkeys(UPDATE_METRICS, math.nan)
+                metrics.update(sigma=float(np.mean(self.sigma())), optimiser_steps=0)
+                return np.asarray(theta, float).copy(), metrics
+            data = self._update_data(steps, behaviour_theta, behaviour_std)
+            return self._optimise(data, theta, rng)
 
-    def _update(
-        self,
-        batch: RolloutBatch,
-        theta: np.ndarray,
-        behaviour_theta: np.ndarray,
-        behaviour_std: float | np.ndarray,
-        rng: np.random.Generator,
+    def _optimise(
+        self, data: UpdateData, theta: np.ndarray, rng: np.random.Generator
     ) -> tuple[np.ndarray, dict[str, float]]:
-        cfg, param = self.config, self.parameterization
-        q = param.num_inputs
-        x_grid = batch.x[:, :-1]
-        w_grid = batch.u - batch.u_hat
-        # Steps with a loss (valid, or the penalised step of a divergence) whose data are
-        # finite; a rollout that failed before its first sample gives none.
-        alive = (
-            batch.scored
-            & np.all(np.isfinite(x_grid), axis=-1)
-            & np.all(np.isfinite(batch.u_hat), axis=-1)
-            & np.all(np.isfinite(w_grid), axis=-1)
-        )
-        alive &= np.cumprod(alive, axis=1).astype(bool)  # a prefix of each rollout
-        T = int(alive.sum())
-        if T == 0:
-            metrics = dict.fromkeys(UPDATE_METRICS, math.nan)
-            metrics.update(sigma=float(np.mean(self.sigma())), optimiser_steps=0)
-            return np.asarray(theta, float).copy(), metrics
-        x, v = x_grid[alive], batch.v[alive]
-        w, u_hat, u = w_grid[alive], batch.u_hat[alive], batch.u[alive]
+        """The passes of minibatch steps from ``theta`` (stopped early by ``target_kl``);
+        returns the new theta and the update's metrics."""
+        with torch.no_grad():
+            self.theta.copy_(torch.from_numpy(np.asarray(theta, float)))
+            loss_start = float(self._policy_loss(data, slice(None))[0])
+        sums = {"policy_loss": 0.0, "value_loss": 0.0, "grad_norm": 0.0, "clip_fraction": 0.0}
+        count, kl_stopped = 0, False
+        cfg = self.config
+        passes = minibatches(rng, len(data.advantages), cfg.minibatch_size, cfg.optimisation_epochs)
+        for index in passes:
+            step = self._optimisation_step(data, index)
+            if step is None:
+                kl_stopped = True
+                break
+            for key, value in step.items():
+                sums[key] += value
+            count += 1
+        metrics = {k: s / count if count else math.nan for k, s in sums.items()}
+        with torch.no_grad():
+            loss_end, log_ratio = self._policy_loss(data, slice(None))
+            metrics.update(
+                sigma=float(np.mean(self.sigma())),
+                policy_loss_start=loss_start,
+                policy_loss_end=float(loss_end),
+                approx_kl=approximate_kl(log_ratio),
+                entropy=float(gaussian_entropy(self.log_std.detach())),
+                optimiser_steps=count,
+                kl_stopped=int(kl_stopped),
+            )
+        return self.theta.detach().numpy().copy(), metrics
 
-        value_inputs = self.value.inputs(x, v)
+    def _advantages(self, steps: ScoredSteps) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+        """The value function's inputs at the steps, and their GAE(lambda) advantages
+        (normalised if configured) and returns."""
+        cfg, alive = self.config, steps.mask
+        value_inputs = self.value.inputs(steps.x, steps.v)
         with torch.no_grad():
             values = np.zeros(alive.shape)
             values[alive] = self.value(value_inputs).double().numpy()
-        rewards = np.where(alive, -batch.loss, 0.0)
+        rewards = np.zeros(alive.shape)
+        rewards[alive] = -steps.loss
         advantages, returns = generalized_advantages(
             rewards, values, alive, cfg.gamma, cfg.gae_lambda
         )
         advantages, returns = advantages[alive], returns[alive]
         if cfg.normalize_advantages:
             advantages = normalised(advantages)
+        return value_inputs, advantages, returns
 
+    def _update_data(
+        self, steps: ScoredSteps, behaviour_theta: np.ndarray, behaviour_std: float | np.ndarray
+    ) -> UpdateData:
+        """The tensors of an update; with a scheduled sigma, sets log sigma to the
+        behaviour's."""
+        value_inputs, advantages, returns = self._advantages(steps)
+        q = self.parameterization.num_inputs
         # The policy mean at a logged step for any theta: the logged mean minus the
         # behaviour correction plus the current one (the nominal part does not change).
-        offset = u_hat - param.correction(behaviour_theta, x, v)
+        offset = steps.u_hat - self.parameterization.correction(behaviour_theta, steps.x, steps.v)
         log_std_b = torch.from_numpy(np.log(np.broadcast_to(behaviour_std, (q,))).astype(float))
-        w_t = torch.from_numpy(w)
-        log_prob_old = gaussian_log_prob(w_t, torch.zeros_like(w_t), log_std_b)
-        u_t = torch.from_numpy(u)
-        x_t, v_t, offset_t = torch.from_numpy(x), torch.from_numpy(v), torch.from_numpy(offset)
-        adv_t = torch.from_numpy(advantages)
-        ret_t = torch.from_numpy(returns).to(self.value.dtype)
-        if not cfg.learns_sigma:
+        w_t = torch.from_numpy(steps.exploration)
+        if not self.config.learns_sigma:
             with torch.no_grad():
                 self.log_std.copy_(log_std_b)
-
-        with torch.no_grad():
-            self.theta.copy_(torch.from_numpy(np.asarray(theta, float)))
-
-        def policy_loss(index: torch.Tensor | slice) -> tuple[torch.Tensor, torch.Tensor]:
-            mean = offset_t[index] + param.correction_torch(self.theta, x_t[index], v_t[index])
-            log_ratio = gaussian_log_prob(u_t[index], mean, self.log_std) - log_prob_old[index]
-            return clipped_surrogate_loss(log_ratio, adv_t[index], cfg.clip_range), log_ratio
-
-        with torch.no_grad():
-            loss_start = float(policy_loss(slice(None))[0])
-        policy_params = self.policy_optimizer.param_groups[0]["params"]
-        sums = {"policy_loss": 0.0, "value_loss": 0.0, "grad_norm": 0.0, "clip_fraction": 0.0}
-        steps, kl_stopped = 0, False
-        for _ in range(cfg.optimisation_epochs):
-            order = torch.from_numpy(rng.permutation(T))
-            for start in range(0, T, cfg.minibatch_size):
-                index = order[start : start + cfg.minibatch_size]
-                surrogate, log_ratio = policy_loss(index)
-                if math.isfinite(cfg.target_kl) and approximate_kl(log_ratio) > 1.5 * cfg.target_kl:
-                    kl_stopped = True
-                    break
-                entropy = gaussian_entropy(self.log_std)
-                critic_loss = value_loss(self.value(value_inputs[index]), ret_t[index])
-                self.policy_optimizer.zero_grad()
-                self.value_optimizer.zero_grad()
-                # The two losses share no parameters: one backward pass serves both.
-                (surrogate - cfg.entropy_coefficient * entropy + critic_loss).backward()
-                grad_norm = torch.nn.utils.clip_grad_norm_(policy_params, cfg.max_grad_norm)
-                torch.nn.utils.clip_grad_norm_([self.value.params], cfg.max_grad_norm)
-                self.policy_optimizer.step()
-                self.value_optimizer.step()
-
-                with torch.no_grad():
-                    clipped = (torch.abs(torch.exp(log_ratio) - 1.0) > cfg.clip_range).double()
-                sums["policy_loss"] += float(surrogate.detach())
-                sums["value_loss"] += float(critic_loss.detach())
-                sums["grad_norm"] += float(grad_norm)
-                sums["clip_fraction"] += float(clipped.mean())
-                steps += 1
-            if kl_stopped:
-                break
-        with torch.no_grad():
-            loss_end, log_ratio = policy_loss(slice(None))
-            approx_kl = approximate_kl(log_ratio)
-        metrics = {k: s / steps if steps else math.nan for k, s in sums.items()}
-        metrics.update(
-            {
-                "sigma": float(np.mean(self.sigma())),
-                "policy_loss_start": loss_start,
-                "policy_loss_end": float(loss_end),
-                "approx_kl": approx_kl,
-                "entropy": float(gaussian_entropy(self.log_std.detach())),
-                "optimiser_steps": steps,
-                "kl_stopped": int(kl_stopped),
-            }
+        return UpdateData(
+            x=torch.from_numpy(steps.x),
+            v=torch.from_numpy(steps.v),
+            u=torch.from_numpy(steps.u),
+            offset=torch.from_numpy(offset),
+            log_prob_old=gaussian_log_prob(w_t, torch.zeros_like(w_t), log_std_b),
+            advantages=torch.from_numpy(advantages),
+            returns=torch.from_numpy(returns).to(self.value.dtype),
+            value_inputs=value_inputs,
         )
-        return self.theta.detach().numpy().copy(), metrics
+
+    def _policy_loss(
+        self, data: UpdateData, index: torch.Tensor | slice
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The clipped surrogate on the rows ``index`` at the current theta, and the log
+        ratios of the current to the behaviour policy there."""
+        correction = self.parameterization.correction_torch(
+            self.theta, data.x[index], data.v[index]
+        )
+        mean = data.offset[index] + correction
+        log_ratio = gaussian_log_prob(data.u[index], mean, self.log_std) - data.log_prob_old[index]
+        surrogate = clipped_surrogate_loss(
+            log_ratio, data.advantages[index], self.config.clip_range
+        )
+        return surrogate, log_ratio
+
+    def _optimisation_step(self, data: UpdateData, index: torch.Tensor) -> dict[str, float] | None:
+        """One Adam step of the policy and one of the value function on the minibatch
+        ``index``; its losses, gradient norm and clip fraction, or None (and no step) if
+        its approximate KL exceeds 1.5 x ``target_kl``."""
+        cfg = self.config
+        surrogate, log_ratio = self._policy_loss(data, index)
+        if math.isfinite(cfg.target_kl) and approximate_kl(log_ratio) > 1.5 * cfg.target_kl:
+            return None
+        entropy = gaussian_entropy(self.log_std)
+        critic_loss = value_loss(self.value(data.value_inputs[index]), data.returns[index])
+        self.policy_optimizer.zero_grad()
+        self.value_optimizer.zero_grad()
+        # The two losses share no parameters: one backward pass serves both.
+        (surrogate - cfg.entropy_coefficient * entropy + critic_loss).backward()
+        policy_params = self.policy_optimizer.param_groups[0]["params"]
+        grad_norm = torch.nn.utils.clip_grad_norm_(policy_params, cfg.max_grad_norm)
+        torch.nn.utils.clip_grad_norm_([self.value.params], cfg.max_grad_norm)
+        self.policy_optimizer.step()
+        self.value_optimizer.step()
+        with torch.no_grad():
+            clipped = (torch.abs(torch.exp(log_ratio) - 1.0) > cfg.clip_range).double()
+        return {
+            "policy_loss": float(surrogate.detach()),
+            "value_loss": float(critic_loss.detach()),
+            "grad_norm": float(grad_norm),
+            "clip_fraction": float(clipped.mean()),
+        }
 
     def state_dict(self) -> dict[str, Any]:
         features = self.value.features
@@ -504,33 +559,28 @@ class PPO(Learner):
     penalised step) are the policy's data; a rollout ends at its horizon or divergence
     without bootstrapping (the objective is the sum of its N steps' losses).
 
-    Args:
-        problem: the learning problem.
-        config: the settings (``config.epochs`` also sets a sigma schedule).
-        worker: the rollout worker (built from ``problem`` when None).
-        seed: the seed of all randomness (rollouts, value initialisation, shuffling).
+    Built as every :class:`Learner`, with a :class:`PPOConfig` (whose ``epochs`` also set a
+    sigma schedule); the seed draws all randomness (rollouts, value initialisation,
+    shuffling).
     """
 
     name = "ppo"
+    config: PPOConfig
 
-    def __init__(
-        self,
-        problem: LinearizationProblem,
-        config: PPOConfig,
-        worker: RolloutWorker | None = None,
-        seed: int = 0,
-    ):
-        config.validate()
-        super().__init__(problem, worker, seed)
-        self.config = config
-        self.planned_epochs = config.epochs
-        factory = problem.factory
+    def _setup(self) -> None:
+        problem, factory = self.problem, self.problem.factory
+        self.planned_epochs = self.config.epochs
         samples = problem.state_box.sample(self.rng, VALUE_FEATURE_SAMPLES)
         features = AngleFeatures(
             samples.shape[1], factory.angle_indices, samples, factory.feature_indices
         )
         self.actor_critic = ActorCritic(
-            problem.parameterization, self.theta, features, config, self.rng, problem.input_scale
+            problem.parameterization,
+            self.theta,
+            features,
+            self.config,
+            self.rng,
+            problem.input_scale,
         )
 
     def sigma(self) -> np.ndarray:

@@ -4,13 +4,10 @@ import math
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-import numpy as np
 import torch
 
 from fbl_drake.learning.learner import Learner, torch_threads
-from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
-from fbl_drake.learning.rollout_worker import RolloutWorker
 
 SIGMA_SCHEDULES = ("constant", "linear", "exponential")
 OPTIMIZERS = ("adam", "sgd")
@@ -90,36 +87,25 @@ def sigma_at(config: SigmaSchedule, epoch: int, epochs: int) -> float:
 
 class Reinforce(Learner):
     """Gaussian policy u ~ N(u_hat_theta(x, v), sigma² I); each action is credited with the
-    loss of its own step (l_k depends only on x_k and u_k), minus the batch's average.
+    loss of its own step (l_k depends only on x_k and u_k), minus the batch's average
+    (:meth:`ScoredSteps.advantages`).
 
-    Args:
-        problem: the learning problem.
-        config: the settings (``config.epochs`` also sets the sigma schedule).
-        worker: the rollout worker (built from ``problem`` when None).
-        seed: the seed of all randomness.
+    Built as every :class:`Learner`, with a :class:`ReinforceConfig` (whose ``epochs`` also
+    set the sigma schedule).
     """
 
     name = "reinforce"
+    config: ReinforceConfig
 
-    def __init__(
-        self,
-        problem: LinearizationProblem,
-        config: ReinforceConfig,
-        worker: RolloutWorker | None = None,
-        seed: int = 0,
-    ):
-        config.validate()
-        super().__init__(problem, worker, seed)
-        self.config = config
-        self.planned_epochs = config.epochs
+    def _setup(self) -> None:
+        self.planned_epochs = self.config.epochs
         self._theta_t = torch.zeros(
-            problem.parameterization.num_parameters, dtype=torch.float64, requires_grad=True
+            self.problem.parameterization.num_parameters, dtype=torch.float64, requires_grad=True
         )
         self.optimizer = self._make_optimizer()
 
-    def _make_optimizer(self) -> torch.optim.Optimizer | None:
-        """The optimiser of :meth:`update` on ``_theta_t`` (None for a subclass that steps
-        without one)."""
+    def _make_optimizer(self) -> torch.optim.Optimizer:
+        """A fresh optimiser of :meth:`update` on ``_theta_t``."""
         optimizer = torch.optim.Adam if self.config.optimizer == "adam" else torch.optim.SGD
         return optimizer([self._theta_t], lr=self.config.learning_rate)
 
@@ -138,21 +124,19 @@ class Reinforce(Learner):
             return self._update(batch)
 
     def _update(self, batch: RolloutBatch) -> dict[str, float]:
-        mask = batch.scored
-        x, v = batch.x[:, :-1][mask], batch.v[mask]
-        u, u_hat, loss = batch.u[mask], batch.u_hat[mask], batch.loss[mask]
-        advantage = -loss - np.mean(-loss)
-        if self.config.normalize_advantages:
-            advantage = advantage / (np.std(advantage) + 1e-12)
+        steps = batch.scored_steps()
+        advantage = steps.advantages(self.config.normalize_advantages)
         param = self.problem.parameterization
         with torch.no_grad():
             self._theta_t.copy_(torch.from_numpy(self.theta))
         # The logged u_hat is the policy mean at the current theta; adding
         # (Delta u - Delta u.detach()) keeps its value and gives it Delta u's gradient.
-        delta = param.correction_torch(self._theta_t, torch.from_numpy(x), torch.from_numpy(v))
-        mean = torch.from_numpy(u_hat) + (delta - delta.detach())
+        delta = param.correction_torch(
+            self._theta_t, torch.from_numpy(steps.x), torch.from_numpy(steps.v)
+        )
+        mean = torch.from_numpy(steps.u_hat) + (delta - delta.detach())
         sigma = self.sigma()
-        log_prob = -0.5 * torch.sum((torch.from_numpy(u) - mean) ** 2, dim=-1) / sigma**2
+        log_prob = -0.5 * torch.sum((torch.from_numpy(steps.u) - mean) ** 2, dim=-1) / sigma**2
         objective = -torch.mean(torch.from_numpy(advantage) * log_prob)
         self.optimizer.zero_grad()
         objective.backward()

@@ -84,6 +84,74 @@ class RolloutBatch:
             "loss": self.loss[mask],
         }
 
+    def scored_steps(self, finite_prefix: bool = False) -> ScoredSteps:
+        """The steps with a loss (``scored``: the valid ones and a divergence's penalised
+        step), flattened in row order: the data of the policy-gradient learners.
+
+        Args:
+            finite_prefix: keep only the scored steps whose x_k, u_hat_k and u_k - u_hat_k
+                are finite, and of those only each rollout's leading run (a rollout that
+                failed before its first sample gives none), so that the kept steps of a
+                row are a prefix of it (what PPO's GAE needs).
+        """
+        mask = self.scored
+        x_grid = self.x[:, :-1]
+        if finite_prefix:
+            w_grid = self.u - self.u_hat
+            mask = (
+                mask
+                & np.all(np.isfinite(x_grid), axis=-1)
+                & np.all(np.isfinite(self.u_hat), axis=-1)
+                & np.all(np.isfinite(w_grid), axis=-1)
+            )
+            mask &= np.cumprod(mask, axis=1).astype(bool)
+        return ScoredSteps(
+            mask=mask,
+            x=x_grid[mask],
+            v=self.v[mask],
+            u_hat=self.u_hat[mask],
+            u=self.u[mask],
+            loss=self.loss[mask],
+        )
+
+
+@dataclass
+class ScoredSteps:
+    """Scored steps of a :class:`RolloutBatch` (:meth:`RolloutBatch.scored_steps`), T of
+    them, flattened in row order.
+
+    Attributes:
+        mask: (R, N) where the steps stand in the batch.
+        x: (T, n) the states x_k at the steps' starts.
+        v: (T, q) virtual inputs.
+        u_hat: (T, q) the controller's mean inputs.
+        u: (T, q) the applied inputs.
+        loss: (T,) the losses l_k.
+    """
+
+    mask: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    u_hat: np.ndarray
+    u: np.ndarray
+    loss: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.loss)
+
+    @property
+    def exploration(self) -> np.ndarray:
+        """(T, q) the applied noise w_k = u_k - u_hat_k."""
+        return self.u - self.u_hat
+
+    def advantages(self, normalize: bool) -> np.ndarray:
+        """Per-step credit (l_k depends only on x_k and u_k): the reward -l_k minus its
+        mean over the steps, divided by its standard deviation (+ 1e-12) if ``normalize``."""
+        advantage = -self.loss - np.mean(-self.loss)
+        if normalize:
+            advantage = advantage / (np.std(advantage) + 1e-12)
+        return advantage
+
 
 def score_diverged_steps(batch: RolloutBatch, divergence_penalty: float) -> RolloutBatch:
     """The batch-wide step of collection, run once on the whole batch (never on a shard):
