@@ -55,7 +55,7 @@ def run_learner(
         "simulation_share": sim / (sim + update),
         "update_share": update / (sim + update),
         "transitions": sum(int(h["transitions"]) for h in history),
-        "diverged_rollouts": learner.worker.num_divergences,
+        "diverged_rollouts": sum(int(h["diverged"]) for h in history),
         "normalised_loss": losses.normalised,
         "gap_closed": losses.gap_closed,
     }

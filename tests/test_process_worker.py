@@ -20,17 +20,17 @@ from process_tree import descendants
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.train_job import build_problem
 from fbl_drake.learning.problem import LinearizationProblem
-from fbl_drake.learning.process_worker import (
-    ProcessRolloutWorker,
-    RemoteTraceback,
-    RolloutWorkerError,
-    WorkerLostWarning,
-    split_contiguous,
-)
+from fbl_drake.learning.process_worker import ProcessRolloutWorker, RemoteTraceback
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
 from fbl_drake.learning.rollout_batch import RolloutBatch, merge_shards
 from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import SerialRolloutWorker
+from fbl_drake.learning.sharded_rollout_worker import (
+    LostWorker,
+    RolloutWorkerError,
+    ShardedRolloutWorker,
+    WorkerLostWarning,
+)
 
 #: With theta = 30 and state_bound = 10 the double pendulum's rollouts diverge or not
 #: depending on x_0 (tests/test_rollouts.py). A penalty below every completed loss makes
@@ -101,12 +101,96 @@ def diverging_requests(problem, num_rollouts: int = 9) -> RolloutRequests:
 # The merge step, without processes --------------------------------------------------------
 
 
-def test_split_contiguous_covers_the_rollouts_in_order():
-    assert split_contiguous(7, 3) == [slice(0, 3), slice(3, 5), slice(5, 7)]
-    assert split_contiguous(2, 4) == [slice(0, 1), slice(1, 2)]
-    assert split_contiguous(0, 2) == [slice(0, 0)]
-    with pytest.raises(ValueError, match="num_shards"):
-        split_contiguous(3, 0)
+class InProcessWorker(ShardedRolloutWorker):
+    """The smallest backend, run in this process: each "worker" is a serial worker that
+    runs its shard when it is submitted and answers one at a time; it records every shard
+    and can be told to lose worker ``index`` at its ``k``-th submission (``losses``:
+    {index: k})."""
+
+    unit, noun, plural = "in-process worker", "worker", "workers"
+
+    def __init__(self, problem, num_workers, losses=None, **options):
+        super().__init__(problem, num_workers, "learned", None, options)
+        self.serial = problem.make_worker("learned", **options)
+        self.shards: list[tuple[int, RolloutRequests]] = []
+        self.losses, self.answers, self.killed = dict(losses or {}), {}, []
+
+    def _submit(self, index, theta, shard):
+        self.shards.append((index, shard))
+        if sum(i == index for i, _ in self.shards) == self.losses.get(index):
+            raise LostWorker("it was told to")
+        try:
+            self.answers[index] = self.serial.collect_shard(theta, shard)
+        except Exception as error:  # the error raised "in the worker"
+            self.answers[index] = error
+
+    def _gather(self, indices, timeout_s):
+        return [(indices[0], self.answers.pop(indices[0]))]
+
+    def _kill(self, index):
+        self.killed.append(index)
+
+    def _shutdown(self, graceful):
+        pass
+
+
+def shard_bounds(worker: InProcessWorker, requests: RolloutRequests) -> list[tuple[int, int]]:
+    """(first, stop) of each shard the worker was sent, found by its first x_0 in
+    ``requests`` (the sampled initial states differ)."""
+    bounds = []
+    for _, shard in worker.shards:
+        first = 0
+        if shard.num_rollouts:
+            first = int(np.flatnonzero((requests.x0 == shard.x0[0]).all(axis=1))[0])
+        bounds.append((first, first + shard.num_rollouts))
+    return bounds
+
+
+@pytest.mark.parametrize(
+    ("num_rollouts", "num_workers", "expected"),
+    [
+        (7, 3, [(0, 3), (3, 5), (5, 7)]),
+        (2, 4, [(0, 1), (1, 2)]),  # no empty shard
+        (0, 2, [(0, 0)]),  # one empty shard
+        (10, 4, [(0, 3), (3, 6), (6, 8), (8, 10)]),
+    ],
+)
+def test_the_shards_are_numpy_array_split_and_merge_to_the_serial_batch(
+    problem, serial, num_rollouts, num_workers, expected
+):
+    requests = diverging_requests(problem, num_rollouts=num_rollouts)
+    worker = InProcessWorker(problem, num_workers, **OPTIONS)
+    batch = worker.collect(big_theta(problem), requests)
+    assert shard_bounds(worker, requests) == expected
+    if num_rollouts:  # the cuts of np.array_split, not empty pieces
+        cuts = np.array_split(np.arange(num_rollouts), min(num_workers, num_rollouts))
+        assert expected == [(int(c[0]), int(c[-1]) + 1) for c in cuts]
+    for (_, shard), (a, b) in zip(worker.shards, expected, strict=True):
+        np.testing.assert_array_equal(shard.x0, requests.x0[a:b])
+        np.testing.assert_array_equal(shard.v, requests.v[a:b])
+        np.testing.assert_array_equal(shard.w, requests.w[a:b])
+    assert_batches_identical(batch, serial.collect(big_theta(problem), requests))
+
+
+def test_an_error_in_a_worker_is_raised_after_the_running_shards_end(problem, serial):
+    worker = InProcessWorker(problem, 3, **OPTIONS)
+    with pytest.raises(ValueError, match="theta"):
+        worker.collect(np.zeros(3), diverging_requests(problem, num_rollouts=6))
+    assert worker.answers == {} and worker.num_workers == 3  # drained, and still usable
+    requests = diverging_requests(problem, num_rollouts=5)
+    assert_batches_identical(worker.collect(None, requests), serial.collect(None, requests))
+
+
+def test_a_lost_workers_shard_is_split_over_the_workers_left(problem, serial):
+    requests = diverging_requests(problem, num_rollouts=9)
+    worker = InProcessWorker(problem, 3, losses={1: 1}, **OPTIONS)
+    with pytest.warns(WorkerLostWarning, match="in-process worker 1 is lost.*2 remaining"):
+        batch = worker.collect(big_theta(problem), requests)
+    # Worker 1's shard, rollouts 3..5, ran again on workers 0 and 2: sizes 2 and 1.
+    assert shard_bounds(worker, requests) == [(0, 3), (3, 6), (6, 9), (3, 5), (5, 6)]
+    assert [index for index, _ in worker.shards] == [0, 1, 2, 0, 2]
+    assert worker.killed == [1] and worker.num_workers == 2 and len(worker.lost) == 1
+    assert_batches_identical(batch, serial.collect(big_theta(problem), requests))
 
 
 def test_merged_shards_equal_the_serial_batch_bit_for_bit(problem, serial):
@@ -171,7 +255,6 @@ def test_other_process_counts_give_the_serial_batch(problem, serial, num_workers
         problem, num_workers, start_method=start_method, startup_timeout_s=STARTUP_S, **OPTIONS
     ) as worker:
         batch = worker.collect(big_theta(problem), requests)
-        assert worker.num_divergences == int(batch.diverged.sum()) > 0
     assert_batches_identical(batch, serial.collect(big_theta(problem), requests))
 
 

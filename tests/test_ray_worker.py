@@ -14,10 +14,13 @@ ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 from fbl_drake.experiments.config import load_config  # noqa: E402
 from fbl_drake.experiments.train_job import build_problem  # noqa: E402
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker  # noqa: E402
-from fbl_drake.learning.process_worker import RolloutWorkerError, WorkerLostWarning  # noqa: E402
 from fbl_drake.learning.ray_worker import RayRolloutWorker  # noqa: E402
 from fbl_drake.learning.rollout_batch import RolloutBatch  # noqa: E402
 from fbl_drake.learning.rollout_requests import RolloutRequests  # noqa: E402
+from fbl_drake.learning.sharded_rollout_worker import (  # noqa: E402
+    RolloutWorkerError,
+    WorkerLostWarning,
+)
 
 OPTIONS = {"state_bound": 10.0, "divergence_penalty": 1e-3}  # as in test_process_worker.py
 

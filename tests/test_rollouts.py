@@ -248,14 +248,12 @@ def tight_worker(problem):
     )
 
 
-def test_a_diverging_rollout_is_scored_with_the_penalty_and_counted(problem, tight_worker):
+def test_a_diverging_rollout_is_scored_with_the_penalty(problem, tight_worker):
     requests = requests_for(problem, seed=0)
     theta = np.full(problem.parameterization.num_parameters, BIG_THETA)
-    before = tight_worker.num_divergences
     batch = tight_worker.collect(theta, requests)
     diverged = batch.diverged
     assert diverged.any() and diverged.sum() < R, "the seed gives a mix of rollouts"
-    assert tight_worker.num_divergences == before + int(diverged.sum())
     for r in range(R):
         completed = int(batch.valid[r].sum())
         # valid is a prefix: the steps before the failure.
@@ -278,7 +276,6 @@ def test_a_diverging_rollout_is_scored_with_the_penalty_and_counted(problem, tig
     assert len(batch.transitions()["x"]) == batch.num_transitions
     # The same requests diverge the same way.
     assert_batches_identical(batch, tight_worker.collect(theta, requests))
-    assert tight_worker.num_divergences == before + 2 * int(diverged.sum())
 
 
 @pytest.mark.parametrize("learner_name", ["reinforce", "least-squares"])
@@ -337,7 +334,7 @@ def _collect_and_update_in_child(conn, problem, theta, requests):
     batch = worker.collect(theta, requests)
     learner.theta = theta.copy()
     learner.update(batch)
-    conn.send((batch, worker.num_divergences, learner.theta, time.perf_counter() - start))
+    conn.send((batch, learner.theta, time.perf_counter() - start))
     conn.close()
 
 
@@ -348,8 +345,8 @@ def collect_and_update_with_timeout(problem, theta, requests, timeout_s: float):
     The child is started with ``spawn``, never ``fork``: a forked child that runs torch
     after the parent has run autograd hangs for ever (docs/architecture.md). Start-up
     (imports, building the diagram) is not timed: the child says when it is ready, and
-    only then does ``timeout_s`` start. Returns (batch, num_divergences, theta after the
-    update, seconds taken), or None on timeout."""
+    only then does ``timeout_s`` start. Returns (batch, theta after the update,
+    seconds taken), or None on timeout."""
     context = multiprocessing.get_context("spawn")
     receiver, sender = context.Pipe(duplex=False)
     child = context.Process(
@@ -381,8 +378,8 @@ def test_violent_divergence_is_handled_quickly(problem, case):
         requests = RolloutRequests(x0, requests.v, requests.w)
     result = collect_and_update_with_timeout(problem, theta, requests, timeout_s=10.0)
     assert result is not None, f"collect with {case} did not return within 10 s"
-    batch, divergences, updated, _ = result
-    assert batch.diverged[0] and divergences >= 1
+    batch, updated, _ = result
+    assert batch.diverged[0]
     completed = int(batch.valid[0].sum())
     assert batch.loss[0, completed] == problem.divergence_penalty
     assert np.all(np.isfinite(batch.loss[batch.scored]))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from fbl_drake import checks
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_worker import RolloutWorker
 
@@ -38,10 +39,8 @@ def make_rollout_worker(
         ValueError: for an unknown backend or a bad worker count.
         ImportError: for ``ray`` when Ray is not installed (``pip install 'fbl-drake[ray]'``).
     """
-    if backend not in BACKENDS:
-        raise ValueError(f"backend {backend!r} unknown; expected one of {BACKENDS}")
-    if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
-        raise ValueError(f"num_workers must be an integer >= 1, got {num_workers!r}")
+    checks.one_of("backend", backend, BACKENDS)
+    checks.integer("num_workers", num_workers, 1)
     if ray_address and backend != "ray":
         raise ValueError(f"ray_address {ray_address!r} is for the ray backend, not {backend!r}")
     if backend == "serial":

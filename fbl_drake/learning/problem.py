@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
+from fbl_drake import checks
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.diagrams.training_diagram import BuildTrainingDiagram, TrainingDiagram
 from fbl_drake.learning.rollout_worker import SerialRolloutWorker
@@ -44,15 +44,9 @@ class LinearizationProblem:
         integrator_accuracy: float = 1e-4,
         virtual_input_radius: float = 1.0,
     ):
-        if not (math.isfinite(nominal_scale) and nominal_scale > 0):
-            raise ValueError(f"nominal_scale must be finite and > 0, got {nominal_scale}")
-        if not (math.isfinite(virtual_input_radius) and virtual_input_radius > 0):
-            raise ValueError(
-                f"virtual_input_radius must be finite and > 0, got {virtual_input_radius}"
-            )
-        self.virtual_input_radius = float(virtual_input_radius)
+        self.virtual_input_radius = checks.positive("virtual_input_radius", virtual_input_radius)
         self.factory = factory
-        self.nominal_scale = float(nominal_scale)
+        self.nominal_scale = checks.positive("nominal_scale", nominal_scale)
         self.reference = ReferenceModel(factory.relative_degree, dt)
         self.num_steps = int(num_steps)
         self.parameterization = parameterization
@@ -73,8 +67,7 @@ class LinearizationProblem:
 
     def model_params(self, controller: str):
         """Parameters of the model a controller linearizes (nominal or true)."""
-        if controller not in CONTROLLERS:
-            raise ValueError(f"unknown controller {controller!r}; expected one of {CONTROLLERS}")
+        checks.one_of("controller", controller, CONTROLLERS)
         if controller == "ideal":
             return self.factory.true_params()
         return self.factory.nominal_params(self.nominal_scale)

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import abc
-import math
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
+from fbl_drake import checks
 from fbl_drake.diagrams.linearizing_law import SetPlantState
 from fbl_drake.diagrams.training_diagram import TrainingDiagram
 from fbl_drake.learning.rollout_batch import RolloutBatch, score_diverged_steps
@@ -68,16 +68,10 @@ class SerialRolloutWorker(RolloutWorker):
         state_bound: float = 1e6,
         min_step_size: float = 1e-6,
     ):
-        if not (math.isfinite(divergence_penalty) and divergence_penalty >= 0):
-            raise ValueError(
-                f"divergence_penalty must be finite and >= 0, got {divergence_penalty}"
-            )
-        if not (math.isfinite(integrator_accuracy) and integrator_accuracy > 0):
-            raise ValueError(f"integrator_accuracy must be > 0, got {integrator_accuracy}")
+        integrator_accuracy = checks.positive("integrator_accuracy", integrator_accuracy)
         self.training = training
-        self.divergence_penalty = float(divergence_penalty)
+        self.divergence_penalty = checks.non_negative("divergence_penalty", divergence_penalty)
         self.state_bound = float(state_bound)
-        self.num_divergences = 0
         diagram = training.diagram
         self._simulator = Simulator(diagram)
         integrator = self._simulator.get_mutable_integrator()
@@ -207,4 +201,3 @@ class SerialRolloutWorker(RolloutWorker):
             if completed < len(u_hat):
                 batch.u_hat[r, completed] = u_hat[completed]
                 batch.u[r, completed] = u_hat[completed] + requests.w[r, completed]
-            self.num_divergences += 1
