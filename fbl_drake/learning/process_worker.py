@@ -22,7 +22,6 @@ from fbl_drake.learning.sharded_rollout_worker import (
     LostWorker,
     RolloutWorkerError,
     ShardedRolloutWorker,
-    WorkerLostWarning,
 )
 
 #: Start methods of worker processes. Never ``fork``: once the parent has run a backward
@@ -297,6 +296,4 @@ __all__ = [
     "START_METHODS",
     "ProcessRolloutWorker",
     "RemoteTraceback",
-    "RolloutWorkerError",
-    "WorkerLostWarning",
 ]

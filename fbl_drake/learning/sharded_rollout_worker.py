@@ -265,7 +265,7 @@ class ShardedRolloutWorker(RolloutWorker):
             if remaining
             else f"{message}; no {self.noun} remains",
             WorkerLostWarning,
-            stacklevel=6,  # the caller of collect
+            stacklevel=6,  # the caller of collect (for a loss found by _gather)
         )
 
 
