@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.common.cpp_template import TemplateClass
@@ -11,7 +13,9 @@ from pydrake.systems.framework import BasicVector_, Context, LeafSystem_, System
 SCALARS = (float, AutoDiffXd)
 
 
-@TemplateClass.define("LinearizingController_", param_list=[(T,) for T in SCALARS])
+@TemplateClass.define(
+    "LinearizingController_", param_list=[(T,) for T in SCALARS], scope=sys.modules[__name__]
+)
 def LinearizingController_(param):
     (T,) = param
 

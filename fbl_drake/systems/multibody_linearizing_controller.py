@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import threading
 from collections.abc import Callable
 
@@ -22,7 +23,9 @@ class _ModelAtState:
         self.context, self.forces = context, forces
 
 
-@TemplateSystem.define("MultibodyLinearizingController_", T_list=SCALARS)
+@TemplateSystem.define(
+    "MultibodyLinearizingController_", T_list=SCALARS, scope=sys.modules[__name__]
+)
 def MultibodyLinearizingController_(T):
     class MultibodyLinearizingControllerImpl(LinearizingController_[T]):
         """Feedback linearization of y = q from a (possibly wrong) MultibodyPlant model.
