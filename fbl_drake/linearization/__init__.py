@@ -1,5 +1,9 @@
-"""Reference chains, relative degree and exact discretisation."""
+"""Reference chains, relative degree, exact discretisation and the derived linearization."""
 
+from fbl_drake.linearization.derived_linearization import (
+    DerivedLinearization,
+    derive_linearization,
+)
 from fbl_drake.linearization.reference_chains import (
     ReferenceModel,
     brunovsky_matrices,
@@ -7,4 +11,11 @@ from fbl_drake.linearization.reference_chains import (
     discretize_exactly,
 )
 
-__all__ = ["brunovsky_matrices", "check_relative_degree", "discretize_exactly", "ReferenceModel"]
+__all__ = [
+    "DerivedLinearization",
+    "ReferenceModel",
+    "brunovsky_matrices",
+    "check_relative_degree",
+    "derive_linearization",
+    "discretize_exactly",
+]
