@@ -133,7 +133,13 @@ def theorem_one_in_practice(
     rng_basis = np.random.default_rng(rng.integers(2**32))
     state_samples = box.sample(rng_basis, 4096)
     cubic = make_parameterization(
-        "polynomial", state_samples, factory.angle_indices, 2, rng_basis, degree=3
+        "polynomial",
+        state_samples,
+        factory.angle_indices,
+        2,
+        rng_basis,
+        degree=3,
+        cos_degree=None,
     )
     optimum = problem_optimum(cubic, samples, heldout)
     report = weighted_excitation_report(cubic, samples)

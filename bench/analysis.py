@@ -29,18 +29,16 @@ from fbl_drake.experiments.config import ExperimentConfig, load_config
 from fbl_drake.experiments.evaluation import Evaluator
 from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
 
-PAPER_BASIS = ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"]
+PAPER_BASIS = ["basis=rbf", "basis.num_functions=150", "basis.width_scale=1.0"]
 LEARNERS = ("reinforce", "natural-gradient", "least-squares")
-QUICK = [
-    "reinforce.epochs=3",
-    "reinforce.rollouts_per_epoch=10",
-    "natural_gradient.epochs=3",
-    "natural_gradient.rollouts_per_epoch=10",
-    "least_squares.rounds=2",
-    "least_squares.rollouts_per_round=60",
-    "evaluation.num_samples=50",
-]
-QUICK_PAPER_BASIS = ["basis.kind=rbf", "basis.num_functions=20", "basis.width_scale=1.0"]
+QUICK = ["evaluation.num_samples=50"]
+#: Each learner's tiny budget.
+QUICK_LEARNER = {
+    "reinforce": ["learner.epochs=3", "learner.rollouts_per_epoch=10"],
+    "natural-gradient": ["learner.epochs=3", "learner.rollouts_per_epoch=10"],
+    "least-squares": ["learner.rounds=2", "learner.rollouts_per_round=60"],
+}
+QUICK_PAPER_BASIS = ["basis=rbf", "basis.num_functions=20", "basis.width_scale=1.0"]
 
 
 def emit(name: str, value) -> None:
@@ -105,13 +103,17 @@ def main() -> None:
     args = parser.parse_args()
     base = (QUICK if args.quick else []) + list(args.overrides)
     paper = QUICK_PAPER_BASIS if args.quick else PAPER_BASIS
+
+    def budget(name: str) -> list[str]:
+        return [f"learner={name}", *(QUICK_LEARNER[name] if args.quick else [])]
+
     total = time.perf_counter()
 
     # The paper's basis: Gram, optimum, the three learners.
-    paper_config = load_config(args.config, base + paper)
+    paper_config = load_config(args.config, paper + base + budget("least-squares"))
     optimum = basis_figures(paper_config, args.quick, "")
     for name in LEARNERS:
-        config = load_config(args.config, base + paper + [f"learner={name}"])
+        config = load_config(args.config, paper + base + budget(name))
         final, transitions, wall = learner_figures(config, optimum, 1 if "least" in name else 25)
         key = name.replace("-", "_")
         emit(f"{key}_normalised_loss", final)
@@ -134,9 +136,11 @@ def main() -> None:
 
     # The default basis (whatever the config's defaults are, after -o overrides; in quick
     # mode cut down: an RBF default to 20 functions, a polynomial one to degree 2).
+    default = load_config(args.config, base + budget("least-squares"))
     if args.quick:
-        base = base + ["basis.num_functions=20", "basis.degree=2"]
-    default = load_config(args.config, base)
+        cut = {"rbf": "basis.num_functions=20", "polynomial": "basis.degree=2"}
+        base = base + [cut[default.basis.kind]]
+        default = load_config(args.config, base + budget("least-squares"))
     b = default.basis
     if b.kind == "rbf":
         label = f"rbf{b.num_functions}_w{b.width_scale:g}"
@@ -145,7 +149,7 @@ def main() -> None:
     emit("default_basis", label)
     default_optimum = basis_figures(default, args.quick, "default_")
     final, transitions, _ = learner_figures(
-        load_config(args.config, base + ["learner=least-squares"]), default_optimum, 1
+        load_config(args.config, base + budget("least-squares")), default_optimum, 1
     )
     emit("default_least_squares_normalised_loss", final)
     emit("default_least_squares_transitions_to_2x_optimum", transitions)

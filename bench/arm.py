@@ -42,19 +42,23 @@ from fbl_drake.experiments.figures import plot_tracking, plot_tracking_error
 from fbl_drake.experiments.train_job import build_problem, format_figures, load_run, run_training
 from fbl_drake.plants import ArmFactory
 
-QUICK = [
-    "ppo.epochs=2",
-    "ppo.rollouts_per_epoch=20",
-    "ppo.minibatch_size=20",
-    "ppo.optimisation_epochs=2",
-    "least_squares.rounds=2",
-    "least_squares.rollouts_per_round=40",
-    "basis.num_functions=20",
-    "basis.degree=1",
-    "basis.num_state_samples=200",
-    "evaluation.num_samples=40",
-    "tracking.duration=1.0",
-]
+QUICK_COMMON = ["basis.num_state_samples=200", "evaluation.num_samples=40", "tracking.duration=1.0"]
+#: Each learner's tiny budget (PPO on the arm's MLP, least squares on its polynomials).
+QUICK = {
+    "ppo": [
+        "learner.epochs=2",
+        "learner.rollouts_per_epoch=20",
+        "learner.minibatch_size=20",
+        "learner.optimisation_epochs=2",
+        *QUICK_COMMON,
+    ],
+    "least-squares": [
+        "learner.rounds=2",
+        "learner.rollouts_per_round=40",
+        "basis.degree=1",
+        *QUICK_COMMON,
+    ],
+}
 
 
 def emit(name: str, value: float | int) -> None:
@@ -108,8 +112,8 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=Path("bench_output/arm"))
     parser.add_argument("-o", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
-    overrides = (QUICK if args.quick else []) + list(args.overrides)
-    overrides += process_worker_overrides(args.workers)
+    common = list(args.overrides) + process_worker_overrides(args.workers)
+    overrides = {name: (QUICK[name] if args.quick else []) + common for name in QUICK}
     args.output.mkdir(parents=True, exist_ok=True)
 
     learners = [name.strip() for name in args.learners.split(",") if name.strip()]
@@ -118,7 +122,7 @@ def main() -> None:
         parser.error(f"--learners {sorted(unknown)} unknown; expected ppo, least-squares")
     results = {}
     if "ppo" in learners:
-        figures, tracking, training = train("ppo", overrides, args.output, args.reuse)
+        figures, tracking, training = train("ppo", overrides["ppo"], args.output, args.reuse)
         emit("wall_s", training)
         emit("transitions", figures["transitions"])
         emit("transitions_per_s", figures["transitions"] / training if training > 0 else 0.0)
@@ -128,7 +132,7 @@ def main() -> None:
         emit("ideal_normalised_loss", figures["ideal_loss"] / figures["nominal_loss"])
         emit(
             "ideal_normalised_loss_without_lag",
-            ideal_without_lag(overrides) / figures["nominal_loss"],
+            ideal_without_lag(overrides["ppo"]) / figures["nominal_loss"],
         )
         emit("normalised_loss", figures["normalised_loss"])
         emit("gap_closed", figures["gap_closed"])
@@ -145,7 +149,9 @@ def main() -> None:
             linear=tracking["linear"],
         )
     if "least-squares" in learners:
-        figures, tracking, training = train("least-squares", overrides, args.output, args.reuse)
+        figures, tracking, training = train(
+            "least-squares", overrides["least-squares"], args.output, args.reuse
+        )
         emit("ls_wall_s", training)
         emit("ls_transitions", figures["transitions"])
         emit("ls_normalised_loss", figures["normalised_loss"])
@@ -162,14 +168,15 @@ def main() -> None:
     # controller (no law can make the arm track better than the system it linearizes to).
     results["linear"] = results.pop("linear")  # drawn last, dotted
     emit("tracking_l2_linear", results["linear"].total_l2_error())
-    config = load_config(overrides=["system=arm", *overrides])
+    config = load_config(overrides=["system=arm", *overrides["ppo"]])
     labels = ArmFactory.output_labels
-    title = f"arm, square wave (period {config.tracking.period:g} s)"
+    period = config.tracking.reference.period
+    title = f"arm, square wave (period {period:g} s)"
     error_path = plot_tracking_error(
         results,
         args.output / "fig2b_tracking_error.png",
         title=title,
-        period=config.tracking.period,
+        period=period,
     )
     joints_path = plot_tracking(
         results, args.output / "fig2b_joints.png", title=title, output_labels=labels

@@ -42,40 +42,40 @@ from fbl_drake.experiments.train_job import (
 #: system -> label -> basis overrides.
 CANDIDATES = {
     "double-pendulum": {
-        "rbf50_w0.5": ["basis.kind=rbf", "basis.num_functions=50", "basis.width_scale=0.5"],
-        "rbf50_w1": ["basis.kind=rbf", "basis.num_functions=50", "basis.width_scale=1.0"],
-        "rbf150_w0.25": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=0.25"],
-        "rbf150_w0.5": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=0.5"],
-        "rbf150_w1": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
-        "rbf150_w2": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=2.0"],
-        "rbf300_w0.5": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=0.5"],
-        "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
-        "poly2": ["basis.kind=polynomial", "basis.degree=2", "basis.cos_degree=null"],
-        "poly3": ["basis.kind=polynomial", "basis.degree=3", "basis.cos_degree=null"],
-        "poly4": ["basis.kind=polynomial", "basis.degree=4", "basis.cos_degree=null"],
+        "rbf50_w0.5": ["basis=rbf", "basis.num_functions=50", "basis.width_scale=0.5"],
+        "rbf50_w1": ["basis=rbf", "basis.num_functions=50", "basis.width_scale=1.0"],
+        "rbf150_w0.25": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=0.25"],
+        "rbf150_w0.5": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=0.5"],
+        "rbf150_w1": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
+        "rbf150_w2": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=2.0"],
+        "rbf300_w0.5": ["basis=rbf", "basis.num_functions=300", "basis.width_scale=0.5"],
+        "rbf300_w1": ["basis=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
+        "poly2": ["basis=polynomial", "basis.degree=2", "basis.cos_degree=null"],
+        "poly3": ["basis=polynomial", "basis.degree=3", "basis.cos_degree=null"],
+        "poly4": ["basis=polynomial", "basis.degree=4", "basis.cos_degree=null"],
         # The same spans without the monomials sin² + cos² = 1 makes dependent.
-        "poly3_c1": ["basis.kind=polynomial", "basis.degree=3", "basis.cos_degree=1"],
-        "poly4_c1": ["basis.kind=polynomial", "basis.degree=4", "basis.cos_degree=1"],
+        "poly3_c1": ["basis=polynomial", "basis.degree=3", "basis.cos_degree=1"],
+        "poly4_c1": ["basis=polynomial", "basis.degree=4", "basis.cos_degree=1"],
     },
     # Polynomials in (sin/cos of the angles, rates, thrust, thrust rate): DESIGN §8's
     # degree 3 against lower degrees, and RBFs over the same 13 features.
     "quadrotor": {
-        "poly1": ["basis.kind=polynomial", "basis.degree=1", "basis.cos_degree=null"],
-        "poly2": ["basis.kind=polynomial", "basis.degree=2", "basis.cos_degree=null"],
-        "poly3": ["basis.kind=polynomial", "basis.degree=3", "basis.cos_degree=null"],
-        "poly3_c1": ["basis.kind=polynomial", "basis.degree=3", "basis.cos_degree=1"],
-        "rbf150_w1": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
-        "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
+        "poly1": ["basis=polynomial", "basis.degree=1", "basis.cos_degree=null"],
+        "poly2": ["basis=polynomial", "basis.degree=2", "basis.cos_degree=null"],
+        "poly3": ["basis=polynomial", "basis.degree=3", "basis.cos_degree=null"],
+        "poly3_c1": ["basis=polynomial", "basis.degree=3", "basis.cos_degree=1"],
+        "rbf150_w1": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
+        "rbf300_w1": ["basis=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
     },
     # 21 features (sin/cos of 7 angles, 7 rates): RBFs of several sizes and widths against
     # polynomials of degree 1 and 2.
     "arm": {
-        "rbf150_w0.5": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=0.5"],
-        "rbf150_w1": ["basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
-        "rbf300_w1": ["basis.kind=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
-        "poly1": ["basis.kind=polynomial", "basis.degree=1", "basis.cos_degree=null"],
-        "poly2": ["basis.kind=polynomial", "basis.degree=2", "basis.cos_degree=null"],
-        "poly2_c1": ["basis.kind=polynomial", "basis.degree=2", "basis.cos_degree=1"],
+        "rbf150_w0.5": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=0.5"],
+        "rbf150_w1": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
+        "rbf300_w1": ["basis=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
+        "poly1": ["basis=polynomial", "basis.degree=1", "basis.cos_degree=null"],
+        "poly2": ["basis=polynomial", "basis.degree=2", "basis.cos_degree=null"],
+        "poly2_c1": ["basis=polynomial", "basis.degree=2", "basis.cos_degree=1"],
     },
 }
 QUICK_CANDIDATES = {
@@ -84,8 +84,8 @@ QUICK_CANDIDATES = {
     "arm": ("poly1", "rbf150_w1"),
 }
 QUICK = [
-    "least_squares.rounds=1",
-    "least_squares.rollouts_per_round=60",
+    "learner.rounds=1",
+    "learner.rollouts_per_round=60",
     "evaluation.num_samples=50",
     "tracking.duration=1.0",
 ]

@@ -18,15 +18,12 @@ from fbl_drake.experiments.config import PAPER_RBF_BASIS, load_config
 from fbl_drake.experiments.evaluation import Evaluator, track_all
 from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
 
-SMOKE = [
-    "reinforce.epochs=3",
-    "reinforce.rollouts_per_epoch=10",
-    "least_squares.rounds=2",
-    "least_squares.rollouts_per_round=60",
-    "evaluation.num_samples=50",
-    "tracking.duration=1.0",
-    "basis.num_functions=20",
-]
+SMOKE = ["evaluation.num_samples=50", "tracking.duration=1.0", "basis.num_functions=20"]
+#: Each learner's tiny budget.
+SMOKE_LEARNER = {
+    "reinforce": ["learner.epochs=3", "learner.rollouts_per_epoch=10"],
+    "least-squares": ["learner.rounds=2", "learner.rollouts_per_round=60"],
+}
 
 
 def emit(name: str, value: float | int) -> None:
@@ -34,9 +31,10 @@ def emit(name: str, value: float | int) -> None:
 
 
 def run_learner(
-    learner_name: str, config_file: Path | None, overrides: list[str]
+    learner_name: str, config_file: Path | None, overrides: list[str], smoke: bool
 ) -> tuple[dict[str, float], dict[str, float]]:
-    config = load_config(config_file, overrides + [f"learner={learner_name}"])
+    budget = SMOKE_LEARNER[learner_name] if smoke else []
+    config = load_config(config_file, [f"learner={learner_name}", *overrides, *budget])
     problem = build_problem(config)
     learner = make_learner(config, problem)
     start = time.perf_counter()
@@ -83,10 +81,10 @@ def main() -> None:
     overrides = list(PAPER_RBF_BASIS) + (SMOKE if args.smoke else []) + args.overrides
     total = time.perf_counter()
 
-    reinforce, base = run_learner("reinforce", args.config, overrides)
+    reinforce, base = run_learner("reinforce", args.config, overrides, args.smoke)
     for name, value in reinforce.items():
         emit(f"reinforce_{name}", value)
-    least_squares, base_ls = run_learner("least-squares", args.config, overrides)
+    least_squares, base_ls = run_learner("least-squares", args.config, overrides, args.smoke)
     for name, value in least_squares.items():
         emit(f"least_squares_{name}", value)
 

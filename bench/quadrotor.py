@@ -52,16 +52,11 @@ from fbl_drake.experiments.train_job import (
 
 SCALES = (0.33, 0.6, 0.8)
 REFERENCES = ("figure_eight", "corkscrew")
-QUICK = [
-    "least_squares.rounds=2",
-    "least_squares.rollouts_per_round=40",
-    "basis.degree=1",
-    "ppo.rollouts_per_epoch=8",
-    "ppo.minibatch_size=50",
-    "ppo.optimisation_epochs=2",
-    "evaluation.num_samples=40",
-    "tracking.duration=0.5",
-]
+QUICK = ["evaluation.num_samples=40", "tracking.duration=0.5"]
+#: Each learner's tiny budget (least squares on the polynomials, PPO on its MLP).
+QUICK_LS = ["learner.rounds=2", "learner.rollouts_per_round=40", "basis.degree=1"]
+QUICK_PPO = ["learner.rollouts_per_epoch=8", "learner.minibatch_size=50"]
+QUICK_PPO += ["learner.optimisation_epochs=2"]
 
 
 def emit(name: str, value: float | int) -> None:
@@ -135,18 +130,23 @@ def main() -> None:
         plot_learning_curves(load_curves(args.curves), args.output / "fig3b_learning_curves.png")
         print(f"figures: {args.output}")
         return
+    quick_ls, quick_ppo = (QUICK_LS, QUICK_PPO) if args.quick else ([], [])
+    # The default learner is least squares: its budget is part of every config but PPO's.
     base = ["system=quadrotor"] + (QUICK if args.quick else []) + list(args.overrides)
+    ls_base = base + quick_ls
     if args.quick:
         args.ppo_epochs = args.ppo_epochs or 2
     args.output.mkdir(parents=True, exist_ok=True)
 
-    emit("linearization_us_per_step", linearization_us_per_step(base, 200 if args.quick else 2000))
+    repeats = 200 if args.quick else 2000
+    emit("linearization_us_per_step", linearization_us_per_step(ls_base, repeats))
     curves, paths = {}, {}
     middle = sorted(args.scales)[len(args.scales) // 2] if args.scales else None
     for scale in args.scales:
         tag = f"scale_{scale:g}"
         overrides = base + [f"nominal_scale={scale}"]
-        ls_config = load_config(args.config, overrides + ["learner=least-squares"])
+        ls_overrides = ["learner=least-squares", *overrides, *quick_ls]
+        ls_config = load_config(args.config, ls_overrides)
         problem, ls, evaluator, wall, _ = train(ls_config, every=10**9)
         losses = evaluator.evaluate(ls.theta)
         emit(f"{tag}.ls_wall_s", wall)
@@ -157,12 +157,13 @@ def main() -> None:
         thetas = {"ls": ls.theta}
         ppo_problem = None
         if not args.no_ppo:
-            ppo_overrides = overrides + ["learner=ppo"]  # the MLP: the system's PPO default
+            # The MLP: the system's basis for PPO.
+            ppo_overrides = ["learner=ppo", *overrides, *quick_ppo]
             ppo_overrides += process_worker_overrides(args.workers)
             if args.ppo_epochs:
-                ppo_overrides.append(f"ppo.epochs={args.ppo_epochs}")
+                ppo_overrides.append(f"learner.epochs={args.ppo_epochs}")
             ppo_config = load_config(args.config, ppo_overrides)
-            every = max(1, ppo_config.ppo.epochs // 50)
+            every = max(1, ppo_config.learner.epochs // 50)
             ppo_problem, ppo, ppo_eval, ppo_wall, curve = train(ppo_config, every)
             ppo_losses = ppo_eval.evaluate(ppo.theta)
             sim = sum(h["time_simulation_s"] for h in ppo.history)
@@ -178,9 +179,8 @@ def main() -> None:
             curves[scale] = (curve, ppo_losses.nominal)
             save_curve(args.output / f"curve_scale_{scale:g}.json", curve, ppo_losses.nominal)
         for reference in REFERENCES:
-            tracking = load_config(
-                args.config, overrides + [f"tracking.reference={reference.replace('_', '-')}"]
-            ).tracking
+            choice = f"tracking.reference={reference.replace('_', '-')}"
+            tracking = load_config(args.config, ls_overrides + [choice]).tracking
             results = {
                 "ideal": track(problem, "ideal", None, tracking),
                 "nominal": track(problem, "nominal", None, tracking),

@@ -17,16 +17,13 @@ from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.evaluation import Evaluator
 from fbl_drake.experiments.train_job import build_problem, format_figures, make_learner
 
-SMOKE = [
-    "least_squares.rounds=1",
-    "least_squares.rollouts_per_round=60",
-    "reinforce.epochs=2",
-    "reinforce.rollouts_per_epoch=10",
-    "natural_gradient.epochs=2",
-    "natural_gradient.rollouts_per_epoch=10",
-    "evaluation.num_samples=50",
-    "basis.num_functions=20",
-]
+SMOKE = ["evaluation.num_samples=50", "basis.num_functions=20"]
+#: Each learner's tiny budget.
+SMOKE_LEARNER = {
+    "least-squares": ["learner.rounds=1", "learner.rollouts_per_round=60"],
+    "reinforce": ["learner.epochs=2", "learner.rollouts_per_epoch=10"],
+    "natural-gradient": ["learner.epochs=2", "learner.rollouts_per_epoch=10"],
+}
 
 
 def main() -> None:
@@ -48,7 +45,8 @@ def main() -> None:
     parser.add_argument("--gram-samples", type=int, default=20000)
     add_config_options(parser)  # applied to every width and learner
     args = parser.parse_args()
-    base = (SMOKE if args.smoke else []) + list(args.overrides)
+    # The RBFs first: the smoke budget and the user's overrides set their settings.
+    base = ["basis=rbf"] + (SMOKE if args.smoke else []) + list(args.overrides)
     learners = (
         ["least-squares"]
         + (["reinforce"] if args.reinforce else [])
@@ -56,7 +54,7 @@ def main() -> None:
     )
     for c in args.widths:
         tag = f"width_{c:g}"
-        config = load_config(args.config, base + ["basis.kind=rbf", f"basis.width_scale={c}"])
+        config = load_config(args.config, base + [f"basis.width_scale={c}"])
         problem = build_problem(config)
         report = excitation_of_distribution(
             problem.parameterization,
@@ -71,8 +69,9 @@ def main() -> None:
         }
         evaluator = Evaluator(problem, config.evaluation)
         for name in learners:
+            budget = SMOKE_LEARNER[name] if args.smoke else []
             cfg = load_config(
-                args.config, base + ["basis.kind=rbf", f"basis.width_scale={c}", f"learner={name}"]
+                args.config, [f"learner={name}", *base, f"basis.width_scale={c}", *budget]
             )
             learner = make_learner(cfg, problem)
             learner.learn()

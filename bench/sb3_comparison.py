@@ -48,7 +48,6 @@ import torch
 
 from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.config import (
-    LEARNERS,
     PAPER_RBF_BASIS,
     load_config,
     process_worker_overrides,
@@ -67,11 +66,11 @@ from fbl_drake.learning.rollout_requests import RolloutRequests
 LEARNER = {"double-pendulum": "reinforce", "quadrotor": "ppo"}
 QUICK = {
     "double-pendulum": [
-        "reinforce.epochs=3",
-        "reinforce.rollouts_per_epoch=10",
+        "learner.epochs=3",
+        "learner.rollouts_per_epoch=10",
         "basis.num_functions=20",
     ],
-    "quadrotor": ["ppo.epochs=2", "ppo.rollouts_per_epoch=4", "ppo.minibatch_size=50"],
+    "quadrotor": ["learner.epochs=2", "learner.rollouts_per_epoch=4", "learner.minibatch_size=50"],
 }
 #: The bench's settings of the project's learner, before the user's ``-o`` overrides. The
 #: double pendulum's REINFORCE runs on the paper's RBFs, as in bench/double_pendulum.py (on
@@ -135,7 +134,7 @@ def compare(
     if epochs is None and system == "quadrotor" and not quick:
         epochs = QUADROTOR_EPOCHS
     if epochs is not None:
-        extra.append(f"{LEARNERS[learner_name].config_attribute}.epochs={epochs}")
+        extra.append(f"learner.epochs={epochs}")
     config = load_config(overrides=[*extra, *overrides, *process_worker_overrides(workers)])
     problem = build_problem(config)
     evaluator = Evaluator(problem, config.evaluation)
@@ -144,7 +143,7 @@ def compare(
     if sb3_scale == "ideal":
         scale = action_scale(problem, held)
     elif sb3_scale == "input":
-        sigma = getattr(config, LEARNERS[learner_name].config_attribute).sigma
+        sigma = config.learner.sigma
         scale = sigma * np.asarray(problem.input_scale, dtype=float)
     else:
         raise ValueError(f"sb3_scale must be 'ideal' or 'input', got {sb3_scale!r}")
@@ -166,7 +165,7 @@ def compare(
     if quick:
         settings = {"n_steps": 50, "batch_size": 25, "n_epochs": 1, "gamma": 0.99}
     elif system == "quadrotor":  # the project's PPO settings, in SB3's names
-        ppo = config.ppo
+        ppo = config.learner
         settings = {
             "n_steps": ppo.rollouts_per_epoch * problem.num_steps,
             "batch_size": ppo.minibatch_size,

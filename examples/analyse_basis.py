@@ -53,7 +53,7 @@ def main(argv=None) -> None:
     args.output.mkdir(parents=True, exist_ok=True)
     num_samples = 1000 if args.quick else 4000
 
-    overrides = ["basis.kind=polynomial", "basis.degree=2", "basis.cos_degree=null"]
+    overrides = ["basis=polynomial", "basis.degree=2", "basis.cos_degree=null"]
     problem = build_problem(load_config(overrides=overrides))
     rng = np.random.default_rng(0)
 

@@ -39,7 +39,7 @@ from fbl_drake.experiments.animation import (
     register_drawing,
     write_tracking_animation,
 )
-from fbl_drake.experiments.config import EvaluationConfig, TrackingConfig
+from fbl_drake.experiments.config import EvaluationConfig, SinusoidConfig, TrackingConfig
 from fbl_drake.experiments.evaluation import Evaluator, track_all
 from fbl_drake.experiments.figures import plot_tracking
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
@@ -150,7 +150,13 @@ def main(argv=None) -> None:
     rng = np.random.default_rng(0)
     samples = factory.default_state_box().sample(rng, 2000)
     correction = make_parameterization(
-        "polynomial", samples, factory.angle_indices, factory.num_outputs, rng, degree=3
+        "polynomial",
+        samples,
+        factory.angle_indices,
+        factory.num_outputs,
+        rng,
+        degree=3,
+        cos_degree=None,
     )
     problem = LinearizationProblem(factory, 0.6, dt=0.05, num_steps=5, parameterization=correction)
     settings = LeastSquaresConfig(rounds=1 if args.quick else 3, rollouts_per_round=200)
@@ -162,7 +168,7 @@ def main(argv=None) -> None:
         print(f"{name}: {value:.6g}")
 
     tracking = TrackingConfig(
-        reference="sinusoid", amplitude=1.0, duration=3.0 if args.quick else 10.0
+        reference=SinusoidConfig(amplitude=1.0), duration=3.0 if args.quick else 10.0
     )
     results = track_all(problem, learner.theta, tracking)
     for name, result in results.items():

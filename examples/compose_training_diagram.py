@@ -53,7 +53,13 @@ def main(argv=None) -> None:
     dt, num_steps = 0.05, 5
     samples = factory.default_state_box().sample(rng, 2048)
     correction = make_parameterization(
-        "polynomial", samples, factory.angle_indices, factory.num_outputs, rng, degree=2
+        "polynomial",
+        samples,
+        factory.angle_indices,
+        factory.num_outputs,
+        rng,
+        degree=2,
+        cos_degree=None,
     )
     x0 = np.array([0.3, -0.2, 0.0, 0.0])  # (q1, q2, q1', q2')
     v = np.full((num_steps, factory.num_outputs), 0.5)

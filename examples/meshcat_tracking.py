@@ -25,7 +25,7 @@ import os
 from pathlib import Path
 
 from fbl_drake.experiments.animation import DRAWINGS, write_tracking_animation
-from fbl_drake.experiments.config import LEARNERS, load_config
+from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.evaluation import track_all
 from fbl_drake.experiments.train_job import build_problem, make_learner, write_tracking_figures
 from fbl_drake.plants import PLANT_FACTORIES
@@ -48,30 +48,27 @@ def main(argv=None) -> None:
 
     overrides = [f"system={args.system}", "learner=least-squares"]
     if args.system == "arm":
-        # RBFs on 3 x 2,000 one-step rollouts rather than the arm's 125,000 transitions.
-        overrides += ["least_squares.rollouts_per_round=2000"]
+        # 3 x 2,000 one-step rollouts rather than the arm's 125,000 transitions.
+        overrides += ["learner.rollouts_per_round=2000"]
     if args.quick:
         overrides += [
-            "least_squares.rounds=1",
-            "least_squares.rollouts_per_round=20",
-            "basis.degree=1",
-            "basis.num_functions=10",
+            "learner.rounds=1",
+            "learner.rollouts_per_round=20",
+            "basis.degree=1",  # least squares' basis is polynomial on every system
             "basis.num_state_samples=200",
             "evaluation.num_samples=20",
             "tracking.duration=2.0",
         ]
     config = load_config(overrides=overrides)
     problem = build_problem(config)
-    entry = LEARNERS[config.learner]
-    settings = getattr(config, entry.config_attribute)
-    print(f"training {config.learner} on {args.system}: {settings}")
+    print(f"training {config.learner_name} on {args.system}: {config.learner}")
     learner = make_learner(config, problem)
     learner.learn()
 
     results = track_all(problem, learner.theta, config.tracking)
     for name, result in results.items():
         print(f"tracking_rms_{name}: {result.rms_error:.6g}")
-    stem = output / f"tracking_{config.tracking.reference}"
+    stem = output / f"tracking_{config.tracking.reference.name}"
     for path in write_tracking_figures(problem, config, results, stem):
         print(f"figure: {path}")
     html = write_tracking_animation(problem.factory, results["learned"], stem.with_suffix(".html"))

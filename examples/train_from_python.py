@@ -27,9 +27,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from fbl_drake.experiments.config import (  # noqa: E402
-    BasisConfig,
     EvaluationConfig,
     ExperimentConfig,
+    PolynomialConfig,
     TrackingConfig,
 )
 from fbl_drake.experiments.train_job import format_figures, run_training  # noqa: E402
@@ -69,10 +69,9 @@ def main(argv=None) -> None:
     config = ExperimentConfig(
         system="double-pendulum",
         seed=0,
-        learner="least-squares",
         nominal_scale=0.5,
-        basis=BasisConfig(kind="polynomial", degree=2),
-        least_squares=LeastSquaresConfig(rounds=epochs, rollouts_per_round=10),
+        learner=LeastSquaresConfig(rounds=epochs, rollouts_per_round=10),
+        basis=PolynomialConfig(degree=2),
         evaluation=EvaluationConfig(num_samples=200, every=1),  # held out every round
         tracking=TrackingConfig(duration=2.0 if args.quick else 10.0),
         checkpoint_every=25,

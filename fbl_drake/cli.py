@@ -8,9 +8,16 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from fbl_drake.experiments.config import ATTITUDES, LEARNERS, REFERENCES, load_config
+from fbl_drake.experiments.config import (
+    ATTITUDES,
+    LEARNERS,
+    REFERENCES,
+    SYSTEMS,
+    apply_overrides,
+    load_config,
+    with_epochs,
+)
 from fbl_drake.learning.make_rollout_worker import BACKENDS
-from fbl_drake.plants import PLANT_FACTORIES
 
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
@@ -28,8 +35,10 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override one setting, dotted keys, YAML values; repeatable "
-        "(e.g. -o reinforce.learning_rate=0.01 -o basis.width_scale=0.5)",
+        help="override one setting, dotted keys, YAML values; repeatable. A name chooses "
+        "a learner, basis or reference with the system's defaults (-o learner=reinforce, "
+        "-o basis=rbf, -o tracking.reference=square-wave); a dotted key sets one setting of "
+        "the one in use (-o learner.learning_rate=0.01 -o basis.width_scale=0.5)",
     )
 
 
@@ -39,14 +48,21 @@ def _parser() -> argparse.ArgumentParser:
         description="Learn feedback-linearizing controllers for roughly known plants (Drake).",
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    for add in (_add_train, _add_evaluate, _add_track, _add_config, _add_render, _add_analyse):
+        add(sub)
+    return parser
 
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
     train = sub.add_parser("train", help="train a correction, evaluate it, write a run folder")
-    train.add_argument("system", choices=sorted(PLANT_FACTORIES), help="the plant family")
+    train.add_argument("system", choices=sorted(SYSTEMS), help="the plant family")
     train.add_argument(
         "--learner",
         choices=tuple(LEARNERS),
-        help="least-squares (default, for linear bases), reinforce (the paper's), ppo "
-        "(clipped surrogate, GAE; for any basis, e.g. -o basis.kind=mlp) or natural-gradient",
+        help="least-squares (for linear bases; the default, but on the arm), reinforce (the "
+        "paper's), ppo (clipped surrogate, GAE; for any basis, e.g. -o basis=mlp; the arm's "
+        "default) or natural-gradient, with the system's settings of it; the same as "
+        "-o learner=NAME",
     )
     train.add_argument("--seed", type=int, help="seed of every random draw of training")
     train.add_argument(
@@ -57,7 +73,8 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--epochs",
         type=int,
-        help="epochs (reinforce, ppo) or rounds (least-squares); default from the config",
+        help="the learner's budget: its epochs (reinforce, ppo, natural-gradient) or rounds "
+        "(least-squares); default from the config",
     )
     train.add_argument(
         "--output",
@@ -88,13 +105,22 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--no-render", action="store_true", help="skip rendering the diagrams")
     add_config_options(train)
 
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     evaluate = sub.add_parser("evaluate", help="held-out losses and tracking RMS of a trained run")
     evaluate.add_argument("run", type=Path, help="a run folder written by train")
     add_config_options(evaluate)
 
+
+def _add_track(sub: argparse._SubParsersAction) -> None:
     track = sub.add_parser("track", help="track a reference with each controller of a run; plot it")
     track.add_argument("run", type=Path, help="a run folder written by train")
-    track.add_argument("--reference", choices=REFERENCES, help="override tracking.reference")
+    track.add_argument(
+        "--reference",
+        choices=REFERENCES,
+        help="the reference to track (-o tracking.reference=NAME): the run's, with its "
+        "settings, if it is that one, else the system's defaults of it",
+    )
     track.add_argument("--duration", type=float, help="override tracking.duration (s)")
     track.add_argument(
         "--meshcat-html",
@@ -105,19 +131,29 @@ def _parser() -> argparse.ArgumentParser:
     )
     add_config_options(track)
 
+
+def _add_config(sub: argparse._SubParsersAction) -> None:
     config = sub.add_parser(
-        "config", help="print the resolved config as YAML (a starting point for --config)"
+        "config",
+        help="print the resolved config as YAML (a starting point for --config)",
+        description="Print the resolved config as YAML: the system's defaults (-o system=arm), "
+        "the --config file and the overrides; only the settings that apply, each tagged "
+        "setting (learner, basis, tracking.reference) with its tag.",
     )
     add_config_options(config)
 
+
+def _add_render(sub: argparse._SubParsersAction) -> None:
     render = sub.add_parser("render", help="render the training and tracking diagrams")
-    render.add_argument("system", choices=sorted(PLANT_FACTORIES), help="the plant family")
+    render.add_argument("system", choices=sorted(SYSTEMS), help="the plant family")
     render.add_argument(
         "--output", type=Path, default=Path("."), metavar="DIR", help="folder to write to"
     )
     render.add_argument("--format", choices=("svg", "png", "dot"), default="svg")
     add_config_options(render)
 
+
+def _add_analyse(sub: argparse._SubParsersAction) -> None:
     analyse = sub.add_parser(
         "analyse",
         aliases=["analyze"],
@@ -156,7 +192,6 @@ def _parser() -> argparse.ArgumentParser:
     )
     analyse.add_argument("--rollouts", type=int, default=200, help="probe --loss discrete")
     add_config_options(analyse)
-    return parser
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -171,17 +206,14 @@ def _train(args: argparse.Namespace) -> int:
         if args.output is None:
             raise ValueError("--resume needs --output DIR, the folder of the run to continue")
         config_file = config_file or args.output / CONFIG_FILE
-    overrides += _workers_overrides(args, config_file, overrides)
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
     config = load_config(config_file, overrides + [f"system={args.system}"])
+    config = apply_overrides(config, _workers_overrides(args, config.workers.backend))
     if args.epochs is not None:
-        entry = LEARNERS[config.learner]
-        key = f"{entry.config_attribute}.{entry.epochs_setting}"
-        config = load_config(
-            config_file, overrides + [f"system={args.system}", f"{key}={args.epochs}"]
-        )
-    output = (
-        args.output
-        or Path("runs") / f"{config.system}-{config.learner}-{time.strftime('%Y%m%d-%H%M%S')}"
+        config = with_epochs(config, args.epochs)
+    output = args.output or Path("runs") / (
+        f"{config.system}-{config.learner_name}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     result = run_training(
         config, output, resume=args.resume, progress=not args.no_progress, render=not args.no_render
@@ -191,25 +223,20 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _workers_overrides(
-    args: argparse.Namespace, config_file: Path | None, overrides: list[str]
-) -> list[str]:
-    """``workers.*`` overrides of ``--workers`` and ``--backend``: ``--workers N`` (N > 1)
-    alone selects the process backend unless the config already names process or ray;
-    ``--backend serial`` alone also sets one worker (to resume a parallel run serially)."""
+def _workers_overrides(args: argparse.Namespace, backend: str) -> list[str]:
+    """``workers.*`` overrides of ``--workers`` and ``--backend`` on a config whose backend
+    is ``backend``: ``--workers N`` (N > 1) alone selects the process backend unless the
+    config already names process or ray; ``--backend serial`` alone also sets one worker
+    (to resume a parallel run serially)."""
     items = []
     if args.backend is not None:
         items.append(f"workers.backend={args.backend}")
         if args.backend == "serial" and args.workers is None:
             items.append("workers.num_workers=1")
     if args.workers is not None:
-        if args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
         items.append(f"workers.num_workers={args.workers}")
-        if args.backend is None and args.workers > 1:
-            named = load_config(config_file, overrides + [f"system={args.system}"])
-            if named.workers.backend == "serial":
-                items.append("workers.backend=process")
+        if args.backend is None and args.workers > 1 and backend == "serial":
+            items.append("workers.backend=process")
     return items
 
 
@@ -240,7 +267,7 @@ def _track(args: argparse.Namespace) -> int:
         overrides.append(f"tracking.duration={args.duration}")
     config, problem, learner = load_run(args.run, tuple(overrides))
     results = track_all(problem, learner.theta, config.tracking)
-    stem = args.run / "figures" / f"tracking_{config.tracking.reference}"
+    stem = args.run / "figures" / f"tracking_{config.tracking.reference.name}"
     for path in write_tracking_figures(problem, config, results, stem):
         print(f"figure: {path}")
     if args.meshcat_html is not None:

@@ -15,14 +15,14 @@ from fbl_drake.learning.rollout_batch import RolloutBatch
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
-SMALL = ["-o", "basis.kind=rbf", "-o", "basis.num_functions=10", "--samples", "400"]
+SMALL = ["-o", "basis=rbf", "-o", "basis.num_functions=10", "--samples", "400"]
 TINY_RUN = [
     "--no-render",
-    "-o", "least_squares.rounds=2",
-    "-o", "least_squares.rollouts_per_round=40",
+    "-o", "learner.rounds=2",
+    "-o", "learner.rollouts_per_round=40",
     "-o", "evaluation.num_samples=40",
     "-o", "tracking.duration=0.5",
-    "-o", "basis.kind=rbf",
+    "-o", "basis=rbf",
     "-o", "basis.num_functions=10",
 ]  # fmt: skip
 
@@ -73,7 +73,7 @@ def test_gram_of_a_system_prints_writes_json_and_the_spectrum(tmp_path):
 def test_gram_weighted_names_dependencies_of_a_polynomial_basis(tmp_path):
     code, out, err = run_cli(
         "analyse", "gram", "double-pendulum", "--output", tmp_path, "--weighted",
-        "-o", "basis.kind=polynomial", "-o", "basis.degree=2", "-o", "basis.cos_degree=null",
+        "-o", "basis=polynomial", "-o", "basis.degree=2", "-o", "basis.cos_degree=null",
         "--samples", "600", "--bootstrap", "0",
     )  # fmt: skip
     assert code == 0, err

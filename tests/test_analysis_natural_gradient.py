@@ -37,7 +37,7 @@ def test_step_is_the_hand_computed_inverse_fisher_times_gradient():
 
 @pytest.fixture(scope="module")
 def problem():
-    return build_problem(load_config(overrides=["basis.kind=rbf", "basis.num_functions=10"]))
+    return build_problem(load_config(overrides=["basis=rbf", "basis.num_functions=10"]))
 
 
 def test_learner_update_is_the_step_on_its_batch_with_the_gram_as_fisher(problem):
@@ -70,10 +70,10 @@ def test_natural_gradient_is_a_learner_of_the_config_and_deterministic(problem):
     config = load_config(
         overrides=[
             "learner=natural-gradient",
-            "basis.kind=rbf",
+            "basis=rbf",
             "basis.num_functions=10",
-            "natural_gradient.epochs=2",
-            "natural_gradient.rollouts_per_epoch=5",
+            "learner.epochs=2",
+            "learner.rollouts_per_epoch=5",
         ]
     )
     first, second = make_learner(config, problem), make_learner(config, problem)
@@ -88,7 +88,9 @@ def test_bad_settings_and_nonlinear_corrections_are_rejected(problem):
     with pytest.raises(ValueError, match="natural_gradient.max_kl"):
         NaturalGradient(problem, NaturalGradientConfig(max_kl=0.0))
     with pytest.raises(ValueError, match="natural_gradient.damping"):
-        load_config(overrides=["natural_gradient.damping=-1"])
+        load_config(overrides=["natural_gradient.damping=-1"])  # the old block: named too
+    with pytest.raises(ValueError, match="natural_gradient.damping"):
+        load_config(overrides=["learner=natural-gradient", "learner.damping=-1"])
 
 
 def test_natural_gradient_lowers_the_loss_on_a_small_budget(problem):

@@ -76,7 +76,7 @@ def test_scalar_plant_optimum_is_the_exact_correction(affine_correction):
 @pytest.fixture(scope="module")
 def pendulum():
     """The double pendulum with a small polynomial basis (degree 1: 7 functions, 42 theta)."""
-    config = load_config(overrides=["basis.kind=polynomial", "basis.degree=1"])
+    config = load_config(overrides=["basis=polynomial", "basis.degree=1"])
     problem = build_problem(config)
     rng = np.random.default_rng(11)
     return config, problem, sample_plant(problem, rng, 600), sample_plant(problem, rng, 300)

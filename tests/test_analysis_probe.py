@@ -20,7 +20,7 @@ from fbl_drake.learning.rollout_requests import RolloutRequests
 @pytest.fixture(scope="module")
 def pendulum():
     problem = build_problem(
-        load_config(overrides=["basis.kind=rbf", "basis.num_functions=12", "seed=4"])
+        load_config(overrides=["basis=rbf", "basis.num_functions=12", "seed=4"])
     )
     return problem, sample_plant(problem, np.random.default_rng(2), 300)
 

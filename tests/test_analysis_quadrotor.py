@@ -121,7 +121,7 @@ def test_gram_and_optimum_of_a_quadrotor_run_folder(tmp_path):
     small = ["-o", "basis.degree=2", "-o", "evaluation.num_samples=20"]
     train = [
         "train", "quadrotor", "--output", run_dir, "--no-progress", "--no-render", *small,
-        "-o", "least_squares.rounds=2", "-o", "least_squares.rollouts_per_round=20",
+        "-o", "learner.rounds=2", "-o", "learner.rollouts_per_round=20",
         "-o", "tracking.duration=0.5",
     ]  # fmt: skip
     for argv in (

@@ -90,7 +90,7 @@ def test_a_registered_drawing_is_used_for_its_family(tmp_path):
 def test_track_writes_the_meshcat_animation_of_a_run(tmp_path):
     run = tmp_path / "run"
     small = [
-        "-o", "least_squares.rounds=1", "-o", "least_squares.rollouts_per_round=20",
+        "-o", "learner.rounds=1", "-o", "learner.rollouts_per_round=20",
         "-o", "evaluation.num_samples=20", "-o", "basis.degree=1",
     ]  # fmt: skip
     assert main(["train", "double-pendulum", "--output", str(run), "--no-progress",

@@ -231,7 +231,7 @@ def test_joint_range_puts_x_around_the_reference_centre_inside_the_limits():
 
     config = load_config(overrides=["system=arm", "arm.joint_range=0.5"])
     assert build_factory(config).default_state_box() == near
-    assert load_config(overrides=["system=arm"]).arm.joint_range == 0.5  # SYSTEM_DEFAULTS
+    assert load_config(overrides=["system=arm"]).arm.joint_range == 0.5  # SYSTEMS["arm"]
     everywhere = load_config(overrides=["system=arm", "arm.joint_range=.inf"])
     assert build_factory(everywhere).default_state_box() == whole
 

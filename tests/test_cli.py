@@ -3,6 +3,7 @@
 import contextlib
 import io
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -14,14 +15,15 @@ from fbl_drake.cli import main
 from fbl_drake.experiments.config import load_config
 from fbl_drake.learning.checkpoint import load_checkpoint
 
-SMALL = [
-    "-o", "least_squares.rounds=2",
-    "-o", "least_squares.rollouts_per_round=100",
+#: A small held-out set, tracking run and basis, for any learner.
+SETUP = [
     "-o", "evaluation.num_samples=100",
     "-o", "tracking.duration=1.0",
-    "-o", "basis.kind=rbf",
+    "-o", "basis=rbf",
     "-o", "basis.num_functions=30",
 ]  # fmt: skip
+#: SETUP and a small least-squares budget (the double pendulum's default learner).
+SMALL = ["-o", "learner.rounds=2", "-o", "learner.rollouts_per_round=100", *SETUP]
 SUMMARY_NAMES = (
     "nominal_loss",
     "ideal_loss",
@@ -110,9 +112,9 @@ def test_train_renders_the_diagrams(tmp_path):
     overrides = [
         *SMALL,
         "-o",
-        "least_squares.rounds=1",
+        "learner.rounds=1",
         "-o",
-        "least_squares.rollouts_per_round=20",
+        "learner.rollouts_per_round=20",
     ]
     code, _, stderr = train(tmp_path / "run", *overrides)
     assert code == 0, stderr
@@ -180,11 +182,11 @@ def test_resume_continues_an_interrupted_run(tmp_path, monkeypatch):
 
 def test_resume_with_more_epochs_extends_a_run(tmp_path):
     output = tmp_path / "run"
-    small = [*SMALL, "-o", "least_squares.rollouts_per_round=20"]
+    small = [*SMALL, "-o", "learner.rollouts_per_round=20"]
     assert train(output, "--no-render", "--epochs", "1", *small)[0] == 0
     code, _, stderr = train(output, "--resume", "--no-render", "--epochs", "2")
     assert code == 0, stderr
-    assert load_config(output / "config.yaml").least_squares.rounds == 2
+    assert load_config(output / "config.yaml").learner.rounds == 2
     assert load_checkpoint(output / "checkpoint.pt")["epoch"] == 2
     assert len((output / "metrics.jsonl").read_text().splitlines()) == 2
 
@@ -196,13 +198,13 @@ def test_train_reinforce_smoke(tmp_path):
         "--no-render",
         "--learner", "reinforce",
         "--seed", "4",
-        *SMALL,
-        "-o", "reinforce.epochs=3",
-        "-o", "reinforce.rollouts_per_epoch=10",
+        *SETUP,
+        "-o", "learner.epochs=3",
+        "-o", "learner.rollouts_per_epoch=10",
     )  # fmt: skip
     assert code == 0, stderr
     config = load_config(output / "config.yaml")
-    assert (config.learner, config.seed) == ("reinforce", 4)
+    assert (config.learner_name, config.seed) == ("reinforce", 4)
     assert load_checkpoint(output / "checkpoint.pt")["learner"] == "reinforce"
     rows = [json.loads(line) for line in (output / "metrics.jsonl").read_text().splitlines()]
     assert [row["epoch"] for row in rows] == [1, 2, 3]
@@ -240,7 +242,7 @@ def test_track_a_square_wave_plots_and_prints(run_dir):
 def test_render_writes_dot_files(tmp_path):
     code, stdout, stderr = run_cli(
         "render", "double-pendulum", "--output", tmp_path, "--format", "dot",
-        "-o", "basis.kind=rbf", "-o", "basis.num_functions=5",
+        "-o", "basis=rbf", "-o", "basis.num_functions=5",
     )  # fmt: skip
     assert code == 0, stderr
     for name in ("training_diagram.dot", "tracking_diagram.dot"):
@@ -313,11 +315,13 @@ def test_resume_without_an_output_folder_exits_2():
 
 
 def test_config_prints_yaml_that_loads_back_to_the_same_config(tmp_path):
-    code, out, _ = run_cli("config", "-o", "seed=7", "-o", "basis.width_scale=0.5")
+    overrides = ["seed=7", "basis=rbf", "basis.width_scale=0.5"]
+    code, out, _ = run_cli("config", *(a for o in overrides for a in ("-o", o)))
     assert code == 0
+    assert "basis: !RbfConfig" in out and "learner: !LeastSquaresConfig" in out
     path = tmp_path / "config.yaml"
     path.write_text(out, encoding="utf-8")
-    assert load_config(path) == load_config(overrides=["seed=7", "basis.width_scale=0.5"])
+    assert load_config(path) == load_config(overrides=overrides)
 
 
 def _reject_constant(token: str):
@@ -329,7 +333,7 @@ def test_every_json_file_a_run_writes_is_strict_json(tmp_path):
     # Gram matrix is rank-deficient, so the full-space condition number is infinite.
     output = tmp_path / "run"
     code, stdout, stderr = train(
-        output, "--no-render", *SMALL, "-o", "basis.kind=polynomial", "-o", "basis.degree=2",
+        output, "--no-render", *SMALL, "-o", "basis=polynomial", "-o", "basis.degree=2",
         "-o", "basis.cos_degree=null",
     )  # fmt: skip
     assert code == 0, stderr
@@ -351,7 +355,7 @@ def test_quadrotor_train_track_and_render(tmp_path):
     output = tmp_path / "quad"
     code, stdout, stderr = run_cli(
         "train", "quadrotor", "--output", output, "--no-progress", "--attitude", "rigid-body",
-        "-o", "least_squares.rounds=1", "-o", "least_squares.rollouts_per_round=20",
+        "-o", "learner.rounds=1", "-o", "learner.rollouts_per_round=20",
         "-o", "basis.degree=1", "-o", "evaluation.num_samples=50",
         "-o", "tracking.duration=0.5",
     )  # fmt: skip
@@ -377,12 +381,12 @@ def test_arm_train_with_both_learners_evaluate_and_track(tmp_path):
     ppo = tmp_path / "arm-ppo"
     code, stdout, stderr = run_cli(
         "train", "arm", "--output", ppo, "--no-progress", "--epochs", "2",
-        "-o", "ppo.rollouts_per_epoch=16", "-o", "ppo.minibatch_size=16",
+        "-o", "learner.rollouts_per_epoch=16", "-o", "learner.minibatch_size=16",
         "-o", "basis.hidden_sizes=[16, 16]", *small,
     )  # fmt: skip
     assert code == 0, stderr
     config = load_config(ppo / "config.yaml")
-    assert (config.learner, config.basis.kind, config.num_steps) == ("ppo", "mlp", 1)
+    assert (config.learner_name, config.basis.kind, config.num_steps) == ("ppo", "mlp", 1)
     figures = figures_of(stdout)
     # The square wave's first step (at 2.5 s) is inside the run; the ideal tracks best.
     assert float(figures["tracking_l2_ideal"]) < float(figures["tracking_l2_nominal"])
@@ -393,7 +397,7 @@ def test_arm_train_with_both_learners_evaluate_and_track(tmp_path):
     ls = tmp_path / "arm-ls"
     code, stdout, stderr = run_cli(
         "train", "arm", "--learner", "least-squares", "--output", ls, "--no-progress",
-        "-o", "least_squares.rounds=1", "-o", "least_squares.rollouts_per_round=30",
+        "-o", "learner.rounds=1", "-o", "learner.rollouts_per_round=30",
         "-o", "basis.degree=1", *small,
     )  # fmt: skip
     assert code == 0, stderr
@@ -415,3 +419,22 @@ def test_arm_effects_are_configurable_from_the_command_line(tmp_path):
     )  # fmt: skip
     assert code != 0
     assert "arm.actuator_bandwidth must be finite and > 0" in stderr
+
+
+def test_the_ray_backend_without_ray_exits_2_with_a_one_line_error(tmp_path):
+    # A real process whose `import ray` fails, as where the ray extra is not installed.
+    fake = tmp_path / "no_ray"
+    fake.mkdir()
+    (fake / "ray.py").write_text("raise ImportError(\"No module named 'ray'\")\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(fake), *sys.path])}
+    output = tmp_path / "run"
+    result = subprocess.run(
+        [sys.executable, "-m", "fbl_drake", "train", "double-pendulum", "--backend", "ray",
+         "--output", str(output), "--no-progress", "--no-render"],
+        capture_output=True, text=True, env=env, timeout=600,
+    )  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: workers.backend=ray needs Ray")
+    assert "pip install 'fbl-drake[ray]'" in lines[0] and "Traceback" not in result.stderr
+    assert not output.exists(), "nothing is written when the backend cannot start"

@@ -18,7 +18,7 @@ SCALE = 2.0
 
 @pytest.fixture(scope="module")
 def problem():
-    return build_problem(load_config(overrides=["basis.num_functions=10"]))
+    return build_problem(load_config())
 
 
 @pytest.fixture

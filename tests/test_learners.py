@@ -24,7 +24,7 @@ LEARNERS = ("least-squares", "reinforce")
 
 @pytest.fixture(scope="module")
 def problem():
-    return build_problem(load_config(overrides=["basis.kind=rbf", "basis.num_functions=30"]))
+    return build_problem(load_config(overrides=["basis=rbf", "basis.num_functions=30"]))
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +97,7 @@ def test_reinforce_lowers_its_rollout_loss_on_a_seeded_run():
     (0.91..1.20 of the nominal's) and is not asserted; the default budget (500 x 50) takes
     it to about 0.7.
     """
-    problem = build_problem(load_config(overrides=["basis.kind=rbf", "basis.num_functions=60"]))
+    problem = build_problem(load_config(overrides=["basis=rbf", "basis.num_functions=60"]))
     config = ReinforceConfig(epochs=30, rollouts_per_epoch=30, learning_rate=0.03, sigma=3.0)
     learner = Reinforce(problem, config, seed=0)
     start = learner.theta.copy()

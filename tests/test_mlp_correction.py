@@ -149,12 +149,12 @@ def test_the_joint_form_is_not_affine_in_v_and_gets_gradients_everywhere(feature
 
 
 def test_the_config_selects_the_joint_form_and_rejects_an_unknown_one():
-    overrides = ["basis.kind=mlp", "basis.hidden_sizes=[8]", "basis.mlp_structure=joint"]
+    overrides = ["basis=mlp", "basis.hidden_sizes=[8]", "basis.mlp_structure=joint"]
     mlp = build_problem(load_config(overrides=overrides)).parameterization
     assert mlp.structure == "joint" and mlp.network.layer_sizes[0] == mlp.features.num_features + 2
-    assert load_config().basis.mlp_structure == "affine"
+    assert load_config(overrides=["basis=mlp"]).basis.mlp_structure == "affine"
     with pytest.raises(ValueError, match=r"basis.mlp_structure 'bilinear' unknown.*'affine'"):
-        load_config(overrides=["basis.mlp_structure=bilinear"])
+        load_config(overrides=["basis=mlp", "basis.mlp_structure=bilinear"])
     with pytest.raises(ValueError, match="MLP structure 'x' unknown"):
         make(mlp.features, structure="x")
 
@@ -246,13 +246,13 @@ def test_make_parameterization_builds_the_mlp(samples):
 
 
 def test_the_config_selects_the_mlp_and_its_widths():
-    problem = build_problem(load_config(overrides=["basis.kind=mlp", "basis.hidden_sizes=[8, 4]"]))
+    problem = build_problem(load_config(overrides=["basis=mlp", "basis.hidden_sizes=[8, 4]"]))
     assert isinstance(problem.parameterization, MlpCorrection)
     assert problem.parameterization.hidden_sizes == (8, 4)
-    assert load_config().basis.hidden_sizes == [64, 64]
+    assert load_config(overrides=["basis=mlp"]).basis.hidden_sizes == [64, 64]
     for bad in ("[]", "[8, 0]"):
         with pytest.raises(ValueError, match="basis.hidden_sizes"):
-            load_config(overrides=["basis.kind=mlp", f"basis.hidden_sizes={bad}"])
+            load_config(overrides=["basis=mlp", f"basis.hidden_sizes={bad}"])
 
 
 # In a learner and in the diagram ------------------------------------------------------------
@@ -260,7 +260,7 @@ def test_the_config_selects_the_mlp_and_its_widths():
 
 @pytest.fixture(scope="module")
 def problem():
-    return build_problem(load_config(overrides=["basis.kind=mlp", "basis.hidden_sizes=[16, 16]"]))
+    return build_problem(load_config(overrides=["basis=mlp", "basis.hidden_sizes=[16, 16]"]))
 
 
 def test_theta_survives_a_learner_checkpoint(problem, tmp_path):

@@ -61,7 +61,7 @@ def assert_same_state(a, b, path="state"):
 
 @pytest.fixture(scope="module")
 def problem():
-    return build_problem(load_config(overrides=["basis.kind=mlp", "basis.hidden_sizes=[16, 16]"]))
+    return build_problem(load_config(overrides=["basis=mlp", "basis.hidden_sizes=[16, 16]"]))
 
 
 def make(problem, seed=0, **settings):
@@ -375,6 +375,11 @@ def test_bad_ppo_overrides_name_the_setting():
         load_config(overrides=["ppo.clip_range=2"])
     with pytest.raises(ValueError, match="ppo.gamma"):
         load_config(overrides=["learner=ppo", "ppo.gamma=-1"])
+    # Written as settings of the tagged learner: the same checks.
+    with pytest.raises(ValueError, match="ppo.clip_range"):
+        load_config(overrides=["learner=ppo", "learner.clip_range=2"])
+    with pytest.raises(ValueError, match="ppo.gamma"):
+        load_config(overrides=["learner=ppo", "learner.gamma=-1"])
 
 
 def test_the_defaults_credit_each_step_and_follow_the_paper_budget():
@@ -388,18 +393,18 @@ def test_the_defaults_credit_each_step_and_follow_the_paper_budget():
 
 
 def test_the_registry_builds_every_learner_from_its_config_entry():
-    config = load_config(overrides=["basis.kind=mlp", "basis.hidden_sizes=[8]"])
+    config = load_config(overrides=["basis=mlp", "basis.hidden_sizes=[8]"])
     problem = build_problem(config)
     for name, entry in LEARNERS.items():
         assert entry.learner_class.name == name
-        settings = getattr(config, entry.config_attribute)
+        settings = entry.settings_class()
         assert hasattr(settings, entry.epochs_setting)
         if entry.learner_class.needs_linear_correction:
             # The base Learner refuses the MLP before it builds a worker, naming itself.
             with pytest.raises(ValueError, match=f"{name} needs a correction linear in theta"):
-                make_learner(dataclasses.replace(config, learner=name), problem)
+                make_learner(dataclasses.replace(config, learner=settings), problem)
             continue
-        learner = make_learner(dataclasses.replace(config, learner=name), problem)
+        learner = make_learner(dataclasses.replace(config, learner=settings), problem)
         assert isinstance(learner, entry.learner_class)
     linear_only = {n for n, e in LEARNERS.items() if e.learner_class.needs_linear_correction}
     assert linear_only == {"least-squares", "natural-gradient"}
@@ -413,14 +418,14 @@ def test_train_ppo_on_the_command_line(tmp_path):
         code = main([
             "train", "double-pendulum", "--output", str(output), "--no-progress",
             "--no-render", "--learner", "ppo", "--epochs", "2",
-            "-o", "basis.kind=mlp", "-o", "basis.hidden_sizes=[16, 16]",
-            "-o", "ppo.rollouts_per_epoch=10", "-o", "evaluation.num_samples=50",
+            "-o", "basis=mlp", "-o", "basis.hidden_sizes=[16, 16]",
+            "-o", "learner.rollouts_per_epoch=10", "-o", "evaluation.num_samples=50",
             "-o", "tracking.duration=1.0",
         ])  # fmt: skip
     assert code == 0, err.getvalue()
     stdout = out.getvalue()
     config = load_config(output / "config.yaml")
-    assert (config.learner, config.ppo.epochs) == ("ppo", 2)
+    assert (config.learner_name, config.learner.epochs) == ("ppo", 2)
     assert load_checkpoint(output / "checkpoint.pt")["learner"] == "ppo"
     rows = [json.loads(line) for line in (output / "metrics.jsonl").read_text().splitlines()]
     assert [row["epoch"] for row in rows] == [1, 2]

@@ -44,7 +44,7 @@ STARTUP_S = 240.0
 @pytest.fixture(scope="module")
 def problem():
     # The paper's RBFs (pinned: the divergence cases below were chosen for them).
-    overrides = ["basis.kind=rbf", "basis.num_functions=10", "seed=3"]
+    overrides = ["basis=rbf", "basis.num_functions=10", "seed=3"]
     return build_problem(load_config(overrides=overrides))
 
 
@@ -357,7 +357,7 @@ CTRL_C_SCRIPT = textwrap.dedent(
 
     if __name__ == "__main__":
         signal.signal(signal.SIGINT, signal.default_int_handler)
-        problem = build_problem(load_config(overrides=["basis.kind=rbf", "basis.num_functions=10"]))
+        problem = build_problem(load_config(overrides=["basis=rbf", "basis.num_functions=10"]))
         rng = np.random.default_rng(0)
         requests = RolloutRequests.sample(rng, problem.state_box, 400, 5, 2, 0.1)
         with ProcessRolloutWorker(problem, 2, startup_timeout_s=240.0) as worker:
@@ -397,7 +397,7 @@ def test_sigterm_stops_a_training_run_like_ctrl_c(tmp_path):
     output = tmp_path / "run"
     command = [sys.executable, "-m", "fbl_drake", "train", "double-pendulum"]
     command += ["--learner", "reinforce", "--workers", "2", "--no-progress", "--no-render"]
-    command += ["--output", str(output), "-o", "reinforce.epochs=10000"]
+    command += ["--output", str(output), "-o", "learner.epochs=10000"]
     parent = subprocess.Popen(
         command,
         stdout=subprocess.PIPE,

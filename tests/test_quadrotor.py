@@ -81,8 +81,8 @@ def test_ideal_controller_sits_orders_below_nominal(factory):
 def test_least_squares_learns_and_tracks_on_a_small_budget():
     overrides = [
         "system=quadrotor",
-        "least_squares.rounds=2",
-        "least_squares.rollouts_per_round=60",
+        "learner.rounds=2",
+        "learner.rollouts_per_round=60",
         "basis.degree=2",
         "evaluation.num_samples=200",
         "tracking.duration=3.0",
@@ -116,9 +116,9 @@ def test_bad_settings_are_clear_errors():
 def test_same_seed_gives_the_same_theta():
     overrides = [
         "system=quadrotor",
-        "least_squares.rounds=1",
-        "least_squares.rollouts_per_round=20",
-        "least_squares.noise_std=0.3",
+        "learner.rounds=1",
+        "learner.rollouts_per_round=20",
+        "learner.noise_std=0.3",
         "basis.degree=1",
     ]
     thetas = []

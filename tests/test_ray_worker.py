@@ -36,7 +36,7 @@ def local_ray():
 @pytest.fixture(scope="module")
 def problem():
     # The paper's RBFs (pinned: the divergence case below was chosen for them).
-    overrides = ["basis.kind=rbf", "basis.num_functions=10", "seed=3"]
+    overrides = ["basis=rbf", "basis.num_functions=10", "seed=3"]
     return build_problem(load_config(overrides=overrides))
 
 

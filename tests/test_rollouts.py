@@ -23,9 +23,7 @@ STARTUP_TIMEOUT_S = 120.0
 
 @pytest.fixture(scope="module")
 def problem():
-    return build_problem(
-        load_config(overrides=["basis.kind=rbf", "basis.num_functions=10", "seed=3"])
-    )
+    return build_problem(load_config(overrides=["basis=rbf", "basis.num_functions=10", "seed=3"]))
 
 
 @pytest.fixture(scope="module")

@@ -407,11 +407,12 @@ def test_the_linear_reference_run_is_the_lqr_closed_loop_of_the_chain(dp_problem
     (Abar - Bbar K)^k xi_0 plus the set point, computed here by matrix powers."""
     import dataclasses
 
+    from fbl_drake.experiments.config import SquareWaveConfig
     from fbl_drake.experiments.evaluation import track_linear_reference
 
     problem, tracking = dp_problem
     config = dataclasses.replace(
-        tracking, reference="square-wave", amplitude=0.0, offset=0.3, initial_error=0.2
+        tracking, reference=SquareWaveConfig(amplitude=0.0, offset=0.3), initial_error=0.2
     )
     result = track_linear_reference(problem, config)
     reference = problem.reference

@@ -9,8 +9,8 @@ from fbl_drake.experiments.train_job import METRICS_FILE, run_training
 def test_a_callback_records_each_epoch_and_stops_the_run(tmp_path):
     config = load_config(
         overrides=[
-            "least_squares.rounds=5",
-            "least_squares.rollouts_per_round=20",
+            "learner.rounds=5",
+            "learner.rollouts_per_round=20",
             "evaluation.num_samples=20",
             "tracking.duration=0.5",
             "basis.degree=1",

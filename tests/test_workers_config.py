@@ -17,11 +17,10 @@ from fbl_drake.learning.process_worker import ProcessRolloutWorker
 from fbl_drake.learning.rollout_worker import SerialRolloutWorker
 
 SMALL = [
-    "-o", "least_squares.rounds=2",
-    "-o", "least_squares.rollouts_per_round=60",
+    "-o", "learner.rounds=2",
+    "-o", "learner.rollouts_per_round=60",
     "-o", "evaluation.num_samples=50",
     "-o", "tracking.duration=0.5",
-    "-o", "basis.num_functions=20",
 ]  # fmt: skip
 #: Figures that depend on the machine's speed, not on the batches.
 TIMINGS = ("wall_time_s",)
@@ -84,7 +83,7 @@ def test_bad_worker_settings_are_rejected_naming_them(overrides, named):
 
 
 def test_make_rollout_worker_rejects_bad_arguments():
-    problem = build_problem(load_config(overrides=["basis.num_functions=10"]))
+    problem = build_problem(load_config())
     with pytest.raises(ValueError, match="backend 'mpi'"):
         make_rollout_worker(problem, "mpi")
     with pytest.raises(ValueError, match="serial backend runs one worker"):
@@ -96,13 +95,11 @@ def test_make_rollout_worker_rejects_bad_arguments():
 
 
 def test_build_worker_follows_the_config():
-    config = load_config(overrides=["basis.num_functions=10"])
+    config = load_config()
     problem = build_problem(config)
     with build_worker(config, problem) as worker:
         assert isinstance(worker, SerialRolloutWorker)
-    config = load_config(
-        overrides=["basis.num_functions=10", "workers.backend=process", "workers.num_workers=2"]
-    )
+    config = load_config(overrides=["workers.backend=process", "workers.num_workers=2"])
     with build_worker(config, problem) as worker:
         assert isinstance(worker, ProcessRolloutWorker) and worker.num_workers == 2
 

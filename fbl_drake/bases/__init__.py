@@ -20,6 +20,26 @@ __all__ = [
     "PolynomialBasis",
 ]
 
-from fbl_drake.bases.make_parameterization import BASIS_KINDS, make_parameterization  # noqa: E402
+from fbl_drake.bases.basis_config import (  # noqa: E402
+    BASES,
+    BasisConfig,
+    MlpConfig,
+    PolynomialConfig,
+    RbfConfig,
+)
+from fbl_drake.bases.make_parameterization import (  # noqa: E402
+    BASIS_KINDS,
+    basis_settings,
+    make_parameterization,
+)
 
-__all__ += ["BASIS_KINDS", "make_parameterization"]
+__all__ += [
+    "BASES",
+    "BASIS_KINDS",
+    "BasisConfig",
+    "MlpConfig",
+    "PolynomialConfig",
+    "RbfConfig",
+    "basis_settings",
+    "make_parameterization",
+]

@@ -80,7 +80,7 @@ def load_target(
         problem,
         Path(output or run_dir / "analysis"),
         run_dir=run_dir,
-        learner=config.learner,
+        learner=config.learner_name,
         theta=learner.theta,
     )
 

@@ -1,27 +1,90 @@
 """The typed experiment configuration, loaded from YAML (safely) with overrides.
 
+The polymorphic parts are tagged unions, read by Drake's ``yaml_load_typed`` as
+manipulation's scenarios are: the tag is the settings class's name, and each class holds
+only the settings of its kind, so a setting that does not apply cannot be written::
+
+    system: arm
+    learner: !PPOConfig {epochs: 100}
+    basis: !MlpConfig {hidden_sizes: [128, 128]}
+    tracking: {reference: !SquareWaveConfig {amplitude: 0.25, period: 5.0}}
+
+On the command line ``-o learner=ppo`` (``basis=rbf``, ``tracking.reference=square-wave``)
+chooses a kind with the system's settings of it, and ``-o learner.epochs=7`` sets one
+setting of the kind in use.
+
 No ``from __future__ import annotations`` here or in modules of config dataclasses:
 Drake's typed YAML loader reads the field types, which must not be strings.
 """
 
-import json
-import math
+import copy
+import dataclasses
+import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
-from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+from pydrake.common.yaml import yaml_dump, yaml_dump_typed, yaml_load_data, yaml_load_typed
 
-from fbl_drake.bases.make_parameterization import BASIS_KINDS
-from fbl_drake.bases.mlp_correction import MLP_STRUCTURES
+from fbl_drake import checks
+from fbl_drake.bases.basis_config import (
+    BASES,
+    BasisConfig,
+    MlpConfig,
+    PolynomialConfig,
+    RbfConfig,
+)
+from fbl_drake.experiments.tracking_config import (
+    REFERENCE_KINDS,
+    REFERENCES,
+    CorkscrewConfig,
+    FigureEightConfig,
+    ReferenceConfig,
+    SinusoidConfig,
+    SquareWaveConfig,
+    TrackingConfig,
+)
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
 from fbl_drake.learning.make_rollout_worker import BACKENDS
 from fbl_drake.learning.natural_gradient import NaturalGradient, NaturalGradientConfig
 from fbl_drake.learning.ppo import PPO, PPOConfig
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
-from fbl_drake.plants.arm_effects import ArmEffects
+from fbl_drake.plants import ArmEffects, ArmFactory, DoublePendulumFactory, QuadrotorFactory
+from fbl_drake.plants.plant_factory import PlantFactory
+from fbl_drake.plants.quadrotor_plant import ATTITUDE_MODELS
+
+__all__ = [
+    "ATTITUDES",
+    "BasisConfig",
+    "CorkscrewConfig",
+    "EvaluationConfig",
+    "ExperimentConfig",
+    "FigureEightConfig",
+    "LEARNERS",
+    "LearnerConfig",
+    "LearnerEntry",
+    "MlpConfig",
+    "PAPER_RBF_BASIS",
+    "PolynomialConfig",
+    "REFERENCES",
+    "RbfConfig",
+    "ReferenceConfig",
+    "SYSTEMS",
+    "SinusoidConfig",
+    "SquareWaveConfig",
+    "SystemEntry",
+    "TrackingConfig",
+    "WorkersConfig",
+    "apply_overrides",
+    "defaults_for",
+    "dump_config",
+    "load_config",
+    "process_worker_overrides",
+    "with_epochs",
+]
 
 
 @dataclass(frozen=True)
@@ -30,134 +93,30 @@ class LearnerEntry:
 
     Attributes:
         learner_class: built as ``learner_class(problem, settings, seed=seed)``.
-        config_attribute: the :class:`ExperimentConfig` field holding its settings.
+        settings_class: its settings, the option of ``ExperimentConfig.learner`` whose tag
+            (the class's name) chooses it in YAML.
         epochs_setting: the field of those settings that the CLI's ``--epochs`` sets.
     """
 
     learner_class: type[Learner]
-    config_attribute: str
+    settings_class: type
     epochs_setting: str
 
 
-#: Every learner by name: a learner is one class, one entry here and one settings field of
-#: ExperimentConfig.
+#: Every learner by name: a learner is one class, one settings class and one entry here.
 LEARNERS: dict[str, LearnerEntry] = {
-    "least-squares": LearnerEntry(LeastSquares, "least_squares", "rounds"),
-    "reinforce": LearnerEntry(Reinforce, "reinforce", "epochs"),
-    "ppo": LearnerEntry(PPO, "ppo", "epochs"),
-    "natural-gradient": LearnerEntry(NaturalGradient, "natural_gradient", "epochs"),
+    "least-squares": LearnerEntry(LeastSquares, LeastSquaresConfig, "rounds"),
+    "reinforce": LearnerEntry(Reinforce, ReinforceConfig, "epochs"),
+    "ppo": LearnerEntry(PPO, PPOConfig, "epochs"),
+    "natural-gradient": LearnerEntry(NaturalGradient, NaturalGradientConfig, "epochs"),
 }
-REFERENCES = ("sinusoid", "square-wave", "figure-eight", "corkscrew")
+#: Any learner's settings; the first is the default's. NaturalGradientConfig comes before
+#: the ReinforceConfig it extends, so that a dump finds its own tag first.
+LearnerConfig = LeastSquaresConfig | NaturalGradientConfig | ReinforceConfig | PPOConfig
 #: The paper's double-pendulum basis as overrides: 150 Gaussian RBFs at width 1 (what the
 #: REINFORCE reproduction and the SB3 comparison use; the library's default is polynomial).
-PAPER_RBF_BASIS = ("basis.kind=rbf", "basis.num_functions=150", "basis.width_scale=1.0")
-ATTITUDES = ("paper", "rigid-body")
-
-#: Each system's defaults where they differ from ExperimentConfig's (the double pendulum's):
-#: dotted keys as in ``-o KEY=VALUE``. A config file or override still wins.
-SYSTEM_DEFAULTS: dict[str, dict[str, Any]] = {
-    "double-pendulum": {},
-    "quadrotor": {
-        # The paper: dt = 0.01 s, 25-step rollouts, nominal mass and inertias x 0.6.
-        "dt": 0.01,
-        "num_steps": 25,
-        "nominal_scale": 0.6,
-        "rate_limit": 1.0,
-        # DESIGN §8: degree 3 in (sin/cos of the angles, rates, thrust and its rate).
-        "basis.kind": "polynomial",
-        "basis.degree": 3,
-        # Every monomial: capping cos at 1 (the double pendulum's) gave the same l-bar
-        # (0.3 % lower) and tracking (0.8 % worse) with a Gram matrix conditioned 4.5e9
-        # instead of 811 on its range (the small angles make cos ~ 1 - sin²/2 nearly).
-        "basis.cos_degree": None,
-        "least_squares.rollouts_per_round": 250,
-        "tracking.reference": "figure-eight",
-        "tracking.duration": 20.0,
-    },
-    "arm": {
-        # The paper: one-step rollouts of 0.05 s, 1,250 per epoch, 100 epochs of PPO on an
-        # MLP of 2 x 128 tanh; the nominal model is the description as it is.
-        "nominal_scale": 1.0,
-        "num_steps": 1,
-        # The description's 0.7 damping on the light wrist makes the arm stiff for explicit
-        # integration; 1e-3 moves a 0.05 s step by < 4e-4 rad/s (bench/arm.py) at 0.6x
-        # the integrator steps of 1e-4.
-        "integrator_accuracy": 1e-3,
-        # LQR on the 0.5 rad square-wave steps asks for |v_i| up to about 2.7 per joint.
-        "virtual_input_radius": 3.0,
-        # X: the joints within 0.5 rad of the tracking set's centre (the set points are
-        # +-0.25 rad; the ideal controller's tracking stays within 0.27). Over the whole
-        # joint range PPO's MLP won its average far from where tracking runs, and its
-        # controller went unstable (docs/arm.md).
-        "arm.joint_range": 0.5,
-        "learner": "ppo",
-        "basis.kind": "mlp",
-        "basis.hidden_sizes": [128, 128],
-        "ppo.epochs": 100,
-        "ppo.rollouts_per_epoch": 1250,
-        # Square-wave set points around ArmFactory.reference_centre, period 5 s, 20 s.
-        "tracking.reference": "square-wave",
-        "tracking.amplitude": 0.25,
-        # LQR weights 30 : 1 (the paper's 10 : 1 leaves the 0.5 rad steps unsettled after
-        # the 2.5 s half-period).
-        "tracking.state_cost": 30.0,
-        "tracking.period": 5.0,
-        "tracking.duration": 20.0,
-    },
-}
-#: Defaults of one learner on one system, applied after SYSTEM_DEFAULTS when that learner
-#: is chosen (by a config file, ``-o learner=...`` or ``--learner``).
-SYSTEM_LEARNER_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
-    # The paper's quadrotor correction for PPO: an MLP of 2 x 64 tanh (basis.hidden_sizes).
-    ("quadrotor", "ppo"): {"basis.kind": "mlp"},
-    # The arm's least-squares comparison: as many transitions as PPO's budget (3 rounds of
-    # 41,667 one-step rollouts: 125,001), on the arm's basis study's pick (bench/
-    # basis_study.py --system arm, docs/analysis.md): polynomials of degree 2 with each cos
-    # q to the first power (l-bar 0.0111 against 0.0140 for the 150 RBFs it replaces,
-    # `-o basis.kind=rbf`, which track 1.4 x worse).
-    ("arm", "least-squares"): {
-        "basis.kind": "polynomial",
-        "basis.degree": 2,
-        "least_squares.rounds": 3,
-        "least_squares.rollouts_per_round": 41667,
-    },
-}
-
-
-@dataclass
-class BasisConfig:
-    """The learned correction's basis.
-
-    The default, polynomials of degree 4 on (sin q, cos q, q') with every cos q to at most
-    the first power (``cos_degree: 1``: the same span and l-bar as all 630 monomials with
-    465, and a full-rank Gram matrix), is the basis study's pick for the double pendulum
-    (``bench/basis_study.py``, docs/analysis.md): the least-squares learner reaches a
-    held-out l-bar 2e-7 of the nominal's with it, against 3.9e-4 with the paper's 150 RBFs
-    (``-o basis.kind=rbf``, what the REINFORCE reproduction uses).
-
-    Attributes:
-        kind: ``polynomial`` or ``rbf`` (both linear in theta) or ``mlp`` (a tanh network).
-        num_functions: number of RBFs (paper: 150).
-        width_scale: RBF width as a multiple of the median distance between centres.
-        degree: polynomial degree.
-        num_state_samples: samples of X used to standardise features and place centres.
-        hidden_sizes: the MLP's hidden widths (paper: [64, 64] quadrotor, [128, 128] arm).
-        mlp_structure: the MLP's form: ``affine`` (beta(x) + alpha(x) v, the paper's) or
-            ``joint`` (one network of (x, v), as an RL library's policy network).
-        cos_degree: polynomials only: the largest power of each cos q feature (null: up
-            to ``degree``, every monomial; 1, the default, keeps the span and drops the
-            monomials that sin² + cos² = 1 makes dependent, so that the Gram matrix has
-            full rank).
-    """
-
-    kind: str = "polynomial"
-    num_functions: int = 150
-    width_scale: float = 1.0
-    degree: int = 4
-    num_state_samples: int = 4096
-    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
-    mlp_structure: str = "affine"
-    cos_degree: int | None = 1
+PAPER_RBF_BASIS = ("basis=rbf", "basis.num_functions=150", "basis.width_scale=1.0")
+ATTITUDES = ATTITUDE_MODELS
 
 
 @dataclass
@@ -175,31 +134,11 @@ class EvaluationConfig:
     seed: int = 20260101
     every: int = 25
 
-
-@dataclass
-class TrackingConfig:
-    """The tracking task used by ``evaluate`` and ``track``.
-
-    Attributes:
-        reference: ``sinusoid`` (y_d = offset + amplitude sin(frequency t)) or
-            ``square-wave`` (set points between offset - amplitude and offset + amplitude).
-        amplitude, frequency, offset: of the reference, on every output.
-        period: of the square wave (s).
-        duration: simulated time (s).
-        initial_error: the run starts on the reference plus this offset on every output
-            (rad); 0 measures tracking alone, the paper's Fig. 2a starts off it.
-        state_cost, input_cost: LQR weights on the reference model (paper: 10 : 1).
-    """
-
-    reference: str = "sinusoid"
-    amplitude: float = 0.5
-    frequency: float = 1.0
-    offset: float = 0.0
-    period: float = 5.0
-    duration: float = 10.0
-    initial_error: float = 0.0
-    state_cost: float = 10.0
-    input_cost: float = 1.0
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad setting."""
+        checks.integer("evaluation.num_samples", self.num_samples)
+        checks.integer("evaluation.seed", self.seed, minimum=0)
+        checks.integer("evaluation.every", self.every)
 
 
 @dataclass
@@ -219,10 +158,8 @@ class WorkersConfig:
     ray_address: str = ""
 
     def validate(self) -> None:
-        if self.backend not in BACKENDS:
-            raise ValueError(
-                f"workers.backend {self.backend!r} unknown; expected one of {BACKENDS}"
-            )
+        """Raise ValueError naming the first bad setting."""
+        checks.one_of("workers.backend", self.backend, BACKENDS)
         if isinstance(self.num_workers, bool) or self.num_workers < 1:
             raise ValueError(f"workers.num_workers must be >= 1, got {self.num_workers!r}")
         if self.backend == "serial" and self.num_workers != 1:
@@ -236,38 +173,168 @@ class WorkersConfig:
             )
 
 
+@dataclass(frozen=True)
+class SystemEntry:
+    """One plant family of :data:`SYSTEMS`: how a config builds its factory, and the
+    family's defaults where they differ from the settings classes' own.
+
+    Attributes:
+        factory_class: the family's :class:`PlantFactory`.
+        factory_options: the factory's keyword arguments from a config.
+        settings: its defaults of ExperimentConfig's scalar settings (and ``arm``).
+        learner, basis, reference: the settings classes of its default learner, basis
+            and tracking reference.
+        learner_bases: the basis class a learner uses on it instead of ``basis``.
+        blocks: its own settings of a learner, basis or reference, used whenever that
+            kind is chosen on it (a kind without one has its class's defaults).
+        tracking: its defaults of TrackingConfig's settings other than the reference.
+        own_settings: ExperimentConfig settings that this family alone reads.
+    """
+
+    factory_class: type[PlantFactory]
+    factory_options: Callable[["ExperimentConfig"], dict[str, Any]]
+    settings: dict[str, Any] = field(default_factory=dict)
+    learner: type = LeastSquaresConfig
+    basis: type = PolynomialConfig
+    reference: type = SinusoidConfig
+    learner_bases: dict[type, type] = field(default_factory=dict)
+    blocks: tuple[Any, ...] = ()
+    tracking: dict[str, Any] = field(default_factory=dict)
+    own_settings: tuple[str, ...] = ()
+
+    def build_factory(self, config: "ExperimentConfig") -> PlantFactory:
+        """The plant family with the settings of ``config``."""
+        return self.factory_class(**self.factory_options(config))
+
+    def block(self, settings_class: type) -> Any:
+        """A fresh copy of this family's settings of one kind (its class's defaults if the
+        family has none)."""
+        for block in self.blocks:
+            if type(block) is settings_class:
+                return copy.deepcopy(block)
+        return settings_class()
+
+    def defaults(self, learner: type | None = None) -> "ExperimentConfig":
+        """The family's default experiment with ``learner`` (None: its default one)."""
+        learner = self.learner if learner is None else learner
+        return ExperimentConfig(
+            system=self.factory_class.name,
+            **copy.deepcopy(self.settings),
+            learner=self.block(learner),
+            basis=self.block(self.learner_bases.get(learner, self.basis)),
+            tracking=TrackingConfig(reference=self.block(self.reference), **self.tracking),
+        )
+
+
+#: Every plant family by name, with its defaults. A config file or override still wins.
+SYSTEMS: dict[str, SystemEntry] = {
+    "double-pendulum": SystemEntry(
+        DoublePendulumFactory, lambda config: {"rate_limit": config.rate_limit}
+    ),
+    "quadrotor": SystemEntry(
+        QuadrotorFactory,
+        lambda config: {"rate_limit": config.rate_limit, "attitude": config.attitude},
+        # The paper: dt = 0.01 s, 25-step rollouts, nominal mass and inertias x 0.6.
+        settings={"dt": 0.01, "num_steps": 25, "nominal_scale": 0.6, "rate_limit": 1.0},
+        # The paper's quadrotor correction for PPO: an MLP of 2 x 64 tanh.
+        learner_bases={PPOConfig: MlpConfig},
+        reference=FigureEightConfig,
+        blocks=(
+            # DESIGN §8: degree 3 in (sin/cos of the angles, rates, thrust and its rate).
+            # Every monomial: capping cos at 1 (the double pendulum's) gave the same l-bar
+            # (0.3 % lower) and tracking (0.8 % worse) with a Gram matrix conditioned 4.5e9
+            # instead of 811 on its range (the small angles make cos ~ 1 - sin²/2 nearly).
+            PolynomialConfig(degree=3, cos_degree=None),
+            LeastSquaresConfig(rollouts_per_round=250),
+        ),
+        tracking={"duration": 20.0},
+        own_settings=("attitude",),
+    ),
+    "arm": SystemEntry(
+        ArmFactory,
+        lambda config: {
+            "rate_limit": config.rate_limit,
+            "effects": config.arm,
+            "joint_range": config.arm.joint_range,
+        },
+        settings={
+            # The paper: one-step rollouts of 0.05 s, 1,250 per epoch, 100 epochs of PPO
+            # on an MLP of 2 x 128 tanh; the nominal model is the description as it is.
+            "nominal_scale": 1.0,
+            "num_steps": 1,
+            # The description's 0.7 damping on the light wrist makes the arm stiff for
+            # explicit integration; 1e-3 moves a 0.05 s step by < 4e-4 rad/s (bench/arm.py)
+            # at 0.6x the integrator steps of 1e-4.
+            "integrator_accuracy": 1e-3,
+            # LQR on the 0.5 rad square-wave steps asks for |v_i| up to about 2.7 per joint.
+            "virtual_input_radius": 3.0,
+            # X: the joints within 0.5 rad of the tracking set's centre (the set points are
+            # +-0.25 rad; the ideal controller's tracking stays within 0.27). Over the whole
+            # joint range PPO's MLP won its average far from where tracking runs, and its
+            # controller went unstable (docs/arm.md).
+            "arm": ArmEffects(joint_range=0.5),
+        },
+        learner=PPOConfig,
+        basis=MlpConfig,
+        # The arm's least-squares comparison: as many transitions as PPO's budget (3
+        # rounds of 41,667 one-step rollouts: 125,001), on the arm's basis study's pick
+        # (bench/basis_study.py --system arm, docs/analysis.md): polynomials of degree 2
+        # with each cos q to the first power (l-bar 0.0111 against 0.0140 for the 150 RBFs
+        # it replaces, `-o basis=rbf`, which track 1.4 x worse).
+        learner_bases={LeastSquaresConfig: PolynomialConfig},
+        reference=SquareWaveConfig,
+        blocks=(
+            MlpConfig(hidden_sizes=[128, 128]),
+            PPOConfig(epochs=100, rollouts_per_epoch=1250),
+            PolynomialConfig(degree=2),
+            LeastSquaresConfig(rounds=3, rollouts_per_round=41667),
+            # Square-wave set points around ArmFactory.reference_centre, period 5 s.
+            SquareWaveConfig(amplitude=0.25, period=5.0),
+        ),
+        # LQR weights 30 : 1 (the paper's 10 : 1 leaves the 0.5 rad steps unsettled after
+        # the 2.5 s half-period).
+        tracking={"state_cost": 30.0, "duration": 20.0},
+        own_settings=("arm",),
+    ),
+}
+
+
 @dataclass
 class ExperimentConfig:
     """One training-and-evaluation experiment.
 
     Attributes:
         system: the plant family (``double-pendulum``, ``quadrotor`` or ``arm``); its own
-            defaults (``SYSTEM_DEFAULTS``, and ``SYSTEM_LEARNER_DEFAULTS`` for its learner)
-            apply to every setting not given.
+            defaults (:data:`SYSTEMS`) apply to every setting not given.
         seed: the seed of every random draw of training (basis centres, rollouts).
-        learner: ``least-squares`` (default for linear bases), ``reinforce`` (the paper's
-            for the double pendulum) or ``ppo`` (the paper's for the quadrotor) or ``natural-gradient``
-            (REINFORCE preconditioned by the Fisher matrix); see
-            :data:`LEARNERS`.
         nominal_scale: nominal model parameters = true ones times this (paper: 0.5).
         dt: sample period of the zero-order hold (s).
         num_steps: samples per training rollout (paper: 0.25 s / 0.05 s = 5).
         rate_limit: initial rates are drawn from U(-rate_limit, rate_limit): the joint rates
             of the double pendulum; the angular rates of the quadrotor (its thrust rate:
             ±2.5, see QuadrotorFactory).
-        attitude: the quadrotor's attitude model, ``paper`` or ``rigid-body``.
+        attitude: the quadrotor's attitude model, ``paper`` or ``rigid-body`` (quadrotor
+            only).
         divergence_penalty: the loss a diverged rollout's failing step gets.
         integrator_accuracy: target accuracy of the error-controlled integrator.
         virtual_input_radius: training and held-out v_k are uniform on the ball of this
             radius (the paper: 1); it should cover the v that tracking asks for.
         checkpoint_every: epochs between atomic checkpoints.
+        learner: the learner and its settings (:data:`LEARNERS`): ``!LeastSquaresConfig``
+            (the default, for linear bases), ``!ReinforceConfig`` (the paper's for the
+            double pendulum), ``!PPOConfig`` (the paper's for the quadrotor and the arm)
+            or ``!NaturalGradientConfig`` (REINFORCE preconditioned by the Fisher matrix).
+        basis: the learned correction and its settings: ``!PolynomialConfig`` (the
+            default), ``!RbfConfig`` or ``!MlpConfig``.
+        evaluation: the held-out set.
+        tracking: the tracking task (its reference and LQR weights).
         workers: where rollouts run (``serial``, ``process``, ``ray``) and on how many.
-        arm: the arm's unmodelled effects (``arm.effects``, their parameters and seed).
+        arm: the arm's unmodelled effects (``arm.effects``, their parameters and seed; arm
+            only).
     """
 
     system: str = "double-pendulum"
     seed: int = 0
-    learner: str = "least-squares"
     nominal_scale: float = 0.5
     dt: float = 0.05
     num_steps: int = 5
@@ -277,129 +344,136 @@ class ExperimentConfig:
     integrator_accuracy: float = 1e-4
     virtual_input_radius: float = 1.0
     checkpoint_every: int = 1
-    basis: BasisConfig = field(default_factory=BasisConfig)
-    reinforce: ReinforceConfig = field(default_factory=ReinforceConfig)
-    natural_gradient: NaturalGradientConfig = field(default_factory=NaturalGradientConfig)
-    least_squares: LeastSquaresConfig = field(default_factory=LeastSquaresConfig)
-    ppo: PPOConfig = field(default_factory=PPOConfig)
+    learner: LearnerConfig = field(default_factory=LeastSquaresConfig)
+    basis: BasisConfig = field(default_factory=PolynomialConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     workers: WorkersConfig = field(default_factory=WorkersConfig)
     arm: ArmEffects = field(default_factory=ArmEffects)
 
+    @property
+    def learner_name(self) -> str:
+        """The name of the learner (``ppo``): its key in :data:`LEARNERS`."""
+        for name, entry in LEARNERS.items():
+            if type(self.learner) is entry.settings_class:
+                return name
+        raise ValueError(
+            f"learner settings of type {type(self.learner).__name__} unknown; expected one "
+            f"of {tuple(e.settings_class.__name__ for e in LEARNERS.values())}"
+        )
+
     def validate(self) -> "ExperimentConfig":
         """Check every setting; raise ValueError naming the first bad one."""
-        from fbl_drake.plants import PLANT_FACTORIES
-
-        if self.system not in PLANT_FACTORIES:
-            raise ValueError(
-                f"system {self.system!r} unknown; expected one of {tuple(PLANT_FACTORIES)}"
-            )
-        if self.attitude not in ATTITUDES:
-            raise ValueError(f"attitude {self.attitude!r} unknown; expected one of {ATTITUDES}")
-        if self.learner not in LEARNERS:
-            raise ValueError(f"learner {self.learner!r} unknown; expected one of {tuple(LEARNERS)}")
-        if self.basis.kind not in BASIS_KINDS:
-            raise ValueError(
-                f"basis.kind {self.basis.kind!r} unknown; expected one of {BASIS_KINDS}"
-            )
-        if self.basis.mlp_structure not in MLP_STRUCTURES:
-            raise ValueError(
-                f"basis.mlp_structure {self.basis.mlp_structure!r} unknown; expected one of "
-                f"{MLP_STRUCTURES}"
-            )
-        cos_degree = self.basis.cos_degree
-        if cos_degree is not None and (
-            isinstance(cos_degree, bool) or not isinstance(cos_degree, int) or cos_degree < 0
-        ):
-            raise ValueError(
-                f"basis.cos_degree must be an integer >= 0 or null, got {cos_degree!r}"
-            )
-        if self.tracking.reference not in REFERENCES:
-            raise ValueError(
-                f"tracking.reference {self.tracking.reference!r} unknown; expected one of {REFERENCES}"
-            )
-        positive = {
-            "nominal_scale": self.nominal_scale,
-            "dt": self.dt,
-            "integrator_accuracy": self.integrator_accuracy,
-            "virtual_input_radius": self.virtual_input_radius,
-            "basis.width_scale": self.basis.width_scale,
-            "tracking.duration": self.tracking.duration,
-            "tracking.period": self.tracking.period,
-            "tracking.state_cost": self.tracking.state_cost,
-            "tracking.input_cost": self.tracking.input_cost,
-        }
-        for name, value in positive.items():
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        at_least_one = {
-            "num_steps": self.num_steps,
-            "checkpoint_every": self.checkpoint_every,
-            "basis.num_functions": self.basis.num_functions,
-            "evaluation.num_samples": self.evaluation.num_samples,
-            "evaluation.every": self.evaluation.every,
-        }
-        for name, value in at_least_one.items():
-            if value < 1:
-                raise ValueError(f"{name} must be >= 1, got {value!r}")
-        if self.basis.kind == "rbf" and self.basis.num_functions < 2:
-            raise ValueError(
-                f"basis.num_functions must be >= 2 for rbf, got {self.basis.num_functions}"
-            )
-        if self.basis.num_state_samples < self.basis.num_functions:
-            raise ValueError(
-                f"basis.num_state_samples ({self.basis.num_state_samples}) must be >= "
-                f"basis.num_functions ({self.basis.num_functions})"
-            )
-        if self.basis.kind == "mlp" and (
-            not self.basis.hidden_sizes or min(self.basis.hidden_sizes) < 1
-        ):
-            raise ValueError(
-                f"basis.hidden_sizes must list one or more widths >= 1 (e.g. [64, 64]), got "
-                f"{self.basis.hidden_sizes!r}"
-            )
-        if not (math.isfinite(self.rate_limit) and self.rate_limit >= 0):
-            raise ValueError(f"rate_limit must be finite and >= 0, got {self.rate_limit!r}")
-        for entry in LEARNERS.values():
-            getattr(self, entry.config_attribute).validate()
+        checks.one_of("system", self.system, SYSTEMS)
+        checks.integer("seed", self.seed, minimum=0)
+        for name in ("nominal_scale", "dt", "integrator_accuracy", "virtual_input_radius"):
+            checks.positive(name, getattr(self, name))
+        checks.integer("num_steps", self.num_steps)
+        checks.integer("checkpoint_every", self.checkpoint_every)
+        checks.non_negative("rate_limit", self.rate_limit)
+        checks.finite("divergence_penalty", self.divergence_penalty)
+        checks.one_of("attitude", self.attitude, ATTITUDES)
+        self._validate_variants()
+        self.learner.validate()
+        self.basis.validate("basis.")
+        self.evaluation.validate()
+        self.tracking.validate()
         self.workers.validate()
         self.arm.validate()
+        self._validate_own_settings()
         return self
 
+    def _validate_variants(self) -> None:
+        """Each tagged setting holds one of its union's classes."""
+        _ = self.learner_name
+        for value, kinds, name in (
+            (self.basis, BASES, "basis"),
+            (self.tracking.reference, REFERENCE_KINDS, "tracking.reference"),
+        ):
+            if type(value) not in kinds.values():
+                raise ValueError(
+                    f"{name} of type {type(value).__name__} unknown; expected one of "
+                    f"{tuple(cls.__name__ for cls in kinds.values())}"
+                )
 
-def _parse(text: str, schema: type, defaults: Any, origin: str) -> Any:
-    try:
-        yaml.safe_load(text)  # syntax errors first, with the line YAML reports
-        return yaml_load_typed(schema=schema, data=text, defaults=defaults)
-    except (yaml.YAMLError, RuntimeError, TypeError, ValueError, KeyError, AssertionError) as error:
-        raise ValueError(f"malformed config {origin}: {error}") from error
+    def _validate_own_settings(self) -> None:
+        """A setting that one plant family alone reads keeps its default on the others."""
+        defaults = ExperimentConfig()
+        for system, entry in SYSTEMS.items():
+            for name in entry.own_settings:
+                if system != self.system and getattr(self, name) != getattr(defaults, name):
+                    raise ValueError(
+                        f"{name} applies to system {system} only, not to {self.system}; "
+                        f"leave it out"
+                    )
 
 
-def load_config(
-    path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()
-) -> ExperimentConfig:
-    """Defaults, then the YAML file at ``path``, then ``KEY=VALUE`` overrides (dotted keys,
-    YAML values: ``reinforce.learning_rate=0.01``); validated.
+# Loading -------------------------------------------------------------------------------
+
+#: The tagged settings: (path, kinds by name, what the kinds are called).
+_VARIANTS: tuple[tuple[tuple[str, ...], dict[str, type], str], ...] = (
+    (("learner",), {name: e.settings_class for name, e in LEARNERS.items()}, "learner"),
+    (("basis",), BASES, "basis"),
+    (("tracking", "reference"), REFERENCE_KINDS, "reference"),
+)
+#: The blocks each learner had before its settings became the tagged ``learner``.
+_OLD_LEARNER_BLOCKS = {name.replace("-", "_"): name for name in LEARNERS}
+#: The tracking settings that became the reference's.
+_OLD_REFERENCE_SETTINGS = ("amplitude", "frequency", "offset", "period")
+
+
+def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -> ExperimentConfig:
+    """The system's defaults, then the YAML file at ``path``, then ``KEY=VALUE`` overrides
+    (dotted keys, YAML values: ``learner.learning_rate=0.01``); validated.
+
+    The system (``system=...``) and the learner (``learner=ppo``, or a tagged
+    ``learner: !PPOConfig {...}``) are read first, from the last override that gives them,
+    else from the file, so that the defaults are that system's with that learner (its
+    learner settings, and the basis that learner uses on it).
 
     Raises:
         FileNotFoundError: if ``path`` does not exist.
-        ValueError: for malformed YAML, unknown keys, wrongly typed values or invalid settings.
+        ValueError: for malformed YAML, unknown keys, wrongly typed values, settings written
+            the way older versions did (the message says how to write them now) or
+            invalid settings.
     """
-    text = None
-    if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"no config file at {path}")
-        text = path.read_text(encoding="utf-8")
-        if not text.strip():
-            raise ValueError(f"config file {path} is empty; expected a YAML mapping of settings")
-    system = _setting_of("system", text, overrides, str(path))
-    config = defaults_for(system, _setting_of("learner", text, overrides, str(path)))
-    if text is not None:
-        config = _parse(text, ExperimentConfig, config, str(path))
-    config = _apply_overrides(config, overrides)
+    layers = [] if path is None else [(f"config file {path}", _read_file(Path(path)))]
+    layers += [(f"override {item!r}", _parse_override(item)) for item in overrides]
+    system, learner = ExperimentConfig.system, None
+    for _, data in layers:
+        if isinstance(data, dict):
+            system = data.get("system", system)
+            learner = _chosen_learner(data.get("learner")) or learner
+    config = defaults_for(system, learner)
+    for origin, data in layers:
+        config = _merge(config, data, origin)
     return config.validate()
+
+
+def apply_overrides(config: ExperimentConfig, overrides: Sequence[str]) -> ExperimentConfig:
+    """``config`` with ``KEY=VALUE`` overrides applied in order, validated (a learner chosen
+    here keeps the config's basis)."""
+    for item in overrides:
+        config = _merge(config, _parse_override(item), f"override {item!r}")
+    return config.validate()
+
+
+def with_epochs(config: ExperimentConfig, epochs: int) -> ExperimentConfig:
+    """``config`` with its learner's budget set to ``epochs`` (least squares: its rounds),
+    as the CLI's ``--epochs``; validated."""
+    setting = LEARNERS[config.learner_name].epochs_setting
+    learner = dataclasses.replace(config.learner, **{setting: epochs})
+    return dataclasses.replace(config, learner=learner).validate()
+
+
+def defaults_for(system: str, learner: str | type | None = None) -> ExperimentConfig:
+    """``system``'s default experiment (:data:`SYSTEMS`) with ``learner`` (a name of
+    :data:`LEARNERS` or a settings class; None: the system's default learner)."""
+    checks.one_of("system", system, SYSTEMS)
+    if isinstance(learner, str):
+        checks.one_of("learner", learner, LEARNERS)
+        learner = LEARNERS[learner].settings_class
+    return SYSTEMS[system].defaults(learner)
 
 
 def process_worker_overrides(num_workers: int) -> list[str]:
@@ -410,57 +484,258 @@ def process_worker_overrides(num_workers: int) -> list[str]:
     return ["workers.backend=process", f"workers.num_workers={num_workers}"]
 
 
-def defaults_for(system: str, learner: str | None = None) -> ExperimentConfig:
-    """ExperimentConfig's defaults with ``system``'s own (``SYSTEM_DEFAULTS``) applied, then
-    those of ``learner`` on it (``SYSTEM_LEARNER_DEFAULTS``; None: the system's default
-    learner)."""
-    if system not in SYSTEM_DEFAULTS:
-        raise ValueError(f"system {system!r} unknown; expected one of {tuple(SYSTEM_DEFAULTS)}")
-    config = _apply_overrides(ExperimentConfig(system=system), _items(SYSTEM_DEFAULTS[system]))
-    learner = config.learner if learner is None else learner
-    extra = SYSTEM_LEARNER_DEFAULTS.get((system, learner), {})
-    return _apply_overrides(config, _items(extra))
+def _read_file(path: Path) -> Any:
+    if not path.is_file():
+        raise FileNotFoundError(f"no config file at {path}")
+    text = path.read_text(encoding="utf-8")
+    if not text.strip():
+        raise ValueError(f"config file {path} is empty; expected a YAML mapping of settings")
+    try:
+        return yaml_load_data(text, private=True)
+    except yaml.YAMLError as error:
+        raise ValueError(f"malformed config {path}: {error}") from error
 
 
-def _items(settings: dict[str, Any]) -> list[str]:
-    """``KEY=VALUE`` overrides of a settings dict, each value as YAML (None is ``null``)."""
-    return [f"{key}={json.dumps(value)}" for key, value in settings.items()]
+def _parse_override(item: str) -> dict[str, Any]:
+    key, sep, value = item.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"override {item!r} must look like KEY=VALUE (e.g. seed=3)")
+    try:
+        nested: Any = yaml_load_data(value, private=True) if value.strip() else None
+    except yaml.YAMLError as error:
+        raise ValueError(f"malformed config override {item!r}: {error}") from error
+    for part in reversed(key.strip().split(".")):
+        nested = {part: nested}
+    return nested
 
 
-def _setting_of(
-    name: str, text: str | None, overrides: list[str] | tuple[str, ...], origin: str
-) -> str | None:
-    """A top-level setting (``system``, ``learner``) of a config: the last ``name=``
-    override, else the file's; None when neither gives it (``system``: its default)."""
-    for item in reversed(list(overrides)):
-        key, sep, value = item.partition("=")
-        if sep and key.strip() == name:
-            return value.strip()
-    if text is not None:
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as error:
-            raise ValueError(f"malformed config {origin}: {error}") from error
-        if isinstance(data, dict) and isinstance(data.get(name), str):
-            return data[name]
-    return ExperimentConfig.system if name == "system" else None
+def _chosen_learner(value: Any) -> type | None:
+    """The settings class a ``learner`` value chooses (a name or a tagged mapping)."""
+    kinds = _VARIANTS[0][1]
+    if isinstance(value, str):
+        return kinds.get(value)
+    if isinstance(value, dict) and "_tag" in value:
+        return next((c for c in kinds.values() if "!" + c.__name__ == value["_tag"]), None)
+    return None
 
 
-def _apply_overrides(config: ExperimentConfig, overrides) -> ExperimentConfig:
-    for item in overrides:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"override {item!r} must look like KEY=VALUE (e.g. seed=3)")
-        try:
-            nested: Any = yaml.safe_load(value) if value.strip() else None
-        except yaml.YAMLError as error:
-            raise ValueError(f"malformed config override {item!r}: {error}") from error
-        for part in reversed(key.strip().split(".")):
-            nested = {part: nested}
-        config = _parse(yaml.safe_dump(nested), ExperimentConfig, config, f"override {item!r}")
+def _merge(config: ExperimentConfig, data: Any, origin: str) -> ExperimentConfig:
+    """``config`` with the settings of ``data`` (parsed YAML) merged in."""
+    if not isinstance(data, dict):
+        raise ValueError(
+            f"malformed {origin}: expected a YAML mapping of settings, got {data!r:.60}"
+        )
+    data = copy.deepcopy(data)
+    _reject_old_style(data, origin)
+    for path, kinds, what in _VARIANTS:
+        config = _resolve_variant(config, data, path, kinds, what, origin)
+    try:
+        return yaml_load_typed(schema=ExperimentConfig, data=yaml_dump(data), defaults=config)
+    except (RuntimeError, TypeError, ValueError, KeyError, AssertionError) as error:
+        raise ValueError(f"malformed {origin}: {error}") from error
+
+
+def _resolve_variant(
+    config: ExperimentConfig,
+    data: dict[str, Any],
+    path: tuple[str, ...],
+    kinds: dict[str, type],
+    what: str,
+    origin: str,
+) -> ExperimentConfig:
+    """Make the tagged setting at ``path`` of ``data`` a mapping tagged with its class, and
+    ``config``'s value there one of that class (the system's settings of it when the kind
+    changes), so that Drake merges the mapping into it field by field."""
+    parent = data
+    for part in path[:-1]:
+        parent = parent.get(part)
+        if not isinstance(parent, dict):
+            return config
+    if path[-1] not in parent:
+        return config
+    dotted = ".".join(path)
+    value, current = parent[path[-1]], _get(config, path)
+    settings_class = _variant_class(value, kinds, type(current), dotted, what, origin)
+    if type(current) is not settings_class:
+        system = SYSTEMS.get(data.get("system", config.system), SYSTEMS["double-pendulum"])
+        config = _replaced(config, path, system.block(settings_class))
+    mapping = {} if isinstance(value, str) else dict(value)
+    mapping.pop("_tag", None)
+    names = [f.name for f in dataclasses.fields(settings_class)]
+    for key in mapping:
+        if key not in names:
+            raise ValueError(_not_applying(origin, dotted, key, settings_class, kinds, what))
+    parent[path[-1]] = {**mapping, "_tag": "!" + settings_class.__name__}
     return config
 
 
+def _variant_class(
+    value: Any, kinds: dict[str, type], current: type, dotted: str, what: str, origin: str
+) -> type:
+    if isinstance(value, str):
+        if value not in kinds:
+            raise ValueError(
+                f"{origin}: {dotted} {value!r} unknown; expected one of {tuple(kinds)}"
+            )
+        return kinds[value]
+    if isinstance(value, dict):
+        tag = value.get("_tag")
+        if tag is None:
+            return current
+        for cls in kinds.values():
+            if tag == "!" + cls.__name__:
+                return cls
+        tags = ", ".join("!" + cls.__name__ for cls in kinds.values())
+        raise ValueError(f"{origin}: {dotted} tag {tag} unknown; expected one of {tags}")
+    raise ValueError(
+        f"{origin}: {dotted} must be a {what} name (one of {tuple(kinds)}) or a mapping of "
+        f"its settings, got {value!r}"
+    )
+
+
+def _not_applying(
+    origin: str, dotted: str, key: str, settings_class: type, kinds: dict[str, type], what: str
+) -> str:
+    names = [f.name for f in dataclasses.fields(settings_class)]
+    name = next(n for n, cls in kinds.items() if cls is settings_class)
+    having = [n for n, cls in kinds.items() if key in {f.name for f in dataclasses.fields(cls)}]
+    message = (
+        f"{origin}: {dotted}.{key} does not apply to the {name} {what} "
+        f"({settings_class.__name__} has {', '.join(names) or 'no settings'})"
+    )
+    if having:
+        message += f"; {', '.join(having)} {'has' if len(having) == 1 else 'have'} it: " + (
+            f"choose one first with -o {dotted}={having[0]}"
+        )
+    return message
+
+
+def _get(config: Any, path: tuple[str, ...]) -> Any:
+    for part in path:
+        config = getattr(config, part)
+    return config
+
+
+def _replaced(config: Any, path: tuple[str, ...], value: Any) -> Any:
+    if len(path) == 1:
+        return dataclasses.replace(config, **{path[0]: value})
+    inner = _replaced(getattr(config, path[0]), path[1:], value)
+    return dataclasses.replace(config, **{path[0]: inner})
+
+
+def _flow(mapping: dict[str, Any]) -> str:
+    return yaml.safe_dump(mapping, default_flow_style=True, width=10**6).strip()
+
+
+def _reject_old_style(data: dict[str, Any], origin: str) -> None:
+    """Raise ValueError, saying how to write it now, for a setting written the way it was
+    before the learner, basis and reference became tagged settings."""
+    for block, name in _OLD_LEARNER_BLOCKS.items():
+        if block in data:
+            _reject_old_learner_block(block, name, data[block], origin)
+    basis = data.get("basis")
+    if isinstance(basis, dict) and "kind" in basis and "_tag" not in basis:
+        _reject_old_basis(basis, origin)
+    tracking = data.get("tracking")
+    if isinstance(tracking, dict) and set(_OLD_REFERENCE_SETTINGS) & set(tracking):
+        _reject_old_tracking(tracking, origin)
+
+
+def _reject_old_learner_block(block: str, name: str, settings: Any, origin: str) -> None:
+    settings = settings if isinstance(settings, dict) else {}
+    tag = LEARNERS[name].settings_class.__name__
+    command = " ".join(f"-o learner.{k}={_flow({'v': v})[4:-1]}" for k, v in settings.items())
+    raise ValueError(
+        f"{origin}: the `{block}:` block is gone: a learner's settings are the tagged "
+        f"`learner`; write `-o learner={name} {command or '-o learner.SETTING=VALUE'}`, "
+        f"or in YAML `learner: !{tag} {_flow(settings)}` (and no `learner: {name}` beside it)"
+    )
+
+
+def _reject_old_basis(basis: dict[str, Any], origin: str) -> None:
+    kind, rest = basis["kind"], {k: v for k, v in basis.items() if k != "kind"}
+    if kind not in BASES:
+        raise ValueError(
+            f"{origin}: basis.kind is gone, and basis kind {kind!r} is unknown; choose one "
+            f"of {tuple(BASES)} with -o basis=KIND (YAML: basis: !PolynomialConfig {{...}})"
+        )
+    raise ValueError(
+        f"{origin}: basis.kind is gone: the basis's tag is its kind; write `-o basis={kind}` "
+        f"(then -o basis.SETTING=VALUE), or in YAML "
+        f"`basis: !{BASES[kind].__name__} {_flow(rest)}`"
+    )
+
+
+def _reject_old_tracking(tracking: dict[str, Any], origin: str) -> None:
+    moved = {k: tracking[k] for k in _OLD_REFERENCE_SETTINGS if k in tracking}
+    reference = tracking.get("reference")
+    if not isinstance(reference, str) or reference not in REFERENCE_KINDS:
+        reference = "square-wave" if "period" in moved else "sinusoid"
+    settings_class = REFERENCE_KINDS[reference]
+    keys = ", ".join(f"tracking.{k}" for k in moved)
+    command = " ".join(f"-o tracking.reference.{k}={v}" for k, v in moved.items())
+    kinds = "; ".join(
+        f"{n}: {', '.join(f.name for f in dataclasses.fields(c)) or 'none'}"
+        for n, c in REFERENCE_KINDS.items()
+    )
+    raise ValueError(
+        f"{origin}: {keys} {'is a setting' if len(moved) == 1 else 'are settings'} of the "
+        f"reference now, and each reference has only its own "
+        f"({kinds}); write `-o tracking.reference={reference} {command}`, or in YAML "
+        f"`tracking: {{reference: !{settings_class.__name__} {_flow(moved)}}}`"
+    )
+
+
+# Dumping -------------------------------------------------------------------------------
+
+
 def dump_config(config: ExperimentConfig) -> str:
-    """The config as YAML text that :func:`load_config` reads back to an equal config."""
-    return yaml_dump_typed(config)
+    """The config as YAML text that :func:`load_config` reads back to an equal config:
+    every tagged setting shows its tag, and settings that only another plant family reads
+    (``attitude``, ``arm``) are left out."""
+    text = yaml_dump_typed(config)
+    for path, _, _ in _VARIANTS:
+        text = _with_tag(text, path, _get(config, path))
+    for system, entry in SYSTEMS.items():
+        if system != config.system:
+            for name in entry.own_settings:
+                text = _without_top_level(text, name)
+    return text
+
+
+def _with_tag(text: str, path: tuple[str, ...], value: Any) -> str:
+    """``text`` with the tag of ``value``, the mapping at ``path``, on its line
+    (yaml_dump_typed leaves it off for a union's first option), and its settings that are
+    None as ``null`` (yaml_dump_typed leaves them out: they would load as the defaults)."""
+    lines = text.split("\n")
+    start, indent = 0, ""
+    for depth, part in enumerate(path):
+        for i in range(start, len(lines)):
+            line = lines[i]
+            if line.startswith(indent) and not line[len(indent) :].startswith(" "):
+                if line[len(indent) :].startswith(f"{part}:"):
+                    start = i
+                    break
+                if depth and i > start and len(line) - len(line.lstrip()) < len(indent):
+                    return text  # left the parent's block: not there
+        else:
+            return text
+        if depth + 1 < len(path):
+            start, indent = start + 1, indent + "  "
+    head, rest = lines[start].split(":", 1)
+    if not rest.strip().startswith("!"):
+        tag = type(value).__name__
+        lines[start] = f"{head}: !{tag}{(' ' + rest.strip()) if rest.strip() else ''}"
+    nulls = [
+        f"{indent}  {f.name}: null"
+        for f in dataclasses.fields(value)
+        if getattr(value, f.name) is None
+    ]
+    if nulls and lines[start].endswith("{}"):
+        lines[start] = lines[start][:-3]
+    lines[start + 1 : start + 1] = nulls
+    return "\n".join(lines)
+
+
+def _without_top_level(text: str, name: str) -> str:
+    return re.sub(rf"^{name}:.*\n(?:[ -].*\n)*", "", text, count=1, flags=re.MULTILINE)

@@ -16,11 +16,7 @@ from fbl_drake.experiments.config import EvaluationConfig, TrackingConfig
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import RolloutWorker
-from fbl_drake.systems.corkscrew_reference import CorkscrewReference
-from fbl_drake.systems.figure_eight_reference import FigureEightReference
 from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
-from fbl_drake.systems.sinusoid_reference import SinusoidReference
-from fbl_drake.systems.square_wave_reference import SquareWaveReference
 
 
 def heldout_requests(problem: LinearizationProblem, config: EvaluationConfig) -> RolloutRequests:
@@ -107,27 +103,11 @@ class Evaluator:
 
 def make_reference_source(problem: LinearizationProblem, config: TrackingConfig) -> LeafSystem:
     """The reference of ``config`` on every output, around the plant family's
-    ``reference_centre`` (zero if it has none) plus ``config.offset``."""
+    ``reference_centre`` (zero if it has none) plus the reference's own offset."""
     factory = problem.factory
     gamma = factory.relative_degree
     centre = np.zeros(len(gamma)) if factory.reference_centre is None else factory.reference_centre
-    offset = np.asarray(centre, float) + config.offset
-    if config.reference == "sinusoid":
-        return SinusoidReference(
-            gamma, amplitude=config.amplitude, frequency=config.frequency, offset=offset
-        )
-    if config.reference == "square-wave":
-        return SquareWaveReference(
-            gamma,
-            low=offset - config.amplitude,
-            high=offset + config.amplitude,
-            period=config.period,
-        )
-    if config.reference == "figure-eight":
-        return FigureEightReference(gamma)
-    if config.reference == "corkscrew":
-        return CorkscrewReference(gamma)
-    raise ValueError(f"unknown tracking reference {config.reference!r}")
+    return config.reference.make_source(gamma, np.asarray(centre, float))
 
 
 def build_tracking(

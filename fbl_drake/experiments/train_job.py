@@ -5,7 +5,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -18,7 +17,14 @@ from fbl_drake.analysis.visited_transitions import VisitedTransitions
 from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.bases.make_parameterization import make_parameterization
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
-from fbl_drake.experiments.config import LEARNERS, ExperimentConfig, dump_config, load_config
+from fbl_drake.experiments.config import (
+    LEARNERS,
+    SYSTEMS,
+    ExperimentConfig,
+    SquareWaveConfig,
+    dump_config,
+    load_config,
+)
 from fbl_drake.experiments.evaluation import (
     Evaluator,
     LossEvaluation,
@@ -37,7 +43,7 @@ from fbl_drake.learning.learner import Callback, Learner
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_worker import RolloutWorker
-from fbl_drake.plants import PLANT_FACTORIES, PlantFactory
+from fbl_drake.plants import PlantFactory
 
 CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE, VISITED_FILE = (
     "config.yaml",
@@ -52,14 +58,8 @@ VISITED_SAVE_EVERY = 50
 
 
 def build_factory(config: ExperimentConfig) -> PlantFactory:
-    """The plant family of ``config`` with its settings."""
-    options: dict[str, Any] = {"rate_limit": config.rate_limit}
-    if config.system == "quadrotor":
-        options["attitude"] = config.attitude
-    if config.system == "arm":
-        options["effects"] = config.arm
-        options["joint_range"] = config.arm.joint_range
-    return PLANT_FACTORIES[config.system](**options)
+    """The plant family of ``config`` with its settings (:data:`SYSTEMS`)."""
+    return SYSTEMS[config.system].build_factory(config)
 
 
 def build_problem(config: ExperimentConfig) -> LinearizationProblem:
@@ -70,19 +70,13 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
     box = factory.default_state_box()
     samples = box.sample(rng, config.basis.num_state_samples)
     parameterization = make_parameterization(
-        config.basis.kind,
+        config.basis,
         samples,
         factory.angle_indices,
         factory.num_outputs,
         rng,
-        num_functions=config.basis.num_functions,
-        width_scale=config.basis.width_scale,
-        degree=config.basis.degree,
         feature_indices=factory.feature_indices,
-        hidden_sizes=config.basis.hidden_sizes,
         input_scale=factory.input_scale,
-        mlp_structure=config.basis.mlp_structure,
-        cos_degree=config.basis.cos_degree,
     )
     return LinearizationProblem(
         factory,
@@ -99,23 +93,33 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
 
 def build_worker(config: ExperimentConfig, problem: LinearizationProblem) -> RolloutWorker:
     """The training rollout worker of ``config.workers`` (serial, processes or Ray actors);
-    close it when done (it is a context manager)."""
+    close it when done (it is a context manager).
+
+    Raises:
+        ValueError: for the ``ray`` backend when Ray cannot be imported.
+    """
     w = config.workers
-    return make_rollout_worker(
-        problem, w.backend, w.num_workers, "learned", ray_address=w.ray_address
-    )
+    try:
+        return make_rollout_worker(
+            problem, w.backend, w.num_workers, "learned", ray_address=w.ray_address
+        )
+    except ImportError as error:
+        if w.backend != "ray":
+            raise
+        raise ValueError(
+            f"workers.backend=ray needs Ray, which does not import here ({error}); "
+            "pip install 'fbl-drake[ray]', or choose --backend process"
+        ) from error
 
 
 def make_learner(
     config: ExperimentConfig, problem: LinearizationProblem, worker: RolloutWorker | None = None
 ) -> Learner:
-    """The learner ``config.learner`` of the registry, with its settings and seed
-    (``worker``: its rollout worker; None: a serial one)."""
+    """The learner of ``config.learner`` (its entry of :data:`LEARNERS`), with those
+    settings and the seed (``worker``: its rollout worker; None: a serial one)."""
     seed = int(np.random.SeedSequence([config.seed, 2]).generate_state(1)[0])
-    entry = LEARNERS[config.learner]
-    return entry.learner_class(
-        problem, getattr(config, entry.config_attribute), worker=worker, seed=seed
-    )
+    entry = LEARNERS[config.learner_name]
+    return entry.learner_class(problem, config.learner, worker=worker, seed=seed)
 
 
 @dataclass
@@ -188,93 +192,121 @@ def run_training(
 
     Raises:
         FileExistsError: if ``run_dir`` holds a checkpoint and ``resume`` is False.
+        ValueError: for a backend that cannot start (``ray`` without Ray installed).
     """
     start = time.perf_counter()
     run_dir = Path(run_dir)
-    checkpoint = run_dir / CHECKPOINT_FILE
-    if checkpoint.exists() and not resume:
+    if (run_dir / CHECKPOINT_FILE).exists() and not resume:
         raise FileExistsError(
             f"{run_dir} already holds a run; pass --resume or choose another --output"
         )
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "figures").mkdir(exist_ok=True)
-    (run_dir / CONFIG_FILE).write_text(dump_config(config), encoding="utf-8")
-
     problem = build_problem(config)
-    with build_worker(config, problem) as worker:
-        return _train_and_evaluate(
-            config, problem, worker, run_dir, start, resume, progress, render, log, callback
-        )
+    with build_worker(config, problem) as worker:  # before the folder: no folder on failure
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "figures").mkdir(exist_ok=True)
+        (run_dir / CONFIG_FILE).write_text(dump_config(config), encoding="utf-8")
+        run = _Run(config, problem, run_dir, resume, log, callback)
+        learner = _start_learner(run, worker)
+        evaluator = Evaluator(problem, config.evaluation, learned_worker=learner.worker)
+        nominal_loss = evaluator.mean_loss("nominal")
+        _train(run, learner, evaluator, nominal_loss, progress)
+        result = _measure(run, learner, evaluator, start)
+        _write_figures(run, learner, result, nominal_loss, render)
+        return result
 
 
-def _train_and_evaluate(
-    config: ExperimentConfig,
-    problem: LinearizationProblem,
-    worker: RolloutWorker,
-    run_dir: Path,
-    start: float,
-    resume: bool,
-    progress: bool,
-    render: bool,
-    log: Callable[[str], None],
-    user_callback: Callback | None = None,
-) -> RunResult:
-    """The body of :func:`run_training`, once the run folder and the worker exist."""
-    checkpoint = run_dir / CHECKPOINT_FILE
-    learner = make_learner(config, problem, worker)
-    if resume and checkpoint.exists():
+@dataclass
+class _Run:
+    """One training run: what :func:`run_training` was given, once the problem exists."""
+
+    config: ExperimentConfig
+    problem: LinearizationProblem
+    folder: Path
+    resume: bool
+    log: Callable[[str], None]
+    callback: Callback | None
+
+
+def _start_learner(run: _Run, worker: RolloutWorker) -> Learner:
+    """The run's learner on ``worker``, from its checkpoint when resuming."""
+    learner = make_learner(run.config, run.problem, worker)
+    checkpoint = run.folder / CHECKPOINT_FILE
+    if run.resume and checkpoint.exists():
         learner.load(checkpoint)
-        log(f"resumed {config.learner} from {checkpoint} at epoch {learner.epoch}")
-    evaluator = Evaluator(problem, config.evaluation, learned_worker=learner.worker)
-    nominal_loss = evaluator.mean_loss("nominal")
-    epochs = learner.planned_epochs
-    visited_path = run_dir / VISITED_FILE
-    visited = VisitedTransitions()
-    if resume and visited_path.exists():
-        visited = VisitedTransitions.load(visited_path)
-        visited.truncate(min(learner.epoch, visited.num_epochs))
+        run.log(f"resumed {run.config.learner_name} from {checkpoint} at epoch {learner.epoch}")
+    return learner
 
-    every = config.evaluation.every  # short runs are evaluated after every epoch
-    metrics_path = run_dir / METRICS_FILE
-    with metrics_path.open("w", encoding="utf-8") as f:  # rewritten from the checkpoint's history
-        for row in learner.history:
-            f.write(dumps_strict(row) + "\n")
+
+class _EpochRecorder:
+    """The callback of each epoch: adds the job's metrics (the batch loss normalised by
+    the nominal's, held-out losses every ``evaluation.every`` epochs), writes the epoch's
+    line of ``metrics.jsonl``, keeps the visited (x, v), calls the user's callback and
+    moves the progress bar."""
+
+    def __init__(
+        self, run: _Run, evaluator: Evaluator, nominal_loss: float, learner: Learner, bar: tqdm
+    ):
+        self._run, self._evaluator, self._nominal_loss = run, evaluator, nominal_loss
+        self._epochs, self._bar = learner.planned_epochs, bar
+        self._metrics_path = run.folder / METRICS_FILE
+        with self._metrics_path.open("w", encoding="utf-8") as f:  # rewritten from the
+            for row in learner.history:  # checkpoint's history
+                f.write(dumps_strict(row) + "\n")
+        self._visited_path = run.folder / VISITED_FILE
+        self._visited = VisitedTransitions()
+        if run.resume and self._visited_path.exists():
+            self._visited = VisitedTransitions.load(self._visited_path)
+            self._visited.truncate(min(learner.epoch, self._visited.num_epochs))
+
+    def __call__(self, learner: Learner, metrics: dict[str, float]) -> bool | None:
+        epochs, every = self._epochs, self._run.config.evaluation.every
+        metrics["normalised_batch_loss"] = metrics["batch_loss"] / self._nominal_loss
+        if learner.epoch % every == 0 or learner.epoch in (1, epochs) or epochs <= every:
+            heldout = self._evaluator.mean_loss("learned", learner.theta)
+            metrics["heldout_normalised"] = heldout / self._nominal_loss
+        with self._metrics_path.open("a", encoding="utf-8") as f:
+            f.write(dumps_strict(metrics) + "\n")
+        callback = self._run.callback
+        stop = callback is not None and callback(learner, metrics) is False
+        self._visited.add(learner.last_batch)
+        if learner.epoch % VISITED_SAVE_EVERY == 0 or learner.epoch == epochs or stop:
+            self._visited.save(self._visited_path)  # ~50 ms for 100,000 rows: not every epoch
+        self._bar.update(1)
+        self._bar.set_postfix(loss=f"{metrics['normalised_batch_loss']:.3g}")
+        return False if stop else None
+
+
+def _train(
+    run: _Run, learner: Learner, evaluator: Evaluator, nominal_loss: float, progress: bool
+) -> None:
+    """Train to the learner's planned epochs, recording each (:class:`_EpochRecorder`)."""
+    epochs = learner.planned_epochs
     bar = tqdm(
         total=epochs,
         initial=learner.epoch,
-        desc=f"{config.learner}",
+        desc=run.config.learner_name,
         disable=not progress,
         unit="epoch",
         dynamic_ncols=True,
     )
-
-    def callback(lr: Learner, metrics: dict[str, float]) -> bool | None:
-        metrics["normalised_batch_loss"] = metrics["batch_loss"] / nominal_loss
-        if lr.epoch % every == 0 or lr.epoch in (1, epochs) or epochs <= every:
-            metrics["heldout_normalised"] = evaluator.mean_loss("learned", lr.theta) / nominal_loss
-        with metrics_path.open("a", encoding="utf-8") as f:
-            f.write(dumps_strict(metrics) + "\n")
-        stop = user_callback is not None and user_callback(lr, metrics) is False
-        visited.add(lr.last_batch)
-        if lr.epoch % VISITED_SAVE_EVERY == 0 or lr.epoch == epochs or stop:
-            visited.save(visited_path)  # ~50 ms for 100,000 rows: not every epoch
-        bar.update(1)
-        bar.set_postfix(loss=f"{metrics['normalised_batch_loss']:.3g}")
-        return False if stop else None
-
     learner.learn(
         epochs,
-        callback=callback,
-        checkpoint_path=checkpoint,
-        checkpoint_every=config.checkpoint_every,
+        callback=_EpochRecorder(run, evaluator, nominal_loss, learner, bar),
+        checkpoint_path=run.folder / CHECKPOINT_FILE,
+        checkpoint_every=run.config.checkpoint_every,
     )
     bar.close()
 
+
+def _measure(run: _Run, learner: Learner, evaluator: Evaluator, start: float) -> RunResult:
+    """The trained correction's held-out losses, tracking runs and (for a linear basis)
+    the persistency of excitation of the basis under X x V (one block of P's Hessian);
+    ``start``: the run's start (``time.perf_counter()``)."""
+    problem, config = run.problem, run.config
     losses = evaluator.evaluate(learner.theta)
     tracking = track_all(problem, learner.theta, config.tracking)
     excitation = None
     if isinstance(problem.parameterization, LinearCorrection):
-        # Persistency of excitation of the basis under X x V (one block of the Hessian of P).
         excitation = excitation_of_distribution(
             problem.parameterization,
             problem.state_box,
@@ -282,30 +314,37 @@ def _train_and_evaluate(
             np.random.default_rng(config.evaluation.seed),
             v_radius=problem.virtual_input_radius,
         )
-    result = RunResult(
-        run_dir,
+    history = learner.history
+    return RunResult(
+        run.folder,
         losses,
         tracking,
         time.perf_counter() - start,
-        transitions=sum(int(h["transitions"]) for h in learner.history),
-        divergences=sum(int(h["diverged"]) for h in learner.history),
+        transitions=sum(int(h["transitions"]) for h in history),
+        divergences=sum(int(h["diverged"]) for h in history),
         excitation=excitation,
         tracking_outputs=problem.factory.tracking_outputs,
         effort_limits=problem.factory.effort_limits,
-        steps_at_effort_limit=sum(int(h.get("at_effort_limit", 0)) for h in learner.history),
+        steps_at_effort_limit=sum(int(h.get("at_effort_limit", 0)) for h in history),
     )
+
+
+def _write_figures(
+    run: _Run, learner: Learner, result: RunResult, nominal_loss: float, render: bool
+) -> None:
+    """The run folder's figures (learning curve, tracking, diagrams) and evaluation.json."""
+    config, figures = run.config, run.folder / "figures"
     plot_learning_curve(
         learner.history,
         nominal_loss,
-        run_dir / "figures" / "learning_curve.png",
-        title=f"{config.system}, {config.learner}",
+        figures / "learning_curve.png",
+        title=f"{config.system}, {config.learner_name}",
     )
-    write_tracking_figures(problem, config, tracking, run_dir / "figures" / "tracking")
+    write_tracking_figures(run.problem, config, result.tracking, figures / "tracking")
     if render:
-        render_run_diagrams(problem, config, learner.theta, run_dir / "figures")
+        render_run_diagrams(run.problem, config, learner.theta, figures)
     summary = result.summary()
-    (run_dir / EVALUATION_FILE).write_text(dumps_strict(summary, indent=2), encoding="utf-8")
-    return result
+    (run.folder / EVALUATION_FILE).write_text(dumps_strict(summary, indent=2), encoding="utf-8")
 
 
 def write_tracking_figures(
@@ -318,8 +357,9 @@ def write_tracking_figures(
     ``<stem>_error.png`` (the paper's Fig. 2b; per period for a square wave) and, for
     plants with a 3-D position (the quadrotor), its path ``<stem>_3d.png`` (Fig. 3a)."""
     factory = problem.factory
-    title = f"{config.tracking.reference} tracking, {config.system}"
-    period = config.tracking.period if config.tracking.reference == "square-wave" else None
+    reference = config.tracking.reference
+    title = f"{reference.name} tracking, {config.system}"
+    period = reference.period if isinstance(reference, SquareWaveConfig) else None
     paths = [
         plot_tracking(
             results, stem.with_suffix(".png"), title=title, output_labels=factory.output_labels

@@ -1,0 +1,150 @@
+"""The tracking task's settings: the reference (a tagged union, one class per kind) and
+the LQR tracking law's weights.
+
+No ``from __future__ import annotations`` here: Drake's typed YAML loader reads the field
+types, which must not be strings.
+"""
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from fbl_drake import checks
+from fbl_drake.systems.corkscrew_reference import CorkscrewReference
+from fbl_drake.systems.figure_eight_reference import FigureEightReference
+from fbl_drake.systems.sinusoid_reference import SinusoidReference
+from fbl_drake.systems.square_wave_reference import SquareWaveReference
+
+
+@dataclass
+class SinusoidConfig:
+    """y_d = centre + offset + amplitude sin(frequency t) on every output.
+
+    Attributes:
+        amplitude: of the sinusoid.
+        frequency: its angular frequency (rad/s).
+        offset: added to the plant family's centre (``reference_centre``, else zero).
+    """
+
+    name: ClassVar[str] = "sinusoid"
+
+    amplitude: float = 0.5
+    frequency: float = 1.0
+    offset: float = 0.0
+
+    def validate(self, prefix: str = "") -> None:
+        """Raise ValueError naming the first bad setting (``prefix``: its path)."""
+        checks.finite(f"{prefix}amplitude", self.amplitude)
+        checks.finite(f"{prefix}frequency", self.frequency)
+        checks.finite(f"{prefix}offset", self.offset)
+
+    def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
+        """The reference system around ``centre`` (one entry per output)."""
+        return SinusoidReference(
+            relative_degree,
+            amplitude=self.amplitude,
+            frequency=self.frequency,
+            offset=centre + self.offset,
+        )
+
+
+@dataclass
+class SquareWaveConfig:
+    """Set points alternating between centre + offset - amplitude and centre + offset +
+    amplitude on every output.
+
+    Attributes:
+        amplitude: half the step between the set points.
+        offset: added to the plant family's centre (``reference_centre``, else zero).
+        period: of the square wave (s); the tracking error figure is per period.
+    """
+
+    name: ClassVar[str] = "square-wave"
+
+    amplitude: float = 0.5
+    offset: float = 0.0
+    period: float = 5.0
+
+    def validate(self, prefix: str = "") -> None:
+        """Raise ValueError naming the first bad setting (``prefix``: its path)."""
+        checks.finite(f"{prefix}amplitude", self.amplitude)
+        checks.finite(f"{prefix}offset", self.offset)
+        checks.positive(f"{prefix}period", self.period)
+
+    def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
+        """The reference system around ``centre`` (one entry per output)."""
+        offset = centre + self.offset
+        low, high = offset - self.amplitude, offset + self.amplitude
+        return SquareWaveReference(relative_degree, low=low, high=high, period=self.period)
+
+
+@dataclass
+class FigureEightConfig:
+    """The quadrotor's figure-eight (the paper's Fig. 3a; :class:`FigureEightReference`):
+    its path is fixed, it has no settings."""
+
+    name: ClassVar[str] = "figure-eight"
+
+    def validate(self, prefix: str = "") -> None:
+        """Nothing to check."""
+
+    def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
+        """The reference system (its path is absolute: ``centre`` is not used)."""
+        return FigureEightReference(relative_degree)
+
+
+@dataclass
+class CorkscrewConfig:
+    """The quadrotor's climbing helix (:class:`CorkscrewReference`): its path is fixed, it
+    has no settings."""
+
+    name: ClassVar[str] = "corkscrew"
+
+    def validate(self, prefix: str = "") -> None:
+        """Nothing to check."""
+
+    def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
+        """The reference system (its path is absolute: ``centre`` is not used)."""
+        return CorkscrewReference(relative_degree)
+
+
+#: Any reference's settings; the first is the default's.
+ReferenceConfig = SinusoidConfig | SquareWaveConfig | FigureEightConfig | CorkscrewConfig
+#: Each reference's settings class by name (``-o tracking.reference=square-wave``).
+REFERENCE_KINDS: dict[str, type] = {
+    cls.name: cls for cls in (SinusoidConfig, SquareWaveConfig, FigureEightConfig, CorkscrewConfig)
+}
+REFERENCES = tuple(REFERENCE_KINDS)
+
+
+@dataclass
+class TrackingConfig:
+    """The tracking task used by ``evaluate`` and ``track``.
+
+    Attributes:
+        reference: what to track, with its own settings: ``!SinusoidConfig {amplitude,
+            frequency, offset}``, ``!SquareWaveConfig {amplitude, offset, period}``,
+            ``!FigureEightConfig {}`` or ``!CorkscrewConfig {}`` (``-o
+            tracking.reference=square-wave`` chooses one with its defaults).
+        duration: simulated time (s).
+        initial_error: the run starts on the reference plus this offset on every output
+            (rad); 0 measures tracking alone, the paper's Fig. 2a starts off it.
+        state_cost, input_cost: LQR weights on the reference model (paper: 10 : 1).
+    """
+
+    reference: ReferenceConfig = field(default_factory=SinusoidConfig)
+    duration: float = 10.0
+    initial_error: float = 0.0
+    state_cost: float = 10.0
+    input_cost: float = 1.0
+
+    def validate(self, prefix: str = "tracking.") -> None:
+        """Raise ValueError naming the first bad setting."""
+        self.reference.validate(f"{prefix}reference.")
+        checks.positive(f"{prefix}duration", self.duration)
+        checks.finite(f"{prefix}initial_error", self.initial_error)
+        checks.positive(f"{prefix}state_cost", self.state_cost)
+        checks.positive(f"{prefix}input_cost", self.input_cost)
