@@ -208,7 +208,8 @@ def _train(args: argparse.Namespace) -> int:
         config_file = config_file or args.output / CONFIG_FILE
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    config = load_config(config_file, overrides + [f"system={args.system}"])
+    backend = _backend_overrides(args)
+    config = load_config(config_file, overrides + backend + [f"system={args.system}"])
     config = apply_overrides(config, _workers_overrides(args, config.workers.backend))
     if args.epochs is not None:
         config = with_epochs(config, args.epochs)
@@ -223,20 +224,27 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _backend_overrides(args: argparse.Namespace) -> list[str]:
+    """``workers.*`` overrides of ``--backend``, applied with the config's own overrides (so
+    that what the backend allows, ``workers.ray_address``, validates): ``--backend serial``
+    alone also sets one worker (to resume a parallel run serially)."""
+    if args.backend is None:
+        return []
+    items = [f"workers.backend={args.backend}"]
+    if args.backend == "serial" and args.workers is None:
+        items.append("workers.num_workers=1")
+    return items
+
+
 def _workers_overrides(args: argparse.Namespace, backend: str) -> list[str]:
-    """``workers.*`` overrides of ``--workers`` and ``--backend`` on a config whose backend
-    is ``backend``: ``--workers N`` (N > 1) alone selects the process backend unless the
-    config already names process or ray; ``--backend serial`` alone also sets one worker
-    (to resume a parallel run serially)."""
-    items = []
-    if args.backend is not None:
-        items.append(f"workers.backend={args.backend}")
-        if args.backend == "serial" and args.workers is None:
-            items.append("workers.num_workers=1")
-    if args.workers is not None:
-        items.append(f"workers.num_workers={args.workers}")
-        if args.backend is None and args.workers > 1 and backend == "serial":
-            items.append("workers.backend=process")
+    """``workers.*`` overrides of ``--workers`` on a config whose backend is ``backend``:
+    ``--workers N`` (N > 1) alone selects the process backend unless the config already
+    names process or ray."""
+    if args.workers is None:
+        return []
+    items = [f"workers.num_workers={args.workers}"]
+    if args.backend is None and args.workers > 1 and backend == "serial":
+        items.append("workers.backend=process")
     return items
 
 
