@@ -13,6 +13,7 @@ from pydrake.systems.framework import BasicVector_, Context, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from fbl_drake import checks
+from fbl_drake.drake_templates import InstantiateTemplate
 
 #: The 14 state entries, in order (see the class docstring of ``QuadrotorPlant_``).
 STATE_NAMES = (
@@ -261,4 +262,6 @@ def QuadrotorPlant_(T):
 
 
 #: The float instantiation: ``QuadrotorPlant(attitude="paper", params=None)``.
-QuadrotorPlant = QuadrotorPlant_[None]
+#: Every scalar type instantiated here, at once and without pydrake's stack inspection
+#: (fbl_drake.drake_templates); the first is the float one, the class users build.
+QuadrotorPlant, _, _ = InstantiateTemplate(QuadrotorPlant_, (None, AutoDiffXd, Expression))

@@ -9,6 +9,8 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.common.cpp_template import TemplateClass
 from pydrake.systems.framework import BasicVector_, Context, LeafSystem_, SystemScalarConverter
 
+from fbl_drake.drake_templates import InstantiateTemplate
+
 #: The scalar types a linearizing controller may be instantiated for.
 SCALARS = (float, AutoDiffXd)
 
@@ -98,4 +100,4 @@ def LinearizingController_(param):
 
 
 #: The float instantiation, the base of every controller in a training or tracking diagram.
-LinearizingController = LinearizingController_[float]
+LinearizingController, _ = InstantiateTemplate(LinearizingController_, [(T,) for T in SCALARS])

@@ -13,6 +13,7 @@ from pydrake.multibody.tree import MultibodyForces_
 from pydrake.systems.framework import BasicVector_, Context, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from fbl_drake.drake_templates import InstantiateTemplate
 from fbl_drake.systems.linearizing_controller import SCALARS, LinearizingController_
 
 
@@ -156,4 +157,4 @@ def MultibodyLinearizingController_(T):
 
 
 #: The float instantiation: ``MultibodyLinearizingController(model, generalized_forces=None)``.
-MultibodyLinearizingController = MultibodyLinearizingController_[None]
+MultibodyLinearizingController, _ = InstantiateTemplate(MultibodyLinearizingController_, SCALARS)
