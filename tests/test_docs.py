@@ -20,6 +20,7 @@ def test_every_module_has_a_place_in_the_api_reference():
     assert not missing, f"add to docs/api/<layer>.rst: {missing}"
 
 
+@pytest.mark.slow  # a whole Sphinx build (the API pages' coverage is checked above)
 def test_the_docs_build_without_warnings(tmp_path):
     if (
         importlib.util.find_spec("sphinx") is None

@@ -92,6 +92,7 @@ def test_meshcat_tracking(tmp_path):
     assert (tmp_path / "out" / "quadrotor" / "tracking_figure-eight_3d.png").is_file()
 
 
+@pytest.mark.slow  # the same example on the arm (its animation: tests/test_animation.py)
 def test_meshcat_tracking_of_the_arm(tmp_path):
     figures = run_example("meshcat_tracking", tmp_path, "--system", "arm")
     tracks = keyframes((tmp_path / figures["animation"]).read_text(encoding="utf-8"))

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PROBE = """
 import importlib, pathlib, sys
@@ -40,6 +42,7 @@ def test_installed_package_imports_from_anywhere(tmp_path):
     assert typed == "True"
 
 
+@pytest.mark.slow  # a pip build and install of a copy of the tree
 def test_plain_install_imports_everything_and_finds_models(tmp_path):
     # Build from a copy, so the in-tree build folder of setuptools stays out of the checkout.
     source = tmp_path / "source"

@@ -448,6 +448,7 @@ def test_train_ppo_on_the_command_line(tmp_path):
     assert float(figures["normalised_loss"]) > 0
 
 
+@pytest.mark.slow  # a bench script's smoke run (a fresh interpreter)
 def test_the_update_bench_runs_in_quick_mode(tmp_path):
     script = Path(__file__).resolve().parents[1] / "bench" / "ppo_update.py"
     result = subprocess.run(

@@ -53,19 +53,13 @@ def test_shell_scripts_parse():
 
 
 #: Each bench script's smoke run costs a fresh interpreter, the problem's build and its
-#: learners (scale.py: worker processes too): the double pendulum's stays in the default run,
-#: the others in the slow job (``pytest -m slow``, which ``.ci/run`` runs after it).
+#: learners (scale.py: worker processes too): they run in the slow job (``pytest -m slow``,
+#: which ``.ci/run`` runs after the default suite); the library they drive is tested here.
 SLOW = pytest.mark.slow
 
 
-@pytest.mark.parametrize(
-    "script",
-    [
-        "double_pendulum.py",
-        pytest.param("rbf_width.py", marks=SLOW),
-        pytest.param("scale.py", marks=SLOW),
-    ],
-)
+@SLOW
+@pytest.mark.parametrize("script", ["double_pendulum.py", "rbf_width.py", "scale.py"])
 def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
     out = _run([sys.executable, str(ROOT / "bench" / script), "--smoke"], cwd=tmp_path)
     lines = [line for line in out.splitlines() if line.strip()]
@@ -174,7 +168,7 @@ def test_quadrotor_bench_runs_in_quick_mode(tmp_path):
 @pytest.mark.parametrize(
     ("command", "names"),
     [
-        (
+        pytest.param(
             ["bench/analysis.py"],
             {
                 "gram_rank",
@@ -189,6 +183,7 @@ def test_quadrotor_bench_runs_in_quick_mode(tmp_path):
                 "default_basis",
                 "default_least_squares_normalised_loss",
             },
+            marks=SLOW,
         ),
         pytest.param(
             ["bench/basis_study.py"], {"default_basis", "poly2_optimum_normalised_loss"}, marks=SLOW
