@@ -473,6 +473,7 @@ def test_ctrl_c_stops_every_process(tmp_path):
     assert running_children(pids) == [], "worker processes outlived their parent"
 
 
+@pytest.mark.slow  # a whole `train --workers 2` process; the shutdown path: test_ctrl_c_stops_every_process
 def test_sigterm_stops_a_training_run_like_ctrl_c(tmp_path):
     """``kill PID`` of ``train --workers 2``: the run exits with 143 and its message, its
     checkpoint holds the epochs completed, and no worker process (nor the fork server)

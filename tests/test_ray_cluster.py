@@ -81,6 +81,7 @@ def cluster(tmp_path_factory):
             head.wait()
 
 
+@pytest.mark.slow  # a cluster of its own (`ray start --head`) and two runs; local Ray: test_ray_worker
 def test_train_on_an_existing_cluster_prints_the_serial_run(cluster, tmp_path):
     from test_workers_config import SMALL, figures_of, metrics_of, train
 
