@@ -6,7 +6,7 @@ step). Prints one ``name: value`` per line, then the pick:
 
     python bench/basis_study.py [--quick] [--figure study.png] [-o KEY=VALUE ...]
     python bench/basis_study.py --system quadrotor --optimum-samples 5
-    python bench/basis_study.py --system arm --workers 2 -o least_squares.rounds=1
+    python bench/basis_study.py --system arm --workers 2 -o learner.rounds=1
 
 The pick: the lowest least-squares l-bar among the bases whose tracking RMS is within 1.5 x
 the ideal controller's; a basis within 10 % of that l-bar and cheaper per step wins the tie.
