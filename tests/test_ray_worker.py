@@ -118,6 +118,7 @@ def test_a_killed_actor_is_reported_and_its_shard_rerun(local_ray, problem):
         worker.collect(theta, requests)
 
 
+@pytest.mark.slow  # two whole runs; the actors' batches equal the serial ones above
 def test_train_on_ray_prints_the_serial_run(local_ray, tmp_path):
     from test_workers_config import SMALL, figures_of, metrics_of, train
 
