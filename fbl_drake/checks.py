@@ -11,12 +11,9 @@ import math
 from collections.abc import Collection
 from numbers import Integral, Real
 
-import numpy as np
-
 __all__ = [
     "at_least",
     "finite",
-    "finite_array",
     "finite_number",
     "greater_than",
     "integer",
@@ -91,21 +88,3 @@ def one_of(name: str, value: object, choices: Collection) -> object:
     if value not in choices:
         raise ValueError(f"{name} {value!r} unknown; expected one of {tuple(choices)}")
     return value
-
-
-def finite_array(
-    name: str, value: object, shape: tuple[int | None, ...] | None = None
-) -> np.ndarray:
-    """``value`` as a float array of ``shape`` (None entries: any size), every entry finite."""
-    array = np.asarray(value, dtype=float)
-    if shape is not None and (
-        array.ndim != len(shape)
-        or any(
-            want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
-        )
-    ):
-        expected = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{name} must have shape {expected}, got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite, got non-finite entries: {array}")
-    return array

@@ -20,7 +20,6 @@ def test_accepted_values_come_back_converted():
     assert checks.at_least("epochs", 3, 1) == 3
     assert checks.integer("num_steps", np.int64(4)) == 4
     assert checks.one_of("backend", "ray", ("serial", "ray")) == "ray"
-    np.testing.assert_array_equal(checks.finite_array("x", [1, 2], (None,)), [1.0, 2.0])
 
 
 @pytest.mark.parametrize(
@@ -44,7 +43,7 @@ def test_rejected_values_name_the_setting_and_the_expectation(check, value, mess
     assert str(error.value) == message
 
 
-def test_bounds_units_choices_and_arrays():
+def test_bounds_units_and_choices():
     with pytest.raises(ValueError, match=r"^m1 must be > 0, got -1$"):
         checks.greater_than("m1", -1, 0)
     with pytest.raises(ValueError, match=r"^epochs must be >= 1, got 0$"):
@@ -53,7 +52,3 @@ def test_bounds_units_choices_and_arrays():
         checks.positive("period", 0, unit="s")
     with pytest.raises(ValueError, match=r"^backend 'gpu' unknown; expected one of \('serial',\)$"):
         checks.one_of("backend", "gpu", ["serial"])
-    with pytest.raises(ValueError, match=r"x must have shape \(any, 2\), got \(3,\)"):
-        checks.finite_array("x", np.zeros(3), (None, 2))
-    with pytest.raises(ValueError, match="x must be finite"):
-        checks.finite_array("x", [0.0, math.nan])
