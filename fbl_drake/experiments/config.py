@@ -371,7 +371,7 @@ class ExperimentConfig:
         checks.integer("num_steps", self.num_steps)
         checks.integer("checkpoint_every", self.checkpoint_every)
         checks.non_negative("rate_limit", self.rate_limit)
-        checks.finite("divergence_penalty", self.divergence_penalty)
+        checks.non_negative("divergence_penalty", self.divergence_penalty)
         checks.one_of("attitude", self.attitude, ATTITUDES)
         self._validate_variants()
         self.learner.validate()

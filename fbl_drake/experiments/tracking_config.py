@@ -38,7 +38,7 @@ class SinusoidConfig:
     def validate(self, prefix: str = "") -> None:
         """Raise ValueError naming the first bad setting (``prefix``: its path)."""
         checks.finite(f"{prefix}amplitude", self.amplitude)
-        checks.finite(f"{prefix}frequency", self.frequency)
+        checks.non_negative(f"{prefix}frequency", self.frequency, unit="rad/s")
         checks.finite(f"{prefix}offset", self.offset)
 
     def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
