@@ -21,6 +21,7 @@ import argparse
 import time
 
 import numpy as np
+from reference_loop import ReferenceLoop
 
 from fbl_drake.analysis import excitation_of_distribution
 from fbl_drake.cli import add_config_options
@@ -101,6 +102,7 @@ def main() -> None:
     parser.add_argument("--quick", "--smoke", action="store_true", help="tiny budget")
     add_config_options(parser)
     args = parser.parse_args()
+    reference_loop = ReferenceLoop(emit=emit).start()
     base = (QUICK if args.quick else []) + list(args.overrides)
     paper = QUICK_PAPER_BASIS if args.quick else PAPER_BASIS
 
@@ -154,6 +156,7 @@ def main() -> None:
     emit("default_least_squares_normalised_loss", final)
     emit("default_least_squares_transitions_to_2x_optimum", transitions)
     emit("bench_wall_s", time.perf_counter() - total)
+    reference_loop.finish()
 
 
 if __name__ == "__main__":

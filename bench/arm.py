@@ -36,6 +36,8 @@ import json
 import math
 from pathlib import Path
 
+from reference_loop import ReferenceLoop
+
 from fbl_drake.experiments.config import load_config, process_worker_overrides
 from fbl_drake.experiments.evaluation import Evaluator, track_all
 from fbl_drake.experiments.figures import plot_tracking, plot_tracking_error
@@ -112,6 +114,7 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=Path("bench_output/arm"))
     parser.add_argument("-o", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
+    reference_loop = ReferenceLoop(emit=emit).start()
     common = list(args.overrides) + process_worker_overrides(args.workers)
     overrides = {name: (QUICK[name] if args.quick else []) + common for name in QUICK}
     args.output.mkdir(parents=True, exist_ok=True)
@@ -182,6 +185,7 @@ def main() -> None:
         results, args.output / "fig2b_joints.png", title=title, output_labels=labels
     )
     print(f"figure: {error_path}\nfigure: {joints_path}")
+    reference_loop.finish()
 
 
 if __name__ == "__main__":

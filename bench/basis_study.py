@@ -26,6 +26,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from reference_loop import ReferenceLoop
 
 from fbl_drake.analysis import excitation_of_distribution
 from fbl_drake.cli import add_config_options
@@ -222,6 +223,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the analysis's samples")
     add_config_options(parser)
     args = parser.parse_args()
+    reference_loop = ReferenceLoop().start()
     candidates = CANDIDATES[args.system]
     unknown = sorted(set(args.only or ()) - set(candidates))
     if unknown:
@@ -260,6 +262,7 @@ def main() -> None:
     print(f"default_basis_least_squares_normalised_loss: {chosen.least_squares:.6g}")
     if args.figure:
         plot(rows, baselines, args.figure, args.system)
+    reference_loop.finish()
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from reference_loop import ReferenceLoop
 
 from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.config import PAPER_RBF_BASIS, load_config
@@ -78,6 +79,7 @@ def main() -> None:
     )
     add_config_options(parser)  # applied to both learners
     args = parser.parse_args()
+    reference_loop = ReferenceLoop(emit=emit).start()
     overrides = list(PAPER_RBF_BASIS) + (SMOKE if args.smoke else []) + args.overrides
     total = time.perf_counter()
 
@@ -104,6 +106,7 @@ def main() -> None:
     ):
         emit(f"tracking_ratio_{name}_to_ideal", rms / ideal if math.isfinite(rms) else math.inf)
     emit("bench_wall_s", time.perf_counter() - total)
+    reference_loop.finish()
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import timeit
 import numpy as np
 import torch
 import yaml
+from reference_loop import ReferenceLoop
 
 from fbl_drake.bases.angle_features import AngleFeatures
 from fbl_drake.bases.mlp_correction import MlpCorrection
@@ -69,6 +70,7 @@ def main() -> None:
         help="a PPOConfig setting (e.g. -o minibatch_size=625)",
     )
     args = parser.parse_args()
+    reference_loop = ReferenceLoop(emit=emit).start()
     settings = {}
     for item in args.overrides:
         key, _, value = item.partition("=")
@@ -114,6 +116,7 @@ def main() -> None:
         for suffix, timer in (("", time.perf_counter), ("_cpu", time.process_time)):
             runs = timeit.repeat(statement, timer=timer, globals=scope, number=number, repeat=10)
             emit(name.replace("_us_", f"{suffix}_us_"), 1e6 * min(runs) / number)
+    reference_loop.finish()
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from reference_loop import ReferenceLoop
 
 from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.config import load_config, process_worker_overrides
@@ -125,6 +126,7 @@ def main() -> None:
     )
     add_config_options(parser)
     args = parser.parse_args()
+    reference_loop = ReferenceLoop(emit=emit).start()
     if args.curves:
         args.output.mkdir(parents=True, exist_ok=True)
         plot_learning_curves(load_curves(args.curves), args.output / "fig3b_learning_curves.png")
@@ -202,6 +204,7 @@ def main() -> None:
     if curves:
         plot_learning_curves(curves, args.output / "fig3b_learning_curves.png")
     print(f"figures: {args.output}")
+    reference_loop.finish()
 
 
 def save_curve(path: Path, curve: list[tuple[int, float]], nominal: float) -> None:

@@ -10,6 +10,7 @@ REINFORCE and of the natural gradient (each at the paper's budget).
 import argparse
 
 import numpy as np
+from reference_loop import ReferenceLoop
 
 from fbl_drake.analysis import excitation_of_distribution
 from fbl_drake.cli import add_config_options
@@ -45,6 +46,7 @@ def main() -> None:
     parser.add_argument("--gram-samples", type=int, default=20000)
     add_config_options(parser)  # applied to every width and learner
     args = parser.parse_args()
+    reference_loop = ReferenceLoop().start()
     # The RBFs first: the smoke budget and the user's overrides set their settings.
     base = ["basis=rbf"] + (SMOKE if args.smoke else []) + list(args.overrides)
     learners = (
@@ -78,6 +80,7 @@ def main() -> None:
             key = name.replace("-", "_")
             figures[f"{tag}_{key}_normalised_loss"] = evaluator.evaluate(learner.theta).normalised
         print(format_figures(figures), flush=True)
+    reference_loop.finish()
 
 
 if __name__ == "__main__":

@@ -45,6 +45,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
+from reference_loop import ReferenceLoop
 
 from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.config import (
@@ -257,6 +258,7 @@ def main() -> None:
     )
     add_config_options(parser)
     args = parser.parse_args()
+    reference_loop = ReferenceLoop().start()
     if args.config is not None:
         parser.error("--config is not supported here; use -o KEY=VALUE")
     if args.workers < 1:
@@ -274,6 +276,7 @@ def main() -> None:
     )
     for name, value in figures.items():
         print(format_figures({name: value}), flush=True)
+    reference_loop.finish()
 
 
 if __name__ == "__main__":

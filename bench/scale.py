@@ -47,6 +47,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from reference_loop import ReferenceLoop
 
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.train_job import build_problem, format_figures
@@ -213,6 +214,7 @@ def main() -> None:
         help="also compare the project's REINFORCE with SB3 PPO (needs the gym extra)",
     )
     args = parser.parse_args()
+    reference_loop = ReferenceLoop(emit=emit).start()
     if args.repeats < 1:
         parser.error(f"--repeats must be >= 1, got {args.repeats}")
     chosen = args.cases.split(",")
@@ -244,6 +246,7 @@ def main() -> None:
         for key, value in compare(quick=args.quick).items():
             emit(key, value)
     emit("bench_wall_s", time.perf_counter() - total)
+    reference_loop.finish()
 
 
 if __name__ == "__main__":
