@@ -17,6 +17,7 @@ from fbl_drake.experiments.config import (
     load_config,
     with_epochs,
 )
+from fbl_drake.learning.divergence_stop import LearningDiverged
 from fbl_drake.learning.make_rollout_worker import BACKENDS
 
 
@@ -354,7 +355,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     Returns:
         The exit code: 0 on success, 2 for a usage, config or file error (printed to
-        stderr), 130 when interrupted by Ctrl-C, 143 when stopped by SIGTERM.
+        stderr), 3 when a training run was stopped as diverging (the message says why and
+        what to change; the checkpoint is kept), 130 when interrupted by Ctrl-C, 143 when
+        stopped by SIGTERM.
     """
     args = _parser().parse_args(argv)
     if threading.current_thread() is not threading.main_thread():
@@ -381,6 +384,9 @@ def _run(args: argparse.Namespace) -> int:
     except (ValueError, FileNotFoundError, FileExistsError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except LearningDiverged as error:
+        print(f"diverged: {error}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt as interrupt:
         terminated = isinstance(interrupt, Terminated)
         print(

@@ -35,6 +35,34 @@ def test_step_is_the_hand_computed_inverse_fisher_times_gradient():
     assert metrics2["kl"] == pytest.approx(0.5)
 
 
+def test_a_sigma_per_input_is_the_block_diagonal_fisher_step():
+    # Input i's Fisher block is G / sigma_i²: the step is the dense one on the block-diagonal
+    # F = diag(G / s1², G / s2²) with damping relative to each block's trace.
+    rng = np.random.default_rng(3)
+    psi, residual, advantage = (
+        rng.normal(size=(40, 3)),
+        rng.normal(size=(40, 2)),
+        rng.normal(size=40),
+    )
+    sigmas, damping = np.array([0.5, 2.0]), 1e-3
+    step, metrics = natural_gradient_step(psi, residual, advantage, sigmas, 0.01, damping)
+    G = psi.T @ psi / 40
+    expected, curvature = [], 0.0
+    for i, s in enumerate(sigmas):
+        g = (psi * advantage[:, None]).T @ residual[:, i] / (40 * s**2)
+        F = G / s**2
+        n = np.linalg.solve(F + damping * np.trace(F) / 3 * np.eye(3), g)
+        expected.append(n)
+        curvature += n @ F @ n
+    eta = math.sqrt(2 * 0.01 / curvature)
+    np.testing.assert_allclose(step, eta * np.concatenate(expected), rtol=1e-10)
+    assert metrics["kl"] == pytest.approx(0.01)
+    # Equal entries take the one-sigma path exactly.
+    same, _ = natural_gradient_step(psi, residual, advantage, np.array([0.7, 0.7]), 0.01, damping)
+    scalar, _ = natural_gradient_step(psi, residual, advantage, 0.7, 0.01, damping)
+    assert np.array_equal(same, scalar)
+
+
 @pytest.fixture(scope="module")
 def problem():
     return build_problem(load_config(overrides=["basis=rbf", "basis.num_functions=10"]))

@@ -252,15 +252,26 @@ def test_epochs_set_each_learners_own_budget():
 #: that differ from the class's, the basis and the reference.
 DEFAULT_RUNS = {
     ("double-pendulum", "least-squares"): ({}, PolynomialConfig(), "sinusoid"),
-    ("double-pendulum", "reinforce"): ({}, PolynomialConfig(), "sinusoid"),
-    ("double-pendulum", "ppo"): ({}, PolynomialConfig(), "sinusoid"),
-    ("double-pendulum", "natural-gradient"): ({}, PolynomialConfig(), "sinusoid"),
+    # Issue 18: the policy-gradient learners on the bases their defaults were measured on.
+    ("double-pendulum", "reinforce"): ({}, RbfConfig(), "sinusoid"),
+    ("double-pendulum", "ppo"): ({}, MlpConfig(), "sinusoid"),
+    ("double-pendulum", "natural-gradient"): ({}, RbfConfig(), "sinusoid"),
     ("quadrotor", "least-squares"): (
         {"rollouts_per_round": 250},
         PolynomialConfig(degree=3, cos_degree=None),
         "figure-eight",
     ),
-    ("quadrotor", "reinforce"): ({}, PolynomialConfig(degree=3, cos_degree=None), "figure-eight"),
+    ("quadrotor", "reinforce"): (
+        {
+            "sigma": 1.0,
+            "sigma_final": 1.0,
+            "optimizer": "sgd",
+            "learning_rate": 1e-3,
+            "antithetic": True,
+        },
+        PolynomialConfig(degree=3, cos_degree=None),
+        "figure-eight",
+    ),
     ("quadrotor", "ppo"): ({}, MlpConfig(hidden_sizes=[64, 64]), "figure-eight"),
     ("quadrotor", "natural-gradient"): (
         {},

@@ -461,3 +461,29 @@ def test_reinforce_updates_on_one_torch_thread_and_restores_the_setting(problem,
         torch.set_num_threads(before)
     assert seen == [1, 1]
     np.testing.assert_array_equal(thetas[0], thetas[1])
+
+
+def test_antithetic_requests_mirror_the_first_half_with_the_noise_negated(problem):
+    rng = np.random.default_rng(0)
+    box = problem.state_box
+    requests = RolloutRequests.sample(rng, box, 6, 4, 2, 0.5, antithetic=True)
+    np.testing.assert_array_equal(requests.x0[:3], requests.x0[3:])
+    np.testing.assert_array_equal(requests.v[:3], requests.v[3:])
+    np.testing.assert_array_equal(requests.w[:3], -requests.w[3:])
+    assert np.any(requests.w != 0)
+    with pytest.raises(ValueError, match="pairs: got 5 rollouts"):
+        RolloutRequests.sample(rng, box, 5, 4, 2, 0.5, antithetic=True)
+    with pytest.raises(ValueError, match="rollouts_per_epoch must be even"):
+        Reinforce(problem, ReinforceConfig(rollouts_per_epoch=7, antithetic=True))
+
+
+def test_antithetic_advantages_credit_each_step_against_its_pair(problem):
+    learner = Reinforce(problem, ReinforceConfig(epochs=1, rollouts_per_epoch=4, antithetic=True))
+    steps = learner.collect_rollouts().scored_steps()
+    raw = steps.advantages(normalize=False, antithetic=True)
+    loss = np.full(steps.mask.shape, np.nan)
+    loss[steps.mask] = steps.loss
+    # (l_mirror - l) / 2 at every step whose mirror was scored (all of them here).
+    expected = 0.5 * (np.concatenate([loss[2:], loss[:2]]) - loss)
+    np.testing.assert_allclose(raw, expected[steps.mask], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(raw[: len(raw) // 2], -raw[len(raw) // 2 :], atol=1e-15)

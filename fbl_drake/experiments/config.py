@@ -46,6 +46,7 @@ from fbl_drake.experiments.tracking_config import (
     SquareWaveConfig,
     TrackingConfig,
 )
+from fbl_drake.learning.divergence_stop import DivergenceStop
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
 from fbl_drake.learning.make_rollout_worker import BACKENDS
@@ -229,7 +230,17 @@ class SystemEntry:
 #: Every plant family by name, with its defaults. A config file or override still wins.
 SYSTEMS: dict[str, SystemEntry] = {
     "double-pendulum": SystemEntry(
-        DoublePendulumFactory, lambda config: {"rate_limit": config.rate_limit}
+        DoublePendulumFactory,
+        lambda config: {"rate_limit": config.rate_limit},
+        # Least squares on its basis study's pick (degree-4 polynomials, the default basis);
+        # the policy-gradient learners on the bases their defaults were measured on
+        # (issue 18: REINFORCE's Adam at 0.01 and sigma 3, tuned on the paper's 150 RBFs,
+        # took the polynomials' batch loss to 1e3-1e5 x the first epoch's in two epochs).
+        learner_bases={
+            ReinforceConfig: RbfConfig,
+            NaturalGradientConfig: RbfConfig,
+            PPOConfig: MlpConfig,
+        },
     ),
     "quadrotor": SystemEntry(
         QuadrotorFactory,
@@ -246,6 +257,14 @@ SYSTEMS: dict[str, SystemEntry] = {
             # instead of 811 on its range (the small angles make cos ~ 1 - sin²/2 nearly).
             PolynomialConfig(degree=3, cos_degree=None),
             LeastSquaresConfig(rollouts_per_round=250),
+            # REINFORCE on those 7,280 parameters (issue 18, docs/defaults.md): Adam moves
+            # every coordinate by its step whatever the gradient's size, and its defaults
+            # (0.01, sigma 3) took the held-out loss to 27 x the nominal's in 15 epochs.
+            # Plain SGD, sigma 1 and antithetic pairs (which cancel what the states'
+            # spread does to the loss): 0.85 x the nominal's after 30 epochs.
+            ReinforceConfig(
+                sigma=1.0, sigma_final=1.0, optimizer="sgd", learning_rate=1e-3, antithetic=True
+            ),
         ),
         tracking={"duration": 20.0},
         own_settings=("attitude",),
@@ -316,6 +335,8 @@ class ExperimentConfig:
         attitude: the quadrotor's attitude model, ``paper`` or ``rigid-body`` (quadrotor
             only).
         divergence_penalty: the loss a diverged rollout's failing step gets.
+        divergence_stop: when a learner gives up on a run that diverges (its loss grown by
+            orders of magnitude, or most rollouts diverged, for several epochs).
         integrator_accuracy: target accuracy of the error-controlled integrator.
         virtual_input_radius: training and held-out v_k are uniform on the ball of this
             radius (the paper: 1); it should cover the v that tracking asks for.
@@ -341,6 +362,7 @@ class ExperimentConfig:
     rate_limit: float = 0.5
     attitude: str = "paper"
     divergence_penalty: float = 100.0
+    divergence_stop: DivergenceStop = field(default_factory=DivergenceStop)
     integrator_accuracy: float = 1e-4
     virtual_input_radius: float = 1.0
     checkpoint_every: int = 1
@@ -372,6 +394,7 @@ class ExperimentConfig:
         checks.integer("checkpoint_every", self.checkpoint_every)
         checks.non_negative("rate_limit", self.rate_limit)
         checks.non_negative("divergence_penalty", self.divergence_penalty)
+        self.divergence_stop.validate()
         checks.one_of("attitude", self.attitude, ATTITUDES)
         self._validate_variants()
         self.learner.validate()

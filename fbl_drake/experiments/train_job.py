@@ -119,7 +119,9 @@ def make_learner(
     settings and the seed (``worker``: its rollout worker; None: a serial one)."""
     seed = int(np.random.SeedSequence([config.seed, 2]).generate_state(1)[0])
     entry = LEARNERS[config.learner_name]
-    return entry.learner_class(problem, config.learner, worker=worker, seed=seed)
+    return entry.learner_class(
+        problem, config.learner, worker=worker, seed=seed, divergence_stop=config.divergence_stop
+    )
 
 
 @dataclass
@@ -281,21 +283,20 @@ def _train(
 ) -> None:
     """Train to the learner's planned epochs, recording each (:class:`_EpochRecorder`)."""
     epochs = learner.planned_epochs
-    bar = tqdm(
+    with tqdm(
         total=epochs,
         initial=learner.epoch,
         desc=run.config.learner_name,
         disable=not progress,
         unit="epoch",
         dynamic_ncols=True,
-    )
-    learner.learn(
-        epochs,
-        callback=_EpochRecorder(run, evaluator, nominal_loss, learner, bar),
-        checkpoint_path=run.folder / CHECKPOINT_FILE,
-        checkpoint_every=run.config.checkpoint_every,
-    )
-    bar.close()
+    ) as bar:  # closed however learning ends, before any message about it
+        learner.learn(
+            epochs,
+            callback=_EpochRecorder(run, evaluator, nominal_loss, learner, bar),
+            checkpoint_path=run.folder / CHECKPOINT_FILE,
+            checkpoint_every=run.config.checkpoint_every,
+        )
 
 
 def _measure(run: _Run, learner: Learner, evaluator: Evaluator, start: float) -> RunResult:

@@ -15,6 +15,7 @@ import torch
 
 from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.learning.checkpoint import load_checkpoint, save_checkpoint
+from fbl_drake.learning.divergence_stop import DivergenceStop, LearningDiverged
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
 from fbl_drake.learning.rollout_requests import RolloutRequests
@@ -67,6 +68,8 @@ class Learner(abc.ABC):
         config: the learner's settings (a dataclass with ``validate()``, called first).
         worker: the rollout worker (built from ``problem`` when None).
         seed: the seed of the learner's generator.
+        divergence_stop: when :meth:`learn` gives up on a diverging run (default:
+            :class:`DivergenceStop`'s defaults; ``DivergenceStop(enabled=False)`` never).
 
     Raises:
         ValueError: if a setting is bad, or if the learner ``needs_linear_correction`` and
@@ -86,8 +89,10 @@ class Learner(abc.ABC):
         config: LearnerSettings,
         worker: RolloutWorker | None = None,
         seed: int = 0,
+        divergence_stop: DivergenceStop | None = None,
     ):
         config.validate()
+        self.divergence_stop = (divergence_stop or DivergenceStop()).validate()
         if self.needs_linear_correction and not isinstance(
             problem.parameterization, LinearCorrection
         ):
@@ -124,6 +129,10 @@ class Learner(abc.ABC):
         """Standard deviation of this epoch's exploration noise w_k (a scalar or one entry
         per input, input units)."""
 
+    def antithetic_exploration(self) -> bool:
+        """Whether batches come in mirrored pairs (:meth:`RolloutRequests.sample`)."""
+        return False
+
     def collect_rollouts(self) -> RolloutBatch:
         """Collect this epoch's batch with the current controller.
 
@@ -141,6 +150,7 @@ class Learner(abc.ABC):
             p.num_inputs,
             noise_std,
             p.virtual_input_radius,
+            antithetic=self.antithetic_exploration(),
         )
         self.behaviour_theta = self.theta.copy()
         self.behaviour_noise_std = noise_std
@@ -175,39 +185,59 @@ class Learner(abc.ABC):
         if checkpoint_every < 1:
             raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
         while self.epoch < epochs:
-            start = time.perf_counter()
-            batch = self.last_batch = self.collect_rollouts()
-            collected = time.perf_counter()
-            metrics = self.update(batch)
-            done = time.perf_counter()
-            if not np.all(np.isfinite(self.theta)):
-                raise FloatingPointError(
-                    f"{self.name} produced non-finite theta at epoch {self.epoch}"
-                )
-            self.epoch += 1
-            losses = batch.loss[batch.valid]
-            metrics = {
-                "epoch": self.epoch,
-                "batch_loss": float(losses.mean()) if losses.size else math.inf,
-                "rollouts": batch.num_rollouts,
-                "transitions": batch.num_transitions,
-                "diverged": int(batch.diverged.sum()),
-                "regularized": int(batch.regularized.sum()),
-                "at_effort_limit": self._steps_at_effort_limit(batch),
-                "time_simulation_s": collected - start,
-                "time_update_s": done - collected,
-                **metrics,
-            }
+            metrics = self._run_epoch()
             self.history.append(metrics)
             # The callback may add metrics to this epoch's row; the checkpoint then holds them.
             stop = callback is not None and callback(self, metrics) is False
+            diverged = self.divergence_stop.reason(self.history)
             if checkpoint_path is not None and (
-                self.epoch % checkpoint_every == 0 or self.epoch == epochs or stop
+                self.epoch % checkpoint_every == 0 or self.epoch == epochs or stop or diverged
             ):
                 self.save(checkpoint_path)
+            if diverged:
+                raise LearningDiverged(self._divergence_message(diverged, checkpoint_path))
             if stop:
                 break
         return self.history
+
+    def _run_epoch(self) -> dict[str, float]:
+        """Collect one batch, update theta from it; the epoch's metrics."""
+        start = time.perf_counter()
+        batch = self.last_batch = self.collect_rollouts()
+        collected = time.perf_counter()
+        metrics = self.update(batch)
+        done = time.perf_counter()
+        if not np.all(np.isfinite(self.theta)):
+            raise FloatingPointError(f"{self.name} produced non-finite theta at epoch {self.epoch}")
+        self.epoch += 1
+        losses = batch.loss[batch.valid]
+        return {
+            "epoch": self.epoch,
+            "batch_loss": float(losses.mean()) if losses.size else math.inf,
+            "rollouts": batch.num_rollouts,
+            "transitions": batch.num_transitions,
+            "diverged": int(batch.diverged.sum()),
+            "regularized": int(batch.regularized.sum()),
+            "at_effort_limit": self._steps_at_effort_limit(batch),
+            "time_simulation_s": collected - start,
+            "time_update_s": done - collected,
+            **metrics,
+        }
+
+    def _divergence_message(self, reason: str, checkpoint_path) -> str:
+        kept = (
+            f"the checkpoint {checkpoint_path} keeps epoch {self.epoch}"
+            if checkpoint_path is not None
+            else "no checkpoint was asked for"
+        )
+        return (
+            f"{self.name} stopped at epoch {self.epoch}: {reason}. {self.divergence_advice()} "
+            f"({kept}; `divergence_stop.enabled=false` lets a run go on regardless)"
+        )
+
+    def divergence_advice(self) -> str:
+        """What to change when this learner diverges (learners name their own settings)."""
+        return "Lower the learner's step size or its exploration noise, or choose another basis."
 
     # Checkpointing -------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -89,6 +89,12 @@ class LeastSquares(Learner):
     def noise_std(self) -> np.ndarray:
         return self.config.noise_std * self.problem.input_scale
 
+    def divergence_advice(self) -> str:
+        return (
+            f"Lower learner.noise_std (now {self.config.noise_std:g}), or raise "
+            "learner.rollouts_per_round or the basis' ridge range (learner.ridge_min)."
+        )
+
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         t = batch.transitions()
         self._x = np.concatenate([self._x, t["x"]])

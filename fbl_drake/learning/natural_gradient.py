@@ -58,7 +58,7 @@ def natural_gradient_step(
     psi: np.ndarray,
     residual: np.ndarray,
     advantage: np.ndarray,
-    sigma: float,
+    sigma: float | np.ndarray,
     max_kl: float,
     damping: float,
     gram: np.ndarray | None = None,
@@ -69,7 +69,7 @@ def natural_gradient_step(
         psi: (T, D) designs psi(x_k, v_k) of the scored steps.
         residual: (T, q) u_k - u_hat_k (the exploration that was applied).
         advantage: (T,) advantages (reward minus baseline, normalised or not).
-        sigma: the policy's standard deviation.
+        sigma: the policy's standard deviation: one for every input, or one per input.
         max_kl: the step's mean KL divergence.
         damping: relative damping of G.
         gram: G = E[psi psi^T] to use (default: the batch's, psi^T psi / T).
@@ -79,13 +79,23 @@ def natural_gradient_step(
         eta, and the KL the step makes.
     """
     T, D = psi.shape
-    # g = E[A grad log pi] = E[A Psi^T (u - u_hat)] / sigma²; block i is E[A psi r_i] / sigma².
-    g = (psi * advantage[:, None]).T @ residual / (T * sigma**2)  # (D, q)
-    G = psi.T @ psi / T if gram is None else gram
-    fisher = G / sigma**2
-    damped = fisher + damping * np.trace(fisher) / D * np.eye(D)
-    n = np.linalg.solve(damped, g)  # (D, q): each output's block of F^-1 g
-    curvature = float(np.sum(n * (fisher @ n)))  # n^T F n
+    sigmas = np.broadcast_to(np.asarray(sigma, float), (residual.shape[1],))
+    if np.all(sigmas == sigmas[0]):
+        sigma = float(sigmas[0])
+        # g = E[A grad log pi] = E[A Psi^T (u - u_hat)] / sigma²; block i is E[A psi r_i] / sigma².
+        g = (psi * advantage[:, None]).T @ residual / (T * sigma**2)  # (D, q)
+        G = psi.T @ psi / T if gram is None else gram
+        fisher = G / sigma**2
+        damped = fisher + damping * np.trace(fisher) / D * np.eye(D)
+        n = np.linalg.solve(damped, g)  # (D, q): each output's block of F^-1 g
+        curvature = float(np.sum(n * (fisher @ n)))  # n^T F n
+    else:
+        # Input i's block of F is G / sigma_i², so its damped inverse times g_i is
+        # sigma_i² (G + damping tr(G)/D I)^-1 g_i.
+        g = (psi * advantage[:, None]).T @ residual / (T * sigmas**2)
+        G = psi.T @ psi / T if gram is None else gram
+        n = np.linalg.solve(G + damping * np.trace(G) / D * np.eye(D), g * sigmas**2)
+        curvature = float(np.sum(n * (G @ n) / sigmas**2))
     eta = math.sqrt(2.0 * max_kl / curvature) if curvature > 0 else 0.0
     step = (eta * n).T.ravel()
     return step, {"grad_norm": float(np.linalg.norm(g)), "eta": eta, "kl": 0.5 * eta**2 * curvature}
@@ -111,17 +121,28 @@ class NaturalGradient(Learner):
         # would also import torch's compiler stack, seconds, for nothing).
         self._gram: np.ndarray | None = None  # the running average of G
 
-    def noise_std(self) -> float:
-        """This epoch's policy sigma, on REINFORCE's schedule (:func:`sigma_at`)."""
-        return sigma_at(self.config, self.epoch, self.planned_epochs)
+    def noise_std(self) -> np.ndarray:
+        """This epoch's policy sigma per input: REINFORCE's schedule (:func:`sigma_at`)
+        times the problem's ``input_scale``."""
+        return sigma_at(self.config, self.epoch, self.planned_epochs) * self.problem.input_scale
 
     def num_rollouts(self) -> int:
         return self.config.rollouts_per_epoch
 
+    def antithetic_exploration(self) -> bool:
+        return self.config.antithetic
+
+    def divergence_advice(self) -> str:
+        c = self.config
+        return (
+            f"Lower learner.max_kl (now {c.max_kl:g}) or learner.sigma (now {c.sigma:g}), "
+            f"or raise learner.damping (now {c.damping:g})."
+        )
+
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         cfg = self.config
         steps = batch.scored_steps()
-        advantage = steps.advantages(cfg.normalize_advantages)
+        advantage = steps.advantages(cfg.normalize_advantages, cfg.antithetic)
         sigma = self.noise_std()
         psi = self.problem.parameterization.design(steps.x, steps.v)
         gram = psi.T @ psi / len(psi)
@@ -131,7 +152,7 @@ class NaturalGradient(Learner):
             psi, steps.exploration, advantage, sigma, cfg.max_kl, cfg.damping, self._gram
         )
         self.theta = self.theta + step
-        return {"sigma": sigma, **metrics}
+        return {"sigma": sigma_at(cfg, self.epoch, self.planned_epochs), **metrics}
 
     def _extra_state(self) -> dict:
         gram = None if self._gram is None else torch.from_numpy(self._gram.copy())

@@ -596,6 +596,13 @@ class PPO(Learner):
     def noise_std(self) -> np.ndarray:
         return self.sigma()
 
+    def divergence_advice(self) -> str:
+        c = self.config
+        return (
+            f"Lower learner.learning_rate (now {c.learning_rate:g}), learner.clip_range (now "
+            f"{c.clip_range:g}) or learner.sigma (now {c.sigma:g}), or set learner.target_kl."
+        )
+
     def learning_rate(self) -> float:
         """This epoch's step size for theta (``config.learning_rate_schedule``)."""
         cfg = self.config

@@ -4,6 +4,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+import numpy as np
 import torch
 
 from fbl_drake.learning.learner import Learner, torch_threads
@@ -23,12 +24,17 @@ class ReinforceConfig:
     Attributes:
         epochs: epochs to train (paper: 500).
         rollouts_per_epoch: rollouts per batch (paper: 50).
-        sigma: the policy's standard deviation at the first epoch (input units).
+        sigma: the policy's standard deviation at the first epoch, per input in units of
+            the problem's ``input_scale`` (input units when it has none; the arm's is the
+            torque of one unit of joint acceleration over a hold).
         sigma_final: its value at the last epoch (``sigma_schedule`` decides the path).
         sigma_schedule: ``constant``, ``linear`` or ``exponential``.
         optimizer: ``adam`` or ``sgd``.
         learning_rate: the optimiser's step size.
         normalize_advantages: divide advantages by their batch standard deviation.
+        antithetic: draw the rollouts in mirrored pairs (the same x_0 and v, the noise
+            negated) and credit each step against its pair's mean loss: the states' and
+            virtual inputs' share of the loss cancels (``rollouts_per_epoch`` even).
     """
 
     epochs: int = 500
@@ -39,6 +45,7 @@ class ReinforceConfig:
     optimizer: str = "adam"
     learning_rate: float = 0.01
     normalize_advantages: bool = True
+    antithetic: bool = False
 
     def validate(self) -> None:
         if self.epochs < 1:
@@ -57,6 +64,11 @@ class ReinforceConfig:
             )
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"reinforce.optimizer {self.optimizer!r} not in {OPTIMIZERS}")
+        if self.antithetic and self.rollouts_per_epoch % 2:
+            raise ValueError(
+                "reinforce.rollouts_per_epoch must be even with antithetic pairs, got "
+                f"{self.rollouts_per_epoch}"
+            )
 
 
 class SigmaSchedule(Protocol):
@@ -86,7 +98,8 @@ def sigma_at(config: SigmaSchedule, epoch: int, epochs: int) -> float:
 
 
 class Reinforce(Learner):
-    """Gaussian policy u ~ N(u_hat_theta(x, v), sigma² I); each action is credited with the
+    """Gaussian policy u ~ N(u_hat_theta(x, v), sigma² diag(s)²), s the problem's
+    ``input_scale``; each action is credited with the
     loss of its own step (l_k depends only on x_k and u_k), minus the batch's average
     (:meth:`ScoredSteps.advantages`).
 
@@ -115,8 +128,19 @@ class Reinforce(Learner):
     def num_rollouts(self) -> int:
         return self.config.rollouts_per_epoch
 
-    def noise_std(self) -> float:
-        return self.sigma()
+    def noise_std(self) -> np.ndarray:
+        return self.sigma() * self.problem.input_scale
+
+    def antithetic_exploration(self) -> bool:
+        return self.config.antithetic
+
+    def divergence_advice(self) -> str:
+        c = self.config
+        return (
+            f"Lower learner.learning_rate (now {c.learning_rate:g}) or learner.sigma (now "
+            f"{c.sigma:g}), or choose the basis its defaults were measured on "
+            "(`python -m fbl_drake config -o system=SYSTEM -o learner=reinforce` shows it)."
+        )
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         """One gradient step on the batch, on one torch thread (:func:`torch_threads`)."""
@@ -125,7 +149,7 @@ class Reinforce(Learner):
 
     def _update(self, batch: RolloutBatch) -> dict[str, float]:
         steps = batch.scored_steps()
-        advantage = steps.advantages(self.config.normalize_advantages)
+        advantage = steps.advantages(self.config.normalize_advantages, self.config.antithetic)
         param = self.problem.parameterization
         with torch.no_grad():
             self._theta_t.copy_(torch.from_numpy(self.theta))
@@ -136,7 +160,10 @@ class Reinforce(Learner):
         )
         mean = torch.from_numpy(steps.u_hat) + (delta - delta.detach())
         sigma = self.sigma()
-        log_prob = -0.5 * torch.sum((torch.from_numpy(steps.u) - mean) ** 2, dim=-1) / sigma**2
+        # Each input's residual in units of its scale (exact where the scale is 1).
+        scale2 = torch.from_numpy(self.problem.input_scale**2)
+        residual2 = (torch.from_numpy(steps.u) - mean) ** 2 / scale2
+        log_prob = -0.5 * torch.sum(residual2, dim=-1) / sigma**2
         objective = -torch.mean(torch.from_numpy(advantage) * log_prob)
         self.optimizer.zero_grad()
         objective.backward()

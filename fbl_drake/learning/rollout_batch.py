@@ -144,10 +144,24 @@ class ScoredSteps:
         """(T, q) the applied noise w_k = u_k - u_hat_k."""
         return self.u - self.u_hat
 
-    def advantages(self, normalize: bool) -> np.ndarray:
-        """Per-step credit (l_k depends only on x_k and u_k): the reward -l_k minus its
-        mean over the steps, divided by its standard deviation (+ 1e-12) if ``normalize``."""
-        advantage = -self.loss - np.mean(-self.loss)
+    def advantages(self, normalize: bool, antithetic: bool = False) -> np.ndarray:
+        """Per-step credit (l_k depends only on x_k and u_k): the reward -l_k minus a
+        baseline, divided by its standard deviation (+ 1e-12) if ``normalize``.
+
+        The baseline is the mean over the steps; with ``antithetic`` (the batch's second
+        half mirrors its first, :meth:`RolloutRequests.sample`), a step whose mirror step
+        was scored too has the pair's mean loss instead, so that what x_k and v_k do to
+        the loss cancels and only the noise's effect is credited.
+        """
+        baseline = np.full(self.mask.shape, np.mean(-self.loss))
+        if antithetic:
+            reward = np.full(self.mask.shape, np.nan)
+            reward[self.mask] = -self.loss
+            half = self.mask.shape[0] // 2
+            mirror = np.concatenate([reward[half:], reward[:half]])
+            paired = self.mask & np.isfinite(mirror)
+            baseline[paired] = 0.5 * (reward[paired] + mirror[paired])
+        advantage = -self.loss - baseline[self.mask]
         if normalize:
             advantage = advantage / (np.std(advantage) + 1e-12)
         return advantage

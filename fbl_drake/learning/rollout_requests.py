@@ -60,10 +60,28 @@ class RolloutRequests:
         num_inputs: int,
         noise_std: float | np.ndarray = 0.0,
         v_radius: float = 1.0,
+        antithetic: bool = False,
     ) -> RolloutRequests:
         """x0 ~ X (the box), v_k uniform on the ball of radius ``v_radius`` (V), w_k ~
-        N(0, noise_std²)."""
-        x0 = state_box.sample(rng, num_rollouts)
-        v = v_radius * sample_unit_ball(rng, (num_rollouts, num_steps), num_inputs)
-        w = rng.standard_normal((num_rollouts, num_steps, num_inputs)) * noise_std
-        return RolloutRequests(x0, v, w)
+        N(0, noise_std²).
+
+        With ``antithetic``, the second half of the rollouts repeats the first half's x0
+        and v with the noise negated (rollout i + R/2 is rollout i's mirror): the pair's
+        mean loss is then a baseline that the states and virtual inputs do not move
+        (:meth:`ScoredSteps.advantages`). ``num_rollouts`` must be even.
+        """
+        if not antithetic:
+            x0 = state_box.sample(rng, num_rollouts)
+            v = v_radius * sample_unit_ball(rng, (num_rollouts, num_steps), num_inputs)
+            w = rng.standard_normal((num_rollouts, num_steps, num_inputs)) * noise_std
+            return RolloutRequests(x0, v, w)
+        if num_rollouts % 2:
+            raise ValueError(f"antithetic rollouts come in pairs: got {num_rollouts} rollouts")
+        half = RolloutRequests.sample(
+            rng, state_box, num_rollouts // 2, num_steps, num_inputs, noise_std, v_radius
+        )
+        return RolloutRequests(
+            np.concatenate([half.x0, half.x0]),
+            np.concatenate([half.v, half.v]),
+            np.concatenate([half.w, -half.w]),
+        )

@@ -1,0 +1,88 @@
+"""The rule that stops a training run which has stopped learning and started diverging.
+
+A policy-gradient run with a step size or an exploration noise that does not suit its
+basis does not fail: its loss grows by orders of magnitude and its rollouts diverge, epoch
+after epoch, and it spends its whole budget that way (issue 18: REINFORCE's defaults on the
+double pendulum's polynomials went from 1.8 to 1e6 times the nominal's loss in three
+epochs). :class:`DivergenceStop` reads the metrics history after each epoch and says when
+to stop; :meth:`Learner.learn <fbl_drake.learning.learner.Learner.learn>` then writes the
+checkpoint and raises :class:`LearningDiverged` with what to change.
+"""
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from fbl_drake import checks
+
+__all__ = ["DivergenceStop", "LearningDiverged"]
+
+
+class LearningDiverged(RuntimeError):
+    """A training run stopped by its :class:`DivergenceStop`; the message says why, what
+    to change and where the checkpoint is."""
+
+
+@dataclass
+class DivergenceStop:
+    """When to stop a run that diverges.
+
+    A run stops after ``patience`` consecutive epochs in which either the batch loss was at
+    least ``loss_growth`` times the first epoch's (the loss under the starting theta, with
+    exploration), or at least ``diverged_share`` of the rollouts diverged.
+
+    Attributes:
+        enabled: False never stops.
+        loss_growth: the factor over the first epoch's batch loss that counts as diverging.
+        diverged_share: the share of diverged rollouts in an epoch that counts as diverging.
+        patience: consecutive diverging epochs before the run stops.
+    """
+
+    enabled: bool = True
+    loss_growth: float = 100.0
+    diverged_share: float = 0.5
+    patience: int = 3
+
+    def validate(self, prefix: str = "divergence_stop.") -> "DivergenceStop":
+        """Check every setting; raise ValueError naming the first bad one."""
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f"{prefix}enabled must be true or false, got {self.enabled!r}")
+        checks.greater_than(f"{prefix}loss_growth", self.loss_growth, 1.0)
+        share = checks.positive(f"{prefix}diverged_share", self.diverged_share)
+        if share > 1:
+            raise ValueError(f"{prefix}diverged_share must be in (0, 1], got {share!r}")
+        checks.integer(f"{prefix}patience", self.patience)
+        return self
+
+    def _diverging(self, row: dict[str, float], first_loss: float) -> str | None:
+        """Why one epoch counts as diverging (None if it does not)."""
+        loss, rollouts = row["batch_loss"], max(int(row["rollouts"]), 1)
+        if not math.isfinite(loss) or loss >= self.loss_growth * first_loss:
+            return f"batch loss {loss / first_loss:.3g} x the first epoch's"
+        if int(row["diverged"]) / rollouts >= self.diverged_share:
+            return f"{int(row['diverged'])} of {rollouts} rollouts diverged"
+        return None
+
+    def reason(self, history: Sequence[dict[str, float]]) -> str | None:
+        """Why the run whose metrics are ``history`` should stop now (None: go on).
+
+        Args:
+            history: the metrics of every epoch so far (``batch_loss``, ``rollouts``,
+                ``diverged``, ``epoch``), oldest first.
+        """
+        if not self.enabled or len(history) < self.patience + 1:
+            return None
+        first_loss = history[0]["batch_loss"]
+        if not (math.isfinite(first_loss) and first_loss > 0):
+            return None
+        rows = history[-self.patience :]
+        recent = [self._diverging(row, first_loss) for row in rows]
+        if any(why is None for why in recent):
+            return None
+        epochs = "; ".join(
+            f"epoch {int(row['epoch'])}: {why}" for row, why in zip(rows, recent, strict=True)
+        )
+        return (
+            f"the last {self.patience} epochs diverged (first epoch's batch loss "
+            f"{first_loss:.3g}; {epochs})"
+        )

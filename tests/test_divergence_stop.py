@@ -1,0 +1,107 @@
+"""The divergence stop: a run whose loss grows by orders of magnitude, or whose rollouts
+mostly diverge, for several epochs stops with a message and keeps its checkpoint."""
+
+import math
+
+import pytest
+import torch
+
+from fbl_drake.cli import main
+from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.train_job import build_problem, make_learner
+from fbl_drake.learning.divergence_stop import DivergenceStop, LearningDiverged
+
+#: REINFORCE's settings tuned on the 150 RBFs, on the double pendulum's degree-4
+#: polynomials: the defect of issue 18 (the batch loss 1e3-1e5 x the first epoch's).
+DIVERGING = [
+    "learner=reinforce",
+    "basis=polynomial",
+    "learner.learning_rate=0.01",
+    "learner.sigma=3.0",
+    "learner.sigma_final=3.0",
+    "learner.rollouts_per_epoch=50",
+    "learner.epochs=40",
+]
+
+
+def row(epoch, loss, diverged=0, rollouts=50):
+    return {"epoch": epoch, "batch_loss": loss, "diverged": diverged, "rollouts": rollouts}
+
+
+def test_a_loss_grown_by_the_factor_for_patience_epochs_stops():
+    history = [row(1, 1.0), row(2, 150.0), row(3, 1e4), row(4, math.inf)]
+    reason = DivergenceStop().reason(history)
+    assert reason is not None
+    assert "the last 3 epochs diverged" in reason
+    assert "epoch 2: batch loss 150 x the first epoch's" in reason
+    assert "epoch 4: batch loss inf x" in reason
+
+
+def test_one_good_epoch_among_the_last_ones_keeps_the_run_going():
+    stop = DivergenceStop()
+    assert stop.reason([row(1, 1.0), row(2, 150.0), row(3, 50.0), row(4, 1e4)]) is None
+    assert stop.reason([row(1, 1.0), row(2, 150.0), row(3, 1e4)]) is None  # too few epochs
+    assert (
+        DivergenceStop(enabled=False).reason([row(k, 1e6 if k > 1 else 1) for k in (1, 2, 3, 4, 5)])
+        is None
+    )
+
+
+def test_mostly_diverged_rollouts_stop_even_when_the_loss_is_modest():
+    history = [row(1, 1.0), row(2, 2.0, diverged=25), row(3, 2.0, diverged=30), row(4, 3, 40)]
+    reason = DivergenceStop().reason(history)
+    assert reason is not None and "epoch 3: 30 of 50 rollouts diverged" in reason
+    assert DivergenceStop(diverged_share=0.9).reason(history) is None
+
+
+@pytest.mark.parametrize(
+    ("settings", "named"),
+    [
+        ({"loss_growth": 1.0}, "divergence_stop.loss_growth"),
+        ({"loss_growth": math.nan}, "divergence_stop.loss_growth"),
+        ({"diverged_share": 0.0}, "divergence_stop.diverged_share"),
+        ({"diverged_share": 1.5}, "divergence_stop.diverged_share"),
+        ({"patience": 0}, "divergence_stop.patience"),
+        ({"enabled": "maybe"}, "enabled"),
+    ],
+)
+def test_bad_settings_are_refused_by_name(settings, named):
+    with pytest.raises(ValueError, match=named):
+        DivergenceStop(**settings).validate()
+    key, value = next(iter(settings.items()))
+    with pytest.raises(ValueError, match=named):
+        load_config(overrides=[f"divergence_stop.{key}={value}"])
+
+
+def test_a_diverging_learner_stops_early_and_keeps_its_checkpoint(tmp_path):
+    config = load_config(overrides=DIVERGING)
+    learner = make_learner(config, build_problem(config))
+    checkpoint = tmp_path / "checkpoint.pt"
+    with pytest.raises(LearningDiverged, match="learner.learning_rate \\(now 0.01\\)") as stopped:
+        learner.learn(checkpoint_path=checkpoint, checkpoint_every=10)
+    assert learner.epoch < 10, "it spent its budget instead of stopping"
+    assert f"keeps epoch {learner.epoch}" in str(stopped.value)
+    saved = torch.load(checkpoint, weights_only=True)
+    assert saved["epoch"] == learner.epoch  # written at the stop, not at the last multiple
+    assert len(saved["history"]) == learner.epoch
+
+
+def test_the_stop_can_be_switched_off():
+    config = load_config(
+        overrides=[*DIVERGING, "learner.epochs=6", "divergence_stop.enabled=false"]
+    )
+    learner = make_learner(config, build_problem(config))
+    history = learner.learn()
+    assert len(history) == 6
+    assert DivergenceStop().reason(history) is not None  # it did diverge
+
+
+def test_the_command_line_says_why_and_what_to_change(tmp_path, capsys):
+    options = [item for override in DIVERGING for item in ("-o", override)]
+    code = main(["train", "double-pendulum", "--output", str(tmp_path), *options])
+    assert code == 3
+    message = capsys.readouterr().err
+    assert "diverged: reinforce stopped at epoch" in message
+    assert "Lower learner.learning_rate" in message
+    assert (tmp_path / "checkpoint.pt").exists()
+    assert (tmp_path / "metrics.jsonl").read_text().count("\n") >= 4
