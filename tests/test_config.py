@@ -283,13 +283,28 @@ DEFAULT_RUNS = {
         PolynomialConfig(degree=2, cos_degree=1),
         "square-wave",
     ),
-    ("arm", "reinforce"): ({}, MlpConfig(hidden_sizes=[128, 128]), "square-wave"),
+    ("arm", "reinforce"): (
+        {
+            "epochs": 100,
+            "rollouts_per_epoch": 1250,
+            "sigma": 1.0,
+            "sigma_final": 1.0,
+            "learning_rate": 1e-3,
+            "antithetic": True,
+        },
+        MlpConfig(hidden_sizes=[128, 128]),
+        "square-wave",
+    ),
     ("arm", "ppo"): (
         {"epochs": 100, "rollouts_per_epoch": 1250},
         MlpConfig(hidden_sizes=[128, 128]),
         "square-wave",
     ),
-    ("arm", "natural-gradient"): ({}, MlpConfig(hidden_sizes=[128, 128]), "square-wave"),
+    ("arm", "natural-gradient"): (
+        {"epochs": 100, "rollouts_per_epoch": 1250, "antithetic": True},
+        PolynomialConfig(degree=2, cos_degree=1),
+        "square-wave",
+    ),
 }
 
 

@@ -12,7 +12,7 @@ import pytest
 
 from fbl_drake.experiments.config import EvaluationConfig, load_config, with_epochs
 from fbl_drake.experiments.evaluation import Evaluator
-from fbl_drake.experiments.train_job import build_problem, make_learner
+from fbl_drake.experiments.train_job import build_problem, make_learner, run_training
 
 #: (system, learner) -> (epochs, other overrides of the short budget, normalised loss bound)
 SHORT = {
@@ -27,6 +27,8 @@ SLOW = {
     ("quadrotor", "ppo"): (60, [], 1.0),
     ("arm", "ppo"): (4, [], 1.0),
     ("arm", "least-squares"): (2, ["learner.rollouts_per_round=1500"], 0.5),
+    ("arm", "reinforce"): (4, [], 0.98),
+    ("arm", "natural-gradient"): (4, [], 0.98),
 }
 
 
@@ -61,3 +63,23 @@ def test_the_default_command_learns_over_a_short_budget(system, learner):
 @pytest.mark.parametrize(("system", "learner"), list(SLOW))
 def test_the_default_command_learns_over_a_short_budget_slow(system, learner):
     check(system, learner, *SLOW[(system, learner)])
+
+
+#: A tiny run of the main job on the quadrotor.
+TINY = [
+    "learner.epochs=1",
+    "learner.rollouts_per_epoch=4",
+    "basis.degree=1",
+    "evaluation.num_samples=20",
+    "tracking.duration=0.2",
+]
+
+
+def test_a_pair_not_found_to_learn_says_so_when_it_starts(tmp_path):
+    lines = []
+    for learner in ("natural-gradient", "reinforce"):
+        config = load_config(overrides=["system=quadrotor", f"learner={learner}", *TINY])
+        run_training(config, tmp_path / learner, progress=False, render=False, log=lines.append)
+    notes = [line for line in lines if line.startswith("note:")]
+    assert len(notes) == 1, lines  # the natural gradient's; reinforce learns there
+    assert notes[0].startswith("note: the natural gradient was not found to learn on the quad")

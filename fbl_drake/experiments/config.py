@@ -190,6 +190,8 @@ class SystemEntry:
             kind is chosen on it (a kind without one has its class's defaults).
         tracking: its defaults of TrackingConfig's settings other than the reference.
         own_settings: ExperimentConfig settings that this family alone reads.
+        caveats: what a training run with a learner is told when it starts, for the
+            learners that were not found to learn on this family (docs/defaults.md).
     """
 
     factory_class: type[PlantFactory]
@@ -202,6 +204,7 @@ class SystemEntry:
     blocks: tuple[Any, ...] = ()
     tracking: dict[str, Any] = field(default_factory=dict)
     own_settings: tuple[str, ...] = ()
+    caveats: dict[type, str] = field(default_factory=dict)
 
     def build_factory(self, config: "ExperimentConfig") -> PlantFactory:
         """The plant family with the settings of ``config``."""
@@ -268,6 +271,13 @@ SYSTEMS: dict[str, SystemEntry] = {
         ),
         tracking={"duration": 20.0},
         own_settings=("attitude",),
+        caveats={
+            NaturalGradientConfig: (
+                "the natural gradient was not found to learn on the quadrotor with any "
+                "setting tried (held-out loss 1.05-16.9 x the nominal's after 15-30 epochs; "
+                "docs/defaults.md); reinforce, ppo and least-squares do"
+            )
+        },
     ),
     "arm": SystemEntry(
         ArmFactory,
@@ -300,11 +310,30 @@ SYSTEMS: dict[str, SystemEntry] = {
         # (bench/basis_study.py --system arm, docs/analysis.md): polynomials of degree 2
         # with each cos q to the first power (l-bar 0.0111 against 0.0140 for the 150 RBFs
         # it replaces, `-o basis=rbf`, which track 1.4 x worse).
-        learner_bases={LeastSquaresConfig: PolynomialConfig},
+        # The natural gradient needs a correction linear in theta: the same polynomials.
+        learner_bases={
+            LeastSquaresConfig: PolynomialConfig,
+            NaturalGradientConfig: PolynomialConfig,
+        },
         reference=SquareWaveConfig,
         blocks=(
             MlpConfig(hidden_sizes=[128, 128]),
             PPOConfig(epochs=100, rollouts_per_epoch=1250),
+            # REINFORCE and the natural gradient on the paper's budget, in antithetic pairs,
+            # sigma 1 in the joints' own units (input_scale). Measured over 4 epochs (issue
+            # 18, docs/defaults.md): held-out loss 0.97 x the nominal's for REINFORCE on the
+            # MLP with Adam at 1e-3 (1.03 x on the polynomials; sigma 3 and Adam at 0.01,
+            # REINFORCE's own defaults: worse than the nominal), 0.96 x for the natural
+            # gradient on the polynomials.
+            ReinforceConfig(
+                epochs=100,
+                rollouts_per_epoch=1250,
+                sigma=1.0,
+                sigma_final=1.0,
+                learning_rate=1e-3,
+                antithetic=True,
+            ),
+            NaturalGradientConfig(epochs=100, rollouts_per_epoch=1250, antithetic=True),
             PolynomialConfig(degree=2),
             LeastSquaresConfig(rounds=3, rollouts_per_round=41667),
             # Square-wave set points around ArmFactory.reference_centre, period 5 s.

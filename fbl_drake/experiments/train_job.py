@@ -202,6 +202,9 @@ def run_training(
         raise FileExistsError(
             f"{run_dir} already holds a run; pass --resume or choose another --output"
         )
+    caveat = SYSTEMS[config.system].caveats.get(type(config.learner))
+    if caveat:
+        log(f"note: {caveat}")
     problem = build_problem(config)
     with build_worker(config, problem) as worker:  # before the folder: no folder on failure
         run_dir.mkdir(parents=True, exist_ok=True)
