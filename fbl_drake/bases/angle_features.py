@@ -50,6 +50,10 @@ class AngleFeatures:
         self.num_features = 2 * len(angles) + len(self.other_indices)
         self.mean = np.zeros(self.num_features)
         self.scale = np.ones(self.num_features)
+        # The same indices as slices where they are contiguous: the one-state path below
+        # then reads views instead of copying through index arrays.
+        self._angle_take = _as_slice(self.angle_indices)
+        self._other_take = _as_slice(self.other_indices)
         if state_samples is not None:
             raw = self._raw(np.asarray(state_samples, float))
             self.mean = raw.mean(axis=0)
@@ -69,11 +73,19 @@ class AngleFeatures:
             )
         if x.ndim == 1:  # one state, once per control step: the same values, in place
             k, raw = len(self.angle_indices), np.empty(self.num_features)
-            a = x[self.angle_indices]
+            a = x[self._angle_take]
             np.sin(a, out=raw[:k])
             np.cos(a, out=raw[k : 2 * k])
-            raw[2 * k :] = x[self.other_indices]
+            raw[2 * k :] = x[self._other_take]
             raw -= self.mean
             raw /= self.scale
             return raw
         return (self._raw(x) - self.mean) / self.scale
+
+
+def _as_slice(indices: np.ndarray) -> slice | np.ndarray:
+    """``indices`` as an equivalent slice if they are consecutive and increasing, else
+    themselves."""
+    if indices.size and np.array_equal(indices, np.arange(indices[0], indices[0] + indices.size)):
+        return slice(int(indices[0]), int(indices[0]) + indices.size)
+    return indices

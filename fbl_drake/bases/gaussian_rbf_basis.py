@@ -31,6 +31,8 @@ class GaussianRbfBasis(Basis):
         self.num_functions, self.num_features = centres.shape
         self._inv_two_w2 = 1.0 / (2.0 * self.width**2)
         self._centre_sq = np.sum(centres * centres, axis=1)
+        # -2 c_k: scaling by -2 is exact, so (-2 C) z is (C z) times -2 bit for bit.
+        self._minus_two_centres = -2.0 * centres
 
     @classmethod
     def from_samples(
@@ -55,8 +57,7 @@ class GaussianRbfBasis(Basis):
     def __call__(self, z: np.ndarray) -> np.ndarray:
         z = self._check(z)
         if z.ndim == 1:  # one point, once per control step: the same formula, in place
-            sq = self.centres @ z
-            sq *= -2.0
+            sq = self._minus_two_centres @ z
             sq += float(z @ z)
             sq += self._centre_sq
         else:

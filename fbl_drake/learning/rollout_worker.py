@@ -145,8 +145,11 @@ class SerialRolloutWorker(RolloutWorker):
         N = requests.num_steps
         ctx.SetTimeStateAndParametersFrom(self._default_context)
         SetPlantState(training.plant, self._plant_context, requests.x0[r])
-        training.virtual_input.SetTable(self._v_context, np.vstack([requests.v[r], pad]))
-        training.exploration_noise.SetTable(self._w_context, np.vstack([requests.w[r], pad]))
+        v, w = requests.v[r], requests.w[r]
+        if len(pad):  # requests shorter than the diagram's tables: zero rows after them
+            v, w = np.vstack([v, pad]), np.vstack([w, pad])
+        training.virtual_input.SetTable(self._v_context, v)
+        training.exploration_noise.SetTable(self._w_context, w)
         loggers = training.loggers
         for logger in loggers.values():
             logger.FindMutableLog(ctx).Clear()

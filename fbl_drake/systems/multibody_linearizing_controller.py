@@ -7,10 +7,9 @@ import threading
 from collections.abc import Callable
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import MultibodyForces_
-from pydrake.systems.framework import BasicVector_, Context, ValueProducer
+from pydrake.systems.framework import BasicVector_, Context
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from fbl_drake.drake_templates import InstantiateTemplate
@@ -47,9 +46,10 @@ def MultibodyLinearizingController_(T):
         to round-off (a test checks this), with the port names of this library, the
         actuation matrix inverted, and :meth:`CalcControl` / :meth:`CalcDecoupling` for
         use outside a diagram. The model's parameters are fixed when the block is built.
-        Each Context of the block holds its own context of the model, in a cache entry
-        that follows the input x (so outputs never go stale), and the numpy methods use
-        one model context per thread: two contexts, or two threads, never share one.
+        Every evaluation, through a port or a numpy method, first sets a context of the
+        model that belongs to the calling thread to its x, so outputs never go stale and
+        two contexts, or two threads, never share one. (A cache entry per Context did the
+        same at the cost of one more Python call per evaluation: 6 per 0.25 s rollout.)
         Scalar-convertible: ``ToAutoDiffXd()`` converts the model too (a
         ``generalized_forces`` function must then accept AutoDiffXd states, as
         :meth:`JointFriction.CalcFriction` does).
@@ -98,14 +98,6 @@ def MultibodyLinearizingController_(T):
             self._nv = nv
             self._generalized_forces = generalized_forces
             self._per_thread = threading.local()
-            self._model_at_x = self.DeclareCacheEntry(
-                "the model's context at x",
-                ValueProducer(
-                    allocate=lambda: AbstractValue.Make(self._new_model_at_state()),
-                    calc=self._calc_model_at_x,
-                ),
-                prerequisites_of_calc={self.input_port_ticket(self._x_port.get_index())},
-            )
 
         @property
         def model(self) -> MultibodyPlant:
@@ -120,9 +112,6 @@ def MultibodyLinearizingController_(T):
             self._model.SetPositionsAndVelocities(scratch.context, x)
             self._model.CalcForceElementsContribution(scratch.context, scratch.forces)
             return scratch
-
-        def _calc_model_at_x(self, context: Context, value: AbstractValue) -> None:
-            self._set_state(value.get_mutable_value(), self._x_port.Eval(context))
 
         def _thread_scratch(self, x: np.ndarray) -> _ModelAtState:
             scratch = getattr(self._per_thread, "scratch", None)
@@ -149,8 +138,7 @@ def MultibodyLinearizingController_(T):
 
         def _calc_u(self, context: Context, output: BasicVector_[T]) -> None:
             x = self._x_port.Eval(context)
-            scratch = self._model_at_x.Eval(context)
-            output.SetFromVector(self._control(scratch, x, self._v_port.Eval(context)))
+            output.SetFromVector(self.CalcControl(x, self._v_port.Eval(context)))
 
     Impl = MultibodyLinearizingControllerImpl
     return Impl
