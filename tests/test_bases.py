@@ -328,6 +328,21 @@ def test_one_state_fast_paths_equal_the_batched_forms(features, rbf, state_sampl
             np.testing.assert_allclose(one, by_design[k], rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    "angles, used", [((0, 1), None), ((2, 0), None), ((1,), (1, 3, 4)), ((3,), (0, 3, 5))]
+)
+def test_one_state_features_equal_the_batched_form_for_any_index_sets(angles, used):
+    # Contiguous index sets are read as slices on the one-state path, others as index
+    # arrays; both give the batched form's values exactly.
+    rng = np.random.default_rng(26)
+    samples = rng.normal(size=(50, 6))
+    features = AngleFeatures(6, angles, samples, feature_indices=used)
+    x = rng.normal(size=(9, 6))
+    batched = features(x)
+    for k in range(9):
+        np.testing.assert_array_equal(features(x[k]), batched[k])
+
+
 def test_polynomial_caps_keep_the_order_and_bound_each_power():
     full, capped = PolynomialBasis(3, 3), PolynomialBasis(3, 3, (3, 1, 3))
     kept = [tuple(a) for a in full.exponents if a[1] <= 1]
