@@ -6,7 +6,15 @@ times (``*_cpu_*``: this process's CPU time, the cost on an idle core of a share
     python bench/ppo_update.py            # 20 updates, 20,000 correction calls
     python bench/ppo_update.py --quick    # a few of each, to check the script runs
     python bench/ppo_update.py -o minibatch_size=625 -o optimisation_epochs=5
+    python bench/ppo_update.py -o dtype=float32   # the policy's update in float32
 """
+
+# ruff: noqa: E402
+import os
+
+# One BLAS thread unless set, as in training (bench/quadrotor.py): with OpenBLAS's default
+# threads the batched numpy forward of the behaviour correction cost 20 ms of an update.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import time

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from fbl_drake import checks
 from fbl_drake.bases.angle_features import AngleFeatures
 from fbl_drake.bases.mlp_correction import FlatMlp
 from fbl_drake.bases.parameterization import Parameterization
@@ -19,6 +20,8 @@ from fbl_drake.learning.rollout_batch import RolloutBatch, ScoredSteps
 #: ``learned``: sigma is a trained, state-independent parameter (one per input); the others
 #: are the schedules of :func:`fbl_drake.learning.reinforce.sigma_at`.
 PPO_SIGMA_SCHEDULES = ("learned", *SIGMA_SCHEDULES)
+#: The floating-point types of PPO's policy update (``PPOConfig.dtype``).
+PPO_DTYPES = {"float64": torch.float64, "float32": torch.float32}
 #: state samples drawn to standardise the value function's features.
 VALUE_FEATURE_SAMPLES = 4096
 #: the metrics of an update (NaN where a batch had no usable step).
@@ -77,6 +80,12 @@ class PPOConfig:
             policy exceeds 1.5 x this (``.inf``, the default: never).
         normalize_advantages: standardise advantages over the batch.
         value_hidden_sizes: hidden widths of the value function's tanh MLP.
+        dtype: the floating-point type of the policy's update, ``float64`` (default) or
+            ``float32``: theta, log sigma and the batch's tensors in the surrogate and its
+            gradient (the value function runs in float32 either way). The collection, the
+            advantages and the returned theta stay float64; in float32 theta is rounded to
+            it at each update. float32 runs the update about 2 x faster on the 2-core
+            machine (docs/quadrotor.md, where the learned losses of both are compared).
     """
 
     epochs: int = 2500
@@ -98,6 +107,7 @@ class PPOConfig:
     target_kl: float = math.inf
     normalize_advantages: bool = True
     value_hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    dtype: str = "float64"
 
     def __post_init__(self) -> None:
         self.validate()
@@ -148,6 +158,7 @@ class PPOConfig:
             raise ValueError(
                 f"ppo.sigma_schedule {self.sigma_schedule!r} not in {PPO_SIGMA_SCHEDULES}"
             )
+        checks.one_of("ppo.dtype", self.dtype, tuple(PPO_DTYPES))
         if not self.value_hidden_sizes or min(self.value_hidden_sizes) < 1:
             raise ValueError(
                 f"ppo.value_hidden_sizes must list one or more widths >= 1 (e.g. [64, 64]), got "
@@ -157,6 +168,11 @@ class PPOConfig:
     @property
     def learns_sigma(self) -> bool:
         return self.sigma_schedule == "learned"
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        """``dtype`` as a torch type."""
+        return PPO_DTYPES[self.dtype]
 
 
 # The loss pieces ------------------------------------------------------------------------
@@ -354,17 +370,19 @@ class ActorCritic:
         self.parameterization = parameterization
         self.config = config
         q = parameterization.num_inputs
-        self.theta = torch.tensor(np.asarray(theta, float), requires_grad=True)
+        self.dtype = dtype = config.torch_dtype
+        self.theta = torch.tensor(np.asarray(theta, float), dtype=dtype, requires_grad=True)
         scale = np.ones(q) if input_scale is None else np.asarray(input_scale, float)
-        self.log_std = torch.tensor(np.log(config.sigma * scale), requires_grad=config.learns_sigma)
+        log_std = np.log(config.sigma * scale)
+        self.log_std = torch.tensor(log_std, dtype=dtype, requires_grad=config.learns_sigma)
         self.value = ValueFunction(value_features, q, list(config.value_hidden_sizes), rng)
         policy_params = [self.theta] + ([self.log_std] if config.learns_sigma else [])
         self.policy_optimizer = torch.optim.Adam(policy_params, lr=config.learning_rate)
         self.value_optimizer = torch.optim.Adam([self.value.params], lr=config.value_learning_rate)
 
     def sigma(self) -> np.ndarray:
-        """The policy's current standard deviations (q,)."""
-        return np.exp(self.log_std.detach().numpy()).copy()
+        """The policy's current standard deviations (q,), float64."""
+        return np.exp(self.log_std.detach().numpy()).astype(float)
 
     def set_learning_rate(self, learning_rate: float) -> None:
         """Set the policy's Adam step size, and the value function's in proportion (its
@@ -407,7 +425,7 @@ class ActorCritic:
         """The passes of minibatch steps from ``theta`` (stopped early by ``target_kl``);
         returns the new theta and the update's metrics."""
         with torch.no_grad():
-            self.theta.copy_(torch.from_numpy(np.asarray(theta, float)))
+            self.theta.copy_(torch.from_numpy(np.asarray(theta, float)))  # to self.dtype
             loss_start = float(self._policy_loss(data, slice(None))[0])
         sums = {"policy_loss": 0.0, "value_loss": 0.0, "grad_norm": 0.0, "clip_fraction": 0.0}
         count, kl_stopped = 0, False
@@ -433,7 +451,7 @@ class ActorCritic:
                 optimiser_steps=count,
                 kl_stopped=int(kl_stopped),
             )
-        return self.theta.detach().numpy().copy(), metrics
+        return self.theta.detach().numpy().astype(float), metrics
 
     def _advantages(self, steps: ScoredSteps) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
         """The value function's inputs at the steps, and their GAE(lambda) advantages
@@ -468,13 +486,18 @@ class ActorCritic:
         if not self.config.learns_sigma:
             with torch.no_grad():
                 self.log_std.copy_(log_std_b)
+        log_prob_old = gaussian_log_prob(w_t, torch.zeros_like(w_t), log_std_b)  # float64
+
+        def policy_tensor(array: np.ndarray | torch.Tensor) -> torch.Tensor:
+            return torch.as_tensor(array).to(self.dtype)  # no copy in float64
+
         return UpdateData(
-            x=torch.from_numpy(steps.x),
+            x=torch.from_numpy(steps.x),  # the correction's features are computed from it
             v=torch.from_numpy(steps.v),
-            u=torch.from_numpy(steps.u),
-            offset=torch.from_numpy(offset),
-            log_prob_old=gaussian_log_prob(w_t, torch.zeros_like(w_t), log_std_b),
-            advantages=torch.from_numpy(advantages),
+            u=policy_tensor(steps.u),
+            offset=policy_tensor(offset),
+            log_prob_old=policy_tensor(log_prob_old),
+            advantages=policy_tensor(advantages),
             returns=torch.from_numpy(returns).to(self.value.dtype),
             value_inputs=value_inputs,
         )
