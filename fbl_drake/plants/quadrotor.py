@@ -14,6 +14,11 @@ from fbl_drake.plants.quadrotor_plant import (
     QuadrotorParams,
     QuadrotorPlant,
 )
+from fbl_drake.plants.quadrotor_symbolic_plant import QuadrotorSymbolicPlant
+
+#: The plant's forms: the equations in a SymbolicVectorSystem (evaluated in C++), or the
+#: Python TemplateSystem LeafSystem (a Python call per integrator stage).
+PLANT_FORMS = ("symbolic", "leaf")
 
 #: Indices of the state (see ``quadrotor_plant.STATE_NAMES``).
 POSITION, ANGLES, VELOCITY, THRUST, RATES = (0, 1, 2), (3, 4, 5), (6, 7, 8), (9, 10), (11, 12, 13)
@@ -40,6 +45,10 @@ class QuadrotorFactory(PlantFactory):
         params: the true parameters (default: m = I = 1, g = 9.81).
         rate_limit: half-width of the angular-rate ranges of X.
         thrust_rate_limit: half-width of the thrust-rate range of X.
+        plant: the plant's form, ``symbolic`` (:class:`QuadrotorSymbolicPlant`, the
+            default) or ``leaf`` (:class:`QuadrotorPlant`): the same equations, the same
+            trajectories to round-off (1e-17 relative over a batch); the symbolic form
+            simulates a PPO epoch about 1.2 x faster (docs/quadrotor.md).
     """
 
     name = "quadrotor"
@@ -57,12 +66,15 @@ class QuadrotorFactory(PlantFactory):
         params: QuadrotorParams | None = None,
         rate_limit: float = 1.0,
         thrust_rate_limit: float = 2.5,
+        plant: str = "symbolic",
     ):
         if attitude not in ATTITUDE_MODELS:
             raise ValueError(f"attitude {attitude!r} unknown; expected one of {ATTITUDE_MODELS}")
         for name, value in (("rate_limit", rate_limit), ("thrust_rate_limit", thrust_rate_limit)):
             checks.non_negative(name, value)
+        checks.one_of("quadrotor plant form", plant, PLANT_FORMS)
         self.attitude = attitude
+        self.plant_form = plant
         self._params = params or QuadrotorParams()
         self._rate_limit = float(rate_limit)
         self._thrust_rate_limit = float(thrust_rate_limit)
@@ -73,7 +85,9 @@ class QuadrotorFactory(PlantFactory):
     def nominal_params(self, scale: float) -> QuadrotorParams:
         return self._params.scaled(scale)
 
-    def make_plant(self, params: QuadrotorParams) -> QuadrotorPlant:
+    def make_plant(self, params: QuadrotorParams) -> QuadrotorSymbolicPlant | QuadrotorPlant:
+        if self.plant_form == "symbolic":
+            return QuadrotorSymbolicPlant(self.attitude, params)
         return QuadrotorPlant(attitude=self.attitude, params=params)
 
     def output_map(self, x: np.ndarray) -> np.ndarray:
