@@ -39,6 +39,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from reference_loop import ReferenceLoop
+from scale import process_cpu_s
 
 from fbl_drake.cli import add_config_options
 from fbl_drake.experiments.config import load_config, process_worker_overrides
@@ -50,6 +51,7 @@ from fbl_drake.experiments.train_job import (
     format_figures,
     make_learner,
 )
+from fbl_drake.learning.rollout_worker import RolloutWorker
 
 SCALES = (0.33, 0.6, 0.8)
 REFERENCES = ("figure_eight", "corkscrew")
@@ -80,9 +82,31 @@ def linearization_us_per_step(config_overrides: list[str], repeats: int = 2000) 
     return float(np.median(times))
 
 
+class MeteredWorker(RolloutWorker):
+    """A rollout worker that adds up the CPU seconds its collections cost: this process's
+    and its worker processes' (``/proc``, in ticks of 10 ms; summed over many epochs)."""
+
+    def __init__(self, worker: RolloutWorker):
+        self.worker = worker
+        self.pids = list(getattr(worker, "pids", []))
+        self.cpu_s = 0.0
+
+    def _cpu(self) -> float:
+        return time.process_time() + sum(process_cpu_s(pid) for pid in self.pids)
+
+    def collect(self, theta, requests):
+        before = self._cpu()
+        batch = self.worker.collect(theta, requests)
+        self.cpu_s += self._cpu() - before
+        return batch
+
+    def close(self) -> None:
+        self.worker.close()
+
+
 def train(config, every: int):
-    """Train ``config``'s learner; returns (problem, learner, evaluator, wall s, curve),
-    the curve as [(epoch, held-out mean loss)] every ``every`` epochs."""
+    """Train ``config``'s learner; returns (problem, learner, evaluator, wall s, curve,
+    simulation CPU s), the curve as [(epoch, held-out mean loss)] every ``every`` epochs."""
     problem = build_problem(config)
     evaluator = Evaluator(problem, config.evaluation)
     evaluated = 0.0
@@ -94,13 +118,13 @@ def train(config, every: int):
             curve.append((lr.epoch, evaluator.mean_loss("learned", lr.theta)))
             evaluated += time.perf_counter() - start
 
-    with build_worker(config, problem) as worker:  # config.workers: serial or processes
+    with MeteredWorker(build_worker(config, problem)) as worker:  # serial or processes
         learner = make_learner(config, problem, worker)
         curve = [(0, evaluator.mean_loss("learned", learner.theta))]
         start = time.perf_counter()  # worker start-up excluded: paid once per run
         learner.learn(callback=callback)
         wall = time.perf_counter() - start - evaluated  # training alone
-    return problem, learner, evaluator, wall, curve
+    return problem, learner, evaluator, wall, curve, worker.cpu_s
 
 
 def main() -> None:
@@ -149,7 +173,7 @@ def main() -> None:
         overrides = base + [f"nominal_scale={scale}"]
         ls_overrides = ["learner=least-squares", *overrides, *quick_ls]
         ls_config = load_config(args.config, ls_overrides)
-        problem, ls, evaluator, wall, _ = train(ls_config, every=10**9)
+        problem, ls, evaluator, wall, _, _ = train(ls_config, every=10**9)
         losses = evaluator.evaluate(ls.theta)
         emit(f"{tag}.ls_wall_s", wall)
         emit(f"{tag}.ls_normalised_loss", losses.normalised)
@@ -166,15 +190,9 @@ def main() -> None:
                 ppo_overrides.append(f"learner.epochs={args.ppo_epochs}")
             ppo_config = load_config(args.config, ppo_overrides)
             every = max(1, ppo_config.learner.epochs // 50)
-            ppo_problem, ppo, ppo_eval, ppo_wall, curve = train(ppo_config, every)
+            ppo_problem, ppo, ppo_eval, ppo_wall, curve, sim_cpu = train(ppo_config, every)
             ppo_losses = ppo_eval.evaluate(ppo.theta)
-            sim = sum(h["time_simulation_s"] for h in ppo.history)
-            emit(f"{tag}.ppo_epochs", ppo.epoch)
-            emit(f"{tag}.ppo_wall_s", ppo_wall)
-            update = sum(h["time_update_s"] for h in ppo.history)
-            emit(f"{tag}.ppo_simulation_share", sim / max(ppo_wall, 1e-9))
-            emit(f"{tag}.ppo_update_share", update / max(ppo_wall, 1e-9))
-            emit(f"{tag}.ppo_s_per_epoch", ppo_wall / max(ppo.epoch, 1))
+            emit_ppo_costs(tag, ppo, ppo_wall, sim_cpu)
             emit(f"{tag}.ppo_normalised_loss", ppo_losses.normalised)
             emit(f"{tag}.ppo_gap_closed", ppo_losses.gap_closed)
             emit(f"{tag}.ppo_diverged_rollouts", sum(int(h["diverged"]) for h in ppo.history))
@@ -205,6 +223,24 @@ def main() -> None:
         plot_learning_curves(curves, args.output / "fig3b_learning_curves.png")
     print(f"figures: {args.output}")
     reference_loop.finish()
+
+
+def emit_ppo_costs(tag: str, ppo, wall: float, simulation_cpu_s: float) -> None:
+    """PPO's wall time, per epoch, its split between simulation (rollout collection) and
+    update, and the simulation's CPU per transition (every process's, so on two workers
+    about twice the wall per transition)."""
+    epochs = max(ppo.epoch, 1)
+    sim = sum(h["time_simulation_s"] for h in ppo.history)
+    update = sum(h["time_update_s"] for h in ppo.history)
+    transitions = sum(int(h["transitions"]) for h in ppo.history)
+    emit(f"{tag}.ppo_epochs", ppo.epoch)
+    emit(f"{tag}.ppo_wall_s", wall)
+    emit(f"{tag}.ppo_simulation_share", sim / max(wall, 1e-9))
+    emit(f"{tag}.ppo_update_share", update / max(wall, 1e-9))
+    emit(f"{tag}.ppo_s_per_epoch", wall / epochs)
+    emit(f"{tag}.ppo_simulation_s_per_epoch", sim / epochs)
+    emit(f"{tag}.ppo_update_s_per_epoch", update / epochs)
+    emit(f"{tag}.ppo_cpu_ms_per_transition", 1e3 * simulation_cpu_s / max(transitions, 1))
 
 
 def save_curve(path: Path, curve: list[tuple[int, float]], nominal: float) -> None:

@@ -246,6 +246,9 @@ SYSTEMS: dict[str, SystemEntry] = {
             # instead of 811 on its range (the small angles make cos ~ 1 - sin²/2 nearly).
             PolynomialConfig(degree=3, cos_degree=None),
             LeastSquaresConfig(rollouts_per_round=250),
+            # PPO's update in float32: 1.4 x faster; the held-out loss after 200 epochs on
+            # seeds 0-2 within the seeds' spread of float64's (docs/quadrotor.md).
+            PPOConfig(dtype="float32"),
         ),
         tracking={"duration": 20.0},
         own_settings=("attitude",),
