@@ -84,7 +84,7 @@ class PPOConfig:
             ``float32``: theta, log sigma and the batch's tensors in the surrogate and its
             gradient (the value function runs in float32 either way). The collection, the
             advantages and the returned theta stay float64; in float32 theta is rounded to
-            it at each update. float32 runs the update about 2 x faster on the 2-core
+            it at each update. float32 runs the update about 1.4 x faster on the 2-core
             machine (docs/quadrotor.md, where the learned losses of both are compared).
     """
 
