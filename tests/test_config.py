@@ -272,7 +272,7 @@ DEFAULT_RUNS = {
         PolynomialConfig(degree=3, cos_degree=None),
         "figure-eight",
     ),
-    ("quadrotor", "ppo"): ({}, MlpConfig(hidden_sizes=[64, 64]), "figure-eight"),
+    ("quadrotor", "ppo"): ({"dtype": "float32"}, MlpConfig(hidden_sizes=[64, 64]), "figure-eight"),
     ("quadrotor", "natural-gradient"): (
         {},
         PolynomialConfig(degree=3, cos_degree=None),

@@ -268,6 +268,9 @@ SYSTEMS: dict[str, SystemEntry] = {
             ReinforceConfig(
                 sigma=1.0, sigma_final=1.0, optimizer="sgd", learning_rate=1e-3, antithetic=True
             ),
+            # PPO's update in float32: 1.4 x faster; the held-out loss after 200 epochs on
+            # seeds 0-2 within the seeds' spread of float64's (docs/quadrotor.md).
+            PPOConfig(dtype="float32"),
         ),
         tracking={"duration": 20.0},
         own_settings=("attitude",),
