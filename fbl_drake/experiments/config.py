@@ -380,6 +380,8 @@ class ExperimentConfig:
         self.tracking.validate()
         self.workers.validate()
         self.arm.validate()
+        if self.system == "arm":
+            self.arm.check_hold(self.dt)
         self._validate_own_settings()
         return self
 

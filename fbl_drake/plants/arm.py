@@ -92,7 +92,8 @@ class ArmFactory(PlantFactory):
         return ArmParams().scaled(checks.positive("scale", scale))
 
     def make_plant(self, params: ArmParams) -> ArmPlant:
-        return ArmPlant(params)
+        """The simulated arm with ``params``, at ``effects.time_step`` (0: continuous)."""
+        return ArmPlant(params, self.effects.time_step)
 
     def default_state_box(self) -> StateBox:
         r = np.full(NUM_JOINTS, self._rate_limit)

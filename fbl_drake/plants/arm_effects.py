@@ -37,6 +37,10 @@ class ArmEffects:
         joint_range: X's joint angles are uniform within ``joint_range`` (rad, > 0) of
             ``ArmFactory.reference_centre``, inside the joint limits less their margin
             (``.inf``, the default: the whole range inside the limits).
+        time_step: how the arm is simulated, not what it models: the step of its discrete
+            MultibodyPlant (s, > 0; it must divide the hold period ``dt``), or 0 for the
+            continuous plant under the error-controlled integrator (:class:`ArmPlant`;
+            docs/arm.md compares the two).
     """
 
     effects: list[str] = field(
@@ -52,6 +56,7 @@ class ArmEffects:
     com_error: float = 0.01
     seed: int = 0
     joint_range: float = math.inf
+    time_step: float = 0.002
 
     EFFECTS = ("actuator_lag", "springs", "friction", "inertial_errors")
 
@@ -80,11 +85,32 @@ class ArmEffects:
                 f"arm.joint_range must be > 0 (rad; .inf for the whole joint range), got "
                 f"{self.joint_range}"
             )
+        if not (math.isfinite(self.time_step) and self.time_step >= 0):
+            raise ValueError(
+                f"arm.time_step must be finite and >= 0 (s; 0 for the continuous plant), got "
+                f"{self.time_step}"
+            )
         try:
             self.to_params()
         except ValueError as error:
             raise ValueError(str(error).replace("ArmParams.", "arm.")) from None
         return self
+
+    def check_hold(self, dt: float) -> None:
+        """Check that ``time_step`` divides the hold period ``dt`` (s): the discrete plant
+        steps at every change of the held command (0, the continuous plant, always does).
+
+        Raises:
+            ValueError: naming ``arm.time_step`` and ``dt``.
+        """
+        if self.time_step == 0:
+            return
+        steps = dt / self.time_step
+        if abs(steps - round(steps)) > 1e-9 * max(steps, 1.0) or round(steps) < 1:
+            raise ValueError(
+                f"arm.time_step {self.time_step:g} s must divide the hold period dt "
+                f"{dt:g} s (dt / time_step = {steps:.6g} is not a whole number)"
+            )
 
     def to_params(self) -> ArmParams:
         """The true arm's parameters (the inertial errors drawn from ``seed``)."""

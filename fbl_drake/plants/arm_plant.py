@@ -9,14 +9,16 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.multibody.tree import RevoluteSpring
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import FirstOrderLowPassFilter, Saturation
 
+from fbl_drake import checks
 from fbl_drake.models import model_text
 from fbl_drake.systems.joint_friction import JointFriction
 from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController
+from fbl_drake.systems.sampled_first_order_lag import SampledFirstOrderLag
 
 MODEL_FILE = "baxter_right_arm.urdf"
 #: The seven arm joints, shoulder to wrist (the order of q).
@@ -146,20 +148,39 @@ def ArmModelText(params: ArmParams) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def MakeArmModel(params: ArmParams | None = None) -> MultibodyPlant:
-    """The arm's rigid-body model as a finalized continuous MultibodyPlant: the description
-    with the inertias of ``params``, joint springs (Drake ``RevoluteSpring`` elements) and
-    gravity. Joint damping 0.7 and the effort limits come from the model file; friction
-    beyond that damping and the actuator lag are not in it (:class:`ArmPlant` adds them).
+def MakeArmModel(params: ArmParams | None = None, time_step: float = 0.0) -> MultibodyPlant:
+    """The arm's rigid-body model as a finalized MultibodyPlant: the description with the
+    inertias of ``params``, joint springs (Drake ``RevoluteSpring`` elements) and gravity.
+    Joint damping 0.7 and the effort limits come from the model file; friction beyond that
+    damping and the actuator lag are not in it (:class:`ArmPlant` adds them).
+
+    With ``time_step`` 0 (the default, the controllers' model) the plant is continuous. With
+    ``time_step`` > 0 it is the discrete plant :class:`ArmPlant` simulates: Drake's SAP
+    solver (``DiscreteContactApproximation.kSap``, which treats joint damping implicitly,
+    so the light wrist's damping time of about 1 ms does not limit the step), ``params``'
+    viscous friction added to the joints' damping (implicit with it), the joint position
+    limits removed (a discrete MultibodyPlant enforces them as constraints, the continuous
+    one ignores them: the two model the same arm) and unsampled output ports (its step is a
+    discrete update, the same instant's other discrete updates read its state before it).
 
     State x = (q, q') of the seven joints in :data:`JOINTS` order; input: joint torques.
     """
     params = params or ArmParams()
-    plant = MultibodyPlant(time_step=0.0)
+    time_step = checks.non_negative("time_step", time_step, "s")
+    plant = MultibodyPlant(time_step=time_step)
+    if time_step > 0:
+        plant.SetUseSampledOutputPorts(False)
+        plant.set_discrete_contact_approximation(DiscreteContactApproximation.kSap)
     Parser(plant).AddModelsFromString(ArmModelText(params), "urdf")
-    for joint, k, rest in zip(JOINTS, params.stiffness, params.rest_angles, strict=True):
+    for joint_name, k, rest, viscous in zip(
+        JOINTS, params.stiffness, params.rest_angles, params.viscous, strict=True
+    ):
+        joint = plant.GetJointByName(joint_name)
         if k > 0:
-            plant.AddForceElement(RevoluteSpring(plant.GetJointByName(joint), rest, k))
+            plant.AddForceElement(RevoluteSpring(joint, rest, k))
+        if time_step > 0:
+            joint.set_default_damping(joint.default_damping() + viscous)
+            joint.set_position_limits([-math.inf], [math.inf])
     plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -params.gravity])
     plant.Finalize()
     return plant
@@ -174,8 +195,9 @@ def EffortLimits(plant: MultibodyPlant) -> np.ndarray:
     return limits
 
 
-def _friction(params: ArmParams) -> JointFriction:
-    return JointFriction(params.viscous, params.coulomb, params.friction_smoothing, NUM_JOINTS)
+def _friction(params: ArmParams, viscous: bool = True) -> JointFriction:
+    b = params.viscous if viscous else 0.0
+    return JointFriction(b, params.coulomb, params.friction_smoothing, NUM_JOINTS)
 
 
 def MakeArmController(params: ArmParams) -> MultibodyLinearizingController:
@@ -188,62 +210,126 @@ def MakeArmController(params: ArmParams) -> MultibodyLinearizingController:
     )
 
 
+def CheckArmTimeStep(plant: MultibodyPlant, params: ArmParams, time_step: float) -> None:
+    """Refuse a discrete step too long for what the discrete arm applies explicitly: the
+    Coulomb ramp (slope c / epsilon, against the joint's implicit damping d) and the springs
+    (k). Semi-implicit Euler on one joint of inertia I is stable for h (c / epsilon - d) < 2 I
+    and h^2 k < 4 I; this asks for half of each, with I = M_ii at q = 0 (the wrist's, the
+    smallest, does not depend on q).
+
+    Raises:
+        ValueError: naming the joint, the term and the longest step it allows.
+    """
+    context = plant.CreateDefaultContext()
+    inertia = np.diag(plant.CalcMassMatrix(context))
+    for i, joint in enumerate(JOINTS):
+        damping = plant.GetJointByName(joint).default_damping()
+        slope = params.coulomb[i] / params.friction_smoothing - damping
+        if slope > 0 and time_step * slope >= inertia[i]:
+            raise ValueError(
+                f"time_step {time_step:g} s is too long for the Coulomb ramp of {joint} "
+                f"(c / epsilon - d = {slope:.4g} N·m·s/rad on M_ii = {inertia[i]:.3g} kg·m², "
+                f"applied explicitly): use a time_step below {inertia[i] / slope:.3g} s or a "
+                "larger friction_smoothing"
+            )
+        k = params.stiffness[i]
+        if k > 0 and time_step**2 * k >= inertia[i]:
+            raise ValueError(
+                f"time_step {time_step:g} s is too long for the spring of {joint} (k = {k:g} "
+                f"N·m/rad on M_ii = {inertia[i]:.3g} kg·m²): use a time_step below "
+                f"{math.sqrt(inertia[i] / k):.3g} s"
+            )
+
+
 class ArmPlant(Diagram):
     """The simulated arm: commanded torque u -> effort limits -> actuator lag -> rigid body.
 
     u is clipped to the description's effort limits (Drake ``Saturation``); with
     ``actuator_bandwidth`` set, the applied torque follows the clipped command through a
-    first-order lag per joint (``FirstOrderLowPassFilter``, the series-elastic actuators'
-    torque loop); friction (:class:`~fbl_drake.systems.joint_friction.JointFriction`)
-    enters the MultibodyPlant's applied generalized force.
+    first-order lag per joint (the series-elastic actuators' torque loop); friction
+    (:class:`~fbl_drake.systems.joint_friction.JointFriction`) enters the MultibodyPlant's
+    applied generalized force.
 
-    Its continuous state is (q, q') followed by the 7 applied torques when there is a lag.
-    :meth:`SetPlantState` sets it from (q, q') alone: the actuators then start at the torque
-    that keeps that motion going without acceleration (the arm's own rigid-body inverse
-    dynamics at q'' = 0, clipped to the limits), as if the arm had been moving steadily;
-    a command away from it reaches the joints only through the lag.
+    With ``time_step`` 0 the rigid body is a continuous MultibodyPlant and the lag a Drake
+    ``FirstOrderLowPassFilter``, integrated together by the simulator's error-controlled
+    integrator. With ``time_step`` h > 0 (the arm's default, ``arm.time_step``) the rigid
+    body is the discrete MultibodyPlant of :func:`MakeArmModel` (SAP, the viscous friction
+    in its implicit joint damping), the lag a
+    :class:`~fbl_drake.systems.sampled_first_order_lag.SampledFirstOrderLag` at h (exact
+    for the held command, which it reads as the command of the step just ended: Drake's
+    discrete plant cannot see a hold that changes at its own step time), and
+    ``JointFriction`` applies only the Coulomb ramp, explicitly at each step. It expects to
+    be driven by a hold whose period is a multiple of h, updated at its steps.
+
+    Its state is (q, q') followed by the actuators' (the lag's) state. :meth:`SetPlantState`
+    sets it from (q, q') alone: the actuators then start at the torque that keeps that
+    motion going without acceleration (the arm's own rigid-body inverse dynamics at q'' = 0,
+    clipped to the limits), as if the arm had been moving steadily; a command away from it
+    reaches the joints only through the lag.
 
     Ports:
         u (input): commanded joint torques, size 7.
         x (output): (q, q'), size 14.
-        torque (output): the torque the actuators apply, size 7.
+        torque (output): the torque the actuators apply (discrete: over the coming step),
+            size 7.
 
     Args:
         params: the arm's parameters (default: the description).
+        time_step: the rigid body's step, s (>= 0; 0: continuous).
+
+    Raises:
+        ValueError: if ``time_step`` is negative or too long for the explicit Coulomb
+            ramp or springs (:func:`CheckArmTimeStep`).
     """
 
-    def __init__(self, params: ArmParams | None = None):
+    def __init__(self, params: ArmParams | None = None, time_step: float = 0.0):
         super().__init__()
         self.params = params or ArmParams()
+        self.time_step = checks.non_negative("time_step", time_step, "s")
         builder = DiagramBuilder()
-        plant = builder.AddNamedSystem("arm", MakeArmModel(self.params))
+        plant = builder.AddNamedSystem("arm", MakeArmModel(self.params, self.time_step))
+        if self.time_step > 0:
+            CheckArmTimeStep(plant, self.params, self.time_step)
         self.effort_limits = EffortLimits(plant)
         limits = builder.AddNamedSystem(
             "effort_limits", Saturation(-self.effort_limits, self.effort_limits)
         )
         builder.ExportInput(limits.get_input_port(), "u")
+        self._lag = self._AddLag(builder)
         torque = limits.get_output_port()
-        self._lag = None
-        if self.params.actuator_bandwidth is not None:
-            time_constant = 1.0 / (2.0 * math.pi * self.params.actuator_bandwidth)
-            self._lag = builder.AddNamedSystem(
-                "actuator_lag", FirstOrderLowPassFilter(time_constant, NUM_JOINTS)
-            )
+        if self._lag is not None:
             builder.Connect(torque, self._lag.get_input_port())
             torque = self._lag.get_output_port()
         builder.Connect(torque, plant.get_actuation_input_port())
-        if self.params.has_friction:
-            friction = builder.AddNamedSystem("friction", _friction(self.params))
-            builder.Connect(plant.get_state_output_port(), friction.GetInputPort("x"))
-            builder.Connect(
-                friction.GetOutputPort("tau"), plant.get_applied_generalized_force_input_port()
-            )
+        self._AddFriction(builder, plant)
         builder.ExportOutput(plant.get_state_output_port(), "x")
         builder.ExportOutput(torque, "torque")
         builder.BuildInto(self)
         self.set_name("baxter_right_arm")
         self._plant = plant
         self._hold = MakeArmController(self.params.rigid_body()) if self._lag else None
+
+    def _AddLag(self, builder: DiagramBuilder):
+        """The actuators' lag (None: continuous without a lag)."""
+        bandwidth = self.params.actuator_bandwidth
+        time_constant = 0.0 if bandwidth is None else 1.0 / (2.0 * math.pi * bandwidth)
+        if self.time_step > 0:  # with no lag, it holds the command over the steps
+            lag = SampledFirstOrderLag(time_constant, self.time_step, NUM_JOINTS)
+        elif bandwidth is not None:
+            lag = FirstOrderLowPassFilter(time_constant, NUM_JOINTS)
+        else:
+            return None
+        return builder.AddNamedSystem("actuator_lag", lag)
+
+    def _AddFriction(self, builder: DiagramBuilder, plant: MultibodyPlant) -> None:
+        discrete = self.time_step > 0  # the viscous part is in the joints' damping then
+        if not (any(self.params.coulomb) if discrete else self.params.has_friction):
+            return
+        friction = builder.AddNamedSystem("friction", _friction(self.params, not discrete))
+        builder.Connect(plant.get_state_output_port(), friction.GetInputPort("x"))
+        builder.Connect(
+            friction.GetOutputPort("tau"), plant.get_applied_generalized_force_input_port()
+        )
 
     @property
     def multibody_plant(self) -> MultibodyPlant:
@@ -264,6 +350,10 @@ class ArmPlant(Diagram):
             raise ValueError(f"arm state must have {2 * NUM_JOINTS} entries, got shape {x.shape}")
         plant_context = self.GetMutableSubsystemContext(self._plant, context)
         self._plant.SetPositionsAndVelocities(plant_context, x)
-        if self._lag is not None:
-            lag_context = self.GetMutableSubsystemContext(self._lag, context)
+        if self._lag is None:
+            return
+        lag_context = self.GetMutableSubsystemContext(self._lag, context)
+        if self.time_step > 0:
+            self._lag.SetOutput(lag_context, self.HoldTorque(x))
+        else:
             self._lag.set_initial_output_value(lag_context, self.HoldTorque(x))
