@@ -20,7 +20,20 @@ system's own error (the reference chain under the same LQR law): the floor of ev
 controller's ``tracking_l2``.
 
 ``wall_s`` is PPO's training time (collection plus updates over all epochs), without the
-held-out evaluations and tracking runs of the main job (``run_wall_s``).
+held-out evaluations and tracking runs of the main job (``run_wall_s``); ``simulation_s``
+and ``update_s`` split it (``ls_`` the same for least squares).
+
+``cpu_ms_per_transition`` is the CPU time (``time.process_time`` of this process, one
+serial worker) per one-step transition of the first learner's training diagram at its
+initial correction, the median of three passes over ``--transitions`` one-step rollouts
+from X and V. ``--compare-forms`` measures the continuous plant (``arm.time_step=0``) in
+the same passes, interleaved (``cpu_ms_per_transition_continuous``), and how far the two
+forms' one-step transitions are apart on those states: ``forms_max_abs_dq`` and
+``forms_max_abs_dv`` (the largest |x_1 - x_1'| of positions and of rates under the nominal
+and ideal laws) and ``forms_nominal_loss_rel`` and ``forms_ideal_loss_rel`` (the relative
+difference of their mean one-step losses).
+
+    python bench/arm.py --quick --compare-forms   # both forms' cost and deviation
 """
 
 # ruff: noqa: E402
@@ -34,12 +47,15 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse
 import json
 import math
+import statistics
+import time
 from pathlib import Path
 
+import numpy as np
 from reference_loop import ReferenceLoop
 
-from fbl_drake.experiments.config import load_config, process_worker_overrides
-from fbl_drake.experiments.evaluation import Evaluator, track_all
+from fbl_drake.experiments.config import EvaluationConfig, load_config, process_worker_overrides
+from fbl_drake.experiments.evaluation import Evaluator, heldout_requests, track_all
 from fbl_drake.experiments.figures import plot_tracking, plot_tracking_error
 from fbl_drake.experiments.train_job import build_problem, format_figures, load_run, run_training
 from fbl_drake.plants import ArmFactory
@@ -86,8 +102,50 @@ def train(
         figures, tracking = result.summary(), result.tracking
     lines = (run_dir / "metrics.jsonl").read_text(encoding="utf-8").splitlines()
     rows = [json.loads(line) for line in lines if line.strip()]
-    training = sum(r["time_simulation_s"] + r["time_update_s"] for r in rows)
-    return figures, tracking, training
+    simulation = sum(r["time_simulation_s"] for r in rows)
+    update = sum(r["time_update_s"] for r in rows)
+    figures = {**figures, "simulation_s": simulation, "update_s": update}
+    return figures, tracking, simulation + update
+
+
+def transition_costs(
+    learner: str, overrides: list[str], num: int, compare: bool
+) -> dict[str, float]:
+    """CPU ms per one-step transition of the configured form (and, with ``compare``, of
+    the continuous one, timed interleaved), and the two forms' deviations."""
+    forms = {"": []} if not compare else {"": [], "_continuous": ["arm.time_step=0"]}
+    problems = {
+        name: build_problem(
+            load_config(overrides=["system=arm", f"learner={learner}", *overrides, *extra])
+        )
+        for name, extra in forms.items()
+    }
+    requests = heldout_requests(problems[""], EvaluationConfig(num_samples=num, seed=11))
+    workers = {name: problem.make_worker("learned") for name, problem in problems.items()}
+    times = {name: [] for name in forms}
+    for _ in range(3):  # interleaved: the machine's load moves
+        for name, worker in workers.items():
+            start = time.process_time()
+            worker.collect(None, requests)
+            times[name].append((time.process_time() - start) / num * 1e3)
+    figures = {f"cpu_ms_per_transition{name}": statistics.median(times[name]) for name in forms}
+    if compare:
+        figures.update(form_deviations(problems[""], problems["_continuous"], requests))
+    return figures
+
+
+def form_deviations(discrete, continuous, requests) -> dict[str, float]:
+    """max |x_1 - x_1'| (positions, rates) and the relative mean-loss differences of the
+    two problems' plants under the nominal and ideal laws."""
+    figures, dq, dv = {}, 0.0, 0.0
+    for controller in ("nominal", "ideal"):
+        a = discrete.make_worker(controller).collect(None, requests)
+        b = continuous.make_worker(controller).collect(None, requests)
+        delta = np.abs(a.x[:, 1] - b.x[:, 1])
+        dq, dv = max(dq, float(delta[:, :7].max())), max(dv, float(delta[:, 7:].max()))
+        loss_a, loss_b = float(a.loss.mean()), float(b.loss.mean())
+        figures[f"forms_{controller}_loss_rel"] = (loss_a - loss_b) / loss_b
+    return {"forms_max_abs_dq": dq, "forms_max_abs_dv": dv, **figures}
 
 
 def ideal_without_lag(overrides: list[str]) -> float:
@@ -112,6 +170,14 @@ def main() -> None:
         "--reuse", action="store_true", help="read finished runs in --output instead of training"
     )
     parser.add_argument("--output", type=Path, default=Path("bench_output/arm"))
+    parser.add_argument(
+        "--transitions", type=int, default=200, help="one-step rollouts timed per pass"
+    )
+    parser.add_argument(
+        "--compare-forms",
+        action="store_true",
+        help="also time the continuous plant (arm.time_step=0) and measure the deviation",
+    )
     parser.add_argument("-o", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
     reference_loop = ReferenceLoop(emit=emit).start()
@@ -123,10 +189,17 @@ def main() -> None:
     unknown = set(learners) - {"ppo", "least-squares"}
     if unknown:
         parser.error(f"--learners {sorted(unknown)} unknown; expected ppo, least-squares")
+    costs = transition_costs(
+        learners[0], overrides[learners[0]], args.transitions, args.compare_forms
+    )
+    for name, value in costs.items():
+        emit(name, value)
     results = {}
     if "ppo" in learners:
         figures, tracking, training = train("ppo", overrides["ppo"], args.output, args.reuse)
         emit("wall_s", training)
+        emit("simulation_s", figures["simulation_s"])
+        emit("update_s", figures["update_s"])
         emit("transitions", figures["transitions"])
         emit("transitions_per_s", figures["transitions"] / training if training > 0 else 0.0)
         emit("diverged_rollouts", figures["diverged_rollouts"])
@@ -156,6 +229,8 @@ def main() -> None:
             "least-squares", overrides["least-squares"], args.output, args.reuse
         )
         emit("ls_wall_s", training)
+        emit("ls_simulation_s", figures["simulation_s"])
+        emit("ls_update_s", figures["update_s"])
         emit("ls_transitions", figures["transitions"])
         emit("ls_normalised_loss", figures["normalised_loss"])
         emit("ls_gap_closed", figures["gap_closed"])
@@ -186,6 +261,9 @@ def main() -> None:
     )
     print(f"figure: {error_path}\nfigure: {joints_path}")
     reference_loop.finish()
+    for name, value in costs.items():
+        if name.startswith("cpu_ms"):  # the target is a multiple of the reference loop
+            emit(f"{name}_per_reference_loop_s", value / reference_loop.seconds)
 
 
 if __name__ == "__main__":

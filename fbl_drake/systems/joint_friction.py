@@ -23,9 +23,10 @@ class JointFriction(Diagram):
 
     Viscous friction b q' plus Coulomb friction of magnitude c, made continuous by a linear
     ramp for |q'| < epsilon so that an error-controlled integrator does not chatter at
-    velocity reversals. Built of Drake primitives (MatrixGain, Saturation, Adder), so it
-    costs no Python call per derivative evaluation. :meth:`CalcFriction` computes the same
-    torques in numpy, for a model-based controller that compensates them.
+    velocity reversals (with b = 0, the Coulomb part alone: a discrete arm has its viscous
+    friction in the joints' damping). Built of Drake primitives (MatrixGain, Saturation,
+    Adder), so it costs no Python call per derivative evaluation. :meth:`CalcFriction`
+    computes the same torques in numpy, for a model-based controller that compensates them.
 
     Ports:
         x (input): the state (q, q'), size 2n.
@@ -60,22 +61,24 @@ class JointFriction(Diagram):
         self.smoothing = float(smoothing)
         zeros = np.zeros((n, n))
         builder = DiagramBuilder()
-        # slope: -(c / epsilon) q', clipped to [-c, c]; viscous: -b q'.
+        # slope: -(c / epsilon) q', clipped to [-c, c]; viscous: -b q' (left out when b = 0).
         slope = builder.AddNamedSystem(
             "coulomb_slope", MatrixGain(np.hstack([zeros, -np.diag(self.coulomb / smoothing)]))
         )
         clip = builder.AddNamedSystem("coulomb_clip", Saturation(-self.coulomb, self.coulomb))
-        viscous_gain = builder.AddNamedSystem(
-            "viscous", MatrixGain(np.hstack([zeros, -np.diag(self.viscous)]))
-        )
-        total = builder.AddNamedSystem("total", Adder(2, n))
-        builder.ConnectInput(
-            builder.ExportInput(slope.get_input_port(), "x"), viscous_gain.get_input_port()
-        )
+        x = builder.ExportInput(slope.get_input_port(), "x")
         builder.Connect(slope.get_output_port(), clip.get_input_port())
-        builder.Connect(clip.get_output_port(), total.get_input_port(0))
-        builder.Connect(viscous_gain.get_output_port(), total.get_input_port(1))
-        builder.ExportOutput(total.get_output_port(), "tau")
+        if not np.any(self.viscous):
+            builder.ExportOutput(clip.get_output_port(), "tau")
+        else:
+            viscous_gain = builder.AddNamedSystem(
+                "viscous", MatrixGain(np.hstack([zeros, -np.diag(self.viscous)]))
+            )
+            total = builder.AddNamedSystem("total", Adder(2, n))
+            builder.ConnectInput(x, viscous_gain.get_input_port())
+            builder.Connect(clip.get_output_port(), total.get_input_port(0))
+            builder.Connect(viscous_gain.get_output_port(), total.get_input_port(1))
+            builder.ExportOutput(total.get_output_port(), "tau")
         builder.BuildInto(self)
         self.set_name("joint_friction")
         self._n = n

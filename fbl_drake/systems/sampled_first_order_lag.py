@@ -5,14 +5,42 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.symbolic import MakeVectorVariable, Variable
-from pydrake.systems.framework import Context
-from pydrake.systems.primitives import SymbolicVectorSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, InputPortIndex
+from pydrake.systems.primitives import (
+    ConstantValueSource,
+    ConstantVectorSource,
+    LinearSystem,
+    PortSwitch,
+    ZeroOrderHold,
+)
 
 from fbl_drake import checks
 
+#: The gate's period (s): it opens once, one step after the start, and never closes.
+_ONCE = 1e12
 
-class SampledFirstOrderLag(SymbolicVectorSystem):
+
+def LagMatrices(
+    time_constant: float, time_step: float, size: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C, D) of the lag's discrete LinearSystem on z = (tau(t_{n-1}), the previous
+    step's assumed mean), input u (the command of [t_{n-1}, t_n)), output the torque of
+    the coming step (see :class:`SampledFirstOrderLag`)."""
+    a = math.exp(-time_step / time_constant) if time_constant > 0 else 0.0
+    beta = 1.0 - (time_constant / time_step) * (1.0 - a)  # mean of 1 - e^(-t/T) over a step
+    eye, zero = np.eye(size), np.zeros((size, size))
+    # tau(t_n) = a tau + (1 - a) u; mean = (1 - beta) tau(t_n) + beta u;
+    # output = mean + ((1 - beta) tau + beta u - previous mean): the previous step's shortfall.
+    mean_tau, mean_u = (1.0 - beta) * a, (1.0 - beta) * (1.0 - a) + beta
+    A = np.block([[a * eye, zero], [mean_tau * eye, zero]])
+    B = np.vstack([(1.0 - a) * eye, mean_u * eye])
+    C = np.hstack([(mean_tau + 1.0 - beta) * eye, -eye])
+    D = (mean_u + beta) * eye
+    return A, B, C, D
+
+
+class SampledFirstOrderLag(Diagram):
     """tau' = (u - tau) / T per channel, stepped every h in front of a discrete plant of step h.
 
     Drake runs all discrete updates due at one instant on the state before any of them: a
@@ -30,15 +58,15 @@ class SampledFirstOrderLag(SymbolicVectorSystem):
       late within the hold and exact at its end.
 
     With T = 0 (no lag) the output is the command of the step just ended plus the previous
-    step's shortfall (a one-step-late sampler that keeps the impulse). The first step after
-    :meth:`SetOutput` outputs the set torque (the command before it is unknown), and the
-    second makes up the difference. C++ throughout (a ``SymbolicVectorSystem``).
+    step's shortfall: a one-step-late sampler that keeps the impulse. The first step after
+    :meth:`SetOutput` outputs the set torque (the command before it is unknown; a
+    ``PortSwitch`` feeds the set torque for one step, then the command), and the second
+    makes up the difference. Drake primitives throughout (:func:`LagMatrices` in a discrete
+    ``LinearSystem``), so no Python runs per step.
 
-    State: (tau(t_{n-1}), the previous step's assumed mean, started flag), size 2m + 1.
-
-    Ports (a ``SymbolicVectorSystem``'s names):
-        u0 (input): the held command, size m.
-        y0 (output): the torque over the coming step, size m.
+    Ports:
+        u (input): the held command, size m.
+        y (output): the torque over the coming step, size m.
 
     Args:
         time_constant: T, s (>= 0; 0: no lag).
@@ -52,34 +80,37 @@ class SampledFirstOrderLag(SymbolicVectorSystem):
     """
 
     def __init__(self, time_constant: float, time_step: float, size: int):
-        time_constant = checks.non_negative("time_constant", time_constant, "s")
-        time_step = checks.positive("time_step", time_step, "s")
+        super().__init__()
+        self.time_constant = checks.non_negative("time_constant", time_constant, "s")
+        self.time_step = checks.positive("time_step", time_step, "s")
         m = checks.integer("size", size)
-        a = math.exp(-time_step / time_constant) if time_constant > 0 else 0.0
-        beta = 1.0 - (time_constant / time_step) * (1.0 - a)
-        previous = MakeVectorVariable(m, "tau_previous")
-        assumed_before = MakeVectorVariable(m, "assumed_previous")
-        started = Variable("started")
-        u = MakeVectorVariable(m, "u")
-        now, assumed, output = [], [], []
-        for i in range(m):  # per channel (numpy's object arithmetic on Variables warns)
-            tau = previous[i] + started * (1.0 - a) * (u[i] - previous[i])
-            mean = tau + started * beta * (u[i] - tau)
-            shortfall = started * (previous[i] + beta * (u[i] - previous[i]) - assumed_before[i])
-            now.append(tau)
-            assumed.append(mean)
-            output.append(mean + shortfall)
-        super().__init__(
-            state=np.concatenate([previous, assumed_before, [started]]),
-            input=u,
-            dynamics=np.array([*now, *assumed, started * 0.0 + 1.0]),
-            output=np.array(output),
-            time_period=time_step,
+        builder = DiagramBuilder()
+        self._start = builder.AddNamedSystem("start_torque", ConstantVectorSource(np.zeros(m)))
+        switch = builder.AddNamedSystem("first_step", PortSwitch(m))
+        start_port, command_port = switch.DeclareInputPort("start"), switch.DeclareInputPort("u")
+        opened = builder.AddNamedSystem(
+            "command", ConstantValueSource(AbstractValue.Make(command_port.get_index()))
         )
-        self.time_constant, self.time_step, self._m = time_constant, time_step, m
+        closed = AbstractValue.Make(InputPortIndex(start_port.get_index()))
+        gate = builder.AddNamedSystem("gate", ZeroOrderHold(_ONCE, closed, self.time_step))
+        builder.Connect(opened.get_output_port(), gate.get_input_port())
+        builder.Connect(gate.get_output_port(), switch.get_port_selector_input_port())
+        builder.Connect(self._start.get_output_port(), start_port)
+        builder.ExportInput(command_port, "u")
+        self._lag = builder.AddNamedSystem(
+            "lag", LinearSystem(*LagMatrices(self.time_constant, self.time_step, m), self.time_step)
+        )
+        builder.Connect(switch.get_output_port(), self._lag.get_input_port())
+        builder.ExportOutput(self._lag.get_output_port(), "y")
+        builder.BuildInto(self)
         self.set_name("sampled_first_order_lag")
 
     def SetOutput(self, context: Context, torque: np.ndarray) -> None:
-        """Start from ``torque`` (size m): tau at the first step, and its output then."""
+        """Start from ``torque`` (size m) in this block's ``context``: tau at the first step,
+        and the output over it."""
         torque = np.asarray(torque, float)
-        context.SetDiscreteState(np.concatenate([torque, torque, [0.0]]))
+        self.GetMutableSubsystemContext(self._lag, context).SetDiscreteState(
+            np.concatenate([torque, torque])
+        )
+        start = self.GetMutableSubsystemContext(self._start, context)
+        self._start.get_mutable_source_value(start).SetFromVector(torque)
