@@ -246,7 +246,9 @@ def main() -> None:
     # controller (no law can make the arm track better than the system it linearizes to).
     results["linear"] = results.pop("linear")  # drawn last, dotted
     emit("tracking_l2_linear", results["linear"].total_l2_error())
-    config = load_config(overrides=["system=arm", *overrides["ppo"]])
+    config = load_config(
+        overrides=["system=arm", f"learner={learners[0]}", *overrides[learners[0]]]
+    )
     labels = ArmFactory.output_labels
     period = config.tracking.reference.period
     title = f"arm, square wave (period {period:g} s)"
