@@ -294,9 +294,10 @@ SYSTEMS: dict[str, SystemEntry] = {
             # on an MLP of 2 x 128 tanh; the nominal model is the description as it is.
             "nominal_scale": 1.0,
             "num_steps": 1,
-            # The description's 0.7 damping on the light wrist makes the arm stiff for
-            # explicit integration; 1e-3 moves a 0.05 s step by < 4e-4 rad/s (bench/arm.py)
-            # at 0.6x the integrator steps of 1e-4.
+            # The continuous form's (arm.time_step=0): the description's 0.7 damping on the
+            # light wrist makes it stiff for explicit integration; 1e-3 moves a 0.05 s step
+            # by < 4e-4 rad/s (bench/arm.py) at 0.6x the integrator steps of 1e-4. The
+            # discrete arm (the default) has no continuous state: it does not apply there.
             "integrator_accuracy": 1e-3,
             # LQR on the 0.5 rad square-wave steps asks for |v_i| up to about 2.7 per joint.
             "virtual_input_radius": 3.0,
