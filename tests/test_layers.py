@@ -21,6 +21,7 @@ LAYERS = {
     "fbl_drake.diagrams": 3,
     "fbl_drake.learning": 4,
     "fbl_drake.envs": 5,
+    "fbl_drake.robot": 5,
     "fbl_drake.analysis": 6,
     "fbl_drake.experiments": 7,
     "fbl_drake.cli": 7,

@@ -1,0 +1,69 @@
+"""The settings ``robot.*``: where the robot is on LCM and how the learner treats it."""
+
+from dataclasses import dataclass
+
+from fbl_drake import checks
+
+#: Drake's default LCM URL with ``ttl=0``: multicast that never leaves this machine.
+DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
+
+
+@dataclass
+class RobotConfig:
+    """A robot reached over LCM (``workers.backend: robot``, ``fbl_drake robot``,
+    ``fbl_drake control``).
+
+    Read by Drake's typed YAML loader as ``ExperimentConfig.robot`` (so this module has no
+    ``from __future__ import annotations``).
+
+    Attributes:
+        lcm_url: the LCM bus (``udpm://GROUP:PORT?ttl=0`` keeps it on this machine).
+        status_channel: the driver's status messages (Drake's iiwa driver: ``IIWA_STATUS``,
+            ``lcmt_iiwa_status`` every ``kIiwaLcmStatusPeriod`` = 5 ms).
+        command_channel: the commands the learner sends (``IIWA_COMMAND``,
+            ``lcmt_iiwa_command`` in torque-only mode).
+        driver_channel: the stand-in driver's own report (``lcmt_drake_signal``: watchdog
+            hold, joint-limit stop, refused and applied commands, its real-time rate).
+        status_wait_s: wall time without a status after which the learner says it is
+            waiting (s, > 0).
+        status_timeout_s: wall time without a status after which the learner stops, with
+            what it collected kept (s, > ``status_wait_s``).
+        safety_margin: a joint this close to its limit stops the run (rad, >= 0).
+        target_period: the exploratory motion picks a new joint target in X this often
+            (robot time, s, > 0).
+        motion_gain: the exploratory motion's LQR weight ratio (state : input, > 0).
+        log_lcm: write every message of both channels to ``lcm.log`` in the run folder,
+            in LCM's own log format (``lcm-logplayer`` replays it).
+    """
+
+    lcm_url: str = DEFAULT_LCM_URL
+    status_channel: str = "IIWA_STATUS"
+    command_channel: str = "IIWA_COMMAND"
+    driver_channel: str = "IIWA_DRIVER_STATE"
+    status_wait_s: float = 1.0
+    status_timeout_s: float = 10.0
+    safety_margin: float = 0.05
+    target_period: float = 2.0
+    motion_gain: float = 10.0
+    log_lcm: bool = True
+
+    def validate(self) -> "RobotConfig":
+        """Check the settings; raise ValueError naming the first bad one."""
+        if not (isinstance(self.lcm_url, str) and "://" in self.lcm_url):
+            raise ValueError(
+                f"robot.lcm_url must be an LCM URL such as {DEFAULT_LCM_URL!r}, got "
+                f"{self.lcm_url!r}"
+            )
+        for name in ("status_channel", "command_channel", "driver_channel"):
+            value = getattr(self, name)
+            if not (isinstance(value, str) and value):
+                raise ValueError(f"robot.{name} must be a non-empty channel name, got {value!r}")
+        for name in ("status_wait_s", "status_timeout_s", "target_period", "motion_gain"):
+            checks.positive(f"robot.{name}", getattr(self, name))
+        if not self.status_timeout_s > self.status_wait_s:
+            raise ValueError(
+                f"robot.status_timeout_s ({self.status_timeout_s}) must exceed "
+                f"robot.status_wait_s ({self.status_wait_s})"
+            )
+        checks.non_negative("robot.safety_margin", self.safety_margin, "rad")
+        return self
