@@ -36,7 +36,7 @@ class IiwaTorqueAdapter(RobotAdapter):
         message = lcmt_iiwa_status.decode(data)
         n = self.num_joints
         if message.num_joints != n:
-            raise MessageRefused(f"status num_joints is {message.num_joints}, expected {n}")
+            raise MessageRefused(f"status num_joints is {message.num_joints}, expected {n}", "size")
         q = checked_vector("status joint_position_measured", message.joint_position_measured, n)
         v = checked_vector("status joint_velocity_estimated", message.joint_velocity_estimated, n)
         torque = checked_vector("status joint_torque_measured", message.joint_torque_measured, n)

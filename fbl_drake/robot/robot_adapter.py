@@ -9,7 +9,17 @@ import numpy as np
 
 
 class MessageRefused(ValueError):
-    """A message that is refused (and counted): the reason names the bad field and value."""
+    """A message that is refused (and counted): the reason names the bad field and value.
+
+    Args:
+        reason: what is wrong, naming the field, what was expected and what came.
+        kind: the refusal's class for counting (``size``, ``non-finite``, ``limit``,
+            ``stale``).
+    """
+
+    def __init__(self, reason: str, kind: str = "malformed"):
+        super().__init__(reason)
+        self.kind = kind
 
 
 def checked_vector(field: str, values, size: int, limits: np.ndarray | None = None) -> np.ndarray:
@@ -20,16 +30,19 @@ def checked_vector(field: str, values, size: int, limits: np.ndarray | None = No
     """
     array = np.asarray(values, dtype=float)
     if array.shape != (size,):
-        raise MessageRefused(f"{field} has {array.size} entries, expected {size}")
+        raise MessageRefused(f"{field} has {array.size} entries, expected {size}", "size")
     bad = ~np.isfinite(array)
     if bad.any():
-        raise MessageRefused(f"{field}[{int(np.argmax(bad))}] is {array[bad][0]}, expected finite")
+        raise MessageRefused(
+            f"{field}[{int(np.argmax(bad))}] is {array[bad][0]}, expected finite", "non-finite"
+        )
     if limits is not None:
         over = np.abs(array) > limits * (1 + 1e-9)
         if over.any():
             i = int(np.argmax(over))
             raise MessageRefused(
-                f"{field}[{i}] = {array[i]:.6g} is beyond the effort limit +-{limits[i]:g}"
+                f"{field}[{i}] = {array[i]:.6g} is beyond the effort limit +-{limits[i]:g}",
+                "limit",
             )
     return array
 

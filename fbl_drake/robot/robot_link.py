@@ -1,0 +1,203 @@
+"""The learner's end of an LCM robot: statuses in, commands out, every message counted,
+timed and (optionally) logged in LCM's own log format."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from pathlib import Path
+
+import lcm
+import numpy as np
+
+from fbl_drake.robot.robot_adapter import MessageRefused, RobotAdapter, RobotStatus
+from fbl_drake.robot.robot_config import RobotConfig
+
+#: Status times closer than this are the same instant (s; utime is in microseconds).
+TIME_TOLERANCE = 1e-6
+#: Messages a subscription holds until handled (200 Hz statuses: 5 s of them).
+QUEUE_CAPACITY = 1000
+
+
+class RobotLost(RuntimeError):
+    """The robot sent no status for ``robot.status_timeout_s``."""
+
+
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+class RobotLink:
+    """Statuses from the robot and commands to it, over one LCM bus.
+
+    Statuses are decoded by the adapter as they arrive; a malformed one, or one whose time
+    does not move forward (stale or repeated), is refused, counted by reason
+    (:attr:`refusals`) and named on stderr (the first ten of each reason, then every
+    hundredth). :meth:`wait_until` returns the first status at or after a robot time; a
+    command answers a status (:meth:`send`), and the wall time from that status's arrival
+    to the command's publication is recorded (:attr:`latencies_s`). A command counts as
+    missed when a newer status had already arrived by the time it went out (the robot
+    applied the previous command for at least one more status period).
+
+    Args:
+        adapter: the robot's protocol.
+        config: the bus, channels and timeouts (``robot.*``).
+        lcm_log: a file to write every message of the status, command and driver channels
+            to, in LCM's log format (``lcm-logplayer`` replays it); None: no log.
+        log: where waiting and refusal messages go (stderr by default).
+    """
+
+    def __init__(
+        self,
+        adapter: RobotAdapter,
+        config: RobotConfig,
+        lcm_log: str | os.PathLike | None = None,
+        log: Callable[[str], None] = _stderr,
+    ):
+        self.adapter, self.config, self._log = adapter, config.validate(), log
+        # The lcm package's bus, not pydrake's DrakeLcm: a DrakeLcm subscription keeps only
+        # the latest message (Drake's default queue capacity of 1, not settable from
+        # Python), so a burst would be dropped uncounted; this one queues them.
+        self.lcm = lcm.LCM(config.lcm_url)
+        self._event_log = lcm.EventLog(str(lcm_log), "w", overwrite=True) if lcm_log else None
+        self._pending: deque[tuple[RobotStatus, float]] = deque()
+        self._last_time = -np.inf
+        self.latest: RobotStatus | None = None
+        self.driver_state: dict[str, float] = {}
+        self.refusals: Counter[str] = Counter()
+        self.statuses = self.commands = self.missed_commands = 0
+        self.latencies_s: list[float] = []
+        for channel, handler in (
+            (config.status_channel, self._on_status),
+            (config.driver_channel, self._on_driver_state),
+        ):
+            self.lcm.subscribe(channel, handler).set_queue_capacity(QUEUE_CAPACITY)
+
+    @property
+    def refused(self) -> int:
+        """Status messages refused so far."""
+        return sum(self.refusals.values())
+
+    def _record(self, channel: str, data: bytes) -> None:
+        if self._event_log is not None:
+            self._event_log.write_event(int(time.time() * 1e6), channel, data)
+
+    def _on_status(self, channel: str, data: bytes) -> None:
+        arrived = time.perf_counter()
+        self._record(self.config.status_channel, data)
+        try:
+            status = self.adapter.decode_status(data)
+            if status.time <= self._last_time + TIME_TOLERANCE:
+                raise MessageRefused(
+                    f"status time {status.time:.6f} s is not after the last one "
+                    f"({self._last_time:.6f} s): stale or repeated",
+                    "stale",
+                )
+        except MessageRefused as error:
+            self._refuse(str(error), error.kind)
+            return
+        except ValueError as error:  # not a message of the adapter's type at all
+            self._refuse(f"undecodable status: {error}", "undecodable")
+            return
+        self._last_time = status.time
+        self.statuses += 1
+        self.latest = status
+        self._pending.append((status, arrived))
+
+    def _refuse(self, reason: str, kind: str) -> None:
+        self.refusals[kind] += 1
+        count = self.refusals[kind]
+        if count <= 10 or count % 100 == 0:
+            self._log(f"refused a status message: {reason} ({self.refused} refused so far)")
+
+    def _on_driver_state(self, channel: str, data: bytes) -> None:
+        from drake import lcmt_drake_signal
+
+        self._record(self.config.driver_channel, data)
+        try:
+            message = lcmt_drake_signal.decode(data)
+        except (ValueError, OSError):
+            return
+        self.driver_state = dict(zip(message.coord, message.val, strict=False))
+
+    def poll(self, timeout_s: float = 0.0) -> None:
+        """Handle what has arrived, waiting up to ``timeout_s`` for the first message."""
+        self.lcm.handle_timeout(int(max(timeout_s, 0.0) * 1000))
+        while self.lcm.handle_timeout(0) > 0:
+            pass
+
+    def wait_until(self, robot_time: float) -> tuple[RobotStatus, float]:
+        """The first status at or after ``robot_time`` (s) and its arrival (wall, s);
+        earlier statuses are passed over.
+
+        Raises:
+            RobotLost: no status for ``robot.status_timeout_s`` of wall time (the robot
+                stopped, or nothing is on ``robot.lcm_url``).
+        """
+        silent_since, warned = time.perf_counter(), False
+        while True:
+            while self._pending:
+                status, arrived = self._pending.popleft()
+                if status.time >= robot_time - TIME_TOLERANCE:
+                    return status, arrived
+            self.poll(0.05)
+            if self._pending:
+                silent_since, warned = time.perf_counter(), False
+                continue
+            silent = time.perf_counter() - silent_since
+            if silent > self.config.status_timeout_s:
+                raise RobotLost(
+                    f"no status from the robot on {self.config.status_channel} at "
+                    f"{self.config.lcm_url} for {silent:.1f} s (robot.status_timeout_s)"
+                )
+            if silent > self.config.status_wait_s and not warned:
+                self._log(
+                    f"waiting for the robot: no status on {self.config.status_channel} at "
+                    f"{self.config.lcm_url} for {silent:.1f} s; giving up after "
+                    f"{self.config.status_timeout_s:g} s"
+                )
+                warned = True
+
+    def send(self, status: RobotStatus, arrived: float, u: np.ndarray) -> None:
+        """Publish the command answering ``status`` (which arrived at wall time
+        ``arrived``)."""
+        data = self.adapter.encode_command(status.time, u)
+        self.poll(0.0)
+        if self._pending:  # a newer status arrived before this command could go out
+            self.missed_commands += 1
+        self.lcm.publish(self.config.command_channel, data)
+        self.latencies_s.append(time.perf_counter() - arrived)
+        self.commands += 1
+        self._record(self.config.command_channel, data)
+
+    def statistics(self) -> dict[str, float]:
+        """Counts and the status-to-command latency (median, 99th percentile, ms)."""
+        latency = np.asarray(self.latencies_s) * 1e3
+        return {
+            "statuses": self.statuses,
+            "commands": self.commands,
+            "missed_commands": self.missed_commands,
+            "refused_messages": self.refused,
+            "latency_median_ms": float(np.median(latency)) if latency.size else float("nan"),
+            "latency_p99_ms": float(np.percentile(latency, 99)) if latency.size else float("nan"),
+        }
+
+    def close(self) -> None:
+        """Close the LCM log (the bus closes with the object)."""
+        if self._event_log is not None:
+            self._event_log.close()
+            self._event_log = None
+
+
+def next_log_path(folder: str | os.PathLike, stem: str = "lcm") -> Path:
+    """``folder/lcm.log``, or ``lcm.1.log``, ... when that exists (a resumed run keeps its
+    earlier traffic)."""
+    folder = Path(folder)
+    path, index = folder / f"{stem}.log", 0
+    while path.exists():
+        index += 1
+        path = folder / f"{stem}.{index}.log"
+    return path
