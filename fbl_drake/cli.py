@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from fbl_drake.experiments.config import (
+    ALL_BACKENDS,
     ATTITUDES,
     LEARNERS,
     REFERENCES,
@@ -18,7 +19,8 @@ from fbl_drake.experiments.config import (
     with_epochs,
 )
 from fbl_drake.learning.divergence_stop import LearningDiverged
-from fbl_drake.learning.make_rollout_worker import BACKENDS
+from fbl_drake.robot.robot_link import RobotLost
+from fbl_drake.robot.robot_rollout_worker import RobotSafetyStop
 
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
@@ -97,10 +99,16 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     train.add_argument(
         "--backend",
-        choices=BACKENDS,
+        choices=ALL_BACKENDS,
         help="where rollouts run (workers.backend): serial (default), process (local "
-        "processes) or ray (Ray actors; pip install 'fbl-drake[ray]'); the same "
-        "batches on every backend",
+        "processes) or ray (Ray actors; pip install 'fbl-drake[ray]'), the same "
+        "batches on each; or robot (the arm over LCM, docs/robot.md)",
+    )
+    train.add_argument(
+        "--lcm",
+        metavar="URL",
+        help="the robot's LCM bus (robot.lcm_url; with --backend robot), e.g. "
+        "udpm://239.255.76.67:7667?ttl=0",
     )
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     train.add_argument("--no-render", action="store_true", help="skip rendering the diagrams")
@@ -210,6 +218,8 @@ def _train(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     backend = _backend_overrides(args)
+    if args.lcm is not None:
+        backend.append(f"robot.lcm_url={args.lcm}")
     config = load_config(config_file, overrides + backend + [f"system={args.system}"])
     config = apply_overrides(config, _workers_overrides(args, config.workers.backend))
     if args.epochs is not None:
@@ -356,7 +366,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns:
         The exit code: 0 on success, 2 for a usage, config or file error (printed to
         stderr), 3 when a training run was stopped as diverging (the message says why and
-        what to change; the checkpoint is kept), 130 when interrupted by Ctrl-C, 143 when
+        what to change; the checkpoint is kept), 4 when a robot stopped answering or a
+        safety stop halted it (what was collected is kept), 130 when interrupted by Ctrl-C, 143 when
         stopped by SIGTERM.
     """
     args = _parser().parse_args(argv)
@@ -387,6 +398,13 @@ def _run(args: argparse.Namespace) -> int:
     except LearningDiverged as error:
         print(f"diverged: {error}", file=sys.stderr)
         return 3
+    except (RobotLost, RobotSafetyStop) as error:
+        print(
+            f"robot: {error}; the transitions collected are kept in the run folder, and "
+            "`train ... --resume --output DIR` continues",
+            file=sys.stderr,
+        )
+        return 4
     except KeyboardInterrupt as interrupt:
         terminated = isinstance(interrupt, Terminated)
         print(

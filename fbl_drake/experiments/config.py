@@ -56,6 +56,7 @@ from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
 from fbl_drake.plants import ArmEffects, ArmFactory, DoublePendulumFactory, QuadrotorFactory
 from fbl_drake.plants.plant_factory import PlantFactory
 from fbl_drake.plants.quadrotor_plant import ATTITUDE_MODELS
+from fbl_drake.robot.robot_config import RobotConfig
 
 __all__ = [
     "ATTITUDES",
@@ -142,13 +143,22 @@ class EvaluationConfig:
         checks.integer("evaluation.every", self.every)
 
 
+#: The backend whose plant is a robot over LCM (fbl_drake.robot), beside the simulating ones.
+ROBOT_BACKEND = "robot"
+ALL_BACKENDS = (*BACKENDS, ROBOT_BACKEND)
+#: The plant families a robot can be: an adapter of their state and input (Drake's iiwa
+#: protocol speaks seven joints).
+ROBOT_SYSTEMS = ("arm",)
+
+
 @dataclass
 class WorkersConfig:
-    """Where training rollouts run (every backend gives the same batches).
+    """Where training rollouts run (every simulating backend gives the same batches).
 
     Attributes:
         backend: ``serial`` (one Simulator in the main process), ``process`` (local
-            worker processes) or ``ray`` (Ray actors; the ``ray`` extra).
+            worker processes), ``ray`` (Ray actors; the ``ray`` extra) or ``robot`` (a
+            robot over LCM, ``robot.*``: transitions along its own motion, docs/robot.md).
         num_workers: processes or actors (1 for ``serial``).
         ray_address: ``ray`` only: an existing cluster's address (``auto``,
             ``ray://host:10001``); empty starts a local Ray instance.
@@ -160,9 +170,13 @@ class WorkersConfig:
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
-        checks.one_of("workers.backend", self.backend, BACKENDS)
+        checks.one_of("workers.backend", self.backend, ALL_BACKENDS)
         if isinstance(self.num_workers, bool) or self.num_workers < 1:
             raise ValueError(f"workers.num_workers must be >= 1, got {self.num_workers!r}")
+        if self.backend == ROBOT_BACKEND and self.num_workers != 1:
+            raise ValueError(
+                f"workers.num_workers={self.num_workers}: workers.backend=robot drives one robot"
+            )
         if self.backend == "serial" and self.num_workers != 1:
             raise ValueError(
                 f"workers.num_workers={self.num_workers} needs workers.backend=process or "
@@ -346,7 +360,7 @@ SYSTEMS: dict[str, SystemEntry] = {
         # LQR weights 30 : 1 (the paper's 10 : 1 leaves the 0.5 rad steps unsettled after
         # the 2.5 s half-period).
         tracking={"state_cost": 30.0, "duration": 20.0},
-        own_settings=("arm",),
+        own_settings=("arm", "robot"),
     ),
 }
 
@@ -382,7 +396,10 @@ class ExperimentConfig:
             default), ``!RbfConfig`` or ``!MlpConfig``.
         evaluation: the held-out set.
         tracking: the tracking task (its reference and LQR weights).
-        workers: where rollouts run (``serial``, ``process``, ``ray``) and on how many.
+        workers: where rollouts run (``serial``, ``process``, ``ray``, ``robot``) and on how
+            many.
+        robot: the robot on LCM (``workers.backend: robot``, ``fbl_drake control``): its bus,
+            channels, timeouts and the exploratory motion.
         arm: the arm's unmodelled effects (``arm.effects``, their parameters and seed; arm
             only).
     """
@@ -405,6 +422,7 @@ class ExperimentConfig:
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     workers: WorkersConfig = field(default_factory=WorkersConfig)
     arm: ArmEffects = field(default_factory=ArmEffects)
+    robot: RobotConfig = field(default_factory=RobotConfig)
 
     @property
     def learner_name(self) -> str:
@@ -435,6 +453,13 @@ class ExperimentConfig:
         self.evaluation.validate()
         self.tracking.validate()
         self.workers.validate()
+        self.robot.validate()
+        if self.workers.backend == ROBOT_BACKEND and self.system not in ROBOT_SYSTEMS:
+            raise ValueError(
+                f"workers.backend=robot speaks Drake's iiwa protocol for seven-joint arms: "
+                f"system {ROBOT_SYSTEMS[0]} only, not {self.system} (another robot is one "
+                "RobotAdapter subclass, docs/robot.md)"
+            )
         self.arm.validate()
         if self.system == "arm":
             self.arm.check_hold(self.dt)

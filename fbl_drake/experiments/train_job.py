@@ -19,6 +19,7 @@ from fbl_drake.bases.make_parameterization import make_parameterization
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
 from fbl_drake.experiments.config import (
     LEARNERS,
+    ROBOT_BACKEND,
     SYSTEMS,
     ExperimentConfig,
     SquareWaveConfig,
@@ -44,6 +45,7 @@ from fbl_drake.learning.make_rollout_worker import make_rollout_worker
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_worker import RolloutWorker
 from fbl_drake.plants import PlantFactory
+from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
 
 CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE, VISITED_FILE = (
     "config.yaml",
@@ -52,6 +54,8 @@ CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE, VISITED_FILE = (
     "evaluation.json",
     "visited.npz",
 )
+#: The folder of a robot run's transitions (fbl_drake.robot.transition_log).
+TRANSITIONS_FOLDER = "transitions"
 #: Epochs between saves of the visited (x, v), and after the last; a run resumed after an
 #: interruption lacks the transitions of the epochs since the last save.
 VISITED_SAVE_EVERY = 50
@@ -91,14 +95,20 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
     )
 
 
-def build_worker(config: ExperimentConfig, problem: LinearizationProblem) -> RolloutWorker:
-    """The training rollout worker of ``config.workers`` (serial, processes or Ray actors);
-    close it when done (it is a context manager).
+def build_worker(
+    config: ExperimentConfig, problem: LinearizationProblem, run_dir: str | Path | None = None
+) -> RolloutWorker:
+    """The training rollout worker of ``config.workers`` (serial, processes, Ray actors, or
+    a robot over LCM whose transitions go to ``run_dir/transitions``); close it when done
+    (it is a context manager).
 
     Raises:
         ValueError: for the ``ray`` backend when Ray cannot be imported.
     """
     w = config.workers
+    if w.backend == ROBOT_BACKEND:
+        folder = None if run_dir is None else Path(run_dir) / TRANSITIONS_FOLDER
+        return RobotRolloutWorker(problem, config.robot, folder, seed=config.seed)
     try:
         return make_rollout_worker(
             problem, w.backend, w.num_workers, "learned", ray_address=w.ray_address
@@ -122,6 +132,28 @@ def make_learner(
     return entry.learner_class(
         problem, config.learner, worker=worker, seed=seed, divergence_stop=config.divergence_stop
     )
+
+
+@dataclass
+class RobotRunResult:
+    """What training on a robot measured (its tracking is ``fbl_drake control RUN``'s)."""
+
+    run_dir: Path
+    wall_time_s: float
+    transitions: int
+    first_batch_loss: float
+    last_batch_loss: float
+    robot: dict[str, float]
+
+    def summary(self) -> dict[str, float]:
+        return {
+            "transitions": self.transitions,
+            "first_batch_loss": self.first_batch_loss,
+            "last_batch_loss": self.last_batch_loss,
+            "last_over_first": self.last_batch_loss / self.first_batch_loss,
+            **self.robot,
+            "wall_time_s": self.wall_time_s,
+        }
 
 
 @dataclass
@@ -206,12 +238,15 @@ def run_training(
     if caveat:
         log(f"note: {caveat}")
     problem = build_problem(config)
-    with build_worker(config, problem) as worker:  # before the folder: no folder on failure
+    # Before the folder (no folder on failure); a robot's worker connects on first use.
+    with build_worker(config, problem, run_dir) as worker:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "figures").mkdir(exist_ok=True)
         (run_dir / CONFIG_FILE).write_text(dump_config(config), encoding="utf-8")
         run = _Run(config, problem, run_dir, resume, log, callback)
         learner = _start_learner(run, worker)
+        if config.workers.backend == ROBOT_BACKEND:
+            return _train_on_robot(run, learner, progress, start)
         evaluator = Evaluator(problem, config.evaluation, learned_worker=learner.worker)
         nominal_loss = evaluator.mean_loss("nominal")
         _train(run, learner, evaluator, nominal_loss, progress)
@@ -249,7 +284,12 @@ class _EpochRecorder:
     moves the progress bar."""
 
     def __init__(
-        self, run: _Run, evaluator: Evaluator, nominal_loss: float, learner: Learner, bar: tqdm
+        self,
+        run: _Run,
+        evaluator: Evaluator | None,
+        nominal_loss: float | None,
+        learner: Learner,
+        bar: tqdm,
     ):
         self._run, self._evaluator, self._nominal_loss = run, evaluator, nominal_loss
         self._epochs, self._bar = learner.planned_epochs, bar
@@ -265,8 +305,12 @@ class _EpochRecorder:
 
     def __call__(self, learner: Learner, metrics: dict[str, float]) -> bool | None:
         epochs, every = self._epochs, self._run.config.evaluation.every
-        metrics["normalised_batch_loss"] = metrics["batch_loss"] / self._nominal_loss
-        if learner.epoch % every == 0 or learner.epoch in (1, epochs) or epochs <= every:
+        metrics.update(learner.worker.statistics())
+        metrics["normalised_batch_loss"] = metrics["batch_loss"] / _reference_loss(
+            self._nominal_loss, learner
+        )
+        due = learner.epoch % every == 0 or learner.epoch in (1, epochs) or epochs <= every
+        if self._evaluator is not None and due:
             heldout = self._evaluator.mean_loss("learned", learner.theta)
             metrics["heldout_normalised"] = heldout / self._nominal_loss
         with self._metrics_path.open("a", encoding="utf-8") as f:
@@ -281,8 +325,42 @@ class _EpochRecorder:
         return False if stop else None
 
 
+def _reference_loss(nominal_loss: float | None, learner: Learner) -> float:
+    """What batch losses are normalised by: the nominal law's held-out loss, or on a robot
+    (no held-out set) the first epoch's batch loss, collected with the initial correction."""
+    return nominal_loss if nominal_loss is not None else learner.history[0]["batch_loss"]
+
+
+def _train_on_robot(run: _Run, learner: Learner, progress: bool, start: float) -> RobotRunResult:
+    """Training on a robot: no held-out set or tracking in simulation (``fbl_drake control
+    RUN`` tracks on the robot); ``evaluation.json`` gets the robot's figures."""
+    _train(run, learner, None, None, progress)
+    history = learner.history
+    result = RobotRunResult(
+        run.folder,
+        time.perf_counter() - start,
+        transitions=sum(int(h["transitions"]) for h in history),
+        first_batch_loss=history[0]["batch_loss"],
+        last_batch_loss=history[-1]["batch_loss"],
+        robot=learner.worker.statistics(),
+    )
+    plot_learning_curve(
+        history,
+        history[0]["batch_loss"],
+        run.folder / "figures" / "learning_curve.png",
+        title=f"{run.config.system} on the robot, {run.config.learner_name}",
+    )
+    summary = result.summary()
+    (run.folder / EVALUATION_FILE).write_text(dumps_strict(summary, indent=2), encoding="utf-8")
+    return result
+
+
 def _train(
-    run: _Run, learner: Learner, evaluator: Evaluator, nominal_loss: float, progress: bool
+    run: _Run,
+    learner: Learner,
+    evaluator: Evaluator | None,
+    nominal_loss: float | None,
+    progress: bool,
 ) -> None:
     """Train to the learner's planned epochs, recording each (:class:`_EpochRecorder`)."""
     epochs = learner.planned_epochs

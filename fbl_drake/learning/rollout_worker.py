@@ -29,6 +29,11 @@ class RolloutWorker(abc.ABC):
         parameters as built, a zero correction for linear bases; no correction if the
         diagram has none)."""
 
+    def statistics(self) -> dict[str, float]:
+        """Figures of the source beyond the batches (a robot's message counts and
+        latencies), added to each epoch's metrics; a simulator has none."""
+        return {}
+
     def close(self) -> None:  # noqa: B027 (optional hook: in-process workers hold nothing)
         """Release what the worker holds (processes, actors); safe to call twice."""
 

@@ -68,6 +68,7 @@ class ArmFactory(PlantFactory):
         self._true = self.effects.to_params()
         self._rate_limit = float(rate_limit)
         model = MakeArmModel()
+        self.position_limits = (model.GetPositionLowerLimits(), model.GetPositionUpperLimits())
         self._lower = model.GetPositionLowerLimits() + joint_margin
         self._upper = model.GetPositionUpperLimits() - joint_margin
         if np.any(self._lower >= self._upper):

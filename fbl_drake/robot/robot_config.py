@@ -32,6 +32,10 @@ class RobotConfig:
         target_period: the exploratory motion picks a new joint target in X this often
             (robot time, s, > 0).
         motion_gain: the exploratory motion's LQR weight ratio (state : input, > 0).
+        motion_integral: its integral action on the joints' error, a multiple of the LQR's
+            position gain per second (>= 0): the law's own model error (friction, which
+            the nominal law lacks, stalls the light wrist) would otherwise hold the arm
+            off its targets.
         log_lcm: write every message of both channels to ``lcm.log`` in the run folder,
             in LCM's own log format (``lcm-logplayer`` replays it).
     """
@@ -44,7 +48,8 @@ class RobotConfig:
     status_timeout_s: float = 10.0
     safety_margin: float = 0.05
     target_period: float = 2.0
-    motion_gain: float = 10.0
+    motion_gain: float = 30.0
+    motion_integral: float = 3.0
     log_lcm: bool = True
 
     def validate(self) -> "RobotConfig":
@@ -66,4 +71,5 @@ class RobotConfig:
                 f"robot.status_wait_s ({self.status_wait_s})"
             )
         checks.non_negative("robot.safety_margin", self.safety_margin, "rad")
+        checks.non_negative("robot.motion_integral", self.motion_integral)
         return self

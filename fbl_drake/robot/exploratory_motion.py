@@ -1,0 +1,125 @@
+"""The robot's own motion during collection: smooth random targets in X, tracked by LQR on
+the reference model."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fbl_drake import checks
+from fbl_drake.linearization.reference_chains import ReferenceModel
+from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
+
+#: The peak of a minimum-jerk segment's rate, per unit of its travel and duration.
+PEAK_RATE = 1.875
+
+
+def _minimum_jerk(tau: float) -> tuple[float, float, float]:
+    """s(tau), s'(tau), s''(tau) of the minimum-jerk profile 10 tau^3 - 15 tau^4 + 6 tau^5."""
+    tau = min(max(tau, 0.0), 1.0)
+    s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+    ds = 30 * tau**2 * (1 - tau) ** 2
+    dds = 60 * tau * (1 - tau) * (1 - 2 * tau)
+    return s, ds, dds
+
+
+class ExploratoryMotion:
+    """A motion a real arm can follow between transitions: it cannot be reset to x_0 ~ X,
+    so collection steers it through X instead.
+
+    The outputs y move from target to target, each target drawn uniformly in the box
+    ``[y_low, y_high]`` (X's output range shrunk by ``inset`` at each side), along minimum-
+    jerk segments of at least ``target_period`` s (longer when needed to keep the peak rate
+    within ``0.8 rate_limit``). The virtual input that follows the motion is
+    v = y_d'' - K (xi - xi_d) - k_i int (y - y_d), with K the discrete LQR gain of the
+    sampled reference model for weights ``gain`` I : I and the integral term holding the
+    targets against the law's own model error; collection adds v_k ~ V to it. :meth:`recentre` sends the
+    motion back to the box's centre (a state that left X).
+
+    Relative degree 2 per output (mechanical plants, y = q): xi_d = (y_d, y_d') per output.
+
+    Args:
+        reference: the sampled reference model (gives the gain and the xi layout).
+        y_low, y_high: the outputs' box in X.
+        rate_limit: X's rate range half-width (the motion's peak rate is 0.8 of it).
+        rng: the motion's own generator (its targets).
+        target_period: the shortest segment (s, > 0).
+        gain: the LQR state weight (input weight 1, > 0).
+        inset: the share of the box kept clear at each side ([0, 0.5)).
+        integral: integral action on y - y_d, as a multiple of the LQR's position gain
+            per second (0: none); clamped at half the box.
+
+    Raises:
+        ValueError: for a relative degree other than 2, or a bad setting.
+    """
+
+    def __init__(
+        self,
+        reference: ReferenceModel,
+        y_low: np.ndarray,
+        y_high: np.ndarray,
+        rate_limit: float,
+        rng: np.random.Generator,
+        target_period: float = 2.0,
+        gain: float = 10.0,
+        inset: float = 0.1,
+        integral: float = 1.0,
+    ):
+        if set(reference.relative_degree) != {2}:
+            raise ValueError(
+                f"the exploratory motion follows outputs of relative degree 2 (y = q), got "
+                f"{reference.relative_degree}"
+            )
+        self._period = checks.positive("robot.target_period", target_period, "s")
+        self._rate = 0.8 * checks.positive("rate_limit", rate_limit)
+        low, high = np.asarray(y_low, float), np.asarray(y_high, float)
+        margin = (high - low) * float(inset)
+        self._low, self._high = low + margin, high - margin
+        self._rng = rng
+        self._K = LqrTrackingLaw(reference, gain, 1.0).K
+        # Integral action on y - y_d (gain ``integral`` x the LQR's position gain, per s):
+        # the law's own model error would otherwise hold the arm off its targets.
+        self._integral_gain = float(integral) * np.diag(self._K[:, 0::2])
+        self._dt = reference.dt
+        self._integral = np.zeros(len(low))
+        self._integral_bound = 0.5 * (high - low)
+        self._segment: tuple[float, float, np.ndarray, np.ndarray] | None = None
+
+    @property
+    def centre(self) -> np.ndarray:
+        return 0.5 * (self._low + self._high)
+
+    def _start_segment(self, t: float, start: np.ndarray, target: np.ndarray) -> None:
+        travel = float(np.max(np.abs(target - start)))
+        duration = max(self._period, PEAK_RATE * travel / self._rate)
+        self._segment = (t, duration, start, target)
+
+    def recentre(self, t: float, y: np.ndarray) -> None:
+        """Go from ``y`` to the box's centre, starting at ``t``."""
+        self._start_segment(t, np.asarray(y, float), self.centre)
+
+    def desired(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """y_d, y_d', y_d'' at robot time ``t`` (a first call, or a call after the segment
+        ended, starts a new segment from ``y`` or from the old target)."""
+        if self._segment is None:
+            self._start_segment(t, np.asarray(y, float), self._draw())
+        start_time, duration, start, target = self._segment
+        if t >= start_time + duration:
+            begin = target if t < start_time + duration + self._period else np.asarray(y, float)
+            self._start_segment(t, begin, self._draw())
+            start_time, duration, start, target = self._segment
+        s, ds, dds = _minimum_jerk((t - start_time) / duration)
+        travel = target - start
+        return start + travel * s, travel * ds / duration, travel * dds / duration**2
+
+    def _draw(self) -> np.ndarray:
+        return self._rng.uniform(self._low, self._high)
+
+    def virtual_input(self, t: float, xi: np.ndarray) -> np.ndarray:
+        """v = y_d''(t) - K (xi - xi_d(t)), xi stacked per output as (y_j, y_j')."""
+        y = xi[0::2]
+        y_d, rate_d, accel_d = self.desired(t, y)
+        xi_d = np.empty_like(xi)
+        xi_d[0::2], xi_d[1::2] = y_d, rate_d
+        bound = self._integral_bound
+        self._integral = np.clip(self._integral + (y - y_d) * self._dt, -bound, bound)
+        return accel_d - self._K @ (xi - xi_d) - self._integral_gain * self._integral
