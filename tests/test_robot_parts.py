@@ -1,0 +1,166 @@
+"""The robot path's parts on their own: the transition log, the exploratory motion, the
+settings, the iiwa adapter and the link (over a real LCM bus inside this process)."""
+
+import itertools
+import os
+
+import lcm
+import numpy as np
+import pytest
+from drake import lcmt_iiwa_command, lcmt_iiwa_status
+
+from fbl_drake.linearization.reference_chains import ReferenceModel
+from fbl_drake.robot.exploratory_motion import ExploratoryMotion
+from fbl_drake.robot.iiwa_adapter import IiwaTorqueAdapter
+from fbl_drake.robot.robot_adapter import MessageRefused
+from fbl_drake.robot.robot_config import RobotConfig
+from fbl_drake.robot.robot_link import RobotLink, RobotLost
+from fbl_drake.robot.transition_log import TransitionLog, batch_key, read_transitions
+
+_PORTS = itertools.count()
+
+
+def _url() -> str:
+    return f"udpm://239.255.76.67:{20000 + (os.getpid() * 37 + next(_PORTS)) % 40000}?ttl=0"
+
+
+def _record(rng, n=14, q=7):
+    return {
+        "x": rng.normal(size=n),
+        "v": rng.normal(size=q),
+        "u_hat": rng.normal(size=q),
+        "u": rng.normal(size=q),
+        "x_next": rng.normal(size=n),
+        "loss": float(rng.uniform()),
+    }
+
+
+def test_transition_log_reads_back_what_was_appended_and_drops_a_torn_record(tmp_path):
+    rng = np.random.default_rng(0)
+    records = [_record(rng) for _ in range(5)]
+    with TransitionLog(tmp_path, 14, 7, meta={"dt": 0.05}) as log:
+        number = log.batch_number("key-a")
+        for row, record in enumerate(records):
+            log.append(number, row, 0, 0.05 * row, True, **record)
+    with open(tmp_path / "transitions.f64", "ab") as f:  # a process killed mid-record
+        f.write(b"\x00" * 40)
+    read = read_transitions(tmp_path)
+    assert read["x"].shape == (5, 14)
+    np.testing.assert_array_equal(read["u"], np.array([r["u"] for r in records]))
+    np.testing.assert_array_equal(read["loss"], [r["loss"] for r in records])
+    assert list(read["row"]) == [0, 1, 2, 3, 4] and read["valid"].all()
+    with TransitionLog(tmp_path, 14, 7) as log:  # reopening truncates the torn record
+        assert log.batch_number("key-a") == number
+        assert log.batch_number("key-b") == number + 1
+        log.append(number + 1, 0, 0, 1.0, False, **_record(rng))
+        assert len(log.records_of(number)["row"]) == 5
+    assert len(read_transitions(tmp_path)["row"]) == 6
+
+
+def test_transition_log_refuses_another_layout_and_a_missing_log(tmp_path):
+    TransitionLog(tmp_path, 14, 7).close()
+    with pytest.raises(ValueError, match=r"another layout \(n, q\) = \(14, 7\), not \(4, 2\)"):
+        TransitionLog(tmp_path, 4, 2)
+    with pytest.raises(FileNotFoundError, match="holds no transition log"):
+        read_transitions(tmp_path / "elsewhere")
+
+
+def test_batch_key_tells_batches_apart():
+    v, w = np.zeros((3, 1, 2)), np.ones((3, 1, 2))
+    assert batch_key(None, v, w) == batch_key(None, v.copy(), w.copy())
+    assert batch_key(None, v, w) != batch_key(np.zeros(4), v, w)
+    assert batch_key(None, v, w) != batch_key(None, v, w * 2)
+
+
+def test_exploratory_motion_stays_in_its_box_within_its_rate():
+    reference = ReferenceModel((2, 2, 2), 0.05)
+    low, high = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 0.5, 3.0])
+    motion = ExploratoryMotion(reference, low, high, 0.5, np.random.default_rng(3))
+    samples = [motion.desired(t, (low + high) / 2) for t in np.arange(0.0, 60.0, 0.05)]
+    y = np.array([s[0] for s in samples])
+    rate = np.array([s[1] for s in samples])
+    inset = 0.1 * (high - low)
+    assert np.all(y >= low + inset - 1e-12) and np.all(y <= high - inset + 1e-12)
+    assert np.abs(rate).max() <= 0.8 * 0.5 + 1e-9
+    assert np.ptp(y, axis=0).min() > 0.3 * (high - low).min()  # it does move
+    # At the desired state the virtual input is the feedforward alone.
+    xi = np.empty(6)
+    y_d, rate_d, accel_d = motion.desired(61.0, y[-1])
+    xi[0::2], xi[1::2] = y_d, rate_d
+    fresh = ExploratoryMotion(reference, low, high, 0.5, np.random.default_rng(3), integral=0.0)
+    fresh._segment = motion._segment
+    np.testing.assert_allclose(fresh.virtual_input(61.0, xi), accel_d, atol=1e-12)
+
+
+def test_exploratory_motion_needs_relative_degree_two():
+    with pytest.raises(ValueError, match=r"relative degree 2 \(y = q\), got \(4, 2\)"):
+        ExploratoryMotion(ReferenceModel((4, 2), 0.01), np.zeros(2), np.ones(2), 1.0,
+                          np.random.default_rng(0))  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ({"lcm_url": "localhost"}, "robot.lcm_url must be an LCM URL"),
+        ({"status_channel": ""}, "robot.status_channel must be a non-empty channel name"),
+        ({"status_timeout_s": 0.5}, r"robot.status_timeout_s \(0.5\) must exceed"),
+        ({"safety_margin": -1.0}, "robot.safety_margin must be finite and >= 0"),
+        ({"motion_gain": 0.0}, "robot.motion_gain must be a finite number > 0"),
+    ],
+)
+def test_robot_settings_are_checked(override, message):
+    with pytest.raises(ValueError, match=message):
+        RobotConfig(**override).validate()
+
+
+def _status(utime: int, joints: int = 7, value: float = 0.1) -> bytes:
+    message = lcmt_iiwa_status()
+    message.utime, message.num_joints = utime, joints
+    for name in ("joint_position_measured", "joint_velocity_estimated", "joint_position_commanded",
+                 "joint_position_ipo", "joint_torque_measured", "joint_torque_commanded",
+                 "joint_torque_external"):  # fmt: skip
+        setattr(message, name, [value] * joints)
+    return message.encode()
+
+
+def test_iiwa_adapter_decodes_and_encodes_torque_only():
+    adapter = IiwaTorqueAdapter()
+    status = adapter.decode_status(_status(1_250_000, value=0.5))
+    assert status.time == pytest.approx(1.25) and status.x.shape == (14,)
+    command = lcmt_iiwa_command.decode(adapter.encode_command(1.25, np.arange(7.0)))
+    assert (command.utime, command.num_joints, command.num_torques) == (1_250_000, 0, 7)
+    assert list(command.joint_torque) == list(np.arange(7.0))
+    with pytest.raises(MessageRefused, match="status num_joints is 6, expected 7"):
+        adapter.decode_status(_status(0, joints=6))
+    with pytest.raises(MessageRefused, match=r"joint_position_measured\[0\] is nan"):
+        adapter.decode_status(_status(0, value=float("nan")))
+
+
+def test_link_refuses_and_counts_bad_statuses_and_times_its_commands(tmp_path):
+    url = _url()
+    messages = []
+    config = RobotConfig(lcm_url=url, status_wait_s=0.1, status_timeout_s=0.4)
+    link = RobotLink(IiwaTorqueAdapter(), config, lcm_log=tmp_path / "lcm.log", log=messages.append)
+    robot = lcm.LCM(url)
+    commands = []
+    robot.subscribe("IIWA_COMMAND", lambda channel, data: commands.append(data))
+    for data in (_status(0), _status(5000, joints=6), _status(5000, value=float("inf")),
+                 _status(5000), _status(5000), _status(10000), _status(50000)):  # fmt: skip
+        robot.publish("IIWA_STATUS", data)
+    status, arrived = link.wait_until(0.05)
+    assert status.time == pytest.approx(0.05)
+    assert dict(link.refusals) == {"size": 1, "non-finite": 1, "stale": 1}
+    assert link.statuses == 4 and len(messages) == 3
+    assert "status time 0.005000 s is not after the last one" in messages[2]
+    link.send(status, arrived, np.ones(7))
+    robot.handle_timeout(1000)
+    assert lcmt_iiwa_command.decode(commands[0]).utime == 50000
+    stats = link.statistics()
+    assert stats["commands"] == 1 and stats["refused_messages"] == 3
+    assert 0 < stats["latency_median_ms"] < 1000
+    with pytest.raises(RobotLost, match=r"no status from the robot on IIWA_STATUS at udpm"):
+        link.wait_until(1.0)
+    assert any(m.startswith("waiting for the robot") for m in messages)
+    link.close()
+    logged = [event.channel for event in lcm.EventLog(str(tmp_path / "lcm.log"))]
+    assert logged.count("IIWA_STATUS") == 7 and logged.count("IIWA_COMMAND") == 1
