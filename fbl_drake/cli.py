@@ -1,4 +1,5 @@
-"""Command line: ``python -m fbl_drake {train,evaluate,track,render,config,analyse} ...``."""
+"""Command line: ``python -m fbl_drake {train,evaluate,track,render,config,analyse,fit,control}
+...``."""
 
 import argparse
 import signal
@@ -49,7 +50,16 @@ def _parser() -> argparse.ArgumentParser:
         description="Learn feedback-linearizing controllers for roughly known plants (Drake).",
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_train, _add_evaluate, _add_track, _add_config, _add_render, _add_analyse):
+    for add in (
+        _add_train,
+        _add_evaluate,
+        _add_track,
+        _add_config,
+        _add_render,
+        _add_analyse,
+        _add_fit,
+        _add_control,
+    ):
         add(sub)
     return parser
 
@@ -193,6 +203,107 @@ def _add_analyse(sub: argparse._SubParsersAction) -> None:
     )
     analyse.add_argument("--rollouts", type=int, default=200, help="probe --loss discrete")
     add_config_options(analyse)
+
+
+def _add_fit(sub: argparse._SubParsersAction) -> None:
+    fit = sub.add_parser(
+        "fit",
+        help="fit least squares offline to logged transitions; write a run folder",
+        description="Least squares fitted to logged one-step transitions (transition folders, "
+        "or run folders holding transitions/: a robot run's, or an in-process run's with "
+        "-o record_transitions=true), with the learner's own relabelling and ridge choice. "
+        "The settings are the first LOG's run folder's config.yaml unless --config is "
+        "given; -o basis=KIND refits the same data with another basis. Writes a run folder "
+        "that evaluate, track, control and LoadLearnedLaw read.",
+    )
+    fit.add_argument(
+        "logs", nargs="+", type=Path, metavar="LOG", help="a transitions or run folder"
+    )
+    fit.add_argument(
+        "--output", type=Path, metavar="DIR", help="run folder (default: runs/<system>-fit-<time>)"
+    )
+    add_config_options(fit)
+
+
+def _fit(args: argparse.Namespace) -> int:
+    from fbl_drake.experiments.fit_job import fit_config, fit_transitions, read_logs
+    from fbl_drake.experiments.train_job import format_figures
+
+    config = fit_config(args.logs, args.config, tuple(args.overrides))
+    data = read_logs(args.logs)
+    output = args.output or Path("runs") / f"{config.system}-fit-{time.strftime('%Y%m%d-%H%M%S')}"
+    result = fit_transitions(config, data, output)
+    print(f"run folder: {result.run_dir}")
+    print(format_figures(result.figures()))
+    return 0
+
+
+def _add_control(sub: argparse._SubParsersAction) -> None:
+    control = sub.add_parser(
+        "control",
+        help="run a run's linearizing law with LQR tracking against a robot over LCM",
+        description="Drive a robot on Drake's iiwa LCM protocol (torque-only) with a run's "
+        "law and the LQR tracking law of its tracking settings, one command per dt: first "
+        "a settling phase to the in-process tracking run's start state, then the reference "
+        "from its t = 0. Writes the samples (npz), the tracking figures as in-process "
+        "tracking computes them and the link's statistics (JSON), and the tracking figure, "
+        "to RUN/robot/ (or --output). Exit code 4 when no robot answers.",
+    )
+    control.add_argument("run", type=Path, help="a run folder written by train or fit")
+    control.add_argument(
+        "--reference", choices=REFERENCES, help="the reference (-o tracking.reference=NAME)"
+    )
+    control.add_argument("--lcm", metavar="URL", help="the LCM bus (robot.lcm_url)")
+    control.add_argument("--controller", choices=("learned", "nominal", "ideal"), default="learned")
+    control.add_argument(
+        "--duration", type=float, help="scored tracking time (s; default tracking.duration)"
+    )
+    control.add_argument(
+        "--settle", type=float, default=3.0, help="settling time before it (s, not scored)"
+    )
+    control.add_argument("--output", type=Path, metavar="DIR", help="default: RUN/robot")
+    add_config_options(control)
+
+
+def _control(args: argparse.Namespace) -> int:
+    from fbl_drake import checks
+    from fbl_drake.experiments.control_job import CONTROL_DIR, run_control, write_control
+    from fbl_drake.experiments.load_learned_law import load_deployment
+    from fbl_drake.experiments.train_job import format_figures
+    from fbl_drake.robot.iiwa_adapter import IiwaTorqueAdapter
+    from fbl_drake.robot.robot_link import RobotLink, RobotLost
+
+    overrides = list(args.overrides)
+    if args.reference:
+        overrides.append(f"tracking.reference={args.reference}")
+    if args.lcm:
+        overrides.append(f"robot.lcm_url={args.lcm}")
+    config, problem, law = load_deployment(args.run, args.controller, tuple(overrides))
+    duration = checks.positive(
+        "--duration", config.tracking.duration if args.duration is None else args.duration
+    )
+    settle = checks.non_negative("--settle", args.settle, "s")
+    factory = problem.factory
+    if factory.num_states != 2 * factory.num_outputs:
+        raise ValueError(
+            f"control speaks Drake's iiwa protocol, for joint-space systems (x = (q, q')); "
+            f"{config.system} has {factory.num_states} states and {factory.num_outputs} inputs"
+        )
+    link = RobotLink(IiwaTorqueAdapter(factory.num_outputs), config.robot)
+    try:
+        record = run_control(config, problem, law, link, args.controller, duration, settle)
+    except RobotLost as error:
+        print(f"error: {error}; nothing was written", file=sys.stderr)
+        return 4
+    finally:
+        link.close()
+    settings = {"run": str(args.run), "controller": args.controller, "duration": duration,
+                "settle": settle, "lcm_url": config.robot.lcm_url}  # fmt: skip
+    folder = args.output or args.run / CONTROL_DIR
+    figures = write_control(config, problem, record, folder, settings)
+    print(f"output: {folder}")
+    print(format_figures(figures))
+    return 0
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -356,7 +467,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns:
         The exit code: 0 on success, 2 for a usage, config or file error (printed to
         stderr), 3 when a training run was stopped as diverging (the message says why and
-        what to change; the checkpoint is kept), 130 when interrupted by Ctrl-C, 143 when
+        what to change; the checkpoint is kept), 4 when ``control`` found no robot (no
+        status for ``robot.status_timeout_s``; nothing is written), 130 when interrupted by Ctrl-C, 143 when
         stopped by SIGTERM.
     """
     args = _parser().parse_args(argv)
@@ -378,6 +490,8 @@ def _run(args: argparse.Namespace) -> int:
         "config": _config,
         "analyse": _analyse,
         "analyze": _analyse,
+        "fit": _fit,
+        "control": _control,
     }
     try:
         return commands[args.command](args)

@@ -92,6 +92,15 @@ def test_meshcat_tracking(tmp_path):
     assert (tmp_path / "out" / "quadrotor" / "tracking_figure-eight_3d.png").is_file()
 
 
+def test_deploy_learned_law(tmp_path):
+    figures = run_example("deploy_learned_law", tmp_path)
+    # The run's correction, in a diagram the example wrote, tracks better than the nominal law.
+    assert float(figures["tracking_rms_learned"]) < 0.5 * float(figures["tracking_rms_nominal"])
+    assert is_png(tmp_path / figures["figure"])
+    assert "learned_law" in (tmp_path / figures["diagram"]).read_text(encoding="utf-8")
+    assert (tmp_path / figures["run folder"] / "checkpoint.pt").is_file()
+
+
 @pytest.mark.slow  # the same example on the arm (its animation: tests/test_animation.py)
 def test_meshcat_tracking_of_the_arm(tmp_path):
     figures = run_example("meshcat_tracking", tmp_path, "--system", "arm")
@@ -109,6 +118,7 @@ def test_meshcat_tracking_of_the_arm(tmp_path):
         "bring_your_own_plant",
         "analyse_basis",
         "meshcat_tracking",
+        "deploy_learned_law",
     ],
 )
 def test_example_runs_with_its_full_budget(name, tmp_path):

@@ -56,6 +56,7 @@ from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
 from fbl_drake.plants import ArmEffects, ArmFactory, DoublePendulumFactory, QuadrotorFactory
 from fbl_drake.plants.plant_factory import PlantFactory
 from fbl_drake.plants.quadrotor_plant import ATTITUDE_MODELS
+from fbl_drake.robot.robot_config import RobotConfig
 
 __all__ = [
     "ATTITUDES",
@@ -385,6 +386,11 @@ class ExperimentConfig:
         workers: where rollouts run (``serial``, ``process``, ``ray``) and on how many.
         arm: the arm's unmodelled effects (``arm.effects``, their parameters and seed; arm
             only).
+        robot: a robot reached over LCM (``fbl_drake control``): its bus, channels and
+            timeouts.
+        record_transitions: append every valid training transition to the run folder's
+            ``transitions/`` (a :class:`~fbl_drake.robot.transition_log.TransitionLog`,
+            which ``fbl_drake fit`` refits offline).
     """
 
     system: str = "double-pendulum"
@@ -405,6 +411,8 @@ class ExperimentConfig:
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     workers: WorkersConfig = field(default_factory=WorkersConfig)
     arm: ArmEffects = field(default_factory=ArmEffects)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    record_transitions: bool = False
 
     @property
     def learner_name(self) -> str:
@@ -436,6 +444,11 @@ class ExperimentConfig:
         self.tracking.validate()
         self.workers.validate()
         self.arm.validate()
+        self.robot.validate()
+        if not isinstance(self.record_transitions, bool):
+            raise ValueError(
+                f"record_transitions must be true or false, got {self.record_transitions!r}"
+            )
         if self.system == "arm":
             self.arm.check_hold(self.dt)
         self._validate_own_settings()

@@ -128,7 +128,15 @@ def initial_state(
 ) -> np.ndarray:
     """The state whose xi equals the reference's xi_d(0), with ``initial_error`` added to
     every output."""
-    xi0 = initial_xi(problem, tracking.reference_source, initial_error)
+    return start_state(problem, tracking.reference_source, initial_error)
+
+
+def start_state(
+    problem: LinearizationProblem, source: LeafSystem, initial_error: float
+) -> np.ndarray:
+    """:func:`initial_state` of the reference ``source`` itself (no diagram needed): where
+    ``track`` starts, and where ``control`` settles the robot."""
+    xi0 = initial_xi(problem, source, initial_error)
     box = problem.state_box
     guess = 0.5 * (np.asarray(box.low) + np.asarray(box.high))  # centre of X
     return problem.xi_map.state_with_xi(xi0, guess)

@@ -274,11 +274,23 @@ class _EpochRecorder:
         callback = self._run.callback
         stop = callback is not None and callback(learner, metrics) is False
         self._visited.add(learner.last_batch)
+        if self._run.config.record_transitions:
+            self._record(learner)
         if learner.epoch % VISITED_SAVE_EVERY == 0 or learner.epoch == epochs or stop:
             self._visited.save(self._visited_path)  # ~50 ms for 100,000 rows: not every epoch
         self._bar.update(1)
         self._bar.set_postfix(loss=f"{metrics['normalised_batch_loss']:.3g}")
         return False if stop else None
+
+    def _record(self, learner: Learner) -> None:
+        """Append the epoch's valid transitions to ``transitions/`` (``record_transitions``)."""
+        from fbl_drake.experiments.transition_recording import TRANSITIONS_DIR, record_batch
+
+        config = self._run.config
+        meta = {"system": config.system, "dt": config.dt, "source": "simulation"}
+        record_batch(
+            self._run.folder / TRANSITIONS_DIR, learner.last_batch, learner.behaviour_theta, meta
+        )
 
 
 def _train(

@@ -77,6 +77,7 @@ class LeastSquares(Learner):
         self._x_next = np.zeros_like(self._x)
         self._u = np.zeros((0, problem.num_inputs))
         self.ridge = math.nan
+        self.split_state: dict[str, Any] | None = None
         self._nominal = problem.make_controller("nominal")  # u_m for the relabelling
 
     @property
@@ -97,14 +98,28 @@ class LeastSquares(Learner):
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         t = batch.transitions()
-        self._x = np.concatenate([self._x, t["x"]])
-        self._x_next = np.concatenate([self._x_next, t["x_next"]])
-        self._u = np.concatenate([self._u, t["u"]])
+        self.add_transitions(t["x"], t["x_next"], t["u"])
+        return self.refit()
+
+    def add_transitions(self, x: np.ndarray, x_next: np.ndarray, u: np.ndarray) -> None:
+        """Store transitions (x_k, x_{k+1}, u_k), T rows each, after those stored so far
+        (what :meth:`update` does with a batch's valid transitions; ``fbl_drake fit`` with
+        logged ones)."""
+        self._x = np.concatenate([self._x, np.asarray(x, float)])
+        self._x_next = np.concatenate([self._x_next, np.asarray(x_next, float)])
+        self._u = np.concatenate([self._u, np.asarray(u, float)])
+
+    def refit(self) -> dict[str, float]:
+        """Fit theta to every stored transition (:meth:`fit`); the update's metrics."""
         if self.num_transitions < 2:
             # Every rollout so far diverged at its first step: nothing to fit yet.
             return {"ridge": self.ridge, "holdout_rms": math.nan, "data": self.num_transitions}
         self.theta, self.ridge, holdout_error = self.fit()
         return {"ridge": self.ridge, "holdout_rms": holdout_error, "data": self.num_transitions}
+
+    def stored_transitions(self) -> dict[str, np.ndarray]:
+        """Copies of the stored x, x_next and u (T rows each), in the order stored."""
+        return {"x": self._x.copy(), "x_next": self._x_next.copy(), "u": self._u.copy()}
 
     def relabel(self) -> tuple[np.ndarray, np.ndarray]:
         """(design psi(x_k, a_k), target u_k - u_m(x_k, a_k)) of all stored transitions."""
@@ -119,6 +134,9 @@ class LeastSquares(Learner):
         psi, target = self.relabel()
         cfg = self.config
         T = len(psi)
+        # The generator as the split found it: a refit of the same transitions
+        # (``fbl_drake fit`` of this run's log) draws the same held-out set from it.
+        self.split_state = self.rng.bit_generator.state
         order = self.rng.permutation(T)
         n_hold = max(1, int(round(cfg.holdout_fraction * T)))
         hold, train = order[:n_hold], order[n_hold:]
@@ -145,6 +163,7 @@ class LeastSquares(Learner):
             "x_next": torch.from_numpy(self._x_next.copy()),
             "u": torch.from_numpy(self._u.copy()),
             "ridge": self.ridge,
+            "split_rng": self.split_state or {},
         }
 
     def _load_extra_state(self, extra: dict[str, Any]) -> None:
@@ -152,3 +171,4 @@ class LeastSquares(Learner):
         self._x_next = extra["x_next"].numpy().copy()
         self._u = extra["u"].numpy().copy()
         self.ridge = float(extra["ridge"])
+        self.split_state = extra.get("split_rng") or None  # absent from older checkpoints

@@ -1,0 +1,164 @@
+"""``fbl_drake control``: a run's linearizing law with LQR tracking, against a robot over LCM."""
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fbl_drake.diagrams.learned_law import LearnedLaw
+from fbl_drake.diagrams.tracking_diagram import TrackingResult
+from fbl_drake.experiments.config import ExperimentConfig
+from fbl_drake.experiments.evaluation import make_reference_source, start_state, tracking_figures
+from fbl_drake.experiments.json_files import dumps_strict
+from fbl_drake.experiments.train_job import write_tracking_figures
+from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.robot.robot_link import TIME_TOLERANCE, RobotLink
+from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
+
+#: Where ``control`` writes inside a run folder (unless ``--output``).
+CONTROL_DIR = "robot"
+
+
+@dataclass
+class ControlRecord:
+    """One control run on the robot, sampled at every dt boundary of its scored phase.
+
+    Attributes:
+        controller: ``learned``, ``nominal`` or ``ideal``.
+        times: the reference's time at each sample (s, from 0), shape (N,).
+        robot_times: the robot's clock at each sample's status (s, from the scored
+            phase's start), shape (N,).
+        x, xi_d, u: the robot's state, the desired xi and the input sent at each sample
+            (clipped to the effort limits), shapes (N, n), (N, |gamma|), (N, q).
+        tracking: the samples as a :class:`TrackingResult` (scored as in-process tracking).
+        statistics: :meth:`RobotLink.statistics` over the whole run (settling included).
+    """
+
+    controller: str
+    times: np.ndarray
+    robot_times: np.ndarray
+    x: np.ndarray
+    xi_d: np.ndarray
+    u: np.ndarray
+    tracking: TrackingResult
+    statistics: dict[str, float]
+
+
+class _Loop:
+    """The control law on the robot: at a status, v = feedforward - K (xi - xi_d), u =
+    the law's u(x, v) clipped to the effort limits, sent at once."""
+
+    def __init__(
+        self, problem: LinearizationProblem, law: LearnedLaw, K: np.ndarray, link: RobotLink
+    ):
+        self.problem, self.law, self.K, self.link = problem, law, K, link
+        self.context = law.CreateDefaultContext()
+        self.limits = problem.factory.effort_limits
+        self._first = None
+
+    def first_status(self):
+        """The robot's first status (answered by the next :meth:`step`)."""
+        self._first = self.link.wait_until(-math.inf)
+        return self._first[0]
+
+    def step(self, robot_time: float, xi_d: np.ndarray, feedforward: np.ndarray):
+        """Answer the first status at or after ``robot_time``; (its status, the input)."""
+        if self._first is not None and self._first[0].time >= robot_time - TIME_TOLERANCE:
+            status, arrived = self._first
+        else:
+            status, arrived = self.link.wait_until(robot_time)
+        self._first = None
+        v = feedforward - self.K @ (self.problem.xi(status.x) - xi_d)
+        u = self.law.CalcInput(self.context, status.x, v)
+        if self.limits is not None:
+            u = np.clip(u, -self.limits, self.limits)
+        self.link.send(status, arrived, u)
+        return status, u
+
+
+def run_control(
+    config: ExperimentConfig,
+    problem: LinearizationProblem,
+    law: LearnedLaw,
+    link: RobotLink,
+    controller: str,
+    duration: float,
+    settle: float,
+    log: Callable[[str], None] = print,
+) -> ControlRecord:
+    """Settle the robot at the in-process tracking run's start state, then track the
+    reference of ``config.tracking`` from its t = 0 for ``duration`` s (robot time), both
+    with ``law`` and the LQR gain of the tracking settings, one command per dt.
+
+    Raises:
+        RobotLost: if the robot stops sending statuses (``robot.status_timeout_s``).
+    """
+    tracking, dt = config.tracking, config.dt
+    source = make_reference_source(problem, tracking)
+    source_context = source.CreateDefaultContext()
+    K = LqrTrackingLaw(problem.reference, tracking.state_cost, tracking.input_cost).K
+    loop = _Loop(problem, law, K, link)
+    set_point = np.zeros(problem.reference.num_xi)  # the start state's outputs, at rest
+    y_slots = problem.reference.y_slots
+    set_point[y_slots] = problem.xi(start_state(problem, source, tracking.initial_error))[y_slots]
+    start = loop.first_status().time
+    log(f"robot found at t = {start:.3f} s; settling for {settle:g} s")
+    zeros = np.zeros(problem.num_inputs)
+    settle_steps = int(round(settle / dt))
+    for k in range(settle_steps):
+        loop.step(start + k * dt, set_point, zeros)
+    start += settle_steps * dt
+    samples = int(round(duration / dt)) + 1  # both ends, as in-process tracking logs
+    rows = {name: [] for name in ("robot_times", "x", "xi_d", "u")}
+    for k in range(samples):
+        source_context.SetTime(k * dt)
+        xi_d = source.GetOutputPort("xi_d").Eval(source_context).copy()
+        feedforward = source.GetOutputPort("feedforward").Eval(source_context)
+        status, u = loop.step(start + k * dt, xi_d, feedforward)
+        for name, value in zip(rows, (status.time - start, status.x, xi_d, u), strict=True):
+            rows[name].append(value)
+    arrays = {name: np.array(values, float) for name, values in rows.items()}
+    times = dt * np.arange(samples)
+    result = TrackingResult.from_samples(
+        times,
+        problem.xi(arrays["x"])[:, y_slots],
+        arrays["xi_d"][:, y_slots],
+        problem.factory.tracking_outputs,
+        u=arrays["u"][:-1],  # as in-process tracking logs it: the input held after each
+        # sample but the last
+        x=arrays["x"],
+    )
+    return ControlRecord(controller, times, tracking=result, statistics=link.statistics(), **arrays)
+
+
+def write_control(
+    config: ExperimentConfig,
+    problem: LinearizationProblem,
+    record: ControlRecord,
+    folder: Path,
+    settings: dict,
+) -> dict[str, float]:
+    """``control_<controller>.npz`` (time, robot_time, x, xi_d, u), ``control_<controller>.json``
+    (the tracking figures of in-process tracking, the link's statistics, ``settings``) and
+    the tracking figures, in ``folder``; returns the figures written."""
+    folder.mkdir(parents=True, exist_ok=True)
+    c, factory = record.controller, problem.factory
+    np.savez(
+        folder / f"control_{c}.npz",
+        time=record.times,
+        robot_time=record.robot_times,
+        x=record.x,
+        xi_d=record.xi_d,
+        u=record.u,
+    )
+    figures = tracking_figures(
+        {c: record.tracking}, factory.tracking_outputs, factory.effort_limits
+    )
+    figures.update(record.statistics)
+    text = dumps_strict({**figures, "settings": settings}, indent=2)
+    (folder / f"control_{c}.json").write_text(text, encoding="utf-8")
+    stem = folder / f"tracking_{config.tracking.reference.name}_{c}"
+    write_tracking_figures(problem, config, {c: record.tracking}, stem)
+    return figures
