@@ -253,7 +253,8 @@ def test_render_writes_dot_files(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "command", [[], ["train"], ["evaluate"], ["track"], ["render"], ["config"]]
+    "command",
+    [[], ["train"], ["evaluate"], ["track"], ["render"], ["config"], ["fit"], ["control"]],
 )
 def test_every_help_exits_0(command):
     code, stdout, _ = run_cli(*command, "--help")
