@@ -402,6 +402,9 @@ class ExperimentConfig:
             channels, timeouts and the exploratory motion.
         arm: the arm's unmodelled effects (``arm.effects``, their parameters and seed; arm
             only).
+        record_transitions: append every valid training transition to the run folder's
+            ``transitions/`` (a :class:`~fbl_drake.robot.transition_log.TransitionLog`,
+            which ``fbl_drake fit`` refits offline).
     """
 
     system: str = "double-pendulum"
@@ -423,6 +426,7 @@ class ExperimentConfig:
     workers: WorkersConfig = field(default_factory=WorkersConfig)
     arm: ArmEffects = field(default_factory=ArmEffects)
     robot: RobotConfig = field(default_factory=RobotConfig)
+    record_transitions: bool = False
 
     @property
     def learner_name(self) -> str:
@@ -461,6 +465,10 @@ class ExperimentConfig:
                 "RobotAdapter subclass, docs/robot.md)"
             )
         self.arm.validate()
+        if not isinstance(self.record_transitions, bool):
+            raise ValueError(
+                f"record_transitions must be true or false, got {self.record_transitions!r}"
+            )
         if self.system == "arm":
             self.arm.check_hold(self.dt)
         self._validate_own_settings()
