@@ -1,4 +1,5 @@
-"""Command line: ``python -m fbl_drake {train,evaluate,track,render,config,analyse} ...``."""
+"""Command line: ``python -m fbl_drake {train,evaluate,track,render,config,analyse,robot}
+...``."""
 
 import argparse
 import signal
@@ -19,6 +20,7 @@ from fbl_drake.experiments.config import (
 )
 from fbl_drake.learning.divergence_stop import LearningDiverged
 from fbl_drake.learning.make_rollout_worker import BACKENDS
+from fbl_drake.robot.robot_config import DEFAULT_LCM_URL
 
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
@@ -49,7 +51,15 @@ def _parser() -> argparse.ArgumentParser:
         description="Learn feedback-linearizing controllers for roughly known plants (Drake).",
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_train, _add_evaluate, _add_track, _add_config, _add_render, _add_analyse):
+    for add in (
+        _add_train,
+        _add_evaluate,
+        _add_track,
+        _add_config,
+        _add_render,
+        _add_analyse,
+        _add_robot,
+    ):
         add(sub)
     return parser
 
@@ -195,6 +205,54 @@ def _add_analyse(sub: argparse._SubParsersAction) -> None:
     add_config_options(analyse)
 
 
+def _add_robot(sub: argparse._SubParsersAction) -> None:
+    robot = sub.add_parser(
+        "robot",
+        help="run a stand-in robot: the simulated arm behind Drake's iiwa LCM driver protocol",
+        description="Run the true simulated arm (every unmodelled effect, and the timing "
+        "effect: command latency and jitter) as a robot driver speaking Drake's iiwa "
+        "protocol in torque-only mode: lcmt_iiwa_status every 5 ms of robot time, "
+        "lcmt_iiwa_command torques applied (checked, counted), a watchdog hold, joint-limit "
+        "stops, the driver's own state as lcmt_drake_signal. Runs until Ctrl-C or SIGTERM "
+        "(or --duration), then prints a summary (docs/robot.md).",
+    )
+    robot.add_argument("robot", choices=("arm",), help="the robot: Baxter's right arm")
+    robot.add_argument(
+        "--lcm",
+        metavar="URL",
+        help=f"the LCM bus (robot.lcm_url; default {DEFAULT_LCM_URL})",
+    )
+    robot.add_argument(
+        "--realtime-rate",
+        type=float,
+        default=1.0,
+        metavar="R",
+        help="robot seconds per wall second (default 1; 0: as fast as the simulation goes); "
+        "it says so on stderr when it cannot keep up",
+    )
+    robot.add_argument(
+        "--watchdog",
+        type=float,
+        default=0.1,
+        metavar="S",
+        help="robot seconds without an accepted command before the damped hold (default 0.1)",
+    )
+    robot.add_argument(
+        "--duration", type=float, metavar="S", help="stop after S seconds of robot time"
+    )
+    robot.add_argument(
+        "-o",
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one setting of the arm (arm.*: -o arm.effects=[actuator_lag,timing] "
+        "-o arm.command_latency=0.005 -o arm.seed=2) or of the bus (robot.status_channel, "
+        "robot.command_channel, robot.driver_channel); repeatable",
+    )
+
+
 def _train(args: argparse.Namespace) -> int:
     from fbl_drake.experiments.train_job import CONFIG_FILE, format_figures, run_training
 
@@ -338,6 +396,30 @@ def _analyse(args: argparse.Namespace) -> int:
     return 0
 
 
+def _robot(args: argparse.Namespace) -> int:
+    from fbl_drake.experiments.config import apply_section_overrides
+    from fbl_drake.robot.robot_config import RobotConfig
+    from fbl_drake.robot.stand_in_robot import StandInRobot, stand_in_effects
+
+    sections = {"arm": stand_in_effects(), "robot": RobotConfig()}
+    if args.lcm is not None:
+        args.overrides.insert(0, f"robot.lcm_url={args.lcm}")
+    sections = apply_section_overrides(sections, args.overrides)
+    robot = StandInRobot(
+        sections["arm"], sections["robot"], realtime_rate=args.realtime_rate, watchdog=args.watchdog
+    )
+    handlers = {
+        signum: signal.signal(signum, lambda *_: robot.request_stop())
+        for signum in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        print(robot.run(args.duration), file=sys.stderr, flush=True)
+    finally:
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
+    return 0
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM (``kill PID``) received while a command runs: it stops the command the way
     Ctrl-C does (the last checkpoint kept, worker processes stopped)."""
@@ -378,6 +460,7 @@ def _run(args: argparse.Namespace) -> int:
         "config": _config,
         "analyse": _analyse,
         "analyze": _analyse,
+        "robot": _robot,
     }
     try:
         return commands[args.command](args)

@@ -175,7 +175,7 @@ def _losses(factory, controllers, num=24):
     return [float(problem.make_worker(c).collect(None, requests).loss.mean()) for c in controllers]
 
 
-@pytest.mark.parametrize("effect", ArmEffects.EFFECTS)
+@pytest.mark.parametrize("effect", ArmEffects.SIMULATED_EFFECTS)
 def test_each_effect_alone_raises_the_nominal_loss(effect):
     (floor,) = _losses(ArmFactory(ArmEffects(effects=[])), ("nominal",))
     (with_effect,) = _losses(ArmFactory(ArmEffects(effects=[effect])), ("nominal",))

@@ -516,6 +516,31 @@ def apply_overrides(config: ExperimentConfig, overrides: Sequence[str]) -> Exper
     return config.validate()
 
 
+def apply_section_overrides(sections: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """``sections`` (settings dataclasses by section name, e.g. ``{"arm": ArmEffects()}``)
+    with ``SECTION.KEY=VALUE`` overrides merged in as :func:`load_config` merges them, not
+    validated: for a command that reads a few sections only (``fbl_drake robot arm``).
+
+    Raises:
+        ValueError: for an override of another section, an unknown key or a wrongly typed
+            value.
+    """
+    sections = dict(sections)
+    for item in overrides:
+        data = _parse_override(item)
+        (name, value), *_ = data.items()
+        if name not in sections or not isinstance(value, dict):
+            keys = ", ".join(f"{section}.KEY" for section in sections)
+            raise ValueError(f"override {item!r}: this command reads only {keys}")
+        try:
+            sections[name] = yaml_load_typed(
+                schema=type(sections[name]), data=yaml_dump(value), defaults=sections[name]
+            )
+        except (RuntimeError, TypeError, ValueError, KeyError, AssertionError) as error:
+            raise ValueError(f"malformed override {item!r}: {error}") from error
+    return sections
+
+
 def with_epochs(config: ExperimentConfig, epochs: int) -> ExperimentConfig:
     """``config`` with its learner's budget set to ``epochs`` (least squares: its rounds),
     as the CLI's ``--epochs``; validated."""

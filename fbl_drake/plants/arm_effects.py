@@ -5,6 +5,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fbl_drake import checks
 from fbl_drake.plants.arm_plant import LINKS, NUM_JOINTS, ArmParams
 
 
@@ -20,7 +21,12 @@ class ArmEffects:
 
     Attributes:
         effects: the effects that are on, any of ``actuator_lag``, ``springs``,
-            ``friction``, ``inertial_errors``.
+            ``friction``, ``inertial_errors`` (:data:`SIMULATED_EFFECTS`: the in-process
+            arm's), and ``timing``, the stand-in robot's alone (``python -m fbl_drake robot
+            arm``, which turns it on by default): each command reaches the actuators
+            ``command_latency`` + U(-``period_jitter``, ``period_jitter``) s (at least 0)
+            after it arrives, at the next plant step, in the order it arrived (the paper's
+            "minor timing inconsistency" of its middleware).
         actuator_bandwidth: the torque loop's bandwidth (Hz, > 0): first-order lag with
             time constant 1 / (2 pi f) between the held command and the joint torque.
         stiffness: joint springs (N·m/rad, >= 0) per joint; the default is a
@@ -33,7 +39,9 @@ class ArmEffects:
         friction_smoothing: Coulomb ramp half-width (rad/s, > 0).
         mass_error: each link's mass (and inertia) times 1 + U(-e, e) (0 <= e < 1).
         com_error: each link's centre of mass moved by U(-e, e) m per axis (>= 0).
-        seed: the seed of the inertial errors.
+        command_latency: the ``timing`` effect's mean delay of a command (s, >= 0).
+        period_jitter: the ``timing`` effect's spread of that delay (s, >= 0; uniform).
+        seed: the seed of the inertial errors (and of the stand-in's command delays).
         joint_range: X's joint angles are uniform within ``joint_range`` (rad, > 0) of
             ``ArmFactory.reference_centre``, inside the joint limits less their margin
             (``.inf``, the default: the whole range inside the limits).
@@ -54,19 +62,35 @@ class ArmEffects:
     friction_smoothing: float = 0.2
     mass_error: float = 0.15
     com_error: float = 0.01
+    command_latency: float = 0.002
+    period_jitter: float = 0.001
     seed: int = 0
     joint_range: float = math.inf
     time_step: float = 0.002
 
-    EFFECTS = ("actuator_lag", "springs", "friction", "inertial_errors")
+    SIMULATED_EFFECTS = ("actuator_lag", "springs", "friction", "inertial_errors")
+    EFFECTS = (*SIMULATED_EFFECTS, "timing")
 
-    def validate(self) -> "ArmEffects":
-        """Check the settings; raise ValueError naming the first bad one."""
+    def validate(self, stand_in: bool = False) -> "ArmEffects":
+        """Check the settings; raise ValueError naming the first bad one.
+
+        Args:
+            stand_in: the settings are the stand-in robot's, which simulates ``timing``
+                (elsewhere, ``timing`` in ``effects`` is an error).
+        """
         unknown = [e for e in self.effects if e not in self.EFFECTS]
         if unknown or len(set(self.effects)) != len(self.effects):
             raise ValueError(
                 f"arm.effects {self.effects!r} must be distinct names from {self.EFFECTS}"
             )
+        if "timing" in self.effects and not stand_in:
+            raise ValueError(
+                "arm.effects: the timing effect is the stand-in robot's (python -m fbl_drake "
+                "robot arm); the arm simulated in this process applies each command at its "
+                "hold's instant exactly: remove timing from arm.effects"
+            )
+        for name in ("command_latency", "period_jitter"):
+            checks.non_negative(f"arm.{name}", getattr(self, name), "s")
         if not (math.isfinite(self.actuator_bandwidth) and self.actuator_bandwidth > 0):
             raise ValueError(
                 f"arm.actuator_bandwidth must be finite and > 0 (Hz), got "
