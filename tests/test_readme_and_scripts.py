@@ -59,7 +59,9 @@ SLOW = pytest.mark.slow
 
 
 @SLOW
-@pytest.mark.parametrize("script", ["double_pendulum.py", "rbf_width.py", "scale.py"])
+@pytest.mark.parametrize(
+    "script", ["double_pendulum.py", "rbf_width.py", "scale.py", "stand_in.py"]
+)
 def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
     out = _run([sys.executable, str(ROOT / "bench" / script), "--smoke"], cwd=tmp_path)
     lines = [line for line in out.splitlines() if line.strip()]
