@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from lcm_helpers import ArmClient, StandIn, as_array, running_stand_in, unique_lcm_url
 
+from fbl_drake.cli import main
 from fbl_drake.plants.arm import ArmFactory
 from fbl_drake.plants.arm_effects import ArmEffects
 from fbl_drake.plants.arm_plant import JOINTS, MakeArmModel
@@ -139,13 +140,29 @@ def test_sigkill_leaves_no_process_and_no_traffic():
     assert client.statuses == []
 
 
-def test_duration_ends_it_with_the_summary_and_exit_0():
-    stand_in = StandIn(unique_lcm_url(), "--realtime-rate", "0", "--duration", "0.5")
-    assert stand_in.process.wait(60) == 0
-    assert stand_in.stop() == 0
-    assert stand_in.lines[0].startswith("stand-in arm on ")
-    assert "timing" in stand_in.lines[0]
-    assert stand_in.lines[-1].startswith("stand-in arm stopped at robot time 0.500 s")
+def test_duration_ends_it_with_the_summary_and_exit_0_and_overrides_apply(capsys):
+    argv = ["robot", "arm", "--lcm", unique_lcm_url(), "--realtime-rate", "0"]
+    overrides = ["-o", "arm.command_latency=0.004", "-o", "arm.effects=[friction,timing]"]
+    assert main([*argv, "--duration", "0.5", *overrides]) == 0
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0].startswith("stand-in arm on ") and "command delay 4 +- 1 ms" in lines[0]
+    assert "effects friction, timing;" in lines[0]
+    assert lines[-1].startswith("stand-in arm stopped at robot time 0.500 s")
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("arm.nope=1", "malformed override 'arm.nope=1'"),
+        ("seed=1", "this command reads only arm.KEY, robot.KEY"),
+        ("arm.command_latency=0.2", "must be shorter than the watchdog"),
+        ("arm.effects=[timing,gears]", "must be distinct names from"),
+        ("robot.status_channel=''", "robot.status_channel must be a non-empty channel name"),
+    ],
+)
+def test_bad_settings_of_the_command_are_named(override, message, capsys):
+    assert main(["robot", "arm", "--lcm", unique_lcm_url(), "-o", override]) == 2
+    assert message in capsys.readouterr().err
 
 
 def test_timing_is_the_stand_ins_effect_alone():
