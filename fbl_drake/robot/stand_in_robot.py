@@ -243,9 +243,10 @@ class StandInRobot:
         limits, or its ``utime`` is older than the last accepted command's or than t -
         ``watchdog``, or ahead of t); commands that have waited out their delay applied,
         in order, the latest held; the watchdog (no accepted command for ``watchdog`` s:
-        the hold, inverse dynamics of the description with v = -k q' - s (q - q_hold));
-        the joint limits (a joint within ``limit_margin`` of a limit of the model file,
-        moving outward: a limit stop, the hold with q_hold inside the limits for
+        the hold, inverse dynamics of the description with v = -k q' - s (q - q_hold)
+        plus the spring-damper of :data:`HOLD_SPRING_RAD` and :data:`HOLD_DAMPER_SPEED`);
+        the joint limits (a joint that will be within ``limit_margin`` of a limit of the
+        model file within the lag's time constant and a step, moving outward: a limit stop, the hold with q_hold inside the limits for
         ``stop_duration`` s, commands ignored and counted, then held until the next
         command); then one plant step at the target real-time rate.
         """
