@@ -20,9 +20,9 @@ from fbl_drake.experiments.config import (
     with_epochs,
 )
 from fbl_drake.learning.divergence_stop import LearningDiverged
+from fbl_drake.robot.robot_config import DEFAULT_LCM_URL
 from fbl_drake.robot.robot_link import RobotLost
 from fbl_drake.robot.robot_rollout_worker import RobotSafetyStop
-from fbl_drake.robot.robot_config import DEFAULT_LCM_URL
 
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
@@ -314,6 +314,8 @@ def _control(args: argparse.Namespace) -> int:
     print(f"output: {folder}")
     print(format_figures(figures))
     return 0
+
+
 def _add_robot(sub: argparse._SubParsersAction) -> None:
     robot = sub.add_parser(
         "robot",
