@@ -64,7 +64,7 @@ def test_status_every_5_ms_torque_applied_and_the_watchdog():
         assert client.last_driver("watchdog_holds") == 1.0, line
         applied = int(client.last_driver("applied_commands"))
         summary = _stop_with_summary(stand_in)
-    assert f"{applied} commands applied, 0 refused" in summary
+    assert re.search(rf"{applied} commands applied \(\d+ late\), 0 refused", summary), summary
     assert "1 watchdog holds, 0 limit stops" in summary
 
 
@@ -101,7 +101,7 @@ def test_malformed_commands_are_refused_named_and_counted():
             assert f"(refused: {refused})" in line, line
             client.wait(lambda n=refused: client.last_driver("refused_commands") == n, "counted")
         summary = _stop_with_summary(stand_in)
-    assert f"1 commands applied, {len(MALFORMED)} refused" in summary
+    assert re.search(rf"1 commands applied \(\d late\), {len(MALFORMED)} refused", summary)
 
 
 def test_a_joint_driven_at_its_limit_stops_brakes_and_comes_back():

@@ -25,8 +25,11 @@ class ArmEffects:
             arm's), and ``timing``, the stand-in robot's alone (``python -m fbl_drake robot
             arm``, which turns it on by default): each command reaches the actuators
             ``command_latency`` + U(-``period_jitter``, ``period_jitter``) s (at least 0)
-            after it arrives, at the next plant step, in the order it arrived (the paper's
-            "minor timing inconsistency" of its middleware).
+            after the status it answers (its ``utime``; at once, counted late, if it
+            arrives after that), at the next plant step, in the order it arrived (the
+            paper's "minor timing inconsistency" of its middleware). Counting from the
+            status rather than from the arrival makes the loop's delay the effect's alone
+            while the learner keeps up, whatever the real-time rate and the machine's load.
         actuator_bandwidth: the torque loop's bandwidth (Hz, > 0): first-order lag with
             time constant 1 / (2 pi f) between the held command and the joint torque.
         stiffness: joint springs (N·m/rad, >= 0) per joint; the default is a

@@ -45,6 +45,7 @@ DRIVER_COORDS = (
     "limit_stops",
     "realtime_rate",
     "command_delay_ms_last",
+    "late_commands",
 )
 #: The driver channel is published with every this many status messages (and at each
 #: change between commands, the watchdog hold and a limit stop).
@@ -192,7 +193,7 @@ class StandInRobot:
         self._stop_until = -math.inf
         self._delay_ms_last = math.nan
         self.counts = dict.fromkeys(
-            ("applied", "refused", "ignored", "watchdog_holds", "limit_stops"), 0
+            ("applied", "refused", "ignored", "watchdog_holds", "limit_stops", "late"), 0
         )
         self._lines: dict[str, int] = {}
         self._stop_requested = False
@@ -359,11 +360,15 @@ class StandInRobot:
             self.counts["ignored"] += 1
             return
         self._last_utime, self._last_accepted_time = utime, t
-        delay = 0.0
-        if self._timing:
+        due = t
+        if self._timing:  # the delay counts from the status the command answers
             jitter = self.effects.period_jitter
             delay = max(0.0, self.effects.command_latency + self._rng.uniform(-jitter, jitter))
-        self._last_ready = max(t + delay, self._last_ready)
+            due = utime * 1e-6 + delay
+            if t > due + 1e-9:  # it came after it was due: applied at once, counted
+                self.counts["late"] += 1
+                due = t
+        self._last_ready = max(due, self._last_ready)
         self._pending.append((self._last_ready, t, torque))
 
     def _checked_command(self, data: bytes, t: float) -> tuple[np.ndarray, int]:
@@ -436,6 +441,7 @@ class StandInRobot:
             "limit_stops": counts["limit_stops"],
             "realtime_rate": rate,
             "command_delay_ms_last": self._delay_ms_last,
+            "late_commands": counts["late"],
         }
 
     def _publish_driver_state(self) -> None:
@@ -453,7 +459,8 @@ class StandInRobot:
         return (
             f"stand-in arm stopped at robot time {self.time:.3f} s after {wall:.2f} s of wall "
             f"time (achieved real-time rate {self.achieved_rate():.3g}): "
-            f"{counts['applied']} commands applied, {counts['refused']} refused, "
+            f"{counts['applied']} commands applied ({counts['late']} late), "
+            f"{counts['refused']} refused, "
             f"{counts['ignored']} ignored during limit stops; {counts['watchdog_holds']} "
             f"watchdog holds, {counts['limit_stops']} limit stops"
         )
