@@ -164,3 +164,15 @@ def test_link_refuses_and_counts_bad_statuses_and_times_its_commands(tmp_path):
     link.close()
     logged = [event.channel for event in lcm.EventLog(str(tmp_path / "lcm.log"))]
     assert logged.count("IIWA_STATUS") == 7 and logged.count("IIWA_COMMAND") == 1
+
+
+def test_recentring_keeps_its_segment_so_the_feedback_acts():
+    reference = ReferenceModel((2,), 0.05)
+    motion = ExploratoryMotion(reference, np.array([0.0]), np.array([1.0]), 0.5,
+                               np.random.default_rng(0), integral=0.0)  # fmt: skip
+    motion.recentre(0.0, np.array([2.0]))
+    segment = motion._segment
+    motion.recentre(0.05, np.array([2.1]))  # still outside: the same way back
+    assert motion._segment is segment
+    v = motion.virtual_input(0.1, np.array([3.0, 0.0]))  # 1 rad off its way back
+    assert v[0] < -1.0  # pulls y back toward the box

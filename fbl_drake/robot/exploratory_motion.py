@@ -94,7 +94,13 @@ class ExploratoryMotion:
         self._segment = (t, duration, start, target)
 
     def recentre(self, t: float, y: np.ndarray) -> None:
-        """Go from ``y`` to the box's centre, starting at ``t``."""
+        """Go from ``y`` to the box's centre, starting at ``t`` (unless already on the way:
+        restarting the segment at every step outside X would move y_d with y, and the
+        feedback would vanish)."""
+        if self._segment is not None:
+            start_time, duration, _, target = self._segment
+            if np.array_equal(target, self.centre) and t < start_time + duration:
+                return
         self._start_segment(t, np.asarray(y, float), self.centre)
 
     def desired(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

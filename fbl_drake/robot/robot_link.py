@@ -174,7 +174,9 @@ class RobotLink:
         self._record(self.config.command_channel, data)
 
     def statistics(self) -> dict[str, float]:
-        """Counts and the status-to-command latency (median, 99th percentile, ms)."""
+        """Counts, the status-to-command latency (median, 99th percentile, ms) and what the
+        driver last reported on ``robot.driver_channel`` (``robot_refused_commands``,
+        ``robot_late_commands``, ``robot_watchdog_holds``, ``robot_limit_stops``)."""
         latency = np.asarray(self.latencies_s) * 1e3
         return {
             "statuses": self.statuses,
@@ -183,6 +185,12 @@ class RobotLink:
             "refused_messages": self.refused,
             "latency_median_ms": float(np.median(latency)) if latency.size else float("nan"),
             "latency_p99_ms": float(np.percentile(latency, 99)) if latency.size else float("nan"),
+            # What the robot's driver last reported of its side (the stand-in's channel).
+            **{
+                f"robot_{name}": self.driver_state[name]
+                for name in ("refused_commands", "late_commands", "watchdog_holds", "limit_stops")
+                if name in self.driver_state
+            },
         }
 
     def close(self) -> None:
