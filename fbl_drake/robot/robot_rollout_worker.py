@@ -94,7 +94,6 @@ class RobotRolloutWorker(RolloutWorker):
         )
         self._link: RobotLink | None = None
         self._transitions: TransitionLog | None = None
-        self._current: tuple[RobotStatus, float] | None = None
         self.outside_x = 0
         self.resumed_transitions = 0
 
@@ -145,11 +144,17 @@ class RobotRolloutWorker(RolloutWorker):
         number = None if log is None else log.batch_number(batch_key(theta, requests.v, requests.w))
         first = 0 if number is None else self._restore(log, number, batch)
         status, arrived = self._next_status()
+        pending = None  # the step whose end status came: recorded once the next command is out
         for r in range(first, R):
             batch.x[r, 0] = status.x
             for k in range(N):
-                status, arrived = self._step(batch, r, k, status, arrived, requests, number)
-        self._current = (status, arrived)
+                sent = self._command(status, arrived, requests.v[r, k], requests.w[r, k])
+                if pending is not None:
+                    self._record(batch, number, *pending)
+                end, arrived = self.link.wait_until(status.time + p.reference.dt - STEP_TOLERANCE)
+                pending, status = (r, k, status, sent, end), end
+        if pending is not None:
+            self._record(batch, number, *pending)
         return score_diverged_steps(batch, p.divergence_penalty)
 
     def _next_status(self) -> tuple[RobotStatus, float]:
@@ -159,17 +164,23 @@ class RobotRolloutWorker(RolloutWorker):
         after = -np.inf if link.latest is None else link.latest.time + STEP_TOLERANCE
         return link.wait_until(after)
 
-    def _step(self, batch, r, k, status, arrived, requests, number):
-        """One step of rollout r from ``status``: command, next status, record."""
+    def _command(self, status: RobotStatus, arrived: float, v_request, w) -> tuple:
+        """Answer ``status`` at once: v = the motion's + ``v_request``, u = u_hat + ``w``
+        (sent clipped to the effort limits); returns (xi, v, u_hat, u)."""
         p, x = self.problem, status.x
         self._check_safety(status)
         xi = p.xi(x)
-        v = self.motion.virtual_input(status.time, xi) + requests.v[r, k]
+        v = self.motion.virtual_input(status.time, xi) + v_request
         u_hat = self.law.CalcInput(self._law_context, x, v)
-        u = u_hat + requests.w[r, k]
+        u = u_hat + w
         limits = p.factory.effort_limits
         self.link.send(status, arrived, u if limits is None else np.clip(u, -limits, limits))
-        end, end_arrived = self.link.wait_until(status.time + p.reference.dt - STEP_TOLERANCE)
+        return xi, v, u_hat, u
+
+    def _record(self, batch, number, r, k, status, sent, end) -> None:
+        """Step k of rollout r, from ``status`` to ``end``, into the batch and the log."""
+        p = self.problem
+        xi, v, u_hat, u = sent
         valid = abs(end.time - status.time - p.reference.dt) <= STEP_TOLERANCE
         loss = float(p.reference.loss(xi, p.xi(end.x), v))
         batch.v[r, k], batch.u_hat[r, k], batch.u[r, k] = v, u_hat, u
@@ -177,10 +188,9 @@ class RobotRolloutWorker(RolloutWorker):
         batch.valid[r, k] = batch.scored[r, k] = valid
         if self._transitions is not None:
             self._transitions.append(
-                number, r, k, status.time, valid, x=x, v=v, u_hat=u_hat, u=u,
+                number, r, k, status.time, valid, x=status.x, v=v, u_hat=u_hat, u=u,
                 x_next=end.x, loss=loss,
             )  # fmt: skip
-        return end, end_arrived
 
     def _restore(self, log: TransitionLog, number: int, batch: RolloutBatch) -> int:
         """Fill the batch's leading whole rows from the log (the last collection of each
