@@ -1,0 +1,194 @@
+"""Learning on a robot over LCM: the learner against the stand-in robot, two real processes
+on an LCM URL of their own (issue 19): a short learning run, the learner killed and
+resumed with nothing lost, the robot killed mid-epoch, malformed statuses refused."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import lcm
+import numpy as np
+import pytest
+from drake import lcmt_iiwa_status
+from lcm_helpers import ROOT, running_stand_in, wait_until
+from process_tree import descendants
+
+from fbl_drake.experiments.config import SYSTEMS, apply_overrides
+from fbl_drake.experiments.train_job import run_training
+from fbl_drake.learning.least_squares import LeastSquaresConfig
+from fbl_drake.robot.transition_log import read_transitions
+
+#: The stand-in runs at this multiple of real time in these tests.
+RATE = "5"
+#: Numbers in one arm transition record: batch, row, step, time, valid, x, v, u_hat, u, x_next, loss.
+RECORD_WIDTH = 5 + 14 + 7 + 7 + 7 + 14 + 1
+RECORD_FIELDS = ("x", "v", "u_hat", "u", "x_next", "loss")
+
+
+def _records(run: Path) -> int:
+    path = run / "transitions" / "transitions.f64"
+    return path.stat().st_size // (8 * RECORD_WIDTH) if path.exists() else 0
+
+
+def _learner(run: Path, url: str, *overrides: str, resume: bool = False) -> subprocess.Popen:
+    """``python -m fbl_drake train arm --backend robot`` (least squares, one round) as a
+    subprocess writing to ``run``."""
+    args = [sys.executable, "-m", "fbl_drake", "train", "arm", "--learner", "least-squares",
+            "--backend", "robot", "--lcm", url, "--output", str(run), "--no-progress",
+            "--no-render", "-o", "learner.rounds=1", *(a for o in overrides for a in ("-o", o))]  # fmt: skip
+    if resume:
+        args.append("--resume")
+    return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+
+
+def _finish(process: subprocess.Popen, timeout: float = 120) -> tuple[int, str]:
+    try:
+        _, err = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        _, err = process.communicate()
+    return process.returncode, err
+
+
+def test_a_short_learning_run_learns_from_what_it_logged(tmp_path):
+    """Two epochs of PPO against the stand-in; every transition learned from is in the
+    log, bit for bit, and the LCM log holds the traffic."""
+    batches = []
+    with running_stand_in("--realtime-rate", RATE) as stand_in:
+        config = apply_overrides(
+            SYSTEMS["arm"].defaults(),
+            ["learner.epochs=2", "learner.rollouts_per_epoch=40", "workers.backend=robot",
+             f"robot.lcm_url={stand_in.url}"],
+        )  # fmt: skip
+        result = run_training(
+            config, tmp_path / "run", progress=False, render=False, log=lambda _: None,
+            callback=lambda learner, _: batches.append(learner.last_batch),
+        )  # fmt: skip
+    summary = result.summary()
+    assert summary["transitions"] == 80 and summary["refused_messages"] == 0
+    assert summary["missed_commands"] <= 80 and summary["latency_p99_ms"] < 1000
+    log = read_transitions(tmp_path / "run" / "transitions")
+    assert len(log["row"]) == 80
+    for number, batch in enumerate(batches):
+        mine = log["batch"] == number
+        assert list(log["row"][mine]) == list(range(40))
+        for name in RECORD_FIELDS:
+            logged = log[name][mine]
+            learned = batch.x[:, 1] if name == "x_next" else getattr(batch, name)[:, 0]
+            if name == "x":
+                learned = batch.x[:, 0]
+            np.testing.assert_array_equal(logged, learned)
+    # Consecutive steps of the robot's own motion: each ends where the next begins.
+    np.testing.assert_array_equal(log["x_next"][:39], log["x"][1:40])
+    assert not np.array_equal(batches[0].u_hat, batches[1].u_hat)
+    metrics = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").open()]
+    assert [m["epoch"] for m in metrics] == [1, 2] and metrics[1]["commands"] == 80
+    channels = [event.channel for event in lcm.EventLog(str(tmp_path / "run" / "lcm.log"))]
+    assert channels.count("IIWA_COMMAND") == 80
+    assert channels.count("IIWA_STATUS") >= 80 * 10
+
+
+def test_a_killed_learner_resumes_with_nothing_lost(tmp_path):
+    run = tmp_path / "run"
+    with running_stand_in("--realtime-rate", RATE) as stand_in:
+        learner = _learner(run, stand_in.url, "learner.rollouts_per_round=300")
+        try:
+            wait_until(lambda: _records(run) >= 60 or learner.poll() is not None,
+                       what="60 logged transitions")  # fmt: skip
+            assert learner.poll() is None, learner.communicate()[1]
+            below = descendants(learner.pid)
+            learner.send_signal(signal.SIGKILL)
+            learner.wait(30)
+        finally:
+            learner.kill()
+        assert [pid for pid in below if Path(f"/proc/{pid}").exists()] == []
+        stand_in.wait_for_line("watchdog: no command for")  # the stand-in holds the arm
+        before = read_transitions(run / "transitions")
+        kept = len(before["row"])
+        assert kept >= 60 and not (run / "checkpoint.pt").exists()
+        code, err = _finish(_learner(run, stand_in.url, "learner.rollouts_per_round=300",
+                                     resume=True))  # fmt: skip
+    assert code == 0, err
+    assert f"resumed a batch: {kept} transitions of it were already logged" in err
+    after = read_transitions(run / "transitions")
+    assert list(after["row"]) == list(range(300))  # the kept rows first, then the rest
+    for name in RECORD_FIELDS:
+        np.testing.assert_array_equal(after[name][:kept], before[name])
+    evaluation = json.loads((run / "evaluation.json").read_text())
+    assert evaluation["transitions"] == 300
+
+
+def test_a_killed_robot_stops_the_learner_cleanly_with_its_transitions_kept(tmp_path):
+    run = tmp_path / "run"
+    with running_stand_in("--realtime-rate", RATE) as stand_in:
+        learner = _learner(run, stand_in.url, "learner.rollouts_per_round=2000",
+                           "robot.status_wait_s=0.5", "robot.status_timeout_s=3.0")  # fmt: skip
+        try:
+            wait_until(lambda: _records(run) >= 30 or learner.poll() is not None,
+                       what="30 logged transitions")  # fmt: skip
+            assert learner.poll() is None, learner.communicate()[1]
+            stand_in.process.send_signal(signal.SIGKILL)
+            started = time.monotonic()
+            code, err = _finish(learner)
+        finally:
+            learner.kill()
+    assert code == 4, err
+    assert time.monotonic() - started < 30
+    assert "waiting for the robot: no status on IIWA_STATUS" in err
+    assert "robot: no status from the robot on IIWA_STATUS" in err
+    assert "the transitions collected are kept in the run folder" in err
+    kept = read_transitions(run / "transitions")
+    assert len(kept["row"]) >= 30 and np.all(np.isfinite(kept["x_next"]))
+
+
+def _bad_status(kind: str) -> bytes:
+    message = lcmt_iiwa_status()
+    joints = 6 if kind == "joints" else 7
+    message.utime, message.num_joints = (1 if kind == "stale" else 10**12), joints
+    value = float("nan") if kind == "nan" else 0.0
+    for name in ("joint_position_measured", "joint_velocity_estimated", "joint_position_commanded",
+                 "joint_position_ipo", "joint_torque_measured", "joint_torque_commanded",
+                 "joint_torque_external"):  # fmt: skip
+        setattr(message, name, [value] * joints)
+    return message.encode()
+
+
+def test_malformed_statuses_are_refused_named_and_counted(tmp_path):
+    run = tmp_path / "run"
+    with running_stand_in("--realtime-rate", RATE) as stand_in:
+        learner = _learner(run, stand_in.url, "learner.rollouts_per_round=200")
+        try:
+            wait_until(lambda: _records(run) >= 20 or learner.poll() is not None,
+                       what="20 logged transitions")  # fmt: skip
+            bus = lcm.LCM(stand_in.url)
+            for kind in ("joints", "nan", "stale"):
+                bus.publish("IIWA_STATUS", _bad_status(kind))
+            code, err = _finish(learner)
+        finally:
+            learner.kill()
+    assert code == 0, err
+    assert "refused a status message: status num_joints is 6, expected 7" in err
+    assert "status joint_position_measured[0] is nan, expected finite" in err
+    assert "status time 0.000001 s is not after the last one" in err
+    metrics = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
+    assert metrics["refused_messages"] == 3 and metrics["transitions"] == 200
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("workers.num_workers=2", "workers.backend=robot drives one robot"),
+        ("robot.lcm_url=nowhere", "robot.lcm_url must be an LCM URL"),
+    ],
+)
+def test_bad_robot_settings_are_refused_before_anything_starts(tmp_path, override, message):
+    config = SYSTEMS["arm"].defaults(LeastSquaresConfig)
+    with pytest.raises(ValueError, match=message):
+        apply_overrides(config, ["workers.backend=robot", override]).validate()
+    double = SYSTEMS["double-pendulum"].defaults()
+    with pytest.raises(ValueError, match="speaks Drake's iiwa protocol for seven-joint arms"):
+        apply_overrides(double, ["workers.backend=robot"]).validate()
