@@ -171,7 +171,7 @@ def url_for(index: int) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="tiny budgets")
+    parser.add_argument("--quick", "--smoke", action="store_true", help="tiny budgets")
     parser.add_argument("--rate", type=float, default=5.0, help="the full budget's rate")
     parser.add_argument("--realtime-transitions", type=int, default=1200)
     parser.add_argument("--output", type=Path, default=ROOT / "bench_output" / "robot")
@@ -185,7 +185,7 @@ def main() -> None:
         args.output, "realtime", url_for(0), 1.0, [*small, f"learner.rollouts_per_round={rt}"]
     )
     link_figures(rows, dt)
-    print(f"# stand-in: {summary}", flush=True)
+    print(f"stand-in: {summary}", file=sys.stderr, flush=True)
     rounds, rollouts = (1, 150) if args.quick else (PAPER_ROUNDS, PAPER_ROLLOUTS)
     budget = [f"learner.rounds={rounds}", f"learner.rollouts_per_round={rollouts}"]
     if args.quick:
@@ -194,7 +194,7 @@ def main() -> None:
     emit("full_rate", args.rate)
     emit("full_wall_s", wall)
     link_figures(rows, dt, "full_")
-    print(f"# stand-in: {summary}", flush=True)
+    print(f"stand-in: {summary}", file=sys.stderr, flush=True)
     duration = 2.0 if args.quick else None
     tracking = {c: control(run, url_for(2 + i), c, args.output, duration)
                 for i, c in enumerate(("learned", "nominal", "ideal"))}  # fmt: skip

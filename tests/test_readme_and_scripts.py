@@ -60,7 +60,7 @@ SLOW = pytest.mark.slow
 
 @SLOW
 @pytest.mark.parametrize(
-    "script", ["double_pendulum.py", "rbf_width.py", "scale.py", "stand_in.py"]
+    "script", ["double_pendulum.py", "rbf_width.py", "scale.py", "stand_in.py", "robot.py"]
 )
 def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
     out = _run([sys.executable, str(ROOT / "bench" / script), "--smoke"], cwd=tmp_path)
@@ -77,6 +77,17 @@ def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
             "tracking_rms_nominal",
             "tracking_rms_reinforce",
             "tracking_rms_least_squares",
+        } <= names
+    if script == "robot.py":
+        names = {line.split(":")[0] for line in lines}
+        assert {
+            "latency_p99_ms",
+            "missed_commands",
+            "refused_messages",
+            "tracking_l2_robot",
+            "tracking_l2_nominal",
+            "sim_tracking_l2_learned",
+            "robot_over_sim",
         } <= names
     if script == "scale.py":
         names = {line.split(":")[0] for line in lines}
