@@ -48,7 +48,6 @@ class LearnedLaw(Diagram):
         builder.BuildInto(self)
         self.set_name("learned_law")
         self._correction: LearnedCorrection | None = law.correction
-        self._scratch = self.CreateDefaultContext()
 
     @property
     def correction(self) -> LearnedCorrection | None:
@@ -59,6 +58,14 @@ class LearnedLaw(Diagram):
         if self._correction is None:
             raise ValueError("this law has no learned correction: it takes no theta")
         self._correction.SetTheta(self.GetMutableSubsystemContext(self._correction, context), theta)
+
+    def CalcCorrection(self, context: Context) -> np.ndarray:
+        """Delta u_theta at the inputs fixed in ``context`` (by :meth:`CalcInput`: cached,
+        not computed again); zeros for a law without a correction."""
+        if self._correction is None:
+            return np.zeros(self.get_output_port(0).size())
+        sub = self.GetSubsystemContext(self._correction, context)
+        return self._correction.get_output_port().Eval(sub).copy()
 
     def CalcInput(self, context: Context, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """u(x, v) with the parameters held in ``context`` (its input ports are fixed)."""

@@ -29,6 +29,10 @@ class RobotConfig:
         status_timeout_s: wall time without a status after which the learner stops, with
             what it collected kept (s, > ``status_wait_s``).
         safety_margin: a joint this close to its limit stops the run (rad, >= 0).
+        max_correction: the learned correction's bound per input, in units of the family's
+            input scale (for the arm: rad/s² of joint acceleration, > 0; inf: no bound).
+        fallback_margin: a joint this far outside X's range switches the rest of the batch
+            to the nominal law (rad, >= 0): a learned law that lets the arm run away.
         target_period: the exploratory motion picks a new joint target in X this often
             (robot time, s, > 0).
         motion_gain: the exploratory motion's LQR weight ratio (state : input, > 0).
@@ -47,6 +51,8 @@ class RobotConfig:
     status_wait_s: float = 1.0
     status_timeout_s: float = 10.0
     safety_margin: float = 0.05
+    fallback_margin: float = 0.25
+    max_correction: float = 30.0
     target_period: float = 2.0
     motion_gain: float = 30.0
     motion_integral: float = 3.0
@@ -72,4 +78,8 @@ class RobotConfig:
             )
         checks.non_negative("robot.safety_margin", self.safety_margin, "rad")
         checks.non_negative("robot.motion_integral", self.motion_integral)
+        checks.non_negative("robot.fallback_margin", self.fallback_margin, "rad")
+        checks.greater_than(
+            "robot.max_correction", self.max_correction, 0, "input scale, inf: none"
+        )
         return self

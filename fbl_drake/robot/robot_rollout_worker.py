@@ -48,8 +48,15 @@ class RobotRolloutWorker(RolloutWorker):
     after the rows already logged. With ``robot.log_lcm`` every message goes to
     ``lcm.log`` beside it.
 
-    Safety: a state outside X's joint range sends the motion back to X's centre (counted,
-    ``outside_x``); a joint within ``robot.safety_margin`` of its limit stops collection
+    Safety: the correction is clipped to ``robot.max_correction`` times the family's
+    input scale (a change of joint acceleration of that many rad/s² at most: a wild fit
+    cannot fling the light wrist; counted, ``correction_clipped``, and logged as sent); a
+    state outside X's joint range sends the motion back to X's centre (counted,
+    ``outside_x``); one further out than ``robot.fallback_margin`` (a learned law that
+    does not hold the arm: a fit extrapolating from too few transitions) switches the rest
+    of the batch to the nominal law (counted, ``fallback_steps``; those steps log the
+    nominal's u_hat, which least squares learns from as from any other, while a policy
+    gradient sees a behaviour that was not its own); a joint within ``robot.safety_margin`` of its limit stops collection
     (:class:`RobotSafetyStop`, naming the joint; the robot's driver then holds the arm on
     its watchdog). Commands are clipped to the family's effort limits before they are sent
     (the logged u_k is the law's, as in simulation, where the plant clips).
@@ -78,6 +85,9 @@ class RobotRolloutWorker(RolloutWorker):
         self._log, self._seed = log, seed
         self.law = LearnedLaw(problem.make_controller("nominal"), problem.parameterization)
         self._law_context = self.law.CreateDefaultContext()
+        self._nominal = LearnedLaw(problem.make_controller("nominal"))
+        self._nominal_context = self._nominal.CreateDefaultContext()
+        self._fallback = False
         box = problem.state_box
         y_low = np.asarray(problem.factory.output_map(np.asarray(box.low)), float)
         y_high = np.asarray(problem.factory.output_map(np.asarray(box.high)), float)
@@ -94,7 +104,7 @@ class RobotRolloutWorker(RolloutWorker):
         )
         self._link: RobotLink | None = None
         self._transitions: TransitionLog | None = None
-        self.outside_x = 0
+        self.outside_x = self.fallback_steps = self.correction_clipped = 0
         self.resumed_transitions = 0
 
     # Connection ------------------------------------------------------------------------
@@ -122,7 +132,12 @@ class RobotRolloutWorker(RolloutWorker):
     def statistics(self) -> dict[str, float]:
         """The link's counts and latencies, and states found outside X."""
         stats = self.link.statistics() if self._link is not None else {}
-        return {**stats, "outside_x": self.outside_x}
+        return {
+            **stats,
+            "outside_x": self.outside_x,
+            "fallback_steps": self.fallback_steps,
+            "correction_clipped": self.correction_clipped,
+        }
 
     def close(self) -> None:
         if self._link is not None:
@@ -140,6 +155,7 @@ class RobotRolloutWorker(RolloutWorker):
         batch = RolloutBatch.empty(R, N, len(self._box[0]), p.num_inputs)
         if theta is not None:
             self.law.SetTheta(self._law_context, theta)
+        self._fallback = False
         log = self._log_of()
         number = None if log is None else log.batch_number(batch_key(theta, requests.v, requests.w))
         first = 0 if number is None else self._restore(log, number, batch)
@@ -171,11 +187,26 @@ class RobotRolloutWorker(RolloutWorker):
         self._check_safety(status)
         xi = p.xi(x)
         v = self.motion.virtual_input(status.time, xi) + v_request
-        u_hat = self.law.CalcInput(self._law_context, x, v)
+        if self._fallback:
+            self.fallback_steps += 1
+            u_hat = self._nominal.CalcInput(self._nominal_context, x, v)
+        else:
+            u_hat = self._bounded(self.law.CalcInput(self._law_context, x, v))
         u = u_hat + w
         limits = p.factory.effort_limits
         self.link.send(status, arrived, u if limits is None else np.clip(u, -limits, limits))
         return xi, v, u_hat, u
+
+    def _bounded(self, u_hat: np.ndarray) -> np.ndarray:
+        """u_hat with its correction clipped to ``robot.max_correction`` x the input scale
+        (counted in ``correction_clipped``)."""
+        correction = self.law.CalcCorrection(self._law_context)
+        bound = self.config.max_correction * self.problem.input_scale
+        clipped = np.clip(correction, -bound, bound)
+        if np.any(clipped != correction):
+            self.correction_clipped += 1
+            return u_hat - correction + clipped
+        return u_hat
 
     def _record(self, batch, number, r, k, status, sent, end) -> None:
         """Step k of rollout r, from ``status`` to ``end``, into the batch and the log."""
@@ -220,6 +251,15 @@ class RobotRolloutWorker(RolloutWorker):
         if np.any(q < low[:q_count]) or np.any(q > high[:q_count]):
             self.outside_x += 1
             self.motion.recentre(status.time, q)
+            far = self.config.fallback_margin
+            if not self._fallback and (
+                np.any(q < low[:q_count] - far) or np.any(q > high[:q_count] + far)
+            ):
+                self._fallback = True
+                self._log(
+                    f"fallback: the arm left X by more than robot.fallback_margin {far:g} rad "
+                    f"at t={status.time:.3f} s; the rest of this batch runs the nominal law"
+                )
         limits = self.problem.factory.position_limits
         if limits is None:
             return
