@@ -190,3 +190,25 @@ def test_control_without_a_robot_exits_4_and_writes_nothing(arm_run):
 
 if __name__ == "__main__":
     fake_robot(sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), float(sys.argv[4]))
+
+
+def test_control_against_the_stand_in_robot(arm_run, tmp_path):
+    """The deployed law against the stand-in (the driver, its watchdog and timing effect):
+    every dt one command, answered on time, the arm brought to the start and tracking."""
+    from lcm_helpers import running_stand_in
+
+    run, config, problem = arm_run
+    with running_stand_in("--realtime-rate", "2") as stand_in:
+        result = control(str(run), "--lcm", stand_in.url, "--controller", "ideal",
+                         "--duration", "1.0", "--output", str(tmp_path))  # fmt: skip
+        assert stand_in.process.poll() is None
+    assert result.returncode == 0, result.stderr[-3000:]
+    figures = json.loads((tmp_path / "control_ideal.json").read_text())
+    assert figures["commands"] == 60 + 21 and figures["refused_messages"] == 0  # 3 s settling
+    assert figures["robot_refused_commands"] == 0 and figures["robot_limit_stops"] == 0
+    samples = np.load(tmp_path / "control_ideal.npz")
+    x0 = _start(problem, config)
+    # Settled from 0.25 rad off to about 0.05 (the wrist's friction against LQR without
+    # integral action, and the timing effect's delay, keep it from the last few hundredths).
+    assert np.mean(np.abs(samples["x"][0, :7] - x0[:7])) < 0.1
+    assert np.isfinite(figures["tracking_l2_ideal"]) and figures["tracking_rms_ideal"] < 0.3
