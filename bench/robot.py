@@ -174,6 +174,9 @@ def main() -> None:
     parser.add_argument("--quick", "--smoke", action="store_true", help="tiny budgets")
     parser.add_argument("--rate", type=float, default=5.0, help="the full budget's rate")
     parser.add_argument("--realtime-transitions", type=int, default=1200)
+    parser.add_argument(
+        "--realtime-only", action="store_true", help="phase 1 alone (the real-time figures)"
+    )
     parser.add_argument("--output", type=Path, default=ROOT / "bench_output" / "robot")
     args = parser.parse_args()
     args.output.mkdir(parents=True, exist_ok=True)
@@ -186,6 +189,9 @@ def main() -> None:
     )
     link_figures(rows, dt)
     print(f"stand-in: {summary}", file=sys.stderr, flush=True)
+    if args.realtime_only:
+        reference.finish()
+        return
     rounds, rollouts = (1, 150) if args.quick else (PAPER_ROUNDS, PAPER_ROLLOUTS)
     budget = [f"learner.rounds={rounds}", f"learner.rollouts_per_round={rollouts}"]
     if args.quick:

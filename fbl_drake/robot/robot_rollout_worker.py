@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -149,7 +150,21 @@ class RobotRolloutWorker(RolloutWorker):
 
     # Collection ------------------------------------------------------------------------
     def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
-        """Run the requests' v_k and w_k on the robot with ``theta`` (see the class)."""
+        """Run the requests' v_k and w_k on the robot with ``theta`` (see the class).
+
+        Python's cyclic garbage collector is paused meanwhile (and run once after): a
+        collection in the middle of a step would delay that step's command.
+        """
+        enabled = gc.isenabled()
+        gc.disable()
+        try:
+            return self._collect(theta, requests)
+        finally:
+            if enabled:
+                gc.enable()
+                gc.collect()
+
+    def _collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
         p = self.problem
         R, N = requests.num_rollouts, requests.num_steps
         batch = RolloutBatch.empty(R, N, len(self._box[0]), p.num_inputs)
