@@ -176,3 +176,26 @@ def test_recentring_keeps_its_segment_so_the_feedback_acts():
     assert motion._segment is segment
     v = motion.virtual_input(0.1, np.array([3.0, 0.0]))  # 1 rad off its way back
     assert v[0] < -1.0  # pulls y back toward the box
+
+
+def test_the_robot_worker_bounds_the_correction_it_sends():
+    from fbl_drake.experiments.config import SYSTEMS
+    from fbl_drake.experiments.train_job import build_problem
+    from fbl_drake.learning.least_squares import LeastSquaresConfig
+    from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
+
+    problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
+    worker = RobotRolloutWorker(problem, RobotConfig(lcm_url=_url(), max_correction=2.0))
+    theta = np.random.default_rng(0).normal(size=problem.parameterization.num_parameters)
+    worker.law.SetTheta(worker._law_context, theta * 100)
+    x = np.r_[problem.factory.reference_centre, np.zeros(7)]
+    v = np.ones(7)
+    u_hat = worker.law.CalcInput(worker._law_context, x, v)
+    correction = worker.law.CalcCorrection(worker._law_context)
+    nominal = problem.make_controller("nominal").CalcControl(x, v)
+    np.testing.assert_allclose(u_hat - correction, nominal, atol=1e-9)
+    bounded = worker._bounded(u_hat)
+    bound = 2.0 * problem.input_scale
+    np.testing.assert_allclose(bounded - nominal, np.clip(correction, -bound, bound), atol=1e-9)
+    assert np.abs(correction).max() > bound.max() and worker.correction_clipped == 1
+    worker.close()
