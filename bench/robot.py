@@ -116,15 +116,18 @@ def robot_config(output: Path, name: str, overrides: list[str]) -> Path:
     return path
 
 
-def train_on_robot(output: Path, name: str, url: str, rate: float, overrides: list[str]):
-    """Train against a stand-in at ``rate``; the run folder, its metrics and the stand-in's
-    summary line."""
+def train_on_robot(
+    output: Path, name: str, url: str, rate: float, overrides: list[str], resume: bool = False
+):
+    """Train against a stand-in at ``rate`` (``resume``: continue the run folder); the run
+    folder, its metrics and the stand-in's summary line."""
     run = output / name
-    config = robot_config(output, name, overrides)
-    stand_in = StandIn(url, rate, output / f"{name}_stand_in.log")
+    args = ["--resume"] if resume else ["--config", str(robot_config(output, name, overrides))]
+    log = output / f"{name}_stand_in{'_resumed' if resume else ''}.log"
+    stand_in = StandIn(url, rate, log)
     start = time.perf_counter()
     try:
-        fbl("train", "arm", "--config", str(config), "--backend", "robot", "--lcm", url,
+        fbl("train", "arm", *args, "--backend", "robot", "--lcm", url,
             "--output", str(run), "--no-progress", "--no-render")  # fmt: skip
     finally:
         summary = stand_in.stop()
@@ -177,6 +180,11 @@ def main() -> None:
     parser.add_argument(
         "--realtime-only", action="store_true", help="phase 1 alone (the real-time figures)"
     )
+    parser.add_argument(
+        "--resume-full",
+        action="store_true",
+        help="skip phase 1 and continue phase 2's run folder (a run that stopped)",
+    )
     parser.add_argument("--output", type=Path, default=ROOT / "bench_output" / "robot")
     args = parser.parse_args()
     args.output.mkdir(parents=True, exist_ok=True)
@@ -184,11 +192,12 @@ def main() -> None:
     dt = SYSTEMS["arm"].defaults().dt
     small = ["basis.degree=1", "learner.rounds=1"]
     rt = 60 if args.quick else args.realtime_transitions
-    _, rows, summary, _ = train_on_robot(
-        args.output, "realtime", url_for(0), 1.0, [*small, f"learner.rollouts_per_round={rt}"]
-    )
-    link_figures(rows, dt)
-    print(f"stand-in: {summary}", file=sys.stderr, flush=True)
+    if not args.resume_full:
+        _, rows, summary, _ = train_on_robot(
+            args.output, "realtime", url_for(0), 1.0, [*small, f"learner.rollouts_per_round={rt}"]
+        )
+        link_figures(rows, dt)
+        print(f"stand-in: {summary}", file=sys.stderr, flush=True)
     if args.realtime_only:
         reference.finish()
         return
@@ -196,9 +205,13 @@ def main() -> None:
     budget = [f"learner.rounds={rounds}", f"learner.rollouts_per_round={rollouts}"]
     if args.quick:
         budget.append("basis.degree=1")
-    run, rows, summary, wall = train_on_robot(args.output, "full", url_for(1), args.rate, budget)
+    run, rows, summary, wall = train_on_robot(
+        args.output, "full", url_for(1), args.rate, budget, resume=args.resume_full
+    )
     emit("full_rate", args.rate)
     emit("full_wall_s", wall)
+    emit("full_collection_s", sum(r["time_simulation_s"] for r in rows))
+    emit("full_update_s", sum(r["time_update_s"] for r in rows))
     link_figures(rows, dt, "full_")
     print(f"stand-in: {summary}", file=sys.stderr, flush=True)
     duration = 2.0 if args.quick else None
