@@ -448,6 +448,7 @@ def _track(args: argparse.Namespace) -> int:
     config, problem, learner = load_run(args.run, tuple(overrides))
     results = track_all(problem, learner.theta, config.tracking)
     stem = args.run / "figures" / f"tracking_{config.tracking.reference.name}"
+    stem.parent.mkdir(exist_ok=True)  # a folder of `fit` has no figures yet
     for path in write_tracking_figures(problem, config, results, stem):
         print(f"figure: {path}")
     if args.meshcat_html is not None:
