@@ -4,7 +4,9 @@ timed and (optionally) logged in LCM's own log format."""
 from __future__ import annotations
 
 import os
+import queue
 import sys
+import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable
@@ -62,7 +64,14 @@ class RobotLink:
         # the latest message (Drake's default queue capacity of 1, not settable from
         # Python), so a burst would be dropped uncounted; this one queues them.
         self.lcm = lcm.LCM(config.lcm_url)
-        self._event_log = lcm.EventLog(str(lcm_log), "w", overwrite=True) if lcm_log else None
+        self._event_log = None
+        if lcm_log is not None:
+            # Written by a thread of its own: a file write that stalls (the page cache
+            # flushing) must not delay a command.
+            self._event_log = lcm.EventLog(str(lcm_log), "w", overwrite=True)
+            self._events: queue.SimpleQueue = queue.SimpleQueue()
+            self._writer = threading.Thread(target=self._write_events, daemon=True)
+            self._writer.start()
         self._pending: deque[tuple[RobotStatus, float]] = deque()
         self._last_time = -np.inf
         self.latest: RobotStatus | None = None
@@ -83,7 +92,11 @@ class RobotLink:
 
     def _record(self, channel: str, data: bytes) -> None:
         if self._event_log is not None:
-            self._event_log.write_event(int(time.time() * 1e6), channel, data)
+            self._events.put((int(time.time() * 1e6), channel, data))
+
+    def _write_events(self) -> None:
+        while (event := self._events.get()) is not None:
+            self._event_log.write_event(*event)
 
     def _on_status(self, channel: str, data: bytes) -> None:
         arrived = time.perf_counter()
@@ -196,6 +209,8 @@ class RobotLink:
     def close(self) -> None:
         """Close the LCM log (the bus closes with the object)."""
         if self._event_log is not None:
+            self._events.put(None)
+            self._writer.join()
             self._event_log.close()
             self._event_log = None
 
