@@ -198,6 +198,7 @@ class RobotLink:
             "refused_messages": self.refused,
             "latency_median_ms": float(np.median(latency)) if latency.size else float("nan"),
             "latency_p99_ms": float(np.percentile(latency, 99)) if latency.size else float("nan"),
+            "latency_max_ms": float(latency.max()) if latency.size else float("nan"),
             # What the robot's driver last reported of its side (the stand-in's channel).
             **{
                 f"robot_{name}": self.driver_state[name]
