@@ -88,8 +88,9 @@ class PlantFactory(abc.ABC):
     input_scale: tuple[float, ...] | None = None
     #: Limits |u_i| <= limit_i the plant applies to its inputs (None: none).
     effort_limits: np.ndarray | None = None
-    #: The joints' position limits (lower, upper), for the leading entries of x (None: no
-    #: limits); a robot's safety stop keeps clear of them (``robot.safety_margin``).
+    #: The joints' position limits, a pair (lower, upper) for the leading entries of the
+    #: state (None: none); a robot's safety stop keeps clear of them
+    #: (``robot.safety_margin``).
     position_limits: tuple[np.ndarray, np.ndarray] | None = None
 
     @abc.abstractmethod
