@@ -24,10 +24,15 @@ def _name(name: str) -> str:
 
 
 def plot_learning_curve(
-    history: Sequence[Mapping[str, float]], nominal_loss: float, path: str | Path, title: str = ""
+    history: Sequence[Mapping[str, float]],
+    nominal_loss: float,
+    path: str | Path,
+    title: str = "",
+    reference: str = "nominal",
 ) -> Path:
     """Normalised loss per epoch: the training batches (with exploration) and, where it
-    was computed, the held-out set."""
+    was computed, the held-out set; ``reference`` names what ``nominal_loss`` is (a robot
+    run has no held-out nominal loss: its first epoch's batch)."""
     path = Path(path)
     fig, ax = plt.subplots(figsize=(6, 4))
     epochs = [h["epoch"] for h in history]
@@ -39,10 +44,10 @@ def plot_learning_curve(
     held = [(h["epoch"], h["heldout_normalised"]) for h in history if "heldout_normalised" in h]
     if held:
         ax.semilogy(*zip(*held, strict=True), "o-", label="held-out")
-    ax.axhline(1.0, color="gray", ls="--", lw=1, label="nominal")
+    ax.axhline(1.0, color="gray", ls="--", lw=1, label=reference)
     ax.set_xlabel("epoch")
     ax.xaxis.get_major_locator().set_params(integer=True)
-    ax.set_ylabel("normalised loss  l / l_nominal")
+    ax.set_ylabel(f"normalised loss  l / l({reference})")
     ax.set_title(title or "learning curve")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize=8, framealpha=0.8)

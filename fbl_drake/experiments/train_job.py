@@ -361,6 +361,7 @@ def _train_on_robot(run: _Run, learner: Learner, progress: bool, start: float) -
         history[0]["batch_loss"],
         run.folder / "figures" / "learning_curve.png",
         title=f"{run.config.system} on the robot, {run.config.learner_name}",
+        reference="epoch 1, the initial correction",
     )
     summary = result.summary()
     (run.folder / EVALUATION_FILE).write_text(dumps_strict(summary, indent=2), encoding="utf-8")
