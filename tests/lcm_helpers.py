@@ -11,10 +11,10 @@ import threading
 import time
 from pathlib import Path
 
+import lcm
 import numpy as np
 from drake import lcmt_drake_signal, lcmt_iiwa_command, lcmt_iiwa_status
 from process_tree import descendants
-from pydrake.lcm import DrakeLcm
 
 ROOT = Path(__file__).resolve().parents[1]
 _COUNTER = itertools.count()
@@ -120,19 +120,27 @@ class ArmClient:
     message kept (decoded), commands sent."""
 
     def __init__(self, url: str, status="IIWA_STATUS", command="IIWA_COMMAND", driver=None):
-        self.lcm = DrakeLcm(url)
+        # The lcm package's bus: a DrakeLcm subscription keeps only the latest message, so
+        # a test process busy for more than 5 ms would lose statuses.
+        self.lcm = lcm.LCM(url)
         self.command_channel = command
         self.statuses: list[lcmt_iiwa_status] = []
         self.driver: list[dict[str, float]] = []
-        self.lcm.Subscribe(status, lambda data: self.statuses.append(lcmt_iiwa_status.decode(data)))
-        self.lcm.Subscribe(driver or "IIWA_DRIVER_STATE", self._on_driver)
+        self.lcm.subscribe(
+            status, lambda _, data: self.statuses.append(lcmt_iiwa_status.decode(data))
+        ).set_queue_capacity(100_000)
+        self.lcm.subscribe(
+            driver or "IIWA_DRIVER_STATE", lambda _, data: self._on_driver(data)
+        ).set_queue_capacity(100_000)
 
     def _on_driver(self, data: bytes) -> None:
         message = lcmt_drake_signal.decode(data)
         self.driver.append(dict(zip(message.coord, message.val, strict=True)))
 
     def handle(self, timeout_ms: int = 5) -> None:
-        self.lcm.HandleSubscriptions(timeout_ms)
+        if self.lcm.handle_timeout(timeout_ms) > 0:
+            while self.lcm.handle_timeout(0) > 0:
+                pass
 
     def wait(self, condition, what: str, timeout: float = TIMEOUT) -> None:
         """Handle messages until ``condition()``."""
@@ -150,7 +158,7 @@ class ArmClient:
         torque = [float(t) for t in torque]
         message.num_torques = len(torque) if num_torques is None else num_torques
         message.joint_torque = torque
-        self.lcm.Publish(self.command_channel, message.encode())
+        self.lcm.publish(self.command_channel, message.encode())
 
     def answer(self, torque, until, what: str, timeout: float = TIMEOUT) -> None:
         """Answer each new status with ``torque`` (stamped with its utime) until
