@@ -70,7 +70,7 @@ def test_a_short_learning_run_learns_from_what_it_logged(tmp_path):
         )  # fmt: skip
     summary = result.summary()
     assert summary["transitions"] == 80 and summary["refused_messages"] == 0
-    assert summary["missed_commands"] <= 80 and summary["latency_p99_ms"] < 1000
+    assert summary["commands"] == 80 and summary["statuses"] >= 80 * 10  # every 5 ms
     log = read_transitions(tmp_path / "run" / "transitions")
     assert len(log["row"]) == 80
     for number, batch in enumerate(batches):
