@@ -92,6 +92,14 @@ class PlantFactory(abc.ABC):
     #: state (None: none); a robot's safety stop keeps clear of them
     #: (``robot.safety_margin``).
     position_limits: tuple[np.ndarray, np.ndarray] | None = None
+    #: Indices of the states that xi leaves free: the coordinates of the zero dynamics of
+    #: an underactuated family (fewer outputs than degrees of freedom), which the
+    #: linearizing law does not control (empty: xi determines the state).
+    internal_states: tuple[int, ...] = ()
+    #: One (low, high) per entry of :attr:`internal_states`: the range the internal states
+    #: must keep during tracking; a run that leaves it stops with a clear error (None: no
+    #: bound).
+    internal_bounds: tuple[tuple[float, float], ...] | None = None
 
     @abc.abstractmethod
     def true_params(self) -> Any:
