@@ -39,6 +39,7 @@ from fbl_drake.bases.basis_config import (
 from fbl_drake.experiments.tracking_config import (
     REFERENCE_KINDS,
     REFERENCES,
+    CircleConfig,
     CorkscrewConfig,
     FigureEightConfig,
     ReferenceConfig,
@@ -54,6 +55,7 @@ from fbl_drake.learning.natural_gradient import NaturalGradient, NaturalGradient
 from fbl_drake.learning.ppo import PPO, PPOConfig
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
 from fbl_drake.plants import ArmEffects, ArmFactory, DoublePendulumFactory, QuadrotorFactory
+from fbl_drake.plants.arm_hand import ArmHandFactory
 from fbl_drake.plants.plant_factory import PlantFactory
 from fbl_drake.plants.quadrotor_plant import ATTITUDE_MODELS
 from fbl_drake.robot.robot_config import RobotConfig
@@ -61,6 +63,7 @@ from fbl_drake.robot.robot_config import RobotConfig
 __all__ = [
     "ATTITUDES",
     "BasisConfig",
+    "CircleConfig",
     "CorkscrewConfig",
     "EvaluationConfig",
     "ExperimentConfig",
@@ -362,6 +365,34 @@ SYSTEMS: dict[str, SystemEntry] = {
         tracking={"state_cost": 30.0, "duration": 20.0},
         own_settings=("arm", "robot"),
     ),
+    "arm-hand": SystemEntry(
+        ArmHandFactory,
+        lambda config: {
+            "rate_limit": config.rate_limit,
+            "effects": config.arm,
+            "joint_range": config.arm.joint_range,
+        },
+        # The arm's settings (one-step rollouts of 0.05 s, the description as the nominal
+        # model, X within 0.5 rad of the elbow-bent pose) with y = the hand's position
+        # (docs/task_space.md). LQR on the 0.15 m circle asks for |v| below 0.5 m/s².
+        settings={
+            "nominal_scale": 1.0,
+            "num_steps": 1,
+            "integrator_accuracy": 1e-3,
+            "virtual_input_radius": 1.0,
+            "arm": ArmEffects(joint_range=0.5),
+        },
+        learner=LeastSquaresConfig,
+        basis=PolynomialConfig,
+        reference=CircleConfig,
+        blocks=(
+            PolynomialConfig(degree=2),
+            LeastSquaresConfig(rounds=2, rollouts_per_round=3000),
+            CircleConfig(radius=0.15, period=5.0),
+        ),
+        tracking={"state_cost": 30.0, "duration": 10.0},
+        own_settings=("arm",),
+    ),
 }
 
 
@@ -469,7 +500,7 @@ class ExperimentConfig:
             raise ValueError(
                 f"record_transitions must be true or false, got {self.record_transitions!r}"
             )
-        if self.system == "arm":
+        if "arm" in SYSTEMS[self.system].own_settings:
             self.arm.check_hold(self.dt)
         self._validate_own_settings()
         return self
@@ -492,6 +523,8 @@ class ExperimentConfig:
         defaults = ExperimentConfig()
         for system, entry in SYSTEMS.items():
             for name in entry.own_settings:
+                if name in SYSTEMS[self.system].own_settings:
+                    continue  # read by this family too (the arm's settings by arm-hand)
                 if system != self.system and getattr(self, name) != getattr(defaults, name):
                     raise ValueError(
                         f"{name} applies to system {system} only, not to {self.system}; "
@@ -815,7 +848,8 @@ def dump_config(config: ExperimentConfig) -> str:
     for system, entry in SYSTEMS.items():
         if system != config.system:
             for name in entry.own_settings:
-                text = _without_top_level(text, name)
+                if name not in SYSTEMS[config.system].own_settings:
+                    text = _without_top_level(text, name)
     return text
 
 

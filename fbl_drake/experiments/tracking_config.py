@@ -13,6 +13,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from fbl_drake import checks
+from fbl_drake.systems.circle_reference import CircleReference
 from fbl_drake.systems.corkscrew_reference import CorkscrewReference
 from fbl_drake.systems.figure_eight_reference import FigureEightReference
 from fbl_drake.systems.sinusoid_reference import SinusoidReference
@@ -111,11 +112,55 @@ class CorkscrewConfig:
         return CorkscrewReference(relative_degree)
 
 
+@dataclass
+class CircleConfig:
+    """A circle in space around the plant family's centre (:class:`CircleReference`), for
+    a point's position (the arm's hand, ``arm-hand``).
+
+    Attributes:
+        radius: of the circle (m).
+        period: of one turn (s).
+        normal: the circle's plane is normal to this (default world x: the y-z plane).
+        offset: added to the plant family's centre (``reference_centre``), per coordinate.
+    """
+
+    name: ClassVar[str] = "circle"
+
+    radius: float = 0.15
+    period: float = 5.0
+    normal: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0])
+    offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    def validate(self, prefix: str = "") -> None:
+        """Raise ValueError naming the first bad setting (``prefix``: its path)."""
+        checks.non_negative(f"{prefix}radius", self.radius, unit="m")
+        checks.positive(f"{prefix}period", self.period, unit="s")
+        for name in ("normal", "offset"):
+            value = np.asarray(getattr(self, name), float)
+            if value.shape != (3,) or not np.all(np.isfinite(value)):
+                raise ValueError(f"{prefix}{name} must be 3 finite numbers, got {value!r}")
+        if not np.linalg.norm(self.normal) > 0:
+            raise ValueError(f"{prefix}normal must not be zero, got {self.normal!r}")
+
+    def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
+        """The reference system around ``centre`` (three coordinates)."""
+        return CircleReference(
+            relative_degree,
+            centre=np.asarray(centre, float) + np.asarray(self.offset, float),
+            radius=self.radius,
+            angular_rate=2.0 * np.pi / self.period,
+            normal=self.normal,
+        )
+
+
 #: Any reference's settings; the first is the default's.
-ReferenceConfig = SinusoidConfig | SquareWaveConfig | FigureEightConfig | CorkscrewConfig
+ReferenceConfig = (
+    SinusoidConfig | SquareWaveConfig | FigureEightConfig | CorkscrewConfig | CircleConfig
+)
 #: Each reference's settings class by name (``-o tracking.reference=square-wave``).
 REFERENCE_KINDS: dict[str, type] = {
-    cls.name: cls for cls in (SinusoidConfig, SquareWaveConfig, FigureEightConfig, CorkscrewConfig)
+    cls.name: cls
+    for cls in (SinusoidConfig, SquareWaveConfig, FigureEightConfig, CorkscrewConfig, CircleConfig)
 }
 REFERENCES = tuple(REFERENCE_KINDS)
 
@@ -127,7 +172,8 @@ class TrackingConfig:
     Attributes:
         reference: what to track, with its own settings: ``!SinusoidConfig {amplitude,
             frequency, offset}``, ``!SquareWaveConfig {amplitude, offset, period}``,
-            ``!FigureEightConfig {}`` or ``!CorkscrewConfig {}`` (``-o
+            ``!FigureEightConfig {}``, ``!CorkscrewConfig {}`` or ``!CircleConfig {radius,
+            period, normal, offset}`` (``-o
             tracking.reference=square-wave`` chooses one with its defaults).
         duration: simulated time (s).
         initial_error: the run starts on the reference plus this offset on every output

@@ -2,6 +2,7 @@
 
 from fbl_drake.plants.arm import ArmFactory
 from fbl_drake.plants.arm_effects import ArmEffects
+from fbl_drake.plants.arm_hand import ArmHandFactory
 from fbl_drake.plants.arm_plant import ArmParams, ArmPlant, MakeArmModel
 from fbl_drake.plants.double_pendulum import (
     DoublePendulumFactory,
@@ -16,12 +17,14 @@ PLANT_FACTORIES = {
     DoublePendulumFactory.name: DoublePendulumFactory,
     QuadrotorFactory.name: QuadrotorFactory,
     ArmFactory.name: ArmFactory,
+    ArmHandFactory.name: ArmHandFactory,
 }
 
 __all__ = [
     "PLANT_FACTORIES",
     "ArmEffects",
     "ArmFactory",
+    "ArmHandFactory",
     "ArmParams",
     "ArmPlant",
     "DoublePendulumFactory",

@@ -51,6 +51,9 @@ class ArmFactory(PlantFactory):
     #: The square-wave set points alternate around this pose (rad): elbow and wrist bent,
     #: so that holding it needs about 45 N·m at s1 (of 60) in the description.
     reference_centre = (0.3, -0.6, 0.0, 1.2, 0.0, 0.6, 0.0)
+    #: The posture X and the input scale are centred on (rad): :attr:`reference_centre`
+    #: here; a family with other outputs keeps it (``arm-hand``).
+    posture_centre = reference_centre
     #: The hold period the input scale is set for (the paper's, s).
     INPUT_SCALE_HOLD = 0.05
 
@@ -73,7 +76,7 @@ class ArmFactory(PlantFactory):
         self._upper = model.GetPositionUpperLimits() - joint_margin
         if np.any(self._lower >= self._upper):
             raise ValueError(f"joint_margin {joint_margin} leaves no room inside the joint limits")
-        centre = np.asarray(self.reference_centre)
+        centre = np.asarray(self.posture_centre)
         self._lower = np.maximum(self._lower, centre - joint_range)
         self._upper = np.minimum(self._upper, centre + joint_range)
         self.effort_limits = EffortLimits(model)
@@ -81,7 +84,7 @@ class ArmFactory(PlantFactory):
         # plus half the description's damping times the hold (the light wrist's torque
         # mostly works against its damping within a 0.05 s hold: 6e-4 + 0.0175 N·m).
         context = model.CreateDefaultContext()
-        model.SetPositions(context, np.asarray(self.reference_centre))
+        model.SetPositions(context, np.asarray(self.posture_centre))
         damping = np.array([model.GetJointByName(j).default_damping() for j in JOINTS])
         scale = np.diag(model.CalcMassMatrix(context)) + 0.5 * damping * self.INPUT_SCALE_HOLD
         self.input_scale = tuple(scale.tolist())

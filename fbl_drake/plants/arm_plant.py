@@ -200,6 +200,12 @@ def _friction(params: ArmParams, viscous: bool = True) -> JointFriction:
     return JointFriction(b, params.coulomb, params.friction_smoothing, NUM_JOINTS)
 
 
+def ArmFrictionForces(params: ArmParams):
+    """tau_e(x) of ``params``' friction beyond the description's damping (numpy, the
+    controllers' model of it), or None when it has none."""
+    return _friction(params).CalcFriction if params.has_friction else None
+
+
 def MakeArmController(params: ArmParams) -> MultibodyLinearizingController:
     """Inverse dynamics of the arm model with ``params``' rigid-body effects (inertias,
     springs, friction; not the actuator lag, which no static law models): the nominal
