@@ -54,22 +54,39 @@ class PostureTask:
         return self
 
 
+#: The metrics in which u's norm is least: ``inertia`` u^T B^T M^-1 B u, ``euclidean`` u^T u.
+METRICS = ("inertia", "euclidean")
+
+
 class TaskSpaceLinearizingController(LinearizingController):
     """Feedback linearization of y = h(q), a point's position, with more inputs than
     outputs: u = A^+ (v - b) + (I - A^+ A) tau_0.
 
     b, A come from a :class:`TaskSpaceLinearization` of the model (nominal, or the true
-    rigid body for the ideal law). A^+ (v - b) is the least-norm input with A u = v - b,
-    so the model's y'' = v; the null-space term (I - A^+ A) tau_0 (:class:`PostureTask`)
-    moves the joints A does not see and leaves y'' unchanged. When cond A(x) exceeds
-    ``max_condition`` (near a kinematic singularity: the arm stretched out), A's singular
-    values are floored at sigma_max / ``max_condition`` before inverting, as
+    rigid body for the ideal law). A^+ (v - b) is the input of least norm with A u = v - b,
+    so the model's y'' = v, and the null-space term (I - A^+ A) tau_0
+    (:class:`PostureTask`) moves the joints A does not see and leaves y'' unchanged
+    (A (I - A^+ A) = 0). The norm is a choice (``metric``):
+
+    - ``inertia`` (the default): the least u^T G u with G = B^T M^-1 B, the kinetic metric
+      of the accelerations u causes (Gauss's least constraint). For B = I this is the
+      operational-space law u = J^T Lambda (v - b) + (I - J^T Lambda A) tau_0 with
+      Lambda = (J M^-1 J^T)^-1, its projector the dynamically consistent one.
+    - ``euclidean``: the least u^T u, A^+ the Moore-Penrose inverse. On the arm it asks
+      the light wrist for most of the hand's acceleration (its torques are the cheapest),
+      so the wrist spins at thousands of rad/s² and tracking diverges even at a 0.1 ms
+      hold (docs/task_space.md).
+
+    Both are computed as u = R (A R)^+ (v - b) + R (I - P) R^-1 tau_0, with R R^T = G^-1
+    (Cholesky; R = I for the Euclidean metric) and P = V V^T the projector on the row
+    space of A R, from one SVD of A R. When cond(A R) exceeds ``max_condition`` (near a
+    kinematic singularity: the arm stretched out), the singular values are floored at
+    sigma_max / ``max_condition`` before inverting, as
     :class:`~fbl_drake.systems.derived_linearizing_controller.DerivedLinearizingController`
     does: u stays bounded, the law is exact elsewhere, and the step is flagged on
-    ``regularized`` and by :meth:`RegularizedStates`. The null-space projector is V_r V_r^T
-    of A's row space either way. u = beta(x) + alpha(x) v with beta = -A^+ b + N tau_0 and
-    alpha = A^+ (size m x q). Thread-safe: the linearization evaluates on a model context
-    of the calling thread.
+    ``regularized`` and by :meth:`RegularizedStates`. u = beta(x) + alpha(x) v with
+    beta = -alpha b + N tau_0 and alpha = R (A R)^+ (size m x q). Thread-safe: the
+    linearization evaluates on a model context of the calling thread.
 
     Ports:
         x (input): the plant state (q, q'), size n.
@@ -80,11 +97,12 @@ class TaskSpaceLinearizingController(LinearizingController):
     Args:
         linearization: the model's task-space linearization.
         posture: the null-space term (None: tau_0 = 0, the least-norm law alone).
-        max_condition: the largest condition number of A(x) inverted as it is (> 1).
+        max_condition: the largest condition number of A R inverted as it is (> 1).
+        metric: ``inertia`` or ``euclidean``, the norm of u that is least.
 
     Raises:
-        ValueError: if ``max_condition`` is not a finite number > 1 or ``posture`` does not
-            fit the model.
+        ValueError: if ``max_condition`` is not a finite number > 1, ``metric`` is not one
+            of :data:`METRICS`, or ``posture`` does not fit the model.
     """
 
     def __init__(
@@ -92,9 +110,11 @@ class TaskSpaceLinearizingController(LinearizingController):
         linearization: TaskSpaceLinearization,
         posture: PostureTask | None = None,
         max_condition: float = TASK_SPACE_MAX_CONDITION,
+        metric: str = "inertia",
     ):
         if not (math.isfinite(max_condition) and max_condition > 1):
             raise ValueError(f"max_condition must be a finite number > 1, got {max_condition!r}")
+        self._metric = checks.one_of("metric", metric, METRICS)
         m = linearization.num_inputs
         self._posture = None if posture is None else posture.validate(m)
         # The base declares v and u of one size; here v has q = 3 entries and u has m.
@@ -107,7 +127,8 @@ class TaskSpaceLinearizingController(LinearizingController):
         self.DeclareVectorOutputPort("regularized", 1, self._calc_regularized)
         self._linearization = linearization
         self._max_condition = float(max_condition)
-        self._actuation_inv = np.linalg.pinv(linearization.actuation_matrix)
+        self._actuation = linearization.actuation_matrix
+        self._actuation_inv = np.linalg.pinv(self._actuation)
 
     @property
     def num_outputs(self) -> int:
@@ -126,6 +147,10 @@ class TaskSpaceLinearizingController(LinearizingController):
     def max_condition(self) -> float:
         return self._max_condition
 
+    @property
+    def metric(self) -> str:
+        return self._metric
+
     def NullSpaceTorque(self, x: np.ndarray, terms: TaskSpaceTerms | None = None) -> np.ndarray:
         """tau_0(x), before projection (zeros without a posture task)."""
         x = np.asarray(x, float)
@@ -138,26 +163,36 @@ class TaskSpaceLinearizingController(LinearizingController):
         acceleration = p.stiffness * (np.asarray(p.rest) - q) - p.damping * qdot
         return self._actuation_inv @ (terms.mass_matrix @ acceleration + terms.bias_forces)
 
+    def _metric_root(self, terms: TaskSpaceTerms) -> np.ndarray:
+        """R with R R^T = G^-1 (lower triangular), G the metric."""
+        if self._metric == "euclidean":
+            return np.eye(self._num_inputs)
+        B = self._actuation
+        G = B.T @ np.linalg.solve(terms.mass_matrix, B)
+        return np.linalg.cholesky(np.linalg.inv(G))
+
     def _decompose(self, x: np.ndarray) -> tuple:
-        """(b, A^+ (regularised), the null-space projector N, whether regularised, the
-        linearization's terms)."""
+        """(b, alpha = R (A R)^+ (regularised), the null-space projector N, whether
+        regularised, the linearization's terms)."""
         terms = self._linearization.terms(x)
         b, A = terms.drift, terms.decoupling
+        m, q = self._num_inputs, self._num_outputs
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
-            nan = np.full((self._num_inputs, self._num_outputs), np.nan)
-            return b, nan, np.full((self._num_inputs,) * 2, np.nan), False, terms
-        U, s, Vt = np.linalg.svd(A, full_matrices=False)
+            return b, np.full((m, q), np.nan), np.full((m, m), np.nan), False, terms
+        R = self._metric_root(terms)
+        U, s, Vt = np.linalg.svd(A @ R, full_matrices=False)
         floor = s[0] / self._max_condition
         regularized = bool(s[-1] <= floor)
         s_inv = 1.0 / np.maximum(s, floor) if s[0] > 0 else np.zeros_like(s)
-        null = np.eye(self._num_inputs) - Vt.T @ Vt
-        return b, (Vt.T * s_inv) @ U.T, null, regularized, terms
+        RV = R @ Vt.T
+        null = np.eye(m) - RV @ np.linalg.solve(R.T, Vt.T).T  # R (I - V V^T) R^-1
+        return b, (RV * s_inv) @ U.T, null, regularized, terms
 
     def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(beta(x), alpha(x)) with u = beta + alpha v: beta (m,), alpha (m, q)."""
         x = np.asarray(x, float)
-        b, pinv, null, _, terms = self._decompose(x)
-        return -pinv @ b + null @ self.NullSpaceTorque(x, terms), pinv
+        b, alpha, null, _, terms = self._decompose(x)
+        return -alpha @ b + null @ self.NullSpaceTorque(x, terms), alpha
 
     def CalcControl(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         beta, alpha = self.CalcDecoupling(x)
@@ -169,18 +204,12 @@ class TaskSpaceLinearizingController(LinearizingController):
         return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
 
     def IsRegularized(self, x: np.ndarray) -> bool:
-        """True when A(x) is conditioned worse than ``max_condition`` (regularised)."""
+        """True when A(x) R is conditioned worse than ``max_condition`` (regularised)."""
         return self._decompose(np.asarray(x, float))[3]
 
     def RegularizedStates(self, x: np.ndarray) -> np.ndarray:
         """:meth:`IsRegularized` for states (N, n)."""
-        _, A = self._linearization.drift_and_decoupling(np.atleast_2d(np.asarray(x, float)))
-        flags = np.zeros(len(A), bool)
-        finite = np.all(np.isfinite(A), axis=(1, 2))
-        if finite.any():
-            s = np.linalg.svd(A[finite], compute_uv=False)
-            flags[finite] = s[:, -1] <= s[:, 0] / self._max_condition
-        return flags
+        return np.array([self.IsRegularized(state) for state in np.atleast_2d(x)], bool)
 
     def _calc_u(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(
