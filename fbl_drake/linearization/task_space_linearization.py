@@ -261,7 +261,9 @@ def check_task_space_derivatives(
         linearization: the linearization to check.
         plant: a finalized continuous MultibodyPlant of the same model (its own context).
         states: states (N, n).
-        inputs: inputs (K, m), besides u = 0 and the unit inputs.
+        inputs: inputs (K, m), besides u = 0 and the unit inputs; inside the actuators'
+            effort limits, to which the plant clamps its actuation (y'' is affine in u
+            only there).
         generalized_forces: tau_e(x) applied to the plant (None: none).
         step: eps of the central differences.
 
