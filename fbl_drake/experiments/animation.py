@@ -244,11 +244,10 @@ def draw_quadrotor(meshcat: Meshcat, factory: PlantFactory, result: TrackingResu
     return pose
 
 
-@register_drawing("arm")
-def draw_arm(meshcat: Meshcat, factory: PlantFactory, result: TrackingResult) -> Pose:
+def _arm_links(meshcat: Meshcat, roots: dict[str, Rgba]) -> Callable[[str, np.ndarray], dict]:
     """Baxter's right arm as rods between its joints and spheres at them (the kinematics of
-    the shipped description), a translucent green copy at the desired joint angles, and the
-    desired path of the hand."""
+    the shipped description), once under each root of ``roots`` in its colour; returns
+    ``body_poses(root, q)``, the transforms of that root's bodies at joint angles q."""
     from fbl_drake.plants.arm_plant import JOINTS, MakeArmModel
 
     model = MakeArmModel()
@@ -260,7 +259,7 @@ def draw_arm(meshcat: Meshcat, factory: PlantFactory, result: TrackingResult) ->
         offsets[frame.body().name()] = frame.GetFixedPoseInBodyFrame().translation()
     bodies = [model.GetBodyByName(name) for name in offsets]
     hand = model.GetBodyByName("right_hand")
-    for root, color in (("plant", PLANT_COLOR), ("desired", DESIRED_COLOR)):
+    for root, color in roots.items():
         for body in bodies:
             offset = offsets[body.name()]
             length = float(np.linalg.norm(offset))
@@ -281,6 +280,15 @@ def draw_arm(meshcat: Meshcat, factory: PlantFactory, result: TrackingResult) ->
             for body in (*bodies, hand)
         }
 
+    return body_poses
+
+
+@register_drawing("arm")
+def draw_arm(meshcat: Meshcat, factory: PlantFactory, result: TrackingResult) -> Pose:
+    """Baxter's right arm as rods between its joints and spheres at them (the kinematics of
+    the shipped description), a translucent green copy at the desired joint angles, and the
+    desired path of the hand."""
+    body_poses = _arm_links(meshcat, {"plant": PLANT_COLOR, "desired": DESIRED_COLOR})
     hand_path = np.array(
         [body_poses("desired", q)["desired/right_hand"].translation() for q in result.y_desired]
     )
@@ -290,5 +298,24 @@ def draw_arm(meshcat: Meshcat, factory: PlantFactory, result: TrackingResult) ->
 
     def pose(x: np.ndarray, y_desired: np.ndarray) -> dict[str, RigidTransform]:
         return {**body_poses("plant", x[:7]), **body_poses("desired", y_desired[:7])}
+
+    return pose
+
+
+@register_drawing("arm-hand")
+def draw_arm_hand(meshcat: Meshcat, factory: PlantFactory, result: TrackingResult) -> Pose:
+    """The arm as :func:`draw_arm` draws it, with y = the hand's position: the desired
+    path of the hand (the circle) as a green line, a green marker on the desired position,
+    and the hand's own path as a line."""
+    body_poses = _arm_links(meshcat, {"plant": PLANT_COLOR})
+    desired = np.asarray(result.y_desired, float)[:, :3]
+    meshcat.SetLine("desired/hand_path", desired.T.copy(), 2.0, DESIRED_COLOR)
+    meshcat.SetLine("plant_hand_path", np.asarray(result.y)[:, :3].T.copy(), 1.5, PLANT_COLOR)
+    meshcat.SetObject("desired/marker", Sphere(0.03), DESIRED_COLOR)
+    centre = desired.mean(axis=0) if len(desired) else np.zeros(3)
+    meshcat.SetCameraPose(centre + [1.6, -1.2, 0.9], centre)
+
+    def pose(x: np.ndarray, y_desired: np.ndarray) -> dict[str, RigidTransform]:
+        return {**body_poses("plant", x[:7]), "desired/marker": RigidTransform(y_desired[:3])}
 
     return pose

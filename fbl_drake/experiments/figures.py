@@ -96,9 +96,11 @@ def plot_tracking_3d(
     path: str | Path,
     title: str = "",
     position_outputs: Sequence[int] = (0, 1, 2),
+    min_span: float = 1.0,
 ) -> Path:
     """3-D paths of the desired and each controller's position (the paper's Fig. 3a); a
-    diverged run is drawn up to where it was stopped, within the desired path's box."""
+    diverged run is drawn up to where it was stopped, within the desired path's box (each
+    side at least ``min_span`` m, half of it again as margin)."""
     path = Path(path)
     first = next(iter(results.values()))
     i, j, k = position_outputs
@@ -107,7 +109,7 @@ def plot_tracking_3d(
     desired = first.y_desired
     ax.plot(desired[:, i], desired[:, j], desired[:, k], "k--", lw=1.5, label="desired")
     low, high = desired[:, [i, j, k]].min(0), desired[:, [i, j, k]].max(0)
-    margin = 0.5 * np.maximum(high - low, 1.0)
+    margin = 0.5 * np.maximum(high - low, min_span)
     for name, result in results.items():
         y = result.y[:, [i, j, k]]
         inside = np.all((y >= low - margin) & (y <= high + margin), axis=1)

@@ -469,7 +469,8 @@ def write_tracking_figures(
     ]
     if factory.tracking_outputs is not None and len(factory.tracking_outputs) == 3:
         path = stem.with_name(stem.name + "_3d.png")
-        paths.append(plot_tracking_3d(results, path, title, factory.tracking_outputs))
+        span = getattr(factory, "path_min_span", 1.0)  # the figure's smallest box side (m)
+        paths.append(plot_tracking_3d(results, path, title, factory.tracking_outputs, span))
     return paths
 
 

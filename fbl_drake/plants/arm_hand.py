@@ -49,6 +49,10 @@ class ArmHandFactory(ArmFactory):
     name = "arm-hand"
     relative_degree = (2, 2, 2)
     output_labels = ("x [m]", "y [m]", "z [m]")
+    #: All three outputs are a position: the tracking figures add its 3-D path.
+    tracking_outputs = (0, 1, 2)
+    #: The smallest side of the 3-D path figure's box (m): the circle is 0.3 m across.
+    path_min_span = 0.1
 
     def __init__(
         self,
