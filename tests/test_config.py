@@ -344,7 +344,7 @@ def test_the_printed_config_shows_every_tag_and_only_what_applies(system, tmp_pa
     for line in ("learner: !", "basis: !", "  reference: !"):
         assert any(row.startswith(line) for row in text.splitlines()), (line, text)
     assert ("attitude:" in text) == (system == "quadrotor")
-    assert ("\narm:" in text) == (system == "arm")
+    assert ("\narm:" in text) == (system in ("arm", "arm-hand"))  # arm-hand reads arm too
     path = tmp_path / "config.yaml"
     path.write_text(text, encoding="utf-8")
     assert load_config(path) == config

@@ -37,12 +37,16 @@ class ArmHandFactory(ArmFactory):
     :class:`~fbl_drake.linearization.task_space_linearization.TaskSpaceLinearization` of
     the model (nominal: the description; ideal: the true rigid body) and tau_0 a posture
     task toward :attr:`posture_centre` (the elbow-bent pose the arm's square waves are
-    centred on). xi = (x, x', y, y', z, z'); the reference's centre is the hand at that
-    posture.
+    centred on), its inertia M + H with H = the input scale less M_ii (d_i dt / 2: the
+    wrist's damping stops it within the hold). xi = (x, x', y, y', z, z'); the
+    reference's centre is the hand at that posture.
 
     Args:
         effects, rate_limit, joint_margin, joint_range: as :class:`ArmFactory`.
         posture_stiffness, posture_damping: the posture task's kp (1/s²) and kd (1/s).
+            kp = 40: the learned correction is free in A's null space (the one-step loss
+            sees y only), and with kp = 10 it let the joints drift out of X along the
+            circle, until tracking diverged after 8.5 s (docs/task_space.md).
         max_condition: cond A(x) above which the law floors A's singular values.
     """
 
@@ -51,8 +55,9 @@ class ArmHandFactory(ArmFactory):
     output_labels = ("x [m]", "y [m]", "z [m]")
     #: All three outputs are a position: the tracking figures add its 3-D path.
     tracking_outputs = (0, 1, 2)
-    #: The smallest side of the 3-D path figure's box (m): the circle is 0.3 m across.
-    path_min_span = 0.1
+    #: The smallest side of the 3-D path figure's box (m): the circle is 0.3 m across, the
+    #: nominal law's path 0.4 m above it.
+    path_min_span = 0.5
 
     def __init__(
         self,
@@ -60,8 +65,8 @@ class ArmHandFactory(ArmFactory):
         rate_limit: float = 0.5,
         joint_margin: float = 0.05,
         joint_range: float = 0.5,
-        posture_stiffness: float = 10.0,
-        posture_damping: float = 2.0 * np.sqrt(10.0),
+        posture_stiffness: float = 40.0,
+        posture_damping: float = 2.0 * np.sqrt(40.0),
         max_condition: float = TASK_SPACE_MAX_CONDITION,
     ):
         super().__init__(effects, rate_limit, joint_margin, joint_range)
@@ -70,6 +75,12 @@ class ArmHandFactory(ArmFactory):
             checks.non_negative("posture_stiffness", posture_stiffness, unit="1/s²"),
             checks.non_negative("posture_damping", posture_damping, unit="1/s"),
         )
+        # The law's hold inertia: the input scale less M_ii, i.e. d_i dt / 2 (dt 0.05 s).
+        model = MakeArmModel()
+        context = model.CreateDefaultContext()
+        model.SetPositions(context, np.asarray(self.posture_centre))
+        hold = np.asarray(self.input_scale) - np.diag(model.CalcMassMatrix(context))
+        self.hold_inertia = tuple(hold.tolist())
         self.max_condition = checks.greater_than("max_condition", max_condition, 1.0)
         hand = MakeHandLinearization(ArmParams())
         self.reference_centre = tuple(hand.position(np.asarray(self.posture_centre)).tolist())
@@ -77,7 +88,10 @@ class ArmHandFactory(ArmFactory):
     def make_controller(self, params: ArmParams) -> TaskSpaceLinearizingController:
         """The task-space law of ``params``' rigid-body model (the actuator lag left out)."""
         return TaskSpaceLinearizingController(
-            MakeHandLinearization(params.rigid_body()), self.posture, self.max_condition
+            MakeHandLinearization(params.rigid_body()),
+            self.posture,
+            self.max_condition,
+            hold_inertia=self.hold_inertia,
         )
 
     def xi_map(self) -> TaskSpaceLinearization:

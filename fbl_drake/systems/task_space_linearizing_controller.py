@@ -24,13 +24,14 @@ TASK_SPACE_MAX_CONDITION = 1e3
 class PostureTask:
     """The null-space term tau_0: computed torque toward a rest posture,
 
-        tau_0 = B^-1 [M (kp (q_rest - q) - kd q') + ID(q, q', 0) - tau_e],
+        tau_0 = B^-1 [(M + H) (kp (q_rest - q) - kd q') + ID(q, q', 0) - tau_e],
 
     i.e. the joint-space inverse dynamics of the model for the acceleration of a
     spring-damper toward ``rest`` (gravity, springs, friction and damping compensated).
     Projected on the null space of A it does not change y'' (the projection removes what
     would); it gives the redundant joints a damped motion toward ``rest`` instead of
-    drifting (gravity alone there would let the elbow fall).
+    drifting (gravity alone there would let the elbow fall). H is the controller's
+    ``hold_inertia`` (zero unless given).
 
     Args:
         rest: q_rest, one angle per joint (rad).
@@ -88,6 +89,14 @@ class TaskSpaceLinearizingController(LinearizingController):
     beta = -alpha b + N tau_0 and alpha = R (A R)^+ (size m x q). Thread-safe: the
     linearization evaluates on a model context of the calling thread.
 
+    H = diag(``hold_inertia``) is for a law whose u is held over a sample period dt: a
+    joint whose damping d stops it well within the hold (the arm's wrist: 1 ms against
+    50 ms) turns a held torque into a rate, not an acceleration, so per unit of
+    acceleration over the hold it costs about M_ii + d_i dt / 2 (the arm's
+    ``input_scale``). H enters only the posture task's inertia (M + H), never b, A or the
+    metric: the law stays exact for the model. (In the metric too, G = B^T (M + H)^-1 B,
+    it tracked the circle worse: 43 against 30 mm RMS for the ideal law.)
+
     Ports:
         x (input): the plant state (q, q'), size n.
         v (input): the virtual input, size q = 3.
@@ -99,6 +108,7 @@ class TaskSpaceLinearizingController(LinearizingController):
         posture: the null-space term (None: tau_0 = 0, the least-norm law alone).
         max_condition: the largest condition number of A R inverted as it is (> 1).
         metric: ``inertia`` or ``euclidean``, the norm of u that is least.
+        hold_inertia: H's diagonal, one per joint (kg·m², >= 0; None: zero).
 
     Raises:
         ValueError: if ``max_condition`` is not a finite number > 1, ``metric`` is not one
@@ -111,12 +121,17 @@ class TaskSpaceLinearizingController(LinearizingController):
         posture: PostureTask | None = None,
         max_condition: float = TASK_SPACE_MAX_CONDITION,
         metric: str = "inertia",
+        hold_inertia: tuple[float, ...] | None = None,
     ):
         if not (math.isfinite(max_condition) and max_condition > 1):
             raise ValueError(f"max_condition must be a finite number > 1, got {max_condition!r}")
         self._metric = checks.one_of("metric", metric, METRICS)
-        m = linearization.num_inputs
+        m, nv = linearization.num_inputs, linearization.num_states // 2
         self._posture = None if posture is None else posture.validate(m)
+        hold = np.zeros(nv) if hold_inertia is None else np.asarray(hold_inertia, float)
+        if hold.shape != (nv,) or not np.all(np.isfinite(hold) & (hold >= 0)):
+            raise ValueError(f"hold_inertia must be {nv} finite numbers >= 0, got {hold_inertia!r}")
+        self._hold_inertia = np.diag(hold)
         # The base declares v and u of one size; here v has q = 3 entries and u has m.
         LeafSystem.__init__(self)
         self._num_states, self._num_inputs = linearization.num_states, m
@@ -161,7 +176,8 @@ class TaskSpaceLinearizingController(LinearizingController):
         q, qdot = x[:nv], x[nv:]
         p = self._posture
         acceleration = p.stiffness * (np.asarray(p.rest) - q) - p.damping * qdot
-        return self._actuation_inv @ (terms.mass_matrix @ acceleration + terms.bias_forces)
+        inertia = terms.mass_matrix + self._hold_inertia
+        return self._actuation_inv @ (inertia @ acceleration + terms.bias_forces)
 
     def _metric_root(self, terms: TaskSpaceTerms) -> np.ndarray:
         """R with R R^T = G^-1 (lower triangular), G the metric."""
