@@ -387,7 +387,9 @@ SYSTEMS: dict[str, SystemEntry] = {
         reference=CircleConfig,
         blocks=(
             PolynomialConfig(degree=2),
-            LeastSquaresConfig(rounds=2, rollouts_per_round=3000),
+            # 3 rounds of 5,000 one-step rollouts: learned RMS 0.27-0.29 x the nominal's over
+            # seeds 0-2 (2 x 3,000: 0.35 x), about 50 s of training on this machine.
+            LeastSquaresConfig(rounds=3, rollouts_per_round=5000),
             CircleConfig(radius=0.15, period=5.0),
         ),
         tracking={"state_cost": 30.0, "duration": 10.0},
