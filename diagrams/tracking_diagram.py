@@ -21,6 +21,7 @@ from pydrake.systems.primitives import LinearSystem, LogVectorOutput, VectorLogS
 
 from fbl_drake import checks
 from fbl_drake.bases.parameterization import Parameterization
+from fbl_drake.diagrams.internal_states import InternalStates, InternalStateStop
 from fbl_drake.diagrams.linearizing_law import (
     AddLinearizingLaw,
     AddXi,
@@ -82,6 +83,11 @@ class TrackingResult:
             the desired linear system has none).
         x: the simulated system's states at the samples, shape (N, n) (what an animation
             draws; the desired linear system's state is xi).
+        internal_ranges: each internal state's (min, max) over the run, by name, for an
+            underactuated plant (``PlantFactory.internal_states``; None: it has none).
+        stop: why the run stopped early, when an internal state left its bound (None: it
+            did not); such a run is not diverged, but its ``rms_error`` is ``inf`` as it
+            did not finish.
     """
 
     times: np.ndarray
@@ -91,6 +97,28 @@ class TrackingResult:
     diverged: bool
     u: np.ndarray | None = None
     x: np.ndarray | None = None
+    internal_ranges: dict[str, tuple[float, float]] | None = None
+    stop: InternalStateStop | None = None
+
+    @property
+    def stopped(self) -> bool:
+        """True if the run stopped because an internal state left its bound."""
+        return self.stop is not None
+
+    def to_dict(self) -> dict[str, object]:
+        """The run's figures as JSON-ready values: ``rms_error``, ``diverged``, ``stopped``
+        (the stop's message, or None), ``stop`` (its details) and ``internal_ranges``
+        (name: [min, max]) where the plant has internal states."""
+        figures: dict[str, object] = {
+            "rms_error": self.rms_error,
+            "diverged": self.diverged,
+            "stopped": None if self.stop is None else self.stop.message(),
+        }
+        if self.stop is not None:
+            figures["stop"] = self.stop.to_dict()
+        if self.internal_ranges is not None:
+            figures["internal_ranges"] = {n: list(r) for n, r in self.internal_ranges.items()}
+        return figures
 
     @classmethod
     def from_samples(
@@ -102,15 +130,20 @@ class TrackingResult:
         diverged: bool = False,
         u: np.ndarray | None = None,
         x: np.ndarray | None = None,
+        internal_ranges: dict[str, tuple[float, float]] | None = None,
+        stop: InternalStateStop | None = None,
     ) -> TrackingResult:
         """The result of these samples, its ``rms_error`` over ``outputs`` (default: all);
         a run that diverged, or whose outputs are not finite, is marked diverged with
-        ``rms_error = inf``."""
+        ``rms_error = inf``; a run that ``stop`` ended has ``rms_error = inf`` too."""
+        extra = {"internal_ranges": internal_ranges, "stop": stop}
         if diverged or not np.all(np.isfinite(y)):
-            return cls(times, y, y_desired, math.inf, True, u, x)
+            return cls(times, y, y_desired, math.inf, True, u, x, **extra)
+        if stop is not None:
+            return cls(times, y, y_desired, math.inf, False, u, x, **extra)
         scored = _scored(outputs)
         rms_error = float(np.sqrt(np.mean((y[:, scored] - y_desired[:, scored]) ** 2)))
-        return cls(times, y, y_desired, rms_error, False, u, x)
+        return cls(times, y, y_desired, rms_error, False, u, x, **extra)
 
     def error_norms(self, outputs: tuple[int, ...] | None = None) -> np.ndarray:
         """||y - y_desired||_2 over ``outputs`` (default: all) at each sample, shape (N,)."""
@@ -123,8 +156,8 @@ class TrackingResult:
         """The total l2 tracking error: the time integral of ||y - y_desired||_2 over
         ``outputs`` (default: all), by the samples' hold rule (each sample's norm times
         the sample period), over sample times in [start, stop); ``inf`` if the run
-        diverged (the paper's Fig. 2b measure)."""
-        if self.diverged:
+        diverged or stopped (the paper's Fig. 2b measure)."""
+        if self.diverged or self.stopped:
             return math.inf
         if len(self.times) < 2:
             return 0.0
@@ -314,38 +347,50 @@ def BuildLinearTrackingDiagram(
 
 class _DivergenceMonitor:
     """A Simulator monitor that ends the run once the plant state is non-finite or beyond
-    :data:`STATE_BOUND` in magnitude, and remembers that it did."""
+    :data:`STATE_BOUND` in magnitude, or an internal state leaves its bound, and remembers
+    which (``diverged``, ``stop``)."""
 
-    def __init__(self, tracking: TrackingDiagram):
+    def __init__(self, tracking: TrackingDiagram, internal: InternalStates | None = None):
         self._plant, self._diagram = tracking.plant, tracking.diagram
         self._x_port = PlantStatePort(tracking.plant)
+        self._internal = internal
         self.diverged = False
+        self.stop: InternalStateStop | None = None
 
     def __call__(self, root_context: Context) -> EventStatus:
         x = self._x_port.Eval(self._plant.GetMyContextFromRoot(root_context))
         if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > STATE_BOUND:
             self.diverged = True
             return EventStatus.ReachedTermination(self._diagram, "plant state diverged")
+        if self._internal is not None:
+            self.stop = self._internal.violation(x, root_context.get_time())
+            if self.stop is not None:
+                return EventStatus.ReachedTermination(self._diagram, self.stop.message())
         return EventStatus.Succeeded()
 
 
 def _RunTracking(
-    tracking: TrackingDiagram, x0: np.ndarray, duration: float, min_step_size: float
-) -> tuple[Context, bool]:
-    """Simulate from ``x0`` for ``duration`` s; (the root context, whether it diverged)."""
+    tracking: TrackingDiagram,
+    x0: np.ndarray,
+    duration: float,
+    min_step_size: float,
+    internal: InternalStates | None = None,
+) -> tuple[Context, bool, InternalStateStop | None]:
+    """Simulate from ``x0`` for ``duration`` s; (the root context, whether it diverged,
+    the internal state's stop if one left its bound)."""
     simulator = Simulator(tracking.diagram)
     ConfigureSimulator(simulator, min_step_size=min_step_size)
     context = simulator.get_mutable_context()
     plant = tracking.plant
     SetPlantState(plant, plant.GetMyMutableContextFromRoot(context), x0)
-    monitor = _DivergenceMonitor(tracking)
+    monitor = _DivergenceMonitor(tracking, internal)
     simulator.set_monitor(monitor)
     try:
         simulator.Initialize()
         simulator.AdvanceTo(duration)
     except RuntimeError:
-        return context, True
-    return context, monitor.diverged
+        return context, True, monitor.stop
+    return context, monitor.diverged, monitor.stop
 
 
 def _ReadTrackingLogs(
@@ -353,6 +398,8 @@ def _ReadTrackingLogs(
     context: Context,
     diverged: bool,
     rms_outputs: tuple[int, ...] | None,
+    internal: InternalStates | None = None,
+    stop: InternalStateStop | None = None,
 ) -> TrackingResult:
     """The logged samples of a run in ``context`` as a :class:`TrackingResult`."""
     x_log = tracking.loggers["x"].FindLog(context)
@@ -367,7 +414,10 @@ def _ReadTrackingLogs(
     if "u" in tracking.loggers:
         # Logged inputs are one sample late (the value held over the previous interval).
         u = tracking.loggers["u"].FindLog(context).data().T[1 : num + 1]
-    return TrackingResult.from_samples(times, y, y_desired, rms_outputs, diverged, u, x)
+    ranges = None if internal is None else internal.ranges(x, stop)
+    return TrackingResult.from_samples(
+        times, y, y_desired, rms_outputs, diverged, u, x, internal_ranges=ranges, stop=stop
+    )
 
 
 def SimulateTracking(
@@ -377,12 +427,15 @@ def SimulateTracking(
     *,
     min_step_size: float = MIN_STEP_SIZE,
     rms_outputs: tuple[int, ...] | None = None,
+    internal: InternalStates | None = None,
 ) -> TrackingResult:
     """Simulate the tracking diagram from plant state ``x0`` for ``duration`` seconds.
 
     The run stops early, and is marked diverged with ``rms_error = inf``, when the plant
     state becomes non-finite or exceeds ``STATE_BOUND`` in magnitude, or when the
-    simulator raises a RuntimeError. The integrator is set up by
+    simulator raises a RuntimeError. With ``internal``, the result reports the internal
+    states' ranges, and the run stops early, with its ``stop`` naming the state, its
+    value, the bound and the time (and ``rms_error = inf``), once one leaves its bound. The integrator is set up by
     :func:`~fbl_drake.diagrams.simulation.ConfigureSimulator`: its error control may not
     take steps below ``min_step_size`` (it raises instead).
 
@@ -394,13 +447,16 @@ def SimulateTracking(
         min_step_size: the smallest integrator step (s) of a run that has not diverged;
             healthy runs at dt = 0.05 take steps of 1e-4 s and more.
         rms_outputs: the outputs whose error ``rms_error`` measures (default: all).
+        internal: the plant's internal states (an underactuated plant's zero dynamics)
+            to report and keep within their bounds (None: none).
 
     Returns:
         The outputs and desired outputs at the logged samples and their RMS error.
 
     Raises:
-        ValueError: if ``x0`` has the wrong size or is not finite, or ``duration`` or
-            ``min_step_size`` is not a finite number > 0.
+        ValueError: if ``x0`` has the wrong size or is not finite, ``duration`` or
+            ``min_step_size`` is not a finite number > 0, or an internal state's index is
+            not a state.
     """
     n = tracking.xi_map.num_states
     x0_array = np.asarray(x0, float)
@@ -410,5 +466,7 @@ def SimulateTracking(
         raise ValueError(f"x0 must be finite, got {x0!r}")
     duration = checks.positive("duration", duration)
     min_step_size = checks.positive("min_step_size", min_step_size)
-    context, diverged = _RunTracking(tracking, x0_array, duration, min_step_size)
-    return _ReadTrackingLogs(tracking, context, diverged, rms_outputs)
+    if internal is not None:
+        internal.check_size(n)
+    context, diverged, stop = _RunTracking(tracking, x0_array, duration, min_step_size, internal)
+    return _ReadTrackingLogs(tracking, context, diverged, rms_outputs, internal, stop)

@@ -393,6 +393,11 @@ def _train(args: argparse.Namespace) -> int:
     )
     print(f"run folder: {result.run_dir}")
     print(format_figures(result.summary()))
+    if hasattr(result, "tracking"):  # a robot's run tracks on the robot, not here
+        from fbl_drake.experiments.evaluation import tracking_stops
+
+        for line in tracking_stops(result.tracking):
+            print(line)
     return 0
 
 
@@ -421,7 +426,12 @@ def _workers_overrides(args: argparse.Namespace, backend: str) -> list[str]:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from fbl_drake.experiments.evaluation import Evaluator, track_all, tracking_figures
+    from fbl_drake.experiments.evaluation import (
+        Evaluator,
+        track_all,
+        tracking_figures,
+        tracking_stops,
+    )
     from fbl_drake.experiments.train_job import format_figures, load_run
 
     config, problem, learner = load_run(args.run, tuple(args.overrides))
@@ -433,11 +443,13 @@ def _evaluate(args: argparse.Namespace) -> int:
     figures = losses.figures()
     figures.update(tracking_figures(results, factory.tracking_outputs, factory.effort_limits))
     print(format_figures(figures))
+    for line in tracking_stops(results):
+        print(line)
     return 0
 
 
 def _track(args: argparse.Namespace) -> int:
-    from fbl_drake.experiments.evaluation import track_all, tracking_figures
+    from fbl_drake.experiments.evaluation import track_all, tracking_figures, tracking_stops
     from fbl_drake.experiments.train_job import format_figures, load_run, write_tracking_figures
 
     overrides = list(args.overrides)
@@ -460,6 +472,8 @@ def _track(args: argparse.Namespace) -> int:
     print(
         format_figures(tracking_figures(results, factory.tracking_outputs, factory.effort_limits))
     )
+    for line in tracking_stops(results):  # an internal state left its bound
+        print(line)
     return 0
 
 

@@ -53,7 +53,13 @@ from fbl_drake.learning.make_rollout_worker import BACKENDS
 from fbl_drake.learning.natural_gradient import NaturalGradient, NaturalGradientConfig
 from fbl_drake.learning.ppo import PPO, PPOConfig
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
-from fbl_drake.plants import ArmEffects, ArmFactory, DoublePendulumFactory, QuadrotorFactory
+from fbl_drake.plants import (
+    ArmEffects,
+    ArmFactory,
+    CartPoleFactory,
+    DoublePendulumFactory,
+    QuadrotorFactory,
+)
 from fbl_drake.plants.plant_factory import PlantFactory
 from fbl_drake.plants.quadrotor_plant import ATTITUDE_MODELS
 from fbl_drake.robot.robot_config import RobotConfig
@@ -361,6 +367,24 @@ SYSTEMS: dict[str, SystemEntry] = {
         # the 2.5 s half-period).
         tracking={"state_cost": 30.0, "duration": 20.0},
         own_settings=("arm", "robot"),
+    ),
+    "cart-pole": SystemEntry(
+        CartPoleFactory,
+        lambda config: {"rate_limit": config.rate_limit},
+        # Underactuated (docs/underactuated.md): y = the cart's position, the pole's angle
+        # and rate are zero dynamics. The nominal model's masses x 0.5; a short budget.
+        settings={"rate_limit": 1.0},
+        blocks=(
+            # Degree 3 holds the exact correction (sin² q v, sin q cos q, sin q q'²) with a
+            # full-rank Gram matrix; degree 4 adds sin⁴ q, which on X's +-0.5 rad the lower
+            # powers nearly reproduce (rank 209 of 210 with the cart's position too).
+            PolynomialConfig(degree=3),
+            LeastSquaresConfig(rounds=2, rollouts_per_round=400),
+            SinusoidConfig(amplitude=0.5, frequency=2.0),
+        ),
+        # The cart at 0.5 sin 2t m, below the pole's own 4.4 rad/s: the pole swings within
+        # 0.35 rad (X holds +-0.5); at 4 rad/s it passes the horizontal and the run stops.
+        reference=SinusoidConfig,
     ),
 }
 

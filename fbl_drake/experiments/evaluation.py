@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from fbl_drake.diagrams.internal_states import InternalStates
 from fbl_drake.diagrams.tracking_diagram import (
     BuildLinearTrackingDiagram,
     BuildTrackingDiagram,
@@ -135,11 +136,12 @@ def start_state(
     problem: LinearizationProblem, source: LeafSystem, initial_error: float
 ) -> np.ndarray:
     """:func:`initial_state` of the reference ``source`` itself (no diagram needed): where
-    ``track`` starts, and where ``control`` settles the robot."""
+    ``track`` starts, and where ``control`` settles the robot. An underactuated family's
+    internal states (which xi leaves free) start at rest, at their part of the centre of X."""
     xi0 = initial_xi(problem, source, initial_error)
     box = problem.state_box
     guess = 0.5 * (np.asarray(box.low) + np.asarray(box.high))  # centre of X
-    return problem.xi_map.state_with_xi(xi0, guess)
+    return problem.xi_map.state_with_xi(xi0, guess, fixed=problem.factory.internal_states)
 
 
 def initial_xi(
@@ -156,11 +158,17 @@ def track(
     problem: LinearizationProblem, controller: str, theta: np.ndarray | None, config: TrackingConfig
 ) -> TrackingResult:
     """Track the reference for ``config.duration`` seconds, starting on it (plus
-    ``config.initial_error`` on every output)."""
+    ``config.initial_error`` on every output). For an underactuated family the result
+    reports its internal states' ranges, and the run stops (``TrackingResult.stop``) once
+    one leaves its bound (``PlantFactory.internal_bounds``)."""
     tracking = build_tracking(problem, controller, theta, config)
     x0 = initial_state(problem, tracking, config.initial_error)
     return SimulateTracking(
-        tracking, x0, config.duration, rms_outputs=problem.factory.tracking_outputs
+        tracking,
+        x0,
+        config.duration,
+        rms_outputs=problem.factory.tracking_outputs,
+        internal=InternalStates.of(problem.factory),
     )
 
 
@@ -207,8 +215,11 @@ def tracking_figures(
     effort_limits: np.ndarray | None = None,
 ) -> dict[str, float]:
     """Per controller: ``tracking_rms_<name>``, ``tracking_l2_<name>`` (the total l2 error
-    over ``outputs``, see :meth:`TrackingResult.total_l2_error`) and, for a plant with
-    effort limits, ``effort_limit_share_<name>`` (the share of control steps at a limit)."""
+    over ``outputs``, see :meth:`TrackingResult.total_l2_error`), for a plant with
+    effort limits, ``effort_limit_share_<name>`` (the share of control steps at a limit)
+    and, for a plant with internal states (the runs that report them),
+    ``tracking_stopped_<name>`` (1 if an internal state left its bound, else 0) and
+    ``internal_min_<state>_<name>``, ``internal_max_<state>_<name>`` (their range)."""
     figures: dict[str, float] = {}
     for name, result in results.items():
         figures[f"tracking_rms_{name}"] = result.rms_error
@@ -219,4 +230,24 @@ def tracking_figures(
             if result.u is None:  # the desired linear system has no plant input
                 continue
             figures[f"effort_limit_share_{name}"] = result.share_at_limits(effort_limits)
+    figures.update(internal_state_figures(results))
     return figures
+
+
+def internal_state_figures(results: dict[str, TrackingResult]) -> dict[str, float]:
+    """``tracking_stopped_<name>`` and each internal state's ``internal_min_<state>_<name>``,
+    ``internal_max_<state>_<name>`` of the runs that report internal states."""
+    figures: dict[str, float] = {}
+    for name, result in results.items():
+        if result.internal_ranges is None:
+            continue
+        figures[f"tracking_stopped_{name}"] = float(result.stopped)
+        for state, (low, high) in result.internal_ranges.items():
+            figures[f"internal_min_{state}_{name}"] = low
+            figures[f"internal_max_{state}_{name}"] = high
+    return figures
+
+
+def tracking_stops(results: dict[str, TrackingResult]) -> list[str]:
+    """One line per run that an internal state stopped: ``<name> stopped: <message>``."""
+    return [f"{name} stopped: {r.stop.message()}" for name, r in results.items() if r.stopped]

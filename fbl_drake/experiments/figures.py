@@ -57,30 +57,46 @@ def plot_learning_curve(
     return path
 
 
+def _label(name: str, result: TrackingResult) -> str:
+    if result.diverged:
+        return f"{_name(name)} (diverged)"
+    if result.stop is not None:
+        return f"{_name(name)} (stopped at t = {result.stop.time:.3g} s: {result.stop.name})"
+    return f"{_name(name)} (RMS {result.rms_error:.3g})"
+
+
 def plot_tracking(
     results: Mapping[str, TrackingResult],
     path: str | Path,
     title: str = "",
     output_labels: Sequence[str] | None = None,
+    internal_states: Sequence[tuple[int, str]] = (),
 ) -> Path:
-    """Desired and actual outputs of each controller, one panel per output."""
+    """Desired and actual outputs of each controller, one panel per output, then one
+    panel per internal state ``(index, label)`` of an underactuated plant (the runs that
+    report internal states: not the desired linear system, whose state is xi)."""
     path = Path(path)
     first = next(iter(results.values()))
     q = first.y_desired.shape[1]
-    fig, axes = plt.subplots(q, 1, figsize=(7, 2.6 * q), sharex=True, squeeze=False)
-    for j, ax in enumerate(axes[:, 0]):
+    rows = q + len(internal_states)
+    fig, axes = plt.subplots(rows, 1, figsize=(7, 2.6 * rows), sharex=True, squeeze=False)
+    for j, ax in enumerate(axes[:q, 0]):
         ax.plot(first.times, first.y_desired[:, j], "k--", lw=1.5, label="desired")
         for name, result in results.items():
-            label = (
-                f"{_name(name)} (RMS {result.rms_error:.3g})"
-                if not result.diverged
-                else f"{_name(name)} (diverged)"
-            )
+            label = _label(name, result)
             ax.plot(result.times, result.y[:, j], label=label, **LINE_STYLES.get(name, {}))
         low, high = float(first.y_desired[:, j].min()), float(first.y_desired[:, j].max())
         pad = max(high - low, 1.0)  # room for a controller that leaves the reference
         ax.set_ylim(low - pad, high + pad)
         ax.set_ylabel(output_labels[j] if output_labels else f"y{j + 1}")
+        ax.grid(True, alpha=0.3)
+    for (index, label), ax in zip(internal_states, axes[q:, 0], strict=True):
+        for name, result in results.items():
+            if result.internal_ranges is not None and result.x is not None:
+                ax.plot(result.times, result.x[:, index], **LINE_STYLES.get(name, {}))
+            else:
+                ax.plot([], [])  # keep each controller's colour
+        ax.set_ylabel(f"{label} (internal)")
         ax.grid(True, alpha=0.3)
     axes[0, 0].legend(fontsize=8, loc="upper right")
     axes[0, 0].set_title(title or "tracking")
@@ -150,9 +166,9 @@ def plot_tracking_error(
     ax = axes[0, 0]
     for name, result in results.items():
         total = result.total_l2_error(scored)
-        label = (
-            f"{_name(name)} (diverged)" if result.diverged else f"{_name(name)} (total {total:.3g})"
-        )
+        label = f"{_name(name)} (total {total:.3g})"
+        if result.diverged or result.stopped:
+            label = _label(name, result)
         ax.plot(result.times, result.error_norms(scored), label=label, **LINE_STYLES.get(name, {}))
     ax.set_yscale("log")
     ax.set_xlabel("t [s]")

@@ -448,16 +448,23 @@ def write_tracking_figures(
     results: dict[str, TrackingResult],
     stem: Path,
 ) -> list[Path]:
-    """The tracking plot ``<stem>.png`` (one panel per output), the error over time
+    """The tracking plot ``<stem>.png`` (one panel per output, and per internal state of an
+    underactuated plant), the error over time
     ``<stem>_error.png`` (the paper's Fig. 2b; per period for a square wave) and, for
     plants with a 3-D position (the quadrotor), its path ``<stem>_3d.png`` (Fig. 3a)."""
     factory = problem.factory
     reference = config.tracking.reference
     title = f"{reference.name} tracking, {config.system}"
     period = reference.period if isinstance(reference, SquareWaveConfig) else None
+    names = factory.state_names() if factory.internal_states else None
+    internal = [(i, names[i] if names else f"x[{i}]") for i in factory.internal_states]
     paths = [
         plot_tracking(
-            results, stem.with_suffix(".png"), title=title, output_labels=factory.output_labels
+            results,
+            stem.with_suffix(".png"),
+            title=title,
+            output_labels=factory.output_labels,
+            internal_states=internal,
         ),
         plot_tracking_error(
             results,

@@ -3,6 +3,7 @@
 from fbl_drake.plants.arm import ArmFactory
 from fbl_drake.plants.arm_effects import ArmEffects
 from fbl_drake.plants.arm_plant import ArmParams, ArmPlant, MakeArmModel
+from fbl_drake.plants.cart_pole import CartPoleFactory, CartPoleParams, MakeCartPolePlant
 from fbl_drake.plants.double_pendulum import (
     DoublePendulumFactory,
     DoublePendulumParams,
@@ -16,6 +17,7 @@ PLANT_FACTORIES = {
     DoublePendulumFactory.name: DoublePendulumFactory,
     QuadrotorFactory.name: QuadrotorFactory,
     ArmFactory.name: ArmFactory,
+    CartPoleFactory.name: CartPoleFactory,
 }
 
 __all__ = [
@@ -24,9 +26,12 @@ __all__ = [
     "ArmFactory",
     "ArmParams",
     "ArmPlant",
+    "CartPoleFactory",
+    "CartPoleParams",
     "DoublePendulumFactory",
     "DoublePendulumParams",
     "MakeArmModel",
+    "MakeCartPolePlant",
     "MakeDoublePendulumPlant",
     "PlantFactory",
     "QuadrotorFactory",
