@@ -22,8 +22,8 @@ The drawing adds the geometry (simple shapes: ``Box``, ``Cylinder``, ``Sphere``)
 static lines, and returns ``pose(x, y_desired)``, which maps one logged sample, the plant
 state and the desired outputs, to the transforms of the moving Meshcat paths. Recording,
 frame timing and the file are handled here (:func:`record_tracking_animation`,
-:func:`write_tracking_animation`). The double pendulum and the quadrotor are drawn below;
-another family (a 7-DOF arm) is added by writing and registering its drawing.
+:func:`write_tracking_animation`). The double pendulum, the quadrotor, the arm and the
+cart-pole are drawn below; another family is added by writing and registering its drawing.
 """
 
 from __future__ import annotations
@@ -290,5 +290,31 @@ def draw_arm(meshcat: Meshcat, factory: PlantFactory, result: TrackingResult) ->
 
     def pose(x: np.ndarray, y_desired: np.ndarray) -> dict[str, RigidTransform]:
         return {**body_poses("plant", x[:7]), **body_poses("desired", y_desired[:7])}
+
+    return pose
+
+
+@register_drawing("cart-pole")
+def draw_cart_pole(meshcat: Meshcat, factory: PlantFactory, result: TrackingResult) -> Pose:
+    """The cart as a box on a rail along x, its pole swinging in the x-z plane (angle 0
+    hangs down), and a translucent green cart at the desired position."""
+    length = float(factory.true_params().pole_length)
+    height = length + 0.3  # the rail, above Meshcat's ground grid
+    span = max(1.0, float(np.max(np.abs(result.y_desired[:, 0]), initial=0.0)) + 0.5)
+    meshcat.SetObject("rail", Box(2 * span + 0.6, 0.02, 0.02), JOINT_COLOR)
+    meshcat.SetTransform("rail", RigidTransform([0.0, 0.0, height]))
+    meshcat.SetObject("plant/cart", Box(0.3, 0.15, 0.12), PLANT_COLOR)
+    _rod(meshcat, "plant/cart/pole/rod", length, 0.015, PLANT_COLOR)
+    meshcat.SetObject("plant/cart/pole/mass", Sphere(0.06), PLANT_COLOR)
+    meshcat.SetTransform("plant/cart/pole/mass", RigidTransform([0.0, 0.0, -length]))
+    meshcat.SetObject("desired/cart", Box(0.3, 0.15, 0.12), DESIRED_COLOR)
+    meshcat.SetCameraPose([0.0, -3.0 * span, height], [0.0, 0.0, height - 0.3 * length])
+
+    def pose(x: np.ndarray, y_desired: np.ndarray) -> dict[str, RigidTransform]:
+        return {
+            "plant/cart": RigidTransform([x[0], 0.0, height]),
+            "plant/cart/pole": RigidTransform(RotationMatrix.MakeYRotation(x[1])),
+            "desired/cart": RigidTransform([y_desired[0], 0.0, height]),
+        }
 
     return pose

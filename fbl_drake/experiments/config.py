@@ -373,11 +373,12 @@ SYSTEMS: dict[str, SystemEntry] = {
         lambda config: {"rate_limit": config.rate_limit},
         # Underactuated (docs/underactuated.md): y = the cart's position, the pole's angle
         # and rate are zero dynamics. The nominal model's masses x 0.5; a short budget.
-        settings={"rate_limit": 1.0},
+        # V covers what tracking asks for: the reference's feedforward 0.5 x 2² = 2 m/s².
+        settings={"rate_limit": 1.0, "virtual_input_radius": 2.5},
         blocks=(
             # Degree 3 holds the exact correction (sin² q v, sin q cos q, sin q q'²) with a
-            # full-rank Gram matrix; degree 4 adds sin⁴ q, which on X's +-0.5 rad the lower
-            # powers nearly reproduce (rank 209 of 210 with the cart's position too).
+            # Gram matrix conditioned 1.4e9; degree 4 adds sin⁴ q, which on X's +-0.5 rad the
+            # lower powers nearly reproduce (conditioned 2e13, the same tracking).
             PolynomialConfig(degree=3),
             LeastSquaresConfig(rounds=2, rollouts_per_round=400),
             SinusoidConfig(amplitude=0.5, frequency=2.0),
@@ -394,8 +395,9 @@ class ExperimentConfig:
     """One training-and-evaluation experiment.
 
     Attributes:
-        system: the plant family (``double-pendulum``, ``quadrotor`` or ``arm``); its own
-            defaults (:data:`SYSTEMS`) apply to every setting not given.
+        system: the plant family (``double-pendulum``, ``quadrotor``, ``arm`` or
+            ``cart-pole``); its own defaults (:data:`SYSTEMS`) apply to every setting not
+            given.
         seed: the seed of every random draw of training (basis centres, rollouts).
         nominal_scale: nominal model parameters = true ones times this (paper: 0.5).
         dt: sample period of the zero-order hold (s).
