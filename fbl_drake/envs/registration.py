@@ -23,6 +23,7 @@ FAMILIES = {
     "double-pendulum": "DoublePendulum",
     "quadrotor": "Quadrotor",
     "arm": "Arm",
+    "cart-pole": "CartPole",
 }
 
 
