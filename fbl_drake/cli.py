@@ -365,7 +365,12 @@ def _add_robot(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from fbl_drake.experiments.train_job import CONFIG_FILE, format_figures, run_training
+    from fbl_drake.experiments.train_job import (
+        CONFIG_FILE,
+        RunResult,
+        format_figures,
+        run_training,
+    )
 
     overrides = list(args.overrides)
     for key in ("learner", "seed", "attitude"):
@@ -393,7 +398,7 @@ def _train(args: argparse.Namespace) -> int:
     )
     print(f"run folder: {result.run_dir}")
     print(format_figures(result.summary()))
-    if hasattr(result, "tracking"):  # a robot's run tracks on the robot, not here
+    if isinstance(result, RunResult):  # a robot's run tracks on the robot, not here
         from fbl_drake.experiments.evaluation import tracking_stops
 
         for line in tracking_stops(result.tracking):
