@@ -142,6 +142,11 @@ def test_state_with_xi_holds_the_fixed_states_at_the_guess(xi_map):
     assert (x[1], x[3]) == (0.5, 0.7)
 
 
+def test_a_nonlinear_xi_with_more_free_states_than_entries_is_solved():
+    x = _Nonlinear().state_with_xi(np.array([0.4, 0.6]), np.array([0.3, 0.5, -0.2, 0.7]))
+    np.testing.assert_allclose(_Nonlinear().xi(x), [0.4, 0.6], atol=1e-10)
+
+
 def test_a_linear_xi_with_free_states_starts_nearest_the_guess():
     xi_map = LinearXiMap(np.eye(4)[[0, 2]])
     x = xi_map.state_with_xi(np.array([0.4, 0.6]), np.array([9.0, 0.5, 9.0, 0.7]))

@@ -27,8 +27,8 @@ class XiMap:
         self, xi: np.ndarray, guess: np.ndarray, fixed: Sequence[int] = ()
     ) -> np.ndarray:
         """A state x with xi(x) = ``xi``, the entries ``fixed`` held at the guess's: when xi
-        is linear, the solution nearest ``guess``, else a Levenberg-Marquardt solve from
-        ``guess``. An underactuated family's internal states (which xi leaves free) are
+        is linear, the solution nearest ``guess``, else a least-squares solve from ``guess``
+        (Levenberg-Marquardt; a trust region where more entries are free than xi has). An underactuated family's internal states (which xi leaves free) are
         held so: a tracking run starts them at rest, at their part of the centre of X.
 
         Args:
