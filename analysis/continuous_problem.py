@@ -37,11 +37,11 @@ class PlantSamples:
         States.
     v : (N, q) array
         Virtual inputs.
-    a_p : (N, q, q) array
-        The model's decoupling matrix A_p(x) at each state.
+    a_p : (N, q, m) array
+        The model's decoupling matrix A_p(x) at each state (m >= q inputs).
     b_p : (N, q) array
         The model's drift term b_p(x) at each state.
-    u_nominal : (N, q) array
+    u_nominal : (N, m) array
         The nominal controller's input u_m(x, v), to which the correction is added.
     model : str
         Which model A_p and b_p belong to: ``ideal`` (the true plant) or ``nominal``.
@@ -58,12 +58,12 @@ class PlantSamples:
         N = len(self.x)
         if N == 0:
             raise ValueError("PlantSamples needs at least one sample, got none")
-        q = self.v.shape[-1]
+        q, m = self.v.shape[-1], self.u_nominal.shape[-1]
         shapes = {
             "v": (self.v.shape, (N, q)),
-            "a_p": (self.a_p.shape, (N, q, q)),
+            "a_p": (self.a_p.shape, (N, q, m)),
             "b_p": (self.b_p.shape, (N, q)),
-            "u_nominal": (self.u_nominal.shape, (N, q)),
+            "u_nominal": (self.u_nominal.shape, (N, m)),
         }
         for name, (shape, expected) in shapes.items():
             if shape != expected:
@@ -78,13 +78,23 @@ class PlantSamples:
 
     @property
     def num_inputs(self) -> int:
+        """m, the size of u."""
+        return self.u_nominal.shape[-1]
+
+    @property
+    def num_outputs(self) -> int:
+        """q, the size of v."""
         return self.v.shape[-1]
 
     @property
     def target_correction(self) -> np.ndarray:
-        """(N, q) the correction that linearizes the model exactly at each sample:
-        u_p(x, v) - u_m(x, v), with u_p = A_p^-1 (v - b_p) the model's linearizing input."""
-        u_model = np.linalg.solve(self.a_p, (self.v - self.b_p)[..., None])[..., 0]
+        """(N, m) the correction that linearizes the model exactly at each sample:
+        u_p(x, v) - u_m(x, v), with u_p = A_p^-1 (v - b_p) the model's linearizing input
+        (A_p^+ (v - b_p), the minimum-norm one, when A_p is wide)."""
+        if self.num_inputs == self.num_outputs:
+            u_model = np.linalg.solve(self.a_p, (self.v - self.b_p)[..., None])[..., 0]
+        else:
+            u_model = (np.linalg.pinv(self.a_p) @ (self.v - self.b_p)[..., None])[..., 0]
         return u_model - self.u_nominal
 
     def subset(self, rows: np.ndarray | slice) -> PlantSamples:
@@ -135,9 +145,9 @@ def plant_samples(
     if model not in MODELS:
         raise ValueError(f"unknown model {model!r}; expected one of {MODELS}")
     x, v = paired_samples(x, v)
-    q = problem.num_inputs
+    q = problem.num_outputs
     if v.shape[1] != q:
-        raise ValueError(f"virtual inputs must have {q} entries, got shape {v.shape}")
+        raise ValueError(f"virtual inputs must have {q} entries (q), got shape {v.shape}")
     for name, values in (("x", x), ("v", v)):
         if not np.all(np.isfinite(values)):
             raise ValueError(f"plant_samples: {name} holds non-finite values")
@@ -150,7 +160,8 @@ def plant_samples(
         raise ValueError(
             f"the {model} model's decoupling matrix is singular at sample {i}, x = {x[i]}"
         )
-    a_p = np.linalg.inv(alpha)
+    # alpha = A_p^-1, or A_p^+ (m x q) for a wide A_p of full row rank: (A_p^+)^+ = A_p.
+    a_p = np.linalg.inv(alpha) if q == problem.num_inputs else np.linalg.pinv(alpha)
     b_p = -_apply(a_p, beta)
     beta_m, alpha_m = problem.make_controller("nominal").CalcDecouplings(x)
     u_m = beta_m + _apply(alpha_m, v)
@@ -193,7 +204,7 @@ def sample_plant(
     if num_samples < 1:
         raise ValueError(f"num_samples must be >= 1, got {num_samples}")
     x = problem.state_box.sample(rng, num_samples)
-    v = problem.virtual_input_radius * sample_unit_ball(rng, (num_samples,), problem.num_inputs)
+    v = problem.virtual_input_radius * sample_unit_ball(rng, (num_samples,), problem.num_outputs)
     return plant_samples(problem, x, v, model)
 
 

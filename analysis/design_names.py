@@ -123,7 +123,7 @@ def design_names(
     """
     phi = basis_function_names(parameterization, state_names, detail)
     names = list(phi)
-    for j in range(1, parameterization.num_inputs + 1):
+    for j in range(1, parameterization.num_outputs + 1):
         names += [f"v{j}" if name == "1" else f"{name} * v{j}" for name in phi]
     return names
 
@@ -133,7 +133,7 @@ def parameter_names(
     state_names: Sequence[str] | None = None,
     detail: bool = False,
 ) -> list[str]:
-    """Names of the q K (1 + q) entries of theta (stored output by output): the design
+    """Names of the m K (1 + q) entries of theta (stored input by input of Delta u): the design
     entry's name prefixed by the correction's input channel, ``du1: ...``.
 
     Parameters

@@ -361,7 +361,7 @@ def weighted_excitation_report(
 ) -> ExcitationReport:
     """The report of W = E[Psi^T A_p^T A_p Psi], the Hessian / 2 of the loss of P.
 
-    With Delta u = Psi theta, Psi = I_q (x) psi^T (theta stored output by output), W has
+    With Delta u = Psi theta, Psi = I_m (x) psi^T (theta stored input by input), W has
     blocks W_ij = E[(A_p^T A_p)_ij psi psi^T]; its dependencies are named by the input
     channel of the correction (``du1: ...``) as well.
 
@@ -460,7 +460,7 @@ def excitation_of_distribution(
     if num_samples < 1:
         raise ValueError(f"num_samples must be >= 1, got {num_samples}")
     x = state_box.sample(rng, num_samples)
-    v = v_radius * sample_unit_ball(rng, (num_samples,), parameterization.num_inputs)
+    v = v_radius * sample_unit_ball(rng, (num_samples,), parameterization.num_outputs)
     options.setdefault("rng", rng)
     return excitation_report(parameterization, x, v, rtol, **options)
 

@@ -20,7 +20,7 @@ class LearnedLaw(Diagram):
     Ports:
         x (input): the plant's state, size n.
         v (input): the virtual input, size q (y^(gamma) = v once linearized).
-        u (output): the plant's input, size q.
+        u (output): the plant's input, size m (m >= q).
 
     Args:
         controller: the nominal linearizing controller (a MultibodyPlant model is wrapped
@@ -39,7 +39,7 @@ class LearnedLaw(Diagram):
         controller = AsController(controller)
         builder = DiagramBuilder()
         x = builder.AddNamedSystem("x", PassThrough(controller.num_states))
-        v = builder.AddNamedSystem("v", PassThrough(controller.num_inputs))
+        v = builder.AddNamedSystem("v", PassThrough(controller.num_outputs))
         law = AddLinearizingLaw(builder, controller, parameterization, theta, name="law")
         ConnectLawInputs(builder, law, x.get_output_port(), v.get_output_port())
         builder.ExportInput(x.get_input_port(), "x")

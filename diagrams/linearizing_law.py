@@ -82,8 +82,8 @@ def AddLinearizingLaw(
     correction = builder.AddNamedSystem(
         f"{name}/correction", LearnedCorrection(parameterization, theta)
     )
-    q = parameterization.num_inputs
-    adder = builder.AddNamedSystem(f"{name}/u_hat", Adder(2, q))
+    m = parameterization.num_inputs
+    adder = builder.AddNamedSystem(f"{name}/u_hat", Adder(2, m))
     builder.Connect(controller.GetOutputPort("u"), adder.get_input_port(0))
     builder.Connect(correction.get_output_port(), adder.get_input_port(1))
     return LinearizingLaw(controller, correction, adder.get_output_port())
@@ -118,35 +118,42 @@ def CheckLoopSizes(
     reference: ReferenceModel,
     parameterization: Parameterization | None,
 ) -> tuple[int, int]:
-    """Check that plant, controller, xi map, reference model and correction agree.
+    """Check that plant, controller, xi map, reference model and correction agree: n
+    states, m plant inputs (u, Delta u), q outputs (v, the reference model's inputs),
+    1 <= q <= m.
 
     Returns:
-        (n, q): the plant's numbers of states and inputs.
+        (n, m): the plant's numbers of states and inputs.
 
     Raises:
         ValueError: naming the first mismatch.
     """
     n = PlantStatePort(plant).size()
-    q = PlantInputPort(plant).size()
+    m = PlantInputPort(plant).size()
+    q = reference.num_inputs
     if (xi_map.num_xi, xi_map.num_states) != (reference.num_xi, n):
         shape = (xi_map.num_xi, xi_map.num_states)
         raise ValueError(
             f"xi map must be of shape ({reference.num_xi}, {n}) (xi size, states), got {shape}"
         )
-    if reference.num_inputs != q:
+    if q > m:
         raise ValueError(
-            f"reference model has {reference.num_inputs} inputs, plant has {q} actuators"
+            f"reference model has {q} inputs, plant has {m} actuators: feedback "
+            "linearization needs at most as many outputs (the reference model's inputs) as "
+            "plant inputs"
         )
-    if (controller.num_states, controller.num_inputs) != (n, q):
+    sizes = (controller.num_states, controller.num_inputs, controller.num_outputs)
+    if sizes != (n, m, q):
         raise ValueError(
-            f"controller is for (n, q) = ({controller.num_states}, {controller.num_inputs}), "
-            f"plant has ({n}, {q})"
+            f"controller is for (n, m, q) = {sizes} (states, inputs u, virtual inputs v), "
+            f"plant and reference model have ({n}, {m}, {q})"
         )
-    if parameterization is not None and (
-        (parameterization.num_states, parameterization.num_inputs) != (n, q)
-    ):
-        raise ValueError(
-            f"parameterization is for (n, q) = ({parameterization.num_states}, "
-            f"{parameterization.num_inputs}), plant has ({n}, {q})"
-        )
-    return n, q
+    if parameterization is not None:
+        p = parameterization
+        sizes = (p.num_states, p.num_inputs, p.num_outputs)
+        if sizes != (n, m, q):
+            raise ValueError(
+                f"parameterization is for (n, m, q) = {sizes} (states, Delta u, v), plant "
+                f"and reference model have ({n}, {m}, {q})"
+            )
+    return n, m

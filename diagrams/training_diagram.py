@@ -53,7 +53,7 @@ def BuildTrainingDiagram(
 ) -> TrainingDiagram:
     """Wire the sampled-data learning loop of the paper's section III-B.
 
-    u_k = u_hat(x_k, v_k) + w_k is held over [t_k, t_{k+1}) by a ZeroOrderHold in front of
+    u_k = u_hat(x_k, v_k) + w_k (m plant inputs; v_k has q <= m entries) is held over [t_k, t_{k+1}) by a ZeroOrderHold in front of
     the continuous plant; the LossLogger emits l_k at t_{k+1}. Virtual inputs v_k and noise
     w_k are played back from tables in the Context, so one diagram serves every rollout.
 
@@ -77,22 +77,22 @@ def BuildTrainingDiagram(
     if isinstance(num_steps, bool) or not isinstance(num_steps, int | np.integer) or num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
     controller, xi_map = AsController(controller), AsXiMap(xi)
-    n, q = CheckLoopSizes(plant, controller, xi_map, reference, parameterization)
-    dt = reference.dt
+    n, m = CheckLoopSizes(plant, controller, xi_map, reference, parameterization)
+    q, dt = reference.num_inputs, reference.dt
 
     builder = DiagramBuilder()
     builder.AddNamedSystem("plant", plant)
     x_port = PlantStatePort(plant)
     xi_port = AddXi(builder, xi_map, x_port)
     v_source = builder.AddNamedSystem("virtual_input", SampleSequenceSource(q, num_steps, dt))
-    w_source = builder.AddNamedSystem("exploration_noise", SampleSequenceSource(q, num_steps, dt))
+    w_source = builder.AddNamedSystem("exploration_noise", SampleSequenceSource(m, num_steps, dt))
     v_port, w_port = v_source.GetOutputPort("y"), w_source.GetOutputPort("y")
     law = AddLinearizingLaw(builder, controller, parameterization, theta)
     ConnectLawInputs(builder, law, x_port, v_port)
-    u = builder.AddNamedSystem("u", Adder(2, q))
+    u = builder.AddNamedSystem("u", Adder(2, m))
     builder.Connect(law.u_hat, u.get_input_port(0))
     builder.Connect(w_port, u.get_input_port(1))
-    zoh = builder.AddNamedSystem("zoh", ZeroOrderHold(dt, q))
+    zoh = builder.AddNamedSystem("zoh", ZeroOrderHold(dt, m))
     builder.Connect(u.get_output_port(), zoh.get_input_port())
     builder.Connect(zoh.get_output_port(), PlantInputPort(plant))
     loss = builder.AddNamedSystem("loss", LossLogger(reference))

@@ -130,8 +130,8 @@ def test_not_control_affine_is_an_error():
 
 def test_wrong_number_of_outputs_and_bad_samples_are_errors(factory, samples):
     plant = factory.make_plant(factory.true_params())
-    with pytest.raises(ValueError, match="as many as inputs"):
-        derive_linearization(plant, lambda x: x[:1], samples)
+    with pytest.raises(ValueError, match=r"gives 3 outputs.*number of inputs \(2\)"):
+        derive_linearization(plant, lambda x: x[:3], samples)
     with pytest.raises(ValueError, match=r"state_samples must have shape"):
         derive_linearization(plant, factory.output_map, samples[:, :3])
     with pytest.raises(ValueError, match="finite"):

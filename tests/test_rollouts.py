@@ -107,8 +107,10 @@ def test_non_finite_requests_raise_naming_the_array(name, bad):
 
 
 def test_inconsistent_request_shapes_raise():
-    with pytest.raises(ValueError, match="one shape"):
-        RolloutRequests(np.zeros((2, NX)), np.zeros((2, N, Q)), np.zeros((2, N, 3)))
+    with pytest.raises(ValueError, match="one R and N"):
+        RolloutRequests(np.zeros((2, NX)), np.zeros((2, N, Q)), np.zeros((2, N + 1, Q)))
+    with pytest.raises(ValueError, match=r"w of 1 inputs \(m\) for v of 2 outputs \(q\)"):
+        RolloutRequests(np.zeros((2, NX)), np.zeros((2, N, Q)), np.zeros((2, N, 1)))
     with pytest.raises(ValueError, match="rollouts"):
         RolloutRequests(np.zeros((3, NX)), np.zeros((2, N, Q)), np.zeros((2, N, Q)))
     with pytest.raises(ValueError, match="x0"):
@@ -196,11 +198,11 @@ def test_theta_none_means_the_built_correction_whatever_ran_before(problem):
 
 def test_wrong_size_requests_raise(problem, worker):
     theta = problem.parameterization.initial_parameters()
-    with pytest.raises(ValueError, match=r"\(n, q\)"):
+    with pytest.raises(ValueError, match=r"\(n, q, m\) = \(3, 2, 2\)"):
         worker.collect(
             theta, RolloutRequests(np.zeros((1, 3)), np.zeros((1, N, Q)), np.zeros((1, N, Q)))
         )
-    with pytest.raises(ValueError, match=r"\(n, q\)"):
+    with pytest.raises(ValueError, match=r"\(n, q, m\) = \(4, 3, 3\)"):
         worker.collect(
             theta, RolloutRequests(np.zeros((1, NX)), np.zeros((1, N, 3)), np.zeros((1, N, 3)))
         )

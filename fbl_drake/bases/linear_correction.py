@@ -14,28 +14,41 @@ class LinearCorrection(Parameterization):
     """Delta u_i = psi(x, v) . theta_i with psi = (phi, phi v_1, ..., phi v_q).
 
     Every entry of beta_theta and of alpha_theta is its own combination of the K basis
-    functions, so theta has q K (1 + q) entries, stored output by output.
+    functions, so theta has m K (1 + q) entries, stored output by output (input by input
+    of Delta u).
 
     Args:
         features: the feature map z(x).
         basis: K functions of z.
-        num_inputs: q, the number of inputs (and virtual inputs).
+        num_inputs: m, the number of inputs (entries of Delta u).
+        num_outputs: q, the number of virtual inputs v (default: m).
     """
 
     is_linear = True
 
-    def __init__(self, features: AngleFeatures, basis: Basis, num_inputs: int):
+    def __init__(
+        self,
+        features: AngleFeatures,
+        basis: Basis,
+        num_inputs: int,
+        num_outputs: int | None = None,
+    ):
         if basis.num_features != features.num_features:
             raise ValueError(
                 f"basis takes {basis.num_features} features but the feature map gives {features.num_features}"
             )
-        if num_inputs < 1:
-            raise ValueError(f"num_inputs must be >= 1, got {num_inputs}")
+        num_outputs = num_inputs if num_outputs is None else num_outputs
+        if not 1 <= num_outputs <= num_inputs:
+            raise ValueError(
+                f"a correction needs 1 <= num_outputs (q, virtual inputs) <= num_inputs "
+                f"(m, plant inputs), got q = {num_outputs}, m = {num_inputs}"
+            )
         self.features = features
         self.basis = basis
         self.num_states = features.num_states
         self.num_inputs = int(num_inputs)
-        self.num_design = basis.num_functions * (1 + self.num_inputs)
+        self.num_outputs = int(num_outputs)
+        self.num_design = basis.num_functions * (1 + self.num_outputs)
         self.num_parameters = self.num_inputs * self.num_design
 
     def initial_parameters(self) -> np.ndarray:
@@ -44,22 +57,25 @@ class LinearCorrection(Parameterization):
     def design(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """psi(x, v) of shape (..., K (1 + q)), shared by all outputs."""
         x, v = np.asarray(x, float), np.asarray(v, float)
-        if v.shape[-1] != self.num_inputs:
-            raise ValueError(f"v must have {self.num_inputs} entries, got shape {v.shape}")
+        if v.shape[-1] != self.num_outputs:
+            raise ValueError(
+                f"v must have {self.num_outputs} entries (q, the virtual inputs), got shape "
+                f"{v.shape}"
+            )
         phi = self.basis(self.features(x))
-        blocks = [phi] + [phi * v[..., j : j + 1] for j in range(self.num_inputs)]
+        blocks = [phi] + [phi * v[..., j : j + 1] for j in range(self.num_outputs)]
         return np.concatenate(blocks, axis=-1)
 
     def correction(self, theta: np.ndarray, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         x, v = np.asarray(x, float), np.asarray(v, float)
-        q = self.num_inputs
+        m, q = self.num_inputs, self.num_outputs
         if x.ndim == 1 and v.shape == (q,):  # one control step: the fast path
             # Theta_i psi = (1, v) . (the (1 + q) blocks of theta_i times phi): one
-            # (q (1 + q), K) product with phi, without forming psi's K (1 + q) entries.
+            # (m (1 + q), K) product with phi, without forming psi's K (1 + q) entries.
             phi = self.basis(self.features(x))
-            blocks = np.reshape(theta, (q * (1 + q), self.basis.num_functions)) @ phi
-            return blocks.reshape(q, 1 + q) @ np.concatenate(([1.0], v))
-        weights = np.reshape(theta, (q, self.num_design))
+            blocks = np.reshape(theta, (m * (1 + q), self.basis.num_functions)) @ phi
+            return blocks.reshape(m, 1 + q) @ np.concatenate(([1.0], v))
+        weights = np.reshape(theta, (m, self.num_design))
         return self.design(x, v) @ weights.T
 
     def correction_torch(

@@ -50,6 +50,7 @@ def make_parameterization(
     rng: np.random.Generator,
     feature_indices: Sequence[int] | None = None,
     input_scale: Sequence[float] | None = None,
+    num_outputs: int | None = None,
     **settings: Any,
 ) -> Parameterization:
     """A correction on standardised (sin q, cos q, other states) features.
@@ -60,12 +61,13 @@ def make_parameterization(
             kind's name, ``"polynomial"``, ``"rbf"`` or ``"mlp"``, for that kind's defaults.
         state_samples: (N, n) samples of X, used to standardise features and place centres.
         angle_indices: which states are angles.
-        num_inputs: q.
+        num_inputs: m, the plant's inputs (entries of Delta u).
         rng: the generator that places RBF centres or draws the MLP's initial weights.
         feature_indices: the states that enter the features (default: all).
         input_scale: ``mlp`` only: the network's outputs are in these units per input
             (see :class:`MlpCorrection`); linear bases need none (least squares is
             invariant to it).
+        num_outputs: q, the virtual inputs (entries of v; default: m).
         **settings: settings of the kind that replace those of ``basis`` (``degree=3``).
 
     Raises:
@@ -82,6 +84,7 @@ def make_parameterization(
             rng,
             input_scale=input_scale,
             structure=basis.mlp_structure,
+            num_outputs=num_outputs,
         )
     if isinstance(basis, RbfConfig):
         functions = GaussianRbfBasis.from_samples(
@@ -93,4 +96,4 @@ def make_parameterization(
         if basis.cos_degree is not None:
             caps[k : 2 * k] = [min(basis.degree, basis.cos_degree)] * k
         functions = PolynomialBasis(features.num_features, basis.degree, caps)
-    return LinearCorrection(features, functions, num_inputs)
+    return LinearCorrection(features, functions, num_inputs, num_outputs)

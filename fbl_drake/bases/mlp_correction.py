@@ -1,5 +1,5 @@
 """A neural-network correction: a tanh MLP on the angle features, its output split into
-beta_theta (q) and alpha_theta (q x q), with every weight in one flat theta."""
+beta_theta (m) and alpha_theta (m x q), with every weight in one flat theta."""
 
 from __future__ import annotations
 
@@ -114,12 +114,13 @@ class MlpCorrection(Parameterization):
     the paper's), or Delta u = f_theta(z(x), v) from one tanh MLP on both (``joint``).
 
     ``affine``: the network maps the standardised features z(x) (sin/cos of the angles,
-    the other states) through ``hidden_sizes`` tanh layers to q + q² outputs o: beta_theta
-    = o[:q] and alpha_theta = o[q:] read row-major as a q x q matrix (alpha[i, j] =
-    o[q + i q + j]). theta is the :class:`FlatMlp` layout of the layers (z -> hidden_1 ->
-    ... -> q + q²). The form of the exact correction (affine in v), as the paper writes it.
+    the other states) through ``hidden_sizes`` tanh layers to m + m q outputs o (m inputs,
+    q virtual inputs; m = q for a square plant): beta_theta = o[:m] and alpha_theta = o[m:]
+    read row-major as an m x q matrix (alpha[i, j] = o[m + i q + j]). theta is the
+    :class:`FlatMlp` layout of the layers (z -> hidden_1 -> ... -> m + m q). The form of
+    the exact correction (affine in v), as the paper writes it.
 
-    ``joint``: the network maps (z(x), v) to q outputs, Delta u itself: the generic policy
+    ``joint``: the network maps (z(x), v) to m outputs, Delta u itself: the generic policy
     network of an RL library (Stable-Baselines3's MlpPolicy on the observation (x, v)),
     which must learn the affine dependence on v instead of being given it.
 
@@ -130,7 +131,7 @@ class MlpCorrection(Parameterization):
 
     Args:
         features: the feature map z(x).
-        num_inputs: q.
+        num_inputs: m, the entries of Delta u.
         hidden_sizes: widths of the hidden layers (paper: (64, 64) for the quadrotor,
             (128, 128) for the arm).
         rng: the generator of the initial weights.
@@ -140,6 +141,7 @@ class MlpCorrection(Parameterization):
             every input (for an arm: a unit joint acceleration, whatever the joint's
             inertia), and one learning rate suits inputs of very different size.
         structure: ``affine`` (default) or ``joint`` (above).
+        num_outputs: q, the entries of v (default: m).
     """
 
     is_linear = False
@@ -153,13 +155,18 @@ class MlpCorrection(Parameterization):
         output_scale: float = 0.01,
         input_scale: Sequence[float] | None = None,
         structure: str = "affine",
+        num_outputs: int | None = None,
     ):
         if structure not in MLP_STRUCTURES:
             raise ValueError(
                 f"MLP structure {structure!r} unknown; expected one of {MLP_STRUCTURES}"
             )
-        if num_inputs < 1:
-            raise ValueError(f"num_inputs must be >= 1, got {num_inputs}")
+        num_outputs = num_inputs if num_outputs is None else num_outputs
+        if not 1 <= num_outputs <= num_inputs:
+            raise ValueError(
+                f"a correction needs 1 <= num_outputs (q, virtual inputs) <= num_inputs "
+                f"(m, plant inputs), got q = {num_outputs}, m = {num_inputs}"
+            )
         hidden = tuple(int(h) for h in hidden_sizes)
         if not hidden or any(h < 1 for h in hidden):
             raise ValueError(
@@ -169,18 +176,21 @@ class MlpCorrection(Parameterization):
             raise ValueError(f"output_scale must be finite and > 0, got {output_scale}")
         self.features = features
         self.num_states = features.num_states
-        self.num_inputs = q = int(num_inputs)
-        scale = np.ones(q) if input_scale is None else np.asarray(input_scale, float)
-        if scale.shape != (q,) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
-            raise ValueError(f"input_scale must be {q} finite values > 0, got {input_scale!r}")
+        self.num_inputs = m = int(num_inputs)
+        self.num_outputs = q = int(num_outputs)
+        scale = np.ones(m) if input_scale is None else np.asarray(input_scale, float)
+        if scale.shape != (m,) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
+            raise ValueError(
+                f"input_scale must be {m} finite values > 0 (one per input), got {input_scale!r}"
+            )
         self.input_scale = scale
         self._scale_torch = torch.from_numpy(scale.copy())
         self.hidden_sizes = hidden
         self.structure = structure
         if structure == "joint":
-            self.network = FlatMlp((features.num_features + q, *hidden, q))
+            self.network = FlatMlp((features.num_features + q, *hidden, m))
         else:
-            self.network = FlatMlp((features.num_features, *hidden, q + q * q))
+            self.network = FlatMlp((features.num_features, *hidden, m + m * q))
         self.num_parameters = self.network.num_parameters
         self._initial = self.network.initial_parameters(rng, output_scale)
 
@@ -188,17 +198,17 @@ class MlpCorrection(Parameterization):
         return self._initial.copy()
 
     def _combine(self, o: Array, v: Array) -> Array:
-        """beta + alpha v from the network's outputs o (..., q + q²)."""
-        q = self.num_inputs
-        alpha = o[..., q:].reshape(*o.shape[:-1], q, q)
+        """beta + alpha v from the network's outputs o (..., m + m q)."""
+        m, q = self.num_inputs, self.num_outputs
+        alpha = o[..., m:].reshape(*o.shape[:-1], m, q)
         scale = self._scale_torch.to(o.dtype) if isinstance(o, torch.Tensor) else self.input_scale
-        return scale * (o[..., :q] + (alpha * v[..., None, :]).sum(-1))
+        return scale * (o[..., :m] + (alpha * v[..., None, :]).sum(-1))
 
     def correction(self, theta: np.ndarray, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         x, v = np.asarray(x, float), np.asarray(v, float)
-        if x.shape[-1] != self.num_states or v.shape[-1] != self.num_inputs:
+        if x.shape[-1] != self.num_states or v.shape[-1] != self.num_outputs:
             raise ValueError(
-                f"MlpCorrection expects x (..., {self.num_states}) and v (..., {self.num_inputs}), "
+                f"MlpCorrection expects x (..., {self.num_states}) and v (..., {self.num_outputs}), "
                 f"got {x.shape} and {v.shape}"
             )
         theta = np.asarray(theta, float)
@@ -211,8 +221,8 @@ class MlpCorrection(Parameterization):
             inputs = np.concatenate([z, np.broadcast_to(v, (*lead, v.shape[-1]))], axis=-1)
             return self.input_scale * self.network.forward(theta, inputs)
         if x.ndim == 1 and v.ndim == 1:  # one control step: the fast path
-            q, o = self.num_inputs, self.network.forward_vector(theta, z)
-            return self.input_scale * (o[:q] + np.dot(o[q:].reshape(q, q), v))
+            m, o = self.num_inputs, self.network.forward_vector(theta, z)
+            return self.input_scale * (o[:m] + np.dot(o[m:].reshape(m, self.num_outputs), v))
         return self._combine(self.network.forward(theta, z), v)
 
     def correction_torch(

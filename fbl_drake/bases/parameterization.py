@@ -9,7 +9,12 @@ import torch
 
 
 class Parameterization(abc.ABC):
-    """A family of corrections Delta u = beta_theta(x) + alpha_theta(x) v with flat theta."""
+    """A family of corrections Delta u = beta_theta(x) + alpha_theta(x) v with flat theta.
+
+    Delta u has m entries (``num_inputs``, the plant's inputs), v has q (``num_outputs``,
+    the virtual inputs); m = q for a square plant, m > q for a plant with more inputs
+    than outputs.
+    """
 
     num_states: int
     num_inputs: int
@@ -17,13 +22,22 @@ class Parameterization(abc.ABC):
     #: True when Delta u is linear in theta (the convex case of the paper's Lemma 2).
     is_linear: bool = False
 
+    @property
+    def num_outputs(self) -> int:
+        """q, the size of v (default: ``num_inputs``, a square plant's)."""
+        return self.__dict__.get("_num_outputs", self.num_inputs)
+
+    @num_outputs.setter
+    def num_outputs(self, value: int) -> None:
+        self.__dict__["_num_outputs"] = int(value)
+
     @abc.abstractmethod
     def initial_parameters(self) -> np.ndarray:
         """The starting theta (zero correction for linear bases)."""
 
     @abc.abstractmethod
     def correction(self, theta: np.ndarray, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Delta u at states x (..., n) and virtual inputs v (..., q), shape (..., q)."""
+        """Delta u at states x (..., n) and virtual inputs v (..., q), shape (..., m)."""
 
     @abc.abstractmethod
     def correction_torch(

@@ -28,7 +28,7 @@ class LinearizationEnv(gymnasium.Env):
     - observation: ``(x_k, v_k)``, the plant state and this step's virtual input
       (float32, in ``[-state_bound, state_bound]`` and the unit box; after the last step
       ``v`` is zero);
-    - action: a in ``[-1, 1]^q`` (clipped), scaled by ``action_scale``: with
+    - action: a in ``[-1, 1]^m`` (m, the plant's inputs) (clipped), scaled by ``action_scale``: with
       ``action="correction"`` (default) the correction Δu_k = ``action_scale`` a, applied
       as u_k = u_m(x_k, v_k) + Δu_k, where u_m is the nominal law's input (what the paper's
       learned correction û_θ − u_m adds); with ``action="input"`` the full input
@@ -78,18 +78,19 @@ class LinearizationEnv(gymnasium.Env):
         training = problem.build_training_diagram("nominal")
         self._training = training
         self._n, self._q = training.xi_map.num_states, training.reference.num_inputs
-        if scale.size not in (1, self._q):
+        self._m = problem.num_inputs  # the plant's inputs: actions are in u-space
+        if scale.size not in (1, self._m):
             raise ValueError(
-                f"action_scale has {scale.size} entries; expected 1 or one per input ({self._q})"
+                f"action_scale has {scale.size} entries; expected 1 or one per input ({self._m})"
             )
-        #: Input units of an action of 1, per input (q,).
-        self.action_scale = np.broadcast_to(scale, (self._q,)).copy()
+        #: Input units of an action of 1, per input (m,).
+        self.action_scale = np.broadcast_to(scale, (self._m,)).copy()
         self._N, self._dt = problem.num_steps, training.reference.dt
         high = np.concatenate(
             [np.full(self._n, self.state_bound), np.full(self._q, problem.virtual_input_radius)]
         ).astype(np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, (self._q,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (self._m,), np.float32)
         self._simulator = Simulator(training.diagram)
         self._context = self._simulator.get_mutable_context()
         self._default_context = training.diagram.CreateDefaultContext()
@@ -98,7 +99,7 @@ class LinearizationEnv(gymnasium.Env):
         self._w_context = training.exploration_noise.GetMyContextFromRoot(self._context)
         padded = training.num_steps
         self._v = np.zeros((padded, self._q))
-        self._w = np.zeros((padded, self._q))
+        self._w = np.zeros((padded, self._m))
         self._k = 0
         self._x = np.zeros(self._n)
         self._done = True
@@ -129,7 +130,7 @@ class LinearizationEnv(gymnasium.Env):
         if self._done:
             raise RuntimeError("the episode is over: call reset() first")
         k, training, ctx = self._k, self._training, self._context
-        a = self.action_scale * np.clip(np.asarray(action, float).reshape(self._q), -1.0, 1.0)
+        a = self.action_scale * np.clip(np.asarray(action, float).reshape(self._m), -1.0, 1.0)
         if self.action == "input":
             u_m = training.diagram.GetOutputPort("u_hat").Eval(ctx)
             a = a - u_m

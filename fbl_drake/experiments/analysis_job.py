@@ -338,6 +338,7 @@ def _probe_objective(
         num_steps,
         problem.num_inputs,
         v_radius=problem.virtual_input_radius,
+        num_outputs=problem.num_outputs,
     )
     return discrete_objective(problem, requests)
 

@@ -31,6 +31,7 @@ def heldout_requests(problem: LinearizationProblem, config: EvaluationConfig) ->
         problem.num_inputs,
         0.0,
         problem.virtual_input_radius,
+        num_outputs=problem.num_outputs,
     )
 
 

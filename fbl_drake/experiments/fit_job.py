@@ -81,9 +81,11 @@ def read_logs(paths: list[str | Path]) -> LoggedTransitions:
         skipped += int(np.sum(~valid))
         parts.append({name: records[name][valid] for name in FIT_FIELDS})
         metas.append(json.loads((folder / LAYOUT_FILE).read_text(encoding="utf-8")))
-    sizes = {(m["num_states"], m["num_inputs"]) for m in metas}
+    sizes = {
+        (m["num_states"], m["num_inputs"], m.get("num_outputs", m["num_inputs"])) for m in metas
+    }
     if len(sizes) > 1:
-        raise ValueError(f"the logs hold transitions of different (n, q): {sorted(sizes)}")
+        raise ValueError(f"the logs hold transitions of different (n, m, q): {sorted(sizes)}")
     joined = {name: np.concatenate([p[name] for p in parts]) for name in FIT_FIELDS}
     return LoggedTransitions(folders, skipped=skipped, meta=metas, **joined)
 
@@ -208,11 +210,11 @@ def fit_transitions(
         raise FileExistsError(f"{output} already holds a run; choose another --output")
     _check_logs(config, data)
     problem = build_problem(config)
-    n, q = problem.factory.num_states, problem.num_inputs
-    if data.x.shape[1:] != (n,) or data.u.shape[1:] != (q,):
+    n, m = problem.factory.num_states, problem.num_inputs
+    if data.x.shape[1:] != (n,) or data.u.shape[1:] != (m,):
         raise ValueError(
-            f"the logs hold transitions of (n, q) = ({data.x.shape[1]}, {data.u.shape[1]}), "
-            f"system {config.system} has ({n}, {q})"
+            f"the logs hold transitions of (n, m) = ({data.x.shape[1]}, {data.u.shape[1]}) "
+            f"(states, inputs u), system {config.system} has ({n}, {m})"
         )
     learner = make_learner(config, problem)
     split = run_split_state(data)

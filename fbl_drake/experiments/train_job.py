@@ -77,10 +77,11 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
         config.basis,
         samples,
         factory.angle_indices,
-        factory.num_outputs,
+        factory.num_inputs,
         rng,
         feature_indices=factory.feature_indices,
         input_scale=factory.input_scale,
+        num_outputs=factory.num_outputs,
     )
     return LinearizationProblem(
         factory,

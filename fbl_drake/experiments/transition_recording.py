@@ -24,8 +24,8 @@ def record_batch(folder: Path, batch: RolloutBatch, theta: np.ndarray | None, me
     Returns:
         The records appended.
     """
-    n, q = batch.x.shape[2], batch.v.shape[2]
-    with TransitionLog(folder, n, q, meta) as log:
+    n, q, m = batch.x.shape[2], batch.v.shape[2], batch.u.shape[2]
+    with TransitionLog(folder, n, m, meta, num_outputs=q) as log:
         number = log.batch_number(batch_key(theta, batch.x[:, 0], batch.v))
         already = len(log.records_of(number)["batch"])
         rows, steps = np.nonzero(batch.valid)  # row-major: the order of transitions()

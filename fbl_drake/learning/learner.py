@@ -151,6 +151,7 @@ class Learner(abc.ABC):
             noise_std,
             p.virtual_input_radius,
             antithetic=self.antithetic_exploration(),
+            num_outputs=p.num_outputs,
         )
         self.behaviour_theta = self.theta.copy()
         self.behaviour_noise_std = noise_std

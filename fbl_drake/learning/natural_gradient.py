@@ -67,7 +67,7 @@ def natural_gradient_step(
 
     Args:
         psi: (T, D) designs psi(x_k, v_k) of the scored steps.
-        residual: (T, q) u_k - u_hat_k (the exploration that was applied).
+        residual: (T, m) u_k - u_hat_k (the exploration that was applied, m inputs).
         advantage: (T,) advantages (reward minus baseline, normalised or not).
         sigma: the policy's standard deviation: one for every input, or one per input.
         max_kl: the step's mean KL divergence.
@@ -75,7 +75,7 @@ def natural_gradient_step(
         gram: G = E[psi psi^T] to use (default: the batch's, psi^T psi / T).
 
     Returns:
-        The step in theta (q D, output by output) and its metrics: the gradient's norm,
+        The step in theta (m D, input by input of Delta u) and its metrics: the gradient's norm,
         eta, and the KL the step makes.
     """
     T, D = psi.shape

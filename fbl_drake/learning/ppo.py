@@ -277,8 +277,8 @@ class UpdateData:
     Attributes:
         x: (T, n) states.
         v: (T, q) virtual inputs.
-        u: (T, q) applied inputs.
-        offset: (T, q) the logged mean minus the behaviour correction (the policy mean
+        u: (T, m) applied inputs.
+        offset: (T, m) the logged mean minus the behaviour correction (the policy mean
             at any theta is this plus Delta u_theta(x, v)).
         log_prob_old: (T,) the behaviour policy's log-probabilities of the applied noise.
         advantages: (T,) GAE advantages (normalised if configured).
@@ -311,7 +311,7 @@ class ValueFunction:
 
     Args:
         features: the feature map z(x).
-        num_inputs: q.
+        num_inputs: q, the size of v (the virtual inputs, not the plant's m inputs).
         hidden_sizes: hidden widths.
         rng: the generator of the initial weights (Glorot uniform, zero biases).
         dtype: the network's floating-point type.
@@ -369,10 +369,10 @@ class ActorCritic:
     ):
         self.parameterization = parameterization
         self.config = config
-        q = parameterization.num_inputs
+        m, q = parameterization.num_inputs, parameterization.num_outputs
         self.dtype = dtype = config.torch_dtype
         self.theta = torch.tensor(np.asarray(theta, float), dtype=dtype, requires_grad=True)
-        scale = np.ones(q) if input_scale is None else np.asarray(input_scale, float)
+        scale = np.ones(m) if input_scale is None else np.asarray(input_scale, float)
         log_std = np.log(config.sigma * scale)
         self.log_std = torch.tensor(log_std, dtype=dtype, requires_grad=config.learns_sigma)
         self.value = ValueFunction(value_features, q, list(config.value_hidden_sizes), rng)
@@ -381,7 +381,7 @@ class ActorCritic:
         self.value_optimizer = torch.optim.Adam([self.value.params], lr=config.value_learning_rate)
 
     def sigma(self) -> np.ndarray:
-        """The policy's current standard deviations (q,), float64."""
+        """The policy's current standard deviations (m,), float64."""
         return np.exp(self.log_std.detach().numpy()).astype(float)
 
     def set_learning_rate(self, learning_rate: float) -> None:
@@ -407,7 +407,7 @@ class ActorCritic:
             batch: rollouts collected with the behaviour policy.
             theta: where the update starts (the learner's current theta).
             behaviour_theta: theta the batch was collected with.
-            behaviour_std: the collection's noise standard deviation (scalar or (q,)).
+            behaviour_std: the collection's noise standard deviation (scalar or (m,)).
             rng: the generator that shuffles minibatches.
         """
         with torch_threads(1):
@@ -477,11 +477,11 @@ class ActorCritic:
         """The tensors of an update; with a scheduled sigma, sets log sigma to the
         behaviour's."""
         value_inputs, advantages, returns = self._advantages(steps)
-        q = self.parameterization.num_inputs
+        m = self.parameterization.num_inputs
         # The policy mean at a logged step for any theta: the logged mean minus the
         # behaviour correction plus the current one (the nominal part does not change).
         offset = steps.u_hat - self.parameterization.correction(behaviour_theta, steps.x, steps.v)
-        log_std_b = torch.from_numpy(np.log(np.broadcast_to(behaviour_std, (q,))).astype(float))
+        log_std_b = torch.from_numpy(np.log(np.broadcast_to(behaviour_std, (m,))).astype(float))
         w_t = torch.from_numpy(steps.exploration)
         if not self.config.learns_sigma:
             with torch.no_grad():

@@ -54,14 +54,45 @@ class LinearizationProblem:
         self.xi_map = factory.xi_map()
         self.divergence_penalty = divergence_penalty
         self.integrator_accuracy = integrator_accuracy
+        self._check_sizes()
+
+    def _check_sizes(self) -> None:
+        """Raises ValueError unless the plant, the correction and the input scale agree on
+        m (inputs) and q (outputs) with 1 <= q <= m."""
+        m, q = self.num_inputs, self.num_outputs
+        name = self.factory.name
+        if not 1 <= q <= m:
+            raise ValueError(
+                f"{name}: feedback linearization needs 1 <= q <= m, got q = {q} outputs and "
+                f"m = {m} inputs"
+            )
+        p = self.parameterization
+        if (p.num_inputs, p.num_outputs) != (m, q):
+            raise ValueError(
+                f"{name}: the correction maps v of size {p.num_outputs} to Delta u of size "
+                f"{p.num_inputs}; the plant has q = {q} outputs and m = {m} inputs"
+            )
+        for label in ("input_scale", "effort_limits"):
+            value = getattr(self.factory, label)
+            if value is not None and np.size(value) != m:
+                raise ValueError(
+                    f"{name}: {label} has {np.size(value)} entries; expected one per "
+                    f"input (m = {m})"
+                )
 
     @property
     def num_inputs(self) -> int:
+        """m, the plant's inputs (the size of u, Delta u and the exploration noise w)."""
+        return self.factory.num_inputs
+
+    @property
+    def num_outputs(self) -> int:
+        """q, the outputs (the size of v; m >= q)."""
         return self.factory.num_outputs
 
     @property
     def input_scale(self) -> np.ndarray:
-        """The plant family's input scale (ones if it gives none), shape (q,)."""
+        """The plant family's input scale (ones if it gives none), shape (m,)."""
         scale = self.factory.input_scale
         return np.ones(self.num_inputs) if scale is None else np.asarray(scale, float)
 

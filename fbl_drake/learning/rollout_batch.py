@@ -15,8 +15,8 @@ class RolloutBatch:
     Attributes:
         x: (R, N + 1, n) states x_0..x_N.
         v: (R, N, q) virtual inputs.
-        u_hat: (R, N, q) the controller's mean input u_hat_theta(x_k, v_k).
-        u: (R, N, q) the applied (held) input u_k = u_hat_k + w_k.
+        u_hat: (R, N, m) the controller's mean input u_hat_theta(x_k, v_k) (m >= q inputs).
+        u: (R, N, m) the applied (held) input u_k = u_hat_k + w_k.
         loss: (R, N) the loss l_k; a diverged step holds the penalty.
         valid: (R, N) True where the step completed with finite data.
         scored: (R, N) True where the step has a loss: the valid steps and, in a diverged
@@ -37,14 +37,22 @@ class RolloutBatch:
     regularized: np.ndarray
 
     @staticmethod
-    def empty(num_rollouts: int, num_steps: int, num_states: int, num_inputs: int) -> RolloutBatch:
-        """A batch of nothing yet: NaN arrays, every flag False (``v`` is NaN too)."""
-        R, N, n, q = num_rollouts, num_steps, num_states, num_inputs
+    def empty(
+        num_rollouts: int,
+        num_steps: int,
+        num_states: int,
+        num_inputs: int,
+        num_outputs: int | None = None,
+    ) -> RolloutBatch:
+        """A batch of nothing yet: NaN arrays, every flag False (``v`` is NaN too); u of
+        ``num_inputs`` (m) entries, v of ``num_outputs`` (q, default m)."""
+        R, N, n, m = num_rollouts, num_steps, num_states, num_inputs
+        q = m if num_outputs is None else num_outputs
         return RolloutBatch(
             x=np.full((R, N + 1, n), np.nan),
             v=np.full((R, N, q), np.nan),
-            u_hat=np.full((R, N, q), np.nan),
-            u=np.full((R, N, q), np.nan),
+            u_hat=np.full((R, N, m), np.nan),
+            u=np.full((R, N, m), np.nan),
             loss=np.full((R, N), np.nan),
             valid=np.zeros((R, N), bool),
             scored=np.zeros((R, N), bool),

@@ -24,7 +24,8 @@ class RolloutRequests:
     Args:
         x0: (R, n) initial states.
         v: (R, N, q) virtual inputs v_k.
-        w: (R, N, q) exploration noise w_k added to the applied input.
+        w: (R, N, m) exploration noise w_k added to the applied input (m >= q plant
+            inputs).
     """
 
     x0: np.ndarray
@@ -32,10 +33,20 @@ class RolloutRequests:
     w: np.ndarray
 
     def __post_init__(self) -> None:
-        if self.x0.ndim != 2 or self.v.ndim != 3 or self.v.shape != self.w.shape:
+        if (
+            self.x0.ndim != 2
+            or self.v.ndim != 3
+            or self.w.ndim != 3
+            or self.v.shape[:2] != self.w.shape[:2]
+        ):
             raise ValueError(
-                f"requests need x0 (R, n) and v, w (R, N, q) of one shape; got "
+                f"requests need x0 (R, n), v (R, N, q) and w (R, N, m) of one R and N; got "
                 f"{self.x0.shape}, {self.v.shape}, {self.w.shape}"
+            )
+        if self.w.shape[2] < self.v.shape[2]:
+            raise ValueError(
+                f"requests have w of {self.w.shape[2]} inputs (m) for v of {self.v.shape[2]} "
+                "outputs (q): a plant needs at least as many inputs as outputs (m >= q)"
             )
         if self.v.shape[0] != self.x0.shape[0]:
             raise ValueError(f"x0 has {self.x0.shape[0]} rollouts but v has {self.v.shape[0]}")
@@ -61,9 +72,10 @@ class RolloutRequests:
         noise_std: float | np.ndarray = 0.0,
         v_radius: float = 1.0,
         antithetic: bool = False,
+        num_outputs: int | None = None,
     ) -> RolloutRequests:
-        """x0 ~ X (the box), v_k uniform on the ball of radius ``v_radius`` (V), w_k ~
-        N(0, noise_std²).
+        """x0 ~ X (the box), v_k uniform on the ball of radius ``v_radius`` (V) in R^q,
+        w_k ~ N(0, noise_std²) in R^m (m = ``num_inputs``, q = ``num_outputs``, default m).
 
         With ``antithetic``, the second half of the rollouts repeats the first half's x0
         and v with the noise negated (rollout i + R/2 is rollout i's mirror): the pair's
@@ -72,13 +84,21 @@ class RolloutRequests:
         """
         if not antithetic:
             x0 = state_box.sample(rng, num_rollouts)
-            v = v_radius * sample_unit_ball(rng, (num_rollouts, num_steps), num_inputs)
+            q = num_inputs if num_outputs is None else num_outputs
+            v = v_radius * sample_unit_ball(rng, (num_rollouts, num_steps), q)
             w = rng.standard_normal((num_rollouts, num_steps, num_inputs)) * noise_std
             return RolloutRequests(x0, v, w)
         if num_rollouts % 2:
             raise ValueError(f"antithetic rollouts come in pairs: got {num_rollouts} rollouts")
         half = RolloutRequests.sample(
-            rng, state_box, num_rollouts // 2, num_steps, num_inputs, noise_std, v_radius
+            rng,
+            state_box,
+            num_rollouts // 2,
+            num_steps,
+            num_inputs,
+            noise_std,
+            v_radius,
+            num_outputs=num_outputs,
         )
         return RolloutRequests(
             np.concatenate([half.x0, half.x0]),

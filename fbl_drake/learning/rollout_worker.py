@@ -95,6 +95,7 @@ class SerialRolloutWorker(RolloutWorker):
         )
         self._n = training.xi_map.num_states
         self._q = training.reference.num_inputs
+        self._m = training.exploration_noise.GetOutputPort("y").size()
 
     def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
         return score_diverged_steps(self.collect_shard(theta, requests), self.divergence_penalty)
@@ -112,10 +113,11 @@ class SerialRolloutWorker(RolloutWorker):
             raise ValueError(
                 f"requests have {N} steps; the diagram holds at most {training.num_steps}"
             )
-        if requests.x0.shape[1] != self._n or requests.v.shape[2] != self._q:
+        sizes = (requests.x0.shape[1], requests.v.shape[2], requests.w.shape[2])
+        if sizes != (self._n, self._q, self._m):
             raise ValueError(
-                f"requests are for (n, q) = ({requests.x0.shape[1]}, {requests.v.shape[2]}), "
-                f"the plant has ({self._n}, {self._q})"
+                f"requests are for (n, q, m) = {sizes} (states, v, w), the plant has "
+                f"({self._n}, {self._q}, {self._m})"
             )
         correction = training.law.correction
         if theta is not None and correction is None:
@@ -124,10 +126,10 @@ class SerialRolloutWorker(RolloutWorker):
             # None: the correction's parameters as built (zero correction for linear bases).
             theta = self._built_theta if theta is None else theta
             correction.SetTheta(self._default_context_of(correction), theta)
-        R, n, q = requests.num_rollouts, self._n, self._q
-        batch = RolloutBatch.empty(R, N, n, q)
+        R, n, q, m = requests.num_rollouts, self._n, self._q, self._m
+        batch = RolloutBatch.empty(R, N, n, m, q)
         batch.v[:] = requests.v
-        pad = np.zeros((training.num_steps - N, q))
+        pad = (np.zeros((training.num_steps - N, q)), np.zeros((training.num_steps - N, m)))
         for r in range(R):
             self._run_one(requests, r, pad, batch)
         if batch.valid.any():  # where the controller regularised a near-singular A(x_k)
@@ -144,15 +146,19 @@ class SerialRolloutWorker(RolloutWorker):
         return system.GetMyMutableContextFromRoot(self._default_context)
 
     def _run_one(
-        self, requests: RolloutRequests, r: int, pad: np.ndarray, batch: RolloutBatch
+        self,
+        requests: RolloutRequests,
+        r: int,
+        pad: tuple[np.ndarray, np.ndarray],
+        batch: RolloutBatch,
     ) -> None:
         training, ctx, dt = self.training, self._context, self.training.reference.dt
         N = requests.num_steps
         ctx.SetTimeStateAndParametersFrom(self._default_context)
         SetPlantState(training.plant, self._plant_context, requests.x0[r])
         v, w = requests.v[r], requests.w[r]
-        if len(pad):  # requests shorter than the diagram's tables: zero rows after them
-            v, w = np.vstack([v, pad]), np.vstack([w, pad])
+        if len(pad[0]):  # requests shorter than the diagram's tables: zero rows after them
+            v, w = np.vstack([v, pad[0]]), np.vstack([w, pad[1]])
         training.virtual_input.SetTable(self._v_context, v)
         training.exploration_noise.SetTable(self._w_context, w)
         loggers = training.loggers

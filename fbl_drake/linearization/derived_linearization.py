@@ -154,7 +154,13 @@ class DerivedLinearization(XiMap):
 
     @property
     def num_inputs(self) -> int:
+        """m, the size of the input u (A(x) is q x m)."""
         return self._d.num_inputs
+
+    @property
+    def num_outputs(self) -> int:
+        """q, the number of outputs (the size of b(x))."""
+        return len(self._d.relative_degree)
 
     @property
     def expressions(self) -> dict[str, np.ndarray]:
@@ -183,16 +189,17 @@ class DerivedLinearization(XiMap):
         return values.reshape(x.shape[:-1] + (self.num_xi,))
 
     def drift_and_decoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(b(x), A(x)) with y^(gamma) = b(x) + A(x) u, for states (n,) or (..., n)."""
+        """(b(x), A(x)) with y^(gamma) = b(x) + A(x) u, for states (n,) or (..., n): b of
+        size q, A of shape (q, m)."""
         x = self._check_state(x)
-        q = self.num_inputs
+        q, m = self.num_outputs, self.num_inputs
         if x.ndim == 1:
             values = np.array(self._d.ab_fn.scalar(*x.tolist(), *self._p), float)
-            return values[:q], values[q:].reshape(q, q)
+            return values[:q], values[q:].reshape(q, m)
         flat = x.reshape(-1, self.num_states)
         values = self._d.ab_fn.batch(self._with_parameters(flat))
         lead = x.shape[:-1]
-        return values[:, :q].reshape(lead + (q,)), values[:, q:].reshape(lead + (q, q))
+        return values[:, :q].reshape(lead + (q,)), values[:, q:].reshape(lead + (q, m))
 
     def _with_parameters(self, flat: np.ndarray) -> np.ndarray:
         return np.hstack([flat, np.broadcast_to(self.parameters, (len(flat), len(self._p)))])
@@ -321,7 +328,8 @@ def derive_linearization(
             port named ``u`` or its only input port) or a MultibodyPlant (at most
             3 degrees of freedom).
         output: maps the state Variables (numpy object array, size n) to the q outputs as
-            Drake Expressions, e.g. ``lambda x: x[[0, 1, 2, 5]]``.
+            Drake Expressions, e.g. ``lambda x: x[[0, 1, 2, 5]]``; q may be below the
+            number m of inputs (A(x) is then q x m, wide, and must have full row rank).
         state_samples: (N, n) states of the set where the relative degree must hold.
         symbolic_parameters: keep the system's numeric Context parameters as symbols
             (the default), so that :meth:`DerivedLinearization.with_parameters` rebinds
@@ -339,16 +347,17 @@ def derive_linearization(
     Raises:
         ValueError: if the system does not convert to symbolic or is not control-affine;
             if an output is never reached by the input; if the relative degree changes
-            across the samples; if the decoupling matrix is singular at a sample.
+            across the samples; if the decoupling matrix (q x m) has rank below q at a
+            sample.
     """
-    samples, n, q = _checked_samples(system, state_samples)
+    samples, n, m = _checked_samples(system, state_samples)
     default_p, names = _bound_parameters(system, symbolic_parameters, parameters, parameter_names)
     x = MakeVectorVariable(n, "x")
-    u = MakeVectorVariable(q, "u")
+    u = MakeVectorVariable(m, "u")
     p = MakeVectorVariable(len(default_p), "p") if len(default_p) else np.zeros(0, dtype=object)
     zero = _ZeroTest(list(x) + list(u) + list(p), np.random.default_rng(seed))
     f, g = _control_affine_split(system, x, u, p, zero)
-    h = _outputs(output, x, q)
+    h = _outputs(output, x, m)
     symbols = [to_sympy(v) for v in list(x) + list(p)]
     arguments = np.hstack([samples, np.broadcast_to(default_p, (len(samples), len(default_p)))])
     chains = [
@@ -359,7 +368,7 @@ def derive_linearization(
     derivation = _Derivation(
         tuple(gamma),
         n,
-        q,
+        m,
         tuple(names),
         xi,
         [chain.drift for chain in chains],
@@ -373,9 +382,9 @@ def derive_linearization(
 
 
 def _checked_samples(system: System, state_samples: np.ndarray) -> tuple[np.ndarray, int, int]:
-    """The state samples as an (N, n) float array, with n and the number of inputs q."""
+    """The state samples as an (N, n) float array, with n and the number of inputs m."""
     samples = np.atleast_2d(np.asarray(state_samples, float))
-    q = PlantInputPort(system).size()
+    m = PlantInputPort(system).size()
     n = (
         system.num_multibody_states()
         if isinstance(system, MultibodyPlant)
@@ -385,7 +394,7 @@ def _checked_samples(system: System, state_samples: np.ndarray) -> tuple[np.ndar
         raise ValueError(f"state_samples must have shape (N >= 1, {n}), got {samples.shape}")
     if not np.all(np.isfinite(samples)):
         raise ValueError("state_samples must be finite")
-    return samples, n, q
+    return samples, n, m
 
 
 def _bound_parameters(
@@ -429,13 +438,13 @@ def _control_affine_split(
     return f, g
 
 
-def _outputs(output: OutputMap, x: np.ndarray, q: int) -> list[Expression]:
-    """h(x) as Expressions, as many as inputs."""
+def _outputs(output: OutputMap, x: np.ndarray, m: int) -> list[Expression]:
+    """h(x) as Expressions, at least one and at most as many as inputs."""
     h = [_expr(e) for e in output(x)]
-    if len(h) != q:
+    if not 1 <= len(h) <= m:
         raise ValueError(
-            f"the output map gives {len(h)} outputs; feedback linearization needs as many "
-            f"as inputs ({q})"
+            f"the output map gives {len(h)} outputs; feedback linearization needs between "
+            f"1 and the number of inputs ({m})"
         )
     return h
 

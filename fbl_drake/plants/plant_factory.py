@@ -16,7 +16,7 @@ from fbl_drake.linearization.derived_linearization import (
     derive_linearization,
 )
 from fbl_drake.linearization.xi_map import XiMap
-from fbl_drake.plant_interface import ContextParameters
+from fbl_drake.plant_interface import ContextParameters, PlantInputPort
 from fbl_drake.systems.derived_linearizing_controller import DerivedLinearizingController
 from fbl_drake.systems.linearizing_controller import LinearizingController
 
@@ -82,7 +82,8 @@ class PlantFactory(abc.ABC):
     max_condition: float = 1e6
     #: The outputs' centre for set-point and sinusoid references (None: zero).
     reference_centre: tuple[float, ...] | None = None
-    #: Typical size of each input per unit of virtual input (None: ones). MLP corrections
+    #: Typical size of each input per unit of virtual input, one per input u_i (m of
+    #: them; None: ones). MLP corrections
     #: and PPO's and least squares' exploration noise are in these units, so that one
     #: setting suits inputs of very different size (an arm's shoulder and wrist).
     input_scale: tuple[float, ...] | None = None
@@ -132,7 +133,17 @@ class PlantFactory(abc.ABC):
 
     @property
     def num_outputs(self) -> int:
+        """q, the number of outputs (and of virtual inputs v): ``len(relative_degree)``."""
         return len(self.relative_degree)
+
+    @property
+    def num_inputs(self) -> int:
+        """m, the size of the plant's actuation input u (m >= q), read once from the true
+        plant; a family may set it as a class attribute instead."""
+        if "_num_inputs" not in self.__dict__:
+            plant = self.make_plant(self.true_params())
+            self.__dict__["_num_inputs"] = PlantInputPort(plant).size()
+        return self.__dict__["_num_inputs"]
 
     @property
     def num_states(self) -> int:
@@ -177,7 +188,7 @@ class PlantFactory(abc.ABC):
 
 
 def at_effort_limits(u: np.ndarray, limits: np.ndarray) -> np.ndarray:
-    """For inputs (..., q): True where some input's magnitude reached its limit (to
+    """For inputs (..., m): True where some input's magnitude reached its limit (to
     round-off), the rule by which training and tracking count steps at a plant's
     :attr:`PlantFactory.effort_limits`."""
     return np.any(np.abs(u) >= np.asarray(limits) * (1 - 1e-12), axis=-1)

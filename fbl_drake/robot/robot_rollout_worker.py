@@ -127,6 +127,7 @@ class RobotRolloutWorker(RolloutWorker):
                 len(self._box[0]),
                 self.problem.num_inputs,
                 meta={"system": self.problem.factory.name, "dt": self.problem.reference.dt},
+                num_outputs=self.problem.num_outputs,
             )
         return self._transitions
 
@@ -167,7 +168,7 @@ class RobotRolloutWorker(RolloutWorker):
     def _collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
         p = self.problem
         R, N = requests.num_rollouts, requests.num_steps
-        batch = RolloutBatch.empty(R, N, len(self._box[0]), p.num_inputs)
+        batch = RolloutBatch.empty(R, N, len(self._box[0]), p.num_inputs, p.num_outputs)
         if theta is not None:
             self.law.SetTheta(self._law_context, theta)
         self._fallback = False

@@ -42,23 +42,34 @@ class TransitionLog:
 
     Args:
         folder: the log's folder (created if missing).
-        num_states, num_inputs: n and q.
+        num_states, num_inputs: n and m (the size of u and u_hat).
         meta: what the layout file records beside the fields (system, dt, source).
+        num_outputs: q, the size of v (default: m).
     """
 
-    def __init__(self, folder: str | os.PathLike, num_states: int, num_inputs: int, meta=None):
+    def __init__(
+        self,
+        folder: str | os.PathLike,
+        num_states: int,
+        num_inputs: int,
+        meta=None,
+        num_outputs: int | None = None,
+    ):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        n, q = int(num_states), int(num_inputs)
-        self.fields = _fields(n, q)
-        layout = {"fields": self.fields, "num_states": n, "num_inputs": q, **(meta or {})}
+        n, m = int(num_states), int(num_inputs)
+        q = m if num_outputs is None else int(num_outputs)
+        self.fields = _fields(n, q, m)
+        layout = {"fields": self.fields, "num_states": n, "num_inputs": m, "num_outputs": q}
+        layout.update(meta or {})
         layout_path = self.folder / LAYOUT_FILE
         if layout_path.exists():
             old = json.loads(layout_path.read_text(encoding="utf-8"))
             if old["fields"] != self.fields:
                 raise ValueError(
                     f"{layout_path} holds transitions of another layout "
-                    f"(n, q) = ({old['num_states']}, {old['num_inputs']}), not ({n}, {q})"
+                    f"(n, m, q) = ({old['num_states']}, {old['num_inputs']}, "
+                    f"{old.get('num_outputs', old['num_inputs'])}), not ({n}, {m}, {q})"
                 )
         else:
             layout_path.write_text(json.dumps(layout, indent=1), encoding="utf-8")
@@ -111,9 +122,9 @@ class TransitionLog:
         self.close()
 
 
-def _fields(n: int, q: int) -> list[list]:
+def _fields(n: int, q: int, m: int) -> list[list]:
     scalars = [["batch", 1], ["row", 1], ["step", 1], ["time", 1], ["valid", 1]]
-    vectors = [["x", n], ["v", q], ["u_hat", q], ["u", q], ["x_next", n], ["loss", 1]]
+    vectors = [["x", n], ["v", q], ["u_hat", m], ["u", m], ["x_next", n], ["loss", 1]]
     return scalars + vectors
 
 

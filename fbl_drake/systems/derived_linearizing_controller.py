@@ -1,4 +1,4 @@
-"""u = A(x)^-1 (v - b(x)) from a linearization derived from the model's own dynamics."""
+"""u = A(x)^+ (v - b(x)) from a linearization derived from the model's own dynamics."""
 
 from __future__ import annotations
 
@@ -18,10 +18,14 @@ class DerivedLinearizingController(LinearizingController):
     """Feedback linearization of any control-affine model: u = A(x)^-1 (v - b(x)).
 
     b and A come from :func:`~fbl_drake.linearization.derived_linearization.derive_linearization`
-    on the model (nominal, or the true plant for the ideal controller).
+    on the model (nominal, or the true plant for the ideal controller). With more inputs
+    than outputs (A is q x m, m > q) u = A(x)^+ (v - b(x)), the minimum-norm input with
+    A u = v - b: it lies in the row space of A (orthogonal to the null space of A), and the
+    null-space motion is left to the zero dynamics.
 
-    Near a singular decoupling matrix (zero thrust, roll ±90° for the quadrotor) the exact
-    inverse would return huge inputs or NaN. When the condition number of A(x) exceeds
+    Near a singular decoupling matrix (zero thrust, roll ±90° for the quadrotor; rank below
+    q for a wide A) the exact inverse would return huge inputs or NaN. When the condition
+    number of A(x) (sigma_max / sigma_min of its q singular values) exceeds
     ``max_condition``, its singular values are floored at sigma_max / ``max_condition``
     before inverting (a truncated pseudo-inverse): the input stays bounded, the law is
     exact wherever A is well conditioned, and the event is reported on the ``regularized``
@@ -44,7 +48,11 @@ class DerivedLinearizingController(LinearizingController):
     def __init__(self, linearization: DerivedLinearization, max_condition: float = MAX_CONDITION):
         if not (math.isfinite(max_condition) and max_condition > 1):
             raise ValueError(f"max_condition must be a finite number > 1, got {max_condition!r}")
-        super().__init__(linearization.num_states, linearization.num_inputs)
+        super().__init__(
+            linearization.num_states,
+            linearization.num_inputs,
+            num_outputs=linearization.num_outputs,
+        )
         self._linearization = linearization
         self._max_condition = float(max_condition)
         self.DeclareVectorOutputPort("regularized", 1, self._calc_regularized)
@@ -58,11 +66,12 @@ class DerivedLinearizingController(LinearizingController):
         return self._max_condition
 
     def _inverse(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-        """(b(x), the (regularised) inverse of A(x), whether it was regularised)."""
+        """(b(x), the (regularised) pseudo-inverse of A(x) (m, q), whether it was
+        regularised)."""
         b, A = self._linearization.drift_and_decoupling(x)
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
-            return b, np.full_like(A, np.nan), False
-        U, s, Vt = np.linalg.svd(A)
+            return b, np.full(A.T.shape, np.nan), False
+        U, s, Vt = np.linalg.svd(A, full_matrices=False)  # Vt (q, m): A^+ = V S^-1 U^T
         floor = s[0] / self._max_condition
         regularized = bool(s[-1] <= floor)  # also when A = 0
         if not regularized:
@@ -74,6 +83,8 @@ class DerivedLinearizingController(LinearizingController):
     def CalcControl(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         x, v = np.asarray(x, float), np.asarray(v, float)
         b, A = self._linearization.drift_and_decoupling(x)
+        if A.shape[0] != A.shape[1]:
+            return self._wide_control(x, v, b, A)
         # The common case, once per control step, without an SVD (a third of the cost):
         # cond_2(A) <= ||A||_F ||A^-1||_F, so a Frobenius product below max_condition
         # proves A is not regularised, the same decision as the SVD's. Otherwise (or A
@@ -89,6 +100,21 @@ class DerivedLinearizingController(LinearizingController):
         b, A_inv, _ = self._inverse(x)
         return A_inv @ (v - b)
 
+    def _wide_control(self, x: np.ndarray, v: np.ndarray, b: np.ndarray, A: np.ndarray):
+        """A^+ (v - b) for a wide A (q < m): A^T (A A^T)^-1 (v - b) where the Frobenius
+        bound proves cond(A A^T) = cond(A)^2 below max_condition^2, else by the SVD."""
+        G = A @ A.T
+        try:
+            G_inv = np.linalg.inv(G)
+        except np.linalg.LinAlgError:
+            G_inv = None
+        if G_inv is not None:
+            product = math.sqrt(float(np.vdot(G, G)) * float(np.vdot(G_inv, G_inv)))
+            if product < self._max_condition**2:
+                return A.T @ (G_inv @ (v - b))
+        b, A_inv, _ = self._inverse(x)
+        return A_inv @ (v - b)
+
     def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         b, A_inv, _ = self._inverse(np.asarray(x, float))
         return -A_inv @ b, A_inv
@@ -98,10 +124,10 @@ class DerivedLinearizingController(LinearizingController):
         one batched SVD, the same floor as :meth:`CalcDecoupling` state by state."""
         x = np.atleast_2d(np.asarray(x, float))
         b, A = self._linearization.drift_and_decoupling(x)
-        A_inv = np.full_like(A, np.nan)
+        A_inv = np.full(np.swapaxes(A, 1, 2).shape, np.nan)
         finite = np.all(np.isfinite(A), axis=(1, 2)) & np.all(np.isfinite(b), axis=1)
         if finite.any():
-            U, s, Vt = np.linalg.svd(A[finite])
+            U, s, Vt = np.linalg.svd(A[finite], full_matrices=False)
             V, Ut = np.swapaxes(Vt, 1, 2), np.swapaxes(U, 1, 2)
             floor = s[:, :1] / self._max_condition
             regularized = s[:, -1:] <= floor

@@ -14,7 +14,7 @@ class LearnedCorrection(LeafSystem):
     Ports:
         x (input): the plant state, size n.
         v (input): the virtual input, size q.
-        delta_u (output): the correction, size q.
+        delta_u (output): the correction, size m (the plant's inputs; m >= q).
 
     Args:
         parameterization: the family beta_theta, alpha_theta.
@@ -28,7 +28,7 @@ class LearnedCorrection(LeafSystem):
         default = parameterization.check_parameters(default)
         self._theta_index = self.DeclareNumericParameter(BasicVector(default))
         self._x_port = self.DeclareVectorInputPort("x", parameterization.num_states)
-        self._v_port = self.DeclareVectorInputPort("v", parameterization.num_inputs)
+        self._v_port = self.DeclareVectorInputPort("v", parameterization.num_outputs)
         self.DeclareVectorOutputPort("delta_u", parameterization.num_inputs, self._calc_delta_u)
 
     @property

@@ -34,14 +34,18 @@ def LinearizingController_(param):
         Ports:
             x (input): the plant state, size n.
             v (input): the virtual input, size q.
-            u (output): the plant input, size q.
+            u (output): the plant input, size m (m >= q; m = q for a square plant).
 
         Subclasses implement :meth:`CalcControl` and :meth:`CalcDecoupling`.
 
         Args:
             num_states: n.
-            num_inputs: q.
+            num_inputs: m, the size of u.
             converter: the scalar converter of a scalar-convertible subclass (None: none).
+            num_outputs: q, the size of v (default: m).
+
+        Raises:
+            ValueError: unless 1 <= q <= m.
         """
 
         def __init__(
@@ -49,14 +53,21 @@ def LinearizingController_(param):
             num_states: int,
             num_inputs: int,
             converter: SystemScalarConverter | None = None,
+            num_outputs: int | None = None,
         ):
             if converter is None:
                 LeafSystem_[T].__init__(self)
             else:
                 LeafSystem_[T].__init__(self, converter)
             self._num_states, self._num_inputs = int(num_states), int(num_inputs)
+            self._num_outputs = self._num_inputs if num_outputs is None else int(num_outputs)
+            if not 1 <= self._num_outputs <= self._num_inputs:
+                raise ValueError(
+                    f"a linearizing controller needs 1 <= q <= m: q = {self._num_outputs} "
+                    f"virtual inputs (outputs), m = {self._num_inputs} plant inputs"
+                )
             self._x_port = self.DeclareVectorInputPort("x", self._num_states)
-            self._v_port = self.DeclareVectorInputPort("v", self._num_inputs)
+            self._v_port = self.DeclareVectorInputPort("v", self._num_outputs)
             self._u_port = self.DeclareVectorOutputPort("u", self._num_inputs, self._calc_u)
 
         @property
@@ -65,18 +76,24 @@ def LinearizingController_(param):
 
         @property
         def num_inputs(self) -> int:
+            """m, the size of the plant input u."""
             return self._num_inputs
+
+        @property
+        def num_outputs(self) -> int:
+            """q, the size of the virtual input v (the number of outputs)."""
+            return self._num_outputs
 
         def CalcControl(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
             """u(x, v) for one state and virtual input (numpy, outside any diagram)."""
             raise NotImplementedError
 
         def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            """(beta(x), alpha(x)) with u = beta + alpha v."""
+            """(beta(x), alpha(x)) with u = beta + alpha v: beta (m,), alpha (m, q)."""
             raise NotImplementedError
 
         def CalcDecouplings(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            """:meth:`CalcDecoupling` for states (N, n): beta (N, q) and alpha (N, q, q).
+            """:meth:`CalcDecoupling` for states (N, n): beta (N, m) and alpha (N, m, q).
 
             This one calls :meth:`CalcDecoupling` state by state; a subclass may vectorise
             it.
