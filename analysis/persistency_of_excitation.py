@@ -376,7 +376,7 @@ def weighted_excitation_report(
     Returns
     -------
     ExcitationReport
-        With ``matrix == "W"`` and dimension q K (1 + q).
+        With ``matrix == "W"`` and dimension m K (1 + q) (m = q for a square plant).
 
     Raises
     ------
@@ -402,7 +402,7 @@ def weighted_excitation_report(
 
 
 def weighted_gram(parameterization: LinearCorrection, samples: PlantSamples) -> np.ndarray:
-    """W = (1/N) sum Psi_i^T A_p,i^T A_p,i Psi_i, shape (q K (1 + q), q K (1 + q)).
+    """W = (1/N) sum Psi_i^T A_p,i^T A_p,i Psi_i, shape (m K (1 + q), m K (1 + q)).
 
     Parameters
     ----------

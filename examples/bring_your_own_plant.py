@@ -155,8 +155,9 @@ def main(argv=None) -> None:
         "polynomial",
         samples,
         factory.angle_indices,
-        factory.num_outputs,
+        factory.num_inputs,  # m, the size of Delta u
         rng,
+        num_outputs=factory.num_outputs,  # q, the size of v (m >= q)
         degree=3,
         cos_degree=None,
     )

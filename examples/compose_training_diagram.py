@@ -56,8 +56,9 @@ def main(argv=None) -> None:
         "polynomial",
         samples,
         factory.angle_indices,
-        factory.num_outputs,
+        factory.num_inputs,  # m, the size of Delta u
         rng,
+        num_outputs=factory.num_outputs,  # q, the size of v (m >= q)
         degree=2,
         cos_degree=None,
     )

@@ -294,12 +294,12 @@ def _control(args: argparse.Namespace) -> int:
     )
     settle = checks.non_negative("--settle", args.settle, "s")
     factory = problem.factory
-    if factory.num_states != 2 * factory.num_outputs:
+    if factory.num_states != 2 * factory.num_inputs:
         raise ValueError(
             f"control speaks Drake's iiwa protocol, for joint-space systems (x = (q, q')); "
-            f"{config.system} has {factory.num_states} states and {factory.num_outputs} inputs"
+            f"{config.system} has {factory.num_states} states and {factory.num_inputs} inputs"
         )
-    link = RobotLink(IiwaTorqueAdapter(factory.num_outputs), config.robot)
+    link = RobotLink(IiwaTorqueAdapter(factory.num_inputs), config.robot)
     try:
         record = run_control(config, problem, law, link, args.controller, duration, settle)
     except RobotLost as error:

@@ -11,6 +11,7 @@ from pydrake.symbolic import MakeVectorVariable
 from pydrake.systems.primitives import SymbolicVectorSystem
 
 from fbl_drake.analysis.continuous_problem import continuous_loss, plant_samples
+from fbl_drake.analysis.persistency_of_excitation import weighted_gram
 from fbl_drake.bases.angle_features import AngleFeatures
 from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.bases.make_parameterization import make_parameterization
@@ -367,3 +368,9 @@ def test_the_continuous_problem_with_a_wide_a_p(problem, factory):
     assert continuous_loss(problem.parameterization, theta, samples) == pytest.approx(
         np.mean(np.sum(nominal_residual**2, axis=1)), rel=1e-10
     )
+    # W = E[Psi^T A_p^T A_p Psi] over theta's m K (1 + q) entries, positive semidefinite.
+    W = weighted_gram(problem.parameterization, samples)
+    D = problem.parameterization.num_design
+    assert W.shape == (M * D, M * D)
+    np.testing.assert_allclose(W, W.T, atol=1e-12 * np.abs(W).max())
+    assert np.linalg.eigvalsh(W).min() > -1e-10 * np.abs(W).max()

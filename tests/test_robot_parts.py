@@ -59,8 +59,12 @@ def test_transition_log_reads_back_what_was_appended_and_drops_a_torn_record(tmp
 
 def test_transition_log_refuses_another_layout_and_a_missing_log(tmp_path):
     TransitionLog(tmp_path, 14, 7).close()
-    with pytest.raises(ValueError, match=r"another layout \(n, q\) = \(14, 7\), not \(4, 2\)"):
+    with pytest.raises(
+        ValueError, match=r"another layout \(n, m, q\) = \(14, 7, 7\), not \(4, 2, 2\)"
+    ):
         TransitionLog(tmp_path, 4, 2)
+    with pytest.raises(ValueError, match=r"\(14, 7, 7\), not \(14, 7, 3\)"):
+        TransitionLog(tmp_path, 14, 7, num_outputs=3)
     with pytest.raises(FileNotFoundError, match="holds no transition log"):
         read_transitions(tmp_path / "elsewhere")
 

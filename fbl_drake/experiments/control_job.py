@@ -105,7 +105,7 @@ def run_control(
     set_point[y_slots] = problem.xi(start_state(problem, source, tracking.initial_error))[y_slots]
     start = loop.first_status().time
     log(f"robot found at t = {start:.3f} s; settling for {settle:g} s")
-    zeros = np.zeros(problem.num_inputs)
+    zeros = np.zeros(problem.num_outputs)  # the feedforward, one per output
     settle_steps = int(round(settle / dt))
     for k in range(settle_steps):
         loop.step(start + k * dt, set_point, zeros)
