@@ -293,7 +293,7 @@ def test_least_squares_learns_and_tracks(problem):
     assert results["ideal"].rms_error < 0.5 * results["nominal"].rms_error
 
 
-def test_least_squares_and_reinforce_are_seeded(problem):
+def test_reinforce_collects_updates_and_is_seeded(problem):
     def reinforce(seed):
         learner = Reinforce(
             problem, ReinforceConfig(epochs=2, rollouts_per_epoch=4, sigma=0.5), seed=seed

@@ -67,7 +67,7 @@ class LinearizationProblem:
                 f"m = {m} inputs"
             )
         p = self.parameterization
-        if (p.num_inputs, p.num_outputs) != (m, q):
+        if p is not None and (p.num_inputs, p.num_outputs) != (m, q):
             raise ValueError(
                 f"{name}: the correction maps v of size {p.num_outputs} to Delta u of size "
                 f"{p.num_inputs}; the plant has q = {q} outputs and m = {m} inputs"

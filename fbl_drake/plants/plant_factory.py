@@ -82,10 +82,10 @@ class PlantFactory(abc.ABC):
     max_condition: float = 1e6
     #: The outputs' centre for set-point and sinusoid references (None: zero).
     reference_centre: tuple[float, ...] | None = None
-    #: Typical size of each input per unit of virtual input, one per input u_i (m of
-    #: them; None: ones). MLP corrections
-    #: and PPO's and least squares' exploration noise are in these units, so that one
-    #: setting suits inputs of very different size (an arm's shoulder and wrist).
+    #: Typical size of each input per unit of virtual input, one per input u_i (m of them;
+    #: None: ones). MLP corrections and PPO's and least squares' exploration noise are in
+    #: these units, so that one setting suits inputs of very different size (an arm's
+    #: shoulder and wrist).
     input_scale: tuple[float, ...] | None = None
     #: Limits |u_i| <= limit_i the plant applies to its inputs (None: none).
     effort_limits: np.ndarray | None = None
