@@ -294,12 +294,12 @@ def _control(args: argparse.Namespace) -> int:
     )
     settle = checks.non_negative("--settle", args.settle, "s")
     factory = problem.factory
-    if factory.num_states != 2 * factory.num_outputs:
+    if factory.num_states != 2 * factory.num_inputs:
         raise ValueError(
             f"control speaks Drake's iiwa protocol, for joint-space systems (x = (q, q')); "
-            f"{config.system} has {factory.num_states} states and {factory.num_outputs} inputs"
+            f"{config.system} has {factory.num_states} states and {factory.num_inputs} inputs"
         )
-    link = RobotLink(IiwaTorqueAdapter(factory.num_outputs), config.robot)
+    link = RobotLink(IiwaTorqueAdapter(factory.num_inputs), config.robot)
     try:
         record = run_control(config, problem, law, link, args.controller, duration, settle)
     except RobotLost as error:
@@ -365,7 +365,12 @@ def _add_robot(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from fbl_drake.experiments.train_job import CONFIG_FILE, format_figures, run_training
+    from fbl_drake.experiments.train_job import (
+        CONFIG_FILE,
+        RunResult,
+        format_figures,
+        run_training,
+    )
 
     overrides = list(args.overrides)
     for key in ("learner", "seed", "attitude"):
@@ -393,6 +398,11 @@ def _train(args: argparse.Namespace) -> int:
     )
     print(f"run folder: {result.run_dir}")
     print(format_figures(result.summary()))
+    if isinstance(result, RunResult):  # a robot's run tracks on the robot, not here
+        from fbl_drake.experiments.evaluation import tracking_stops
+
+        for line in tracking_stops(result.tracking):
+            print(line)
     return 0
 
 
@@ -421,7 +431,12 @@ def _workers_overrides(args: argparse.Namespace, backend: str) -> list[str]:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from fbl_drake.experiments.evaluation import Evaluator, track_all, tracking_figures
+    from fbl_drake.experiments.evaluation import (
+        Evaluator,
+        track_all,
+        tracking_figures,
+        tracking_stops,
+    )
     from fbl_drake.experiments.train_job import format_figures, load_run
 
     config, problem, learner = load_run(args.run, tuple(args.overrides))
@@ -433,11 +448,13 @@ def _evaluate(args: argparse.Namespace) -> int:
     figures = losses.figures()
     figures.update(tracking_figures(results, factory.tracking_outputs, factory.effort_limits))
     print(format_figures(figures))
+    for line in tracking_stops(results):
+        print(line)
     return 0
 
 
 def _track(args: argparse.Namespace) -> int:
-    from fbl_drake.experiments.evaluation import track_all, tracking_figures
+    from fbl_drake.experiments.evaluation import track_all, tracking_figures, tracking_stops
     from fbl_drake.experiments.train_job import format_figures, load_run, write_tracking_figures
 
     overrides = list(args.overrides)
@@ -460,6 +477,8 @@ def _track(args: argparse.Namespace) -> int:
     print(
         format_figures(tracking_figures(results, factory.tracking_outputs, factory.effort_limits))
     )
+    for line in tracking_stops(results):  # an internal state left its bound
+        print(line)
     return 0
 
 

@@ -54,7 +54,13 @@ from fbl_drake.learning.make_rollout_worker import BACKENDS
 from fbl_drake.learning.natural_gradient import NaturalGradient, NaturalGradientConfig
 from fbl_drake.learning.ppo import PPO, PPOConfig
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
-from fbl_drake.plants import ArmEffects, ArmFactory, DoublePendulumFactory, QuadrotorFactory
+from fbl_drake.plants import (
+    ArmEffects,
+    ArmFactory,
+    CartPoleFactory,
+    DoublePendulumFactory,
+    QuadrotorFactory,
+)
 from fbl_drake.plants.arm_hand import ArmHandFactory
 from fbl_drake.plants.plant_factory import PlantFactory
 from fbl_drake.plants.quadrotor_plant import ATTITUDE_MODELS
@@ -395,6 +401,25 @@ SYSTEMS: dict[str, SystemEntry] = {
         tracking={"state_cost": 30.0, "duration": 10.0},
         own_settings=("arm",),
     ),
+    "cart-pole": SystemEntry(
+        CartPoleFactory,
+        lambda config: {"rate_limit": config.rate_limit},
+        # Underactuated (docs/underactuated.md): y = the cart's position, the pole's angle
+        # and rate are zero dynamics. The nominal model's masses x 0.5; a short budget.
+        # V covers what tracking asks for: the reference's feedforward 0.5 x 2² = 2 m/s².
+        settings={"rate_limit": 1.0, "virtual_input_radius": 2.5},
+        blocks=(
+            # Degree 3 holds the exact correction (sin² q v, sin q cos q, sin q q'²) with a
+            # Gram matrix conditioned 1.4e9; degree 4 adds sin⁴ q, which on X's +-0.5 rad the
+            # lower powers nearly reproduce (conditioned 2e13, the same tracking).
+            PolynomialConfig(degree=3),
+            LeastSquaresConfig(rounds=2, rollouts_per_round=400),
+            SinusoidConfig(amplitude=0.5, frequency=2.0),
+        ),
+        # The cart at 0.5 sin 2t m, below the pole's own 4.4 rad/s: the pole swings within
+        # 0.35 rad (X holds +-0.5); at 4 rad/s it passes the horizontal and the run stops.
+        reference=SinusoidConfig,
+    ),
 }
 
 
@@ -403,8 +428,9 @@ class ExperimentConfig:
     """One training-and-evaluation experiment.
 
     Attributes:
-        system: the plant family (``double-pendulum``, ``quadrotor`` or ``arm``); its own
-            defaults (:data:`SYSTEMS`) apply to every setting not given.
+        system: the plant family (``double-pendulum``, ``quadrotor``, ``arm`` or
+            ``cart-pole``); its own defaults (:data:`SYSTEMS`) apply to every setting not
+            given.
         seed: the seed of every random draw of training (basis centres, rollouts).
         nominal_scale: nominal model parameters = true ones times this (paper: 0.5).
         dt: sample period of the zero-order hold (s).

@@ -4,6 +4,7 @@ from fbl_drake.plants.arm import ArmFactory
 from fbl_drake.plants.arm_effects import ArmEffects
 from fbl_drake.plants.arm_hand import ArmHandFactory
 from fbl_drake.plants.arm_plant import ArmParams, ArmPlant, MakeArmModel
+from fbl_drake.plants.cart_pole import CartPoleFactory, CartPoleParams, MakeCartPolePlant
 from fbl_drake.plants.double_pendulum import (
     DoublePendulumFactory,
     DoublePendulumParams,
@@ -18,6 +19,7 @@ PLANT_FACTORIES = {
     QuadrotorFactory.name: QuadrotorFactory,
     ArmFactory.name: ArmFactory,
     ArmHandFactory.name: ArmHandFactory,
+    CartPoleFactory.name: CartPoleFactory,
 }
 
 __all__ = [
@@ -27,9 +29,12 @@ __all__ = [
     "ArmHandFactory",
     "ArmParams",
     "ArmPlant",
+    "CartPoleFactory",
+    "CartPoleParams",
     "DoublePendulumFactory",
     "DoublePendulumParams",
     "MakeArmModel",
+    "MakeCartPolePlant",
     "MakeDoublePendulumPlant",
     "PlantFactory",
     "QuadrotorFactory",

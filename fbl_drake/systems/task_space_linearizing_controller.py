@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from pydrake.systems.framework import BasicVector, Context
 
 from fbl_drake import checks
 from fbl_drake.linearization.task_space_linearization import (
@@ -132,23 +132,12 @@ class TaskSpaceLinearizingController(LinearizingController):
         if hold.shape != (nv,) or not np.all(np.isfinite(hold) & (hold >= 0)):
             raise ValueError(f"hold_inertia must be {nv} finite numbers >= 0, got {hold_inertia!r}")
         self._hold_inertia = np.diag(hold)
-        # The base declares v and u of one size; here v has q = 3 entries and u has m.
-        LeafSystem.__init__(self)
-        self._num_states, self._num_inputs = linearization.num_states, m
-        self._num_outputs = linearization.num_outputs
-        self._x_port = self.DeclareVectorInputPort("x", self._num_states)
-        self._v_port = self.DeclareVectorInputPort("v", self._num_outputs)
-        self._u_port = self.DeclareVectorOutputPort("u", m, self._calc_u)
+        super().__init__(linearization.num_states, m, num_outputs=linearization.num_outputs)
         self.DeclareVectorOutputPort("regularized", 1, self._calc_regularized)
         self._linearization = linearization
         self._max_condition = float(max_condition)
         self._actuation = linearization.actuation_matrix
         self._actuation_inv = np.linalg.pinv(self._actuation)
-
-    @property
-    def num_outputs(self) -> int:
-        """q, the size of v."""
-        return self._num_outputs
 
     @property
     def linearization(self) -> TaskSpaceLinearization:
