@@ -101,6 +101,16 @@ def test_deploy_learned_law(tmp_path):
     assert (tmp_path / figures["run folder"] / "checkpoint.pt").is_file()
 
 
+def test_arm_hand_circle(tmp_path):
+    figures = run_example("arm_hand_circle", tmp_path)
+    assert float(figures["derivative_check_error"]) <= 1e-6
+    assert float(figures["tracking_rms_learned"]) < float(figures["tracking_rms_nominal"])
+    assert is_png(tmp_path / figures["figure"])
+    tracks = keyframes((tmp_path / figures["animation"]).read_text(encoding="utf-8"))
+    assert len(tracks["/drake/plant/right_hand"]) == 61  # 3 s at dt = 0.05, both ends
+    assert len(tracks["/drake/desired/marker"]) == 61
+
+
 @pytest.mark.slow  # the same example on the arm (its animation: tests/test_animation.py)
 def test_meshcat_tracking_of_the_arm(tmp_path):
     figures = run_example("meshcat_tracking", tmp_path, "--system", "arm")
@@ -119,6 +129,7 @@ def test_meshcat_tracking_of_the_arm(tmp_path):
         "analyse_basis",
         "meshcat_tracking",
         "deploy_learned_law",
+        "arm_hand_circle",
     ],
 )
 def test_example_runs_with_its_full_budget(name, tmp_path):

@@ -194,3 +194,31 @@ def test_the_circle_and_its_derivatives(normal):
         CircleReference(normal=(0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="radius"):
         CircleReference(radius=-1.0)
+
+
+def test_a_short_arm_hand_run_learns_and_tracks_the_circle():
+    # A reduced budget (1 round of 1,000 one-step rollouts, polynomials of degree 1, a 2 s
+    # circle): the library's least squares on the non-square arm (u: 7, v: 3) through the
+    # training and tracking diagrams; bench/plants_hand.py has the full budget.
+    from fbl_drake.experiments.config import apply_overrides, defaults_for
+    from fbl_drake.experiments.evaluation import Evaluator, track_all
+    from fbl_drake.experiments.train_job import build_problem, make_learner
+
+    config = apply_overrides(
+        defaults_for("arm-hand"),
+        ["learner.rounds=1", "learner.rollouts_per_round=1000", "basis.degree=1",
+         "tracking.duration=2.0", "evaluation.num_samples=100"],
+    )  # fmt: skip
+    problem = build_problem(config)
+    assert (problem.num_inputs, problem.factory.num_outputs) == (7, 3)
+    learner = make_learner(config, problem)
+    learner.learn()
+    losses = Evaluator(problem, config.evaluation).evaluate(learner.theta)
+    # Most of the way from the nominal's held-out loss to the ideal's (the hold and the lag
+    # keep the ideal's above zero).
+    assert losses.gap_closed > 0.8, losses
+    results = track_all(problem, learner.theta, config.tracking, ("ideal", "nominal"))
+    for result in results.values():
+        assert not result.diverged and result.u.shape[1] == 7 and result.y.shape[1] == 3
+    # The ideal law knows the springs and friction: it tracks far better than the nominal.
+    assert results["ideal"].rms_error < 0.5 * results["nominal"].rms_error

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -205,15 +205,20 @@ class TaskSpaceLinearization(XiMap):
         A = np.array([t.decoupling for t in pairs]).reshape(x.shape[:-1] + (3, self.num_inputs))
         return b, A
 
-    def state_with_xi(self, xi: np.ndarray, guess: np.ndarray) -> np.ndarray:
+    def state_with_xi(
+        self, xi: np.ndarray, guess: np.ndarray, fixed: Sequence[int] = ()
+    ) -> np.ndarray:
         """A state with xi(x) = ``xi`` near ``guess``: Gauss-Newton steps of least norm
         on q (inverse kinematics from the guess's posture), then q' = J^+ y' + (I - J^+ J)
-        q'_guess (the guess's joint rates in the null space kept).
+        q'_guess (the guess's joint rates in the null space kept). With entries ``fixed``
+        (held at the guess's), :meth:`XiMap.state_with_xi`'s solve.
 
         Raises:
             ValueError: if no posture within 1e-8 m of the position was found (out of
                 reach from the guess).
         """
+        if len(fixed):
+            return super().state_with_xi(xi, guess, fixed)
         xi, guess = np.asarray(xi, float), self._states(guess).copy()
         if xi.shape != (6,):
             raise ValueError(f"xi must have 6 entries, got shape {xi.shape}")
