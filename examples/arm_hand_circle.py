@@ -70,7 +70,10 @@ def main(argv=None) -> None:
     for name, result in results.items():
         print(f"tracking_rms_{name}: {result.rms_error:.6g}")
     figure = plot_tracking_3d(
-        results, args.output / "hand_circle_3d.png", "the hand on a 0.15 m circle", min_span=0.5
+        results,
+        args.output / "hand_circle_3d.png",
+        "the hand on a 0.15 m circle",
+        min_span=factory.path_min_span,
     )
     html = write_tracking_animation(factory, results["learned"], args.output / "hand_circle.html")
     print(f"figure: {figure}")

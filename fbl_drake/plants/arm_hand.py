@@ -57,7 +57,7 @@ class ArmHandFactory(ArmFactory):
     tracking_outputs = (0, 1, 2)
     #: The smallest side of the 3-D path figure's box (m): the circle is 0.3 m across, the
     #: nominal law's path 0.4 m above it.
-    path_min_span = 0.5
+    path_min_span = 0.8
 
     def __init__(
         self,

@@ -15,8 +15,9 @@ from fbl_drake.linearization.task_space_linearization import (
 )
 from fbl_drake.systems.linearizing_controller import LinearizingController
 
-#: Default bound on cond A(x) before its singular values are floored. Over the arm's X the
-#: hand's A = J M^-1 B is conditioned 10-50; stretched out, thousands.
+#: Default bound on cond(A R) before its singular values are floored. Over the arm's X the
+#: hand's A R (the inertia metric) is conditioned 2.7-6.4; 1e-4 rad from a singular
+#: posture 1.8e4, 0.01 rad from it 182 (docs/task_space.md).
 TASK_SPACE_MAX_CONDITION = 1e3
 
 
