@@ -56,8 +56,8 @@ class ArmHandFactory(ArmFactory):
     #: All three outputs are a position: the tracking figures add its 3-D path.
     tracking_outputs = (0, 1, 2)
     #: The smallest side of the 3-D path figure's box (m): the circle is 0.3 m across, the
-    #: nominal law's path 0.4 m above it.
-    path_min_span = 0.8
+    #: nominal law's path up to 0.35 m above it.
+    path_min_span = 0.5
 
     def __init__(
         self,
