@@ -12,9 +12,6 @@ from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 
 from fbl_drake.linearization.xi_map import XiMap
 
-#: tau_e(x): generalized forces the model feels from outside the MultibodyPlant (size nv).
-GeneralizedForces = Callable[[np.ndarray], np.ndarray]
-
 
 @dataclass(frozen=True)
 class TaskSpaceTerms:
@@ -78,7 +75,7 @@ class TaskSpaceLinearization(XiMap):
         model: MultibodyPlant,
         frame_name: str,
         point: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0),
-        generalized_forces: GeneralizedForces | None = None,
+        generalized_forces: Callable[[np.ndarray], np.ndarray] | None = None,
     ):
         if not model.is_finalized():
             raise ValueError("TaskSpaceLinearization needs a finalized MultibodyPlant")
@@ -249,7 +246,7 @@ def check_task_space_derivatives(
     plant: MultibodyPlant,
     states: np.ndarray,
     inputs: np.ndarray,
-    generalized_forces: GeneralizedForces | None = None,
+    generalized_forces: Callable[[np.ndarray], np.ndarray] | None = None,
     step: float = 1e-5,
 ) -> dict[str, float]:
     """The largest errors of ``linearization`` against ``plant``'s own dynamics.
