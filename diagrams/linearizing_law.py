@@ -11,7 +11,7 @@ from pydrake.systems.primitives import Adder, MatrixGain
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.linearization.xi_map import LinearXiMap, XiMap
-from fbl_drake.plant_interface import PlantInputPort, PlantStatePort
+from fbl_drake.plant_interface import PlantInputPort, PlantStatePort, SetContextParameters
 from fbl_drake.systems.learned_correction import LearnedCorrection
 from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController
@@ -56,6 +56,21 @@ def SetPlantState(plant: System, plant_context: Context, x: np.ndarray) -> None:
         plant_context.SetDiscreteState(x)
     else:
         plant_context.SetContinuousState(x)
+
+
+def SetPlantParameters(
+    plant: System, plant_context: Context, parameters: np.ndarray | None
+) -> None:
+    """Set the plant's numeric Context parameters to ``parameters`` in its own context
+    (None: keep its defaults). Every diagram that holds a plant whose parameters live in
+    the Context (a training diagram's worker, a tracking run's simulator, the Gym
+    adapter) calls it on each context it makes, before the plant's state is set.
+
+    Raises:
+        ValueError: if the values are of the wrong size or not finite.
+    """
+    if parameters is not None:
+        SetContextParameters(plant, plant_context, parameters)
 
 
 def AddLinearizingLaw(

@@ -29,12 +29,13 @@ from fbl_drake.diagrams.linearizing_law import (
     CheckLoopSizes,
     ConnectLawInputs,
     LinearizingLaw,
+    SetPlantParameters,
     SetPlantState,
 )
 from fbl_drake.diagrams.simulation import MIN_STEP_SIZE, STATE_BOUND, ConfigureSimulator
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.linearization.xi_map import LinearXiMap, XiMap
-from fbl_drake.plant_interface import PlantInputPort, PlantStatePort
+from fbl_drake.plant_interface import CheckContextParameters, PlantInputPort, PlantStatePort
 from fbl_drake.plants.plant_factory import at_effort_limits
 from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
@@ -60,6 +61,8 @@ class TrackingDiagram:
     loggers: dict[str, VectorLogSink]
     reference: ReferenceModel
     xi_map: XiMap
+    #: The plant's numeric Context parameters each run sets (None: its defaults).
+    plant_parameters: np.ndarray | None = None
 
 
 def _scored(outputs: tuple[int, ...] | None) -> slice | list[int]:
@@ -195,6 +198,7 @@ def BuildTrackingDiagram(
     theta: np.ndarray | None = None,
     state_cost: float = 10.0,
     input_cost: float = 1.0,
+    plant_parameters: np.ndarray | None = None,
 ) -> TrackingDiagram:
     """Wire reference, LQR tracking law, linearizing law, hold and plant.
 
@@ -217,13 +221,17 @@ def BuildTrackingDiagram(
         theta: the correction's parameters (default: the parameterization's initial ones).
         state_cost: LQR weight of the tracking error.
         input_cost: LQR weight of the virtual input.
+        plant_parameters: the plant's numeric Context parameters, for a plant that keeps
+            them there (as for BuildTrainingDiagram); None: its defaults.
 
     Raises:
-        ValueError: if sizes disagree, the reference source lacks a port, or a cost is not
-            a finite number > 0.
+        ValueError: if sizes disagree, the reference source lacks a port, a cost is not
+            a finite number > 0, or ``plant_parameters`` do not fit the plant.
     """
     controller, xi_map = AsController(controller), AsXiMap(xi)
     _, q = CheckLoopSizes(plant, controller, xi_map, reference, parameterization)
+    if plant_parameters is not None:
+        plant_parameters = CheckContextParameters(plant, plant_parameters)
 
     builder = DiagramBuilder()
     builder.AddNamedSystem("plant", plant)
@@ -249,7 +257,15 @@ def BuildTrackingDiagram(
     diagram = builder.Build()
     diagram.set_name("tracking_diagram")
     return TrackingDiagram(
-        diagram, plant, law, tracking_law, reference_source, loggers, reference, xi_map
+        diagram,
+        plant,
+        law,
+        tracking_law,
+        reference_source,
+        loggers,
+        reference,
+        xi_map,
+        plant_parameters,
     )
 
 
@@ -337,6 +353,7 @@ def _RunTracking(
     ConfigureSimulator(simulator, min_step_size=min_step_size)
     context = simulator.get_mutable_context()
     plant = tracking.plant
+    SetPlantParameters(plant, plant.GetMyMutableContextFromRoot(context), tracking.plant_parameters)
     SetPlantState(plant, plant.GetMyMutableContextFromRoot(context), x0)
     monitor = _DivergenceMonitor(tracking)
     simulator.set_monitor(monitor)

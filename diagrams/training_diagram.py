@@ -21,7 +21,7 @@ from fbl_drake.diagrams.linearizing_law import (
 )
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.linearization.xi_map import XiMap
-from fbl_drake.plant_interface import PlantInputPort, PlantStatePort
+from fbl_drake.plant_interface import CheckContextParameters, PlantInputPort, PlantStatePort
 from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.loss_logger import LossLogger
 from fbl_drake.systems.sample_sequence_source import SampleSequenceSource
@@ -29,7 +29,9 @@ from fbl_drake.systems.sample_sequence_source import SampleSequenceSource
 
 @dataclass
 class TrainingDiagram:
-    """The built training diagram and the handles a rollout needs."""
+    """The built training diagram and the handles a rollout needs; ``plant_parameters``
+    (None: the plant's defaults) are the numeric Context parameters every context of
+    the diagram gives the plant (``SetPlantParameters``)."""
 
     diagram: Diagram
     plant: System
@@ -40,6 +42,7 @@ class TrainingDiagram:
     reference: ReferenceModel
     num_steps: int
     xi_map: XiMap
+    plant_parameters: np.ndarray | None = None
 
 
 def BuildTrainingDiagram(
@@ -50,6 +53,7 @@ def BuildTrainingDiagram(
     num_steps: int,
     parameterization: Parameterization | None = None,
     theta: np.ndarray | None = None,
+    plant_parameters: np.ndarray | None = None,
 ) -> TrainingDiagram:
     """Wire the sampled-data learning loop of the paper's section III-B.
 
@@ -70,14 +74,19 @@ def BuildTrainingDiagram(
         num_steps: samples per rollout N (>= 1).
         parameterization: the learned correction's family; ``None`` trains nothing.
         theta: the correction's default parameters (default: the family's initial ones).
+        plant_parameters: the plant's numeric Context parameters, for a plant that keeps
+            them there (Drake's ``PendulumPlant``); None: its defaults.
 
     Raises:
-        ValueError: if sizes disagree or ``num_steps`` < 1.
+        ValueError: if sizes disagree, ``num_steps`` < 1, or ``plant_parameters`` are
+            of the wrong size or not finite.
     """
     if isinstance(num_steps, bool) or not isinstance(num_steps, int | np.integer) or num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
     controller, xi_map = AsController(controller), AsXiMap(xi)
     n, q = CheckLoopSizes(plant, controller, xi_map, reference, parameterization)
+    if plant_parameters is not None:
+        plant_parameters = CheckContextParameters(plant, plant_parameters)
     dt = reference.dt
 
     builder = DiagramBuilder()
@@ -116,5 +125,14 @@ def BuildTrainingDiagram(
     diagram = builder.Build()
     diagram.set_name("training_diagram")
     return TrainingDiagram(
-        diagram, plant, law, v_source, w_source, loggers, reference, num_steps, xi_map
+        diagram,
+        plant,
+        law,
+        v_source,
+        w_source,
+        loggers,
+        reference,
+        num_steps,
+        xi_map,
+        plant_parameters,
     )

@@ -9,9 +9,15 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import InputPort, OutputPort, System
+from pydrake.systems.framework import Context, InputPort, OutputPort, System
 
-__all__ = ["ContextParameters", "PlantInputPort", "PlantStatePort"]
+__all__ = [
+    "CheckContextParameters",
+    "ContextParameters",
+    "PlantInputPort",
+    "PlantStatePort",
+    "SetContextParameters",
+]
 
 
 def PlantInputPort(system: System) -> InputPort:
@@ -34,13 +40,14 @@ def PlantInputPort(system: System) -> InputPort:
 
 
 def PlantStatePort(plant: System) -> OutputPort:
-    """A plant's state output: a MultibodyPlant's state port, else the port named ``x``,
-    else its only output port.
+    """A plant's state output: its ``get_state_output_port()`` where it has one (a
+    MultibodyPlant, Drake's ``PendulumPlant``), else the port named ``x``, else its only
+    output port (Drake's ``AcrobotPlant``: ``acrobot_state``).
 
     Raises:
         ValueError: if none of these exists.
     """
-    if isinstance(plant, MultibodyPlant):
+    if hasattr(plant, "get_state_output_port"):
         return plant.get_state_output_port()
     if plant.HasOutputPort("x"):
         return plant.GetOutputPort("x")
@@ -71,3 +78,48 @@ def ContextParameterNames(system: System) -> tuple[np.ndarray, list[str]]:
         values.extend(group)
         names.extend(f"p{i}[{k}]" for k in range(len(group)))
     return np.array(values, float), names
+
+
+def CheckContextParameters(system: System, values: np.ndarray) -> np.ndarray:
+    """``values`` as the vector of ``system``'s numeric Context parameters: a flat float
+    array (read-only) with one finite entry per parameter, in group order.
+
+    Raises:
+        ValueError: naming the system, if the size is not the number of its numeric
+            parameters or an entry is not finite.
+    """
+    expected, names = ContextParameterNames(system)
+    array = np.asarray(values, float).ravel()
+    if array.shape != expected.shape:
+        raise ValueError(
+            f"plant {system.get_name()!r} has {expected.size} numeric parameters "
+            f"({', '.join(names) or 'none'}); got {array.size} values: {values!r}"
+        )
+    if not np.all(np.isfinite(array)):
+        bad = [names[i] for i in np.flatnonzero(~np.isfinite(array))]
+        raise ValueError(
+            f"plant {system.get_name()!r}'s parameters must be finite; {', '.join(bad)} "
+            f"are not: {values!r}"
+        )
+    array = array.copy()
+    array.setflags(write=False)
+    return array
+
+
+def SetContextParameters(system: System, context: Context, values: np.ndarray) -> None:
+    """Write ``values`` (as :func:`CheckContextParameters` reads them) into the numeric
+    parameter groups of ``system``'s own ``context``: how a diagram gives a plant whose
+    parameters live in the Context (Drake's ``PendulumPlant``) other values than its
+    defaults.
+
+    Raises:
+        ValueError: if the values are of the wrong size or not finite.
+    """
+    array = CheckContextParameters(system, values)
+    if array.size == 0:  # a MultibodyPlant: its model's constants are not set this way
+        return
+    start = 0
+    for i in range(context.num_numeric_parameter_groups()):
+        group = context.get_mutable_numeric_parameter(i)
+        group.SetFromVector(array[start : start + group.size()])
+        start += group.size()

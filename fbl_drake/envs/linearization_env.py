@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 from pydrake.systems.analysis import Simulator
 
-from fbl_drake.diagrams.linearizing_law import SetPlantState
+from fbl_drake.diagrams.linearizing_law import SetPlantParameters, SetPlantState
 from fbl_drake.diagrams.simulation import STATE_BOUND, ConfigureSimulator
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_requests import sample_unit_ball
@@ -93,6 +93,11 @@ class LinearizationEnv(gymnasium.Env):
         self._simulator = Simulator(training.diagram)
         self._context = self._simulator.get_mutable_context()
         self._default_context = training.diagram.CreateDefaultContext()
+        SetPlantParameters(
+            training.plant,
+            training.plant.GetMyMutableContextFromRoot(self._default_context),
+            training.plant_parameters,
+        )
         self._plant_context = training.plant.GetMyMutableContextFromRoot(self._context)
         self._v_context = training.virtual_input.GetMyContextFromRoot(self._context)
         self._w_context = training.exploration_noise.GetMyContextFromRoot(self._context)

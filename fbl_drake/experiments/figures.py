@@ -63,8 +63,10 @@ def plot_tracking(
     title: str = "",
     output_labels: Sequence[str] | None = None,
 ) -> Path:
-    """Desired and actual outputs of each controller, one panel per output."""
+    """Desired and actual outputs of each controller, one panel per output (the folder of
+    ``path`` is made if missing)."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     first = next(iter(results.values()))
     q = first.y_desired.shape[1]
     fig, axes = plt.subplots(q, 1, figsize=(7, 2.6 * q), sharex=True, squeeze=False)

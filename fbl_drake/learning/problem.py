@@ -7,6 +7,8 @@ from typing import Any
 import numpy as np
 
 from fbl_drake import checks
+from fbl_drake.bases.basis_config import BasisConfig
+from fbl_drake.bases.make_parameterization import basis_settings, make_parameterization
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.diagrams.training_diagram import BuildTrainingDiagram, TrainingDiagram
 from fbl_drake.learning.rollout_worker import SerialRolloutWorker
@@ -25,7 +27,9 @@ class LinearizationProblem:
         nominal_scale: the nominal model's parameters are the true ones times this.
         dt: the sample period of the hold (s, > 0).
         num_steps: samples per rollout.
-        parameterization: the learned correction's family.
+        parameterization: the learned correction's family, or a basis's settings
+            (``PolynomialConfig(degree=3)``, ``"polynomial"``) to build it from with
+            :func:`make_correction` (seed 0).
         state_box: the distribution X of initial states (default: the factory's).
         divergence_penalty, integrator_accuracy: passed to the rollout workers.
         virtual_input_radius: V, the distribution of virtual inputs, is uniform on the ball
@@ -38,7 +42,7 @@ class LinearizationProblem:
         nominal_scale: float,
         dt: float,
         num_steps: int,
-        parameterization: Parameterization,
+        parameterization: Parameterization | BasisConfig | str,
         state_box: StateBox | None = None,
         divergence_penalty: float = 100.0,
         integrator_accuracy: float = 1e-4,
@@ -49,8 +53,10 @@ class LinearizationProblem:
         self.nominal_scale = checks.positive("nominal_scale", nominal_scale)
         self.reference = ReferenceModel(factory.relative_degree, dt)
         self.num_steps = int(num_steps)
-        self.parameterization = parameterization
         self.state_box = state_box or factory.default_state_box()
+        if not isinstance(parameterization, Parameterization):
+            parameterization = make_correction(factory, parameterization, self.state_box)
+        self.parameterization = parameterization
         self.xi_map = factory.xi_map()
         self.divergence_penalty = divergence_penalty
         self.integrator_accuracy = integrator_accuracy
@@ -73,12 +79,13 @@ class LinearizationProblem:
         return self.factory.nominal_params(self.nominal_scale)
 
     def loop_arguments(self, controller: str) -> dict[str, Any]:
-        """The plant, linearizing controller, xi map, reference model and correction that a
-        training or tracking diagram of ``controller`` is built from (fresh systems every
-        call)."""
+        """The plant (and its Context parameters), linearizing controller, xi map,
+        reference model and correction that a training or tracking diagram of
+        ``controller`` is built from (fresh systems every call)."""
         factory = self.factory
         return {
             "plant": factory.make_plant(factory.true_params()),
+            "plant_parameters": factory.plant_parameters(factory.true_params()),
             "controller": self.make_controller(controller),
             "xi": self.xi_map,
             "reference": self.reference,
@@ -122,3 +129,32 @@ class LinearizationProblem:
     def xi(self, x: np.ndarray) -> np.ndarray:
         """xi(x) of the true plant, for states (n,) or (..., n)."""
         return self.xi_map.xi(x)
+
+
+def make_correction(
+    factory: PlantFactory,
+    basis: BasisConfig | str,
+    state_box: StateBox | None = None,
+    seed: int = 0,
+) -> Parameterization:
+    """The correction family of ``basis`` for the plant family ``factory``, as an
+    experiment builds it: features standardised on ``basis.num_state_samples`` samples of
+    X (default: the factory's), the factory's angle and feature indices and input scale,
+    samples and any random placement drawn from the seed's basis stream
+    (``default_rng([seed, 1])``, an experiment's with that seed).
+
+    Raises:
+        ValueError: for an unknown basis kind or a bad setting.
+    """
+    basis = basis_settings(basis)
+    rng = np.random.default_rng([seed, 1])
+    box = state_box or factory.default_state_box()
+    return make_parameterization(
+        basis,
+        box.sample(rng, basis.num_state_samples),
+        factory.angle_indices,
+        factory.num_outputs,
+        rng,
+        feature_indices=factory.feature_indices,
+        input_scale=factory.input_scale,
+    )

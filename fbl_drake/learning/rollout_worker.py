@@ -8,7 +8,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from fbl_drake import checks
-from fbl_drake.diagrams.linearizing_law import SetPlantState
+from fbl_drake.diagrams.linearizing_law import SetPlantParameters, SetPlantState
 from fbl_drake.diagrams.simulation import MIN_STEP_SIZE, STATE_BOUND, ConfigureSimulator
 from fbl_drake.diagrams.training_diagram import TrainingDiagram
 from fbl_drake.learning.rollout_batch import RolloutBatch, score_diverged_steps
@@ -83,6 +83,9 @@ class SerialRolloutWorker(RolloutWorker):
         self._integrator_settings = (integrator_accuracy, float(min_step_size))
         self._context = self._simulator.get_mutable_context()
         self._default_context = diagram.CreateDefaultContext()
+        # Each rollout starts from this context: the plant's parameters are set here once.
+        plant = training.plant
+        SetPlantParameters(plant, self._default_context_of(plant), training.plant_parameters)
         ctx = self._context
         self._plant_context = training.plant.GetMyMutableContextFromRoot(ctx)
         self._v_context = training.virtual_input.GetMyContextFromRoot(ctx)

@@ -3,6 +3,7 @@
 from fbl_drake.plants.arm import ArmFactory
 from fbl_drake.plants.arm_effects import ArmEffects
 from fbl_drake.plants.arm_plant import ArmParams, ArmPlant, MakeArmModel
+from fbl_drake.plants.context_parameter_factory import ContextParameterFactory
 from fbl_drake.plants.double_pendulum import (
     DoublePendulumFactory,
     DoublePendulumParams,
@@ -24,6 +25,7 @@ __all__ = [
     "ArmFactory",
     "ArmParams",
     "ArmPlant",
+    "ContextParameterFactory",
     "DoublePendulumFactory",
     "DoublePendulumParams",
     "MakeArmModel",

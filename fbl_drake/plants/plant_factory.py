@@ -121,6 +121,14 @@ class PlantFactory(abc.ABC):
     def output_map(self, x: np.ndarray) -> Sequence:
         """The outputs y = h(x) as Drake Expressions of the state Variables ``x``."""
 
+    def plant_parameters(self, params: Any) -> np.ndarray | None:
+        """The numeric Context parameters that every diagram holding ``make_plant(params)``
+        sets in its context (and the derivation binds), for a family whose system keeps
+        its parameters in the Context and cannot take them at construction (Drake's
+        ``PendulumPlant``, ``AcrobotPlant``); None (the default): the plant's own
+        default Context is the model."""
+        return None
+
     def state_names(self) -> tuple[str, ...] | None:
         """The states' names, as reports and figures give them (None: ``x[i]``). By
         default a MultibodyPlant's (``joint1_q``, ..., ``joint1_v``, ...); families whose
@@ -147,13 +155,15 @@ class PlantFactory(abc.ABC):
         cache = self.__dict__.setdefault("_linearizations", {})
         if params not in cache:
             plant = self.make_plant(params)
+            values = self.plant_parameters(params)
+            values = ContextParameters(plant) if values is None else values
             derived = next(iter(cache.values()), None)
             if derived is not None and derived.parameter_names:
                 # Parameters are symbols of the first derivation: rebind, don't rederive.
-                cache[params] = derived.with_parameters(ContextParameters(plant))
+                cache[params] = derived.with_parameters(values)
                 return cache[params]
             samples = self.default_state_box().sample(np.random.default_rng(0), 256)
-            linearization = derive_linearization(plant, self.output_map, samples)
+            linearization = derive_linearization(plant, self.output_map, samples, parameters=values)
             if linearization.relative_degree != tuple(self.relative_degree):
                 raise ValueError(
                     f"{self.name}: derived relative degree {linearization.relative_degree} "

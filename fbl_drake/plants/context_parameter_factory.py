@@ -1,0 +1,204 @@
+"""A plant family of one Drake system whose parameters live in its Context."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from pydrake.systems.framework import Context, System
+
+from fbl_drake import checks
+from fbl_drake.linearization.derived_linearization import (
+    DerivedLinearization,
+    derive_linearization,
+)
+from fbl_drake.plant_interface import CheckContextParameters, ContextParameterNames
+from fbl_drake.plants.plant_factory import PlantFactory, StateBox
+
+#: How a family's parameter values may be given: one value per numeric Context parameter,
+#: or a function ``set(system, context)`` that sets them in the system's own context.
+ParameterValues = Sequence[float] | np.ndarray | Callable[[System, Context], None]
+#: The PlantFactory attributes a family may set by keyword.
+ATTRIBUTES = frozenset(PlantFactory.__annotations__) - {"name", "relative_degree"}
+
+
+class ContextParameterFactory(PlantFactory):
+    """A plant family defined by one system and the values of its Context parameters.
+
+    Drake's own plants (``pydrake.examples.PendulumPlant``, ``AcrobotPlant``) and any
+    scalar-convertible system that keeps its parameters as numeric parameters of its
+    Context cannot be built with other parameters: their default Context always holds the
+    defaults. Here the true plant is the system with ``true_parameters`` and the nominal
+    model the same system with other values; the values are a tuple (the family's
+    ``params``), which every diagram holding the plant writes into its contexts
+    (:meth:`plant_parameters`, ``SetPlantParameters``) and the derived linearization
+    binds (its parameters stay symbols, so true and nominal models share one derivation).
+
+    Args:
+        system: the plant, a continuous Drake System with an actuation input (the port
+            ``u`` or its only input) and its state as an output (``PlantStatePort``), or
+            a function of no arguments returning one (a class such as ``PendulumPlant``;
+            needed to pickle the family for process workers). Each plant is a fresh copy.
+        output_map: y = h(x), as Drake Expressions of the state Variables.
+        state_box: the distribution X of initial states.
+        relative_degree: the outputs' vector relative degree, checked against the derived
+            one (default: the derived one; the true plant is then derived at once).
+        true_parameters: the true plant's values (default: the system's defaults).
+        nominal_parameters: the nominal model's values at ``nominal_scale`` 1 (default:
+            the true ones).
+        scaled: the parameters (indices, or names from ``parameter_names``) that the
+            nominal scale multiplies (default: all of them).
+        parameter_names: one name per parameter, for errors and reports (default
+            ``p<group>[<index>]``).
+        state_names: the states' names (default: none).
+        name: the family's short name.
+        **attributes: other :class:`PlantFactory` attributes (``angle_indices``,
+            ``output_labels``, ``internal_states``, ``internal_bounds``, ...).
+
+    Raises:
+        ValueError: if parameter values have the wrong size or are not finite, a
+            ``scaled`` entry names no parameter, or an attribute is not one of
+            :class:`PlantFactory`'s.
+    """
+
+    def __init__(
+        self,
+        system: System | Callable[[], System],
+        output_map: Callable[[np.ndarray], Sequence],
+        state_box: StateBox,
+        relative_degree: Sequence[int] | None = None,
+        *,
+        true_parameters: ParameterValues | None = None,
+        nominal_parameters: ParameterValues | None = None,
+        scaled: Sequence[int | str] | None = None,
+        parameter_names: Sequence[str] | None = None,
+        state_names: Sequence[str] | None = None,
+        name: str = "context-parameters",
+        **attributes: Any,
+    ):
+        self._system = system
+        prototype = self._new_system()
+        defaults, default_names = ContextParameterNames(prototype)
+        names = tuple(default_names if parameter_names is None else parameter_names)
+        if len(names) != defaults.size:
+            raise ValueError(
+                f"parameter_names has {len(names)} names; {prototype.get_name()!r} has "
+                f"{defaults.size} numeric parameters"
+            )
+        self.parameter_names = names
+        self._true = _values(prototype, true_parameters, defaults, "true_parameters")
+        self._nominal = _values(prototype, nominal_parameters, self._true, "nominal_parameters")
+        self._scaled = _indices(scaled, names)
+        self._output_map, self._state_box = output_map, state_box
+        if relative_degree is None:
+            self.relative_degree = self._derive_true().relative_degree
+        else:
+            self.relative_degree = tuple(int(g) for g in relative_degree)
+        self._state_names = None if state_names is None else tuple(state_names)
+        if self._state_names is not None and len(self._state_names) != len(state_box.low):
+            raise ValueError(
+                f"state_names has {len(self._state_names)} names for "
+                f"{len(state_box.low)} states: {self._state_names}"
+            )
+        self.name = name
+        for key, value in attributes.items():
+            if key not in ATTRIBUTES:
+                raise ValueError(
+                    f"{key!r} is not a PlantFactory attribute; expected one of {sorted(ATTRIBUTES)}"
+                )
+            setattr(self, key, value)
+
+    def _derive_true(self) -> DerivedLinearization:
+        """The true plant's linearization, derived (and cached) without a declared relative
+        degree to check."""
+        plant = self._new_system()
+        samples = self._state_box.sample(np.random.default_rng(0), 256)
+        linearization = derive_linearization(
+            plant, self.output_map, samples, parameters=self.plant_parameters(self._true)
+        )
+        self.__dict__.setdefault("_linearizations", {})[self._true] = linearization
+        return linearization
+
+    def _new_system(self) -> System:
+        if isinstance(self._system, System):
+            return self._system.Clone()
+        system = self._system()
+        if not isinstance(system, System):
+            raise ValueError(f"system() must return a Drake System, got {type(system).__name__}")
+        return system
+
+    def true_params(self) -> tuple[float, ...]:
+        return self._true
+
+    def nominal_params(self, scale: float) -> tuple[float, ...]:
+        """The nominal values with the ``scaled`` parameters times ``scale``."""
+        scale = checks.positive("scale", scale)
+        values = np.array(self._nominal)
+        values[list(self._scaled)] *= scale
+        return tuple(float(v) for v in values)
+
+    def make_plant(self, params: tuple[float, ...]) -> System:
+        """A fresh copy of the system. Its own default Context keeps the system's
+        defaults: ``params`` reach it through :meth:`plant_parameters`, which the
+        diagrams set in their contexts."""
+        return self._new_system()
+
+    def plant_parameters(self, params: tuple[float, ...]) -> np.ndarray:
+        return np.asarray(params, float)
+
+    def default_state_box(self) -> StateBox:
+        return self._state_box
+
+    def output_map(self, x: np.ndarray) -> Sequence:
+        return self._output_map(x)
+
+    def state_names(self) -> tuple[str, ...] | None:
+        return self._state_names
+
+    def __getstate__(self) -> dict[str, Any]:
+        if isinstance(self._system, System):
+            raise TypeError(
+                f"the plant family {self.name!r} holds a System instance, which does not "
+                "pickle; give ContextParameterFactory a function returning the system (its "
+                "class, e.g. PendulumPlant) to use it with process or Ray workers"
+            )
+        return super().__getstate__()
+
+
+def _values(
+    system: System, values: ParameterValues | None, default: tuple | np.ndarray, what: str
+) -> tuple[float, ...]:
+    """``values`` (a vector, or a function setting them in a context) as a checked tuple."""
+    if values is None:
+        return tuple(float(v) for v in default)
+    if callable(values):
+        context = system.CreateDefaultContext()
+        values(system, context)
+        groups = range(context.num_numeric_parameter_groups())
+        values = [v for i in groups for v in context.get_numeric_parameter(i).CopyToVector()]
+    try:
+        array = CheckContextParameters(system, values)
+    except ValueError as error:
+        raise ValueError(f"{what}: {error}") from None
+    return tuple(float(v) for v in array)
+
+
+def _indices(scaled: Sequence[int | str] | None, names: tuple[str, ...]) -> tuple[int, ...]:
+    """The indices of the ``scaled`` parameters (all of them for None)."""
+    if scaled is None:
+        return tuple(range(len(names)))
+    indices = []
+    for entry in scaled:
+        if isinstance(entry, str):
+            if entry not in names:
+                raise ValueError(f"scaled names {entry!r}, not one of the parameters {names}")
+            indices.append(names.index(entry))
+        elif isinstance(entry, int | np.integer) and 0 <= entry < len(names):
+            indices.append(int(entry))
+        else:
+            raise ValueError(
+                f"scaled entry {entry!r} must be a parameter name or an index in "
+                f"[0, {len(names)}): the parameters are {names}"
+            )
+    return tuple(indices)
