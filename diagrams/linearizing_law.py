@@ -11,7 +11,12 @@ from pydrake.systems.primitives import Adder, MatrixGain
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.linearization.xi_map import LinearXiMap, XiMap
-from fbl_drake.plant_interface import PlantInputPort, PlantStatePort, SetContextParameters
+from fbl_drake.plant_interface import (
+    CheckContextParameters,
+    PlantInputPort,
+    PlantStatePort,
+    SetContextParameters,
+)
 from fbl_drake.systems.learned_correction import LearnedCorrection
 from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController
@@ -56,6 +61,16 @@ def SetPlantState(plant: System, plant_context: Context, x: np.ndarray) -> None:
         plant_context.SetDiscreteState(x)
     else:
         plant_context.SetContinuousState(x)
+
+
+def CheckPlantParameters(plant: System, parameters: np.ndarray | None) -> np.ndarray | None:
+    """``parameters`` checked against the plant's numeric Context parameters (a read-only
+    array), or None (the plant's defaults) as given.
+
+    Raises:
+        ValueError: if the values are of the wrong size or not finite.
+    """
+    return None if parameters is None else CheckContextParameters(plant, parameters)
 
 
 def SetPlantParameters(

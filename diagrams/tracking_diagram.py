@@ -27,6 +27,7 @@ from fbl_drake.diagrams.linearizing_law import (
     AsController,
     AsXiMap,
     CheckLoopSizes,
+    CheckPlantParameters,
     ConnectLawInputs,
     LinearizingLaw,
     SetPlantParameters,
@@ -35,7 +36,7 @@ from fbl_drake.diagrams.linearizing_law import (
 from fbl_drake.diagrams.simulation import MIN_STEP_SIZE, STATE_BOUND, ConfigureSimulator
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.linearization.xi_map import LinearXiMap, XiMap
-from fbl_drake.plant_interface import CheckContextParameters, PlantInputPort, PlantStatePort
+from fbl_drake.plant_interface import PlantInputPort, PlantStatePort
 from fbl_drake.plants.plant_factory import at_effort_limits
 from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
@@ -230,8 +231,7 @@ def BuildTrackingDiagram(
     """
     controller, xi_map = AsController(controller), AsXiMap(xi)
     _, q = CheckLoopSizes(plant, controller, xi_map, reference, parameterization)
-    if plant_parameters is not None:
-        plant_parameters = CheckContextParameters(plant, plant_parameters)
+    plant_parameters = CheckPlantParameters(plant, plant_parameters)
 
     builder = DiagramBuilder()
     builder.AddNamedSystem("plant", plant)

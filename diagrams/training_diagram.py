@@ -16,12 +16,13 @@ from fbl_drake.diagrams.linearizing_law import (
     AsController,
     AsXiMap,
     CheckLoopSizes,
+    CheckPlantParameters,
     ConnectLawInputs,
     LinearizingLaw,
 )
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.linearization.xi_map import XiMap
-from fbl_drake.plant_interface import CheckContextParameters, PlantInputPort, PlantStatePort
+from fbl_drake.plant_interface import PlantInputPort, PlantStatePort
 from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.loss_logger import LossLogger
 from fbl_drake.systems.sample_sequence_source import SampleSequenceSource
@@ -85,8 +86,7 @@ def BuildTrainingDiagram(
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
     controller, xi_map = AsController(controller), AsXiMap(xi)
     n, q = CheckLoopSizes(plant, controller, xi_map, reference, parameterization)
-    if plant_parameters is not None:
-        plant_parameters = CheckContextParameters(plant, plant_parameters)
+    plant_parameters = CheckPlantParameters(plant, plant_parameters)
     dt = reference.dt
 
     builder = DiagramBuilder()
@@ -124,15 +124,5 @@ def BuildTrainingDiagram(
             loggers[name].set_name(f"log_{name}")
     diagram = builder.Build()
     diagram.set_name("training_diagram")
-    return TrainingDiagram(
-        diagram,
-        plant,
-        law,
-        v_source,
-        w_source,
-        loggers,
-        reference,
-        num_steps,
-        xi_map,
-        plant_parameters,
-    )
+    handles = (diagram, plant, law, v_source, w_source, loggers, reference, num_steps, xi_map)
+    return TrainingDiagram(*handles, plant_parameters)

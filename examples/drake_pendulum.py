@@ -41,7 +41,7 @@ def main(argv=None) -> None:
 
     factory = ContextParameterFactory(
         PendulumPlant,  # (mass, length, damping, gravity) in its Context
-        output_map=lambda x: x[:1],  # y = theta
+        output_map=(0,),  # y = theta
         state_box=StateBox(low=(-math.pi, -3.0), high=(math.pi, 3.0)),
         scaled=(0, 1),  # the nominal model: mass and length times the nominal scale
         angle_indices=(0,),

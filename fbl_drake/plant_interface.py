@@ -7,6 +7,8 @@ layers: neither imports upward to reach them.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, InputPort, OutputPort, System
@@ -80,26 +82,34 @@ def ContextParameterNames(system: System) -> tuple[np.ndarray, list[str]]:
     return np.array(values, float), names
 
 
-def CheckContextParameters(system: System, values: np.ndarray) -> np.ndarray:
+def CheckContextParameters(
+    system: System, values: np.ndarray, names: Sequence[str] | None = None
+) -> np.ndarray:
     """``values`` as the vector of ``system``'s numeric Context parameters: a flat float
     array (read-only) with one finite entry per parameter, in group order.
+
+    Args:
+        system: the plant.
+        values: one value per numeric parameter.
+        names: the parameters' names in errors (default ``p<group>[<index>]``).
 
     Raises:
         ValueError: naming the system, if the size is not the number of its numeric
             parameters or an entry is not finite.
     """
-    expected, names = ContextParameterNames(system)
+    expected, default_names = ContextParameterNames(system)
+    names = default_names if names is None else list(names)
+    label = system.get_name() or type(system).__name__
     array = np.asarray(values, float).ravel()
     if array.shape != expected.shape:
         raise ValueError(
-            f"plant {system.get_name()!r} has {expected.size} numeric parameters "
+            f"plant {label} has {expected.size} numeric parameters "
             f"({', '.join(names) or 'none'}); got {array.size} values: {values!r}"
         )
     if not np.all(np.isfinite(array)):
         bad = [names[i] for i in np.flatnonzero(~np.isfinite(array))]
         raise ValueError(
-            f"plant {system.get_name()!r}'s parameters must be finite; {', '.join(bad)} "
-            f"are not: {values!r}"
+            f"plant {label}'s parameters must be finite; {', '.join(bad)} not: {values!r}"
         )
     array = array.copy()
     array.setflags(write=False)

@@ -53,7 +53,13 @@ from fbl_drake.learning.make_rollout_worker import BACKENDS
 from fbl_drake.learning.natural_gradient import NaturalGradient, NaturalGradientConfig
 from fbl_drake.learning.ppo import PPO, PPOConfig
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
-from fbl_drake.plants import ArmEffects, ArmFactory, DoublePendulumFactory, QuadrotorFactory
+from fbl_drake.plants import (
+    AcrobotFactory,
+    ArmEffects,
+    ArmFactory,
+    DoublePendulumFactory,
+    QuadrotorFactory,
+)
 from fbl_drake.plants.plant_factory import PlantFactory
 from fbl_drake.plants.quadrotor_plant import ATTITUDE_MODELS
 from fbl_drake.robot.robot_config import RobotConfig
@@ -362,6 +368,22 @@ SYSTEMS: dict[str, SystemEntry] = {
         tracking={"state_cost": 30.0, "duration": 20.0},
         own_settings=("arm", "robot"),
     ),
+    "acrobot": SystemEntry(
+        AcrobotFactory,
+        lambda config: {"rate_limit": config.rate_limit},
+        # Drake's AcrobotPlant, y = theta2 (docs/drake_plants.md): the nominal masses x 0.5;
+        # X: both angles within 1.5 rad of hanging, rates within 3 rad/s. A short budget
+        # (about a minute for `train acrobot`): least squares, 2 rounds of 300 rollouts,
+        # on polynomials of degree 3.
+        settings={"rate_limit": 3.0},
+        blocks=(
+            PolynomialConfig(degree=3),
+            LeastSquaresConfig(rounds=2, rollouts_per_round=300),
+            # A modest sinusoid on the elbow from hanging: the shoulder, the zero dynamics,
+            # swings within about 0.26 rad.
+            SinusoidConfig(amplitude=0.5),
+        ),
+    ),
 }
 
 
@@ -370,7 +392,8 @@ class ExperimentConfig:
     """One training-and-evaluation experiment.
 
     Attributes:
-        system: the plant family (``double-pendulum``, ``quadrotor`` or ``arm``); its own
+        system: the plant family (``double-pendulum``, ``quadrotor``, ``arm`` or
+            ``acrobot``); its own
             defaults (:data:`SYSTEMS`) apply to every setting not given.
         seed: the seed of every random draw of training (basis centres, rollouts).
         nominal_scale: nominal model parameters = true ones times this (paper: 0.5).
@@ -378,7 +401,7 @@ class ExperimentConfig:
         num_steps: samples per training rollout (paper: 0.25 s / 0.05 s = 5).
         rate_limit: initial rates are drawn from U(-rate_limit, rate_limit): the joint rates
             of the double pendulum; the angular rates of the quadrotor (its thrust rate:
-            ±2.5, see QuadrotorFactory).
+            ±2.5, see QuadrotorFactory); the acrobot's joint rates.
         attitude: the quadrotor's attitude model, ``paper`` or ``rigid-body`` (quadrotor
             only).
         divergence_penalty: the loss a diverged rollout's failing step gets.

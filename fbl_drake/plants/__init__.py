@@ -1,5 +1,6 @@
 """True plants and nominal models, each family behind one PlantFactory."""
 
+from fbl_drake.plants.acrobot import AcrobotFactory
 from fbl_drake.plants.arm import ArmFactory
 from fbl_drake.plants.arm_effects import ArmEffects
 from fbl_drake.plants.arm_plant import ArmParams, ArmPlant, MakeArmModel
@@ -17,10 +18,12 @@ PLANT_FACTORIES = {
     DoublePendulumFactory.name: DoublePendulumFactory,
     QuadrotorFactory.name: QuadrotorFactory,
     ArmFactory.name: ArmFactory,
+    AcrobotFactory.name: AcrobotFactory,
 }
 
 __all__ = [
     "PLANT_FACTORIES",
+    "AcrobotFactory",
     "ArmEffects",
     "ArmFactory",
     "ArmParams",

@@ -40,7 +40,9 @@ class ContextParameterFactory(PlantFactory):
             ``u`` or its only input) and its state as an output (``PlantStatePort``), or
             a function of no arguments returning one (a class such as ``PendulumPlant``;
             needed to pickle the family for process workers). Each plant is a fresh copy.
-        output_map: y = h(x), as Drake Expressions of the state Variables.
+        output_map: y = h(x), as Drake Expressions of the state Variables, or the
+            indices of the states that are the outputs (``(1,)``: y = x_1; picklable,
+            where a lambda is not).
         state_box: the distribution X of initial states.
         relative_degree: the outputs' vector relative degree, checked against the derived
             one (default: the derived one; the true plant is then derived at once).
@@ -65,7 +67,7 @@ class ContextParameterFactory(PlantFactory):
     def __init__(
         self,
         system: System | Callable[[], System],
-        output_map: Callable[[np.ndarray], Sequence],
+        output_map: Callable[[np.ndarray], Sequence] | Sequence[int],
         state_box: StateBox,
         relative_degree: Sequence[int] | None = None,
         *,
@@ -87,9 +89,13 @@ class ContextParameterFactory(PlantFactory):
                 f"{defaults.size} numeric parameters"
             )
         self.parameter_names = names
-        self._true = _values(prototype, true_parameters, defaults, "true_parameters")
-        self._nominal = _values(prototype, nominal_parameters, self._true, "nominal_parameters")
+        self._true = _values(prototype, true_parameters, defaults, names, "true_parameters")
+        self._nominal = _values(
+            prototype, nominal_parameters, self._true, names, "nominal_parameters"
+        )
         self._scaled = _indices(scaled, names)
+        if not callable(output_map):
+            output_map = _state_indices(output_map, len(state_box.low))
         self._output_map, self._state_box = output_map, state_box
         if relative_degree is None:
             self.relative_degree = self._derive_true().relative_degree
@@ -151,7 +157,9 @@ class ContextParameterFactory(PlantFactory):
         return self._state_box
 
     def output_map(self, x: np.ndarray) -> Sequence:
-        return self._output_map(x)
+        if callable(self._output_map):
+            return self._output_map(x)
+        return np.asarray(x)[list(self._output_map)]
 
     def state_names(self) -> tuple[str, ...] | None:
         return self._state_names
@@ -167,7 +175,11 @@ class ContextParameterFactory(PlantFactory):
 
 
 def _values(
-    system: System, values: ParameterValues | None, default: tuple | np.ndarray, what: str
+    system: System,
+    values: ParameterValues | None,
+    default: tuple | np.ndarray,
+    names: Sequence[str],
+    what: str,
 ) -> tuple[float, ...]:
     """``values`` (a vector, or a function setting them in a context) as a checked tuple."""
     if values is None:
@@ -178,7 +190,7 @@ def _values(
         groups = range(context.num_numeric_parameter_groups())
         values = [v for i in groups for v in context.get_numeric_parameter(i).CopyToVector()]
     try:
-        array = CheckContextParameters(system, values)
+        array = CheckContextParameters(system, values, names)
     except ValueError as error:
         raise ValueError(f"{what}: {error}") from None
     return tuple(float(v) for v in array)
@@ -202,3 +214,16 @@ def _indices(scaled: Sequence[int | str] | None, names: tuple[str, ...]) -> tupl
                 f"[0, {len(names)}): the parameters are {names}"
             )
     return tuple(indices)
+
+
+def _state_indices(indices: Sequence[int], num_states: int) -> tuple[int, ...]:
+    """An output map given as state indices, checked."""
+    chosen = tuple(indices)
+    if not chosen or not all(
+        isinstance(i, int | np.integer) and 0 <= i < num_states for i in chosen
+    ):
+        raise ValueError(
+            f"output_map must be a function of the state or state indices in "
+            f"[0, {num_states}), got {indices!r}"
+        )
+    return tuple(int(i) for i in chosen)
