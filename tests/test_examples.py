@@ -74,6 +74,13 @@ def test_bring_your_own_plant(tmp_path):
     assert len(tracks["/drake/plant/block"]) == 61  # 3 s at dt = 0.05, both ends
 
 
+def test_drake_pendulum(tmp_path):
+    figures = run_example("drake_pendulum", tmp_path)
+    rms = {name: float(figures[f"tracking_rms_{name}"]) for name in ("ideal", "nominal", "learned")}
+    assert rms["learned"] <= 1.5 * rms["ideal"] < rms["nominal"]
+    assert is_png(tmp_path / figures["figure"])
+
+
 def test_analyse_basis(tmp_path):
     figures = run_example("analyse_basis", tmp_path)
     assert (int(figures["gram_rank"]), int(figures["gram_dimension"])) == (78, 84)
@@ -116,6 +123,7 @@ def test_meshcat_tracking_of_the_arm(tmp_path):
         "compose_training_diagram",
         "train_from_python",
         "bring_your_own_plant",
+        "drake_pendulum",
         "analyse_basis",
         "meshcat_tracking",
         "deploy_learned_law",
