@@ -85,8 +85,9 @@ class ContextParameterFactory(PlantFactory):
         names = tuple(default_names if parameter_names is None else parameter_names)
         if len(names) != defaults.size:
             raise ValueError(
-                f"parameter_names has {len(names)} names; {prototype.get_name()!r} has "
-                f"{defaults.size} numeric parameters"
+                f"parameter_names has {len(names)} names; "
+                f"{prototype.get_name() or type(prototype).__name__} has {defaults.size} "
+                "numeric parameters"
             )
         self.parameter_names = names
         self._true = _values(prototype, true_parameters, defaults, names, "true_parameters")
