@@ -23,6 +23,7 @@ FAMILIES = {
     "double-pendulum": "DoublePendulum",
     "quadrotor": "Quadrotor",
     "arm": "Arm",
+    "acrobot": "Acrobot",
 }
 
 
