@@ -54,10 +54,12 @@ class PlantFactory(abc.ABC):
     Subclasses fix the structure (state, output map, vector relative degree) and build a
     continuous-time system from a parameter dataclass, so true plant and nominal model come
     from the same code. A plant is any Drake System with one actuation input (a
-    MultibodyPlant's, or a port named ``u``) and its state as an output (a MultibodyPlant's
-    state port, or a port named ``x``); its continuous state is that state, unless it
-    defines ``SetPlantState(context, x)`` to set its state from x (a plant with internal
-    states, such as the arm's actuators).
+    MultibodyPlant's, or a port named ``u``) and its state as an output (its
+    ``get_state_output_port()``, or a port named ``x``); its continuous state is that state,
+    unless it defines ``SetPlantState(context, x)`` to set its state from x (a plant with
+    internal states, such as the arm's actuators). A system whose parameters live in its Context
+    (Drake's ``PendulumPlant``) gives its values by :meth:`plant_parameters` instead
+    (``ContextParameterFactory``).
 
     By default the linearizing controller and xi(x) are derived from the plant's own
     dynamics and :meth:`output_map` (``fbl_drake.linearization.derived_linearization``);
