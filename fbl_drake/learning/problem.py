@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import is_dataclass
 from typing import Any
 
 import numpy as np
@@ -54,7 +55,7 @@ class LinearizationProblem:
         self.reference = ReferenceModel(factory.relative_degree, dt)
         self.num_steps = int(num_steps)
         self.state_box = state_box or factory.default_state_box()
-        if not isinstance(parameterization, Parameterization):
+        if isinstance(parameterization, str) or is_dataclass(parameterization):
             parameterization = make_correction(factory, parameterization, self.state_box)
         self.parameterization = parameterization
         self.xi_map = factory.xi_map()
