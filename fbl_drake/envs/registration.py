@@ -24,6 +24,7 @@ FAMILIES = {
     "quadrotor": "Quadrotor",
     "arm": "Arm",
     "cart-pole": "CartPole",
+    "acrobot": "Acrobot",
 }
 
 

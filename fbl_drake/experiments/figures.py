@@ -74,8 +74,10 @@ def plot_tracking(
 ) -> Path:
     """Desired and actual outputs of each controller, one panel per output, then one
     panel per internal state ``(index, label)`` of an underactuated plant (the runs that
-    report internal states: not the desired linear system, whose state is xi)."""
+    report internal states: not the desired linear system, whose state is xi); the folder
+    of ``path`` is made if missing."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     first = next(iter(results.values()))
     q = first.y_desired.shape[1]
     rows = q + len(internal_states)

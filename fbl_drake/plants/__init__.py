@@ -1,9 +1,11 @@
 """True plants and nominal models, each family behind one PlantFactory."""
 
+from fbl_drake.plants.acrobot import AcrobotFactory
 from fbl_drake.plants.arm import ArmFactory
 from fbl_drake.plants.arm_effects import ArmEffects
 from fbl_drake.plants.arm_plant import ArmParams, ArmPlant, MakeArmModel
 from fbl_drake.plants.cart_pole import CartPoleFactory, CartPoleParams, MakeCartPolePlant
+from fbl_drake.plants.context_parameter_factory import ContextParameterFactory
 from fbl_drake.plants.double_pendulum import (
     DoublePendulumFactory,
     DoublePendulumParams,
@@ -18,16 +20,19 @@ PLANT_FACTORIES = {
     QuadrotorFactory.name: QuadrotorFactory,
     ArmFactory.name: ArmFactory,
     CartPoleFactory.name: CartPoleFactory,
+    AcrobotFactory.name: AcrobotFactory,
 }
 
 __all__ = [
     "PLANT_FACTORIES",
+    "AcrobotFactory",
     "ArmEffects",
     "ArmFactory",
     "ArmParams",
     "ArmPlant",
     "CartPoleFactory",
     "CartPoleParams",
+    "ContextParameterFactory",
     "DoublePendulumFactory",
     "DoublePendulumParams",
     "MakeArmModel",

@@ -54,10 +54,12 @@ class PlantFactory(abc.ABC):
     Subclasses fix the structure (state, output map, vector relative degree) and build a
     continuous-time system from a parameter dataclass, so true plant and nominal model come
     from the same code. A plant is any Drake System with one actuation input (a
-    MultibodyPlant's, or a port named ``u``) and its state as an output (a MultibodyPlant's
-    state port, or a port named ``x``); its continuous state is that state, unless it
-    defines ``SetPlantState(context, x)`` to set its state from x (a plant with internal
-    states, such as the arm's actuators).
+    MultibodyPlant's, or a port named ``u``) and its state as an output (its
+    ``get_state_output_port()``, or a port named ``x``); its continuous state is that state,
+    unless it defines ``SetPlantState(context, x)`` to set its state from x (a plant with
+    internal states, such as the arm's actuators). A system whose parameters live in its Context
+    (Drake's ``PendulumPlant``) gives its values by :meth:`plant_parameters` instead
+    (``ContextParameterFactory``).
 
     By default the linearizing controller and xi(x) are derived from the plant's own
     dynamics and :meth:`output_map` (``fbl_drake.linearization.derived_linearization``);
@@ -122,6 +124,14 @@ class PlantFactory(abc.ABC):
     def output_map(self, x: np.ndarray) -> Sequence:
         """The outputs y = h(x) as Drake Expressions of the state Variables ``x``."""
 
+    def plant_parameters(self, params: Any) -> np.ndarray | None:
+        """The numeric Context parameters that every diagram holding ``make_plant(params)``
+        sets in its context (and the derivation binds), for a family whose system keeps
+        its parameters in the Context and cannot take them at construction (Drake's
+        ``PendulumPlant``, ``AcrobotPlant``); None (the default): the plant's own
+        default Context is the model."""
+        return None
+
     def state_names(self) -> tuple[str, ...] | None:
         """The states' names, as reports and figures give them (None: ``x[i]``). By
         default a MultibodyPlant's (``joint1_q``, ..., ``joint1_v``, ...); families whose
@@ -158,13 +168,15 @@ class PlantFactory(abc.ABC):
         cache = self.__dict__.setdefault("_linearizations", {})
         if params not in cache:
             plant = self.make_plant(params)
+            values = self.plant_parameters(params)
+            values = ContextParameters(plant) if values is None else values
             derived = next(iter(cache.values()), None)
             if derived is not None and derived.parameter_names:
                 # Parameters are symbols of the first derivation: rebind, don't rederive.
-                cache[params] = derived.with_parameters(ContextParameters(plant))
+                cache[params] = derived.with_parameters(values)
                 return cache[params]
             samples = self.default_state_box().sample(np.random.default_rng(0), 256)
-            linearization = derive_linearization(plant, self.output_map, samples)
+            linearization = derive_linearization(plant, self.output_map, samples, parameters=values)
             if linearization.relative_degree != tuple(self.relative_degree):
                 raise ValueError(
                     f"{self.name}: derived relative degree {linearization.relative_degree} "
