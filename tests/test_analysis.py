@@ -263,6 +263,8 @@ def test_batch_without_valid_transitions_is_rejected(affine_correction):
         ("double-pendulum", "joint1_q", "joint2_w"),
         ("quadrotor", "x", "p"),
         ("arm", "right_s0_q", "right_w2_w"),
+        ("cart-pole", "cart_x", "pole_w"),
+        ("acrobot", "theta1", "theta2dot"),
     ],
 )
 def test_every_plant_family_names_its_states(system, first, last):
