@@ -1,10 +1,12 @@
 """True plants and nominal models, each family behind one PlantFactory."""
 
+from fbl_drake.plants.acrobot import AcrobotFactory
 from fbl_drake.plants.arm import ArmFactory
 from fbl_drake.plants.arm_effects import ArmEffects
 from fbl_drake.plants.arm_hand import ArmHandFactory
 from fbl_drake.plants.arm_plant import ArmParams, ArmPlant, MakeArmModel
 from fbl_drake.plants.cart_pole import CartPoleFactory, CartPoleParams, MakeCartPolePlant
+from fbl_drake.plants.context_parameter_factory import ContextParameterFactory
 from fbl_drake.plants.double_pendulum import (
     DoublePendulumFactory,
     DoublePendulumParams,
@@ -20,10 +22,12 @@ PLANT_FACTORIES = {
     ArmFactory.name: ArmFactory,
     ArmHandFactory.name: ArmHandFactory,
     CartPoleFactory.name: CartPoleFactory,
+    AcrobotFactory.name: AcrobotFactory,
 }
 
 __all__ = [
     "PLANT_FACTORIES",
+    "AcrobotFactory",
     "ArmEffects",
     "ArmFactory",
     "ArmHandFactory",
@@ -31,6 +35,7 @@ __all__ = [
     "ArmPlant",
     "CartPoleFactory",
     "CartPoleParams",
+    "ContextParameterFactory",
     "DoublePendulumFactory",
     "DoublePendulumParams",
     "MakeArmModel",
