@@ -381,7 +381,8 @@ SYSTEMS: dict[str, SystemEntry] = {
         },
         # The arm's settings (one-step rollouts of 0.05 s, the description as the nominal
         # model, X within 0.5 rad of the elbow-bent pose) with y = the hand's position
-        # (docs/task_space.md). LQR on the 0.15 m circle asks for |v| below 0.5 m/s².
+        # (docs/task_space.md). LQR on the 0.15 m circle asks the ideal law for |v| up to
+        # 1.0 m/s² (median 0.42; the nominal's, far off the circle, up to 3.0).
         settings={
             "nominal_scale": 1.0,
             "num_steps": 1,
