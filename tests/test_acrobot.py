@@ -84,19 +84,3 @@ def test_a_short_least_squares_run_tracks_with_the_shoulder_bounded():
         assert np.all((rate_low < q1dot) & (q1dot < rate_high)), name
         assert np.ptp(q1) > 0.05, name  # the shoulder does move: it is not controlled
     assert SYSTEMS["acrobot"].defaults().system == "acrobot"
-
-
-@pytest.mark.slow  # the bench's quick mode, both plants (about 15 s)
-def test_the_bench_of_drakes_plants_meets_its_targets():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "bench" / "plants_drake.py"
-    spec = importlib.util.spec_from_file_location("plants_drake", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    figures = bench.measure(quick=True)
-    assert figures["pendulum_user_lines"] < 40
-    assert figures["pendulum_rms_learned"] <= 1.5 * figures["pendulum_rms_ideal"]
-    assert figures["acrobot_rms_learned"] <= 2 * figures["acrobot_rms_ideal"]
-    assert figures["acrobot_internal_range"] < AcrobotFactory().internal_bounds[0][1]

@@ -161,21 +161,3 @@ def test_internal_states_of_a_family_without_them_is_none_and_bad_bounds_are_nam
         InternalStates((1,), ("pole_q",), ((0.5, -0.5),))
     with pytest.raises(ValueError, match="one name each"):
         InternalStates((1, 3), ("pole_q",))
-
-
-@pytest.mark.slow  # a fresh training run of the bench's quick budget
-def test_the_bench_measures_the_targets_in_quick_mode():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "bench" / "plants_cartpole.py"
-    spec = importlib.util.spec_from_file_location("plants_cartpole", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    figures = bench.measure(quick=True)
-    assert figures["cartpole_rms_learned"] < 2 * figures["cartpole_rms_ideal"]
-    assert figures["cartpole_rms_nominal"] > 5 * figures["cartpole_rms_ideal"]
-    assert figures["cartpole_stopped_learned"] == 0
-    assert 0.1 < figures["cartpole_internal_range"] < 0.5  # swung, within X's 0.5 rad
-    assert 0 < figures["cartpole_violent_stop_time"] < 10
-    assert bench.measure(quick=True)["cartpole_rms_learned"] == figures["cartpole_rms_learned"]

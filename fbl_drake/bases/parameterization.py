@@ -24,7 +24,7 @@ class Parameterization(abc.ABC):
 
     @property
     def num_outputs(self) -> int:
-        """q, the size of v (default: ``num_inputs``, a square plant's)."""
+        """The number of virtual inputs, q (default: ``num_inputs``, as for a square plant)."""
         return self.__dict__.get("_num_outputs", self.num_inputs)
 
     @num_outputs.setter

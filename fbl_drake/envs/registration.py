@@ -25,6 +25,7 @@ FAMILIES = {
     "arm": "Arm",
     "cart-pole": "CartPole",
     "acrobot": "Acrobot",
+    "arm-hand": "ArmHand",
 }
 
 

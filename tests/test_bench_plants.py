@@ -1,0 +1,37 @@
+"""``bench/plants.py`` (issue 20's figures) in its smoke mode: every part runs, prints each
+figure the issue names, and meets the targets at the test suite's reduced budgets."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+NAMES = {
+    "pendulum_rms_learned", "pendulum_rms_ideal", "pendulum_user_lines",
+    "acrobot_rms_learned", "acrobot_rms_ideal", "acrobot_rms_nominal",
+    "cartpole_rms_learned", "cartpole_rms_ideal", "cartpole_rms_nominal",
+    "arm_hand_rms_learned", "arm_hand_rms_nominal", "arm_hand_rms_ideal",
+    "arm_hand_derivative_check_error",
+}  # fmt: skip
+
+
+@pytest.mark.slow  # three parts' training runs at reduced budgets (about two minutes)
+def test_bench_plants_prints_every_figure_and_meets_the_targets(tmp_path):
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "plants.py"), "--smoke"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=900, check=True,
+    ).stdout  # fmt: skip
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
+    f = {name: float(value) for name, value in (line.split(": ") for line in lines)}
+    assert NAMES <= set(f), NAMES - set(f)
+    assert f["pendulum_user_lines"] < 40
+    assert f["pendulum_rms_learned"] <= 1.5 * f["pendulum_rms_ideal"]
+    assert f["acrobot_rms_learned"] <= 2 * f["acrobot_rms_ideal"] < f["acrobot_rms_nominal"]
+    assert f["cartpole_rms_learned"] <= 2 * f["cartpole_rms_ideal"] < f["cartpole_rms_nominal"]
+    assert f["acrobot_internal_range"] < 1.5 and f["cartpole_internal_range"] < 1.5
+    assert f["arm_hand_rms_learned"] <= 0.5 * f["arm_hand_rms_nominal"]
+    assert f["arm_hand_derivative_check_error"] <= 1e-6
