@@ -255,6 +255,16 @@ class SystemEntry:
 
 
 #: Every plant family by name, with its defaults. A config file or override still wins.
+def _arm_settings(config: "ExperimentConfig") -> dict[str, Any]:
+    """What the arm's families (``arm``, ``arm-hand``) are built from: X's rate limit, the
+    ``arm.*`` effects and the joints' range."""
+    return {
+        "rate_limit": config.rate_limit,
+        "effects": config.arm,
+        "joint_range": config.arm.joint_range,
+    }
+
+
 SYSTEMS: dict[str, SystemEntry] = {
     "double-pendulum": SystemEntry(
         DoublePendulumFactory,
@@ -308,11 +318,7 @@ SYSTEMS: dict[str, SystemEntry] = {
     ),
     "arm": SystemEntry(
         ArmFactory,
-        lambda config: {
-            "rate_limit": config.rate_limit,
-            "effects": config.arm,
-            "joint_range": config.arm.joint_range,
-        },
+        _arm_settings,
         settings={
             # The paper: one-step rollouts of 0.05 s, 1,250 per epoch, 100 epochs of PPO
             # on an MLP of 2 x 128 tanh; the nominal model is the description as it is.
@@ -374,11 +380,7 @@ SYSTEMS: dict[str, SystemEntry] = {
     ),
     "arm-hand": SystemEntry(
         ArmHandFactory,
-        lambda config: {
-            "rate_limit": config.rate_limit,
-            "effects": config.arm,
-            "joint_range": config.arm.joint_range,
-        },
+        _arm_settings,
         # The arm's settings (one-step rollouts of 0.05 s, the description as the nominal
         # model, X within 0.5 rad of the elbow-bent pose) with y = the hand's position
         # (docs/task_space.md). LQR on the 0.15 m circle asks the ideal law for |v| up to
