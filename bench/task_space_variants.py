@@ -17,19 +17,22 @@ controller's own options (``metric=``, ``posture=``: a :class:`PostureTask` or n
   hold), the ideal law (the true rigid body), 10 s, at k_p = 10 and 40: H = 0
   (``hold_none``), H in the posture task (``hold_posture``, the family's law) and H in the
   metric too, G = B^T (M + H)^-1 B (``hold_metric``, :class:`HeldMetricController`).
-- ``kp10_*`` and ``kp40_*``: least squares with the family's defaults (3 rounds of 5,000
-  one-step rollouts of the true arm, polynomials of degree 2, seeded) on the family with
-  k_p = 10 (k_d = 2 sqrt 10) or its own k_p = 40, then 10 s of the learned and nominal
-  laws on the true arm (``kp40_rms_learned`` is ``bench/plants_hand.py``'s
-  ``arm_hand_rms_learned``).
+- ``kp10_3x5000_*``, ``kp40_3x5000_*``: least squares with the family's defaults (3 rounds
+  of 5,000 one-step rollouts of the true arm, polynomials of degree 2, seeded) on the
+  family with k_p = 10 (k_d = 2 sqrt 10) or its own k_p = 40, then 10 s of the learned and
+  nominal laws on the true arm (``kp40_3x5000_learned_rms`` is ``bench/plants_hand.py``'s
+  ``arm_hand_rms_learned``); ``kp10_2x3000_learned_*``, ``kp40_2x3000_learned_*``: the
+  learned law of 2 rounds of 3,000 (the budget k_p = 40 was chosen on).
 
 Per run: ``<run>_rms`` the hand's RMS error (m; ``inf`` if the run diverged),
 ``<run>_diverged`` (1 or 0; then also ``<run>_end_s``, the last sample's time, s, and
 ``<run>_rms_before_end``, the RMS over the samples logged until then, m),
 ``<run>_excursion`` the largest |q_i(t) - q_i(0)| over joints and time (rad) and
 ``<run>_excursion_joint`` that joint; ``hold_*`` runs also ``<run>_w2_excursion``, the wrist
-roll's (right_w2), and the learned runs ``<run>_outside_x`` the farthest any joint angle
-went outside X (rad; 0: it stayed inside) and ``<run>_e0_min``, the elbow roll's least angle.
+roll's (right_w2); the learned and nominal runs also ``<run>_outside_x``, the farthest any
+joint angle went outside X (rad; 0: it stayed inside), ``<run>_left_x_s``, when one first
+did, ``<run>_lost_s``, when the hand was first farther from its desired position than the
+circle's radius (s; ``inf``: never), and ``<run>_e0_min``, the elbow roll's least angle.
 
 ``--smoke``: every run 0.1 s, training 1 round of 100 rollouts (a minute). Seeded
 (``--seed``): the same numbers on every run.
@@ -77,6 +80,8 @@ DESCRIPTION_RUNS = (
 HOLD_RUNS = ("none", "posture", "metric")
 #: The smoke budget's overrides of the family's training defaults.
 SMOKE_TRAINING = ("learner.rounds=1", "learner.rollouts_per_round=100")
+#: The learned runs' training budgets: (rounds, rollouts per round); the family's first.
+LEARNED_BUDGETS = ((3, 5000), (2, 3000))
 #: Every run's length in the smoke budget (s).
 SMOKE_DURATION = 0.1
 WRIST_ROLL = JOINTS.index("right_w2")
@@ -139,9 +144,12 @@ def variant_problem(config, kp: float = 40.0, **law) -> LinearizationProblem:
     )
 
 
-def run_figures(name: str, result: TrackingResult, box=None) -> tuple[dict, np.ndarray]:
+def run_figures(
+    name: str, result: TrackingResult, box=None, radius: float = math.inf
+) -> tuple[dict, np.ndarray]:
     """The figures of one tracking run (see the module docstring; with the state box X
-    ``box``, how far the joints left it) and each joint's excursion (rad)."""
+    ``box``, how far and when the joints left it, and when the hand was ``radius`` off)
+    and each joint's excursion (rad)."""
     q = result.x[:, : len(JOINTS)]
     finite = np.all(np.isfinite(result.y), axis=1)
     error = result.y[finite] - result.y_desired[finite]
@@ -153,11 +161,28 @@ def run_figures(name: str, result: TrackingResult, box=None) -> tuple[dict, np.n
     figures[f"{name}_excursion"] = float(excursion.max())
     figures[f"{name}_excursion_joint"] = JOINTS[int(np.argmax(excursion))].removeprefix("right_")
     if box is not None:
-        low, high = np.asarray(box.low)[: len(JOINTS)], np.asarray(box.high)[: len(JOINTS)]
-        outside = np.maximum(np.maximum(low - q[finite], q[finite] - high), 0.0)
-        figures[f"{name}_outside_x"] = float(outside.max())
-        figures[f"{name}_e0_min"] = float(q[finite, ELBOW_ROLL].min())
+        figures.update(box_figures(name, result, box, radius))
     return figures, excursion
+
+
+def first_time(times: np.ndarray, mask: np.ndarray) -> float:
+    """The first of ``times`` where ``mask`` holds (inf: nowhere)."""
+    return float(times[np.argmax(mask)]) if np.any(mask) else math.inf
+
+
+def box_figures(name: str, result: TrackingResult, box, radius: float) -> dict[str, float]:
+    """How far and when a run's joints left X, when its hand was ``radius`` (m) off, and
+    the elbow roll's least angle."""
+    finite = np.all(np.isfinite(result.y), axis=1)
+    times, q = result.times[finite], result.x[finite, : len(JOINTS)]
+    low, high = np.asarray(box.low)[: len(JOINTS)], np.asarray(box.high)[: len(JOINTS)]
+    outside = np.maximum(np.maximum(low - q, q - high), 0.0).max(axis=1)
+    return {
+        f"{name}_outside_x": float(outside.max()),
+        f"{name}_left_x_s": first_time(times, outside > 0),
+        f"{name}_lost_s": first_time(times, result.error_norms()[finite] > radius),
+        f"{name}_e0_min": float(q[:, ELBOW_ROLL].min()),
+    }
 
 
 def description_figures(base, smoke: bool) -> dict[str, float]:
@@ -189,20 +214,26 @@ def hold_figures(base, smoke: bool) -> dict[str, float]:
     return figures
 
 
-def learned_figures(base, kp: float, smoke: bool) -> dict[str, float]:
-    """Least squares (the family's defaults) at posture stiffness ``kp``, then the learned
-    and nominal laws' tracking on the true arm."""
-    overrides = [*SMOKE_TRAINING, f"tracking.duration={SMOKE_DURATION}"] if smoke else []
-    config = apply_overrides(base, overrides)
+def learned_figures(base, kp: float, rounds: int, rollouts: int, smoke: bool) -> dict:
+    """Least squares (the family's defaults, ``rounds`` of ``rollouts``) at posture
+    stiffness ``kp``, then the learned and nominal laws' tracking on the true arm."""
+    budget = [f"learner.rounds={rounds}", f"learner.rollouts_per_round={rollouts}"]
+    smoke_budget = [*SMOKE_TRAINING, f"tracking.duration={SMOKE_DURATION}"]
+    config = apply_overrides(base, smoke_budget if smoke else budget)
     problem = variant_problem(config, kp)
     start = time.perf_counter()
     learner = make_learner(config, problem)
     learner.learn()
-    figures = {f"kp{kp:g}_train_wall_s": time.perf_counter() - start}
-    for controller in ("learned", "nominal"):
+    run = f"kp{kp:g}_{rounds}x{rollouts}"
+    figures = {f"{run}_train_wall_s": time.perf_counter() - start}
+    radius = config.tracking.reference.radius
+    # The nominal law does not depend on the training: one run of it, at the first budget.
+    first = (rounds, rollouts) == LEARNED_BUDGETS[0]
+    for controller in ("learned", "nominal") if first else ("learned",):
         theta = learner.theta if controller == "learned" else None
         result = track(problem, controller, theta, config.tracking)
-        figures.update(run_figures(f"kp{kp:g}_{controller}", result, problem.state_box)[0])
+        name = f"{run}_{controller}"
+        figures.update(run_figures(name, result, problem.state_box, radius)[0])
     return figures
 
 
@@ -214,8 +245,9 @@ def measure(smoke: bool = False, seed: int = 0):
         figures = part(base, smoke)
         figures[f"{part.__name__.removesuffix('_figures')}_wall_s"] = time.perf_counter() - began
         yield figures
-    for kp in (10.0, 40.0):
-        yield learned_figures(base, kp, smoke)
+    for rounds, rollouts in LEARNED_BUDGETS:
+        for kp in (10.0, 40.0):
+            yield learned_figures(base, kp, rounds, rollouts, smoke)
 
 
 def main(argv=None) -> None:

@@ -60,7 +60,15 @@ SLOW = pytest.mark.slow
 
 @SLOW
 @pytest.mark.parametrize(
-    "script", ["double_pendulum.py", "rbf_width.py", "scale.py", "stand_in.py", "robot.py"]
+    "script",
+    [
+        "double_pendulum.py",
+        "rbf_width.py",
+        "scale.py",
+        "stand_in.py",
+        "robot.py",
+        "task_space_variants.py",
+    ],
 )
 def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
     out = _run([sys.executable, str(ROOT / "bench" / script), "--smoke"], cwd=tmp_path)
@@ -89,6 +97,13 @@ def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
             "sim_tracking_l2_learned",
             "robot_over_sim",
         } <= names
+    if script == "task_space_variants.py":
+        figures = dict(line.split(": ", 1) for line in lines)
+        for run in ("metric_euclidean_0.1ms", "posture_none_1ms", "hold_posture_kp10"):
+            assert float(figures[f"{run}_rms"]) > 0, run
+        assert {"kp10_learned_rms", "kp40_nominal_rms", "hold_none_kp40_w2_excursion"} <= set(
+            figures
+        )
     if script == "scale.py":
         names = {line.split(":")[0] for line in lines}
         assert {
