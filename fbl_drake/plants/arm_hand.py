@@ -45,8 +45,10 @@ class ArmHandFactory(ArmFactory):
         effects, rate_limit, joint_margin, joint_range: as :class:`ArmFactory`.
         posture_stiffness, posture_damping: the posture task's kp (1/s²) and kd (1/s).
             kp = 40: the learned correction is free in A's null space (the one-step loss
-            sees y only), and with kp = 10 it let the joints drift out of X along the
-            circle, until tracking diverged after 8.5 s (docs/task_space.md).
+            sees y only), and with kp = 10, on 2 rounds of 3,000 rollouts, it let the
+            joints drift out of X along the circle until the hand lost it at 8.65 s (on
+            the family's 3 x 5,000, kp = 10 tracked better: bench/task_space_variants.py,
+            docs/task_space.md).
         max_condition: cond A(x) above which the law floors A's singular values.
     """
 
