@@ -101,9 +101,12 @@ def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
         figures = dict(line.split(": ", 1) for line in lines)
         for run in ("metric_euclidean_0.1ms", "posture_none_1ms", "hold_posture_kp10"):
             assert float(figures[f"{run}_rms"]) > 0, run
-        assert {"kp10_learned_rms", "kp40_nominal_rms", "hold_none_kp40_w2_excursion"} <= set(
-            figures
-        )
+        assert {
+            "kp10_3x5000_learned_rms",
+            "kp40_3x5000_nominal_rms",
+            "kp10_2x3000_learned_lost_s",
+            "hold_none_kp40_w2_excursion",
+        } <= set(figures)
     if script == "scale.py":
         names = {line.split(":")[0] for line in lines}
         assert {
