@@ -34,7 +34,7 @@ joint angle went outside X (rad; 0: it stayed inside), ``<run>_left_x_s``, when 
 did, ``<run>_lost_s``, when the hand was first farther from its desired position than the
 circle's radius (s; ``inf``: never), and ``<run>_e0_min``, the elbow roll's least angle.
 
-``--smoke``: every run 0.1 s, training 1 round of 100 rollouts (a minute). Seeded
+``--smoke``: every run 0.1 s, training 1 round of 100 rollouts (about 10 s). Seeded
 (``--seed``): the same numbers on every run.
 
     python bench/task_space_variants.py [--smoke] [--seed N]
@@ -252,7 +252,7 @@ def measure(smoke: bool = False, seed: int = 0):
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--smoke", action="store_true", help="a tiny budget (about a minute)")
+    parser.add_argument("--smoke", action="store_true", help="a tiny budget (about 10 s)")
     parser.add_argument("--seed", type=int, default=0, help="the experiment's seed (default 0)")
     args = parser.parse_args(argv)
     start = time.perf_counter()
