@@ -9,10 +9,6 @@ import numpy as np
 from pydrake.systems.framework import Context, System
 
 from fbl_drake import checks
-from fbl_drake.linearization.derived_linearization import (
-    DerivedLinearization,
-    derive_linearization,
-)
 from fbl_drake.plant_interface import CheckContextParameters, ContextParameterNames
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox
 
@@ -99,7 +95,7 @@ class ContextParameterFactory(PlantFactory):
             output_map = _state_indices(output_map, len(state_box.low))
         self._output_map, self._state_box = output_map, state_box
         if relative_degree is None:
-            self.relative_degree = self._derive_true().relative_degree
+            self.relative_degree = self.derived_linearization(self._true).relative_degree
         else:
             self.relative_degree = tuple(int(g) for g in relative_degree)
         self._state_names = None if state_names is None else tuple(state_names)
@@ -115,17 +111,6 @@ class ContextParameterFactory(PlantFactory):
                     f"{key!r} is not a PlantFactory attribute; expected one of {sorted(ATTRIBUTES)}"
                 )
             setattr(self, key, value)
-
-    def _derive_true(self) -> DerivedLinearization:
-        """The true plant's linearization, derived (and cached) without a declared relative
-        degree to check."""
-        plant = self._new_system()
-        samples = self._state_box.sample(np.random.default_rng(0), 256)
-        linearization = derive_linearization(
-            plant, self.output_map, samples, parameters=self.plant_parameters(self._true)
-        )
-        self.__dict__.setdefault("_linearizations", {})[self._true] = linearization
-        return linearization
 
     def _new_system(self) -> System:
         if isinstance(self._system, System):

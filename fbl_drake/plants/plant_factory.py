@@ -165,6 +165,18 @@ class PlantFactory(abc.ABC):
         Raises:
             ValueError: if the derived relative degree differs from ``relative_degree``.
         """
+        linearization = self.derived_linearization(params)
+        if linearization.relative_degree != tuple(self.relative_degree):
+            raise ValueError(
+                f"{self.name}: derived relative degree {linearization.relative_degree} "
+                f"differs from the declared {tuple(self.relative_degree)}"
+            )
+        return linearization
+
+    def derived_linearization(self, params: Any) -> DerivedLinearization:
+        """:meth:`linearization` without the check against ``relative_degree`` (a family
+        that derives its relative degree reads it here). Derived once, on samples of X;
+        a model whose parameters stayed symbols is rebound for other ``params``."""
         cache = self.__dict__.setdefault("_linearizations", {})
         if params not in cache:
             plant = self.make_plant(params)
@@ -174,15 +186,11 @@ class PlantFactory(abc.ABC):
             if derived is not None and derived.parameter_names:
                 # Parameters are symbols of the first derivation: rebind, don't rederive.
                 cache[params] = derived.with_parameters(values)
-                return cache[params]
-            samples = self.default_state_box().sample(np.random.default_rng(0), 256)
-            linearization = derive_linearization(plant, self.output_map, samples, parameters=values)
-            if linearization.relative_degree != tuple(self.relative_degree):
-                raise ValueError(
-                    f"{self.name}: derived relative degree {linearization.relative_degree} "
-                    f"differs from the declared {tuple(self.relative_degree)}"
+            else:
+                samples = self.default_state_box().sample(np.random.default_rng(0), 256)
+                cache[params] = derive_linearization(
+                    plant, self.output_map, samples, parameters=values
                 )
-            cache[params] = linearization
         return cache[params]
 
     def make_controller(self, params: Any) -> LinearizingController:
