@@ -15,7 +15,6 @@ from fbl_drake.analysis.persistency_of_excitation import (
 )
 from fbl_drake.analysis.visited_transitions import VisitedTransitions
 from fbl_drake.bases.linear_correction import LinearCorrection
-from fbl_drake.bases.make_parameterization import make_parameterization
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
 from fbl_drake.experiments.config import (
     LEARNERS,
@@ -42,7 +41,7 @@ from fbl_drake.experiments.figures import (
 from fbl_drake.experiments.json_files import dumps_strict
 from fbl_drake.learning.learner import Callback, Learner
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker
-from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.learning.problem import LinearizationProblem, make_correction
 from fbl_drake.learning.rollout_worker import RolloutWorker
 from fbl_drake.plants import PlantFactory
 from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
@@ -70,19 +69,8 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
     """The plant family, nominal model and seeded basis of ``config``."""
     config.validate()
     factory = build_factory(config)
-    rng = np.random.default_rng([config.seed, 1])  # the basis's own stream of the seed
     box = factory.default_state_box()
-    samples = box.sample(rng, config.basis.num_state_samples)
-    parameterization = make_parameterization(
-        config.basis,
-        samples,
-        factory.angle_indices,
-        factory.num_inputs,
-        rng,
-        feature_indices=factory.feature_indices,
-        input_scale=factory.input_scale,
-        num_outputs=factory.num_outputs,
-    )
+    parameterization = make_correction(factory, config.basis, box, config.seed)
     return LinearizationProblem(
         factory,
         config.nominal_scale,

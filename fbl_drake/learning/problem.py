@@ -185,8 +185,9 @@ def make_correction(
         basis,
         box.sample(rng, basis.num_state_samples),
         factory.angle_indices,
-        factory.num_outputs,
+        factory.num_inputs,
         rng,
         feature_indices=factory.feature_indices,
         input_scale=factory.input_scale,
+        num_outputs=factory.num_outputs,
     )
