@@ -22,7 +22,7 @@ from fbl_drake.experiments.config import (
 from fbl_drake.learning.divergence_stop import LearningDiverged
 from fbl_drake.robot.robot_config import DEFAULT_LCM_URL
 from fbl_drake.robot.robot_link import RobotLost
-from fbl_drake.robot.robot_rollout_worker import RobotSafetyStop
+from fbl_drake.robot.safe_commands import RobotSafetyStop
 
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:

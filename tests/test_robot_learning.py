@@ -171,11 +171,13 @@ def test_malformed_statuses_are_refused_named_and_counted(tmp_path):
         finally:
             learner.kill()
     assert code == 0, err
-    assert "refused a status message: status num_joints is 6, expected 7" in err
-    assert "status joint_position_measured[0] is nan, expected finite" in err
-    assert "status time 0.000001 s is not after the last one" in err
+    assert "refused a status message (size): status num_joints is 6, expected 7" in err
+    assert "(non-finite): status joint_position_measured[0] is nan, expected finite" in err
+    assert "(stale): status time 0.000001 s is not after the last accepted one" in err
     metrics = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
     assert metrics["refused_messages"] == 3 and metrics["transitions"] == 200
+    assert metrics["refused_size"] == metrics["refused_non_finite"] == 1
+    assert metrics["refused_stale"] == 1
 
 
 @pytest.mark.parametrize(

@@ -143,7 +143,7 @@ def test_iiwa_adapter_decodes_and_encodes_torque_only():
 def test_link_refuses_and_counts_bad_statuses_and_times_its_commands(tmp_path):
     url = _url()
     messages = []
-    config = RobotConfig(lcm_url=url, status_wait_s=0.1, status_timeout_s=0.4)
+    config = RobotConfig(lcm_url=url, status_wait_s=0.1, status_timeout_s=0.4, clock_resync=2)
     link = RobotLink(IiwaTorqueAdapter(), config, lcm_log=tmp_path / "lcm.log", log=messages.append)
     robot = lcm.LCM(url)
     commands = []
@@ -153,14 +153,21 @@ def test_link_refuses_and_counts_bad_statuses_and_times_its_commands(tmp_path):
         robot.publish("IIWA_STATUS", data)
     status, arrived = link.wait_until(0.05)
     assert status.time == pytest.approx(0.05)
-    assert dict(link.refusals) == {"size": 1, "non-finite": 1, "stale": 1}
-    assert link.statuses == 4 and len(messages) == 3
-    assert "status time 0.005000 s is not after the last one" in messages[2]
+    # The first status is believed once a second agrees with it (clock_resync 2).
+    assert {kind: n for kind, n in link.refusals.items() if n} == {
+        "size": 1,
+        "non-finite": 1,
+        "stale": 1,
+    }
+    assert link.statuses == 3 and len(messages) == 3
+    assert "(stale): status time 0.005000 s is not after the last accepted one" in messages[2]
     link.send(status, arrived, np.ones(7))
     robot.handle_timeout(1000)
     assert lcmt_iiwa_command.decode(commands[0]).utime == 50000
     stats = link.statistics()
     assert stats["commands"] == 1 and stats["refused_messages"] == 3
+    assert stats["refused_size"] == stats["refused_stale"] == stats["refused_non_finite"] == 1
+    assert stats["refused_undecodable"] == stats["refused_time_jump"] == 0
     assert 0 < stats["latency_median_ms"] < 1000
     with pytest.raises(RobotLost, match=r"no status from the robot on IIWA_STATUS at udpm"):
         link.wait_until(1.0)
@@ -198,8 +205,8 @@ def test_the_robot_worker_bounds_the_correction_it_sends():
     correction = worker.law.CalcCorrection(worker._law_context)
     nominal = problem.make_controller("nominal").CalcControl(x, v)
     np.testing.assert_allclose(u_hat - correction, nominal, atol=1e-9)
-    bounded = worker._bounded(u_hat)
+    bounded = worker.safety.bounded(worker.law, worker._law_context, u_hat)
     bound = 2.0 * problem.input_scale
     np.testing.assert_allclose(bounded - nominal, np.clip(correction, -bound, bound), atol=1e-9)
-    assert np.abs(correction).max() > bound.max() and worker.correction_clipped == 1
+    assert np.abs(correction).max() > bound.max() and worker.safety.correction_clipped == 1
     worker.close()

@@ -72,6 +72,7 @@ class ArmFactory(PlantFactory):
         self._rate_limit = float(rate_limit)
         model = MakeArmModel()
         self.position_limits = (model.GetPositionLowerLimits(), model.GetPositionUpperLimits())
+        self.velocity_limits = model.GetVelocityUpperLimits()
         self._lower = model.GetPositionLowerLimits() + joint_margin
         self._upper = model.GetPositionUpperLimits() - joint_margin
         if np.any(self._lower >= self._upper):

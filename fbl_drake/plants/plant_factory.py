@@ -95,6 +95,10 @@ class PlantFactory(abc.ABC):
     #: state (None: none); a robot's safety stop keeps clear of them
     #: (``robot.safety_margin``).
     position_limits: tuple[np.ndarray, np.ndarray] | None = None
+    #: The joints' velocity limits (rad/s, one per joint of :attr:`position_limits`; None:
+    #: none): a robot's statuses beyond a multiple of them are refused, and its safety
+    #: filter keeps the joints within them.
+    velocity_limits: np.ndarray | None = None
     #: Indices of the states that xi leaves free: the coordinates of the zero dynamics of
     #: an underactuated family (fewer outputs than degrees of freedom), which the
     #: linearizing law does not control (empty: xi determines the state).

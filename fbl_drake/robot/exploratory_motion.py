@@ -103,6 +103,12 @@ class ExploratoryMotion:
                 return
         self._start_segment(t, np.asarray(y, float), self.centre)
 
+    def restart(self) -> None:
+        """Forget the segment and the integral (the robot's clock was re-synchronised): the
+        next call starts a new segment from where the outputs are."""
+        self._segment = None
+        self._integral[:] = 0.0
+
     def desired(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """y_d, y_d', y_d'' at robot time ``t`` (a first call, or a call after the segment
         ended, starts a new segment from ``y`` or from the old target)."""

@@ -28,7 +28,26 @@ class RobotConfig:
             waiting (s, > 0).
         status_timeout_s: wall time without a status after which the learner stops, with
             what it collected kept (s, > ``status_wait_s``).
-        safety_margin: a joint this close to its limit stops the run (rad, >= 0).
+        safety_margin: the safety filter keeps every joint this far inside its limits,
+            braking included (rad, >= 0); a joint it cannot keep there stops the run.
+        brake_share: the share of each joint's effort limit (beyond what holds it against
+            the nominal model's drift) the safety filter counts on for braking ((0, 1]).
+        position_tolerance: a status whose joint is beyond its limits by more than this is
+            refused (rad, >= 0).
+        rate_factor: a status whose joint rate exceeds this multiple of the description's
+            velocity limit is refused (> 0).
+        clock_window: how far ahead of the last accepted status a status may be (robot
+            time, s, > 0; 20 status periods), besides ``max_clock_rate`` times the wall
+            time since the last one could have arrived.
+        max_clock_rate: robot seconds per wall second the robot's clock may advance
+            between statuses (> 0; a real robot runs at 1, the stand-in up to about 10).
+        clock_resync: statuses in a row that agree with each other and not with the clock
+            re-synchronise it (a driver that restarted; >= 2); also how many the learner
+            waits for before it believes the robot's clock at all.
+        return_timeout_s: robot time the nominal law has to bring the arm back into X
+            before a batch (s, > 0); a run that cannot stops safely.
+        settle_tolerance: ``control`` scores a run only if settling ended this close to the
+            start state (the largest joint error, rad, > 0).
         max_correction: the learned correction's bound per input, in units of the family's
             input scale (for the arm: rad/s² of joint acceleration, > 0; inf: no bound).
         fallback_margin: a joint this far outside X's range switches the rest of the batch
@@ -51,6 +70,14 @@ class RobotConfig:
     status_wait_s: float = 1.0
     status_timeout_s: float = 10.0
     safety_margin: float = 0.05
+    brake_share: float = 0.5
+    position_tolerance: float = 0.1
+    rate_factor: float = 2.0
+    clock_window: float = 0.1
+    max_clock_rate: float = 20.0
+    clock_resync: int = 5
+    return_timeout_s: float = 30.0
+    settle_tolerance: float = 0.1
     fallback_margin: float = 0.25
     max_correction: float = 30.0
     target_period: float = 2.0
@@ -69,7 +96,11 @@ class RobotConfig:
             value = getattr(self, name)
             if not (isinstance(value, str) and value):
                 raise ValueError(f"robot.{name} must be a non-empty channel name, got {value!r}")
-        for name in ("status_wait_s", "status_timeout_s", "target_period", "motion_gain"):
+        for name in (
+            "status_wait_s", "status_timeout_s", "target_period", "motion_gain",
+            "rate_factor", "clock_window", "max_clock_rate", "return_timeout_s",
+            "settle_tolerance",
+        ):  # fmt: skip
             checks.positive(f"robot.{name}", getattr(self, name))
         if not self.status_timeout_s > self.status_wait_s:
             raise ValueError(
@@ -78,6 +109,11 @@ class RobotConfig:
             )
         checks.non_negative("robot.safety_margin", self.safety_margin, "rad")
         checks.non_negative("robot.motion_integral", self.motion_integral)
+        checks.non_negative("robot.position_tolerance", self.position_tolerance, "rad")
+        checks.integer("robot.clock_resync", self.clock_resync, minimum=2)
+        brake = checks.positive("robot.brake_share", self.brake_share)
+        if brake > 1:
+            raise ValueError(f"robot.brake_share must be in (0, 1], got {self.brake_share!r}")
         checks.non_negative("robot.fallback_margin", self.fallback_margin, "rad")
         checks.greater_than(
             "robot.max_correction", self.max_correction, 0, "input scale, inf: none"

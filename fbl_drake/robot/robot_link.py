@@ -14,14 +14,19 @@ from pathlib import Path
 
 import lcm
 import numpy as np
+from tqdm import tqdm
 
-from fbl_drake.robot.robot_adapter import MessageRefused, RobotAdapter, RobotStatus
+from fbl_drake.robot.robot_adapter import RobotAdapter, RobotStatus
+from fbl_drake.robot.robot_clock import TIME_TOLERANCE
 from fbl_drake.robot.robot_config import RobotConfig
+from fbl_drake.robot.status_guard import REFUSAL_KINDS, RobotLimits, StatusGuard
 
-#: Status times closer than this are the same instant (s; utime is in microseconds).
-TIME_TOLERANCE = 1e-6
+__all__ = ["DRIVER_COUNTS", "TIME_TOLERANCE", "RobotLink", "RobotLost", "next_log_path"]
+
 #: Messages a subscription holds until handled (200 Hz statuses: 5 s of them).
 QUEUE_CAPACITY = 1000
+#: The driver's counters (on ``robot.driver_channel``) reported as this run's differences.
+DRIVER_COUNTS = ("refused_commands", "late_commands", "watchdog_holds", "limit_stops")
 
 
 class RobotLost(RuntimeError):
@@ -29,16 +34,20 @@ class RobotLost(RuntimeError):
 
 
 def _stderr(message: str) -> None:
-    print(message, file=sys.stderr, flush=True)
+    """A line on stderr, above any progress bar (tqdm's ``write``)."""
+    tqdm.write(message, file=sys.stderr)
+    sys.stderr.flush()
 
 
 class RobotLink:
     """Statuses from the robot and commands to it, over one LCM bus.
 
-    Statuses are decoded by the adapter as they arrive; a malformed one, or one whose time
-    does not move forward (stale or repeated), is refused, counted by reason
-    (:attr:`refusals`) and named on stderr (the first ten of each reason, then every
-    hundredth). :meth:`wait_until` returns the first status at or after a robot time; a
+    Statuses are read as they arrive by a :class:`StatusGuard`, which decodes them with
+    the adapter and checks every field against the robot's description (``limits``) and
+    its clock; what it refuses is counted by kind (:attr:`refusals`) and named on stderr
+    (the first ten of each kind, then every hundredth), and no exception from a message
+    reaches the caller. :meth:`wait_until` returns the first status at or after a robot
+    time (or the first after the clock re-synchronised, :attr:`resyncs`); a
     command answers a status (:meth:`send`), and the wall time from that status's arrival
     to the command's publication is recorded (:attr:`latencies_s`). A command counts as
     missed when a newer status had already arrived by the time it went out (the robot
@@ -49,7 +58,9 @@ class RobotLink:
         config: the bus, channels and timeouts (``robot.*``).
         lcm_log: a file to write every message of the status, command and driver channels
             to, in LCM's log format (``lcm-logplayer`` replays it); None: no log.
-        log: where waiting and refusal messages go (stderr by default).
+        log: where waiting and refusal messages go (stderr, above any progress bar).
+        limits: the robot's description (what a plausible status holds; default: no
+            limits, sizes, finiteness and time alone checked).
     """
 
     def __init__(
@@ -58,8 +69,10 @@ class RobotLink:
         config: RobotConfig,
         lcm_log: str | os.PathLike | None = None,
         log: Callable[[str], None] = _stderr,
+        limits: RobotLimits | None = None,
     ):
         self.adapter, self.config, self._log = adapter, config.validate(), log
+        self.guard = StatusGuard(adapter, limits or RobotLimits(), self.config, log)
         # The lcm package's bus, not pydrake's DrakeLcm: a DrakeLcm subscription keeps only
         # the latest message (Drake's default queue capacity of 1, not settable from
         # Python), so a burst would be dropped uncounted; this one queues them.
@@ -72,11 +85,11 @@ class RobotLink:
             self._events: queue.SimpleQueue = queue.SimpleQueue()
             self._writer = threading.Thread(target=self._write_events, daemon=True)
             self._writer.start()
-        self._pending: deque[tuple[RobotStatus, float]] = deque()
-        self._last_time = -np.inf
+        self._pending: deque[tuple[RobotStatus, float, bool]] = deque()
+        self._polled = time.perf_counter()
         self.latest: RobotStatus | None = None
         self.driver_state: dict[str, float] = {}
-        self.refusals: Counter[str] = Counter()
+        self._driver_start: dict[str, float] | None = None
         self.statuses = self.commands = self.missed_commands = 0
         self.latencies_s: list[float] = []
         for channel, handler in (
@@ -86,9 +99,19 @@ class RobotLink:
             self.lcm.subscribe(channel, handler).set_queue_capacity(QUEUE_CAPACITY)
 
     @property
+    def refusals(self) -> Counter[str]:
+        """Status messages refused so far, by kind (:data:`REFUSAL_KINDS`)."""
+        return self.guard.refusals
+
+    @property
     def refused(self) -> int:
         """Status messages refused so far."""
-        return sum(self.refusals.values())
+        return self.guard.refused
+
+    @property
+    def resyncs(self) -> int:
+        """Times the robot's clock was re-synchronised (a driver that restarted)."""
+        return self.guard.clock.resyncs
 
     def _record(self, channel: str, data: bytes) -> None:
         if self._event_log is not None:
@@ -101,30 +124,12 @@ class RobotLink:
     def _on_status(self, channel: str, data: bytes) -> None:
         arrived = time.perf_counter()
         self._record(self.config.status_channel, data)
-        try:
-            status = self.adapter.decode_status(data)
-            if status.time <= self._last_time + TIME_TOLERANCE:
-                raise MessageRefused(
-                    f"status time {status.time:.6f} s is not after the last one "
-                    f"({self._last_time:.6f} s): stale or repeated",
-                    "stale",
-                )
-        except MessageRefused as error:
-            self._refuse(str(error), error.kind)
+        status, resynced = self.guard.admit(data, arrived, self._polled)
+        if status is None:
             return
-        except ValueError as error:  # not a message of the adapter's type at all
-            self._refuse(f"undecodable status: {error}", "undecodable")
-            return
-        self._last_time = status.time
         self.statuses += 1
         self.latest = status
-        self._pending.append((status, arrived))
-
-    def _refuse(self, reason: str, kind: str) -> None:
-        self.refusals[kind] += 1
-        count = self.refusals[kind]
-        if count <= 10 or count % 100 == 0:
-            self._log(f"refused a status message: {reason} ({self.refused} refused so far)")
+        self._pending.append((status, arrived, resynced))
 
     def _on_driver_state(self, channel: str, data: bytes) -> None:
         from drake import lcmt_drake_signal
@@ -132,19 +137,32 @@ class RobotLink:
         self._record(self.config.driver_channel, data)
         try:
             message = lcmt_drake_signal.decode(data)
-        except (ValueError, OSError):
+            state = {str(c): float(v) for c, v in zip(message.coord, message.val, strict=True)}
+        except Exception:  # the driver's report is informative only: a bad one is skipped
             return
-        self.driver_state = dict(zip(message.coord, message.val, strict=False))
+        if not all(np.isfinite(value) for value in state.values()):
+            return
+        if self._driver_start is None:
+            self._driver_start = state
+        self.driver_state = state
 
     def poll(self, timeout_s: float = 0.0) -> None:
         """Handle what has arrived, waiting up to ``timeout_s`` for the first message."""
         self.lcm.handle_timeout(int(max(timeout_s, 0.0) * 1000))
         while self.lcm.handle_timeout(0) > 0:
             pass
+        self._polled = time.perf_counter()
+
+    def drain(self) -> None:
+        """Handle what has queued up (while the learner was busy) and drop it: the next
+        :meth:`wait_until` returns a status that arrives from now on."""
+        self.poll(0.0)
+        self._pending.clear()
 
     def wait_until(self, robot_time: float) -> tuple[RobotStatus, float]:
         """The first status at or after ``robot_time`` (s) and its arrival (wall, s);
-        earlier statuses are passed over.
+        earlier statuses are passed over, unless the clock re-synchronised on one (then
+        that one is returned: compare :attr:`resyncs` before and after).
 
         Raises:
             RobotLost: no status for ``robot.status_timeout_s`` of wall time (the robot
@@ -153,8 +171,8 @@ class RobotLink:
         silent_since, warned = time.perf_counter(), False
         while True:
             while self._pending:
-                status, arrived = self._pending.popleft()
-                if status.time >= robot_time - TIME_TOLERANCE:
+                status, arrived, resynced = self._pending.popleft()
+                if resynced or status.time >= robot_time - TIME_TOLERANCE:
                     return status, arrived
             self.poll(0.05)
             if self._pending:
@@ -186,25 +204,34 @@ class RobotLink:
         self.commands += 1
         self._record(self.config.command_channel, data)
 
+    def driver_counts(self) -> dict[str, float]:
+        """What the robot's driver counted (on ``robot.driver_channel``) since this link
+        first heard it: its lifetime counters minus their values then (``DRIVER_COUNTS``;
+        empty if the driver reports nothing)."""
+        start, now = self._driver_start or {}, self.driver_state
+        return {name: now[name] - start.get(name, 0.0) for name in DRIVER_COUNTS if name in now}
+
     def statistics(self) -> dict[str, float]:
-        """Counts, the status-to-command latency (median, 99th percentile, ms) and what the
-        driver last reported on ``robot.driver_channel`` (``robot_refused_commands``,
+        """Counts (refusals by kind: ``refused_<kind>``), the status-to-command latency
+        (median, 99th percentile, ms), clock re-synchronisations, and what the driver
+        counted during this link's life (``robot_refused_commands``,
         ``robot_late_commands``, ``robot_watchdog_holds``, ``robot_limit_stops``)."""
         latency = np.asarray(self.latencies_s) * 1e3
+        refusals = self.refusals
         return {
             "statuses": self.statuses,
             "commands": self.commands,
             "missed_commands": self.missed_commands,
             "refused_messages": self.refused,
+            **{
+                f"refused_{kind.replace('-', '_')}": refusals[kind]
+                for kind in dict.fromkeys([*REFUSAL_KINDS, *refusals])
+            },
+            "clock_resyncs": self.resyncs,
             "latency_median_ms": float(np.median(latency)) if latency.size else float("nan"),
             "latency_p99_ms": float(np.percentile(latency, 99)) if latency.size else float("nan"),
             "latency_max_ms": float(latency.max()) if latency.size else float("nan"),
-            # What the robot's driver last reported of its side (the stand-in's channel).
-            **{
-                f"robot_{name}": self.driver_state[name]
-                for name in ("refused_commands", "late_commands", "watchdog_holds", "limit_stops")
-                if name in self.driver_state
-            },
+            **{f"robot_{name}": value for name, value in self.driver_counts().items()},
         }
 
     def close(self) -> None:

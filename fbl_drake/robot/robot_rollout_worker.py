@@ -19,14 +19,14 @@ from fbl_drake.robot.iiwa_adapter import IiwaTorqueAdapter
 from fbl_drake.robot.robot_adapter import RobotAdapter, RobotStatus
 from fbl_drake.robot.robot_config import RobotConfig
 from fbl_drake.robot.robot_link import RobotLink, _stderr, next_log_path
+from fbl_drake.robot.safe_commands import RobotSafetyStop, SafeCommands
+from fbl_drake.robot.status_guard import RobotLimits
 from fbl_drake.robot.transition_log import TransitionLog, batch_key
+
+__all__ = ["RobotRolloutWorker", "RobotSafetyStop"]
 
 #: Two statuses this far from dt apart still make one step (s): utime is in microseconds.
 STEP_TOLERANCE = 2e-6
-
-
-class RobotSafetyStop(RuntimeError):
-    """A joint came within ``robot.safety_margin`` of its limit: collection stopped."""
 
 
 class RobotRolloutWorker(RolloutWorker):
@@ -49,18 +49,25 @@ class RobotRolloutWorker(RolloutWorker):
     after the rows already logged. With ``robot.log_lcm`` every message goes to
     ``lcm.log`` beside it.
 
-    Safety: the correction is clipped to ``robot.max_correction`` times the family's
-    input scale (a change of joint acceleration of that many rad/s² at most: a wild fit
-    cannot fling the light wrist; counted, ``correction_clipped``, and logged as sent); a
-    state outside X's joint range sends the motion back to X's centre (counted,
-    ``outside_x``); one further out than ``robot.fallback_margin`` (a learned law that
-    does not hold the arm: a fit extrapolating from too few transitions) switches the rest
-    of the batch to the nominal law (counted, ``fallback_steps``; those steps log the
-    nominal's u_hat, which least squares learns from as from any other, while a policy
-    gradient sees a behaviour that was not its own); a joint within ``robot.safety_margin`` of its limit stops collection
-    (:class:`RobotSafetyStop`, naming the joint; the robot's driver then holds the arm on
-    its watchdog). Commands are clipped to the family's effort limits before they are sent
-    (the logged u_k is the law's, as in simulation, where the plant clips).
+    Safety: every command goes through :class:`SafeCommands`: the correction is clipped
+    to ``robot.max_correction`` times the family's input scale (a change of joint
+    acceleration of that many rad/s² at most: a wild fit cannot fling the light wrist;
+    counted, ``correction_clipped``); then the :class:`SafetyFilter` replaces a command
+    that would take a joint past its limit minus ``robot.safety_margin`` (braking
+    included) or past its velocity limit by the nearest safe one (counted,
+    ``filtered_commands``; the step logs the command sent, so least squares learns from
+    what the arm received, while a policy gradient sees a behaviour that was not its
+    own); when the filter finds none, it brakes and collection stops
+    (:class:`RobotSafetyStop`, naming the joint and where it is against its limit; the
+    robot's driver then holds the arm on its watchdog). Commands are clipped to the
+    family's effort limits when sent (the logged u_k is unclipped, as in simulation, where
+    the plant clips). Before each batch, the nominal law brings the arm back into X's
+    joint range if it is outside (after a safety stop, or a run that ended outside; said
+    on the log with the robot time it took; not recorded). A state outside X's joint range
+    sends the motion back to X's centre (counted, ``outside_x``); one further out than
+    ``robot.fallback_margin`` (a learned law that does not hold the arm: a fit
+    extrapolating from too few transitions) switches the rest of the batch to the nominal
+    law (counted, ``fallback_steps``).
 
     Args:
         problem: the learning problem (its nominal model, correction, reference model, X).
@@ -103,10 +110,13 @@ class RobotRolloutWorker(RolloutWorker):
             gain=config.motion_gain,
             integral=config.motion_integral,
         )
+        self.safety = SafeCommands(problem, self.config)
         self._link: RobotLink | None = None
         self._transitions: TransitionLog | None = None
-        self.outside_x = self.fallback_steps = self.correction_clipped = 0
+        self.outside_x = self.fallback_steps = 0
         self.resumed_transitions = 0
+        self.return_time_s = 0.0
+        self._resyncs = 0
 
     # Connection ------------------------------------------------------------------------
     @property
@@ -117,7 +127,9 @@ class RobotRolloutWorker(RolloutWorker):
             if self.config.log_lcm and self._transitions_dir is not None:
                 self._transitions_dir.parent.mkdir(parents=True, exist_ok=True)
                 lcm_log = next_log_path(self._transitions_dir.parent)
-            self._link = RobotLink(self.adapter, self.config, lcm_log, self._log)
+            self._link = RobotLink(
+                self.adapter, self.config, lcm_log, self._log, RobotLimits.of(self.problem.factory)
+            )
         return self._link
 
     def _log_of(self) -> TransitionLog | None:
@@ -132,13 +144,16 @@ class RobotRolloutWorker(RolloutWorker):
         return self._transitions
 
     def statistics(self) -> dict[str, float]:
-        """The link's counts and latencies, and states found outside X."""
+        """The link's counts and latencies (refusals by kind, the driver's counts of this
+        run), the safety layer's counts, states found outside X and the robot time spent
+        bringing the arm back into X."""
         stats = self.link.statistics() if self._link is not None else {}
         return {
             **stats,
+            **self.safety.statistics(),
             "outside_x": self.outside_x,
             "fallback_steps": self.fallback_steps,
-            "correction_clipped": self.correction_clipped,
+            "return_to_x_s": self.return_time_s,
         }
 
     def close(self) -> None:
@@ -175,54 +190,92 @@ class RobotRolloutWorker(RolloutWorker):
         log = self._log_of()
         number = None if log is None else log.batch_number(batch_key(theta, requests.v, requests.w))
         first = 0 if number is None else self._restore(log, number, batch)
-        status, arrived = self._next_status()
+        status, arrived = self._return_to_x()
         pending = None  # the step whose end status came: recorded once the next command is out
         for r in range(first, R):
             batch.x[r, 0] = status.x
             for k in range(N):
-                sent = self._command(status, arrived, requests.v[r, k], requests.w[r, k])
+                sent, stop = self._command(status, arrived, requests.v[r, k], requests.w[r, k])
                 if pending is not None:
                     self._record(batch, number, *pending)
-                end, arrived = self.link.wait_until(status.time + p.reference.dt - STEP_TOLERANCE)
+                if stop is not None:
+                    raise RobotSafetyStop(f"{stop}; the transitions so far are logged")
+                end, arrived = self._wait_step(status)
                 pending, status = (r, k, status, sent, end), end
         if pending is not None:
             self._record(batch, number, *pending)
         return score_diverged_steps(batch, p.divergence_penalty)
 
-    def _next_status(self) -> tuple[RobotStatus, float]:
-        """The first status to arrive from now on (a batch starts wherever the arm is)."""
+    def _wait_step(self, status: RobotStatus) -> tuple[RobotStatus, float]:
+        """The status dt after ``status`` (or the first after a re-synchronised clock:
+        the motion then starts again from where the arm is)."""
+        end, arrived = self.link.wait_until(
+            status.time + self.problem.reference.dt - STEP_TOLERANCE
+        )
+        if self.link.resyncs != self._resyncs:
+            self._resyncs = self.link.resyncs
+            self.motion.restart()
+        return end, arrived
+
+    def _return_to_x(self) -> tuple[RobotStatus, float]:
+        """The first status to arrive from now on, with the arm inside X's joint range:
+        if it is outside, the nominal law (through the safety layer) follows the motion
+        back to X's centre first (not recorded; the robot time it took is said and added
+        to ``return_to_x_s``).
+
+        Raises:
+            RobotSafetyStop: if that takes longer than ``robot.return_timeout_s``.
+        """
         link = self.link
-        link.poll(0.0)
-        after = -np.inf if link.latest is None else link.latest.time + STEP_TOLERANCE
-        return link.wait_until(after)
+        link.drain()
+        status, arrived = link.wait_until(-np.inf)
+        start = status.time
+        while not self._inside_x(status.x):
+            if status.time - start > self.config.return_timeout_s:
+                raise RobotSafetyStop(
+                    f"the nominal law did not bring the arm back into X within "
+                    f"robot.return_timeout_s {self.config.return_timeout_s:g} s (state "
+                    f"{np.round(status.x, 3).tolist()})"
+                )
+            q = status.x[: self.problem.num_inputs]
+            self.motion.recentre(status.time, q)
+            v = self.motion.virtual_input(status.time, self.problem.xi(status.x))
+            u = self._nominal.CalcInput(self._nominal_context, status.x, v)
+            _, u_send, stop = self.safety.command(status.time, status.x, u)
+            link.send(status, arrived, u_send)
+            if stop is not None:
+                raise RobotSafetyStop(f"{stop} (bringing the arm back into X)")
+            status, arrived = self._wait_step(status)
+        if status.time > start:
+            self.return_time_s += status.time - start
+            self._log(
+                f"brought the arm back into X with the nominal law in "
+                f"{status.time - start:.2f} s of robot time"
+            )
+        return status, arrived
+
+    def _inside_x(self, x: np.ndarray) -> bool:
+        m, (low, high) = self.problem.num_inputs, self._box
+        q = x[:m]
+        return bool(np.all(q >= low[:m]) and np.all(q <= high[:m]))
 
     def _command(self, status: RobotStatus, arrived: float, v_request, w) -> tuple:
         """Answer ``status`` at once: v = the motion's + ``v_request``, u = u_hat + ``w``
-        (sent clipped to the effort limits); returns (xi, v, u_hat, u)."""
+        through the safety layer; returns ((xi, v, u_hat, u as logged), None or the reason
+        to stop safely)."""
         p, x = self.problem, status.x
-        self._check_safety(status)
+        self._check_x(status)
         xi = p.xi(x)
         v = self.motion.virtual_input(status.time, xi) + v_request
         if self._fallback:
             self.fallback_steps += 1
             u_hat = self._nominal.CalcInput(self._nominal_context, x, v)
         else:
-            u_hat = self._bounded(self.law.CalcInput(self._law_context, x, v))
-        u = u_hat + w
-        limits = p.factory.effort_limits
-        self.link.send(status, arrived, u if limits is None else np.clip(u, -limits, limits))
-        return xi, v, u_hat, u
-
-    def _bounded(self, u_hat: np.ndarray) -> np.ndarray:
-        """u_hat with its correction clipped to ``robot.max_correction`` x the input scale
-        (counted in ``correction_clipped``)."""
-        correction = self.law.CalcCorrection(self._law_context)
-        bound = self.config.max_correction * self.problem.input_scale
-        clipped = np.clip(correction, -bound, bound)
-        if np.any(clipped != correction):
-            self.correction_clipped += 1
-            return u_hat - correction + clipped
-        return u_hat
+            u_hat = self.law.CalcInput(self._law_context, x, v)
+            u_hat = self.safety.bounded(self.law, self._law_context, u_hat)
+        u, u_send, stop = self.safety.command(status.time, x, u_hat + w)
+        self.link.send(status, arrived, u_send)
+        return (xi, v, u_hat, u), stop
 
     def _record(self, batch, number, r, k, status, sent, end) -> None:
         """Step k of rollout r, from ``status`` to ``end``, into the batch and the log."""
@@ -259,8 +312,9 @@ class RobotRolloutWorker(RolloutWorker):
             self._log(f"resumed a batch: {done * N} transitions of it were already logged")
         return done
 
-    def _check_safety(self, status: RobotStatus) -> None:
-        """Recentre the motion outside X's joint box; stop near a joint limit."""
+    def _check_x(self, status: RobotStatus) -> None:
+        """Recentre the motion outside X's joint box; fall back to the nominal law further
+        out than ``robot.fallback_margin``."""
         x, (low, high) = status.x, self._box
         q_count = len(x) // 2
         q = x[:q_count]
@@ -276,17 +330,3 @@ class RobotRolloutWorker(RolloutWorker):
                     f"fallback: the arm left X by more than robot.fallback_margin {far:g} rad "
                     f"at t={status.time:.3f} s; the rest of this batch runs the nominal law"
                 )
-        limits = self.problem.factory.position_limits
-        if limits is None:
-            return
-        margin = self.config.safety_margin
-        near = (q < limits[0] + margin) | (q > limits[1] - margin)
-        if near.any():
-            j = int(np.argmax(near))
-            names = self.problem.factory.state_names() or ()
-            name = names[j] if j < len(names) else f"joint {j}"
-            raise RobotSafetyStop(
-                f"safety stop: {name} at {q[j]:.4f} rad is within robot.safety_margin "
-                f"{margin:g} rad of its limits [{limits[0][j]:.4f}, {limits[1][j]:.4f}]; the "
-                "robot's watchdog holds the arm, the transitions so far are logged"
-            )

@@ -1,0 +1,154 @@
+"""The one way a command leaves the library for a robot: the learned correction bounded,
+the safety filter, the effort limits; every intervention counted."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fbl_drake.diagrams.learned_law import LearnedLaw
+from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.robot.robot_config import RobotConfig
+from fbl_drake.systems.safety_filter import FilterVerdict, SafetyFilter
+
+#: Interventions kept (with the state and both commands) for the run's figure.
+KEPT_INTERVENTIONS = 2000
+
+
+class RobotSafetyStop(RuntimeError):
+    """No safe command was found (a joint past its braking curve), or the arm could not be
+    brought back into X: collection or control stopped, the robot's watchdog holds the
+    arm."""
+
+
+@dataclass(frozen=True)
+class Intervention:
+    """One command the filter replaced: robot time (s), the joint it acted on, the state,
+    the command before and after."""
+
+    time: float
+    joint: int
+    x: np.ndarray
+    u_before: np.ndarray
+    u_after: np.ndarray
+    unsafe: bool
+
+
+def joint_names(problem: LinearizationProblem) -> tuple[str, ...]:
+    """The joints' names (``joint 0``, ... where the family names no states)."""
+    names = tuple(problem.factory.state_names() or ())
+    m = problem.num_inputs
+    return tuple(names[j] if j < len(names) else f"joint {j}" for j in range(m))
+
+
+def MakeSafetyFilter(problem: LinearizationProblem, config: RobotConfig) -> SafetyFilter:
+    """The safety filter of a joint-space family on a robot: its nominal model, the hold,
+    the description's limits, ``robot.safety_margin`` and ``robot.brake_share``.
+
+    Raises:
+        ValueError: if the family states no position or velocity limits.
+    """
+    factory = problem.factory
+    if factory.position_limits is None or factory.velocity_limits is None:
+        raise ValueError(
+            f"{factory.name} states no joint position or velocity limits "
+            "(PlantFactory.position_limits, velocity_limits): a robot's safety filter "
+            "needs both"
+        )
+    return SafetyFilter(
+        problem.make_controller("nominal"),
+        problem.reference.dt,
+        factory.position_limits,
+        factory.velocity_limits,
+        factory.effort_limits,
+        margin=config.safety_margin,
+        brake_share=config.brake_share,
+    )
+
+
+class SafeCommands:
+    """Every command sent to a robot, from any law, goes through :meth:`command`.
+
+    In order: the learned correction clipped to ``robot.max_correction`` times the
+    family's input scale (:meth:`bounded`, for a law with a correction; counted,
+    ``correction_clipped``); the :class:`SafetyFilter` (a command that would take a joint
+    past its limit minus ``robot.safety_margin``, braking included, or past its velocity
+    limit, on the nominal model's prediction of the hold, is replaced by the nearest one
+    that would not; counted, ``filtered_commands``); the effort limits. When the filter
+    finds no safe command, the caller sends the hardest braking one and raises
+    :class:`RobotSafetyStop` with the reason :meth:`command` gives (the joint, where it is
+    against its limit, its rate).
+
+    Args:
+        problem: the learning problem (nominal model, limits, input scale).
+        config: ``robot.*``.
+    """
+
+    def __init__(
+        self,
+        problem: LinearizationProblem,
+        config: RobotConfig,
+    ):
+        self.problem, self.config = problem, config
+        self.filter = MakeSafetyFilter(problem, config)
+        self._limits = problem.factory.effort_limits
+        self._bound = config.max_correction * problem.input_scale
+        self._names = joint_names(problem)
+        self.correction_clipped = self.filtered_commands = 0
+        self.interventions: list[Intervention] = []
+
+    def bounded(self, law: LearnedLaw, context, u_hat: np.ndarray) -> np.ndarray:
+        """``u_hat`` (just computed by ``law`` in ``context``) with its correction clipped
+        to ``robot.max_correction`` x the input scale."""
+        correction = law.CalcCorrection(context)
+        clipped = np.clip(correction, -self._bound, self._bound)
+        if np.any(clipped != correction):
+            self.correction_clipped += 1
+            return u_hat - correction + clipped
+        return u_hat
+
+    def command(
+        self, time: float, x: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, str | None]:
+        """For input ``u`` at state ``x`` and robot time ``time``: (the command to log, the
+        command to send, which is the logged one clipped to the effort limits, and None or
+        the reason of the :class:`RobotSafetyStop` the caller raises once it has sent
+        the command: no command keeps the joints inside their limits, and the one to
+        send brakes as hard as it can)."""
+        verdict = self.filter.Filter(x, u)
+        u_safe = verdict.u_safe
+        if verdict.intervened:
+            self.filtered_commands += 1
+            if len(self.interventions) < KEPT_INTERVENTIONS:
+                self.interventions.append(
+                    Intervention(
+                        time, verdict.joint, np.array(x), np.array(u), u_safe, verdict.unsafe
+                    )
+                )
+        sent = u_safe if self._limits is None else np.clip(u_safe, -self._limits, self._limits)
+        return u_safe, sent, self._stop_reason(time, x, verdict) if verdict.unsafe else None
+
+    def _stop_reason(self, time: float, x: np.ndarray, verdict: FilterVerdict) -> str:
+        j, m = verdict.joint, self.problem.num_inputs
+        low, high = (np.asarray(limit, float)[j] for limit in self.problem.factory.position_limits)
+        q, rate = float(x[j]), float(x[m + j])
+        limit = high if abs(high - q) <= abs(q - low) else low
+        past = q - limit if limit == high else limit - q
+        where = (
+            f"{past:.3g} rad past its limit {limit:.4f}"
+            if past > 0
+            else f"{-past:.3g} rad inside its limit {limit:.4f}"
+        )
+        return (
+            f"safety stop at t={time:.3f} s: {self._names[j]} at {q:.4f} rad is {where} "
+            f"rad, moving at {rate:.3g} rad/s; no command keeps it "
+            f"robot.safety_margin {self.config.safety_margin:g} rad inside (its hardest "
+            "braking was sent); the robot's watchdog holds the arm"
+        )
+
+    def statistics(self) -> dict[str, float]:
+        return {
+            "correction_clipped": self.correction_clipped,
+            "filtered_commands": self.filtered_commands,
+        }

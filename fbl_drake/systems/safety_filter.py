@@ -1,0 +1,207 @@
+"""The safety filter between any law and a robot: commands that would take a joint past its
+limits are replaced by the nearest ones that do not."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+from fbl_drake import checks
+from fbl_drake.systems.linearizing_controller import LinearizingController
+
+#: Joint accelerations within this much of a bound are within it (rad/s^2).
+ACCELERATION_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class FilterVerdict:
+    """What the filter made of one command.
+
+    Attributes:
+        u_safe: the command to send (``u`` itself, unchanged, when it was safe).
+        intervened: the command was replaced.
+        unsafe: no command keeps every joint inside: ``u_safe`` brakes the worst joint as
+            hard as the position bound asks (the caller stops).
+        joint: the first joint the filter acted on (None when it passed the command).
+        acceleration: the joint accelerations of ``u`` on the nominal model.
+        bounds: the (lower, upper) joint accelerations the filter allowed.
+    """
+
+    u_safe: np.ndarray
+    intervened: bool
+    unsafe: bool
+    joint: int | None
+    acceleration: np.ndarray
+    bounds: tuple[np.ndarray, np.ndarray]
+
+
+class SafetyFilter(LeafSystem):
+    """x, u -> u_safe: a command that would take a joint past its limits minus ``margin``,
+    or past its velocity limit, within one hold, is replaced by the nearest one that would
+    not.
+
+    The prediction is the nominal model's over the hold ``dt`` with u held: the command's
+    joint accelerations a = alpha(x)^-1 (u - beta(x)) (the nominal linearizing law u =
+    beta + alpha v, with v = q'' for y = q), decaying over the hold with each joint's own
+    damping (lambda_j = d_j / alpha_jj, d_j the nominal model's joint damping, read from
+    beta at rest), so q'(dt) = q' + a phi_1 and q(dt) = q + q' dt + a phi_2 with phi_1 =
+    (1 - e^(-lambda dt)) / lambda and phi_2 = (dt - phi_1) / lambda (dt and dt^2/2 without
+    damping): the light wrist, whose damping dominates its inertia, moves at its steady
+    rate within a millisecond and is predicted so. Each joint's accelerations are bounded:
+
+    - the velocity limit at the hold's end, |q'(dt)| <= the velocity limit;
+    - the position limits with braking: the stopping point at the hold's end, q(dt) +
+      q'(dt)|q'(dt)| / (2 b_j), within [lower + margin, upper - margin], where b_j =
+      ``brake_share`` x (effort limit - |beta_j(x)|) / alpha_jj is the deceleration the
+      joint can surely have (its effort limit less what holds it against the drift).
+
+    A command within every bound passes unchanged; otherwise its accelerations are
+    clipped to the bounds, joint by joint (the nearest command in joint accelerations, the
+    units of the law's v), and u_safe = beta + alpha a_safe (``intervened`` 1). When a
+    joint's bounds cross (no command keeps it inside: it is already past its braking
+    curve), its position bound wins and ``unsafe`` is 1: the caller sends u_safe, the
+    hardest braking, and stops.
+
+    Ports:
+        x (input): the state (q, q'), size 2 q.
+        u (input): the command, size q.
+        u_safe (output): the command to send, size q.
+        intervened (output): 1 if the command was replaced, else 0 (size 1).
+        unsafe (output): 1 if no command keeps every joint inside, else 0 (size 1).
+
+    Args:
+        controller: the nominal linearizing law of y = q (x = (q, q'), one input per
+            joint): the model the filter predicts with.
+        dt: the hold (s, > 0).
+        position_limits: (lower, upper) joint limits (rad).
+        velocity_limits: joint velocity limits (rad/s, > 0).
+        effort_limits: joint effort limits (> 0), or None (no braking term: the bound is
+            the hold's end alone).
+        margin: how far inside its limits each joint is kept (rad, >= 0).
+        brake_share: the share of the free effort counted on for braking ((0, 1]).
+
+    Raises:
+        ValueError: for a law that is not of y = q, or bad limits.
+    """
+
+    def __init__(
+        self,
+        controller: LinearizingController,
+        dt: float,
+        position_limits: tuple[np.ndarray, np.ndarray],
+        velocity_limits: np.ndarray,
+        effort_limits: np.ndarray | None = None,
+        margin: float = 0.05,
+        brake_share: float = 0.5,
+    ):
+        super().__init__()
+        n, m = controller.num_states, controller.num_inputs
+        if not (n == 2 * m and controller.num_outputs == m):
+            raise ValueError(
+                "the safety filter needs a law of y = q with one input per joint (x = (q, "
+                f"q')); got {n} states, {m} inputs and {controller.num_outputs} outputs"
+            )
+        self._law, self._m = controller, m
+        self._dt = checks.positive("dt", dt, "s")
+        self._margin = checks.non_negative("margin", margin, "rad")
+        self._share = checks.positive("brake_share", brake_share)
+        low, high = (np.asarray(limit, float).reshape(-1) for limit in position_limits)
+        self._low, self._high = low + self._margin, high - self._margin
+        self._velocity = np.asarray(velocity_limits, float).reshape(-1)
+        for name, value in (("position limits", low), ("velocity_limits", self._velocity)):
+            if value.shape != (m,):
+                raise ValueError(f"{name} must have {m} entries, got {value.size}")
+        if np.any(self._low >= self._high):
+            raise ValueError(f"margin {margin} leaves a joint no room inside its limits")
+        if not np.all(self._velocity > 0):
+            raise ValueError(f"velocity_limits must be > 0, got {self._velocity}")
+        self._effort = None if effort_limits is None else np.asarray(effort_limits, float)
+        self._damping = self._joint_damping()
+        self._x = self.DeclareVectorInputPort("x", n)
+        self._u = self.DeclareVectorInputPort("u", m)
+        self.DeclareVectorOutputPort("u_safe", m, self._calc_u_safe)
+        self.DeclareVectorOutputPort("intervened", 1, self._calc_flag("intervened"))
+        self.DeclareVectorOutputPort("unsafe", 1, self._calc_flag("unsafe"))
+
+    def _joint_damping(self) -> np.ndarray:
+        """d_j = the derivative of beta_j in q'_j at rest, at the limits' centre (joint
+        damping is constant; Coriolis terms vanish to first order at rest)."""
+        q = 0.5 * (self._low + self._high)
+        x = np.concatenate([q, np.zeros(self._m)])
+        beta0 = np.asarray(self._law.CalcDecoupling(x)[0], float)
+        damping = np.empty(self._m)
+        step = 1e-6
+        for j in range(self._m):
+            moved = x.copy()
+            moved[self._m + j] = step
+            damping[j] = (
+                np.asarray(self._law.CalcDecoupling(moved)[0], float)[j] - beta0[j]
+            ) / step
+        return np.maximum(damping, 0.0)
+
+    def Filter(self, x: np.ndarray, u: np.ndarray) -> FilterVerdict:
+        """The verdict on command ``u`` at state ``x`` (numpy, outside any diagram)."""
+        x, u = np.asarray(x, float), np.asarray(u, float)
+        m, dt = self._m, self._dt
+        q, qd = x[:m], x[m:]
+        beta, alpha = (np.asarray(value, float) for value in self._law.CalcDecoupling(x))
+        a = np.linalg.solve(alpha, u - beta)
+        inertia = np.maximum(np.diag(alpha), 1e-12)
+        rate = self._damping / inertia
+        small = rate * dt < 1e-6
+        safe_rate = np.where(small, 1.0, rate)
+        phi1 = np.where(small, dt, -np.expm1(-safe_rate * dt) / safe_rate)
+        phi2 = np.where(small, 0.5 * dt * dt, (dt - phi1) / safe_rate)
+        if self._effort is None:
+            brake = np.full(m, np.inf)
+        else:
+            free = np.maximum(self._effort - np.abs(beta), 1e-3 * self._effort)
+            brake = self._share * free / inertia
+        upper = _highest_acceleration(q + qd * dt, qd, self._high, phi1, phi2, brake)
+        lower = -_highest_acceleration(-(q + qd * dt), -qd, -self._low, phi1, phi2, brake)
+        v_low, v_high = (-self._velocity - qd) / phi1, (self._velocity - qd) / phi1
+        low, high = np.maximum(lower, v_low), np.minimum(upper, v_high)
+        crossed = low > high
+        if crossed.any():  # the position bound wins over the velocity limit
+            low = np.where(crossed, lower, low)
+            high = np.where(crossed, np.maximum(upper, lower), high)
+        unsafe = bool(np.any(lower > upper) or crossed.any())
+        outside = (a < low - ACCELERATION_TOLERANCE) | (a > high + ACCELERATION_TOLERANCE)
+        if not outside.any() and not unsafe:
+            return FilterVerdict(u, False, False, None, a, (low, high))
+        a_safe = np.clip(a, low, high)
+        joint = int(np.argmax(crossed | (lower > upper) if unsafe else outside))
+        return FilterVerdict(beta + alpha @ a_safe, True, unsafe, joint, a, (low, high))
+
+    def _calc_u_safe(self, context: Context, output: BasicVector) -> None:
+        verdict = self.Filter(self._x.Eval(context), self._u.Eval(context))
+        output.SetFromVector(verdict.u_safe)
+
+    def _calc_flag(self, name: str):
+        def calc(context: Context, output: BasicVector) -> None:
+            verdict = self.Filter(self._x.Eval(context), self._u.Eval(context))
+            output.SetAtIndex(0, float(getattr(verdict, name)))
+
+        return calc
+
+
+def _highest_acceleration(
+    coast: np.ndarray,
+    qd: np.ndarray,
+    bound: np.ndarray,
+    phi1: np.ndarray,
+    phi2: np.ndarray,
+    brake: np.ndarray,
+) -> np.ndarray:
+    """The largest a with q(dt) + max(q'(dt), 0)^2 / (2 b) <= ``bound``, where q(dt) =
+    ``coast`` + a phi_2 and q'(dt) = ``qd`` + a phi_1 (the left side grows with a)."""
+    room = bound - coast
+    coasting = room / phi2  # q'(dt) <= 0 at the bound: no braking distance
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        r = phi2 / phi1
+        # q'(dt) = w > 0 at the bound: w^2 / (2 b) + r w - r qd - room = 0.
+        w = brake * (-r + np.sqrt(r * r + 2 * (r * qd + room) / brake))
+        braking = (w - qd) / phi1
+    return np.where(np.isfinite(brake) & (coasting > -qd / phi1), braking, coasting)
