@@ -1,0 +1,134 @@
+"""The robot boundary on its own: the clock, the status guard and the safety filter, at
+fixed inputs against what they must do (no bus: the bytes are handed over directly)."""
+
+import numpy as np
+import pytest
+from drake import lcmt_iiwa_status
+
+from fbl_drake.experiments.config import SYSTEMS
+from fbl_drake.experiments.train_job import build_problem
+from fbl_drake.learning.least_squares import LeastSquaresConfig
+from fbl_drake.robot.iiwa_adapter import IiwaTorqueAdapter
+from fbl_drake.robot.robot_clock import RobotClock
+from fbl_drake.robot.robot_config import RobotConfig
+from fbl_drake.robot.safe_commands import MakeSafetyFilter, SafeCommands
+from fbl_drake.robot.status_guard import RobotLimits, StatusGuard
+
+
+@pytest.fixture(scope="module")
+def arm_problem():
+    return build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
+
+
+def _status(utime, q=None, v=None, torque=None, joints=7) -> bytes:
+    message = lcmt_iiwa_status()
+    message.utime = int(utime)
+    message.num_joints = joints
+    zeros = [0.0] * joints
+    message.joint_position_measured = list(q if q is not None else [0.5] * joints)
+    message.joint_velocity_estimated = list(v if v is not None else zeros)
+    message.joint_torque_measured = list(torque if torque is not None else zeros)
+    for name in ("joint_position_commanded", "joint_position_ipo", "joint_torque_commanded",
+                 "joint_torque_external"):  # fmt: skip
+        setattr(message, name, zeros)
+    return message.encode()
+
+
+def test_one_far_future_status_does_not_move_the_clock_and_a_restart_resynchronises():
+    clock = RobotClock(window=0.1, max_rate=20.0, resync=3)
+    verdicts = [clock.admit(0.005 * k, 0.005 * k) for k in range(4)]
+    assert verdicts == ["unsynchronised", "unsynchronised", "accept", "accept"]
+    assert clock.admit(1000.0, 0.021) == "time-jump"
+    assert clock.time == pytest.approx(0.015)  # not moved
+    assert clock.admit(0.020, 0.022) == "accept"  # the real statuses go on
+    assert clock.admit(0.020, 0.023) == "stale"
+    # A driver that restarts at zero: three consistent statuses re-synchronise.
+    assert [clock.admit(t, 0.03 + t) for t in (0.0, 0.005, 0.010)] == ["stale", "stale", "resync"]
+    assert clock.resyncs == 1 and clock.time == pytest.approx(0.010)
+    # A learner that handled nothing for 60 s of wall time sees the clock 60 s on.
+    assert clock.admit(60.0, 60.5, earliest=0.05) == "accept"
+
+
+def test_the_guard_refuses_every_bad_field_by_kind_and_never_raises(arm_problem):
+    log = []
+    config = RobotConfig(clock_resync=2)
+    guard = StatusGuard(
+        IiwaTorqueAdapter(), RobotLimits.of(arm_problem.factory), config, log.append
+    )
+    good = _status(0)
+    cases = {
+        "undecodable": [good[:100], b"", b"\x00" * 8, b"\xff" * 400],
+        "size": [_status(5000, joints=6)],
+        "non-finite": [_status(5000, q=[np.nan] + [0.5] * 6)],
+        "position": [_status(5000, q=[5.0] + [0.5] * 6)],
+        "rate": [_status(5000, v=[1e9] + [0.0] * 6)],
+        "torque": [_status(5000, torque=[0.0] * 6 + [21.0])],
+    }
+    assert guard.admit(good, 0.0) == (None, False)  # not yet believed: one status
+    status, resynced = guard.admit(_status(5000), 0.005)
+    assert status is not None and not resynced and status.time == pytest.approx(0.005)
+    for kind, messages in cases.items():
+        for data in messages:
+            assert guard.admit(data, 0.006) == (None, False)
+        assert guard.refusals[kind] == len(messages), kind
+    assert "struct.error" in log[0] or "undecodable status" in log[0]
+    assert any("joint 0 rate 1e+09 rad/s is beyond robot.rate_factor" in line for line in log)
+    assert any("beyond its effort limit +-20" in line for line in log)
+    assert guard.admit(_status(10000), 0.010)[0] is not None  # the clock was not moved
+    assert guard.accepted == 2
+
+
+def test_the_filter_passes_safe_commands_bit_for_bit_and_brakes_unsafe_ones(arm_problem):
+    safety = SafeCommands(arm_problem, RobotConfig())
+    controller = arm_problem.make_controller("nominal")
+    limits = arm_problem.factory.position_limits
+    x = np.r_[arm_problem.factory.reference_centre, np.zeros(7)]
+    u = controller.CalcControl(x, np.full(7, 0.5))
+    logged, sent, stop = safety.command(0.0, x, u)
+    assert logged is u and stop is None and safety.filtered_commands == 0
+    # The shoulder 0.2 rad from its upper limit at 2 rad/s, pushed on at 10 rad/s^2: its
+    # stopping point would pass the limit minus the margin.
+    x_fast = x.copy()
+    x_fast[0], x_fast[7] = limits[1][0] - 0.2, 2.0
+    push = controller.CalcControl(x_fast, np.full(7, 10.0))
+    verdict = safety.filter.Filter(x_fast, push)
+    assert verdict.intervened and not verdict.unsafe and verdict.joint == 0
+    low, high = verdict.bounds
+    a_safe = np.linalg.solve(controller.CalcDecoupling(x_fast)[1],
+                             verdict.u_safe - controller.CalcDecoupling(x_fast)[0])  # fmt: skip
+    np.testing.assert_allclose(a_safe, np.clip(verdict.acceleration, low, high), atol=1e-8)
+    assert a_safe[0] < 0  # it brakes
+    # The nominal model's own prediction of the hold: the joint's stopping point stays
+    # inside (constant acceleration and no damping is the filter's worst case here).
+    dt, q0, v0 = 0.05, x_fast[0], x_fast[7]
+    v1 = v0 + a_safe[0] * dt
+    brake = (
+        0.5
+        * (60 - abs(controller.CalcDecoupling(x_fast)[0][0]))
+        / controller.CalcDecoupling(x_fast)[1][0, 0]
+    )
+    stop_at = q0 + v0 * dt + 0.5 * a_safe[0] * dt**2 + max(v1, 0) ** 2 / (2 * brake)
+    assert stop_at <= limits[1][0] - 0.05 + 1e-3
+    # Past its limit, still moving out: no command keeps it inside; the stop says where.
+    x_out = x.copy()
+    x_out[0], x_out[7] = limits[1][0] + 0.01, 2.5
+    _, sent, stop = safety.command(1.5, x_out, controller.CalcControl(x_out, np.zeros(7)))
+    assert stop is not None and "0.01 rad past its limit 1.7017" in stop
+    assert np.all(np.abs(sent) <= arm_problem.factory.effort_limits)
+    assert safety.filtered_commands == 1 and len(safety.interventions) == 1  # through command()
+
+
+def test_the_filter_block_gives_what_its_numpy_method_gives(arm_problem):
+    block = MakeSafetyFilter(arm_problem, RobotConfig())
+    context = block.CreateDefaultContext()
+    x = np.r_[arm_problem.factory.reference_centre, np.zeros(7)]
+    x[0], x[7] = arm_problem.factory.position_limits[1][0] - 0.1, 2.0
+    u = arm_problem.make_controller("nominal").CalcControl(x, np.full(7, 5.0))
+    block.GetInputPort("x").FixValue(context, x)
+    block.GetInputPort("u").FixValue(context, u)
+    verdict = block.Filter(x, u)
+    np.testing.assert_array_equal(block.GetOutputPort("u_safe").Eval(context), verdict.u_safe)
+    assert block.GetOutputPort("intervened").Eval(context)[0] == 1.0
+    assert block.GetOutputPort("unsafe").Eval(context)[0] == float(verdict.unsafe)
+    with pytest.raises(ValueError, match="quadrotor states no joint position or velocity limits"):
+        MakeSafetyFilter(build_problem(SYSTEMS["quadrotor"].defaults()), RobotConfig())
