@@ -255,9 +255,14 @@ def _add_control(sub: argparse._SubParsersAction) -> None:
         description="Drive a robot on Drake's iiwa LCM protocol (torque-only) with a run's "
         "law and the LQR tracking law of its tracking settings, one command per dt: first "
         "a settling phase to the in-process tracking run's start state, then the reference "
-        "from its t = 0. Writes the samples (npz), the tracking figures as in-process "
-        "tracking computes them and the link's statistics (JSON), and the tracking figure, "
-        "to RUN/robot/ (or --output). Exit code 4 when no robot answers.",
+        "from its t = 0. Every command passes the safety layer that guards training: the "
+        "correction bounded (robot.max_correction), the safety filter (robot.safety_margin) "
+        "and the effort limits. Writes the samples (npz), the tracking figures as "
+        "in-process tracking computes them, the link's and the filter's counts (JSON), the "
+        "tracking figure, a figure of the filter's interventions if any, and lcm.log, to "
+        "RUN/robot/ (or --output). Exit code 4, with nothing scored, when no robot "
+        "answers, the filter finds no safe command (a safety stop), or settling ends "
+        "further than robot.settle_tolerance from the start state.",
     )
     control.add_argument("run", type=Path, help="a run folder written by train or fit")
     control.add_argument(
@@ -277,11 +282,17 @@ def _add_control(sub: argparse._SubParsersAction) -> None:
 
 def _control(args: argparse.Namespace) -> int:
     from fbl_drake import checks
-    from fbl_drake.experiments.control_job import CONTROL_DIR, run_control, write_control
+    from fbl_drake.experiments.control_job import (
+        CONTROL_DIR,
+        NotSettled,
+        run_control,
+        write_control,
+    )
     from fbl_drake.experiments.load_learned_law import load_deployment
     from fbl_drake.experiments.train_job import format_figures
     from fbl_drake.robot.iiwa_adapter import IiwaTorqueAdapter
-    from fbl_drake.robot.robot_link import RobotLink, RobotLost
+    from fbl_drake.robot.robot_link import RobotLink, RobotLost, next_log_path
+    from fbl_drake.robot.status_guard import RobotLimits
 
     overrides = list(args.overrides)
     if args.reference:
@@ -299,17 +310,23 @@ def _control(args: argparse.Namespace) -> int:
             f"control speaks Drake's iiwa protocol, for joint-space systems (x = (q, q')); "
             f"{config.system} has {factory.num_states} states and {factory.num_inputs} inputs"
         )
-    link = RobotLink(IiwaTorqueAdapter(factory.num_inputs), config.robot)
+    folder = args.output or args.run / CONTROL_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    lcm_log = next_log_path(folder) if config.robot.log_lcm else None
+    limits = RobotLimits.of(factory)
+    link = RobotLink(IiwaTorqueAdapter(factory.num_inputs), config.robot, lcm_log, limits=limits)
     try:
         record = run_control(config, problem, law, link, args.controller, duration, settle)
-    except RobotLost as error:
-        print(f"error: {error}; nothing was written", file=sys.stderr)
+    except (RobotLost, RobotSafetyStop, NotSettled) as error:
+        stats = link.statistics()
+        counts = ", ".join(f"{name} {stats[name]:g}" for name in ("commands", "refused_messages",
+                           "robot_limit_stops") if name in stats)  # fmt: skip
+        print(f"robot: {error}; nothing was scored ({counts})", file=sys.stderr)
         return 4
     finally:
         link.close()
     settings = {"run": str(args.run), "controller": args.controller, "duration": duration,
                 "settle": settle, "lcm_url": config.robot.lcm_url}  # fmt: skip
-    folder = args.output or args.run / CONTROL_DIR
     figures = write_control(config, problem, record, folder, settings)
     print(f"output: {folder}")
     print(format_figures(figures))

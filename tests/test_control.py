@@ -178,18 +178,14 @@ def test_control_settles_the_robot_at_the_start_first(arm_run, tmp_path):
     assert json.loads((tmp_path / "control_ideal.json").read_text())["commands"] == 60 + 5
 
 
-def test_control_without_a_robot_exits_4_and_writes_nothing(arm_run):
+def test_control_without_a_robot_exits_4_and_scores_nothing(arm_run):
     run = arm_run[0]
     started = time.monotonic()
     result = control(str(run), "--lcm", lcm_url(), "--duration", "0.5", "--settle", "0")
     assert result.returncode == 4, result.stderr[-3000:]
-    assert "no status from the robot" in result.stderr and "nothing was written" in result.stderr
+    assert "no status from the robot" in result.stderr and "nothing was scored" in result.stderr
     assert time.monotonic() - started < 60
-    assert not (run / "robot").exists()
-
-
-if __name__ == "__main__":
-    fake_robot(sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), float(sys.argv[4]))
+    assert [path.name for path in (run / "robot").iterdir()] == ["lcm.log"]  # the traffic
 
 
 def test_control_against_the_stand_in_robot(arm_run, tmp_path):
@@ -212,3 +208,21 @@ def test_control_against_the_stand_in_robot(arm_run, tmp_path):
     # integral action, and the timing effect's delay, keep it from the last few hundredths).
     assert np.mean(np.abs(samples["x"][0, :7] - x0[:7])) < 0.1
     assert np.isfinite(figures["tracking_l2_ideal"]) and figures["tracking_rms_ideal"] < 0.3
+
+
+def test_control_refuses_to_score_a_run_that_did_not_settle(arm_run, tmp_path):
+    run, config, problem = arm_run
+    away = _start(problem, config)
+    away[6] += 0.6  # the wrist 0.6 rad off the start, and no time to settle
+    url = lcm_url()
+    with FakeRobot(run, url, away, config.dt):
+        result = control(str(run), "--lcm", url, "--controller", "nominal", "--duration", "0.2",
+                         "--settle", "0.05", "--output", str(tmp_path))  # fmt: skip
+    assert result.returncode == 4, result.stderr[-3000:]
+    assert "settling ended 0.6" in result.stderr and "robot.settle_tolerance 0.25" in result.stderr
+    assert "nothing was scored" in result.stderr
+    assert not list(tmp_path.glob("control_*"))
+
+
+if __name__ == "__main__":
+    fake_robot(sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), float(sys.argv[4]))

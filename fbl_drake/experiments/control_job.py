@@ -11,11 +11,18 @@ from fbl_drake.diagrams.learned_law import LearnedLaw
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
 from fbl_drake.experiments.config import ExperimentConfig
 from fbl_drake.experiments.evaluation import make_reference_source, start_state, tracking_figures
+from fbl_drake.experiments.figures import plot_intervention
 from fbl_drake.experiments.json_files import dumps_strict
 from fbl_drake.experiments.train_job import write_tracking_figures
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.robot.robot_link import TIME_TOLERANCE, RobotLink
+from fbl_drake.robot.safe_commands import RobotSafetyStop, SafeCommands, joint_names
 from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
+
+
+class NotSettled(RuntimeError):
+    """Settling did not reach the start state: the run is not scored."""
+
 
 #: Where ``control`` writes inside a run folder (unless ``--output``).
 CONTROL_DIR = "robot"
@@ -32,8 +39,12 @@ class ControlRecord:
             phase's start), shape (N,).
         x, xi_d, u: the robot's state, the desired xi and the input sent at each sample
             (clipped to the effort limits), shapes (N, n), (N, |gamma|), (N, q).
+        u_law: the law's input before the safety layer, shape (N, q).
+        intervened: whether the safety filter replaced the law's command, shape (N,).
         tracking: the samples as a :class:`TrackingResult` (scored as in-process tracking).
-        statistics: :meth:`RobotLink.statistics` over the whole run (settling included).
+        statistics: :meth:`RobotLink.statistics` and the safety layer's counts over the
+            whole run (settling included), and ``settle_error_rad`` (the largest joint
+            error from the start state when settling ended).
     """
 
     controller: str
@@ -42,20 +53,27 @@ class ControlRecord:
     x: np.ndarray
     xi_d: np.ndarray
     u: np.ndarray
+    u_law: np.ndarray
+    intervened: np.ndarray
     tracking: TrackingResult
     statistics: dict[str, float]
 
 
 class _Loop:
     """The control law on the robot: at a status, v = feedforward - K (xi - xi_d), u =
-    the law's u(x, v) clipped to the effort limits, sent at once."""
+    the law's u(x, v) through the safety layer (:class:`SafeCommands`: the correction
+    bounded, the safety filter, the effort limits), sent at once."""
 
     def __init__(
-        self, problem: LinearizationProblem, law: LearnedLaw, K: np.ndarray, link: RobotLink
+        self,
+        problem: LinearizationProblem,
+        law: LearnedLaw,
+        K: np.ndarray,
+        link: RobotLink,
+        safety: SafeCommands,
     ):
-        self.problem, self.law, self.K, self.link = problem, law, K, link
+        self.problem, self.law, self.K, self.link, self.safety = problem, law, K, link, safety
         self.context = law.CreateDefaultContext()
-        self.limits = problem.factory.effort_limits
         self._first = None
 
     def first_status(self):
@@ -64,18 +82,35 @@ class _Loop:
         return self._first[0]
 
     def step(self, robot_time: float, xi_d: np.ndarray, feedforward: np.ndarray):
-        """Answer the first status at or after ``robot_time``; (its status, the input)."""
+        """Answer the first status at or after ``robot_time``; (its status, the input
+        sent, the law's input, whether the filter replaced it).
+
+        Raises:
+            RobotSafetyStop: the filter found no safe command (its braking was sent), or
+                the robot's clock jumped (a driver that restarted: the run's times no
+                longer mean anything).
+        """
+        resyncs = self.link.resyncs
         if self._first is not None and self._first[0].time >= robot_time - TIME_TOLERANCE:
             status, arrived = self._first
         else:
             status, arrived = self.link.wait_until(robot_time)
+        if self.link.resyncs != resyncs:
+            raise RobotSafetyStop(
+                f"the robot's clock jumped to {status.time:.3f} s (a driver that restarted?); "
+                "the run stopped, nothing was sent after it"
+            )
         self._first = None
         v = feedforward - self.K @ (self.problem.xi(status.x) - xi_d)
-        u = self.law.CalcInput(self.context, status.x, v)
-        if self.limits is not None:
-            u = np.clip(u, -self.limits, self.limits)
-        self.link.send(status, arrived, u)
-        return status, u
+        u_law = self.law.CalcInput(self.context, status.x, v)
+        if self.law.correction is not None:
+            u_law = self.safety.bounded(self.law, self.context, u_law)
+        filtered = self.safety.filtered_commands
+        _, sent, stop = self.safety.command(status.time, status.x, u_law)
+        self.link.send(status, arrived, sent)
+        if stop is not None:
+            raise RobotSafetyStop(stop)
+        return status, sent, u_law, self.safety.filtered_commands > filtered
 
 
 def run_control(
@@ -92,34 +127,56 @@ def run_control(
     reference of ``config.tracking`` from its t = 0 for ``duration`` s (robot time), both
     with ``law`` and the LQR gain of the tracking settings, one command per dt.
 
+    Every command goes through ``safety`` (the learned correction bounded to
+    ``robot.max_correction``, the safety filter, the effort limits). Settling must end
+    within ``robot.settle_tolerance`` of the start state (the largest joint error), or
+    the run is not scored.
+
     Raises:
         RobotLost: if the robot stops sending statuses (``robot.status_timeout_s``).
+        RobotSafetyStop: if the safety filter found no safe command, or the robot's clock
+            jumped.
+        NotSettled: if settling ended further than ``robot.settle_tolerance`` from the
+            start state (saying how far).
     """
     tracking, dt = config.tracking, config.dt
     source = make_reference_source(problem, tracking)
     source_context = source.CreateDefaultContext()
     K = LqrTrackingLaw(problem.reference, tracking.state_cost, tracking.input_cost).K
-    loop = _Loop(problem, law, K, link)
+    safety = SafeCommands(problem, config.robot)
+    loop = _Loop(problem, law, K, link, safety)
     set_point = np.zeros(problem.reference.num_xi)  # the start state's outputs, at rest
     y_slots = problem.reference.y_slots
     set_point[y_slots] = problem.xi(start_state(problem, source, tracking.initial_error))[y_slots]
-    start = loop.first_status().time
+    status = loop.first_status()
+    start = status.time
     log(f"robot found at t = {start:.3f} s; settling for {settle:g} s")
     zeros = np.zeros(problem.num_outputs)  # the feedforward, one per output
     settle_steps = int(round(settle / dt))
     for k in range(settle_steps):
-        loop.step(start + k * dt, set_point, zeros)
+        status = loop.step(start + k * dt, set_point, zeros)[0]
+    settle_error = float(np.max(np.abs(problem.xi(status.x)[y_slots] - set_point[y_slots])))
+    tolerance = config.robot.settle_tolerance
+    if settle_error > tolerance:
+        raise NotSettled(
+            f"settling ended {settle_error:.3g} rad from the start state (the largest joint "
+            f"error; robot.settle_tolerance {tolerance:g} rad) after {settle:g} s: the run "
+            "is not scored; settle longer (--settle) or start the robot nearer"
+        )
+    log(f"settled within {settle_error:.3g} rad of the start state")
     start += settle_steps * dt
     samples = int(round(duration / dt)) + 1  # both ends, as in-process tracking logs
-    rows = {name: [] for name in ("robot_times", "x", "xi_d", "u")}
+    rows = {name: [] for name in ("robot_times", "x", "xi_d", "u", "u_law", "intervened")}
     for k in range(samples):
         source_context.SetTime(k * dt)
         xi_d = source.GetOutputPort("xi_d").Eval(source_context).copy()
         feedforward = source.GetOutputPort("feedforward").Eval(source_context)
-        status, u = loop.step(start + k * dt, xi_d, feedforward)
-        for name, value in zip(rows, (status.time - start, status.x, xi_d, u), strict=True):
+        status, u, u_law, intervened = loop.step(start + k * dt, xi_d, feedforward)
+        values = (status.time - start, status.x, xi_d, u, u_law, intervened)
+        for name, value in zip(rows, values, strict=True):
             rows[name].append(value)
     arrays = {name: np.array(values, float) for name, values in rows.items()}
+    arrays["intervened"] = arrays["intervened"].astype(bool)
     times = dt * np.arange(samples)
     result = TrackingResult.from_samples(
         times,
@@ -130,7 +187,8 @@ def run_control(
         # sample but the last
         x=arrays["x"],
     )
-    return ControlRecord(controller, times, tracking=result, statistics=link.statistics(), **arrays)
+    statistics = {**link.statistics(), **safety.statistics(), "settle_error_rad": settle_error}
+    return ControlRecord(controller, times, tracking=result, statistics=statistics, **arrays)
 
 
 def write_control(
@@ -140,7 +198,8 @@ def write_control(
     folder: Path,
     settings: dict,
 ) -> dict[str, float]:
-    """``control_<controller>.npz`` (time, robot_time, x, xi_d, u), ``control_<controller>.json``
+    """``control_<controller>.npz`` (time, robot_time, x, xi_d, u, u_law, intervened),
+    ``control_<controller>.json``
     (the tracking figures of in-process tracking, the link's statistics, ``settings``) and
     the tracking figures, in ``folder``; returns the figures written."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -152,6 +211,8 @@ def write_control(
         x=record.x,
         xi_d=record.xi_d,
         u=record.u,
+        u_law=record.u_law,
+        intervened=record.intervened,
     )
     figures = tracking_figures(
         {c: record.tracking}, factory.tracking_outputs, factory.effort_limits
@@ -161,4 +222,28 @@ def write_control(
     (folder / f"control_{c}.json").write_text(text, encoding="utf-8")
     stem = folder / f"tracking_{config.tracking.reference.name}_{c}"
     write_tracking_figures(problem, config, {c: record.tracking}, stem)
+    if record.intervened.any():
+        write_intervention_figure(problem, config, record, folder / f"safety_filter_{c}.png")
     return figures
+
+
+def write_intervention_figure(
+    problem: LinearizationProblem, config: ExperimentConfig, record: ControlRecord, path: Path
+) -> Path:
+    """The joint the filter replaced most commands of: its position against its limits,
+    the law's command and the one sent (:func:`plot_intervention`)."""
+    m = problem.num_inputs
+    moved = np.abs(record.u_law - record.u)[record.intervened]
+    joint = int(np.argmax(moved.sum(axis=0)))
+    low, high = (float(np.asarray(limit)[joint]) for limit in problem.factory.position_limits)
+    return plot_intervention(
+        record.times,
+        record.x[:, joint],
+        record.u_law[:, joint],
+        record.u[:, joint],
+        record.intervened,
+        (low, high),
+        config.robot.safety_margin,
+        path,
+        joint_names(problem)[joint] if joint < m else f"input {joint}",
+    )

@@ -207,3 +207,44 @@ def plot_tracking_error(
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def plot_intervention(
+    times: np.ndarray,
+    q: np.ndarray,
+    u_law: np.ndarray,
+    u_sent: np.ndarray,
+    intervened: np.ndarray,
+    limits: tuple[float, float],
+    margin: float,
+    path: str | Path,
+    joint: str,
+) -> Path:
+    """The safety filter at work on one joint: its position against its limits (and the
+    filter's bound, the limits less ``margin``), and the law's command beside the one
+    sent, with the steps the filter replaced marked."""
+    path = Path(path)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    top.plot(times, q, label=f"{joint} position")
+    for value, label in ((limits[0], "joint limit"), (limits[1], None)):
+        top.axhline(value, color="k", lw=1.2, label=label)
+    for value, label in ((limits[0] + margin, "limit - safety margin"), (limits[1] - margin, None)):
+        top.axhline(value, color="k", ls="--", lw=0.8, label=label)
+    low, high = float(np.min(q)), float(np.max(q))
+    near = min(limits, key=lambda lim: min(abs(lim - low), abs(lim - high)))
+    span = max(high - low, 0.1)
+    top.set_ylim(min(low, near) - 0.2 * span, max(high, near) + 0.2 * span)
+    top.set_ylabel("rad")
+    top.legend(loc="best", fontsize=8)
+    bottom.step(times, u_law, where="post", label="the law's command", color="C1")
+    bottom.step(times, u_sent, where="post", label="sent (after the filter)", color="C0")
+    marked = np.flatnonzero(intervened)
+    bottom.plot(times[marked], u_sent[marked], "o", ms=3, color="C3", label="replaced")
+    bottom.set_xlabel("time (s)")
+    bottom.set_ylabel("torque (N m)")
+    bottom.legend(loc="best", fontsize=8)
+    top.set_title(f"safety filter: {joint}, {len(marked)} commands replaced")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -47,7 +47,9 @@ class RobotConfig:
         return_timeout_s: robot time the nominal law has to bring the arm back into X
             before a batch (s, > 0); a run that cannot stops safely.
         settle_tolerance: ``control`` scores a run only if settling ended this close to the
-            start state (the largest joint error, rad, > 0).
+            start state (the largest joint error, rad, > 0; measured on the stand-in, the
+            light wrist's Coulomb friction against the LQR law, which has no integral
+            action, leaves it 0.08-0.18 rad off after 3 s).
         max_correction: the learned correction's bound per input, in units of the family's
             input scale (for the arm: rad/s² of joint acceleration, > 0; inf: no bound).
         fallback_margin: a joint this far outside X's range switches the rest of the batch
@@ -77,7 +79,7 @@ class RobotConfig:
     max_clock_rate: float = 20.0
     clock_resync: int = 5
     return_timeout_s: float = 30.0
-    settle_tolerance: float = 0.1
+    settle_tolerance: float = 0.25
     fallback_margin: float = 0.25
     max_correction: float = 30.0
     target_period: float = 2.0
