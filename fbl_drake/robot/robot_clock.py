@@ -6,6 +6,10 @@ from dataclasses import dataclass
 
 #: Status times closer than this are the same instant (s; utime is in microseconds).
 TIME_TOLERANCE = 1e-6
+#: A status this little before the last accepted one is a replay of the recent past (a
+#: duplicate, or one delivered out of order): refused as stale and never a candidate
+#: clock (s of robot time). A driver that restarts starts again much further back.
+REPLAY_HORIZON = 10.0
 #: Candidate clocks kept at once while (re-)synchronising: the robot's own statuses form
 #: one; stray statuses start others, which are dropped oldest first.
 CANDIDATES = 4
@@ -28,8 +32,9 @@ class RobotClock:
     and at most ``window`` ahead of it, plus ``max_rate`` times the wall time since that
     one can have arrived (a learner that handled no message for a minute, fitting, sees
     the robot's clock a minute on; a single status 1,000 s ahead of the last is refused and
-    does not move the clock). Statuses that are
-    not accepted form candidate chains, each status extending the chain it agrees with
+    does not move the clock). A status at most :data:`REPLAY_HORIZON` s before the last
+    accepted one is a replay (stale). Other statuses that are not accepted form candidate
+    chains, each status extending the chain it agrees with
     (after its last, within the same allowance) or starting one; a chain of ``resync``
     statuses becomes the clock, and every accepted status clears the chains. So the clock
     synchronises on the robot's first ``resync`` statuses, and again after a driver
@@ -77,6 +82,8 @@ class RobotClock:
             last.time, last.earliest, last.count = time, earliest, last.count + 1
             self._chains.clear()
             return "accept"
+        if last is not None and last.time - REPLAY_HORIZON <= time <= last.time + TIME_TOLERANCE:
+            return "stale"
         chain = next((c for c in self._chains if self._agrees(c, time, arrived)), None)
         if chain is None:
             chain = _Chain(time, earliest)
