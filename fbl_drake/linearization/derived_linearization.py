@@ -25,7 +25,10 @@ stay symbols through the derivation, so one derivation serves the true plant and
 nominal model (:meth:`DerivedLinearization.with_parameters`). A ``MultibodyPlant`` keeps
 the constants of its model: its symbolic ``EvalTimeDerivatives`` fails on a symbolic
 state (measured on drake 1.51), so its dynamics are assembled from the manipulator terms
-M(q), C(q, v) v, tau_g(q) and the force elements, with M^-1 taken symbolically.
+M(q), C(q, v) v, tau_g(q) and the force elements, with M^-1 taken symbolically. Those
+constants are the parameters of its default Context, or of a Context given as
+``model_context`` (masses and inertias set there by Drake's ``RigidBody`` API), copied
+into the symbolic Context by ``SetTimeStateAndParametersFrom``.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from pydrake.math import inv as symbolic_inverse
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import MultibodyForces_
 from pydrake.symbolic import Expression, Jacobian, MakeVectorVariable, Variable, to_sympy
-from pydrake.systems.framework import System
+from pydrake.systems.framework import Context, System
 
 from fbl_drake.linearization.xi_map import XiMap
 from fbl_drake.plant_interface import ContextParameterNames, PlantInputPort
@@ -247,10 +250,17 @@ def _dot(a: Sequence[Expression], b: Sequence[Expression]) -> Expression:
     return total
 
 
-def _symbolic_dynamics(system: System, x: np.ndarray, u: np.ndarray, p: np.ndarray):
-    """x' as Expressions of state x, input u and (for Python systems) parameters p."""
+def _symbolic_dynamics(
+    system: System,
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    model_context: Context | None = None,
+):
+    """x' as Expressions of state x, input u and (for Python systems) parameters p; a
+    MultibodyPlant's model parameters from ``model_context`` (None: its defaults)."""
     if isinstance(system, MultibodyPlant):
-        return _multibody_dynamics(system, x, u)
+        return _multibody_dynamics(system, x, u, model_context)
     try:
         symbolic = system.ToSymbolic()
     except RuntimeError as error:
@@ -276,7 +286,9 @@ def _symbolic_dynamics(system: System, x: np.ndarray, u: np.ndarray, p: np.ndarr
     return symbolic.EvalTimeDerivatives(context).CopyToVector()
 
 
-def _multibody_dynamics(plant: MultibodyPlant, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+def _multibody_dynamics(
+    plant: MultibodyPlant, x: np.ndarray, u: np.ndarray, model_context: Context | None
+) -> np.ndarray:
     nq, nv = plant.num_positions(), plant.num_velocities()
     if nv > _MAX_SYMBOLIC_DOF:
         raise ValueError(
@@ -285,6 +297,9 @@ def _multibody_dynamics(plant: MultibodyPlant, x: np.ndarray, u: np.ndarray) -> 
         )
     symbolic = plant.ToSymbolic()
     context = symbolic.CreateDefaultContext()
+    if model_context is not None:
+        plant.ValidateContext(model_context)
+        context.SetTimeStateAndParametersFrom(model_context)  # the model's masses, inertias
     symbolic.SetPositionsAndVelocities(context, x)
     forces = MultibodyForces_[Expression](symbolic)
     symbolic.CalcForceElementsContribution(context, forces)
@@ -320,6 +335,7 @@ def derive_linearization(
     parameter_names: Sequence[str] | None = None,
     max_condition: float = 1e12,
     seed: int = 0,
+    model_context: Context | None = None,
 ) -> DerivedLinearization:
     """Derive gamma, xi(x), b(x) and A(x) of ``system`` with outputs ``output(x)``.
 
@@ -340,6 +356,10 @@ def derive_linearization(
         max_condition: the decoupling matrix must have a condition number below this at
             every sample.
         seed: seeds the random points of the zero test.
+        model_context: for a MultibodyPlant, a Context of ``system`` whose parameters
+            (masses, inertias, set by ``RigidBody.SetSpatialInertiaInBodyFrame`` or
+            ``SetMass``) are the model's; they enter the derivation as constants
+            (default: the plant's default Context).
 
     Returns:
         The derivation bound to the system's default parameters.
@@ -356,7 +376,12 @@ def derive_linearization(
     u = MakeVectorVariable(m, "u")
     p = MakeVectorVariable(len(default_p), "p") if len(default_p) else np.zeros(0, dtype=object)
     zero = _ZeroTest(list(x) + list(u) + list(p), np.random.default_rng(seed))
-    f, g = _control_affine_split(system, x, u, p, zero)
+    if model_context is not None and not isinstance(system, MultibodyPlant):
+        raise ValueError(
+            f"model_context is for a MultibodyPlant; plant {system.get_name()!r} "
+            f"({type(system).__name__}) takes its model's values as parameters="
+        )
+    f, g = _control_affine_split(system, x, u, p, zero, model_context)
     h = _outputs(output, x, m)
     symbols = [to_sympy(v) for v in list(x) + list(p)]
     arguments = np.hstack([samples, np.broadcast_to(default_p, (len(samples), len(default_p)))])
@@ -427,10 +452,16 @@ def _bound_parameters(
 
 
 def _control_affine_split(
-    system: System, x: np.ndarray, u: np.ndarray, p: np.ndarray, zero: _ZeroTest
+    system: System,
+    x: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    zero: _ZeroTest,
+    model_context: Context | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """f(x) and g(x) of x' = f(x) + g(x) u, checked control-affine."""
-    xdot = np.array([_expr(e) for e in _symbolic_dynamics(system, x, u, p)], dtype=object)
+    dynamics = _symbolic_dynamics(system, x, u, p, model_context)
+    xdot = np.array([_expr(e) for e in dynamics], dtype=object)
     f = zero.prune(np.array([e.Substitute(dict.fromkeys(u, 0.0)) for e in xdot], dtype=object))
     g = zero.prune(Jacobian(xdot, u))
     if not all(zero.is_zero(e) for e in Jacobian(g.ravel(), u).ravel()):

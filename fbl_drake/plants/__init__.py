@@ -12,6 +12,12 @@ from fbl_drake.plants.double_pendulum import (
     DoublePendulumParams,
     MakeDoublePendulumPlant,
 )
+from fbl_drake.plants.multibody_family import (
+    MakeMultibodyPlant,
+    MultibodyFamily,
+    MultibodyScale,
+    SetMultibodyScale,
+)
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox
 from fbl_drake.plants.quadrotor import QuadrotorFactory
 from fbl_drake.plants.quadrotor_plant import QuadrotorParams, QuadrotorPlant
@@ -41,9 +47,13 @@ __all__ = [
     "MakeArmModel",
     "MakeCartPolePlant",
     "MakeDoublePendulumPlant",
+    "MakeMultibodyPlant",
+    "MultibodyFamily",
+    "MultibodyScale",
     "PlantFactory",
     "QuadrotorFactory",
     "QuadrotorParams",
     "QuadrotorPlant",
+    "SetMultibodyScale",
     "StateBox",
 ]

@@ -6,17 +6,16 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, System
 
 from fbl_drake import checks
 from fbl_drake.plant_interface import CheckContextParameters, ContextParameterNames
-from fbl_drake.plants.plant_factory import PlantFactory, StateBox
+from fbl_drake.plants.plant_factory import PlantFactory, StateBox, set_attributes
 
 #: How a family's parameter values may be given: one value per numeric Context parameter,
 #: or a function ``set(system, context)`` that sets them in the system's own context.
 ParameterValues = Sequence[float] | np.ndarray | Callable[[System, Context], None]
-#: The PlantFactory attributes a family may set by keyword.
-ATTRIBUTES = frozenset(PlantFactory.__annotations__) - {"name", "relative_degree"}
 
 
 class ContextParameterFactory(PlantFactory):
@@ -56,8 +55,9 @@ class ContextParameterFactory(PlantFactory):
 
     Raises:
         ValueError: if parameter values have the wrong size or are not finite, a
-            ``scaled`` entry names no parameter, or an attribute is not one of
-            :class:`PlantFactory`'s.
+            ``scaled`` entry names no parameter, an attribute is not one of
+            :class:`PlantFactory`'s, or ``system`` is a MultibodyPlant (its family is
+            ``MultibodyFamily``).
     """
 
     def __init__(
@@ -77,6 +77,14 @@ class ContextParameterFactory(PlantFactory):
     ):
         self._system = system
         prototype = self._new_system()
+        if isinstance(prototype, MultibodyPlant):
+            raise ValueError(
+                f"ContextParameterFactory got the MultibodyPlant {prototype.get_name()!r}, "
+                "whose masses and inertias are not numeric parameters it can set; use "
+                "fbl_drake.plants.MultibodyFamily(model_file, output, state_box, "
+                "scaled=('masses', 'inertias')), which parses the plant from its model file "
+                "and scales its nominal model's masses and inertias through Drake's RigidBody API"
+            )
         defaults, default_names = ContextParameterNames(prototype)
         names = tuple(default_names if parameter_names is None else parameter_names)
         if len(names) != defaults.size:
@@ -105,12 +113,7 @@ class ContextParameterFactory(PlantFactory):
                 f"{len(state_box.low)} states: {self._state_names}"
             )
         self.name = name
-        for key, value in attributes.items():
-            if key not in ATTRIBUTES:
-                raise ValueError(
-                    f"{key!r} is not a PlantFactory attribute; expected one of {sorted(ATTRIBUTES)}"
-                )
-            setattr(self, key, value)
+        set_attributes(self, attributes)
 
     def _new_system(self) -> System:
         if isinstance(self._system, System):

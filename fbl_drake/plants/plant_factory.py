@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import System
+from pydrake.systems.framework import Context, System
 
 from fbl_drake.linearization.derived_linearization import (
     DerivedLinearization,
@@ -132,6 +132,14 @@ class PlantFactory(abc.ABC):
         default Context is the model."""
         return None
 
+    def model_context(self, plant: System, params: Any) -> Context | None:
+        """A Context of ``plant`` (made by ``make_plant(params)``) whose parameters are the
+        model's, for a family whose MultibodyPlant takes them in a Context rather than at
+        construction (``MultibodyFamily``: masses and inertias set by Drake's
+        ``RigidBody`` API); the derivation reads the model's constants there. None (the
+        default): the plant's own default Context is the model."""
+        return None
+
     def state_names(self) -> tuple[str, ...] | None:
         """The states' names, as reports and figures give them (None: ``x[i]``). By
         default a MultibodyPlant's (``joint1_q``, ..., ``joint1_v``, ...); families whose
@@ -189,7 +197,11 @@ class PlantFactory(abc.ABC):
             else:
                 samples = self.default_state_box().sample(np.random.default_rng(0), 256)
                 cache[params] = derive_linearization(
-                    plant, self.output_map, samples, parameters=values
+                    plant,
+                    self.output_map,
+                    samples,
+                    parameters=values,
+                    model_context=self.model_context(plant, params),
                 )
         return cache[params]
 
@@ -205,6 +217,25 @@ class PlantFactory(abc.ABC):
         state = dict(self.__dict__)
         state.pop("_linearizations", None)  # compiled functions do not pickle; rederived
         return state
+
+
+#: The PlantFactory attributes a family built from arguments may set by keyword.
+ATTRIBUTES = frozenset(PlantFactory.__annotations__) - {"name", "relative_degree"}
+
+
+def set_attributes(factory: PlantFactory, attributes: dict[str, Any]) -> None:
+    """Set :class:`PlantFactory` attributes (``angle_indices``, ``internal_bounds``, ...)
+    given by keyword to a family built from arguments.
+
+    Raises:
+        ValueError: naming a key that is not one of :data:`ATTRIBUTES`.
+    """
+    for key, value in attributes.items():
+        if key not in ATTRIBUTES:
+            raise ValueError(
+                f"{key!r} is not a PlantFactory attribute; expected one of {sorted(ATTRIBUTES)}"
+            )
+        setattr(factory, key, value)
 
 
 def at_effort_limits(u: np.ndarray, limits: np.ndarray) -> np.ndarray:
