@@ -2,6 +2,7 @@
 says it writes."""
 
 import ast
+import math
 import os
 import subprocess
 import sys
@@ -78,6 +79,16 @@ def test_drake_pendulum(tmp_path):
     figures = run_example("drake_pendulum", tmp_path)
     rms = {name: float(figures[f"tracking_rms_{name}"]) for name in ("ideal", "nominal", "learned")}
     assert rms["learned"] <= 1.5 * rms["ideal"] < rms["nominal"]
+    assert is_png(tmp_path / figures["figure"])
+
+
+def test_multibody_family(tmp_path):
+    figures = run_example("multibody_family", tmp_path)
+    assert figures["derived relative degree"] == "(2,)"
+    assert float(figures["gap_closed"]) > 1.0  # 1.039 measured
+    rms = {name: float(figures[f"tracking_rms_{name}"]) for name in ("ideal", "nominal", "learned")}
+    assert rms["learned"] < rms["ideal"] < rms["nominal"]
+    assert float(figures["max_abs_shoulder_learned"]) < math.pi / 2  # the zero dynamics bounded
     assert is_png(tmp_path / figures["figure"])
 
 
