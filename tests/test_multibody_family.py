@@ -6,10 +6,12 @@ short least-squares run closes the gap."""
 import math
 import pickle
 import re
+from importlib.resources import files
 from pathlib import Path
 
 import numpy as np
 import pytest
+from pydrake.autodiffutils import AutoDiffXd, ExtractValue, InitializeAutoDiff
 from pydrake.common import FindResourceOrThrow
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
@@ -204,3 +206,44 @@ def test_a_short_least_squares_run_closes_the_gap():
     assert evaluation.nominal > 0.1 > 0.01 > evaluation.ideal > evaluation.learned
     assert evaluation.gap_closed > 1.0
     assert evaluation.normalised < 5e-3
+
+
+BAXTER = str(files("fbl_drake.models") / "baxter_right_arm.urdf")
+ARM_JOINTS = ("right_s0", "right_s1", "right_e0", "right_e1", "right_w0", "right_w1", "right_w2")
+ARM_BOX = StateBox(low=(-0.5,) * 7 + (-1.0,) * 7, high=(0.5,) * 7 + (1.0,) * 7)
+
+
+def test_y_equals_q_of_a_fully_actuated_arm_is_its_inverse_dynamics():
+    family = MultibodyFamily(BAXTER, ARM_JOINTS, ARM_BOX)
+    assert family.inverse_dynamics and family.relative_degree == (2,) * 7
+    assert family.internal_states == ()
+    x, v = ARM_BOX.sample(np.random.default_rng(1), 1)[0], np.linspace(-1.0, 1.0, 7)
+    true_law = family.make_controller(family.true_params())
+    nominal = family.make_controller(family.nominal_params(0.5))
+    # u = M(q) v + (the rest): alpha = M(q), halved with every mass and inertia.
+    np.testing.assert_allclose(
+        nominal.CalcDecoupling(x)[1], 0.5 * true_law.CalcDecoupling(x)[1], rtol=1e-13
+    )
+    # The nominal model's q'' under its own law is v, from the model's scaled Context.
+    plant = family.make_plant(family.nominal_params(0.5))
+    context = family.model_context(plant, family.nominal_params(0.5))
+    plant.SetPositionsAndVelocities(context, x)
+    plant.get_actuation_input_port().FixValue(context, nominal.CalcControl(x, v))
+    np.testing.assert_allclose(plant.EvalTimeDerivatives(context).CopyToVector()[7:], v, atol=1e-9)
+    # ToAutoDiffXd keeps the nominal model's values (copied into its AutoDiffXd contexts).
+    converted = nominal.ToAutoDiffXd()
+    autodiff_context = converted.CreateDefaultContext()
+    converted.GetInputPort("x").FixValue(autodiff_context, InitializeAutoDiff(x)[:, 0])
+    converted.GetInputPort("v").FixValue(autodiff_context, v.astype(object) * AutoDiffXd(1.0))
+    u = ExtractValue(converted.GetOutputPort("u").Eval(autodiff_context))[:, 0]
+    np.testing.assert_allclose(u, nominal.CalcControl(x, v), rtol=1e-13, atol=1e-13)
+    np.testing.assert_array_equal(
+        family.xi_map().xi(x), x[[0, 7, 1, 8, 2, 9, 3, 10, 4, 11, 5, 12, 6, 13]]
+    )
+
+
+def test_outputs_other_than_q_on_a_large_model_are_refused_by_name():
+    with pytest.raises(ValueError, match=r"MultibodyPlant with 7 velocities is too large"):
+        MultibodyFamily(BAXTER, ARM_JOINTS[:3], ARM_BOX)
+    with pytest.raises(ValueError, match=r"y = q has relative degree \(2, 2, 2, 2, 2, 2, 2\)"):
+        MultibodyFamily(BAXTER, ARM_JOINTS, ARM_BOX, relative_degree=(1,) * 7)

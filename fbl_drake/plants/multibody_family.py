@@ -25,7 +25,10 @@ from pydrake.multibody.tree import BodyIndex, JointIndex, SpatialInertia
 from pydrake.systems.framework import Context
 
 from fbl_drake import checks
+from fbl_drake.linearization.xi_map import LinearXiMap, XiMap
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox, set_attributes
+from fbl_drake.systems.linearizing_controller import LinearizingController
+from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController
 
 #: What the nominal scale may multiply: every body's mass (its centre of mass and its
 #: rotational inertia about that point kept), every body's rotational inertia about its
@@ -103,9 +106,12 @@ class MultibodyFamily(PlantFactory):
     """The plant family of a model file: the true plant parsed from it, the nominal model
     with its masses and inertias scaled, the linearization derived.
 
-    The outputs are joint positions (or any function of the state); xi(x), b(x), A(x) and
-    the linearizing law are derived from the plant's own dynamics, as the cart-pole's are,
-    for the true plant and for the nominal model (at most 3 degrees of freedom: M(q) is
+    The outputs are joint positions (or any function of the state). When they are every
+    joint in the order of q and the model is fully actuated (y = q), the law is the
+    model's inverse dynamics, ``MultibodyLinearizingController`` (any number of joints, as
+    the double pendulum's and the arm's), and xi = (q_1, q_1', ...). Otherwise xi(x), b(x),
+    A(x) and the law are derived from the plant's own dynamics, as the cart-pole's are, for
+    the true plant and for the nominal model (at most 3 degrees of freedom: M(q) is
     inverted symbolically). With joint outputs and fewer outputs than joints the other
     joints are the zero dynamics (``internal_states``); their ``internal_bounds`` are given
     by keyword.
@@ -159,11 +165,19 @@ class MultibodyFamily(PlantFactory):
             self._output, self._output_indices = None, tuple(j.position_start() for j in joints)
             self.output_labels = tuple(_label(j) for j in joints)
             self.internal_states = _other_joint_states(plant, joints)
+        self.inverse_dynamics = _is_fully_actuated_q(plant, self._output_indices)
         set_attributes(self, attributes)
-        if relative_degree is None:
-            self.relative_degree = self.derived_linearization(self.true_params()).relative_degree
-        else:
+        if relative_degree is not None:
             self.relative_degree = tuple(int(g) for g in relative_degree)
+        elif self.inverse_dynamics:
+            self.relative_degree = (2,) * plant.num_positions()
+        else:
+            self.relative_degree = self.derived_linearization(self.true_params()).relative_degree
+        if self.inverse_dynamics and self.relative_degree != (2,) * plant.num_positions():
+            raise ValueError(
+                f"y = q has relative degree {(2,) * plant.num_positions()}; "
+                f"relative_degree {self.relative_degree} was given"
+            )
 
     def true_params(self) -> MultibodyScale:
         """The model file as it is (every factor 1)."""
@@ -187,6 +201,22 @@ class MultibodyFamily(PlantFactory):
         context = plant.CreateDefaultContext()
         SetMultibodyScale(plant, context, params)
         return context
+
+    def make_controller(self, params: MultibodyScale) -> LinearizingController:
+        """The inverse dynamics of the model with ``params`` for y = q (fully actuated),
+        else the law derived from it."""
+        if not self.inverse_dynamics:
+            return super().make_controller(params)
+        plant = self.make_plant(params)
+        return MultibodyLinearizingController(
+            plant, model_context=self.model_context(plant, params)
+        )
+
+    def xi_map(self) -> XiMap:
+        """xi = (q_1, q_1', ...) for y = q, else the derived xi(x)."""
+        if not self.inverse_dynamics:
+            return super().xi_map()
+        return LinearXiMap.mechanical(len(self.relative_degree))
 
     def default_state_box(self) -> StateBox:
         return self._state_box
@@ -227,6 +257,16 @@ def _output_joints(plant: MultibodyPlant, names: Sequence[str]) -> list:
     if not names or len(set(names)) != len(names):
         raise ValueError(f"output must name distinct joints, got {names!r}")
     return [joints[name] for name in names]
+
+
+def _is_fully_actuated_q(plant: MultibodyPlant, outputs: tuple[int, ...] | None) -> bool:
+    """Whether the outputs are q in order on a model with q' = v and an invertible actuation
+    matrix: the case of the inverse-dynamics law."""
+    nq = plant.num_positions()
+    if outputs != tuple(range(nq)) or plant.num_velocities() != nq:
+        return False
+    actuation = plant.MakeActuationMatrix()
+    return actuation.shape == (nq, nq) and abs(np.linalg.det(actuation)) > 1e-12
 
 
 def _label(joint) -> str:

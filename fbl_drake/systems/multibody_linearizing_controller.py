@@ -59,6 +59,11 @@ def MultibodyLinearizingController_(T):
                 invertible actuation matrix.
             generalized_forces: tau_e(x), applied generalized forces of the model besides
                 its force elements (numpy, size nv); None: none.
+            model_context: a (float) Context of ``model`` whose parameters are the
+                model's (masses and inertias set by Drake's ``RigidBody`` API, as
+                ``MultibodyFamily``'s nominal model has them): copied into every context
+                of the model the block makes (``SetTimeStateAndParametersFrom``, also
+                into AutoDiffXd ones); None: the model's defaults.
 
         Raises:
             ValueError: if the model is not finalized, has nq != nv, or its actuation
@@ -70,6 +75,7 @@ def MultibodyLinearizingController_(T):
             self,
             model: MultibodyPlant,
             generalized_forces: Callable[[np.ndarray], np.ndarray] | None = None,
+            model_context: Context | None = None,
             converter=None,
         ) -> None:
             if not model.is_finalized():
@@ -84,19 +90,32 @@ def MultibodyLinearizingController_(T):
                     "invertible: the model is not fully actuated, so the decoupling matrix "
                     "is singular"
                 )
-            Impl._setup(self, model, np.linalg.inv(actuation), generalized_forces, converter)
+            if model_context is not None:
+                model.ValidateContext(model_context)
+            inverse = np.linalg.inv(actuation)
+            Impl._setup(self, model, inverse, generalized_forces, model_context, converter)
 
         def _construct_copy(self, other, converter=None) -> None:
             model = other._model.ToScalarType[T]()
-            Impl._setup(self, model, other._actuation_inv, other._generalized_forces, converter)
+            Impl._setup(
+                self,
+                model,
+                other._actuation_inv,
+                other._generalized_forces,
+                other._model_context,
+                converter,
+            )
 
-        def _setup(self, model, actuation_inv, generalized_forces, converter) -> None:
+        def _setup(
+            self, model, actuation_inv, generalized_forces, model_context, converter
+        ) -> None:
             nv = model.num_velocities()
             LinearizingController_[T].__init__(self, 2 * nv, nv, converter=converter)
             self._model = model
             self._actuation_inv = actuation_inv
             self._nv = nv
             self._generalized_forces = generalized_forces
+            self._model_context = model_context
             self._per_thread = threading.local()
 
         @property
@@ -104,9 +123,10 @@ def MultibodyLinearizingController_(T):
             return self._model
 
         def _new_model_at_state(self) -> _ModelAtState:
-            return _ModelAtState(
-                self._model.CreateDefaultContext(), MultibodyForces_[T](self._model)
-            )
+            context = self._model.CreateDefaultContext()
+            if self._model_context is not None:
+                context.SetTimeStateAndParametersFrom(self._model_context)
+            return _ModelAtState(context, MultibodyForces_[T](self._model))
 
         def _set_state(self, scratch: _ModelAtState, x: np.ndarray) -> _ModelAtState:
             self._model.SetPositionsAndVelocities(scratch.context, x)
@@ -144,5 +164,6 @@ def MultibodyLinearizingController_(T):
     return Impl
 
 
-#: The float instantiation: ``MultibodyLinearizingController(model, generalized_forces=None)``.
+#: The float instantiation:
+#: ``MultibodyLinearizingController(model, generalized_forces=None, model_context=None)``.
 MultibodyLinearizingController, _ = InstantiateTemplate(MultibodyLinearizingController_, SCALARS)
