@@ -44,6 +44,9 @@ def main(argv=None) -> None:
     )
     args = parser.parse_args(argv)
 
+    rounds, duration = (1, 5.0) if args.quick else (2, 10.0)  # the smoke test's budget
+
+    # The user code: the family, training, evaluation and tracking (14 lines).
     factory = MultibodyFamily(
         FindResourceOrThrow("drake/examples/acrobot/Acrobot.urdf"),
         output=("elbow",),  # y = the elbow angle; the shoulder is the zero dynamics
@@ -53,14 +56,12 @@ def main(argv=None) -> None:
     )
     basis = PolynomialConfig(degree=3)
     problem = LinearizationProblem(factory, 0.5, dt=0.05, num_steps=5, parameterization=basis)
-    settings = LeastSquaresConfig(rounds=1 if args.quick else 2, rollouts_per_round=300)
-    learner = LeastSquares(problem, settings, seed=0)
+    learner = LeastSquares(problem, LeastSquaresConfig(rounds, rollouts_per_round=300), seed=0)
     learner.learn()
     evaluation = Evaluator(problem, EvaluationConfig(num_samples=300)).evaluate(learner.theta)
-    tracking = TrackingConfig(
-        reference=SinusoidConfig(amplitude=0.5), duration=5.0 if args.quick else 10.0
-    )
+    tracking = TrackingConfig(SinusoidConfig(amplitude=0.5), duration)
     results = track_all(problem, learner.theta, tracking)
+    # The end of the user code.
 
     print(f"derived relative degree: {factory.relative_degree}")
     for name, value in evaluation.figures().items():

@@ -90,6 +90,13 @@ def test_multibody_family(tmp_path):
     assert rms["learned"] < rms["ideal"] < rms["nominal"]
     assert float(figures["max_abs_shoulder_learned"]) < math.pi / 2  # the zero dynamics bounded
     assert is_png(tmp_path / figures["figure"])
+    # The family, training, evaluation and tracking: the lines between the example's
+    # markers that are neither blank nor comments.
+    lines = (EXAMPLES / "multibody_family.py").read_text(encoding="utf-8").splitlines()
+    start = next(i for i, line in enumerate(lines) if "# The user code" in line)
+    end = next(i for i, line in enumerate(lines) if "# The end of the user code" in line)
+    code = [line for line in lines[start + 1 : end] if line.strip() and "#" != line.strip()[0]]
+    assert len(code) == 14
 
 
 def test_analyse_basis(tmp_path):

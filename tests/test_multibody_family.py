@@ -247,3 +247,19 @@ def test_outputs_other_than_q_on_a_large_model_are_refused_by_name():
         MultibodyFamily(BAXTER, ARM_JOINTS[:3], ARM_BOX)
     with pytest.raises(ValueError, match=r"y = q has relative degree \(2, 2, 2, 2, 2, 2, 2\)"):
         MultibodyFamily(BAXTER, ARM_JOINTS, ARM_BOX, relative_degree=(1,) * 7)
+
+
+def test_process_workers_rebuild_the_family_from_its_file_and_give_the_serial_batch():
+    from fbl_drake.learning.process_worker import ProcessRolloutWorker
+    from fbl_drake.learning.rollout_requests import RolloutRequests
+
+    basis = PolynomialConfig(degree=2)
+    problem = LinearizationProblem(acrobot_family(), 0.5, 0.05, 3, parameterization=basis)
+    rng = np.random.default_rng(0)
+    v = rng.uniform(-1, 1, (4, 3, 1))
+    requests = RolloutRequests(BOX.sample(rng, 4), v, np.zeros_like(v))
+    serial = problem.make_worker().collect(None, requests)
+    with ProcessRolloutWorker(problem, 2) as worker:
+        parallel = worker.collect(None, requests)
+    np.testing.assert_array_equal(parallel.x, serial.x)
+    np.testing.assert_array_equal(parallel.u, serial.u)
