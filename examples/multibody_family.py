@@ -12,7 +12,7 @@ the linearization of both models from the plant's own dynamics, least squares fi
 polynomial correction from rollouts of the true plant, evaluation scores it on held-out
 (x, v), and ideal, nominal and learned controllers track elbow_d = 0.5 sin t from hanging.
 
-Run: ``python examples/multibody_family.py [--quick] [--output DIR]`` (about 40 s;
+Run: ``python examples/multibody_family.py [--quick] [--output DIR]`` (about 3 s;
 ``--quick`` or ``FBL_EXAMPLES_QUICK=1``: one round of least squares, a 5 s tracking run).
 """
 
