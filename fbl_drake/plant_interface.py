@@ -95,12 +95,20 @@ def CheckContextParameters(
 
     Raises:
         ValueError: naming the system, if the size is not the number of its numeric
-            parameters or an entry is not finite.
+            parameters or an entry is not finite; for a MultibodyPlant given values,
+            naming ``MultibodyFamily``.
     """
     expected, default_names = ContextParameterNames(system)
     names = default_names if names is None else list(names)
     label = system.get_name() or type(system).__name__
     array = np.asarray(values, float).ravel()
+    if isinstance(system, MultibodyPlant) and array.size:
+        raise ValueError(
+            f"plant {label} is a MultibodyPlant: its masses and inertias are not set as "
+            f"numeric parameter values here (got {array.size}); use "
+            "fbl_drake.plants.MultibodyFamily, whose nominal model scales them through "
+            "Drake's RigidBody API"
+        )
     if array.shape != expected.shape:
         raise ValueError(
             f"plant {label} has {expected.size} numeric parameters "

@@ -20,6 +20,7 @@ from fbl_drake.experiments.config import EvaluationConfig, PolynomialConfig
 from fbl_drake.experiments.evaluation import Evaluator
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
 from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.plant_interface import CheckContextParameters
 from fbl_drake.plants import (
     AcrobotFactory,
     ContextParameterFactory,
@@ -186,7 +187,11 @@ def test_bad_models_joints_and_boxes_are_named():
         acrobot_family(relative_degree=(3,)).linearization(MultibodyScale())
 
 
-def test_context_parameter_factory_points_a_multibody_plant_to_the_family():
+def test_context_parameters_of_a_multibody_plant_point_to_the_family():
+    plant = MakeMultibodyPlant(ACROBOT)
+    with pytest.raises(ValueError, match=r"got 92\); use fbl_drake\.plants\.MultibodyFamily"):
+        CheckContextParameters(plant, np.ones(92))  # its Context's 92 numeric values
+    assert CheckContextParameters(plant, []).size == 0  # none: the file's own values
     with pytest.raises(
         ValueError, match=r"MultibodyPlant .* use fbl_drake\.plants\.MultibodyFamily"
     ):
@@ -243,8 +248,8 @@ def test_y_equals_q_of_a_fully_actuated_arm_is_its_inverse_dynamics():
 
 
 def test_outputs_other_than_q_on_a_large_model_are_refused_by_name():
-    with pytest.raises(ValueError, match=r"MultibodyPlant with 7 velocities is too large"):
-        MultibodyFamily(BAXTER, ARM_JOINTS[:3], ARM_BOX)
+    with pytest.raises(ValueError, match=r"with 7 velocities is too large.* every joint is an"):
+        MultibodyFamily(BAXTER, ARM_JOINTS[:3], ARM_BOX)  # the error says what to do instead
     with pytest.raises(ValueError, match=r"y = q has relative degree \(2, 2, 2, 2, 2, 2, 2\)"):
         MultibodyFamily(BAXTER, ARM_JOINTS, ARM_BOX, relative_degree=(1,) * 7)
 

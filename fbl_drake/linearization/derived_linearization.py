@@ -293,7 +293,9 @@ def _multibody_dynamics(
     if nv > _MAX_SYMBOLIC_DOF:
         raise ValueError(
             f"a MultibodyPlant with {nv} velocities is too large to invert M(q) symbolically "
-            f"(at most {_MAX_SYMBOLIC_DOF}); use MultibodyLinearizingController for y = q"
+            f"(at most {_MAX_SYMBOLIC_DOF}); for y = q of a fully actuated model use its "
+            "inverse dynamics, MultibodyLinearizingController (MultibodyFamily does when "
+            "every joint is an output, in the order of q)"
         )
     symbolic = plant.ToSymbolic()
     context = symbolic.CreateDefaultContext()
