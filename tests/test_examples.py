@@ -156,6 +156,7 @@ def test_meshcat_tracking_of_the_arm(tmp_path):
         "meshcat_tracking",
         "deploy_learned_law",
         "arm_hand_circle",
+        "multibody_family",
     ],
 )
 def test_example_runs_with_its_full_budget(name, tmp_path):
