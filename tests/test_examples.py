@@ -2,6 +2,7 @@
 says it writes."""
 
 import ast
+import math
 import os
 import subprocess
 import sys
@@ -81,6 +82,23 @@ def test_drake_pendulum(tmp_path):
     assert is_png(tmp_path / figures["figure"])
 
 
+def test_multibody_family(tmp_path):
+    figures = run_example("multibody_family", tmp_path)
+    assert figures["derived relative degree"] == "(2,)"
+    assert float(figures["gap_closed"]) > 1.0  # 1.039 measured
+    rms = {name: float(figures[f"tracking_rms_{name}"]) for name in ("ideal", "nominal", "learned")}
+    assert rms["learned"] < rms["ideal"] < rms["nominal"]
+    assert float(figures["max_abs_shoulder_learned"]) < math.pi / 2  # the zero dynamics bounded
+    assert is_png(tmp_path / figures["figure"])
+    # The family, training, evaluation and tracking: the lines between the example's
+    # markers that are neither blank nor comments.
+    lines = (EXAMPLES / "multibody_family.py").read_text(encoding="utf-8").splitlines()
+    start = next(i for i, line in enumerate(lines) if "# The user code" in line)
+    end = next(i for i, line in enumerate(lines) if "# The end of the user code" in line)
+    code = [line for line in lines[start + 1 : end] if line.strip() and "#" != line.strip()[0]]
+    assert len(code) == 14
+
+
 def test_analyse_basis(tmp_path):
     figures = run_example("analyse_basis", tmp_path)
     assert (int(figures["gram_rank"]), int(figures["gram_dimension"])) == (78, 84)
@@ -138,6 +156,7 @@ def test_meshcat_tracking_of_the_arm(tmp_path):
         "meshcat_tracking",
         "deploy_learned_law",
         "arm_hand_circle",
+        "multibody_family",
     ],
 )
 def test_example_runs_with_its_full_budget(name, tmp_path):
