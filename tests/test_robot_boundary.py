@@ -42,11 +42,16 @@ def test_one_far_future_status_does_not_move_the_clock_and_a_restart_resynchroni
     assert clock.time == pytest.approx(0.015)  # not moved
     assert clock.admit(0.020, 0.022) == "accept"  # the real statuses go on
     assert clock.admit(0.020, 0.023) == "stale"
+    for k in range(5, 3000):  # 15 s of statuses
+        assert clock.admit(0.005 * k, 0.005 * k) == "accept"
+    # A replay of the recent past, in order, is stale however long it goes on.
+    assert {clock.admit(10.0 + 0.005 * k, 15.0 + 0.001 * k) for k in range(10)} == {"stale"}
     # A driver that restarts at zero: three consistent statuses re-synchronise.
-    assert [clock.admit(t, 0.03 + t) for t in (0.0, 0.005, 0.010)] == ["stale", "stale", "resync"]
+    now = 15.0
+    assert [clock.admit(t, now + t) for t in (0.0, 0.005, 0.010)] == ["stale", "stale", "resync"]
     assert clock.resyncs == 1 and clock.time == pytest.approx(0.010)
     # A learner that handled nothing for 60 s of wall time sees the clock 60 s on.
-    assert clock.admit(60.0, 60.5, earliest=0.05) == "accept"
+    assert clock.admit(60.0, now + 60.5, earliest=now + 0.02) == "accept"
 
 
 def test_the_guard_refuses_every_bad_field_by_kind_and_never_raises(arm_problem):
