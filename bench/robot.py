@@ -154,18 +154,38 @@ def link_figures(rows: list[dict], dt: float, prefix: str = "") -> None:
     emit(prefix + "limit_stops", last.get("robot_limit_stops", float("nan")))
 
 
-def control(run: Path, url: str, controller: str, output: Path, duration: float | None) -> dict:
+def control(run: Path, url: str, controller: str, output: Path, duration: float | None, check=True):
+    """``control RUN`` against a stand-in at real time: its JSON figures (``check``: raise
+    if it fails), or (its exit code, its figures) with ``check`` False."""
     stand_in = StandIn(url, 1.0, output / f"control_{controller}_stand_in.log")
-    folder = output / f"control_{controller}"
+    folder = output / f"control_{run.name}_{controller}"
     args = ["control", str(run), "--lcm", url, "--controller", controller, "--output", str(folder)]
     if duration is not None:
         args += ["--duration", str(duration), "--settle", "1"]
     try:
-        fbl(*args)
+        done = subprocess.run([sys.executable, "-m", "fbl_drake", *args], cwd=ROOT,
+                              capture_output=True, text=True)  # fmt: skip
     finally:
         stand_in.stop()
-    found = list(folder.glob("*.json"))
-    return json.loads(found[0].read_text()) if found else {}
+    if check and done.returncode != 0:
+        raise RuntimeError(f"control failed ({done.returncode}):\n{done.stderr}")
+    print(done.stderr[-2000:], file=sys.stderr, flush=True)
+    found = list(folder.glob("control_*.json"))
+    figures = json.loads(found[0].read_text()) if found else {}
+    return figures if check else (done.returncode, figures)
+
+
+def boundary(args) -> None:
+    """The boundary's phases (bench/robot_boundary.py), before the real-time phase."""
+    import robot_boundary
+
+    count = 300 if args.quick else args.fuzz_count
+    robot_boundary.fuzz_phase(StandIn, emit, url_for(5), args.output, count)
+    if not args.quick:
+        robot_boundary.unstable_phase(
+            train_on_robot, control, emit, (url_for(6), url_for(7)), args.output, args.rate
+        )
+    robot_boundary.filter_cost(emit, 200 if args.quick else 2000)
 
 
 def url_for(index: int) -> str:
@@ -185,10 +205,20 @@ def main() -> None:
         action="store_true",
         help="skip phase 1 and continue phase 2's run folder (a run that stopped)",
     )
+    parser.add_argument(
+        "--boundary",
+        action="store_true",
+        help="the boundary's figures: fuzzing, an unstable law through control, the "
+        "filter's cost, then the real-time phase (bench/robot_boundary.py)",
+    )
+    parser.add_argument("--fuzz-count", type=int, default=10_000, help="with --boundary")
     parser.add_argument("--output", type=Path, default=ROOT / "bench_output" / "robot")
     args = parser.parse_args()
     args.output.mkdir(parents=True, exist_ok=True)
     reference = ReferenceLoop(emit=emit).start()
+    if args.boundary:
+        boundary(args)
+        args.realtime_only = True
     dt = SYSTEMS["arm"].defaults().dt
     small = ["basis.degree=1", "learner.rounds=1"]
     rt = 60 if args.quick else args.realtime_transitions

@@ -284,9 +284,10 @@ def _control(args: argparse.Namespace) -> int:
     from fbl_drake import checks
     from fbl_drake.experiments.control_job import (
         CONTROL_DIR,
-        NotSettled,
+        ControlStopped,
         run_control,
         write_control,
+        write_stopped,
     )
     from fbl_drake.experiments.load_learned_law import load_deployment
     from fbl_drake.experiments.train_job import format_figures
@@ -315,18 +316,23 @@ def _control(args: argparse.Namespace) -> int:
     lcm_log = next_log_path(folder) if config.robot.log_lcm else None
     limits = RobotLimits.of(factory)
     link = RobotLink(IiwaTorqueAdapter(factory.num_inputs), config.robot, lcm_log, limits=limits)
+    settings = {"run": str(args.run), "controller": args.controller, "duration": duration,
+                "settle": settle, "lcm_url": config.robot.lcm_url}  # fmt: skip
     try:
         record = run_control(config, problem, law, link, args.controller, duration, settle)
-    except (RobotLost, RobotSafetyStop, NotSettled) as error:
-        stats = link.statistics()
-        counts = ", ".join(f"{name} {stats[name]:g}" for name in ("commands", "refused_messages",
-                           "robot_limit_stops") if name in stats)  # fmt: skip
-        print(f"robot: {error}; nothing was scored ({counts})", file=sys.stderr)
+    except RobotLost as error:
+        print(f"robot: {error}; nothing was scored", file=sys.stderr)
+        return 4
+    except ControlStopped as stopped:
+        write_stopped(config, problem, stopped, folder, settings)
+        stats = stopped.statistics
+        counts = ", ".join(f"{name} {stats[name]:g}" for name in ("commands", "filtered_commands",
+                           "refused_messages", "robot_limit_stops") if name in stats)  # fmt: skip
+        print(f"robot: {stopped}; nothing was scored ({counts}); what was sent is in "
+              f"{folder}", file=sys.stderr)  # fmt: skip
         return 4
     finally:
         link.close()
-    settings = {"run": str(args.run), "controller": args.controller, "duration": duration,
-                "settle": settle, "lcm_url": config.robot.lcm_url}  # fmt: skip
     figures = write_control(config, problem, record, folder, settings)
     print(f"output: {folder}")
     print(format_figures(figures))

@@ -221,7 +221,12 @@ def test_control_refuses_to_score_a_run_that_did_not_settle(arm_run, tmp_path):
     assert result.returncode == 4, result.stderr[-3000:]
     assert "settling ended 0.6" in result.stderr and "robot.settle_tolerance 0.25" in result.stderr
     assert "nothing was scored" in result.stderr
-    assert not list(tmp_path.glob("control_*"))
+    assert sorted(path.name for path in tmp_path.glob("control_*")) == [
+        "control_nominal_stopped.json",
+        "control_nominal_stopped.npz",
+    ]  # what was sent, and why it stopped; no score
+    stopped = json.loads((tmp_path / "control_nominal_stopped.json").read_text())
+    assert stopped["stopped"].startswith("settling ended 0.6") and stopped["commands"] == 1
 
 
 if __name__ == "__main__":

@@ -99,19 +99,19 @@ def test_the_filter_passes_safe_commands_bit_for_bit_and_brakes_unsafe_ones(arm_
     verdict = safety.filter.Filter(x_fast, push)
     assert verdict.intervened and not verdict.unsafe and verdict.joint == 0
     low, high = verdict.bounds
-    a_safe = np.linalg.solve(controller.CalcDecoupling(x_fast)[1],
-                             verdict.u_safe - controller.CalcDecoupling(x_fast)[0])  # fmt: skip
-    np.testing.assert_allclose(a_safe, np.clip(verdict.acceleration, low, high), atol=1e-8)
+    beta, alpha = controller.CalcDecoupling(x_fast)
+    a_safe = np.linalg.solve(alpha, verdict.u_safe - beta)
+    # Within the bounds, and the nearest such accelerations: here the torques of the
+    # joint-by-joint clip are within the effort limits, so the QP's answer is that clip.
+    clipped = np.clip(verdict.acceleration, low, high)
+    assert np.all(np.abs(beta + alpha @ clipped) <= arm_problem.factory.effort_limits)
+    np.testing.assert_allclose(a_safe, clipped, atol=1e-5)
     assert a_safe[0] < 0  # it brakes
     # The nominal model's own prediction of the hold: the joint's stopping point stays
     # inside (constant acceleration and no damping is the filter's worst case here).
     dt, q0, v0 = 0.05, x_fast[0], x_fast[7]
     v1 = v0 + a_safe[0] * dt
-    brake = (
-        0.5
-        * (60 - abs(controller.CalcDecoupling(x_fast)[0][0]))
-        / controller.CalcDecoupling(x_fast)[1][0, 0]
-    )
+    brake = 0.5 * (60 + beta[0]) / alpha[0, 0]  # decelerating toward the upper limit
     stop_at = q0 + v0 * dt + 0.5 * a_safe[0] * dt**2 + max(v1, 0) ** 2 / (2 * brake)
     assert stop_at <= limits[1][0] - 0.05 + 1e-3
     # Past its limit, still moving out: no command keeps it inside; the stop says where.

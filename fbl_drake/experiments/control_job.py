@@ -24,6 +24,22 @@ class NotSettled(RuntimeError):
     """Settling did not reach the start state: the run is not scored."""
 
 
+class ControlStopped(RuntimeError):
+    """A control run that ended without a score (a safety stop, a clock jump, settling
+    that did not reach the start state).
+
+    Attributes:
+        controller: the law's name.
+        trace: every step sent (settling included): ``time`` (robot, s), ``x``, ``u_law``,
+            ``u`` (sent), ``intervened``.
+        statistics: the link's and the safety layer's counts.
+    """
+
+    def __init__(self, reason: str, controller: str, trace: dict, statistics: dict):
+        super().__init__(reason)
+        self.controller, self.trace, self.statistics = controller, trace, statistics
+
+
 #: Where ``control`` writes inside a run folder (unless ``--output``).
 CONTROL_DIR = "robot"
 
@@ -42,6 +58,8 @@ class ControlRecord:
         u_law: the law's input before the safety layer, shape (N, q).
         intervened: whether the safety filter replaced the law's command, shape (N,).
         tracking: the samples as a :class:`TrackingResult` (scored as in-process tracking).
+        trace: every step sent, settling included (``time``, ``x``, ``u_law``, ``u``,
+            ``intervened``).
         statistics: :meth:`RobotLink.statistics` and the safety layer's counts over the
             whole run (settling included), and ``settle_error_rad`` (the largest joint
             error from the start state when settling ended).
@@ -57,6 +75,7 @@ class ControlRecord:
     intervened: np.ndarray
     tracking: TrackingResult
     statistics: dict[str, float]
+    trace: dict[str, np.ndarray]
 
 
 class _Loop:
@@ -75,6 +94,14 @@ class _Loop:
         self.problem, self.law, self.K, self.link, self.safety = problem, law, K, link, safety
         self.context = law.CreateDefaultContext()
         self._first = None
+        #: Every step sent, settling included (what a stopped run leaves).
+        self.trace = {name: [] for name in ("time", "x", "u_law", "u", "intervened")}
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """:attr:`trace` as arrays."""
+        trace = {name: np.array(values, float) for name, values in self.trace.items()}
+        trace["intervened"] = trace["intervened"].astype(bool)
+        return trace
 
     def first_status(self):
         """The robot's first status (answered by the next :meth:`step`)."""
@@ -108,9 +135,13 @@ class _Loop:
         filtered = self.safety.filtered_commands
         _, sent, stop = self.safety.command(status.time, status.x, u_law)
         self.link.send(status, arrived, sent)
+        intervened = self.safety.filtered_commands > filtered
+        values = (status.time, status.x, u_law, sent, intervened)
+        for name, value in zip(self.trace, values, strict=True):
+            self.trace[name].append(value)
         if stop is not None:
             raise RobotSafetyStop(stop)
-        return status, sent, u_law, self.safety.filtered_commands > filtered
+        return status, sent, u_law, intervened
 
 
 def run_control(
@@ -134,17 +165,34 @@ def run_control(
 
     Raises:
         RobotLost: if the robot stops sending statuses (``robot.status_timeout_s``).
-        RobotSafetyStop: if the safety filter found no safe command, or the robot's clock
-            jumped.
-        NotSettled: if settling ended further than ``robot.settle_tolerance`` from the
-            start state (saying how far).
+        ControlStopped: with every step sent and the counts, if the safety filter found
+            no safe command or the robot's clock jumped (from a ``RobotSafetyStop``), or
+            settling ended further than ``robot.settle_tolerance`` from the start state
+            (from a ``NotSettled``, saying how far).
     """
-    tracking, dt = config.tracking, config.dt
+    tracking = config.tracking
     source = make_reference_source(problem, tracking)
-    source_context = source.CreateDefaultContext()
     K = LqrTrackingLaw(problem.reference, tracking.state_cost, tracking.input_cost).K
     safety = SafeCommands(problem, config.robot)
     loop = _Loop(problem, law, K, link, safety)
+    try:
+        settle_error, times, arrays, result = _settle_and_track(
+            config, problem, loop, source, duration, settle, log
+        )
+    except (RobotSafetyStop, NotSettled) as error:
+        statistics = {**link.statistics(), **safety.statistics()}
+        raise ControlStopped(str(error), controller, loop.arrays(), statistics) from error
+    statistics = {**link.statistics(), **safety.statistics(), "settle_error_rad": settle_error}
+    return ControlRecord(
+        controller, times, tracking=result, statistics=statistics, trace=loop.arrays(), **arrays
+    )
+
+
+def _settle_and_track(config, problem, loop: _Loop, source, duration: float, settle: float, log):
+    """The two phases of :func:`run_control`: (the settle error, the sample times, the
+    samples, the tracking result)."""
+    tracking, dt = config.tracking, config.dt
+    source_context = source.CreateDefaultContext()
     set_point = np.zeros(problem.reference.num_xi)  # the start state's outputs, at rest
     y_slots = problem.reference.y_slots
     set_point[y_slots] = problem.xi(start_state(problem, source, tracking.initial_error))[y_slots]
@@ -187,8 +235,7 @@ def run_control(
         # sample but the last
         x=arrays["x"],
     )
-    statistics = {**link.statistics(), **safety.statistics(), "settle_error_rad": settle_error}
-    return ControlRecord(controller, times, tracking=result, statistics=statistics, **arrays)
+    return settle_error, times, arrays, result
 
 
 def write_control(
@@ -222,28 +269,51 @@ def write_control(
     (folder / f"control_{c}.json").write_text(text, encoding="utf-8")
     stem = folder / f"tracking_{config.tracking.reference.name}_{c}"
     write_tracking_figures(problem, config, {c: record.tracking}, stem)
-    if record.intervened.any():
-        write_intervention_figure(problem, config, record, folder / f"safety_filter_{c}.png")
+    write_intervention_figure(problem, config, record.trace, folder / f"safety_filter_{c}.png")
     return figures
 
 
+def write_stopped(
+    config: ExperimentConfig,
+    problem: LinearizationProblem,
+    stopped: ControlStopped,
+    folder: Path,
+    settings: dict,
+) -> None:
+    """What a run that ended without a score leaves in ``folder``:
+    ``control_<controller>_stopped.json`` (the reason, the link's and the filter's counts,
+    ``settings``), ``control_<controller>_stopped.npz`` (every step sent) and the filter's
+    figure if it acted."""
+    folder.mkdir(parents=True, exist_ok=True)
+    stem = folder / f"control_{stopped.controller}_stopped"
+    np.savez(stem.with_suffix(".npz"), **stopped.trace)
+    text = dumps_strict(
+        {"stopped": str(stopped), **stopped.statistics, "settings": settings}, indent=2
+    )
+    stem.with_suffix(".json").write_text(text, encoding="utf-8")
+    path = folder / f"safety_filter_{stopped.controller}.png"
+    write_intervention_figure(problem, config, stopped.trace, path)
+
+
 def write_intervention_figure(
-    problem: LinearizationProblem, config: ExperimentConfig, record: ControlRecord, path: Path
-) -> Path:
-    """The joint the filter replaced most commands of: its position against its limits,
-    the law's command and the one sent (:func:`plot_intervention`)."""
-    m = problem.num_inputs
-    moved = np.abs(record.u_law - record.u)[record.intervened]
+    problem: LinearizationProblem, config: ExperimentConfig, trace: dict, path: Path
+) -> Path | None:
+    """The joint whose commands the filter moved most: its position against its limits,
+    the law's command and the one sent, over every step of ``trace``
+    (:func:`plot_intervention`); None if the filter never acted."""
+    if not trace["intervened"].any():
+        return None
+    moved = np.abs(trace["u_law"] - trace["u"])[trace["intervened"]]
     joint = int(np.argmax(moved.sum(axis=0)))
     low, high = (float(np.asarray(limit)[joint]) for limit in problem.factory.position_limits)
     return plot_intervention(
-        record.times,
-        record.x[:, joint],
-        record.u_law[:, joint],
-        record.u[:, joint],
-        record.intervened,
+        trace["time"] - trace["time"][0],
+        trace["x"][:, joint],
+        trace["u_law"][:, joint],
+        trace["u"][:, joint],
+        trace["intervened"],
         (low, high),
         config.robot.safety_margin,
         path,
-        joint_names(problem)[joint] if joint < m else f"input {joint}",
+        joint_names(problem)[joint],
     )

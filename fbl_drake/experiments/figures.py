@@ -222,28 +222,40 @@ def plot_intervention(
 ) -> Path:
     """The safety filter at work on one joint: its position against its limits (and the
     filter's bound, the limits less ``margin``), and the law's command beside the one
-    sent, with the steps the filter replaced marked."""
+    sent, with the steps the filter replaced marked; over the whole run (left) and over
+    the second around the replaced step where the joint came nearest a limit (right)."""
     path = Path(path)
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    top.plot(times, q, label=f"{joint} position")
-    for value, label in ((limits[0], "joint limit"), (limits[1], None)):
-        top.axhline(value, color="k", lw=1.2, label=label)
-    for value, label in ((limits[0] + margin, "limit - safety margin"), (limits[1] - margin, None)):
-        top.axhline(value, color="k", ls="--", lw=0.8, label=label)
-    low, high = float(np.min(q)), float(np.max(q))
-    near = min(limits, key=lambda lim: min(abs(lim - low), abs(lim - high)))
-    span = max(high - low, 0.1)
-    top.set_ylim(min(low, near) - 0.2 * span, max(high, near) + 0.2 * span)
-    top.set_ylabel("rad")
-    top.legend(loc="best", fontsize=8)
-    bottom.step(times, u_law, where="post", label="the law's command", color="C1")
-    bottom.step(times, u_sent, where="post", label="sent (after the filter)", color="C0")
+    fig, axes = plt.subplots(2, 2, figsize=(11, 5.5), sharex="col")
     marked = np.flatnonzero(intervened)
-    bottom.plot(times[marked], u_sent[marked], "o", ms=3, color="C3", label="replaced")
-    bottom.set_xlabel("time (s)")
-    bottom.set_ylabel("torque (N m)")
-    bottom.legend(loc="best", fontsize=8)
-    top.set_title(f"safety filter: {joint}, {len(marked)} commands replaced")
+    gap = np.minimum(np.abs(q - limits[0]), np.abs(q - limits[1]))
+    focus = marked[np.argmin(gap[marked])] if len(marked) else int(np.argmin(gap))
+    window = np.abs(times - times[focus]) <= 0.5
+    for column, shown in enumerate((np.ones(len(times), bool), window)):
+        top, bottom = axes[0, column], axes[1, column]
+        t = times[shown]
+        top.plot(t, q[shown], label=f"{joint} position")
+        for value, label in ((limits[0], "joint limit"), (limits[1], None)):
+            top.axhline(value, color="k", lw=1.2, label=label)
+        for value, label in (
+            (limits[0] + margin, "limit - safety margin"),
+            (limits[1] - margin, None),
+        ):
+            top.axhline(value, color="k", ls="--", lw=0.8, label=label)
+        low, high = float(np.min(q[shown])), float(np.max(q[shown]))
+        near = min(limits, key=lambda lim: min(abs(lim - low), abs(lim - high)))
+        span = max(high - low, abs(near - 0.5 * (low + high)), 0.05)
+        top.set_ylim(min(low, near) - 0.15 * span, max(high, near) + 0.15 * span)
+        top.set_ylabel("rad")
+        bottom.step(t, u_law[shown], where="post", label="the law's command", color="C1")
+        bottom.step(t, u_sent[shown], where="post", label="sent (after the filter)", color="C0")
+        hits = marked[shown[marked]]
+        bottom.plot(times[hits], u_sent[hits], "o", ms=3, color="C3", label="replaced")
+        bottom.set_xlabel("time (s)")
+        bottom.set_ylabel("torque (N m)")
+    axes[0, 0].legend(loc="best", fontsize=8)
+    axes[1, 0].legend(loc="best", fontsize=8)
+    axes[0, 0].set_title(f"{joint}: {len(marked)} commands replaced")
+    axes[0, 1].set_title(f"the second around t = {times[focus]:.2f} s, nearest its limit")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -74,7 +74,7 @@ class RobotConfig:
     safety_margin: float = 0.05
     brake_share: float = 0.5
     position_tolerance: float = 0.1
-    rate_factor: float = 2.0
+    rate_factor: float = 5.0
     clock_window: float = 0.1
     max_clock_rate: float = 20.0
     clock_resync: int = 5

@@ -14,6 +14,9 @@ from fbl_drake.systems.safety_filter import FilterVerdict, SafetyFilter
 
 #: Interventions kept (with the state and both commands) for the run's figure.
 KEPT_INTERVENTIONS = 2000
+#: The half-life of the filter's slack (s of robot time): how long a prediction error
+#: keeps widening the room the filter leaves.
+SLACK_HALF_LIFE = 2.0
 
 
 class RobotSafetyStop(RuntimeError):
@@ -75,7 +78,11 @@ class SafeCommands:
     ``correction_clipped``); the :class:`SafetyFilter` (a command that would take a joint
     past its limit minus ``robot.safety_margin``, braking included, or past its velocity
     limit, on the nominal model's prediction of the hold, is replaced by the nearest one
-    that would not; counted, ``filtered_commands``); the effort limits. When the filter
+    that would not; counted, ``filtered_commands``); the effort limits. The nominal model
+    is wrong (that is why a correction is learned), so every hold's prediction is checked
+    against the status that ends it, and each joint's largest recent errors (position and
+    rate, halving every :data:`SLACK_HALF_LIFE` s) are the filter's slack: a law that
+    drives the arm where the model predicts badly gets a wider margin at once. When the filter
     finds no safe command, the caller sends the hardest braking one and raises
     :class:`RobotSafetyStop` with the reason :meth:`command` gives (the joint, where it is
     against its limit, its rate).
@@ -97,6 +104,26 @@ class SafeCommands:
         self._names = joint_names(problem)
         self.correction_clipped = self.filtered_commands = 0
         self.interventions: list[Intervention] = []
+        m, dt = problem.num_inputs, problem.reference.dt
+        self._slack = (np.zeros(m), np.zeros(m))
+        self._decay = 0.5 ** (dt / SLACK_HALF_LIFE)
+        self._dt = dt
+        self._prediction: tuple[float, np.ndarray] | None = None
+
+    @property
+    def slack(self) -> tuple[np.ndarray, np.ndarray]:
+        """The filter's current (position, rate) slack per joint (rad, rad/s)."""
+        return self._slack
+
+    def _update_slack(self, time: float, x: np.ndarray) -> None:
+        """Widen the slack by the error of the last hold's prediction, if this status ends
+        that hold."""
+        q_slack, v_slack = self._slack[0] * self._decay, self._slack[1] * self._decay
+        if self._prediction is not None and abs(time - self._prediction[0] - self._dt) < 1e-4:
+            error = np.abs(np.asarray(x, float) - self._prediction[1])
+            m = len(q_slack)
+            q_slack, v_slack = np.maximum(q_slack, error[:m]), np.maximum(v_slack, error[m:])
+        self._slack = (q_slack, v_slack)
 
     def bounded(self, law: LearnedLaw, context, u_hat: np.ndarray) -> np.ndarray:
         """``u_hat`` (just computed by ``law`` in ``context``) with its correction clipped
@@ -116,7 +143,9 @@ class SafeCommands:
         the reason of the :class:`RobotSafetyStop` the caller raises once it has sent
         the command: no command keeps the joints inside their limits, and the one to
         send brakes as hard as it can)."""
-        verdict = self.filter.Filter(x, u)
+        self._update_slack(time, x)
+        verdict = self.filter.Filter(x, u, self._slack)
+        self._prediction = (time, verdict.predicted)
         u_safe = verdict.u_safe
         if verdict.intervened:
             self.filtered_commands += 1
@@ -140,15 +169,19 @@ class SafeCommands:
             if past > 0
             else f"{-past:.3g} rad inside its limit {limit:.4f}"
         )
+        slack = float(self._slack[0][j])
+        room = f"robot.safety_margin {self.config.safety_margin:g} rad"
+        if slack > 0:
+            room += f" + {slack:.3g} rad of slack (the model's recent prediction errors)"
         return (
             f"safety stop at t={time:.3f} s: {self._names[j]} at {q:.4f} rad is {where} "
-            f"rad, moving at {rate:.3g} rad/s; no command keeps it "
-            f"robot.safety_margin {self.config.safety_margin:g} rad inside (its hardest "
-            "braking was sent); the robot's watchdog holds the arm"
+            f"rad, moving at {rate:.3g} rad/s; no command keeps it {room} inside (its "
+            "hardest braking was sent); the robot's watchdog holds the arm"
         )
 
     def statistics(self) -> dict[str, float]:
         return {
             "correction_clipped": self.correction_clipped,
             "filtered_commands": self.filtered_commands,
+            "filter_slack_max_rad": float(np.max(self._slack[0])),
         }

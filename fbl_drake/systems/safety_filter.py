@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from fbl_drake import checks
@@ -27,6 +28,8 @@ class FilterVerdict:
         joint: the first joint the filter acted on (None when it passed the command).
         acceleration: the joint accelerations of ``u`` on the nominal model.
         bounds: the (lower, upper) joint accelerations the filter allowed.
+        predicted: the state the nominal model predicts at the hold's end under
+            ``u_safe`` clipped to the effort limits (what the robot is sent).
     """
 
     u_safe: np.ndarray
@@ -35,6 +38,7 @@ class FilterVerdict:
     joint: int | None
     acceleration: np.ndarray
     bounds: tuple[np.ndarray, np.ndarray]
+    predicted: np.ndarray
 
 
 class SafetyFilter(LeafSystem):
@@ -54,15 +58,26 @@ class SafetyFilter(LeafSystem):
     - the velocity limit at the hold's end, |q'(dt)| <= the velocity limit;
     - the position limits with braking: the stopping point at the hold's end, q(dt) +
       q'(dt)|q'(dt)| / (2 b_j), within [lower + margin, upper - margin], where b_j =
-      ``brake_share`` x (effort limit - |beta_j(x)|) / alpha_jj is the deceleration the
-      joint can surely have (its effort limit less what holds it against the drift).
+      ``brake_share`` x (effort limit -+ beta_j(x)) / alpha_jj is the deceleration the
+      joint can surely have toward that limit (its effort limit less what holds it
+      against the drift, which helps braking one way and hinders it the other).
 
-    A command within every bound passes unchanged; otherwise its accelerations are
-    clipped to the bounds, joint by joint (the nearest command in joint accelerations, the
-    units of the law's v), and u_safe = beta + alpha a_safe (``intervened`` 1). When a
-    joint's bounds cross (no command keeps it inside: it is already past its braking
-    curve), its position bound wins and ``unsafe`` is 1: the caller sends u_safe, the
-    hardest braking, and stops.
+    A command within every bound passes unchanged; otherwise it is replaced by the
+    nearest command in joint accelerations (the units of the law's v) whose accelerations
+    are within the bounds and whose torques are within the effort limits: a small QP,
+    min |a - a_cmd|^2 over lower <= a <= upper and -effort <= beta + alpha a <= effort,
+    solved by Drake's Clarabel (about 70 us; a clip of each joint's acceleration alone
+    would move the other joints' torques through alpha's coupling, past their effort
+    limits, and the robot would apply another command than the one predicted);
+    u_safe = beta + alpha a_safe (``intervened`` 1). Where the velocity bound and the
+    position bound conflict, the position bound wins. When a
+    joint's position bounds cross (no command keeps it inside), or no torques within the
+    effort limits give accelerations within the bounds, ``unsafe`` is 1: the caller sends
+    u_safe (the bounds' accelerations as far as the effort limits allow), and stops; so does one whose bound asks for more acceleration than the joint surely has
+    that way ((effort limit -+ beta_j) / alpha_jj). :meth:`Filter` takes a per-joint ``slack`` too: room the caller adds to the
+    margin and takes from the velocity limits for what the model does not predict (the
+    robot path's :class:`~fbl_drake.robot.safe_commands.SafeCommands` sets it from the
+    prediction errors it measured on the last holds).
 
     Ports:
         x (input): the state (q, q'), size 2 q.
@@ -119,6 +134,17 @@ class SafetyFilter(LeafSystem):
             raise ValueError(f"velocity_limits must be > 0, got {self._velocity}")
         self._effort = None if effort_limits is None else np.asarray(effort_limits, float)
         self._damping = self._joint_damping()
+        # The replacement's QP, built once; each call updates its coefficients.
+        self._program = MathematicalProgram()
+        a = self._program.NewContinuousVariables(m, "a")
+        self._cost = self._program.AddQuadraticErrorCost(np.eye(m), np.zeros(m), a)
+        self._box = self._program.AddBoundingBoxConstraint(-np.ones(m), np.ones(m), a)
+        self._torques = None
+        if self._effort is not None:
+            self._torques = self._program.AddLinearConstraint(
+                np.eye(m), -self._effort, self._effort, a
+            )
+        self._solver, self._a = ClarabelSolver(), a
         self._x = self.DeclareVectorInputPort("x", n)
         self._u = self.DeclareVectorInputPort("u", m)
         self.DeclareVectorOutputPort("u_safe", m, self._calc_u_safe)
@@ -141,10 +167,26 @@ class SafetyFilter(LeafSystem):
             ) / step
         return np.maximum(damping, 0.0)
 
-    def Filter(self, x: np.ndarray, u: np.ndarray) -> FilterVerdict:
-        """The verdict on command ``u`` at state ``x`` (numpy, outside any diagram)."""
+    def Filter(
+        self,
+        x: np.ndarray,
+        u: np.ndarray,
+        slack: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> FilterVerdict:
+        """The verdict on command ``u`` at state ``x`` (numpy, outside any diagram).
+
+        Args:
+            slack: (position, rate) per joint: the joints are kept that much further
+                inside their limits (rad) and their rates that much below the velocity
+                limits (rad/s, at most 90 % of them); None: none.
+        """
         x, u = np.asarray(x, float), np.asarray(u, float)
         m, dt = self._m, self._dt
+        low_q, high_q, velocity = self._low, self._high, self._velocity
+        if slack is not None:
+            room = np.minimum(slack[0], 0.45 * (high_q - low_q))
+            low_q, high_q = low_q + room, high_q - room
+            velocity = np.maximum(velocity - slack[1], 0.1 * velocity)
         q, qd = x[:m], x[m:]
         beta, alpha = (np.asarray(value, float) for value in self._law.CalcDecoupling(x))
         a = np.linalg.solve(alpha, u - beta)
@@ -155,25 +197,57 @@ class SafetyFilter(LeafSystem):
         phi1 = np.where(small, dt, -np.expm1(-safe_rate * dt) / safe_rate)
         phi2 = np.where(small, 0.5 * dt * dt, (dt - phi1) / safe_rate)
         if self._effort is None:
-            brake = np.full(m, np.inf)
-        else:
-            free = np.maximum(self._effort - np.abs(beta), 1e-3 * self._effort)
-            brake = self._share * free / inertia
-        upper = _highest_acceleration(q + qd * dt, qd, self._high, phi1, phi2, brake)
-        lower = -_highest_acceleration(-(q + qd * dt), -qd, -self._low, phi1, phi2, brake)
-        v_low, v_high = (-self._velocity - qd) / phi1, (self._velocity - qd) / phi1
+            reach_up = reach_down = np.full(m, np.inf)
+        else:  # the largest sure acceleration each way: u = beta + alpha_jj a within effort
+            floor = 1e-3 * self._effort
+            reach_up = np.maximum(self._effort - beta, floor) / inertia
+            reach_down = np.maximum(self._effort + beta, floor) / inertia
+        # Braking toward the upper limit decelerates (reach_down), toward the lower one
+        # accelerates (reach_up): gravity helps one way and hinders the other.
+        share = self._share
+        upper = _highest_acceleration(q + qd * dt, qd, high_q, phi1, phi2, share * reach_down)
+        lower = -_highest_acceleration(-(q + qd * dt), -qd, -low_q, phi1, phi2, share * reach_up)
+        v_low, v_high = (-velocity - qd) / phi1, (velocity - qd) / phi1
         low, high = np.maximum(lower, v_low), np.minimum(upper, v_high)
         crossed = low > high
         if crossed.any():  # the position bound wins over the velocity limit
             low = np.where(crossed, lower, low)
             high = np.where(crossed, np.maximum(upper, lower), high)
-        unsafe = bool(np.any(lower > upper) or crossed.any())
+        # No command keeps the joint inside: its bounds cross, or the braking they ask for
+        # is more than the joint can do.
+        unsafe_joints = (lower > upper) | (upper < -reach_down) | (lower > reach_up)
         outside = (a < low - ACCELERATION_TOLERANCE) | (a > high + ACCELERATION_TOLERANCE)
-        if not outside.any() and not unsafe:
-            return FilterVerdict(u, False, False, None, a, (low, high))
-        a_safe = np.clip(a, low, high)
-        joint = int(np.argmax(crossed | (lower > upper) if unsafe else outside))
-        return FilterVerdict(beta + alpha @ a_safe, True, unsafe, joint, a, (low, high))
+        u_safe, intervened = u, bool(outside.any() or unsafe_joints.any())
+        if intervened:
+            a_safe = self._nearest(a, low, high, beta, alpha)
+            if a_safe is None:  # no torques within the effort limits keep the bounds
+                unsafe_joints = unsafe_joints | outside
+                a_safe = np.clip(a, low, high)
+            u_safe = beta + alpha @ a_safe
+        sent = u_safe if self._effort is None else np.clip(u_safe, -self._effort, self._effort)
+        a_sent = a if sent is u else np.linalg.solve(alpha, sent - beta)
+        predicted = np.concatenate([q + qd * dt + a_sent * phi2, qd + a_sent * phi1])
+        joint = None
+        if intervened:
+            joint = int(np.argmax(unsafe_joints if unsafe_joints.any() else outside))
+        return FilterVerdict(
+            u_safe, intervened, bool(unsafe_joints.any()), joint, a, (low, high), predicted
+        )
+
+    def _nearest(self, a, low, high, beta, alpha) -> np.ndarray | None:
+        """The accelerations nearest ``a`` within [low, high] whose torques beta + alpha a
+        are within the effort limits; None if there are none."""
+        m = self._m
+        self._cost.evaluator().UpdateCoefficients(2 * np.eye(m), -2 * a, a @ a)
+        self._box.evaluator().set_bounds(low, high)
+        if self._torques is not None:
+            self._torques.evaluator().UpdateCoefficients(
+                alpha, -self._effort - beta, self._effort - beta
+            )
+        result = self._solver.Solve(self._program)
+        if not result.is_success():
+            return None
+        return np.clip(result.GetSolution(self._a), low, high)
 
     def _calc_u_safe(self, context: Context, output: BasicVector) -> None:
         verdict = self.Filter(self._x.Eval(context), self._u.Eval(context))
