@@ -17,7 +17,7 @@ from lcm_helpers import ROOT, running_stand_in, wait_until
 from process_tree import descendants
 
 from fbl_drake.experiments.config import SYSTEMS, apply_overrides
-from fbl_drake.experiments.train_job import run_training
+from fbl_drake.experiments.train_job import build_problem, run_training
 from fbl_drake.learning.least_squares import LeastSquaresConfig
 from fbl_drake.robot.transition_log import read_transitions
 
@@ -194,3 +194,28 @@ def test_bad_robot_settings_are_refused_before_anything_starts(tmp_path, overrid
     double = SYSTEMS["double-pendulum"].defaults()
     with pytest.raises(ValueError, match="speaks Drake's iiwa protocol for seven-joint arms"):
         apply_overrides(double, ["workers.backend=robot"]).validate()
+
+
+def test_a_round_starts_inside_x_after_the_arm_was_left_outside(tmp_path):
+    """A client pushes the shoulder out of X and lets the watchdog hold it there (as after
+    a safety stop); the learner brings it back with the nominal law before it collects."""
+    from lcm_helpers import ArmClient
+
+    run = tmp_path / "run"
+    config = SYSTEMS["arm"].defaults(LeastSquaresConfig)
+    box = build_problem(config).state_box
+    low, high = np.asarray(box.low), np.asarray(box.high)
+    with running_stand_in("--realtime-rate", RATE) as stand_in:
+        client = ArmClient(stand_in.url)
+        client.wait(lambda: client.statuses, "a first status")
+        push = [15.0, 0, 0, 0, 0, 0, 0]  # about the vertical axis: no gravity to fight
+        client.answer(push, lambda: client.statuses[-1].joint_position_measured[0] > high[0] + 0.3,
+                      "the shoulder 0.3 rad past X")  # fmt: skip
+        stand_in.wait_for_line("watchdog: no command for")
+        code, err = _finish(_learner(run, stand_in.url, "learner.rollouts_per_round=40"))
+    assert code == 0, err
+    assert "brought the arm back into X with the nominal law in" in err
+    first = read_transitions(run / "transitions")["x"][0]
+    assert low[0] <= first[0] <= high[0], (first[0], low[0], high[0])
+    metrics = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
+    assert metrics["return_to_x_s"] > 0 and metrics["fallback_steps"] == 0
