@@ -16,7 +16,9 @@ URL of its own; every figure is printed as ``name: value``.
    ``unstable_limit_stops`` (the driver's, this run), ``unstable_filtered_commands``,
    ``unstable_correction_clipped``, and ``tracking_l2_unstable`` if it was scored.
 3. **The filter's cost** (``filter_us_per_command``): the median over 2,000 states and
-   commands drawn in X x V of one :meth:`SafetyFilter.Filter` call, in this process.
+   commands drawn in X x V of one :meth:`SafetyFilter.Filter` call, in this process; and
+   ``filter_us_per_replacement``, the same over states whose shoulder is 0.1-0.3 rad from
+   its upper limit moving out at 1-2.5 rad/s, every command replaced (the QP's cost).
 """
 
 import json
@@ -106,11 +108,23 @@ def filter_cost(emit, samples: int = 2000) -> None:
     rng = np.random.default_rng(0)
     states = problem.state_box.sample(rng, samples)
     commands = [controller.CalcControl(x, rng.uniform(-3, 3, 7)) for x in states]
+    emit("filter_us_per_command", _median_us(block, states, commands)[0])
+    emit("filter_replaced_share_x_by_3v", _median_us(block, states, commands)[1])
+    high = problem.factory.position_limits[1][0]
+    states[:, 0] = high - rng.uniform(0.1, 0.3, samples)
+    states[:, 7] = rng.uniform(1.0, 2.5, samples)
+    commands = [controller.CalcControl(x, rng.uniform(-3, 3, 7)) for x in states]
+    cost, share = _median_us(block, states, commands)
+    emit("filter_us_per_replacement", cost)
+    emit("filter_replaced_share_near_limit", share)
+
+
+def _median_us(block, states, commands) -> tuple[float, float]:
+    """(the median us of one Filter call, the share of commands replaced)."""
     times, replaced = [], 0
     for x, u in zip(states, commands, strict=True):
         start = time.perf_counter()
         verdict = block.Filter(x, u)
         times.append(time.perf_counter() - start)
         replaced += verdict.intervened
-    emit("filter_us_per_command", 1e6 * statistics.median(times))
-    emit("filter_replaced_share_x_by_3v", replaced / samples)
+    return 1e6 * statistics.median(times), replaced / len(times)
