@@ -269,3 +269,18 @@ def test_arm_bench_runs_in_quick_mode(tmp_path):
     assert 0 <= float(figures["effort_limit_share"]) <= 1
     for name in ("fig2b_tracking_error.png", "fig2b_joints.png"):
         assert (tmp_path / "figs" / name).read_bytes().startswith(b"\x89PNG"), name
+
+
+@SLOW
+def test_the_robot_boundary_bench_runs_in_smoke_mode(tmp_path):
+    """``bench/robot.py --boundary --smoke``: 300 malformed statuses against a real learner
+    and stand-in, the filter's cost, the real-time phase."""
+    out = _run([sys.executable, str(ROOT / "bench" / "robot.py"), "--boundary", "--smoke",
+                "--output", str(tmp_path)], cwd=tmp_path)  # fmt: skip
+    figures = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
+    assert figures["fuzz_messages"] == "300" and figures["fuzz_crashes"] == "0"
+    assert figures["fuzz_learned_from"] == "0"
+    assert figures["fuzz_refused"] == figures["fuzz_expected_refused"] != "0"
+    assert float(figures["filter_us_per_replacement"]) > 0
+    assert float(figures["filter_replaced_share_near_limit"]) > 0.5
+    assert {"latency_p99_ms", "missed_commands", "refused_messages"} <= set(figures)

@@ -219,3 +219,37 @@ def test_a_round_starts_inside_x_after_the_arm_was_left_outside(tmp_path):
     assert low[0] <= first[0] <= high[0], (first[0], low[0], high[0])
     metrics = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
     assert metrics["return_to_x_s"] > 0 and metrics["fallback_steps"] == 0
+
+
+def test_a_driver_that_restarts_resynchronises_the_clock_and_the_run_says_so(tmp_path):
+    """The stand-in killed after 10 s of robot time and started again on the same bus,
+    its clock back at zero: the learner waits, believes the new clock once five statuses
+    agree, says so, and collects on from where the arm is."""
+    from lcm_helpers import StandIn, unique_lcm_url
+
+    run, url = tmp_path / "run", unique_lcm_url()
+    first = StandIn(url, "--realtime-rate", RATE)
+    second = None
+    try:
+        first.wait_for_line("stand-in arm on ")
+        learner = _learner(run, url, "learner.rollouts_per_round=240", "basis.degree=1",
+                           "robot.status_timeout_s=60")  # fmt: skip
+        try:  # a restart to zero is told from a replay once the clock is 10 s on
+            wait_until(lambda: _records(run) >= 205 or learner.poll() is not None,
+                       what="205 logged transitions")  # fmt: skip
+            first.stop(signal.SIGKILL)
+            second = StandIn(url, "--realtime-rate", RATE)
+            code, err = _finish(learner, timeout=180)
+        finally:
+            learner.kill()
+    finally:
+        for stand_in in (first, second):
+            if stand_in is not None:
+                stand_in.stop()
+    assert code == 0, err[-3000:]
+    assert "re-synchronised (a driver that restarted?)" in err
+    log = read_transitions(run / "transitions")
+    lost = int((~log["valid"]).sum())  # the step across the gap is not dt long
+    assert len(log["row"]) == 240 and lost >= 1
+    metrics = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
+    assert metrics["clock_resyncs"] == 1 and metrics["transitions"] == 240 - lost
