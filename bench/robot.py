@@ -161,7 +161,7 @@ def control(run: Path, url: str, controller: str, output: Path, duration: float 
     folder = output / f"control_{run.name}_{controller}"
     args = ["control", str(run), "--lcm", url, "--controller", controller, "--output", str(folder)]
     if duration is not None:
-        args += ["--duration", str(duration), "--settle", "1"]
+        args += ["--duration", str(duration)]
     try:
         done = subprocess.run([sys.executable, "-m", "fbl_drake", *args], cwd=ROOT,
                               capture_output=True, text=True)  # fmt: skip
