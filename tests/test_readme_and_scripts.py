@@ -71,7 +71,10 @@ SLOW = pytest.mark.slow
     ],
 )
 def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
-    out = _run([sys.executable, str(ROOT / "bench" / script), "--smoke"], cwd=tmp_path)
+    args = [sys.executable, str(ROOT / "bench" / script), "--smoke"]
+    if script == "robot.py":  # its run folders, not the checkout's bench_output/
+        args += ["--output", str(tmp_path / "out")]
+    out = _run(args, cwd=tmp_path)
     lines = [line for line in out.splitlines() if line.strip()]
     assert lines and all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
     if script == "double_pendulum.py":
