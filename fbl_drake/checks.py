@@ -1,10 +1,14 @@
 """The library's value checks, in one place.
 
 Each function checks one value where it enters the library (a config setting, a public
-constructor's argument) and returns it, converted, or raises ValueError with a message
-that names the setting, what is expected and the value given:
-``nominal_scale must be a finite number > 0, got -1``. Code behind those boundaries
+constructor's argument) and returns it, converted, or raises :class:`ConfigError` (a
+``ValueError``) with a message that names the setting, what is expected and the value
+given: ``nominal_scale must be a finite number > 0, got -1``. Code behind those boundaries
 trusts its inputs and does not check again.
+
+:class:`ConfigError` is the error of a user's input (a setting, a config file, an
+argument): the command line prints it as one line and exits 2. Any other exception is a
+bug of the library, and keeps its traceback.
 """
 
 import math
@@ -12,6 +16,7 @@ from collections.abc import Collection
 from numbers import Integral, Real
 
 __all__ = [
+    "ConfigError",
     "at_least",
     "finite",
     "finite_number",
@@ -23,13 +28,18 @@ __all__ = [
 ]
 
 
+class ConfigError(ValueError):
+    """A bad setting, config file or argument: the message names it, what is expected and
+    the value given (``learner.epochs must be an integer >= 1, got 0``)."""
+
+
 def _is_number(value: object) -> bool:
     return isinstance(value, Real) and not isinstance(value, bool)
 
 
-def _fail(name: str, expected: str, value: object, unit: str) -> ValueError:
+def _fail(name: str, expected: str, value: object, unit: str) -> ConfigError:
     unit = f" ({unit})" if unit else ""
-    return ValueError(f"{name} must be {expected}{unit}, got {value!r}")
+    return ConfigError(f"{name} must be {expected}{unit}, got {value!r}")
 
 
 def finite(name: str, value: object, unit: str = "") -> float:
@@ -86,5 +96,5 @@ def integer(name: str, value: object, minimum: int = 1) -> int:
 def one_of(name: str, value: object, choices: Collection) -> object:
     """``value``, which must be one of ``choices``."""
     if value not in choices:
-        raise ValueError(f"{name} {value!r} unknown; expected one of {tuple(choices)}")
+        raise ConfigError(f"{name} {value!r} unknown; expected one of {tuple(choices)}")
     return value

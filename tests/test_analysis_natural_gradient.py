@@ -113,11 +113,11 @@ def test_natural_gradient_is_a_learner_of_the_config_and_deterministic(problem):
 
 
 def test_bad_settings_and_nonlinear_corrections_are_rejected(problem):
-    with pytest.raises(ValueError, match="natural_gradient.max_kl"):
+    with pytest.raises(ValueError, match="learner.max_kl"):
         NaturalGradient(problem, NaturalGradientConfig(max_kl=0.0))
     with pytest.raises(ValueError, match="natural_gradient.damping"):
         load_config(overrides=["natural_gradient.damping=-1"])  # the old block: named too
-    with pytest.raises(ValueError, match="natural_gradient.damping"):
+    with pytest.raises(ValueError, match="learner.damping"):
         load_config(overrides=["learner=natural-gradient", "learner.damping=-1"])
 
 

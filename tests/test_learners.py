@@ -347,13 +347,13 @@ def test_a_checkpoint_of_the_other_learner_raises_value_error(problem, tmp_path,
 @pytest.mark.parametrize(
     ("settings", "named"),
     [
-        ({"sigma": 0.0}, "reinforce.sigma"),
-        ({"sigma_final": -1.0}, "reinforce.sigma_final"),
-        ({"learning_rate": float("nan")}, "reinforce.learning_rate"),
-        ({"optimizer": "rmsprop"}, "reinforce.optimizer"),
-        ({"sigma_schedule": "cosine"}, "reinforce.sigma_schedule"),
-        ({"epochs": 0}, "reinforce.epochs"),
-        ({"rollouts_per_epoch": 0}, "reinforce.rollouts_per_epoch"),
+        ({"sigma": 0.0}, "learner.sigma"),
+        ({"sigma_final": -1.0}, "learner.sigma_final"),
+        ({"learning_rate": float("nan")}, "learner.learning_rate"),
+        ({"optimizer": "rmsprop"}, "learner.optimizer"),
+        ({"sigma_schedule": "cosine"}, "learner.sigma_schedule"),
+        ({"epochs": 0}, "learner.epochs"),
+        ({"rollouts_per_epoch": 0}, "learner.rollouts_per_epoch"),
     ],
 )
 def test_bad_reinforce_settings_fail_at_construction(problem, settings, named):
@@ -366,11 +366,11 @@ def test_bad_reinforce_settings_fail_at_construction(problem, settings, named):
 @pytest.mark.parametrize(
     ("settings", "named"),
     [
-        ({"holdout_fraction": 1.5}, "least_squares.holdout_fraction"),
-        ({"holdout_fraction": 0.0}, "least_squares.holdout_fraction"),
-        ({"rounds": 0}, "least_squares.rounds"),
-        ({"rollouts_per_round": 0}, "least_squares.rollouts_per_round"),
-        ({"noise_std": -0.1}, "least_squares.noise_std"),
+        ({"holdout_fraction": 1.5}, "learner.holdout_fraction"),
+        ({"holdout_fraction": 0.0}, "learner.holdout_fraction"),
+        ({"rounds": 0}, "learner.rounds"),
+        ({"rollouts_per_round": 0}, "learner.rollouts_per_round"),
+        ({"noise_std": -0.1}, "learner.noise_std"),
         ({"ridge_min": 1.0, "ridge_max": 0.1}, "ridge"),
     ],
 )

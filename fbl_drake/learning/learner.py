@@ -13,6 +13,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from fbl_drake import checks
 from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.learning.checkpoint import load_checkpoint, save_checkpoint
 from fbl_drake.learning.divergence_stop import DivergenceStop, LearningDiverged
@@ -29,8 +30,9 @@ Callback = Callable[["Learner", dict[str, float]], bool | None]
 class LearnerSettings(Protocol):
     """A learner's settings: a dataclass that checks itself."""
 
-    def validate(self) -> None:
-        """Raise ValueError naming the first bad setting."""
+    def validate(self, prefix: str = "learner.") -> None:
+        """Raise ConfigError naming the first bad setting (``prefix``: the settings' path
+        in the experiment config)."""
 
 
 @contextlib.contextmanager
@@ -72,7 +74,7 @@ class Learner(abc.ABC):
             :class:`DivergenceStop`'s defaults; ``DivergenceStop(enabled=False)`` never).
 
     Raises:
-        ValueError: if a setting is bad, or if the learner ``needs_linear_correction`` and
+        ConfigError: if a setting is bad, or if the learner ``needs_linear_correction`` and
             the problem's parameterization is not a ``LinearCorrection``.
     """
 
@@ -96,7 +98,7 @@ class Learner(abc.ABC):
         if self.needs_linear_correction and not isinstance(
             problem.parameterization, LinearCorrection
         ):
-            raise ValueError(
+            raise checks.ConfigError(
                 f"{self.name} needs a correction linear in theta (rbf or polynomial basis), got "
                 f"{type(problem.parameterization).__name__}; choose such a basis, or a learner "
                 "that takes any parameterization (reinforce, ppo)"
@@ -183,8 +185,7 @@ class Learner(abc.ABC):
         last one, so an interrupted run loses at most the epochs since the last checkpoint.
         """
         epochs = self.planned_epochs if epochs is None else int(epochs)
-        if checkpoint_every < 1:
-            raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+        checks.integer("checkpoint_every", checkpoint_every)
         while self.epoch < epochs:
             metrics = self._run_epoch()
             self.history.append(metrics)
@@ -254,7 +255,7 @@ class Learner(abc.ABC):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state.get("learner") != self.name:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"checkpoint is of learner {state.get('learner')!r}, not {self.name!r}"
             )
         theta = state["theta"].numpy().astype(float)
@@ -272,7 +273,7 @@ class Learner(abc.ABC):
         try:
             self.load_state_dict(state)
         except (KeyError, TypeError, AttributeError) as error:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"checkpoint {path} is missing or has malformed fields: {error}"
             ) from error
 

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from fbl_drake import checks
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.rollout_batch import RolloutBatch
 
@@ -32,25 +33,24 @@ class LeastSquaresConfig:
     ridge_max: float = 1e2
     ridge_count: int = 29
 
-    def validate(self) -> None:
-        if self.rounds < 1:
-            raise ValueError(f"least_squares.rounds must be >= 1, got {self.rounds}")
-        if self.rollouts_per_round < 1:
-            raise ValueError(
-                f"least_squares.rollouts_per_round must be >= 1, got {self.rollouts_per_round}"
-            )
-        if not (math.isfinite(self.noise_std) and self.noise_std >= 0):
-            raise ValueError(
-                f"least_squares.noise_std must be finite and >= 0, got {self.noise_std}"
-            )
+    def validate(self, prefix: str = "learner.") -> None:
+        """Raise ConfigError naming the first bad setting.
+
+        Args:
+            prefix: the settings' path in the experiment config (``learner.``).
+        """
+        checks.integer(f"{prefix}rounds", self.rounds)
+        checks.integer(f"{prefix}rollouts_per_round", self.rollouts_per_round)
+        checks.non_negative(f"{prefix}noise_std", self.noise_std)
         if not 0 < self.holdout_fraction < 1:
-            raise ValueError(
-                f"least_squares.holdout_fraction must be in (0, 1), got {self.holdout_fraction}"
+            raise checks.ConfigError(
+                f"{prefix}holdout_fraction must be in (0, 1), got {self.holdout_fraction}"
             )
         if not (0 < self.ridge_min <= self.ridge_max and self.ridge_count >= 1):
-            raise ValueError(
-                f"least_squares ridge grid needs 0 < ridge_min <= ridge_max and ridge_count >= 1, got "
-                f"{self.ridge_min}, {self.ridge_max}, {self.ridge_count}"
+            raise checks.ConfigError(
+                f"{prefix}ridge_min, ridge_max, ridge_count: the ridge grid needs 0 < "
+                f"ridge_min <= ridge_max and ridge_count >= 1, got {self.ridge_min}, "
+                f"{self.ridge_max}, {self.ridge_count}"
             )
 
 

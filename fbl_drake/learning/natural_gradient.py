@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from fbl_drake import checks
 from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.reinforce import ReinforceConfig, sigma_at
 from fbl_drake.learning.rollout_batch import RolloutBatch
@@ -42,15 +43,18 @@ class NaturalGradientConfig(ReinforceConfig):
     damping: float = 1e-3
     fisher_decay: float = 0.99
 
-    def validate(self) -> None:
-        super().validate()
+    def validate(self, prefix: str = "learner.") -> None:
+        """Raise ConfigError naming the first bad setting.
+
+        Args:
+            prefix: the settings' path in the experiment config (``learner.``).
+        """
+        super().validate(prefix)
         for name in ("max_kl", "damping"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"natural_gradient.{name} must be finite and > 0, got {value}")
+            checks.positive(f"{prefix}{name}", getattr(self, name))
         if not 0 <= self.fisher_decay < 1:
-            raise ValueError(
-                f"natural_gradient.fisher_decay must be in [0, 1), got {self.fisher_decay}"
+            raise checks.ConfigError(
+                f"{prefix}fisher_decay must be in [0, 1), got {self.fisher_decay}"
             )
 
 

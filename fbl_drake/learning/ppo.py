@@ -112,11 +112,14 @@ class PPOConfig:
     def __post_init__(self) -> None:
         self.validate()
 
-    def validate(self) -> None:
+    def validate(self, prefix: str = "learner.") -> None:
+        """Raise ConfigError naming the first bad setting.
+
+        Args:
+            prefix: the settings' path in the experiment config (``learner.``).
+        """
         for name in ("epochs", "rollouts_per_epoch", "optimisation_epochs", "minibatch_size"):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 1):
-                raise ValueError(f"ppo.{name} must be an integer >= 1, got {value!r}")
+            checks.integer(f"{prefix}{name}", getattr(self, name))
         for name in (
             "sigma",
             "sigma_final",
@@ -124,45 +127,32 @@ class PPOConfig:
             "learning_rate_final",
             "value_learning_rate",
         ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"ppo.{name} must be finite and > 0, got {value!r}")
+            checks.positive(f"{prefix}{name}", getattr(self, name))
         for name in ("gamma", "gae_lambda"):
             value = getattr(self, name)
             if not 0 <= value <= 1:
-                raise ValueError(
-                    f"ppo.{name} must be in [0, 1], got {value!r} (gamma 0: per-step credit)"
+                raise checks.ConfigError(
+                    f"{prefix}{name} must be in [0, 1], got {value!r} (gamma 0: per-step credit)"
                 )
         if not 0 < self.clip_range < 1:
-            raise ValueError(
-                f"ppo.clip_range must be in (0, 1) (e.g. 0.2), got {self.clip_range!r}"
+            raise checks.ConfigError(
+                f"{prefix}clip_range must be in (0, 1) (e.g. 0.2), got {self.clip_range!r}"
             )
-        if not (math.isfinite(self.max_grad_norm) and self.max_grad_norm > 0):
-            raise ValueError(
-                f"ppo.max_grad_norm must be finite and > 0, got {self.max_grad_norm!r}"
-            )
+        checks.positive(f"{prefix}max_grad_norm", self.max_grad_norm)
         if not (self.target_kl > 0):  # also catches NaN; .inf turns it off
-            raise ValueError(
-                f"ppo.target_kl must be > 0 (.inf: no early stop), got {self.target_kl!r}"
+            raise checks.ConfigError(
+                f"{prefix}target_kl must be > 0 (.inf: no early stop), got {self.target_kl!r}"
             )
-        if not (math.isfinite(self.entropy_coefficient) and self.entropy_coefficient >= 0):
-            raise ValueError(
-                f"ppo.entropy_coefficient must be finite and >= 0, got {self.entropy_coefficient!r}"
-            )
-        if self.learning_rate_schedule not in SIGMA_SCHEDULES:
-            raise ValueError(
-                f"ppo.learning_rate_schedule {self.learning_rate_schedule!r} not in "
-                f"{SIGMA_SCHEDULES}"
-            )
-        if self.sigma_schedule not in PPO_SIGMA_SCHEDULES:
-            raise ValueError(
-                f"ppo.sigma_schedule {self.sigma_schedule!r} not in {PPO_SIGMA_SCHEDULES}"
-            )
-        checks.one_of("ppo.dtype", self.dtype, tuple(PPO_DTYPES))
+        checks.non_negative(f"{prefix}entropy_coefficient", self.entropy_coefficient)
+        checks.one_of(
+            f"{prefix}learning_rate_schedule", self.learning_rate_schedule, SIGMA_SCHEDULES
+        )
+        checks.one_of(f"{prefix}sigma_schedule", self.sigma_schedule, PPO_SIGMA_SCHEDULES)
+        checks.one_of(f"{prefix}dtype", self.dtype, tuple(PPO_DTYPES))
         if not self.value_hidden_sizes or min(self.value_hidden_sizes) < 1:
-            raise ValueError(
-                f"ppo.value_hidden_sizes must list one or more widths >= 1 (e.g. [64, 64]), got "
-                f"{self.value_hidden_sizes!r}"
+            raise checks.ConfigError(
+                f"{prefix}value_hidden_sizes must list one or more widths >= 1 (e.g. [64, 64]), "
+                f"got {self.value_hidden_sizes!r}"
             )
 
     @property

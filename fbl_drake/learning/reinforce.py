@@ -1,12 +1,12 @@
 """REINFORCE with an average-reward baseline and per-step credit (the paper's learner)."""
 
-import math
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 import torch
 
+from fbl_drake import checks
 from fbl_drake.learning.learner import Learner, torch_threads
 from fbl_drake.learning.rollout_batch import RolloutBatch
 
@@ -47,26 +47,21 @@ class ReinforceConfig:
     normalize_advantages: bool = True
     antithetic: bool = False
 
-    def validate(self) -> None:
-        if self.epochs < 1:
-            raise ValueError(f"reinforce.epochs must be >= 1, got {self.epochs}")
-        if self.rollouts_per_epoch < 1:
-            raise ValueError(
-                f"reinforce.rollouts_per_epoch must be >= 1, got {self.rollouts_per_epoch}"
-            )
+    def validate(self, prefix: str = "learner.") -> None:
+        """Raise ConfigError naming the first bad setting.
+
+        Args:
+            prefix: the settings' path in the experiment config (``learner.``).
+        """
+        checks.integer(f"{prefix}epochs", self.epochs)
+        checks.integer(f"{prefix}rollouts_per_epoch", self.rollouts_per_epoch)
         for name in ("sigma", "sigma_final", "learning_rate"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"reinforce.{name} must be finite and > 0, got {value}")
-        if self.sigma_schedule not in SIGMA_SCHEDULES:
-            raise ValueError(
-                f"reinforce.sigma_schedule {self.sigma_schedule!r} not in {SIGMA_SCHEDULES}"
-            )
-        if self.optimizer not in OPTIMIZERS:
-            raise ValueError(f"reinforce.optimizer {self.optimizer!r} not in {OPTIMIZERS}")
+            checks.positive(f"{prefix}{name}", getattr(self, name))
+        checks.one_of(f"{prefix}sigma_schedule", self.sigma_schedule, SIGMA_SCHEDULES)
+        checks.one_of(f"{prefix}optimizer", self.optimizer, OPTIMIZERS)
         if self.antithetic and self.rollouts_per_epoch % 2:
-            raise ValueError(
-                "reinforce.rollouts_per_epoch must be even with antithetic pairs, got "
+            raise checks.ConfigError(
+                f"{prefix}rollouts_per_epoch must be even with antithetic pairs, got "
                 f"{self.rollouts_per_epoch}"
             )
 
