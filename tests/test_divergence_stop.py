@@ -2,6 +2,8 @@
 mostly diverge, for several epochs stops with a message and keeps its checkpoint."""
 
 import math
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -9,10 +11,11 @@ import torch
 from fbl_drake.cli import main
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.train_job import build_problem, make_learner
+from fbl_drake.learning.checkpoint import load_checkpoint
 from fbl_drake.learning.divergence_stop import DivergenceStop, LearningDiverged
 
 #: REINFORCE's settings tuned on the 150 RBFs, on the double pendulum's degree-4
-#: polynomials: the defect of issue 18 (the batch loss 1e3-1e5 x the first epoch's).
+#: polynomials: the batch loss goes to 1e3-1e5 x the first epoch's.
 DIVERGING = [
     "learner=reinforce",
     "basis=polynomial",
@@ -105,3 +108,51 @@ def test_the_command_line_says_why_and_what_to_change(tmp_path, capsys):
     assert "Lower learner.learning_rate" in message
     assert (tmp_path / "checkpoint.pt").exists()
     assert (tmp_path / "metrics.jsonl").read_text().count("\n") >= 4
+
+
+def test_rollouts_diverging_from_the_first_epoch_stop_on_their_share():
+    # Every rollout diverged at its first step: no finite batch loss to compare with.
+    history = [row(k, math.inf, diverged=50) for k in (1, 2, 3, 4)]
+    stop = DivergenceStop()
+    assert stop.reason(history[:3]) is None  # the first epoch and `patience` after it
+    reason = stop.reason(history)
+    assert reason is not None and "first epoch's batch loss none finite" in reason
+    assert "epoch 4: 50 of 50 rollouts diverged" in reason
+    assert stop.diverged_from_start(history)
+    assert not stop.diverged_from_start([row(1, 1.0, diverged=10), *history[1:]])
+    # Without a finite first loss a few diverged rollouts are no reason to stop.
+    assert stop.reason([row(1, math.inf, 50), *(row(k, 5.0, 10) for k in (2, 3, 4))]) is None
+
+
+#: Initial rates of 1e9 rad/s: every rollout diverges at its first step, whatever theta.
+DIVERGING_FROM_THE_START = ["-o", "rate_limit=1e9", "--no-progress", "--no-render"]
+
+
+@pytest.mark.parametrize("learner", ["reinforce", "ppo", "natural-gradient"])
+def test_a_run_diverging_from_the_first_epoch_exits_3_naming_what_to_change(tmp_path, learner):
+    output = tmp_path / "run"
+    result = subprocess.run(
+        [sys.executable, "-m", "fbl_drake", "train", "double-pendulum", "--learner", learner,
+         "--epochs", "6", "--output", str(output), *DIVERGING_FROM_THE_START],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert result.returncode == 3, result.stderr
+    assert f"diverged: {learner} stopped at epoch 4" in result.stderr
+    assert "50 of 50 rollouts diverged" in result.stderr
+    assert "lower rate_limit" in result.stderr and "nominal_scale" in result.stderr
+    assert (output / "checkpoint.pt").exists()
+
+
+def test_least_squares_with_no_transition_exits_3_naming_what_to_change(tmp_path):
+    output = tmp_path / "run"
+    result = subprocess.run(
+        [sys.executable, "-m", "fbl_drake", "train", "double-pendulum", "--epochs", "3",
+         "-o", "learner.rollouts_per_round=20", "--output", str(output),
+         *DIVERGING_FROM_THE_START],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert result.returncode == 3, result.stderr
+    assert "diverged: least-squares stopped at epoch 1" in result.stderr
+    assert "0 transitions are stored (20 of 20 rollouts" in result.stderr
+    assert "nothing to fit" in result.stderr and "lower rate_limit" in result.stderr
+    assert load_checkpoint(output / "checkpoint.pt")["epoch"] == 1

@@ -2,11 +2,13 @@
 
 A policy-gradient run with a step size or an exploration noise that does not suit its
 basis does not fail: its loss grows by orders of magnitude and its rollouts diverge, epoch
-after epoch, and it spends its whole budget that way (issue 18: REINFORCE's defaults on the
-double pendulum's polynomials went from 1.8 to 1e6 times the nominal's loss in three
-epochs). :class:`DivergenceStop` reads the metrics history after each epoch and says when
-to stop; :meth:`Learner.learn <fbl_drake.learning.learner.Learner.learn>` then writes the
-checkpoint and raises :class:`LearningDiverged` with what to change.
+after epoch, and it spends its whole budget that way (REINFORCE's defaults, tuned on the
+paper's RBFs, took the double pendulum's polynomials from 1.8 to 1e6 times the nominal's
+loss in three epochs). A run whose rollouts diverge from the first epoch, under the
+starting theta, learns nothing either. :class:`DivergenceStop` reads the metrics history
+after each epoch and says when to stop; :meth:`Learner.learn
+<fbl_drake.learning.learner.Learner.learn>` then writes the checkpoint and raises
+:class:`LearningDiverged` with what to change.
 """
 
 import math
@@ -15,7 +17,16 @@ from dataclasses import dataclass
 
 from fbl_drake import checks
 
-__all__ = ["DivergenceStop", "LearningDiverged"]
+__all__ = ["START_ADVICE", "DivergenceStop", "LearningDiverged"]
+
+#: What to change when the rollouts diverge under the starting theta, before any update:
+#: the experiment, not the learner's steps.
+START_ADVICE = (
+    "The rollouts diverged from the first epoch, under the starting correction, so the "
+    "experiment rather than the learner's steps is at fault: lower rate_limit (the "
+    "initial rates drawn), dt or num_steps (a shorter rollout), or raise nominal_scale "
+    "toward 1 (a nominal model closer to the plant)."
+)
 
 
 class LearningDiverged(RuntimeError):
@@ -27,9 +38,11 @@ class LearningDiverged(RuntimeError):
 class DivergenceStop:
     """When to stop a run that diverges.
 
-    A run stops after ``patience`` consecutive epochs in which either the batch loss was at
-    least ``loss_growth`` times the first epoch's (the loss under the starting theta, with
-    exploration), or at least ``diverged_share`` of the rollouts diverged.
+    A run stops after ``patience`` consecutive epochs (after the first) in which either the
+    batch loss was at least ``loss_growth`` times the first epoch's (the loss under the
+    starting theta, with exploration), or at least ``diverged_share`` of the rollouts
+    diverged. When the first epoch has no finite batch loss (every rollout diverged at
+    its first step) the share alone decides.
 
     Attributes:
         enabled: False never stops.
@@ -44,24 +57,36 @@ class DivergenceStop:
     patience: int = 3
 
     def validate(self, prefix: str = "divergence_stop.") -> "DivergenceStop":
-        """Check every setting; raise ValueError naming the first bad one."""
+        """Check every setting; raise ConfigError naming the first bad one."""
         if not isinstance(self.enabled, bool):
-            raise ValueError(f"{prefix}enabled must be true or false, got {self.enabled!r}")
+            raise checks.ConfigError(f"{prefix}enabled must be true or false, got {self.enabled!r}")
         checks.greater_than(f"{prefix}loss_growth", self.loss_growth, 1.0)
         share = checks.positive(f"{prefix}diverged_share", self.diverged_share)
         if share > 1:
-            raise ValueError(f"{prefix}diverged_share must be in (0, 1], got {share!r}")
+            raise checks.ConfigError(f"{prefix}diverged_share must be in (0, 1], got {share!r}")
         checks.integer(f"{prefix}patience", self.patience)
         return self
 
-    def _diverging(self, row: dict[str, float], first_loss: float) -> str | None:
-        """Why one epoch counts as diverging (None if it does not)."""
+    def _diverging(self, row: dict[str, float], first_loss: float | None) -> str | None:
+        """Why one epoch counts as diverging (None if it does not; ``first_loss`` None: the
+        first epoch had no finite loss to compare with)."""
         loss, rollouts = row["batch_loss"], max(int(row["rollouts"]), 1)
-        if not math.isfinite(loss) or loss >= self.loss_growth * first_loss:
+        if first_loss is not None and not (
+            math.isfinite(loss) and loss < self.loss_growth * first_loss
+        ):
             return f"batch loss {loss / first_loss:.3g} x the first epoch's"
-        if int(row["diverged"]) / rollouts >= self.diverged_share:
+        if self._share_diverged(row):
             return f"{int(row['diverged'])} of {rollouts} rollouts diverged"
         return None
+
+    def _share_diverged(self, row: dict[str, float]) -> bool:
+        return int(row["diverged"]) / max(int(row["rollouts"]), 1) >= self.diverged_share
+
+    def diverged_from_start(self, history: Sequence[dict[str, float]]) -> bool:
+        """Whether the first epoch of ``history`` already counts as diverging by its share
+        of diverged rollouts (the rollouts diverge under the starting theta:
+        :data:`START_ADVICE`, not the learner's steps, says what to change)."""
+        return bool(history) and self._share_diverged(history[0])
 
     def reason(self, history: Sequence[dict[str, float]]) -> str | None:
         """Why the run whose metrics are ``history`` should stop now (None: go on).
@@ -74,7 +99,7 @@ class DivergenceStop:
             return None
         first_loss = history[0]["batch_loss"]
         if not (math.isfinite(first_loss) and first_loss > 0):
-            return None
+            first_loss = None  # no loss to compare with: the share of diverged rollouts alone
         rows = history[-self.patience :]
         recent = [self._diverging(row, first_loss) for row in rows]
         if any(why is None for why in recent):
@@ -82,7 +107,7 @@ class DivergenceStop:
         epochs = "; ".join(
             f"epoch {int(row['epoch'])}: {why}" for row, why in zip(rows, recent, strict=True)
         )
+        first = "none finite" if first_loss is None else f"{first_loss:.3g}"
         return (
-            f"the last {self.patience} epochs diverged (first epoch's batch loss "
-            f"{first_loss:.3g}; {epochs})"
+            f"the last {self.patience} epochs diverged (first epoch's batch loss {first}; {epochs})"
         )

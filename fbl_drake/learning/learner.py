@@ -16,7 +16,7 @@ import torch
 from fbl_drake import checks
 from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.learning.checkpoint import load_checkpoint, save_checkpoint
-from fbl_drake.learning.divergence_stop import DivergenceStop, LearningDiverged
+from fbl_drake.learning.divergence_stop import START_ADVICE, DivergenceStop, LearningDiverged
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
 from fbl_drake.learning.rollout_requests import RolloutRequests
@@ -191,7 +191,7 @@ class Learner(abc.ABC):
             self.history.append(metrics)
             # The callback may add metrics to this epoch's row; the checkpoint then holds them.
             stop = callback is not None and callback(self, metrics) is False
-            diverged = self.divergence_stop.reason(self.history)
+            diverged = self.stop_reason()
             if checkpoint_path is not None and (
                 self.epoch % checkpoint_every == 0 or self.epoch == epochs or stop or diverged
             ):
@@ -226,14 +226,24 @@ class Learner(abc.ABC):
             **metrics,
         }
 
+    def stop_reason(self) -> str | None:
+        """Why the run should stop as diverging now (None: go on), after an epoch: the
+        :class:`DivergenceStop`'s reason (learners may add their own)."""
+        return self.divergence_stop.reason(self.history)
+
     def _divergence_message(self, reason: str, checkpoint_path) -> str:
+        advice = (
+            START_ADVICE
+            if self.divergence_stop.diverged_from_start(self.history)
+            else self.divergence_advice()
+        )
         kept = (
             f"the checkpoint {checkpoint_path} keeps epoch {self.epoch}"
             if checkpoint_path is not None
             else "no checkpoint was asked for"
         )
         return (
-            f"{self.name} stopped at epoch {self.epoch}: {reason}. {self.divergence_advice()} "
+            f"{self.name} stopped at epoch {self.epoch}: {reason}. {advice} "
             f"({kept}; `divergence_stop.enabled=false` lets a run go on regardless)"
         )
 

@@ -96,6 +96,19 @@ class LeastSquares(Learner):
             "learner.rollouts_per_round or the basis' ridge range (learner.ridge_min)."
         )
 
+    def stop_reason(self) -> str | None:
+        """The divergence stop's reason, or, once a round is done with fewer than 2
+        transitions stored (every rollout diverged at its first step), that: there is
+        nothing to fit (unless ``divergence_stop.enabled`` is false)."""
+        if self.divergence_stop.enabled and self.history and self.num_transitions < 2:
+            last = self.history[-1]
+            return (
+                f"after round {self.epoch}, {self.num_transitions} transitions are stored "
+                f"({int(last['diverged'])} of {int(last['rollouts'])} rollouts of round "
+                f"{self.epoch} diverged at their first step): nothing to fit"
+            )
+        return super().stop_reason()
+
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         t = batch.transitions()
         self.add_transitions(t["x"], t["x_next"], t["u"])
