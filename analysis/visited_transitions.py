@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fbl_drake import checks
 from fbl_drake.learning.rollout_batch import RolloutBatch
 
 DEFAULT_CAPACITY = 100_000
@@ -130,7 +131,7 @@ class VisitedTransitions:
         ------
         FileNotFoundError
             If ``path`` does not exist.
-        ValueError
+        ConfigError
             If the file is not such a sample.
         """
         path = Path(path)
@@ -144,7 +145,9 @@ class VisitedTransitions:
                 visited._index, visited._epoch = data["index"], data["epoch"]
                 visited._seen_after = [int(s) for s in data["seen_after"]]
         except (KeyError, ValueError, OSError) as error:
-            raise ValueError(f"{path} is not a file of visited transitions: {error}") from error
+            raise checks.ConfigError(
+                f"{path} is not a file of visited transitions: {error}"
+            ) from error
         visited.num_seen = visited._seen_after[-1] if visited._seen_after else 0
         return visited
 

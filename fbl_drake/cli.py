@@ -6,9 +6,11 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 
+from fbl_drake import checks
 from fbl_drake.experiments.config import (
     ALL_BACKENDS,
     ATTITUDES,
@@ -52,6 +54,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="python -m fbl_drake",
         description="Learn feedback-linearizing controllers for roughly known plants (Drake).",
     )
+    parser.add_argument("--debug", action="store_true", help=DEBUG_HELP)
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (
         _add_train,
@@ -65,7 +68,29 @@ def _parser() -> argparse.ArgumentParser:
         _add_robot,
     ):
         add(sub)
+    # Also after the command (train ... --debug); `analyze` is `analyse`'s parser.
+    for command in {id(c): c for c in sub.choices.values()}.values():
+        command.add_argument(
+            "--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP
+        )
     return parser
+
+
+DEBUG_HELP = "show the traceback of every error, a config or file error's too"
+#: The errors of a user's input: printed on one line, exit code 2.
+USER_ERRORS = (
+    checks.ConfigError,
+    FileNotFoundError,
+    FileExistsError,
+    IsADirectoryError,
+    NotADirectoryError,
+    PermissionError,
+)
+#: Printed after the traceback of any other error: a bug of the library.
+BUG_HINT = (
+    "fbl-drake failed with the error above, which is not a config or file error but a "
+    "bug: please report it with the command line and this traceback"
+)
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -276,7 +301,6 @@ def _add_control(sub: argparse._SubParsersAction) -> None:
 
 
 def _control(args: argparse.Namespace) -> int:
-    from fbl_drake import checks
     from fbl_drake.experiments.control_job import CONTROL_DIR, run_control, write_control
     from fbl_drake.experiments.load_learned_law import load_deployment
     from fbl_drake.experiments.train_job import format_figures
@@ -295,7 +319,7 @@ def _control(args: argparse.Namespace) -> int:
     settle = checks.non_negative("--settle", args.settle, "s")
     factory = problem.factory
     if factory.num_states != 2 * factory.num_inputs:
-        raise ValueError(
+        raise checks.ConfigError(
             f"control speaks Drake's iiwa protocol, for joint-space systems (x = (q, q')); "
             f"{config.system} has {factory.num_states} states and {factory.num_inputs} inputs"
         )
@@ -379,10 +403,12 @@ def _train(args: argparse.Namespace) -> int:
     config_file = args.config
     if args.resume:
         if args.output is None:
-            raise ValueError("--resume needs --output DIR, the folder of the run to continue")
+            raise checks.ConfigError(
+                "--resume needs --output DIR, the folder of the run to continue"
+            )
         config_file = config_file or args.output / CONFIG_FILE
     if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+        raise checks.ConfigError(f"--workers must be >= 1, got {args.workers}")
     backend = _backend_overrides(args)
     if args.lcm is not None:
         backend.append(f"robot.lcm_url={args.lcm}")
@@ -569,8 +595,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     training run keeps its last checkpoint and stops its worker processes before exiting.
 
     Returns:
-        The exit code: 0 on success, 2 for a usage, config or file error (printed to
-        stderr), 3 when a training run was stopped as diverging (the message says why and
+        The exit code: 0 on success, 1 for any other error, a bug of the library (its
+        traceback printed, with a request to report it), 2 for a usage, config or file
+        error (printed to stderr on one line; ``--debug``: raised, with its traceback), 3 when a training run was stopped as diverging (the message says why and
         what to change; the checkpoint is kept), 4 when a robot stopped answering (no
         status for ``robot.status_timeout_s``) or a safety stop halted it (what training
         collected is kept; ``control`` writes nothing), 130 when interrupted by Ctrl-C, 143 when
@@ -601,8 +628,10 @@ def _run(args: argparse.Namespace) -> int:
     }
     try:
         return commands[args.command](args)
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
-        print(f"error: {error}", file=sys.stderr)
+    except USER_ERRORS as error:
+        if args.debug:
+            raise
+        print(f"error: {' '.join(str(error).splitlines())}", file=sys.stderr)
         return 2
     except LearningDiverged as error:
         print(f"diverged: {error}", file=sys.stderr)
@@ -622,6 +651,12 @@ def _run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 143 if terminated else 130
+    except Exception:
+        if args.debug:
+            raise
+        traceback.print_exc()
+        print(BUG_HINT, file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

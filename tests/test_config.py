@@ -138,7 +138,7 @@ def test_bad_overrides_raise_value_error_naming_the_value(override, named):
         (["learner=reinforce", "learner.normalize_advantages=maybe"], "maybe"),
         (["basis=fourier"], "fourier"),
         (["learner=!SacConfig {}"], "SacConfig"),
-        (["learner=reinforce", "learner.sigma=0"], "reinforce.sigma"),
+        (["learner=reinforce", "learner.sigma=0"], "learner.sigma"),
         (["learner=reinforce", "learner.optimizer=rmsprop"], "rmsprop"),
         (["learner.holdout_fraction=1.5"], "holdout_fraction"),
         (["tracking.reference=square-wave", "tracking.reference.period=-1"], "-1"),

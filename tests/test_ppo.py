@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from fbl_drake.checks import ConfigError
 from fbl_drake.cli import main
 from fbl_drake.experiments.config import LEARNERS, EvaluationConfig, load_config
 from fbl_drake.experiments.evaluation import Evaluator
@@ -394,26 +395,26 @@ def test_a_resumed_run_gives_exactly_the_uninterrupted_numbers(problem, tmp_path
 @pytest.mark.parametrize(
     ("settings", "named"),
     [
-        ({"epochs": 0}, "ppo.epochs"),
-        ({"rollouts_per_epoch": 0}, "ppo.rollouts_per_epoch"),
-        ({"minibatch_size": 0}, "ppo.minibatch_size"),
-        ({"optimisation_epochs": 0}, "ppo.optimisation_epochs"),
-        ({"sigma": 0.0}, "ppo.sigma"),
-        ({"learning_rate": math.nan}, "ppo.learning_rate"),
-        ({"value_learning_rate": -1.0}, "ppo.value_learning_rate"),
-        ({"gamma": 1.5}, "ppo.gamma"),
-        ({"gae_lambda": -0.1}, "ppo.gae_lambda"),
-        ({"clip_range": 0.0}, "ppo.clip_range"),
-        ({"max_grad_norm": 0.0}, "ppo.max_grad_norm"),
-        ({"entropy_coefficient": -1.0}, "ppo.entropy_coefficient"),
-        ({"sigma_schedule": "cosine"}, "ppo.sigma_schedule"),
-        ({"learning_rate_final": 0.0}, "ppo.learning_rate_final"),
-        ({"target_kl": 0.0}, "ppo.target_kl"),
-        ({"target_kl": math.nan}, "ppo.target_kl"),
-        ({"learning_rate_schedule": "cosine"}, "ppo.learning_rate_schedule"),
-        ({"value_hidden_sizes": []}, "ppo.value_hidden_sizes"),
-        ({"dtype": "float16"}, "ppo.dtype"),
-        ({"dtype": 32}, "ppo.dtype"),
+        ({"epochs": 0}, "learner.epochs"),
+        ({"rollouts_per_epoch": 0}, "learner.rollouts_per_epoch"),
+        ({"minibatch_size": 0}, "learner.minibatch_size"),
+        ({"optimisation_epochs": 0}, "learner.optimisation_epochs"),
+        ({"sigma": 0.0}, "learner.sigma"),
+        ({"learning_rate": math.nan}, "learner.learning_rate"),
+        ({"value_learning_rate": -1.0}, "learner.value_learning_rate"),
+        ({"gamma": 1.5}, "learner.gamma"),
+        ({"gae_lambda": -0.1}, "learner.gae_lambda"),
+        ({"clip_range": 0.0}, "learner.clip_range"),
+        ({"max_grad_norm": 0.0}, "learner.max_grad_norm"),
+        ({"entropy_coefficient": -1.0}, "learner.entropy_coefficient"),
+        ({"sigma_schedule": "cosine"}, "learner.sigma_schedule"),
+        ({"learning_rate_final": 0.0}, "learner.learning_rate_final"),
+        ({"target_kl": 0.0}, "learner.target_kl"),
+        ({"target_kl": math.nan}, "learner.target_kl"),
+        ({"learning_rate_schedule": "cosine"}, "learner.learning_rate_schedule"),
+        ({"value_hidden_sizes": []}, "learner.value_hidden_sizes"),
+        ({"dtype": "float16"}, "learner.dtype"),
+        ({"dtype": 32}, "learner.dtype"),
     ],
 )
 def test_bad_ppo_settings_fail_at_construction(settings, named):
@@ -431,11 +432,13 @@ def test_bad_ppo_overrides_name_the_setting():
         load_config(overrides=["ppo.clip_range=2"])
     with pytest.raises(ValueError, match="ppo.gamma"):
         load_config(overrides=["learner=ppo", "ppo.gamma=-1"])
-    # Written as settings of the tagged learner: the same checks.
-    with pytest.raises(ValueError, match="ppo.clip_range"):
+    # Written as settings of the tagged learner: the message names the key as written,
+    # and writing it so is accepted.
+    with pytest.raises(ConfigError, match=r"^learner\.clip_range must be in \(0, 1\)"):
         load_config(overrides=["learner=ppo", "learner.clip_range=2"])
-    with pytest.raises(ValueError, match="ppo.gamma"):
+    with pytest.raises(ConfigError, match=r"^learner\.gamma must be in \[0, 1\]"):
         load_config(overrides=["learner=ppo", "learner.gamma=-1"])
+    assert load_config(overrides=["learner=ppo", "learner.gamma=0.5"]).learner.gamma == 0.5
 
 
 def test_the_defaults_credit_each_step_and_follow_the_paper_budget():

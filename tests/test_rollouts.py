@@ -9,6 +9,7 @@ import pytest
 
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.train_job import build_problem
+from fbl_drake.learning.divergence_stop import DivergenceStop, LearningDiverged
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
 from fbl_drake.learning.rollout_batch import RolloutBatch
@@ -303,11 +304,20 @@ def test_least_squares_survives_a_round_without_valid_transitions(problem):
     everything_diverges = SerialRolloutWorker(
         problem.build_training_diagram("learned"), state_bound=1e-3
     )
-    config = LeastSquaresConfig(rounds=1, rollouts_per_round=R)
+    config = LeastSquaresConfig(rounds=2, rollouts_per_round=R)
     learner = LeastSquares(problem, config, worker=everything_diverges, seed=0)
-    history = learner.learn(1)
-    assert history[0]["diverged"] == R and history[0]["transitions"] == 0
+    # With nothing to fit the run stops after the round, as diverging.
+    with pytest.raises(LearningDiverged, match="0 transitions are stored .* nothing to fit"):
+        learner.learn()
+    assert learner.epoch == 1
+    assert learner.history[0]["diverged"] == R and learner.history[0]["transitions"] == 0
     np.testing.assert_array_equal(learner.theta, problem.parameterization.initial_parameters())
+    # The stop switched off, the rounds go on.
+    learner = LeastSquares(
+        problem, config, worker=everything_diverges, seed=0,
+        divergence_stop=DivergenceStop(enabled=False),
+    )  # fmt: skip
+    assert [row["transitions"] for row in learner.learn()] == [0, 0]
 
 
 def test_reinforce_survives_a_batch_without_valid_transitions(problem):

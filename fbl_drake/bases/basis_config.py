@@ -44,13 +44,13 @@ class PolynomialConfig:
     num_state_samples: int = NUM_STATE_SAMPLES
 
     def validate(self, prefix: str = "") -> None:
-        """Raise ValueError naming the first bad setting (``prefix``: its path, ``basis.``)."""
+        """Raise ConfigError naming the first bad setting (``prefix``: its path, ``basis.``)."""
         checks.integer(f"{prefix}degree", self.degree, minimum=0)
         if self.cos_degree is not None:
             try:
                 checks.integer(f"{prefix}cos_degree", self.cos_degree, minimum=0)
             except ValueError:
-                raise ValueError(
+                raise checks.ConfigError(
                     f"{prefix}cos_degree must be an integer >= 0 or None, got {self.cos_degree!r}"
                 ) from None
         checks.integer(f"{prefix}num_state_samples", self.num_state_samples)
@@ -74,11 +74,11 @@ class RbfConfig:
     num_state_samples: int = NUM_STATE_SAMPLES
 
     def validate(self, prefix: str = "") -> None:
-        """Raise ValueError naming the first bad setting (``prefix``: its path, ``basis.``)."""
+        """Raise ConfigError naming the first bad setting (``prefix``: its path, ``basis.``)."""
         checks.integer(f"{prefix}num_functions", self.num_functions, minimum=2)
         checks.positive(f"{prefix}width_scale", self.width_scale)
         if self.num_state_samples < self.num_functions:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"{prefix}num_state_samples ({self.num_state_samples}) must be >= "
                 f"{prefix}num_functions ({self.num_functions})"
             )
@@ -102,9 +102,9 @@ class MlpConfig:
     num_state_samples: int = NUM_STATE_SAMPLES
 
     def validate(self, prefix: str = "") -> None:
-        """Raise ValueError naming the first bad setting (``prefix``: its path, ``basis.``)."""
+        """Raise ConfigError naming the first bad setting (``prefix``: its path, ``basis.``)."""
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"{prefix}hidden_sizes must list one or more widths >= 1 (e.g. [64, 64]), got "
                 f"{self.hidden_sizes!r}"
             )

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from fbl_drake import checks
 from fbl_drake.bases.angle_features import AngleFeatures
 from fbl_drake.bases.basis_config import BASES, BasisConfig, MlpConfig, RbfConfig
 from fbl_drake.bases.gaussian_rbf_basis import GaussianRbfBasis
@@ -24,16 +25,16 @@ def basis_settings(basis: BasisConfig | str, **settings: Any) -> BasisConfig:
     (:mod:`fbl_drake.bases.basis_config`), and ``settings`` replace some of them.
 
     Raises:
-        ValueError: for an unknown kind, a setting the kind does not have, or a bad value.
+        ConfigError: for an unknown kind, a setting the kind does not have, or a bad value.
     """
     if isinstance(basis, str):
         if basis not in BASES:
-            raise ValueError(f"unknown basis {basis!r}; expected one of {BASIS_KINDS}")
+            raise checks.ConfigError(f"unknown basis {basis!r}; expected one of {BASIS_KINDS}")
         basis = BASES[basis]()
     names = {f.name for f in dataclasses.fields(basis)}
     unknown = sorted(set(settings) - names)
     if unknown:
-        raise ValueError(
+        raise checks.ConfigError(
             f"the {basis.kind} basis has no setting {', '.join(unknown)}; its settings: "
             f"{', '.join(sorted(names))}"
         )
@@ -71,7 +72,7 @@ def make_parameterization(
         **settings: settings of the kind that replace those of ``basis`` (``degree=3``).
 
     Raises:
-        ValueError: for an unknown kind, a setting the kind lacks, or a bad value.
+        ConfigError: for an unknown kind, a setting the kind lacks, or a bad value.
     """
     basis = basis_settings(basis, **settings)
     state_samples = np.asarray(state_samples, float)

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import gymnasium
 
+from fbl_drake import checks
+
 #: The Gymnasium namespace of every id.
 NAMESPACE = "fbl_drake"
 #: Version of every id (bumped when an episode's meaning changes).
@@ -33,10 +35,12 @@ def env_id(system: str) -> str:
     """The Gymnasium id of a plant family, e.g. ``fbl_drake/DoublePendulum-v0``.
 
     Raises:
-        ValueError: for a family that has no id.
+        ConfigError: for a family that has no id.
     """
     if system not in FAMILIES:
-        raise ValueError(f"no Gymnasium id for system {system!r}; families: {sorted(FAMILIES)}")
+        raise checks.ConfigError(
+            f"no Gymnasium id for system {system!r}; families: {sorted(FAMILIES)}"
+        )
     return f"{NAMESPACE}/{FAMILIES[system]}-v{VERSION}"
 
 

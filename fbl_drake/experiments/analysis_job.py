@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fbl_drake import checks
 from fbl_drake.experiments.config import ExperimentConfig, load_config
 from fbl_drake.experiments.evaluation import heldout_requests
 from fbl_drake.experiments.json_files import dumps_strict
@@ -55,7 +56,7 @@ def load_target(
     """A system name (with ``--config`` and overrides) or a run folder written by ``train``.
 
     Raises:
-        ValueError: if ``target`` is neither, or ``--config`` is given with a run folder.
+        ConfigError: if ``target`` is neither, or ``--config`` is given with a run folder.
         FileNotFoundError: if a run folder lacks its config or checkpoint.
     """
     if target in PLANT_FACTORIES:
@@ -65,12 +66,14 @@ def load_target(
         )
     run_dir = Path(target)
     if not run_dir.is_dir():
-        raise ValueError(
+        raise checks.ConfigError(
             f"{target!r} is neither a system ({', '.join(sorted(PLANT_FACTORIES))}) nor a "
             "run folder written by train"
         )
     if config_file is not None:
-        raise ValueError("--config is for a system; a run folder brings its own config.yaml")
+        raise checks.ConfigError(
+            "--config is for a system; a run folder brings its own config.yaml"
+        )
     for name in (CONFIG_FILE, CHECKPOINT_FILE):
         if not (run_dir / name).is_file():
             raise FileNotFoundError(f"run folder {run_dir} has no {name}")
@@ -187,7 +190,7 @@ def _visited(run_dir: Path):
         )
     visited = VisitedTransitions.load(path)
     if len(visited) == 0:
-        raise ValueError(f"{path} holds no transitions (every rollout diverged?)")
+        raise checks.ConfigError(f"{path} holds no transitions (every rollout diverged?)")
     return visited
 
 
@@ -264,10 +267,10 @@ def analyse_probe(
     from fbl_drake.analysis import probe_convexity, sample_plant
 
     if loss not in PROBE_LOSSES:
-        raise ValueError(f"unknown probe loss {loss!r}; expected one of {PROBE_LOSSES}")
+        raise checks.ConfigError(f"unknown probe loss {loss!r}; expected one of {PROBE_LOSSES}")
     at = at or ("run" if target.theta is not None else "initial")
     if at not in PROBE_CENTRES:
-        raise ValueError(f"unknown probe centre {at!r}; expected one of {PROBE_CENTRES}")
+        raise checks.ConfigError(f"unknown probe centre {at!r}; expected one of {PROBE_CENTRES}")
     problem, parameterization = target.problem, target.problem.parameterization
     rng = np.random.default_rng(seed)
     samples = sample_plant(problem, rng, num_samples)
@@ -308,7 +311,7 @@ def _probe_centre(target: AnalysisTarget, at: str, samples) -> np.ndarray:
 
     if at == "run":
         if target.theta is None:
-            raise ValueError("--at run needs a run folder, not a system")
+            raise checks.ConfigError("--at run needs a run folder, not a system")
         return target.theta
     if at == "optimum":
         return problem_optimum(_linear(target.problem, "probe --at optimum"), samples).theta
@@ -330,7 +333,7 @@ def _probe_objective(
     if loss == "continuous":
         return continuous_objective(problem.parameterization, samples)
     if not 1 <= num_steps <= problem.num_steps:
-        raise ValueError(f"num_steps must be in [1, {problem.num_steps}], got {num_steps}")
+        raise checks.ConfigError(f"num_steps must be in [1, {problem.num_steps}], got {num_steps}")
     requests = RolloutRequests.sample(
         rng,
         problem.state_box,
@@ -382,7 +385,7 @@ def _write_json(path: Path, document: dict) -> Path:
 def _linear(problem: LinearizationProblem, what: str):
     parameterization = problem.parameterization
     if not parameterization.is_linear:
-        raise ValueError(
+        raise checks.ConfigError(
             f"analyse {what} needs a basis linear in theta (rbf, polynomial), got "
             f"{type(parameterization).__name__}; analyse probe works for any parameterization"
         )

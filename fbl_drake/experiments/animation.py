@@ -36,6 +36,7 @@ import numpy as np
 from pydrake.geometry import Box, Cylinder, Meshcat, MeshcatParams, Rgba, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
+from fbl_drake import checks
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
 from fbl_drake.plants.plant_factory import PlantFactory
 
@@ -76,10 +77,10 @@ def drawing_for(factory: PlantFactory) -> Drawing:
     """The registered drawing of ``factory``'s family.
 
     Raises:
-        ValueError: if no drawing is registered for ``factory.name``.
+        ConfigError: if no drawing is registered for ``factory.name``.
     """
     if factory.name not in DRAWINGS:
-        raise ValueError(
+        raise checks.ConfigError(
             f"no Meshcat drawing for plant family {factory.name!r}; register one with "
             f"fbl_drake.experiments.animation.register_drawing (drawn: {sorted(DRAWINGS)})"
         )
@@ -112,10 +113,10 @@ def record_tracking_animation(
         max_frames_per_second: upper bound on the playback rate.
 
     Raises:
-        ValueError: if the run holds no states or no samples, or the family has no drawing.
+        ConfigError: if the run holds no states or no samples, or the family has no drawing.
     """
     if result.x is None or len(result.times) == 0:
-        raise ValueError("the tracking result holds no logged states to animate")
+        raise checks.ConfigError("the tracking result holds no logged states to animate")
     drawing = drawing_for(factory)
     times = np.asarray(result.times, float)
     dt = float(np.median(np.diff(times))) if times.size > 1 else 1.0 / max_frames_per_second

@@ -20,6 +20,7 @@ Drake's typed YAML loader reads the field types, which must not be strings.
 import copy
 import dataclasses
 import re
+import typing
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -147,7 +148,7 @@ class EvaluationConfig:
     every: int = 25
 
     def validate(self) -> None:
-        """Raise ValueError naming the first bad setting."""
+        """Raise ConfigError naming the first bad setting."""
         checks.integer("evaluation.num_samples", self.num_samples)
         checks.integer("evaluation.seed", self.seed, minimum=0)
         checks.integer("evaluation.every", self.every)
@@ -179,21 +180,21 @@ class WorkersConfig:
     ray_address: str = ""
 
     def validate(self) -> None:
-        """Raise ValueError naming the first bad setting."""
+        """Raise ConfigError naming the first bad setting."""
         checks.one_of("workers.backend", self.backend, ALL_BACKENDS)
         if isinstance(self.num_workers, bool) or self.num_workers < 1:
-            raise ValueError(f"workers.num_workers must be >= 1, got {self.num_workers!r}")
+            raise checks.ConfigError(f"workers.num_workers must be >= 1, got {self.num_workers!r}")
         if self.backend == ROBOT_BACKEND and self.num_workers != 1:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"workers.num_workers={self.num_workers}: workers.backend=robot drives one robot"
             )
         if self.backend == "serial" and self.num_workers != 1:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"workers.num_workers={self.num_workers} needs workers.backend=process or "
                 "ray (serial runs one worker)"
             )
         if self.ray_address and self.backend != "ray":
-            raise ValueError(
+            raise checks.ConfigError(
                 f"workers.ray_address {self.ray_address!r} is read by workers.backend=ray only"
             )
 
@@ -513,13 +514,13 @@ class ExperimentConfig:
         for name, entry in LEARNERS.items():
             if type(self.learner) is entry.settings_class:
                 return name
-        raise ValueError(
+        raise checks.ConfigError(
             f"learner settings of type {type(self.learner).__name__} unknown; expected one "
             f"of {tuple(e.settings_class.__name__ for e in LEARNERS.values())}"
         )
 
     def validate(self) -> "ExperimentConfig":
-        """Check every setting; raise ValueError naming the first bad one."""
+        """Check every setting; raise ConfigError naming the first bad one."""
         checks.one_of("system", self.system, SYSTEMS)
         checks.integer("seed", self.seed, minimum=0)
         for name in ("nominal_scale", "dt", "integrator_accuracy", "virtual_input_radius"):
@@ -538,14 +539,14 @@ class ExperimentConfig:
         self.workers.validate()
         self.robot.validate()
         if self.workers.backend == ROBOT_BACKEND and self.system not in ROBOT_SYSTEMS:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"workers.backend=robot speaks Drake's iiwa protocol for seven-joint arms: "
                 f"system {ROBOT_SYSTEMS[0]} only, not {self.system} (another robot is one "
                 "RobotAdapter subclass, docs/robot.md)"
             )
         self.arm.validate()
         if not isinstance(self.record_transitions, bool):
-            raise ValueError(
+            raise checks.ConfigError(
                 f"record_transitions must be true or false, got {self.record_transitions!r}"
             )
         if "arm" in SYSTEMS[self.system].own_settings:
@@ -561,7 +562,7 @@ class ExperimentConfig:
             (self.tracking.reference, REFERENCE_KINDS, "tracking.reference"),
         ):
             if type(value) not in kinds.values():
-                raise ValueError(
+                raise checks.ConfigError(
                     f"{name} of type {type(value).__name__} unknown; expected one of "
                     f"{tuple(cls.__name__ for cls in kinds.values())}"
                 )
@@ -574,7 +575,7 @@ class ExperimentConfig:
                 if name in SYSTEMS[self.system].own_settings:
                     continue  # read by this family too (the arm's settings by arm-hand)
                 if system != self.system and getattr(self, name) != getattr(defaults, name):
-                    raise ValueError(
+                    raise checks.ConfigError(
                         f"{name} applies to system {system} only, not to {self.system}; "
                         f"leave it out"
                     )
@@ -605,7 +606,7 @@ def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -
 
     Raises:
         FileNotFoundError: if ``path`` does not exist.
-        ValueError: for malformed YAML, unknown keys, wrongly typed values, settings written
+        ConfigError: for malformed YAML, unknown keys, wrongly typed values, settings written
             the way older versions did (the message says how to write them now) or
             invalid settings.
     """
@@ -636,7 +637,7 @@ def apply_section_overrides(sections: dict[str, Any], overrides: Sequence[str]) 
     validated: for a command that reads a few sections only (``fbl_drake robot arm``).
 
     Raises:
-        ValueError: for an override of another section, an unknown key or a wrongly typed
+        ConfigError: for an override of another section, an unknown key or a wrongly typed
             value.
     """
     sections = dict(sections)
@@ -645,13 +646,13 @@ def apply_section_overrides(sections: dict[str, Any], overrides: Sequence[str]) 
         (name, value), *_ = data.items()
         if name not in sections or not isinstance(value, dict):
             keys = ", ".join(f"{section}.KEY" for section in sections)
-            raise ValueError(f"override {item!r}: this command reads only {keys}")
+            raise checks.ConfigError(f"override {item!r}: this command reads only {keys}")
         try:
             sections[name] = yaml_load_typed(
                 schema=type(sections[name]), data=yaml_dump(value), defaults=sections[name]
             )
         except (RuntimeError, TypeError, ValueError, KeyError, AssertionError) as error:
-            raise ValueError(f"malformed override {item!r}: {error}") from error
+            raise checks.ConfigError(f"malformed override {item!r}: {error}") from error
     return sections
 
 
@@ -686,24 +687,42 @@ def _read_file(path: Path) -> Any:
         raise FileNotFoundError(f"no config file at {path}")
     text = path.read_text(encoding="utf-8")
     if not text.strip():
-        raise ValueError(f"config file {path} is empty; expected a YAML mapping of settings")
+        raise checks.ConfigError(
+            f"config file {path} is empty; expected a YAML mapping of settings"
+        )
     try:
         return yaml_load_data(text, private=True)
     except yaml.YAMLError as error:
-        raise ValueError(f"malformed config {path}: {error}") from error
+        raise checks.ConfigError(f"malformed config file {_yaml_problem(error, path)}") from None
 
 
 def _parse_override(item: str) -> dict[str, Any]:
     key, sep, value = item.partition("=")
     if not sep or not key.strip():
-        raise ValueError(f"override {item!r} must look like KEY=VALUE (e.g. seed=3)")
+        raise checks.ConfigError(f"override {item!r} must look like KEY=VALUE (e.g. seed=3)")
     try:
         nested: Any = yaml_load_data(value, private=True) if value.strip() else None
     except yaml.YAMLError as error:
-        raise ValueError(f"malformed config override {item!r}: {error}") from error
+        raise checks.ConfigError(
+            f"malformed config override {item!r}: {_yaml_problem(error, None)}"
+        ) from None
     for part in reversed(key.strip().split(".")):
         nested = {part: nested}
     return nested
+
+
+def _yaml_problem(error: yaml.YAMLError, path: Path | None) -> str:
+    """PyYAML's error on one line: ``FILE, line L, column C: what`` (the value of an
+    override has no file)."""
+    mark = getattr(error, "problem_mark", None)
+    what = getattr(error, "problem", None) or str(error).replace("\n", " ")
+    context = getattr(error, "context", None)
+    if context:
+        what = f"{what} ({context})"
+    where = [] if path is None else [str(path)]
+    if mark is not None:
+        where += [f"line {mark.line + 1}", f"column {mark.column + 1}"]
+    return f"{', '.join(where)}: {what}" if where else what
 
 
 def _chosen_learner(value: Any) -> type | None:
@@ -719,7 +738,7 @@ def _chosen_learner(value: Any) -> type | None:
 def _merge(config: ExperimentConfig, data: Any, origin: str) -> ExperimentConfig:
     """``config`` with the settings of ``data`` (parsed YAML) merged in."""
     if not isinstance(data, dict):
-        raise ValueError(
+        raise checks.ConfigError(
             f"malformed {origin}: expected a YAML mapping of settings, got {data!r:.60}"
         )
     data = copy.deepcopy(data)
@@ -728,8 +747,84 @@ def _merge(config: ExperimentConfig, data: Any, origin: str) -> ExperimentConfig
         config = _resolve_variant(config, data, path, kinds, what, origin)
     try:
         return yaml_load_typed(schema=ExperimentConfig, data=yaml_dump(data), defaults=config)
-    except (RuntimeError, TypeError, ValueError, KeyError, AssertionError) as error:
-        raise ValueError(f"malformed {origin}: {error}") from error
+    except _LOAD_ERRORS as error:
+        raise checks.ConfigError(
+            f"malformed {origin}: {_load_problem(config, data, error)}"
+        ) from None
+
+
+#: What Drake's typed loader raises for a value of the wrong type or an unknown key.
+_LOAD_ERRORS = (RuntimeError, TypeError, ValueError, KeyError, AssertionError)
+
+
+def _load_problem(config: ExperimentConfig, data: dict[str, Any], error: Exception) -> str:
+    """The typed loader's ``error`` for ``data``, naming the setting it is about: each
+    setting of ``data`` is loaded alone until one fails (Drake's message names the value,
+    not where it is)."""
+    for path, value in _leaves(data):
+        single: Any = value
+        for depth in range(len(path), 0, -1):
+            parent = _at(data, path[: depth - 1])
+            single = {path[depth - 1]: single}
+            if "_tag" in parent:
+                single["_tag"] = parent["_tag"]
+        try:
+            yaml_load_typed(schema=ExperimentConfig, data=yaml_dump(single), defaults=config)
+        except _LOAD_ERRORS as failed:
+            key, expected = ".".join(path), _field_type(config, path)
+            if expected is None:
+                return f"{key} is not a setting ({failed})"
+            return f"{key} must be {expected}, got {value!r} ({failed})"
+    return str(error)
+
+
+def _leaves(data: dict[str, Any], path: tuple[str, ...] = ()):
+    """(path, value) of every setting in ``data``, nested mappings walked (tags skipped)."""
+    for key, value in data.items():
+        if key == "_tag":
+            continue
+        if isinstance(value, dict) and value:
+            yield from _leaves(value, (*path, key))
+        else:
+            yield (*path, key), value
+
+
+def _at(data: dict[str, Any], path: tuple[str, ...]) -> dict[str, Any]:
+    for part in path:
+        data = data[part]
+    return data
+
+
+def _field_type(config: Any, path: tuple[str, ...]) -> str | None:
+    """What the setting at ``path`` of ``config`` must be, from its dataclass field
+    (``an integer``, ``a list of numbers``); None for a key that is not a setting."""
+    for depth, part in enumerate(path):
+        fields = (
+            {f.name: f for f in dataclasses.fields(config)}
+            if dataclasses.is_dataclass(config)
+            else {}
+        )
+        if part not in fields:
+            return None
+        if depth + 1 == len(path):
+            return _type_phrase(fields[part].type)
+        config = getattr(config, part)
+    return None
+
+
+#: How a message names the value a field of each type takes.
+_TYPE_PHRASES = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+
+
+def _type_phrase(kind: Any) -> str:
+    if kind in _TYPE_PHRASES:
+        return _TYPE_PHRASES[kind]
+    args = [a for a in typing.get_args(kind) if a is not type(None)]
+    if typing.get_origin(kind) is list and len(args) == 1:
+        return f"a list of {_TYPE_PHRASES.get(args[0], str(args[0])).split(' ', 1)[-1]}s"
+    if len(args) < len(typing.get_args(kind)) and len(args) == 1:
+        return f"{_type_phrase(args[0])} or null"
+    return f"of type {getattr(kind, '__name__', kind)}"
 
 
 def _resolve_variant(
@@ -761,7 +856,9 @@ def _resolve_variant(
     names = [f.name for f in dataclasses.fields(settings_class)]
     for key in mapping:
         if key not in names:
-            raise ValueError(_not_applying(origin, dotted, key, settings_class, kinds, what))
+            raise checks.ConfigError(
+                _not_applying(origin, dotted, key, settings_class, kinds, what)
+            )
     parent[path[-1]] = {**mapping, "_tag": "!" + settings_class.__name__}
     return config
 
@@ -771,7 +868,7 @@ def _variant_class(
 ) -> type:
     if isinstance(value, str):
         if value not in kinds:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"{origin}: {dotted} {value!r} unknown; expected one of {tuple(kinds)}"
             )
         return kinds[value]
@@ -783,8 +880,8 @@ def _variant_class(
             if tag == "!" + cls.__name__:
                 return cls
         tags = ", ".join("!" + cls.__name__ for cls in kinds.values())
-        raise ValueError(f"{origin}: {dotted} tag {tag} unknown; expected one of {tags}")
-    raise ValueError(
+        raise checks.ConfigError(f"{origin}: {dotted} tag {tag} unknown; expected one of {tags}")
+    raise checks.ConfigError(
         f"{origin}: {dotted} must be a {what} name (one of {tuple(kinds)}) or a mapping of "
         f"its settings, got {value!r}"
     )
@@ -825,7 +922,7 @@ def _flow(mapping: dict[str, Any]) -> str:
 
 
 def _reject_old_style(data: dict[str, Any], origin: str) -> None:
-    """Raise ValueError, saying how to write it now, for a setting written the way it was
+    """Raise ConfigError, saying how to write it now, for a setting written the way it was
     before the learner, basis and reference became tagged settings."""
     for block, name in _OLD_LEARNER_BLOCKS.items():
         if block in data:
@@ -842,7 +939,7 @@ def _reject_old_learner_block(block: str, name: str, settings: Any, origin: str)
     settings = settings if isinstance(settings, dict) else {}
     tag = LEARNERS[name].settings_class.__name__
     command = " ".join(f"-o learner.{k}={_flow({'v': v})[4:-1]}" for k, v in settings.items())
-    raise ValueError(
+    raise checks.ConfigError(
         f"{origin}: the `{block}:` block is gone: a learner's settings are the tagged "
         f"`learner`; write `-o learner={name} {command or '-o learner.SETTING=VALUE'}`, "
         f"or in YAML `learner: !{tag} {_flow(settings)}` (and no `learner: {name}` beside it)"
@@ -852,11 +949,11 @@ def _reject_old_learner_block(block: str, name: str, settings: Any, origin: str)
 def _reject_old_basis(basis: dict[str, Any], origin: str) -> None:
     kind, rest = basis["kind"], {k: v for k, v in basis.items() if k != "kind"}
     if kind not in BASES:
-        raise ValueError(
+        raise checks.ConfigError(
             f"{origin}: basis.kind is gone, and basis kind {kind!r} is unknown; choose one "
             f"of {tuple(BASES)} with -o basis=KIND (YAML: basis: !PolynomialConfig {{...}})"
         )
-    raise ValueError(
+    raise checks.ConfigError(
         f"{origin}: basis.kind is gone: the basis's tag is its kind; write `-o basis={kind}` "
         f"(then -o basis.SETTING=VALUE), or in YAML "
         f"`basis: !{BASES[kind].__name__} {_flow(rest)}`"
@@ -875,7 +972,7 @@ def _reject_old_tracking(tracking: dict[str, Any], origin: str) -> None:
         f"{n}: {', '.join(f.name for f in dataclasses.fields(c)) or 'none'}"
         for n, c in REFERENCE_KINDS.items()
     )
-    raise ValueError(
+    raise checks.ConfigError(
         f"{origin}: {keys} {'is a setting' if len(moved) == 1 else 'are settings'} of the "
         f"reference now, and each reference has only its own "
         f"({kinds}); write `-o tracking.reference={reference} {command}`, or in YAML "

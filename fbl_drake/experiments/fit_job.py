@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fbl_drake import checks
 from fbl_drake.experiments.config import ExperimentConfig, dump_config, load_config
 from fbl_drake.experiments.evaluation import Evaluator, LossEvaluation
 from fbl_drake.experiments.json_files import dumps_strict
@@ -71,7 +72,7 @@ def read_logs(paths: list[str | Path]) -> LoggedTransitions:
 
     Raises:
         FileNotFoundError: for a path without a transition log.
-        ValueError: if the logs disagree on n and q.
+        ConfigError: if the logs disagree on n and q.
     """
     folders = [transitions_folder(path) for path in paths]
     parts, metas, skipped = [], [], 0
@@ -85,7 +86,9 @@ def read_logs(paths: list[str | Path]) -> LoggedTransitions:
         (m["num_states"], m["num_inputs"], m.get("num_outputs", m["num_inputs"])) for m in metas
     }
     if len(sizes) > 1:
-        raise ValueError(f"the logs hold transitions of different (n, m, q): {sorted(sizes)}")
+        raise checks.ConfigError(
+            f"the logs hold transitions of different (n, m, q): {sorted(sizes)}"
+        )
     joined = {name: np.concatenate([p[name] for p in parts]) for name in FIT_FIELDS}
     return LoggedTransitions(folders, skipped=skipped, meta=metas, **joined)
 
@@ -116,12 +119,14 @@ def _check_logs(config: ExperimentConfig, data: LoggedTransitions) -> None:
     for folder, meta in zip(data.folders, data.meta, strict=True):
         for key, value in (("system", config.system), ("dt", config.dt)):
             if key in meta and meta[key] != value:
-                raise ValueError(
+                raise checks.ConfigError(
                     f"{folder} holds transitions of {key} {meta[key]!r}, the config has "
                     f"{value!r}: the relabelling needs the system and dt they were collected at"
                 )
     if len(data) < 2:
-        raise ValueError(f"{len(data)} valid transitions in {data.folders}: a fit needs 2 or more")
+        raise checks.ConfigError(
+            f"{len(data)} valid transitions in {data.folders}: a fit needs 2 or more"
+        )
 
 
 def run_split_state(data: LoggedTransitions) -> dict | None:
@@ -202,7 +207,7 @@ def fit_transitions(
 
     Raises:
         FileExistsError: if ``output`` already holds a run.
-        ValueError: if the logs disagree with the config (system, dt, n, q), hold fewer
+        ConfigError: if the logs disagree with the config (system, dt, n, q), hold fewer
             than 2 valid transitions, or the basis is not linear in theta.
     """
     output = Path(output)
@@ -212,7 +217,7 @@ def fit_transitions(
     problem = build_problem(config)
     n, m = problem.factory.num_states, problem.num_inputs
     if data.x.shape[1:] != (n,) or data.u.shape[1:] != (m,):
-        raise ValueError(
+        raise checks.ConfigError(
             f"the logs hold transitions of (n, m) = ({data.x.shape[1]}, {data.u.shape[1]}) "
             f"(states, inputs u), system {config.system} has ({n}, {m})"
         )

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from fbl_drake import checks
 from fbl_drake.envs.linearization_env import LinearizationEnv
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.train_job import build_problem
@@ -27,9 +28,11 @@ def make_env(
     calls it with the id's system.
 
     Raises:
-        ValueError: for an invalid config or override (the message names it).
+        ConfigError: for an invalid config or override (the message names it).
     """
     if isinstance(overrides, str):
-        raise ValueError(f"overrides must be a list of KEY=VALUE strings, got {overrides!r}")
+        raise checks.ConfigError(
+            f"overrides must be a list of KEY=VALUE strings, got {overrides!r}"
+        )
     settings = load_config(config, [*overrides, f"system={system}"])
     return LinearizationEnv(build_problem(settings), **env_options)

@@ -44,7 +44,7 @@ def load_deployment(
 
     Raises:
         FileNotFoundError: if ``run_dir`` is not a run folder.
-        ValueError: for an unknown controller, or a checkpoint that cannot be read.
+        ConfigError: for an unknown controller, or a checkpoint that cannot be read.
     """
     checks.one_of("controller", controller, CONTROLLERS)
     config, problem, learner = load_run(check_run_folder(run_dir), overrides)
@@ -70,7 +70,7 @@ def LoadLearnedLaw(run_dir: str | Path, controller: str = "learned") -> LearnedL
     Raises:
         FileNotFoundError: if ``run_dir`` is not a run folder (no ``config.yaml`` or no
             ``checkpoint.pt``).
-        ValueError: for an unknown ``controller``, or a checkpoint that is corrupt or not
+        ConfigError: for an unknown ``controller``, or a checkpoint that is corrupt or not
             of the run's learner and basis.
     """
     return load_deployment(run_dir, controller)[2]

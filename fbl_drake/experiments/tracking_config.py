@@ -37,7 +37,7 @@ class SinusoidConfig:
     offset: float = 0.0
 
     def validate(self, prefix: str = "") -> None:
-        """Raise ValueError naming the first bad setting (``prefix``: its path)."""
+        """Raise ConfigError naming the first bad setting (``prefix``: its path)."""
         checks.finite(f"{prefix}amplitude", self.amplitude)
         checks.non_negative(f"{prefix}frequency", self.frequency, unit="rad/s")
         checks.finite(f"{prefix}offset", self.offset)
@@ -70,7 +70,7 @@ class SquareWaveConfig:
     period: float = 5.0
 
     def validate(self, prefix: str = "") -> None:
-        """Raise ValueError naming the first bad setting (``prefix``: its path)."""
+        """Raise ConfigError naming the first bad setting (``prefix``: its path)."""
         checks.finite(f"{prefix}amplitude", self.amplitude)
         checks.finite(f"{prefix}offset", self.offset)
         checks.positive(f"{prefix}period", self.period)
@@ -132,15 +132,15 @@ class CircleConfig:
     offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
     def validate(self, prefix: str = "") -> None:
-        """Raise ValueError naming the first bad setting (``prefix``: its path)."""
+        """Raise ConfigError naming the first bad setting (``prefix``: its path)."""
         checks.non_negative(f"{prefix}radius", self.radius, unit="m")
         checks.positive(f"{prefix}period", self.period, unit="s")
         for name in ("normal", "offset"):
             value = np.asarray(getattr(self, name), float)
             if value.shape != (3,) or not np.all(np.isfinite(value)):
-                raise ValueError(f"{prefix}{name} must be 3 finite numbers, got {value!r}")
+                raise checks.ConfigError(f"{prefix}{name} must be 3 finite numbers, got {value!r}")
         if not np.linalg.norm(self.normal) > 0:
-            raise ValueError(f"{prefix}normal must not be zero, got {self.normal!r}")
+            raise checks.ConfigError(f"{prefix}normal must not be zero, got {self.normal!r}")
 
     def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
         """The reference system around ``centre`` (three coordinates)."""
@@ -188,7 +188,7 @@ class TrackingConfig:
     input_cost: float = 1.0
 
     def validate(self, prefix: str = "tracking.") -> None:
-        """Raise ValueError naming the first bad setting."""
+        """Raise ConfigError naming the first bad setting."""
         self.reference.validate(f"{prefix}reference.")
         checks.positive(f"{prefix}duration", self.duration)
         checks.finite(f"{prefix}initial_error", self.initial_error)

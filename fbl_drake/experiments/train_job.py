@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from fbl_drake import checks
 from fbl_drake.analysis.persistency_of_excitation import (
     ExcitationReport,
     excitation_of_distribution,
@@ -92,7 +93,7 @@ def build_worker(
     (it is a context manager).
 
     Raises:
-        ValueError: for the ``ray`` backend when Ray cannot be imported.
+        ConfigError: for the ``ray`` backend when Ray cannot be imported.
     """
     w = config.workers
     if w.backend == ROBOT_BACKEND:
@@ -105,7 +106,7 @@ def build_worker(
     except ImportError as error:
         if w.backend != "ray":
             raise
-        raise ValueError(
+        raise checks.ConfigError(
             f"workers.backend=ray needs Ray, which does not import here ({error}); "
             "pip install 'fbl-drake[ray]', or choose --backend process"
         ) from error
@@ -215,7 +216,7 @@ def run_training(
 
     Raises:
         FileExistsError: if ``run_dir`` holds a checkpoint and ``resume`` is False.
-        ValueError: for a backend that cannot start (``ray`` without Ray installed).
+        ConfigError: for a backend that cannot start (``ray`` without Ray installed).
     """
     start = time.perf_counter()
     run_dir = Path(run_dir)

@@ -9,6 +9,8 @@ from typing import Any
 
 import torch
 
+from fbl_drake import checks
+
 FORMAT = "fbl-drake-checkpoint-1"
 
 
@@ -34,7 +36,7 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
 
     Raises:
         FileNotFoundError: if ``path`` does not exist.
-        ValueError: if the file is not a readable fbl-drake checkpoint (corrupt,
+        ConfigError: if the file is not a readable fbl-drake checkpoint (corrupt,
             truncated, or holding objects that would need code to be executed).
     """
     path = Path(path)
@@ -43,9 +45,11 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises several types for corrupt files
-        raise ValueError(
+        raise checks.ConfigError(
             f"checkpoint {path} is corrupt or not a plain-data checkpoint: {error}"
         ) from error
     if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise ValueError(f"{path} is not an fbl-drake checkpoint (format {FORMAT!r} expected)")
+        raise checks.ConfigError(
+            f"{path} is not an fbl-drake checkpoint (format {FORMAT!r} expected)"
+        )
     return state

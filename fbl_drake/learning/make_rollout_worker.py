@@ -36,16 +36,18 @@ def make_rollout_worker(
         **worker_options: keyword arguments of ``SerialRolloutWorker`` (``state_bound``, ...).
 
     Raises:
-        ValueError: for an unknown backend or a bad worker count.
+        ConfigError: for an unknown backend or a bad worker count.
         ImportError: for ``ray`` when Ray is not installed (``pip install 'fbl-drake[ray]'``).
     """
     checks.one_of("backend", backend, BACKENDS)
     checks.integer("num_workers", num_workers, 1)
     if ray_address and backend != "ray":
-        raise ValueError(f"ray_address {ray_address!r} is for the ray backend, not {backend!r}")
+        raise checks.ConfigError(
+            f"ray_address {ray_address!r} is for the ray backend, not {backend!r}"
+        )
     if backend == "serial":
         if num_workers != 1:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"the serial backend runs one worker, got num_workers={num_workers}; "
                 "choose the process or ray backend for more"
             )

@@ -75,7 +75,7 @@ class ArmEffects:
     EFFECTS = (*SIMULATED_EFFECTS, "timing")
 
     def validate(self, stand_in: bool = False) -> "ArmEffects":
-        """Check the settings; raise ValueError naming the first bad one.
+        """Check the settings; raise ConfigError naming the first bad one.
 
         Args:
             stand_in: the settings are the stand-in robot's, which simulates ``timing``
@@ -83,11 +83,11 @@ class ArmEffects:
         """
         unknown = [e for e in self.effects if e not in self.EFFECTS]
         if unknown or len(set(self.effects)) != len(self.effects):
-            raise ValueError(
+            raise checks.ConfigError(
                 f"arm.effects {self.effects!r} must be distinct names from {self.EFFECTS}"
             )
         if "timing" in self.effects and not stand_in:
-            raise ValueError(
+            raise checks.ConfigError(
                 "arm.effects: the timing effect is the stand-in robot's (python -m fbl_drake "
                 "robot arm); the arm simulated in this process applies each command at its "
                 "hold's instant exactly: remove timing from arm.effects"
@@ -95,32 +95,34 @@ class ArmEffects:
         for name in ("command_latency", "period_jitter"):
             checks.non_negative(f"arm.{name}", getattr(self, name), "s")
         if not (math.isfinite(self.actuator_bandwidth) and self.actuator_bandwidth > 0):
-            raise ValueError(
+            raise checks.ConfigError(
                 f"arm.actuator_bandwidth must be finite and > 0 (Hz), got "
                 f"{self.actuator_bandwidth}; remove actuator_lag from arm.effects to switch "
                 "the lag off"
             )
         if not (0 <= self.mass_error < 1):
-            raise ValueError(
+            raise checks.ConfigError(
                 f"arm.mass_error must be in [0, 1) (a relative error; 1 or more can make a "
                 f"mass non-positive), got {self.mass_error}"
             )
         if not (math.isfinite(self.com_error) and self.com_error >= 0):
-            raise ValueError(f"arm.com_error must be finite and >= 0 (m), got {self.com_error}")
+            raise checks.ConfigError(
+                f"arm.com_error must be finite and >= 0 (m), got {self.com_error}"
+            )
         if not self.joint_range > 0:  # also NaN
-            raise ValueError(
+            raise checks.ConfigError(
                 f"arm.joint_range must be > 0 (rad; .inf for the whole joint range), got "
                 f"{self.joint_range}"
             )
         if not (math.isfinite(self.time_step) and self.time_step >= 0):
-            raise ValueError(
+            raise checks.ConfigError(
                 f"arm.time_step must be finite and >= 0 (s; 0 for the continuous plant), got "
                 f"{self.time_step}"
             )
         try:
             self.to_params()
         except ValueError as error:
-            raise ValueError(str(error).replace("ArmParams.", "arm.")) from None
+            raise checks.ConfigError(str(error).replace("ArmParams.", "arm.")) from None
         return self
 
     def check_hold(self, dt: float) -> None:
@@ -128,13 +130,13 @@ class ArmEffects:
         steps at every change of the held command (0, the continuous plant, always does).
 
         Raises:
-            ValueError: naming ``arm.time_step`` and ``dt``.
+            ConfigError: naming ``arm.time_step`` and ``dt``.
         """
         if self.time_step == 0:
             return
         steps = dt / self.time_step
         if abs(steps - round(steps)) > 1e-9 * max(steps, 1.0) or round(steps) < 1:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"arm.time_step {self.time_step:g} s must divide the hold period dt "
                 f"{dt:g} s (dt / time_step = {steps:.6g} is not a whole number)"
             )

@@ -59,20 +59,22 @@ class RobotConfig:
     log_lcm: bool = True
 
     def validate(self) -> "RobotConfig":
-        """Check the settings; raise ValueError naming the first bad one."""
+        """Check the settings; raise ConfigError naming the first bad one."""
         if not (isinstance(self.lcm_url, str) and "://" in self.lcm_url):
-            raise ValueError(
+            raise checks.ConfigError(
                 f"robot.lcm_url must be an LCM URL such as {DEFAULT_LCM_URL!r}, got "
                 f"{self.lcm_url!r}"
             )
         for name in ("status_channel", "command_channel", "driver_channel"):
             value = getattr(self, name)
             if not (isinstance(value, str) and value):
-                raise ValueError(f"robot.{name} must be a non-empty channel name, got {value!r}")
+                raise checks.ConfigError(
+                    f"robot.{name} must be a non-empty channel name, got {value!r}"
+                )
         for name in ("status_wait_s", "status_timeout_s", "target_period", "motion_gain"):
             checks.positive(f"robot.{name}", getattr(self, name))
         if not self.status_timeout_s > self.status_wait_s:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"robot.status_timeout_s ({self.status_timeout_s}) must exceed "
                 f"robot.status_wait_s ({self.status_wait_s})"
             )

@@ -116,7 +116,7 @@ class StandInRobot:
         self._stop_duration = checks.positive("stop_duration", stop_duration, "s")
         self._timing = "timing" in self.effects.effects
         if self._timing and self.effects.command_latency + self.effects.period_jitter >= watchdog:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"arm.command_latency + arm.period_jitter ({self.effects.command_latency:g} + "
                 f"{self.effects.period_jitter:g} s) must be shorter than the watchdog "
                 f"({watchdog:g} s)"

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fbl_drake import checks
+
 #: The file of records and the file of their layout, inside a transitions folder.
 RECORDS_FILE, LAYOUT_FILE, BATCHES_FILE = "transitions.f64", "layout.json", "batches.jsonl"
 
@@ -66,7 +68,7 @@ class TransitionLog:
         if layout_path.exists():
             old = json.loads(layout_path.read_text(encoding="utf-8"))
             if old["fields"] != self.fields:
-                raise ValueError(
+                raise checks.ConfigError(
                     f"{layout_path} holds transitions of another layout "
                     f"(n, m, q) = ({old['num_states']}, {old['num_inputs']}, "
                     f"{old.get('num_outputs', old['num_inputs'])}), not ({n}, {m}, {q})"
@@ -144,7 +146,7 @@ def read_transitions(folder: str | os.PathLike) -> dict[str, np.ndarray]:
 
     Raises:
         FileNotFoundError: if ``folder`` holds no transition log.
-        ValueError: if its layout file is malformed.
+        ConfigError: if its layout file is malformed.
     """
     folder = Path(folder)
     layout_path = folder / LAYOUT_FILE
@@ -156,7 +158,7 @@ def read_transitions(folder: str | os.PathLike) -> dict[str, np.ndarray]:
             for name, width in json.loads(layout_path.read_text(encoding="utf-8"))["fields"]
         ]
     except (ValueError, KeyError, TypeError) as error:
-        raise ValueError(f"{layout_path} is not a transition layout: {error}") from error
+        raise checks.ConfigError(f"{layout_path} is not a transition layout: {error}") from error
     width = sum(w for _, w in fields)
     path = folder / RECORDS_FILE
     data = np.fromfile(path, dtype=np.float64) if path.exists() else np.zeros(0)
