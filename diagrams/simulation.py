@@ -47,3 +47,32 @@ def ConfigureSimulator(
     integrator.set_maximum_step_size(DEFAULT_CONFIG.max_step_size)
     integrator.set_requested_minimum_step_size(min_step_size)
     integrator.set_throw_on_minimum_step_size_violation(True)
+
+
+def AdvanceDiverges(simulator: Simulator, time: float, initialize: bool = False) -> bool:
+    """Advance ``simulator`` to ``time`` (after ``Initialize()`` if ``initialize``); whether
+    it failed the way a diverging simulation fails.
+
+    A diverging rollout makes Drake raise a plain ``RuntimeError`` (its C++ exceptions as
+    pybind11 translates them): the integrator's "Error control wants to select step
+    smaller than minimum allowed" (:func:`ConfigureSimulator`'s floor; every continuous
+    family) or the discrete arm's "Detected NaN in applied generalized force input port",
+    measured on every family with initial rates up to 1e9 and exploration noise up to
+    1e12. That alone is caught. Any other exception (a ``ValueError`` of a system's own
+    code, a ``NotImplementedError``, which is a ``RuntimeError`` too) is a bug and
+    propagates; states that turn non-finite without an error are the caller's to check.
+
+    Args:
+        simulator: a configured Simulator (:func:`ConfigureSimulator`).
+        time: the time to advance to (s).
+        initialize: call ``Initialize()`` first (the first step of a run).
+    """
+    try:
+        if initialize:
+            simulator.Initialize()
+        simulator.AdvanceTo(time)
+    except RuntimeError as error:
+        if type(error) is not RuntimeError:  # NotImplementedError, RecursionError: bugs
+            raise
+        return True
+    return False

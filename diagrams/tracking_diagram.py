@@ -34,7 +34,12 @@ from fbl_drake.diagrams.linearizing_law import (
     SetPlantParameters,
     SetPlantState,
 )
-from fbl_drake.diagrams.simulation import MIN_STEP_SIZE, STATE_BOUND, ConfigureSimulator
+from fbl_drake.diagrams.simulation import (
+    MIN_STEP_SIZE,
+    STATE_BOUND,
+    AdvanceDiverges,
+    ConfigureSimulator,
+)
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.linearization.xi_map import LinearXiMap, XiMap
 from fbl_drake.plant_interface import PlantInputPort, PlantStatePort
@@ -402,10 +407,7 @@ def _RunTracking(
     SetPlantState(plant, plant.GetMyMutableContextFromRoot(context), x0)
     monitor = _DivergenceMonitor(tracking, internal)
     simulator.set_monitor(monitor)
-    try:
-        simulator.Initialize()
-        simulator.AdvanceTo(duration)
-    except RuntimeError:
+    if AdvanceDiverges(simulator, duration, initialize=True):
         return context, True, monitor.stop
     return context, monitor.diverged, monitor.stop
 

@@ -11,8 +11,9 @@ import numpy as np
 from gymnasium import spaces
 from pydrake.systems.analysis import Simulator
 
+from fbl_drake import checks
 from fbl_drake.diagrams.linearizing_law import SetPlantParameters, SetPlantState
-from fbl_drake.diagrams.simulation import STATE_BOUND, ConfigureSimulator
+from fbl_drake.diagrams.simulation import STATE_BOUND, AdvanceDiverges, ConfigureSimulator
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_requests import sample_unit_ball
 
@@ -66,12 +67,12 @@ class LinearizationEnv(gymnasium.Env):
         state_bound: float = STATE_BOUND,
     ):
         if action not in ACTIONS:
-            raise ValueError(f"action {action!r} unknown; expected one of {ACTIONS}")
+            raise checks.ConfigError(f"action {action!r} unknown; expected one of {ACTIONS}")
         scale = np.asarray(action_scale, float).reshape(-1)
         if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
-            raise ValueError(f"action_scale must be finite and > 0, got {action_scale}")
+            raise checks.ConfigError(f"action_scale must be finite and > 0, got {action_scale}")
         if not (math.isfinite(state_bound) and state_bound > 0):
-            raise ValueError(f"state_bound must be finite and > 0, got {state_bound}")
+            raise checks.ConfigError(f"state_bound must be finite and > 0, got {state_bound}")
         self.problem = problem
         self.action = action
         self.state_bound = float(state_bound)
@@ -80,7 +81,7 @@ class LinearizationEnv(gymnasium.Env):
         self._n, self._q = training.xi_map.num_states, training.reference.num_inputs
         self._m = problem.num_inputs  # the plant's inputs: actions are in u-space
         if scale.size not in (1, self._m):
-            raise ValueError(
+            raise checks.ConfigError(
                 f"action_scale has {scale.size} entries; expected 1 or one per input ({self._m})"
             )
         #: Input units of an action of 1, per input (m,).
@@ -141,13 +142,7 @@ class LinearizationEnv(gymnasium.Env):
             a = a - u_m
         self._w[k] = a
         training.exploration_noise.SetTable(self._w_context, self._w)
-        failed = False
-        try:
-            if k == 0:
-                self._simulator.Initialize()
-            self._simulator.AdvanceTo((k + 1) * self._dt)
-        except (RuntimeError, ValueError):  # Drake's integration errors, non-finite values
-            failed = True
+        failed = AdvanceDiverges(self._simulator, (k + 1) * self._dt, initialize=k == 0)
         x_log = training.loggers["x"].FindLog(ctx).data()
         loss_log = training.loggers["loss"].FindLog(ctx).data()[0]
         if not failed and x_log.shape[1] > k + 1 and loss_log.size > k + 1:

@@ -9,7 +9,12 @@ from pydrake.systems.analysis import Simulator
 
 from fbl_drake import checks
 from fbl_drake.diagrams.linearizing_law import SetPlantParameters, SetPlantState
-from fbl_drake.diagrams.simulation import MIN_STEP_SIZE, STATE_BOUND, ConfigureSimulator
+from fbl_drake.diagrams.simulation import (
+    MIN_STEP_SIZE,
+    STATE_BOUND,
+    AdvanceDiverges,
+    ConfigureSimulator,
+)
 from fbl_drake.diagrams.training_diagram import TrainingDiagram
 from fbl_drake.learning.rollout_batch import RolloutBatch, score_diverged_steps
 from fbl_drake.learning.rollout_requests import RolloutRequests
@@ -168,12 +173,7 @@ class SerialRolloutWorker(RolloutWorker):
         for logger in loggers.values():
             logger.FindMutableLog(ctx).Clear()
         self._configure_integrator()
-        failed = False
-        try:
-            self._simulator.Initialize()
-            self._simulator.AdvanceTo(N * dt)
-        except (RuntimeError, ValueError):  # Drake's integration errors, non-finite values
-            failed = True
+        failed = AdvanceDiverges(self._simulator, N * dt, initialize=True)
         x = loggers["x"].FindLog(ctx).data().T  # samples at t_0..t_N (fewer if it failed)
         u_hat = loggers["u_hat"].FindLog(ctx).data().T
         u = loggers["u"].FindLog(ctx).data().T
