@@ -2,6 +2,9 @@
 batches, errors, a killed actor, and shutdown (the ``ray`` extra)."""
 
 import os
+import socket
+import subprocess
+import sys
 import time
 from dataclasses import fields
 from pathlib import Path
@@ -164,3 +167,44 @@ def test_the_address_comes_from_the_argument_then_ray_address(
         RayRolloutWorker(problem, 2, address=given)
     assert calls[0]["address"] == expected
     assert ("num_cpus" in calls[0]) == (expected == "local")  # a cluster keeps its own
+
+
+def unreachable_cluster_run(tmp_path, address: str) -> tuple[subprocess.CompletedProcess, float]:
+    """``train --backend ray`` at ``address`` as a user runs it, with a Ray token (where
+    Ray has one, an unanswered ``ray.init`` retries for minutes): (the run, its seconds)."""
+    env = {**os.environ, "RAY_AUTH_TOKEN": "0123456789abcdef0123456789abcdef"}
+    start = time.monotonic()
+    result = subprocess.run(
+        [sys.executable, "-m", "fbl_drake", "train", "double-pendulum", "--backend", "ray",
+         "--workers", "2", "-o", f"workers.ray_address={address}", "--epochs", "1",
+         "--output", str(tmp_path / "run"), "--no-progress", "--no-render"],
+        capture_output=True, text=True, env=env, timeout=120,
+    )  # fmt: skip
+    return result, time.monotonic() - start
+
+
+def assert_one_line_error(result: subprocess.CompletedProcess, address: str) -> None:
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith(f"error: no Ray cluster answers at {address} (workers.ray_address)")
+
+
+def test_an_unreachable_cluster_is_one_line_and_exit_2_at_once(tmp_path):
+    result, seconds = unreachable_cluster_run(tmp_path, "127.0.0.1:1")  # nothing listens
+    assert_one_line_error(result, "127.0.0.1:1")
+    assert "Connection refused" in result.stderr and "ray start --head" in result.stderr
+    assert seconds < 60
+    assert not (tmp_path / "run").exists(), "nothing is written when the backend cannot start"
+
+
+@pytest.mark.slow  # one connection attempt of ray.init: about 45 s
+def test_a_port_that_is_not_a_ray_cluster_is_exit_2_within_a_minute(tmp_path):
+    with socket.create_server(("127.0.0.1", 0)) as listener:  # accepts, speaks no Ray
+        address = f"127.0.0.1:{listener.getsockname()[1]}"
+        result, seconds = unreachable_cluster_run(tmp_path, address)
+    assert result.returncode == 2, result.stderr
+    # Ray's own warnings of its one attempt may come first; the error is the last line.
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: no Ray cluster answers at {address} (workers.ray_address)")
+    assert seconds < 60

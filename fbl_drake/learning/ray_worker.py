@@ -3,12 +3,17 @@
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import pickle
+import socket
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 
+from fbl_drake import checks
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
 from fbl_drake.learning.rollout_requests import RolloutRequests
@@ -68,13 +73,18 @@ class RayRolloutWorker(ShardedRolloutWorker):
             start a local instance.
         num_cpus_per_worker: CPUs Ray reserves per actor.
         startup_timeout_s: how long the actors may take to start and build their workers.
+        connect_timeout_s: how long the cluster at ``address`` may take to accept a
+            connection (a TCP connection to its port, before ``ray.init``); ``ray.init``
+            itself then makes one attempt (about 40 s at most where nothing answers as Ray),
+            not Ray's twenty.
         call_timeout_s: an actor that has not answered a call within this many seconds is
             killed and counted as lost (None: wait for ever).
         ray_init_options: more keyword arguments of ``ray.init`` when this worker calls it.
         **worker_options: keyword arguments of ``SerialRolloutWorker`` for the actors.
 
     Raises:
-        ValueError: for a bad ``num_workers``, ``controller`` or ``call_timeout_s``.
+        ConfigError: for a bad ``num_workers``, ``controller`` or ``call_timeout_s``, or
+            an ``address`` where no Ray cluster answers.
         RolloutWorkerError: if an actor fails to build its worker or the actors do not
             start within ``startup_timeout_s``.
     """
@@ -89,6 +99,7 @@ class RayRolloutWorker(ShardedRolloutWorker):
         address: str | None = None,
         num_cpus_per_worker: float = 1.0,
         startup_timeout_s: float = 300.0,
+        connect_timeout_s: float = 10.0,
         call_timeout_s: float | None = None,
         ray_init_options: dict[str, Any] | None = None,
         **worker_options: Any,
@@ -98,7 +109,8 @@ class RayRolloutWorker(ShardedRolloutWorker):
         self._calls: dict[int, Any] = {}  # the running call of each actor
         payload = pickle.dumps(problem)  # fails here if the problem does not pickle
         total_cpus = int(np.ceil(num_workers * num_cpus_per_worker))
-        self._owns_ray = _init_ray(address, total_cpus, ray_init_options or {})
+        connect_timeout_s = checks.positive("connect_timeout_s", connect_timeout_s, "s")
+        self._owns_ray = _init_ray(address, total_cpus, ray_init_options or {}, connect_timeout_s)
         actor_class = ray.remote(num_cpus=num_cpus_per_worker)(RolloutActor)
         self._actors = [
             actor_class.remote(payload, controller, worker_options) for _ in range(num_workers)
@@ -160,7 +172,9 @@ class RayRolloutWorker(ShardedRolloutWorker):
             raise RolloutWorkerError(f"a Ray actor could not build its worker: {error}") from error
 
 
-def _init_ray(address: str | None, total_cpus: int, init_options: dict[str, Any]) -> bool:
+def _init_ray(
+    address: str | None, total_cpus: int, init_options: dict[str, Any], connect_timeout_s: float
+) -> bool:
     """Start or join Ray unless it is initialised; whether this call started it.
 
     Args:
@@ -168,6 +182,10 @@ def _init_ray(address: str | None, total_cpus: int, init_options: dict[str, Any]
             else a new local instance.
         total_cpus: the CPUs the actors reserve (a local instance gets at least these).
         init_options: more keyword arguments of ``ray.init``.
+        connect_timeout_s: how long a cluster's port may take to accept a connection.
+
+    Raises:
+        ConfigError: if no Ray cluster answers at ``address``.
     """
     if ray.is_initialized():
         return False
@@ -178,12 +196,55 @@ def _init_ray(address: str | None, total_cpus: int, init_options: dict[str, Any]
     os.environ.setdefault("RAY_worker_niceness", "0")
     # As ray.init: no address given, the RAY_ADDRESS environment variable's.
     address = address or os.environ.get("RAY_ADDRESS") or None
-    if address:
-        options["address"] = address
-    else:
+    if not address:
         # "local": a new instance even if `ray start` left an address behind in Ray's
         # temp folder (ray.init() would try to join that cluster).
-        options["address"] = "local"
-        options["num_cpus"] = max(os.cpu_count() or 1, total_cpus)
-    ray.init(**{**options, **init_options})
+        cpus = max(os.cpu_count() or 1, total_cpus)
+        ray.init(**{**options, "address": "local", "num_cpus": cpus, **init_options})
+        return True
+    _check_reachable(address, connect_timeout_s)
+    # Without Ray's "Connecting to existing Ray cluster" line: an error is then one line.
+    options["logging_level"] = logging.WARNING
+    try:
+        with _one_connection_attempt():
+            ray.init(**{**options, "address": address, **init_options})
+    except ConnectionError as error:  # the port answered, but not as a Ray cluster does
+        raise checks.ConfigError(
+            f"no Ray cluster answers at {address} (workers.ray_address): {error}"
+        ) from None
     return True
+
+
+def _check_reachable(address: str, timeout_s: float) -> None:
+    """Raise ConfigError unless the host and port of ``address`` (``host:port`` or
+    ``ray://host:port``; others, such as ``auto``, are Ray's to resolve) accept a TCP
+    connection within ``timeout_s``: where nothing listens, ``ray.init`` retries for
+    minutes, printing Ray's warnings."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not (host and port.isdigit()):
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as error:
+        reason = "timed out" if isinstance(error, TimeoutError) else error.strerror or error
+        raise checks.ConfigError(
+            f"no Ray cluster answers at {address} (workers.ray_address): a connection to "
+            f"{host}:{port} failed within {timeout_s:g} s ({reason}); start the cluster "
+            "(`ray start --head` on its head node) or correct the address"
+        ) from None
+
+
+@contextlib.contextmanager
+def _one_connection_attempt() -> Iterator[None]:
+    """Inside the block ``ray.init`` makes one attempt to reach a cluster's GCS instead of
+    twenty (``RAY_gcs_server_port_wait_time_s``, read when it connects; unless set by the
+    user): one attempt gives up after about 40 s."""
+    name = "RAY_gcs_server_port_wait_time_s"
+    if name in os.environ:
+        yield
+        return
+    os.environ[name] = "1"
+    try:
+        yield
+    finally:
+        del os.environ[name]
