@@ -14,17 +14,25 @@ from pydrake.systems.analysis import Simulator
 from fbl_drake import checks
 from fbl_drake.diagrams.linearizing_law import SetPlantParameters, SetPlantState
 from fbl_drake.diagrams.simulation import STATE_BOUND, AdvanceDiverges, ConfigureSimulator
+from fbl_drake.diagrams.training_diagram import BuildTrainingDiagram
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_requests import sample_unit_ball
 
 ACTIONS = ("correction", "input")
+#: Holds per episode of a problem whose training rollouts are one hold (the arm's): an
+#: episode of one step is no sequential task (Gymnasium's checker refuses it); five holds
+#: are the double pendulum's training rollout.
+ONE_HOLD_EPISODE_STEPS = 5
 
 
 class LinearizationEnv(gymnasium.Env):
     """One rollout of the learning problem as a Gymnasium episode.
 
     The episode runs the problem's *nominal* training diagram (plant, nominal linearizing
-    law, zero-order hold, loss) for ``problem.num_steps`` samples. Each step k:
+    law, zero-order hold, loss) for ``episode_steps`` samples: by default a training
+    rollout's ``problem.num_steps``, or :data:`ONE_HOLD_EPISODE_STEPS` holds where a
+    training rollout is one hold (the arm's families; their learners' rollouts stay one
+    hold). Each step k:
 
     - observation: ``(x_k, v_k)``, the plant state and this step's virtual input
       (float32, in ``[-state_bound, state_bound]`` and the unit box; after the last step
@@ -37,12 +45,12 @@ class LinearizationEnv(gymnasium.Env):
       w_k does (u = û + w), so the loss is exactly the one a ``SerialRolloutWorker`` logs
       for the same x_0, v and w = Δu;
     - reward: −ℓ̄_k, the per-step loss, read at t_{k+1};
-    - the episode is truncated after ``problem.num_steps`` steps; it terminates early,
+    - the episode is truncated after ``episode_steps`` steps; it terminates early,
       with reward −``problem.divergence_penalty``, if the rollout diverges (integration
       fails, or the state leaves ``state_bound``).
 
-    ``reset(seed=...)`` draws x_0 from the problem's state box and v_0..v_{N−1} uniformly
-    on the unit ball from the environment's seeded generator (both in the reset's
+    ``reset(seed=...)`` draws x_0 from the problem's state box and v_0..v_{N−1} (N =
+    ``episode_steps``) uniformly on the unit ball from the environment's seeded generator (both in the reset's
     ``info``: ``x0``, ``v``).
 
     Drake's ``pydrake.gym.DrakeGymEnv`` is not used: it drives an exported action input
@@ -55,6 +63,8 @@ class LinearizationEnv(gymnasium.Env):
         action: ``correction`` (Δu) or ``input`` (u).
         action_scale: input units of an action of 1: one number, or one per input.
         state_bound: states beyond this magnitude count as diverged.
+        episode_steps: holds per episode (None: ``problem.num_steps``, or
+            :data:`ONE_HOLD_EPISODE_STEPS` if that is 1).
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -65,6 +75,7 @@ class LinearizationEnv(gymnasium.Env):
         action: str = "correction",
         action_scale: float | Sequence[float] = 10.0,
         state_bound: float = STATE_BOUND,
+        episode_steps: int | None = None,
     ):
         if action not in ACTIONS:
             raise checks.ConfigError(f"action {action!r} unknown; expected one of {ACTIONS}")
@@ -73,10 +84,16 @@ class LinearizationEnv(gymnasium.Env):
             raise checks.ConfigError(f"action_scale must be finite and > 0, got {action_scale}")
         if not (math.isfinite(state_bound) and state_bound > 0):
             raise checks.ConfigError(f"state_bound must be finite and > 0, got {state_bound}")
+        if episode_steps is None:
+            episode_steps = problem.num_steps if problem.num_steps > 1 else ONE_HOLD_EPISODE_STEPS
+        #: Holds per episode.
+        self.episode_steps = checks.integer("episode_steps", episode_steps)
         self.problem = problem
         self.action = action
         self.state_bound = float(state_bound)
-        training = problem.build_training_diagram("nominal")
+        training = BuildTrainingDiagram(
+            **problem.loop_arguments("nominal"), num_steps=self.episode_steps
+        )
         self._training = training
         self._n, self._q = training.xi_map.num_states, training.reference.num_inputs
         self._m = problem.num_inputs  # the plant's inputs: actions are in u-space
@@ -86,7 +103,7 @@ class LinearizationEnv(gymnasium.Env):
             )
         #: Input units of an action of 1, per input (m,).
         self.action_scale = np.broadcast_to(scale, (self._m,)).copy()
-        self._N, self._dt = problem.num_steps, training.reference.dt
+        self._N, self._dt = self.episode_steps, training.reference.dt
         high = np.concatenate(
             [np.full(self._n, self.state_bound), np.full(self._q, problem.virtual_input_radius)]
         ).astype(np.float32)

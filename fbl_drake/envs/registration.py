@@ -16,8 +16,11 @@ from fbl_drake import checks
 
 #: The Gymnasium namespace of every id.
 NAMESPACE = "fbl_drake"
-#: Version of every id (bumped when an episode's meaning changes).
+#: Version of an id (bumped when an episode's meaning changes) unless VERSIONS says otherwise.
 VERSION = 0
+#: Versions of the ids whose episodes changed: the arm's families, v1, episodes of several
+#: holds (v0: of their training rollouts' one hold).
+VERSIONS = {"arm": 1, "arm-hand": 1}
 #: Where Gymnasium finds the environments (resolved at ``gymnasium.make``).
 ENTRY_POINT = "fbl_drake.experiments.gym_envs:make_env"
 #: Each plant family (a key of ``config.SYSTEMS``) and the name of its id.
@@ -41,7 +44,7 @@ def env_id(system: str) -> str:
         raise checks.ConfigError(
             f"no Gymnasium id for system {system!r}; families: {sorted(FAMILIES)}"
         )
-    return f"{NAMESPACE}/{FAMILIES[system]}-v{VERSION}"
+    return f"{NAMESPACE}/{FAMILIES[system]}-v{VERSIONS.get(system, VERSION)}"
 
 
 def register_envs() -> tuple[str, ...]:

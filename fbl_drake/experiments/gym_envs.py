@@ -22,9 +22,10 @@ def make_env(
     """The Gymnasium environment of ``system``: its default experiment, then the YAML file
     ``config``, then ``KEY=VALUE`` ``overrides`` (as ``python -m fbl_drake train`` reads
     them; the system is always ``system``), with ``env_options`` passed to
-    :class:`LinearizationEnv` (``action``, ``action_scale``, ``state_bound``).
+    :class:`LinearizationEnv` (``action``, ``action_scale``, ``state_bound``,
+    ``episode_steps``).
 
-    ``gymnasium.make("fbl_drake/Arm-v0", overrides=["num_steps=50"], action="input")``
+    ``gymnasium.make("fbl_drake/Arm-v1", overrides=["dt=0.02"], action="input")``
     calls it with the id's system.
 
     Raises:
