@@ -192,7 +192,7 @@ def run_training(
     render: bool = True,
     log: Callable[[str], None] = print,
     callback: Callback | None = None,
-) -> RunResult:
+) -> RunResult | RobotRunResult:
     """Train ``config.learner``, evaluate, and write the run folder ``run_dir``.
 
     The folder gets ``config.yaml`` (resolved), ``checkpoint.pt`` (atomic, every
@@ -213,6 +213,11 @@ def run_training(
     Rollouts run on ``config.workers``' backend; its processes or actors are stopped when
     the job ends, however it ends (the checkpoint then holds the last completed epoch, and
     ``resume`` may continue on any backend).
+
+    Returns:
+        A :class:`RunResult` (held-out losses, tracking runs), or on a robot
+        (``workers.backend: robot``) a :class:`RobotRunResult`, which has no tracking in
+        simulation (``fbl_drake control RUN`` tracks on the robot).
 
     Raises:
         FileExistsError: if ``run_dir`` holds a checkpoint and ``resume`` is False.
