@@ -1,4 +1,4 @@
-"""Benchmark of the analysis tools (issue 7), on the double pendulum with the paper's basis
+"""Benchmark of the analysis tools, on the double pendulum with the paper's basis
 (150 RBFs, width 1) and with the default basis: the Gram matrix's rank, conditioning and
 lambda_min under X x V; the normalised l-bar of theta*, the optimum of P; the normalised
 l-bar that reinforce, natural-gradient and least-squares reach at the paper's budget (least

@@ -1,4 +1,4 @@
-"""Benchmark of the 7-DOF arm (issue 8): PPO with the paper's budget and least squares with
+"""Benchmark of the 7-DOF arm: PPO with the paper's budget and least squares with
 as many transitions, the square-wave tracking of the paper's Fig. 2b. Prints one
 ``name: value`` per line (``inf`` for a diverged tracking run).
 

@@ -58,8 +58,8 @@ CANDIDATES = {
         "poly3_c1": ["basis=polynomial", "basis.degree=3", "basis.cos_degree=1"],
         "poly4_c1": ["basis=polynomial", "basis.degree=4", "basis.cos_degree=1"],
     },
-    # Polynomials in (sin/cos of the angles, rates, thrust, thrust rate): DESIGN §8's
-    # degree 3 against lower degrees, and RBFs over the same 13 features.
+    # Polynomials in (sin/cos of the angles, rates, thrust, thrust rate): degree 3 (the
+    # quadrotor's default) against lower degrees, and RBFs over the same 13 features.
     "quadrotor": {
         "poly1": ["basis=polynomial", "basis.degree=1", "basis.cos_degree=null"],
         "poly2": ["basis=polynomial", "basis.degree=2", "basis.cos_degree=null"],

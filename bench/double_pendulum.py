@@ -1,4 +1,4 @@
-"""Benchmark of the double pendulum (issue 2): REINFORCE with the paper's budget and
+"""Benchmark of the double pendulum: REINFORCE with the paper's budget and
 least squares on the same basis (the paper's 150 RBFs at width 1, not the library's default
 basis), in one process. Prints one ``name: value`` per line.
 

@@ -1,4 +1,4 @@
-"""Benchmark of issue 20, any Drake plant: Drake's own ``PendulumPlant`` and ``AcrobotPlant``
+"""Benchmark of any Drake plant as a plant family: Drake's own ``PendulumPlant`` and ``AcrobotPlant``
 with their parameters in the Context, the cart-pole (a MultibodyPlant, y = cart position,
 the pole its zero dynamics) and the 7-joint arm's hand on a circle (task-space outputs
 derived numerically). Prints one ``name: value`` per line, each part as it finishes.
@@ -7,7 +7,7 @@ derived numerically). Prints one ``name: value`` per line, each part as it finis
     python bench/plants.py --smoke    # the reduced budgets of the test suite
     python bench/plants.py --only hand --only cartpole   # some parts
 
-Targets (issue 20): ``pendulum_rms_learned`` <= 1.5 x ``pendulum_rms_ideal`` with
+Targets: ``pendulum_rms_learned`` <= 1.5 x ``pendulum_rms_ideal`` with
 ``pendulum_user_lines`` < 40; ``acrobot_rms_learned`` <= 2 x ``acrobot_rms_ideal`` and
 ``cartpole_rms_learned`` <= 2 x ``cartpole_rms_ideal`` with the internal states bounded
 (``*_internal_range``, beside ``*_rms_nominal``); ``arm_hand_rms_learned`` <= 0.5 x

@@ -1,4 +1,4 @@
-"""Benchmark of the cart-pole (issue 20, docs/underactuated.md): least squares on the
+"""Benchmark of the cart-pole (docs/underactuated.md): least squares on the
 family's defaults (``python -m fbl_drake train cart-pole``), then tracking by the ideal,
 nominal and learned laws with the pole's range; and the violent reference that drives the
 pole over, where the learned run stops. Seeded: the same numbers on every run.

@@ -1,4 +1,4 @@
-"""Benchmark part of issue 20: the arm's hand on a circle (``arm-hand``, docs/task_space.md).
+"""Part of ``bench/plants.py``: the arm's hand on a circle (``arm-hand``, docs/task_space.md).
 
 ``measure(quick)`` trains least squares on ``arm-hand`` with its defaults (3 rounds of
 5,000 one-step rollouts of the true arm, every unmodelled effect on, polynomials of degree

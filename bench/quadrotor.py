@@ -1,4 +1,4 @@
-"""Benchmark of the 14-state quadrotor (issue 6): least squares and PPO for each nominal
+"""Benchmark of the 14-state quadrotor: least squares and PPO for each nominal
 scaling, tracking of the figure-eight and the corkscrew, the paper's Fig. 3. Prints one
 ``name: value`` per line (``inf`` for a diverged tracking run).
 

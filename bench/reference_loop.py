@@ -1,4 +1,4 @@
-"""The machine's speed, measured beside a benchmark (issue 18).
+"""The machine's speed, measured beside a benchmark.
 
 These machines differ in speed, and one machine's speed moves during a day. Every
 benchmark therefore times a fixed pure-Python loop three times at its start and three

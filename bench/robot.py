@@ -1,4 +1,4 @@
-"""Benchmark of the robot path (issue 19): the paper's Fig. 2b protocol over LCM against
+"""Benchmark of the robot path (docs/robot.md): the paper's Fig. 2b protocol over LCM against
 the stand-in robot, beside the in-process simulated arm on the same settings. Prints one
 ``name: value`` per line.
 

@@ -1,4 +1,4 @@
-"""Benchmark of rollout collection on every backend (issue 9), in one run on this machine.
+"""Benchmark of rollout collection on every backend, in one run on this machine.
 Prints one ``name: value`` per line.
 
     python bench/scale.py              # the full benchmark (several minutes)

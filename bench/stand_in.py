@@ -1,4 +1,4 @@
-"""How fast the stand-in robot (``python -m fbl_drake robot arm``) keeps up (issue 19).
+"""How fast the stand-in robot (``python -m fbl_drake robot arm``) keeps up (docs/robot.md).
 
 For each target real-time rate R (``--rates``, 0: as fast as it goes) and each load it
 starts the stand-in as a process on its own LCM URL for ``--wall`` s of wall time (R x

@@ -23,7 +23,7 @@ ANGLES = ("pitch", "roll", "yaw")
 #: sin and cos of the 3 angles, thrust, its rate and the 3 angular rates.
 NUM_FEATURES = 11
 #: Monomials of degree <= 2 in 11 features; the design is (phi, phi v1, ..., phi v4).
-NUM_FUNCTIONS, NUM_DESIGN = 78, 5 * 78
+NUM_FUNCTIONS, NUM_ENTRIES = 78, 5 * 78
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +51,7 @@ def test_the_target_is_the_quadrotor_named_state_by_state(quadrotor):
     assert quadrotor.problem.factory.num_states == 14 and quadrotor.problem.num_inputs == 4
     assert quadrotor.state_names == list(STATE_NAMES)
     assert quadrotor.problem.parameterization.features.num_features == NUM_FEATURES
-    assert quadrotor.problem.parameterization.num_design == NUM_DESIGN
+    assert quadrotor.problem.parameterization.num_design == NUM_ENTRIES
 
 
 def test_gram_counts_and_names_the_identities_of_the_angles(quadrotor, tmp_path):
@@ -61,9 +61,9 @@ def test_gram_counts_and_names_the_identities_of_the_angles(quadrotor, tmp_path)
     figures = document["figures"]
     # sin² + cos² = 1 for each of the 3 angles, in each of the 5 design blocks: 15 flat
     # directions of G; W repeats them for each of the 4 inputs.
-    assert (figures["gram_dimension"], figures["gram_rank"]) == (NUM_DESIGN, NUM_DESIGN - 15)
-    assert figures["weighted_gram_dimension"] == 4 * NUM_DESIGN
-    assert figures["weighted_gram_rank"] == 4 * NUM_DESIGN - 60
+    assert (figures["gram_dimension"], figures["gram_rank"]) == (NUM_ENTRIES, NUM_ENTRIES - 15)
+    assert figures["weighted_gram_dimension"] == 4 * NUM_ENTRIES
+    assert figures["weighted_gram_rank"] == 4 * NUM_ENTRIES - 60
     assert figures["gram_dependent_functions"] == 15
     report = document["reports"]["G (x ~ X, v ~ V)"]
     pivots = {d["pivot"] for d in report["dependencies"]}
@@ -72,7 +72,7 @@ def test_gram_counts_and_names_the_identities_of_the_angles(quadrotor, tmp_path)
     }
     assert "du1: (sin pitch)^2" in printed and "x[" not in printed
     written = strict(tmp_path / "gram.json")["figures"]
-    assert written["gram_rank"] == NUM_DESIGN - 15 and written["gram_condition"] is None  # inf
+    assert written["gram_rank"] == NUM_ENTRIES - 15 and written["gram_condition"] is None  # inf
     assert (tmp_path / "gram_spectrum.png").read_bytes().startswith(PNG_MAGIC)
 
 
@@ -101,7 +101,7 @@ def test_optimum_beats_the_nominal_controller_on_p_and_on_the_sampled_loop(quadr
         analyse_optimum, quadrotor, tmp_path, num_samples=1500, num_heldout=1000
     )
     figures = document["figures"]
-    assert figures["optimum_dimension"] == 4 * NUM_DESIGN
+    assert figures["optimum_dimension"] == 4 * NUM_ENTRIES
     assert figures["optimum_samples"] == 1500
     # Degree 2 leaves about 6 % of L(0) on P (on 5,000 held-out samples: 0.09 fitted on
     # 1,500, 0.057 on 6,000): far below the nominal controller, above the ideal one.
@@ -109,7 +109,7 @@ def test_optimum_beats_the_nominal_controller_on_p_and_on_the_sampled_loop(quadr
     assert figures["nominal_normalised_loss"] == 1
     assert figures["ideal_normalised_loss"] < figures["optimum_normalised_loss"] < 0.2
     assert "optimum of P" in printed
-    assert np.load(tmp_path / "optimum_theta.npy").shape == (4 * NUM_DESIGN,)
+    assert np.load(tmp_path / "optimum_theta.npy").shape == (4 * NUM_ENTRIES,)
 
 
 @pytest.mark.slow  # a training run and three problem builds: ~10 s (what is quadrotor-specific
@@ -135,7 +135,7 @@ def test_gram_and_optimum_of_a_quadrotor_run_folder(tmp_path):
     gram = strict(run_dir / "analysis" / "gram.json")
     visited = gram["reports"]["G (the run's visited x, v)"]
     # Every transition of the run (2 x 20 x 25), and the same 15 identities as under X x V.
-    assert (visited["num_samples"], visited["rank"]) == (1000, NUM_DESIGN - 15)
+    assert (visited["num_samples"], visited["rank"]) == (1000, NUM_ENTRIES - 15)
     optimum = strict(run_dir / "analysis" / "optimum.json")["figures"]
     assert optimum["least_squares_gap_to_optimum"] > 0
     assert optimum["least_squares_normalised_loss"] < 1  # the learner improved on nominal

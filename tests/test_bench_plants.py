@@ -1,5 +1,5 @@
-"""``bench/plants.py`` (issue 20's figures) in its smoke mode: every part runs, prints each
-figure the issue names, and meets the targets at the test suite's reduced budgets."""
+"""``bench/plants.py`` in its smoke mode: every part runs, prints each
+figure its docstring names, and meets the targets at the test suite's reduced budgets."""
 
 import re
 import subprocess

@@ -252,7 +252,8 @@ def test_epochs_set_each_learners_own_budget():
 #: that differ from the class's, the basis and the reference.
 DEFAULT_RUNS = {
     ("double-pendulum", "least-squares"): ({}, PolynomialConfig(), "sinusoid"),
-    # Issue 18: the policy-gradient learners on the bases their defaults were measured on.
+    # The policy-gradient learners on the bases their defaults were measured on
+    # (docs/defaults.md).
     ("double-pendulum", "reinforce"): ({}, RbfConfig(), "sinusoid"),
     ("double-pendulum", "ppo"): ({}, MlpConfig(), "sinusoid"),
     ("double-pendulum", "natural-gradient"): ({}, RbfConfig(), "sinusoid"),

@@ -1,7 +1,8 @@
 """Every (system, learner) default of ``python -m fbl_drake train SYSTEM --learner L`` learns:
 over a short budget its held-out loss falls below the nominal controller's, no run is
-stopped as diverging, and its rollouts do not diverge (issue 18: REINFORCE's defaults on
-the double pendulum's default basis diverged from the second epoch).
+stopped as diverging, and its rollouts do not diverge (REINFORCE's settings tuned on the
+paper's RBFs diverged from the second epoch on the double pendulum's default basis;
+docs/defaults.md).
 
 The budgets are the defaults' own settings with fewer epochs (rounds for least squares);
 the seeds are fixed, so each figure repeats exactly. The double pendulum's pairs run in the

@@ -1,5 +1,5 @@
 """Learning on a robot over LCM: the learner against the stand-in robot, two real processes
-on an LCM URL of their own (issue 19): a short learning run, the learner killed and
+on an LCM URL of their own (docs/robot.md): a short learning run, the learner killed and
 resumed with nothing lost, the robot killed mid-epoch, malformed statuses refused."""
 
 import json

@@ -272,8 +272,8 @@ SYSTEMS: dict[str, SystemEntry] = {
         lambda config: {"rate_limit": config.rate_limit},
         # Least squares on its basis study's pick (degree-4 polynomials, the default basis);
         # the policy-gradient learners on the bases their defaults were measured on
-        # (issue 18: REINFORCE's Adam at 0.01 and sigma 3, tuned on the paper's 150 RBFs,
-        # took the polynomials' batch loss to 1e3-1e5 x the first epoch's in two epochs).
+        # (docs/defaults.md: REINFORCE's Adam at 0.01 and sigma 3, tuned on the paper's 150
+        # RBFs, took the polynomials' batch loss to 1e3-1e5 x the first epoch's in two epochs).
         learner_bases={
             ReinforceConfig: RbfConfig,
             NaturalGradientConfig: RbfConfig,
@@ -289,13 +289,14 @@ SYSTEMS: dict[str, SystemEntry] = {
         learner_bases={PPOConfig: MlpConfig},
         reference=FigureEightConfig,
         blocks=(
-            # DESIGN §8: degree 3 in (sin/cos of the angles, rates, thrust and its rate).
+            # Degree 3 in (sin/cos of the angles, rates, thrust and its rate): the basis study's
+            # pick, the one degree that tracks within 1.5 x the ideal (docs/analysis.md).
             # Every monomial: capping cos at 1 (the double pendulum's) gave the same l-bar
             # (0.3 % lower) and tracking (0.8 % worse) with a Gram matrix conditioned 4.5e9
             # instead of 811 on its range (the small angles make cos ~ 1 - sin²/2 nearly).
             PolynomialConfig(degree=3, cos_degree=None),
             LeastSquaresConfig(rollouts_per_round=250),
-            # REINFORCE on those 7,280 parameters (issue 18, docs/defaults.md): Adam moves
+            # REINFORCE on those 7,280 parameters (docs/defaults.md): Adam moves
             # every coordinate by its step whatever the gradient's size, and its defaults
             # (0.01, sigma 3) took the held-out loss to 27 x the nominal's in 15 epochs.
             # Plain SGD, sigma 1 and antithetic pairs (which cancel what the states'
@@ -355,8 +356,8 @@ SYSTEMS: dict[str, SystemEntry] = {
             MlpConfig(hidden_sizes=[128, 128]),
             PPOConfig(epochs=100, rollouts_per_epoch=1250),
             # REINFORCE and the natural gradient on the paper's budget, in antithetic pairs,
-            # sigma 1 in the joints' own units (input_scale). Measured over 4 epochs (issue
-            # 18, docs/defaults.md): held-out loss 0.97 x the nominal's for REINFORCE on the
+            # sigma 1 in the joints' own units (input_scale). Measured over 4 epochs
+            # (docs/defaults.md): held-out loss 0.97 x the nominal's for REINFORCE on the
             # MLP with Adam at 1e-3 (1.03 x on the polynomials; sigma 3 and Adam at 0.01,
             # REINFORCE's own defaults: worse than the nominal), 0.96 x for the natural
             # gradient on the polynomials.

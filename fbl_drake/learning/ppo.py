@@ -64,7 +64,7 @@ class PPOConfig:
             function's step size follows in proportion.
         value_learning_rate: Adam's step size for the value function.
         gamma: the discount. 0 credits each action with its own step's loss only, which is
-            exact here: l_k depends only on x_k and u_k (DESIGN §8: 0.99 plateaus at
+            exact here: l_k depends only on x_k and u_k (measured on the quadrotor: 0.99 plateaus at
             0.4..0.8 of the nominal loss on the quadrotor, 0 reaches about 0.01).
         gae_lambda: GAE's lambda (matters only when gamma > 0).
         clip_range: epsilon of the clipped surrogate, ratios beyond 1 +- epsilon give no

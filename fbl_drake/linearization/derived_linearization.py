@@ -256,7 +256,9 @@ def _symbolic_dynamics(system: System, x: np.ndarray, u: np.ndarray, p: np.ndarr
     except RuntimeError as error:
         raise ValueError(
             f"plant {system.get_name()!r} ({type(system).__name__}) does not convert to "
-            f"symbolic: write it as a TemplateSystem (DESIGN §5) or use a MultibodyPlant ({error})"
+            f"symbolic: write it as a pydrake TemplateSystem whose equations take any scalar "
+            f"type (as examples/bring_your_own_plant.py does, docs/examples.md) or use a "
+            f"MultibodyPlant ({error})"
         ) from error
     context = symbolic.CreateDefaultContext()
     if context.num_continuous_states() != len(x) or context.num_discrete_state_groups():

@@ -45,7 +45,7 @@ class FigureEightReference(ClosedFormReference):
 
         x = A sin(w t),  y = A cos(w t / 2),  z = z0 − h sin(w t),  yaw = a sin(w t / 2).
 
-    The defaults are the study's (DESIGN §8, facts/quadrotor-paper-model.md): x = π sin t,
+    The defaults are the paper's quadrotor study's (docs/quadrotor.md): x = π sin t,
     y = π cos(t/2), z = 5 − 2 sin t, yaw = (π/2) sin(t/2), period 4π s. All derivatives are
     exact. The five parameters are numeric parameters of the Context (``SetReference``,
     ``GetReference``).
