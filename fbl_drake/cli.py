@@ -415,7 +415,7 @@ def _train(args: argparse.Namespace) -> int:
     config = load_config(config_file, overrides + backend + [f"system={args.system}"])
     config = apply_overrides(config, _workers_overrides(args, config.workers.backend))
     if args.epochs is not None:
-        config = with_epochs(config, args.epochs)
+        config = with_epochs(config, checks.integer("--epochs", args.epochs))
     output = args.output or Path("runs") / (
         f"{config.system}-{config.learner_name}-{time.strftime('%Y%m%d-%H%M%S')}"
     )

@@ -10,7 +10,9 @@ import pytest
 
 from fbl_drake.checks import ConfigError
 from fbl_drake.cli import BUG_HINT
-from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.config import apply_section_overrides, load_config
+from fbl_drake.plants.arm_effects import ArmEffects
+from fbl_drake.robot.robot_config import RobotConfig
 
 
 def fbl_drake(*argv, env=None, cwd=None) -> subprocess.CompletedProcess:
@@ -103,3 +105,18 @@ def test_an_error_that_is_not_the_user_s_keeps_its_traceback_and_asks_for_a_repo
     assert "ValueError: a broken installation of ray" in result.stderr
     assert result.stderr.strip().splitlines()[-1] == BUG_HINT
     assert "error: " not in result.stderr.splitlines()[0]
+
+
+def test_a_bad_epoch_count_names_the_option(tmp_path):
+    line = one_error_line(fbl_drake("train", "double-pendulum", "--epochs", "0",
+                                    "--output", tmp_path / "run"))  # fmt: skip
+    assert line == "error: --epochs must be an integer >= 1, got 0"
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_command_reading_some_sections_names_a_wrongly_typed_key():
+    sections = {"arm": ArmEffects(), "robot": RobotConfig()}
+    with pytest.raises(ConfigError, match=r"arm\.seed must be an integer, got 'x'"):
+        apply_section_overrides(sections, ["arm.seed=x"])
+    with pytest.raises(ConfigError, match=r"robot\.bogus is not a setting"):
+        apply_section_overrides(sections, ["robot.bogus=1"])

@@ -652,8 +652,9 @@ def apply_section_overrides(sections: dict[str, Any], overrides: Sequence[str]) 
             sections[name] = yaml_load_typed(
                 schema=type(sections[name]), data=yaml_dump(value), defaults=sections[name]
             )
-        except (RuntimeError, TypeError, ValueError, KeyError, AssertionError) as error:
-            raise checks.ConfigError(f"malformed override {item!r}: {error}") from error
+        except _LOAD_ERRORS as error:
+            why = _load_problem(sections[name], value, error, f"{name}.")
+            raise checks.ConfigError(f"malformed override {item!r}: {why}") from None
     return sections
 
 
@@ -758,10 +759,11 @@ def _merge(config: ExperimentConfig, data: Any, origin: str) -> ExperimentConfig
 _LOAD_ERRORS = (RuntimeError, TypeError, ValueError, KeyError, AssertionError)
 
 
-def _load_problem(config: ExperimentConfig, data: dict[str, Any], error: Exception) -> str:
-    """The typed loader's ``error`` for ``data``, naming the setting it is about: each
-    setting of ``data`` is loaded alone until one fails (Drake's message names the value,
-    not where it is)."""
+def _load_problem(config: Any, data: dict[str, Any], error: Exception, prefix: str = "") -> str:
+    """The typed loader's ``error`` for ``data`` merged into ``config`` (a settings
+    dataclass), naming the setting it is about (``prefix``: the path of ``config`` in the
+    experiment, ``arm.``): each setting of ``data`` is loaded alone until one fails
+    (Drake's message names the value, not where it is)."""
     for path, value in _leaves(data):
         single: Any = value
         for depth in range(len(path), 0, -1):
@@ -770,9 +772,9 @@ def _load_problem(config: ExperimentConfig, data: dict[str, Any], error: Excepti
             if "_tag" in parent:
                 single["_tag"] = parent["_tag"]
         try:
-            yaml_load_typed(schema=ExperimentConfig, data=yaml_dump(single), defaults=config)
+            yaml_load_typed(schema=type(config), data=yaml_dump(single), defaults=config)
         except _LOAD_ERRORS as failed:
-            key, expected = ".".join(path), _field_type(config, path)
+            key, expected = prefix + ".".join(path), _field_type(config, path)
             if expected is None:
                 return f"{key} is not a setting ({failed})"
             return f"{key} must be {expected}, got {value!r} ({failed})"
