@@ -55,3 +55,39 @@ def test_the_readme_links_the_examples_the_tutorial_and_the_docs():
     assert "docs/tutorial.ipynb" in local
     assert "sphinx -W -b html docs docs/_build/html" in readme
     assert "--meshcat-html FILE" in readme
+
+
+#: Citations of what a user does not have: the design and review notes, issue numbers,
+#: section signs, a shared folder (spelled in pieces, so that this file does not match).
+UNAVAILABLE = re.compile(
+    r"\b"
+    + "DESI"
+    + r"GN\b|\b"
+    + "REVI"
+    + r"EW\b|\b[Ii]"
+    + r"ssues?\s+#?\d|"
+    + "\u00a7"
+    + r"|\.\./"
+    + "shared"
+    + r"|\b"
+    + "shared/"
+    + "facts"
+)
+TEXT_SUFFIXES = {".py", ".md", ".rst", ".ipynb", ".toml", ".yaml", ".txt", ".cfg", ".sh"}
+
+
+def test_no_text_cites_a_document_or_an_issue_a_user_does_not_have():
+    root = DOCS.parent
+    found = []
+    for folder in ("fbl_drake", "diagrams", "analysis", "models", "docs", "tests", "bench",
+                   "examples", "scripts"):  # fmt: skip
+        for path in sorted((root / folder).rglob("*")):
+            if path.suffix in TEXT_SUFFIXES and "_build" not in path.parts:
+                for number, line in enumerate(path.read_text(encoding="utf-8").splitlines()):
+                    if UNAVAILABLE.search(line):
+                        found.append(f"{path.relative_to(root)}:{number + 1}: {line.strip()}")
+    for name in ("README.md", "pyproject.toml"):
+        for number, line in enumerate((root / name).read_text(encoding="utf-8").splitlines()):
+            if UNAVAILABLE.search(line):
+                found.append(f"{name}:{number + 1}: {line.strip()}")
+    assert not found, "say the fact itself, or link a page of docs/:\n" + "\n".join(found)
