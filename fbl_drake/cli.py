@@ -527,6 +527,7 @@ def _config(args: argparse.Namespace) -> int:
 def _analyse(args: argparse.Namespace) -> int:
     from fbl_drake.experiments import analysis_job
 
+    _check_analysis_options(args)
     target = analysis_job.load_target(args.target, args.config, tuple(args.overrides), args.output)
     if args.analysis == "gram":
         analysis_job.analyse_gram(
@@ -553,6 +554,19 @@ def _analyse(args: argparse.Namespace) -> int:
             seed=args.seed,
         )
     return 0
+
+
+def _check_analysis_options(args: argparse.Namespace) -> None:
+    """Raise ConfigError naming the first bad option of ``analyse``."""
+    if args.samples is not None:
+        checks.integer("--samples", args.samples)
+    checks.integer("--bootstrap", args.bootstrap, minimum=0)
+    checks.integer("--lines", args.lines)
+    checks.integer("--points", args.points, minimum=5)
+    if args.slice_points != 0:
+        checks.integer("--slice-points (0: no slice)", args.slice_points, minimum=3)
+    checks.positive("--radius", args.radius)
+    checks.integer("--rollouts", args.rollouts)
 
 
 def _robot(args: argparse.Namespace) -> int:

@@ -120,3 +120,9 @@ def test_a_command_reading_some_sections_names_a_wrongly_typed_key():
         apply_section_overrides(sections, ["arm.seed=x"])
     with pytest.raises(ConfigError, match=r"robot\.bogus is not a setting"):
         apply_section_overrides(sections, ["robot.bogus=1"])
+
+
+def test_a_bad_option_of_analyse_names_the_option(tmp_path):
+    line = one_error_line(fbl_drake("analyse", "probe", "double-pendulum", "--points", "1",
+                                    "--output", tmp_path / "out"))  # fmt: skip
+    assert line == "error: --points must be an integer >= 5, got 1"
