@@ -116,7 +116,7 @@ def test_rollouts_diverging_from_the_first_epoch_stop_on_their_share():
     stop = DivergenceStop()
     assert stop.reason(history[:3]) is None  # the first epoch and `patience` after it
     reason = stop.reason(history)
-    assert reason is not None and "first epoch's batch loss none finite" in reason
+    assert reason is not None and "the first epoch had no finite batch loss" in reason
     assert "epoch 4: 50 of 50 rollouts diverged" in reason
     assert stop.diverged_from_start(history)
     assert not stop.diverged_from_start([row(1, 1.0, diverged=10), *history[1:]])

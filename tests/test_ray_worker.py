@@ -14,10 +14,11 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 
+from fbl_drake.checks import ConfigError  # noqa: E402
 from fbl_drake.experiments.config import load_config  # noqa: E402
 from fbl_drake.experiments.train_job import build_problem  # noqa: E402
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker  # noqa: E402
-from fbl_drake.learning.ray_worker import RayRolloutWorker  # noqa: E402
+from fbl_drake.learning.ray_worker import RayRolloutWorker, _check_reachable  # noqa: E402
 from fbl_drake.learning.rollout_batch import RolloutBatch  # noqa: E402
 from fbl_drake.learning.rollout_requests import RolloutRequests  # noqa: E402
 from fbl_drake.learning.sharded_rollout_worker import (  # noqa: E402
@@ -143,8 +144,8 @@ class _Stop(Exception):
 @pytest.mark.parametrize(
     ("given", "environment", "expected"),
     [
-        (None, "ray://head:10001", "ray://head:10001"),  # as ray.init: RAY_ADDRESS
-        ("auto", "ray://head:10001", "auto"),  # an address given wins
+        (None, "ray://{listening}", "ray://{listening}"),  # as ray.init: RAY_ADDRESS
+        ("auto", "ray://{listening}", "auto"),  # an address given wins
         (None, None, "local"),  # neither: a new local instance
     ],
 )
@@ -159,13 +160,16 @@ def test_the_address_comes_from_the_argument_then_ray_address(
 
     monkeypatch.setattr(ray, "is_initialized", lambda: False)
     monkeypatch.setattr(ray, "init", fake_init)
-    if environment is None:
-        monkeypatch.delenv("RAY_ADDRESS", raising=False)
-    else:
-        monkeypatch.setenv("RAY_ADDRESS", environment)
-    with pytest.raises(_Stop):
-        RayRolloutWorker(problem, 2, address=given)
-    assert calls[0]["address"] == expected
+    # A port that accepts connections: the worker's check before ray.init passes.
+    with socket.create_server(("127.0.0.1", 0)) as listener:
+        listening = f"127.0.0.1:{listener.getsockname()[1]}"
+        if environment is None:
+            monkeypatch.delenv("RAY_ADDRESS", raising=False)
+        else:
+            monkeypatch.setenv("RAY_ADDRESS", environment.format(listening=listening))
+        with pytest.raises(_Stop):
+            RayRolloutWorker(problem, 2, address=given)
+    assert calls[0]["address"] == expected.format(listening=listening)
     assert ("num_cpus" in calls[0]) == (expected == "local")  # a cluster keeps its own
 
 
@@ -208,3 +212,15 @@ def test_a_port_that_is_not_a_ray_cluster_is_exit_2_within_a_minute(tmp_path):
     last = result.stderr.strip().splitlines()[-1]
     assert last.startswith(f"error: no Ray cluster answers at {address} (workers.ray_address)")
     assert seconds < 60
+
+
+def test_an_address_that_does_not_resolve_or_answer_is_a_config_error():
+    # The check before ray.init (the worker skips it where Ray is running already, as the
+    # module's local instance may be).
+    with pytest.raises(ConfigError, match=r"at ray://no-such-host\.invalid:10001 .*not known"):
+        _check_reachable("ray://no-such-host.invalid:10001", 1.0)
+    with pytest.raises(ConfigError, match=r"at 127\.0\.0\.1:1 .*Connection refused"):
+        _check_reachable("127.0.0.1:1", 1.0)
+    with socket.create_server(("127.0.0.1", 0)) as listener:
+        _check_reachable(f"127.0.0.1:{listener.getsockname()[1]}", 1.0)  # answers: no error
+    _check_reachable("auto", 1.0)  # Ray's to resolve

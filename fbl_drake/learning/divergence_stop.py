@@ -107,7 +107,9 @@ class DivergenceStop:
         epochs = "; ".join(
             f"epoch {int(row['epoch'])}: {why}" for row, why in zip(rows, recent, strict=True)
         )
-        first = "none finite" if first_loss is None else f"{first_loss:.3g}"
-        return (
-            f"the last {self.patience} epochs diverged (first epoch's batch loss {first}; {epochs})"
+        first = (
+            "the first epoch had no finite batch loss"
+            if first_loss is None
+            else f"first epoch's batch loss {first_loss:.3g}"
         )
+        return f"the last {self.patience} epochs diverged ({first}; {epochs})"
