@@ -66,6 +66,8 @@ def test_a_wrong_type_inside_a_tag_names_its_key(tmp_path):
         load_config(overrides=["record_transitions=maybe"])
     with pytest.raises(ConfigError, match="tracking.bogus is not a setting"):
         load_config(overrides=["tracking.bogus=1"])
+    with pytest.raises(ConfigError, match=r"evaluation must be a mapping of its settings \("):
+        load_config(overrides=["evaluation=3"])
 
 
 def test_a_yaml_syntax_error_is_one_line_with_file_line_and_column(tmp_path):

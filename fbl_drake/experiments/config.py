@@ -827,6 +827,8 @@ def _type_phrase(kind: Any) -> str:
         return f"a list of {_TYPE_PHRASES.get(args[0], str(args[0])).split(' ', 1)[-1]}s"
     if len(args) < len(typing.get_args(kind)) and len(args) == 1:
         return f"{_type_phrase(args[0])} or null"
+    if dataclasses.is_dataclass(kind):
+        return f"a mapping of its settings ({', '.join(f.name for f in dataclasses.fields(kind))})"
     return f"of type {getattr(kind, '__name__', kind)}"
 
 
