@@ -210,7 +210,7 @@ def test_a_port_that_is_not_a_ray_cluster_is_exit_2_within_a_minute(tmp_path):
     assert result.returncode == 2, result.stderr
     # Ray's own warnings of its one attempt may come first; the error is the last line.
     last = result.stderr.strip().splitlines()[-1]
-    assert last.startswith(f"error: no Ray cluster answers at {address} (workers.ray_address)")
+    assert last.startswith(f"error: Ray could not connect to a cluster at {address} (workers.")
     assert seconds < 60
 
 

@@ -208,9 +208,9 @@ def _init_ray(
     try:
         with _one_connection_attempt():
             ray.init(**{**options, "address": address, **init_options})
-    except ConnectionError as error:  # the port answered, but not as a Ray cluster does
+    except ConnectionError as error:  # not as a Ray cluster, or refused (a token missing)
         raise checks.ConfigError(
-            f"no Ray cluster answers at {address} (workers.ray_address): {error}"
+            f"Ray could not connect to a cluster at {address} (workers.ray_address): {error}"
         ) from None
     return True
 
