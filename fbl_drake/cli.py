@@ -609,12 +609,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     training run keeps its last checkpoint and stops its worker processes before exiting.
 
     Returns:
-        The exit code: 0 on success, 1 for any other error, a bug of the library (its
-        traceback printed, with a request to report it), 2 for a usage, config or file
-        error (printed to stderr on one line; ``--debug``: raised, with its traceback), 3 when a training run was stopped as diverging (the message says why and
-        what to change; the checkpoint is kept), 4 when a robot stopped answering (no
+        The exit code: 0 on success; 1 for an error that is not the user's, a bug of the
+        library (its traceback printed, with a request to report it); 2 for a usage,
+        config or file error (printed to stderr on one line; ``--debug``: raised, with its
+        traceback); 3 when a training run was stopped as diverging (the message says why
+        and what to change; the checkpoint is kept); 4 when a robot stopped answering (no
         status for ``robot.status_timeout_s``) or a safety stop halted it (what training
-        collected is kept; ``control`` writes nothing), 130 when interrupted by Ctrl-C, 143 when
+        collected is kept; ``control`` writes nothing); 130 when interrupted by Ctrl-C, 143 when
         stopped by SIGTERM.
     """
     args = _parser().parse_args(argv)

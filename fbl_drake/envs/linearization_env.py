@@ -50,8 +50,8 @@ class LinearizationEnv(gymnasium.Env):
       fails, or the state leaves ``state_bound``).
 
     ``reset(seed=...)`` draws x_0 from the problem's state box and v_0..v_{N−1} (N =
-    ``episode_steps``) uniformly on the unit ball from the environment's seeded generator (both in the reset's
-    ``info``: ``x0``, ``v``).
+    ``episode_steps``) uniformly on the unit ball from the environment's seeded generator
+    (both in the reset's ``info``: ``x0``, ``v``).
 
     Drake's ``pydrake.gym.DrakeGymEnv`` is not used: it drives an exported action input
     port with one fixed value per step, while the training diagram takes its per-step
