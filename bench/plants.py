@@ -1,7 +1,8 @@
 """Benchmark of any Drake plant as a plant family: Drake's own ``PendulumPlant`` and
 ``AcrobotPlant`` with their parameters in the Context, the cart-pole (a MultibodyPlant,
 y = cart position, the pole its zero dynamics) and the 7-joint arm's hand on a circle
-(task-space outputs derived numerically). Prints one ``name: value`` per line, each part as it finishes.
+(task-space outputs derived numerically). Prints one ``name: value`` per line, each part
+as it finishes.
 
     python bench/plants.py            # every target's figures (under 15 minutes here)
     python bench/plants.py --smoke    # the reduced budgets of the test suite
