@@ -6,9 +6,11 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 
+from fbl_drake import checks
 from fbl_drake.experiments.config import (
     ALL_BACKENDS,
     ATTITUDES,
@@ -52,6 +54,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="python -m fbl_drake",
         description="Learn feedback-linearizing controllers for roughly known plants (Drake).",
     )
+    parser.add_argument("--debug", action="store_true", help=DEBUG_HELP)
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (
         _add_train,
@@ -65,7 +68,29 @@ def _parser() -> argparse.ArgumentParser:
         _add_robot,
     ):
         add(sub)
+    # Also after the command (train ... --debug); `analyze` is `analyse`'s parser.
+    for command in {id(c): c for c in sub.choices.values()}.values():
+        command.add_argument(
+            "--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP
+        )
     return parser
+
+
+DEBUG_HELP = "show the traceback of every error, a config or file error's too"
+#: The errors of a user's input: printed on one line, exit code 2.
+USER_ERRORS = (
+    checks.ConfigError,
+    FileNotFoundError,
+    FileExistsError,
+    IsADirectoryError,
+    NotADirectoryError,
+    PermissionError,
+)
+#: Printed after the traceback of any other error: a bug of the library.
+BUG_HINT = (
+    "fbl-drake failed with the error above, which is not a config or file error but a "
+    "bug: please report it with the command line and this traceback"
+)
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -281,7 +306,6 @@ def _add_control(sub: argparse._SubParsersAction) -> None:
 
 
 def _control(args: argparse.Namespace) -> int:
-    from fbl_drake import checks
     from fbl_drake.experiments.control_job import (
         CONTROL_DIR,
         ControlStopped,
@@ -307,7 +331,7 @@ def _control(args: argparse.Namespace) -> int:
     settle = checks.non_negative("--settle", args.settle, "s")
     factory = problem.factory
     if factory.num_states != 2 * factory.num_inputs:
-        raise ValueError(
+        raise checks.ConfigError(
             f"control speaks Drake's iiwa protocol, for joint-space systems (x = (q, q')); "
             f"{config.system} has {factory.num_states} states and {factory.num_inputs} inputs"
         )
@@ -402,17 +426,19 @@ def _train(args: argparse.Namespace) -> int:
     config_file = args.config
     if args.resume:
         if args.output is None:
-            raise ValueError("--resume needs --output DIR, the folder of the run to continue")
+            raise checks.ConfigError(
+                "--resume needs --output DIR, the folder of the run to continue"
+            )
         config_file = config_file or args.output / CONFIG_FILE
     if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+        raise checks.ConfigError(f"--workers must be >= 1, got {args.workers}")
     backend = _backend_overrides(args)
     if args.lcm is not None:
         backend.append(f"robot.lcm_url={args.lcm}")
     config = load_config(config_file, overrides + backend + [f"system={args.system}"])
     config = apply_overrides(config, _workers_overrides(args, config.workers.backend))
     if args.epochs is not None:
-        config = with_epochs(config, args.epochs)
+        config = with_epochs(config, checks.integer("--epochs", args.epochs))
     output = args.output or Path("runs") / (
         f"{config.system}-{config.learner_name}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
@@ -524,6 +550,7 @@ def _config(args: argparse.Namespace) -> int:
 def _analyse(args: argparse.Namespace) -> int:
     from fbl_drake.experiments import analysis_job
 
+    _check_analysis_options(args)
     target = analysis_job.load_target(args.target, args.config, tuple(args.overrides), args.output)
     if args.analysis == "gram":
         analysis_job.analyse_gram(
@@ -550,6 +577,19 @@ def _analyse(args: argparse.Namespace) -> int:
             seed=args.seed,
         )
     return 0
+
+
+def _check_analysis_options(args: argparse.Namespace) -> None:
+    """Raise ConfigError naming the first bad option of ``analyse``."""
+    if args.samples is not None:
+        checks.integer("--samples", args.samples)
+    checks.integer("--bootstrap", args.bootstrap, minimum=0)
+    checks.integer("--lines", args.lines)
+    checks.integer("--points", args.points, minimum=5)
+    if args.slice_points != 0:
+        checks.integer("--slice-points (0: no slice)", args.slice_points, minimum=3)
+    checks.positive("--radius", args.radius)
+    checks.integer("--rollouts", args.rollouts)
 
 
 def _robot(args: argparse.Namespace) -> int:
@@ -592,11 +632,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     training run keeps its last checkpoint and stops its worker processes before exiting.
 
     Returns:
-        The exit code: 0 on success, 2 for a usage, config or file error (printed to
-        stderr), 3 when a training run was stopped as diverging (the message says why and
-        what to change; the checkpoint is kept), 4 when a robot stopped answering (no
+        The exit code: 0 on success; 1 for an error that is not the user's, a bug of the
+        library (its traceback printed, with a request to report it); 2 for a usage,
+        config or file error (printed to stderr on one line; ``--debug``: raised, with its
+        traceback); 3 when a training run was stopped as diverging (the message says why
+        and what to change; the checkpoint is kept); 4 when a robot stopped answering (no
         status for ``robot.status_timeout_s``) or a safety stop halted it (what training
-        collected is kept; ``control`` writes nothing), 130 when interrupted by Ctrl-C, 143 when
+        collected is kept; ``control`` writes nothing); 130 when interrupted by Ctrl-C, 143 when
         stopped by SIGTERM.
     """
     args = _parser().parse_args(argv)
@@ -624,8 +666,10 @@ def _run(args: argparse.Namespace) -> int:
     }
     try:
         return commands[args.command](args)
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
-        print(f"error: {error}", file=sys.stderr)
+    except USER_ERRORS as error:
+        if args.debug:
+            raise
+        print(f"error: {' '.join(str(error).splitlines())}", file=sys.stderr)
         return 2
     except LearningDiverged as error:
         print(f"diverged: {error}", file=sys.stderr)
@@ -645,6 +689,12 @@ def _run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 143 if terminated else 130
+    except Exception:
+        if args.debug:
+            raise
+        traceback.print_exc()
+        print(BUG_HINT, file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

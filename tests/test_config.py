@@ -138,7 +138,7 @@ def test_bad_overrides_raise_value_error_naming_the_value(override, named):
         (["learner=reinforce", "learner.normalize_advantages=maybe"], "maybe"),
         (["basis=fourier"], "fourier"),
         (["learner=!SacConfig {}"], "SacConfig"),
-        (["learner=reinforce", "learner.sigma=0"], "reinforce.sigma"),
+        (["learner=reinforce", "learner.sigma=0"], "learner.sigma"),
         (["learner=reinforce", "learner.optimizer=rmsprop"], "rmsprop"),
         (["learner.holdout_fraction=1.5"], "holdout_fraction"),
         (["tracking.reference=square-wave", "tracking.reference.period=-1"], "-1"),
@@ -252,7 +252,8 @@ def test_epochs_set_each_learners_own_budget():
 #: that differ from the class's, the basis and the reference.
 DEFAULT_RUNS = {
     ("double-pendulum", "least-squares"): ({}, PolynomialConfig(), "sinusoid"),
-    # Issue 18: the policy-gradient learners on the bases their defaults were measured on.
+    # The policy-gradient learners on the bases their defaults were measured on
+    # (docs/defaults.md).
     ("double-pendulum", "reinforce"): ({}, RbfConfig(), "sinusoid"),
     ("double-pendulum", "ppo"): ({}, MlpConfig(), "sinusoid"),
     ("double-pendulum", "natural-gradient"): ({}, RbfConfig(), "sinusoid"),

@@ -2,6 +2,9 @@
 batches, errors, a killed actor, and shutdown (the ``ray`` extra)."""
 
 import os
+import socket
+import subprocess
+import sys
 import time
 from dataclasses import fields
 from pathlib import Path
@@ -11,10 +14,11 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 
+from fbl_drake.checks import ConfigError  # noqa: E402
 from fbl_drake.experiments.config import load_config  # noqa: E402
 from fbl_drake.experiments.train_job import build_problem  # noqa: E402
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker  # noqa: E402
-from fbl_drake.learning.ray_worker import RayRolloutWorker  # noqa: E402
+from fbl_drake.learning.ray_worker import RayRolloutWorker, _check_reachable  # noqa: E402
 from fbl_drake.learning.rollout_batch import RolloutBatch  # noqa: E402
 from fbl_drake.learning.rollout_requests import RolloutRequests  # noqa: E402
 from fbl_drake.learning.sharded_rollout_worker import (  # noqa: E402
@@ -140,8 +144,8 @@ class _Stop(Exception):
 @pytest.mark.parametrize(
     ("given", "environment", "expected"),
     [
-        (None, "ray://head:10001", "ray://head:10001"),  # as ray.init: RAY_ADDRESS
-        ("auto", "ray://head:10001", "auto"),  # an address given wins
+        (None, "ray://{listening}", "ray://{listening}"),  # as ray.init: RAY_ADDRESS
+        ("auto", "ray://{listening}", "auto"),  # an address given wins
         (None, None, "local"),  # neither: a new local instance
     ],
 )
@@ -156,11 +160,67 @@ def test_the_address_comes_from_the_argument_then_ray_address(
 
     monkeypatch.setattr(ray, "is_initialized", lambda: False)
     monkeypatch.setattr(ray, "init", fake_init)
-    if environment is None:
-        monkeypatch.delenv("RAY_ADDRESS", raising=False)
-    else:
-        monkeypatch.setenv("RAY_ADDRESS", environment)
-    with pytest.raises(_Stop):
-        RayRolloutWorker(problem, 2, address=given)
-    assert calls[0]["address"] == expected
+    # A port that accepts connections: the worker's check before ray.init passes.
+    with socket.create_server(("127.0.0.1", 0)) as listener:
+        listening = f"127.0.0.1:{listener.getsockname()[1]}"
+        if environment is None:
+            monkeypatch.delenv("RAY_ADDRESS", raising=False)
+        else:
+            monkeypatch.setenv("RAY_ADDRESS", environment.format(listening=listening))
+        with pytest.raises(_Stop):
+            RayRolloutWorker(problem, 2, address=given)
+    assert calls[0]["address"] == expected.format(listening=listening)
     assert ("num_cpus" in calls[0]) == (expected == "local")  # a cluster keeps its own
+
+
+def unreachable_cluster_run(tmp_path, address: str) -> tuple[subprocess.CompletedProcess, float]:
+    """``train --backend ray`` at ``address`` as a user runs it, with a Ray token (where
+    Ray has one, an unanswered ``ray.init`` retries for minutes): (the run, its seconds)."""
+    env = {**os.environ, "RAY_AUTH_TOKEN": "0123456789abcdef0123456789abcdef"}
+    start = time.monotonic()
+    result = subprocess.run(
+        [sys.executable, "-m", "fbl_drake", "train", "double-pendulum", "--backend", "ray",
+         "--workers", "2", "-o", f"workers.ray_address={address}", "--epochs", "1",
+         "--output", str(tmp_path / "run"), "--no-progress", "--no-render"],
+        capture_output=True, text=True, env=env, timeout=120,
+    )  # fmt: skip
+    return result, time.monotonic() - start
+
+
+def assert_one_line_error(result: subprocess.CompletedProcess, address: str) -> None:
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith(f"error: no Ray cluster answers at {address} (workers.ray_address)")
+
+
+def test_an_unreachable_cluster_is_one_line_and_exit_2_at_once(tmp_path):
+    result, seconds = unreachable_cluster_run(tmp_path, "127.0.0.1:1")  # nothing listens
+    assert_one_line_error(result, "127.0.0.1:1")
+    assert "Connection refused" in result.stderr and "ray start --head" in result.stderr
+    assert seconds < 60
+    assert not (tmp_path / "run").exists(), "nothing is written when the backend cannot start"
+
+
+@pytest.mark.slow  # one connection attempt of ray.init: about 45 s
+def test_a_port_that_is_not_a_ray_cluster_is_exit_2_within_a_minute(tmp_path):
+    with socket.create_server(("127.0.0.1", 0)) as listener:  # accepts, speaks no Ray
+        address = f"127.0.0.1:{listener.getsockname()[1]}"
+        result, seconds = unreachable_cluster_run(tmp_path, address)
+    assert result.returncode == 2, result.stderr
+    # Ray's own warnings of its one attempt may come first; the error is the last line.
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: Ray could not connect to a cluster at {address} (workers.")
+    assert seconds < 60
+
+
+def test_an_address_that_does_not_resolve_or_answer_is_a_config_error():
+    # The check before ray.init (the worker skips it where Ray is running already, as the
+    # module's local instance may be).
+    with pytest.raises(ConfigError, match=r"at ray://no-such-host\.invalid:10001 .*not known"):
+        _check_reachable("ray://no-such-host.invalid:10001", 1.0)
+    with pytest.raises(ConfigError, match=r"at 127\.0\.0\.1:1 .*Connection refused"):
+        _check_reachable("127.0.0.1:1", 1.0)
+    with socket.create_server(("127.0.0.1", 0)) as listener:
+        _check_reachable(f"127.0.0.1:{listener.getsockname()[1]}", 1.0)  # answers: no error
+    _check_reachable("auto", 1.0)  # Ray's to resolve

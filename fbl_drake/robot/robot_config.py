@@ -88,16 +88,18 @@ class RobotConfig:
     log_lcm: bool = True
 
     def validate(self) -> "RobotConfig":
-        """Check the settings; raise ValueError naming the first bad one."""
+        """Check the settings; raise ConfigError naming the first bad one."""
         if not (isinstance(self.lcm_url, str) and "://" in self.lcm_url):
-            raise ValueError(
+            raise checks.ConfigError(
                 f"robot.lcm_url must be an LCM URL such as {DEFAULT_LCM_URL!r}, got "
                 f"{self.lcm_url!r}"
             )
         for name in ("status_channel", "command_channel", "driver_channel"):
             value = getattr(self, name)
             if not (isinstance(value, str) and value):
-                raise ValueError(f"robot.{name} must be a non-empty channel name, got {value!r}")
+                raise checks.ConfigError(
+                    f"robot.{name} must be a non-empty channel name, got {value!r}"
+                )
         for name in (
             "status_wait_s", "status_timeout_s", "target_period", "motion_gain",
             "rate_factor", "clock_window", "max_clock_rate", "return_timeout_s",
@@ -105,7 +107,7 @@ class RobotConfig:
         ):  # fmt: skip
             checks.positive(f"robot.{name}", getattr(self, name))
         if not self.status_timeout_s > self.status_wait_s:
-            raise ValueError(
+            raise checks.ConfigError(
                 f"robot.status_timeout_s ({self.status_timeout_s}) must exceed "
                 f"robot.status_wait_s ({self.status_wait_s})"
             )
@@ -115,7 +117,9 @@ class RobotConfig:
         checks.integer("robot.clock_resync", self.clock_resync, minimum=2)
         brake = checks.positive("robot.brake_share", self.brake_share)
         if brake > 1:
-            raise ValueError(f"robot.brake_share must be in (0, 1], got {self.brake_share!r}")
+            raise checks.ConfigError(
+                f"robot.brake_share must be in (0, 1], got {self.brake_share!r}"
+            )
         checks.non_negative("robot.fallback_margin", self.fallback_margin, "rad")
         checks.greater_than(
             "robot.max_correction", self.max_correction, 0, "input scale, inf: none"

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fbl_drake import checks
 from fbl_drake.diagrams.learned_law import LearnedLaw
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.robot.robot_config import RobotConfig
@@ -50,14 +51,22 @@ def MakeSafetyFilter(problem: LinearizationProblem, config: RobotConfig) -> Safe
     the description's limits, ``robot.safety_margin`` and ``robot.brake_share``.
 
     Raises:
-        ValueError: if the family states no position or velocity limits.
+        ConfigError: if the family states no position or velocity limits, or
+            ``robot.safety_margin`` leaves a joint no room inside its limits.
     """
     factory = problem.factory
     if factory.position_limits is None or factory.velocity_limits is None:
-        raise ValueError(
+        raise checks.ConfigError(
             f"{factory.name} states no joint position or velocity limits "
             "(PlantFactory.position_limits, velocity_limits): a robot's safety filter "
             "needs both"
+        )
+    low, high = (np.asarray(limit, float) for limit in factory.position_limits)
+    room = float(np.min(high - low))
+    if not 2 * config.safety_margin < room:
+        raise checks.ConfigError(
+            f"robot.safety_margin {config.safety_margin:g} rad leaves no room inside the "
+            f"narrowest joint range of {factory.name} ({room:.4g} rad): it must be < {room / 2:.4g}"
         )
     return SafetyFilter(
         problem.make_controller("nominal"),
