@@ -213,20 +213,20 @@ def test_control_against_the_stand_in_robot(arm_run, tmp_path):
 def test_control_refuses_to_score_a_run_that_did_not_settle(arm_run, tmp_path):
     run, config, problem = arm_run
     away = _start(problem, config)
-    away[6] += 0.6  # the wrist 0.6 rad off the start, and no time to settle
+    away[6] += 1.0  # the wrist 1 rad off the start, and no time to settle
     url = lcm_url()
     with FakeRobot(run, url, away, config.dt):
         result = control(str(run), "--lcm", url, "--controller", "nominal", "--duration", "0.2",
                          "--settle", "0.05", "--output", str(tmp_path))  # fmt: skip
     assert result.returncode == 4, result.stderr[-3000:]
-    assert "settling ended 0.6" in result.stderr and "robot.settle_tolerance 0.25" in result.stderr
+    assert "settling ended 1" in result.stderr and "robot.settle_tolerance 0.6" in result.stderr
     assert "nothing was scored" in result.stderr
     assert sorted(path.name for path in tmp_path.glob("control_*")) == [
         "control_nominal_stopped.json",
         "control_nominal_stopped.npz",
     ]  # what was sent, and why it stopped; no score
     stopped = json.loads((tmp_path / "control_nominal_stopped.json").read_text())
-    assert stopped["stopped"].startswith("settling ended 0.6") and stopped["commands"] == 1
+    assert stopped["stopped"].startswith("settling ended 1") and stopped["commands"] == 1
 
 
 if __name__ == "__main__":

@@ -47,9 +47,11 @@ class RobotConfig:
         return_timeout_s: robot time the nominal law has to bring the arm back into X
             before a batch (s, > 0); a run that cannot stops safely.
         settle_tolerance: ``control`` scores a run only if settling ended this close to the
-            start state (the largest joint error, rad, > 0; measured on the stand-in, the
-            light wrist's Coulomb friction against the LQR law, which has no integral
-            action, leaves it 0.08-0.18 rad off after 3 s).
+            start state (the largest joint error, rad, > 0). Measured on the stand-in after
+            3 s, against an LQR law without integral action: the ideal law leaves the
+            light wrist 0.18 rad off (its Coulomb friction), the nominal law the
+            gravity-loaded shoulder 0.47 rad off (its model's errors); an arm left far
+            from the start (a wrist at 2.96 rad against 0.25) is refused.
         max_correction: the learned correction's bound per input, in units of the family's
             input scale (for the arm: rad/s² of joint acceleration, > 0; inf: no bound).
         fallback_margin: a joint this far outside X's range switches the rest of the batch
@@ -79,7 +81,7 @@ class RobotConfig:
     max_clock_rate: float = 20.0
     clock_resync: int = 5
     return_timeout_s: float = 30.0
-    settle_tolerance: float = 0.25
+    settle_tolerance: float = 0.6
     fallback_margin: float = 0.25
     max_correction: float = 30.0
     target_period: float = 2.0
