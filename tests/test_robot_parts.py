@@ -210,3 +210,35 @@ def test_the_robot_worker_bounds_the_correction_it_sends():
     np.testing.assert_allclose(bounded - nominal, np.clip(correction, -bound, bound), atol=1e-9)
     assert np.abs(correction).max() > bound.max() and worker.safety.correction_clipped == 1
     worker.close()
+
+
+def test_the_bouncing_motion_spreads_its_rates_over_x_and_stays_in_the_box():
+    from fbl_drake.robot.bouncing_motion import BouncingMotion
+
+    reference = ReferenceModel((2, 2, 2), 0.05)
+    low, high = np.array([-0.5, 0.0, 1.0]), np.array([0.5, 2.0, 1.5])
+
+    def run(seed):
+        motion = BouncingMotion(reference, low, high, 0.5, np.random.default_rng(seed))
+        y, rows = np.zeros(3), []
+        for k in range(4000):
+            y_d, rate, accel = motion.desired(0.05 * k, y)
+            y = y_d
+            rows.append(np.r_[y_d, rate, accel])
+        return np.array(rows)
+
+    rows = run(0)
+    y_d, rate, accel = rows[:, :3], rows[:, 3:6], rows[:, 6:]
+    inner_low, inner_high = low + 0.1 * (high - low), high - 0.1 * (high - low)
+    assert np.all(y_d >= inner_low - 0.02) and np.all(y_d <= inner_high + 0.02)
+    assert np.all(np.abs(rate) <= 0.45 + 1e-12) and np.all(np.abs(accel) <= 2.0 + 1e-12)
+    # Rates spread over +-0.45 (uniform: 0.26); positions over the box.
+    assert np.all(rate.std(axis=0) > 0.2), rate.std(axis=0)
+    assert np.all(y_d.std(axis=0) > 0.2 * (inner_high - inner_low)), y_d.std(axis=0)
+    np.testing.assert_array_equal(rows, run(0))  # the seed decides everything
+    motion = BouncingMotion(reference, low, high, 0.5, np.random.default_rng(1))
+    motion.desired(0.0, np.zeros(3))
+    motion.recentre(0.05, np.array([2.0, -1.0, 1.2]))  # outside, on both sides
+    for k in range(2, 30):
+        _, rate, _ = motion.desired(0.05 * k, np.zeros(3))
+    assert rate[0] < 0 and rate[1] > 0  # back toward the centre

@@ -4,6 +4,8 @@ from dataclasses import dataclass
 
 from fbl_drake import checks
 
+#: The robot's own motions during collection (``robot.motion``).
+MOTIONS = ("min-jerk", "bounce")
 #: Drake's default LCM URL with ``ttl=0``: multicast that never leaves this machine.
 DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
 
@@ -56,8 +58,12 @@ class RobotConfig:
             input scale (for the arm: rad/s² of joint acceleration, > 0; inf: no bound).
         fallback_margin: a joint this far outside X's range switches the rest of the batch
             to the nominal law (rad, >= 0): a learned law that lets the arm run away.
+        motion: the robot's own motion during collection: ``min-jerk`` (minimum-jerk
+            segments between targets drawn in X, ``ExploratoryMotion``) or ``bounce``
+            (rates drawn over X's rate range, each joint bouncing through X's box,
+            ``BouncingMotion``).
         target_period: the exploratory motion picks a new joint target in X this often
-            (robot time, s, > 0).
+            (robot time, s, > 0; ``bounce``: the longest hold of a drawn rate).
         motion_gain: the exploratory motion's LQR weight ratio (state : input, > 0).
         motion_integral: its integral action on the joints' error, a multiple of the LQR's
             position gain per second (>= 0): the law's own model error (friction, which
@@ -84,6 +90,7 @@ class RobotConfig:
     settle_tolerance: float = 0.6
     fallback_margin: float = 0.25
     max_correction: float = 30.0
+    motion: str = "min-jerk"
     target_period: float = 2.0
     motion_gain: float = 30.0
     motion_integral: float = 3.0
@@ -115,6 +122,7 @@ class RobotConfig:
             )
         checks.non_negative("robot.safety_margin", self.safety_margin, "rad")
         checks.non_negative("robot.motion_integral", self.motion_integral)
+        checks.one_of("robot.motion", self.motion, MOTIONS)
         checks.non_negative("robot.position_tolerance", self.position_tolerance, "rad")
         checks.integer("robot.clock_resync", self.clock_resync, minimum=2)
         brake = checks.positive("robot.brake_share", self.brake_share)

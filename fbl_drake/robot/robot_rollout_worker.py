@@ -14,6 +14,7 @@ from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch, score_diverged_steps
 from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import RolloutWorker
+from fbl_drake.robot.bouncing_motion import BouncingMotion
 from fbl_drake.robot.exploratory_motion import ExploratoryMotion
 from fbl_drake.robot.iiwa_adapter import IiwaTorqueAdapter
 from fbl_drake.robot.robot_adapter import RobotAdapter, RobotStatus
@@ -100,7 +101,8 @@ class RobotRolloutWorker(RolloutWorker):
         y_low = np.asarray(problem.factory.output_map(np.asarray(box.low)), float)
         y_high = np.asarray(problem.factory.output_map(np.asarray(box.high)), float)
         self._box = (np.asarray(box.low), np.asarray(box.high))
-        self.motion = ExploratoryMotion(
+        motion = BouncingMotion if config.motion == "bounce" else ExploratoryMotion
+        self.motion = motion(
             problem.reference,
             y_low,
             y_high,
