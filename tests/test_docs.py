@@ -46,15 +46,20 @@ def test_the_docs_build_without_warnings(tmp_path):
 
 def test_the_readme_links_the_examples_the_tutorial_and_the_docs():
     readme = (DOCS.parent / "README.md").read_text(encoding="utf-8")
-    targets = re.findall(r"\]\(([^)#]+)\)", readme)
-    local = [t for t in targets if "://" not in t]
+    assert len(readme.splitlines()) <= 120  # a newcomer reads it in two minutes
+    local = [t for t in re.findall(r"\]\(([^)#]+)\)", readme) if "://" not in t]
     for target in local:
         assert (DOCS.parent / target).exists(), target
-    for script in (DOCS.parent / "examples").glob("*.py"):
-        assert f"examples/{script.name}" in local, script.name
-    assert "docs/tutorial.ipynb" in local
+    for page in ("docs/usage.md", "docs/examples.md", "docs/tutorial.ipynb", "docs/robot.md"):
+        assert page in local, page
     assert "sphinx -W -b html docs docs/_build/html" in readme
-    assert "--meshcat-html FILE" in readme
+    usage = (DOCS / "usage.md").read_text(encoding="utf-8")
+    usage_links = [t for t in re.findall(r"\]\(([^)#]+)\)", usage) if "://" not in t]
+    for target in usage_links:
+        assert (DOCS / target).exists(), target
+    for script in (DOCS.parent / "examples").glob("*.py"):
+        assert f"../examples/{script.name}" in usage_links, script.name
+    assert "--meshcat-html FILE" in usage
 
 
 #: Citations of what a user does not have: the design and review notes, issue numbers,

@@ -10,6 +10,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
+#: The usage guide the README links: the command line, the systems and the tools.
+USAGE = (ROOT / "docs" / "usage.md").read_text(encoding="utf-8")
 
 
 def _run(args, cwd, timeout=600):
@@ -31,8 +33,8 @@ def test_readme_python_example_runs(tmp_path):
     assert len(numbers) >= 5  # the first sample is NaN, then five losses
 
 
-def test_readme_derived_linearization_example_runs(tmp_path):
-    blocks = re.findall(r"```python\n(.*?)```", README, flags=re.S)
+def test_usage_derived_linearization_example_runs(tmp_path):
+    blocks = re.findall(r"```python\n(.*?)```", USAGE, flags=re.S)
     example = next(b for b in blocks if "derive_linearization" in b)
     script = tmp_path / "derived.py"
     script.write_text(example, encoding="utf-8")
@@ -244,8 +246,8 @@ def test_basis_study_fits_by_least_squares_whatever_the_systems_learner(tmp_path
     assert figures["default_basis"] == "poly1", out
 
 
-def test_readme_analysis_example_runs(tmp_path):
-    blocks = re.findall(r"```python\n(.*?)```", README, flags=re.S)
+def test_usage_analysis_example_runs(tmp_path):
+    blocks = re.findall(r"```python\n(.*?)```", USAGE, flags=re.S)
     example = next(b for b in blocks if "fbl_drake.analysis" in b)
     script = tmp_path / "analysis_example.py"
     script.write_text(example, encoding="utf-8")
