@@ -7,7 +7,7 @@ import pytest
 
 from fbl_drake.analysis import design_gram
 from fbl_drake.experiments.config import load_config
-from fbl_drake.experiments.train_job import build_problem, make_learner
+from fbl_drake.experiments.train_job import make_learner
 from fbl_drake.learning.natural_gradient import (
     NaturalGradient,
     NaturalGradientConfig,
@@ -63,9 +63,7 @@ def test_a_sigma_per_input_is_the_block_diagonal_fisher_step():
     assert np.array_equal(same, scalar)
 
 
-@pytest.fixture(scope="module")
-def problem():
-    return build_problem(load_config(overrides=["basis=rbf", "basis.num_functions=10"]))
+PROBLEM_OVERRIDES = ["basis=rbf", "basis.num_functions=10"]
 
 
 def test_learner_update_is_the_step_on_its_batch_with_the_gram_as_fisher(problem):

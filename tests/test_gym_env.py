@@ -9,16 +9,12 @@ gymnasium = pytest.importorskip("gymnasium", reason="the gym extra is not instal
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 from fbl_drake.envs import LinearizationEnv  # noqa: E402
-from fbl_drake.experiments.config import load_config  # noqa: E402
-from fbl_drake.experiments.train_job import build_problem  # noqa: E402
 from fbl_drake.learning.rollout_requests import RolloutRequests  # noqa: E402
 
 SCALE = 2.0
 
 
-@pytest.fixture(scope="module")
-def problem():
-    return build_problem(load_config())
+PROBLEM_OVERRIDES = []
 
 
 @pytest.fixture

@@ -8,6 +8,7 @@ import pickle
 import numpy as np
 import pytest
 import torch
+from state_helpers import assert_same_state
 
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.experiments.config import EvaluationConfig, load_config
@@ -25,9 +26,7 @@ WALL_TIME_FIELDS = ("time_simulation_s", "time_update_s")
 LEARNERS = ("least-squares", "reinforce")
 
 
-@pytest.fixture(scope="module")
-def problem():
-    return build_problem(load_config(overrides=["basis=rbf", "basis.num_functions=30"]))
+PROBLEM_OVERRIDES = ["basis=rbf", "basis.num_functions=30"]
 
 
 @pytest.fixture(scope="module")
@@ -50,26 +49,6 @@ def make(problem, name: str, seed: int = 0, epochs: int = 3):
 
 def without_wall_time(history):
     return [{k: v for k, v in row.items() if k not in WALL_TIME_FIELDS} for row in history]
-
-
-def assert_same_state(a, b, path="state"):
-    """Deep equality of two state dicts (tensors, arrays, numbers, strings, lists, dicts)."""
-    if isinstance(a, dict):
-        assert isinstance(b, dict) and set(a) == set(b), path
-        for key in a:
-            assert_same_state(a[key], b[key], f"{path}[{key!r}]")
-    elif isinstance(a, list | tuple):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            assert_same_state(x, y, f"{path}[{i}]")
-    elif isinstance(a, torch.Tensor):
-        assert torch.equal(a, b), path
-    elif isinstance(a, np.ndarray):
-        assert np.array_equal(a, b), path
-    elif isinstance(a, float) and np.isnan(a):
-        assert np.isnan(b), path
-    else:
-        assert a == b, path
 
 
 # Learning sanity -------------------------------------------------------------------------

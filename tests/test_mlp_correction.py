@@ -258,9 +258,7 @@ def test_the_config_selects_the_mlp_and_its_widths():
 # In a learner and in the diagram ------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def problem():
-    return build_problem(load_config(overrides=["basis=mlp", "basis.hidden_sizes=[16, 16]"]))
+PROBLEM_OVERRIDES = ["basis=mlp", "basis.hidden_sizes=[16, 16]"]
 
 
 def test_theta_survives_a_learner_checkpoint(problem, tmp_path):

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from state_helpers import assert_same_state
 
 from fbl_drake.checks import ConfigError
 from fbl_drake.cli import main
@@ -43,27 +44,7 @@ def without_wall_time(history):
     return [{k: v for k, v in row.items() if k not in WALL_TIME_FIELDS} for row in history]
 
 
-def assert_same_state(a, b, path="state"):
-    """Deep equality of two state dicts (tensors, arrays, numbers, strings, lists, dicts)."""
-    if isinstance(a, dict):
-        assert isinstance(b, dict) and set(a) == set(b), path
-        for key in a:
-            assert_same_state(a[key], b[key], f"{path}[{key!r}]")
-    elif isinstance(a, list | tuple):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            assert_same_state(x, y, f"{path}[{i}]")
-    elif isinstance(a, torch.Tensor):
-        assert torch.equal(a, b), path
-    elif isinstance(a, float) and math.isnan(a):
-        assert math.isnan(b), path
-    else:
-        assert a == b, path
-
-
-@pytest.fixture(scope="module")
-def problem():
-    return build_problem(load_config(overrides=["basis=mlp", "basis.hidden_sizes=[16, 16]"]))
+PROBLEM_OVERRIDES = ["basis=mlp", "basis.hidden_sizes=[16, 16]"]
 
 
 def make(problem, seed=0, **settings):

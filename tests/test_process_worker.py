@@ -41,11 +41,8 @@ OPTIONS = {"state_bound": 10.0, "divergence_penalty": 1e-3}
 STARTUP_S = 240.0
 
 
-@pytest.fixture(scope="module")
-def problem():
-    # The paper's RBFs (pinned: the divergence cases below were chosen for them).
-    overrides = ["basis=rbf", "basis.num_functions=10", "seed=3"]
-    return build_problem(load_config(overrides=overrides))
+# The paper's RBFs, pinned: the divergence cases here were chosen for them.
+PROBLEM_OVERRIDES = ["basis=rbf", "basis.num_functions=10", "seed=3"]
 
 
 @pytest.fixture(scope="module")

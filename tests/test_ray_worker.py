@@ -16,7 +16,6 @@ ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 
 from fbl_drake.checks import ConfigError  # noqa: E402
 from fbl_drake.experiments.config import load_config  # noqa: E402
-from fbl_drake.experiments.train_job import build_problem  # noqa: E402
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker  # noqa: E402
 from fbl_drake.learning.ray_worker import RayRolloutWorker, _check_reachable  # noqa: E402
 from fbl_drake.learning.rollout_batch import RolloutBatch  # noqa: E402
@@ -40,11 +39,8 @@ def local_ray():
     ray.shutdown()
 
 
-@pytest.fixture(scope="module")
-def problem():
-    # The paper's RBFs (pinned: the divergence case below was chosen for them).
-    overrides = ["basis=rbf", "basis.num_functions=10", "seed=3"]
-    return build_problem(load_config(overrides=overrides))
+# The paper's RBFs, pinned: the divergence cases here were chosen for them.
+PROBLEM_OVERRIDES = ["basis=rbf", "basis.num_functions=10", "seed=3"]
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,6 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from fbl_drake.experiments.config import load_config
-from fbl_drake.experiments.train_job import build_problem
 from fbl_drake.learning.divergence_stop import DivergenceStop, LearningDiverged
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
@@ -22,9 +20,7 @@ PENALTY = 100.0
 STARTUP_TIMEOUT_S = 120.0
 
 
-@pytest.fixture(scope="module")
-def problem():
-    return build_problem(load_config(overrides=["basis=rbf", "basis.num_functions=10", "seed=3"]))
+PROBLEM_OVERRIDES = ["basis=rbf", "basis.num_functions=10", "seed=3"]
 
 
 @pytest.fixture(scope="module")
