@@ -30,14 +30,14 @@ class RobotLimits:
     """What the robot's own description says a status can hold.
 
     Attributes:
-        position: (lower, upper) joint limits (rad), or None.
-        velocity: joint velocity limits (rad/s, > 0), or None.
-        effort: joint effort limits (N m, > 0), or None.
+        joint_range: (lower, upper) joint position limits (rad), or None.
+        max_rate: joint velocity limits (rad/s, > 0), or None.
+        max_effort: joint effort limits (N m, > 0), or None.
     """
 
-    position: tuple[np.ndarray, np.ndarray] | None = None
-    velocity: np.ndarray | None = None
-    effort: np.ndarray | None = None
+    joint_range: tuple[np.ndarray, np.ndarray] | None = None
+    max_rate: np.ndarray | None = None
+    max_effort: np.ndarray | None = None
 
     @classmethod
     def of(cls, factory) -> RobotLimits:
@@ -87,7 +87,7 @@ class StatusGuard:
     ):
         self.adapter, self.limits, self._log = adapter, limits, log
         self._tolerance = config.position_tolerance
-        self._rate = None if limits.velocity is None else config.rate_factor * limits.velocity
+        self._rate = None if limits.max_rate is None else config.rate_factor * limits.max_rate
         self.clock = RobotClock(config.clock_window, config.max_clock_rate, config.clock_resync)
         self.refusals: Counter[str] = Counter({kind: 0 for kind in REFUSAL_KINDS})
         self.accepted = 0
@@ -151,8 +151,8 @@ class StatusGuard:
             raise MessageRefused("status state holds a non-finite value", "non-finite")
         n = len(x) // 2
         q, qd = x[:n], x[n:]
-        if limits.position is not None:
-            low, high = limits.position
+        if limits.joint_range is not None:
+            low, high = limits.joint_range
             over = (q < low - self._tolerance) | (q > high + self._tolerance)
             if over.any():
                 j = int(np.argmax(over))
@@ -171,14 +171,14 @@ class StatusGuard:
                     f"velocity limit, {self._rate[j]:g} rad/s",
                     "rate",
                 )
-        if status.torque is not None and limits.effort is not None:
+        if status.torque is not None and limits.max_effort is not None:
             torque = np.asarray(status.torque, float)
-            over = np.abs(torque) > limits.effort * (1 + 1e-9)
+            over = np.abs(torque) > limits.max_effort * (1 + 1e-9)
             if over.any():
                 j = int(np.argmax(over))
                 raise MessageRefused(
                     f"joint {j} measured torque {torque[j]:.6g} N m is beyond its effort "
-                    f"limit +-{limits.effort[j]:g}",
+                    f"limit +-{limits.max_effort[j]:g}",
                     "torque",
                 )
 
