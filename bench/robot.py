@@ -192,7 +192,7 @@ def url_for(index: int) -> str:
     return f"udpm://239.255.76.67:{23000 + (os.getpid() % 1000) * 7 + index}?ttl=0"
 
 
-def main() -> None:
+def parse_arguments() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", "--smoke", action="store_true", help="tiny budgets")
     parser.add_argument("--rate", type=float, default=5.0, help="the full budget's rate")
@@ -213,28 +213,23 @@ def main() -> None:
     )
     parser.add_argument("--fuzz-count", type=int, default=10_000, help="with --boundary")
     parser.add_argument("--output", type=Path, default=ROOT / "bench_output" / "robot")
-    args = parser.parse_args()
-    args.output.mkdir(parents=True, exist_ok=True)
-    reference = ReferenceLoop(emit=emit).start()
-    if args.boundary:
-        boundary(args)
-        args.realtime_only = True
-    dt = SYSTEMS["arm"].defaults().dt
+    return parser.parse_args()
+
+
+def realtime_phase(args, dt: float) -> None:
+    """Phase 1: one round at real time; the link's figures."""
     small = ["basis.degree=1", "learner.rounds=1"]
-    rt = 60 if args.quick else args.realtime_transitions
-    if not args.resume_full:
-        _, rows, summary, _ = train_on_robot(
-            args.output, "realtime", url_for(0), 1.0, [*small, f"learner.rollouts_per_round={rt}"]
-        )
-        link_figures(rows, dt)
-        print(f"stand-in: {summary}", file=sys.stderr, flush=True)
-    if args.realtime_only:
-        reference.finish()
-        return
-    rounds, rollouts = (1, 150) if args.quick else (PAPER_ROUNDS, PAPER_ROLLOUTS)
-    budget = [f"learner.rounds={rounds}", f"learner.rollouts_per_round={rollouts}"]
-    if args.quick:
-        budget.append("basis.degree=1")
+    count = 60 if args.quick else args.realtime_transitions
+    _, rows, summary, _ = train_on_robot(
+        args.output, "realtime", url_for(0), 1.0, [*small, f"learner.rollouts_per_round={count}"]
+    )
+    link_figures(rows, dt)
+    print(f"stand-in: {summary}", file=sys.stderr, flush=True)
+
+
+def full_phase(args, dt: float, budget: list[str]) -> float:
+    """Phase 2: the full budget at ``--rate``, then ``control`` of each law; the learned
+    law's tracking l2."""
     run, rows, summary, wall = train_on_robot(
         args.output, "full", url_for(1), args.rate, budget, resume=args.resume_full
     )
@@ -254,6 +249,11 @@ def main() -> None:
     emit("robot_over_nominal", robot_l2 / tracking["nominal"]["tracking_l2_nominal"])
     emit("control_latency_p99_ms", tracking["learned"].get("latency_p99_ms", float("nan")))
     emit("control_missed_commands", tracking["learned"].get("missed_commands", float("nan")))
+    return robot_l2
+
+
+def sim_phase(args, budget: list[str], robot_l2: float) -> None:
+    """Phase 3: the same settings trained and tracked in process."""
     sim = apply_overrides(
         SYSTEMS["arm"].defaults(LeastSquaresConfig),
         [*budget, "workers.backend=process", "workers.num_workers=2"],
@@ -270,6 +270,23 @@ def main() -> None:
         emit(f"sim_tracking_l2_{name}", figures[f"tracking_l2_{name}"])
     emit("sim_transitions", figures["transitions"])
     emit("robot_over_sim", robot_l2 / figures["tracking_l2_learned"])
+
+
+def main() -> None:
+    args = parse_arguments()
+    args.output.mkdir(parents=True, exist_ok=True)
+    reference = ReferenceLoop(emit=emit).start()
+    if args.boundary:
+        boundary(args)
+    dt = SYSTEMS["arm"].defaults().dt
+    if not args.resume_full:
+        realtime_phase(args, dt)
+    if not (args.realtime_only or args.boundary):
+        rounds, rollouts = (1, 150) if args.quick else (PAPER_ROUNDS, PAPER_ROLLOUTS)
+        budget = [f"learner.rounds={rounds}", f"learner.rollouts_per_round={rollouts}"]
+        if args.quick:
+            budget.append("basis.degree=1")
+        sim_phase(args, budget, full_phase(args, dt, budget))
     reference.finish()
 
 

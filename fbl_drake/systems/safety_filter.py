@@ -191,17 +191,8 @@ class SafetyFilter(LeafSystem):
         beta, alpha = (np.asarray(value, float) for value in self._law.CalcDecoupling(x))
         a = np.linalg.solve(alpha, u - beta)
         inertia = np.maximum(np.diag(alpha), 1e-12)
-        rate = self._damping / inertia
-        small = rate * dt < 1e-6
-        safe_rate = np.where(small, 1.0, rate)
-        phi1 = np.where(small, dt, -np.expm1(-safe_rate * dt) / safe_rate)
-        phi2 = np.where(small, 0.5 * dt * dt, (dt - phi1) / safe_rate)
-        if self._effort is None:
-            reach_up = reach_down = np.full(m, np.inf)
-        else:  # the largest sure acceleration each way: u = beta + alpha_jj a within effort
-            floor = 1e-3 * self._effort
-            reach_up = np.maximum(self._effort - beta, floor) / inertia
-            reach_down = np.maximum(self._effort + beta, floor) / inertia
+        phi1, phi2 = self._hold(inertia)
+        reach_up, reach_down = self._reach(beta, inertia)
         # Braking toward the upper limit decelerates (reach_down), toward the lower one
         # accelerates (reach_up): gravity helps one way and hinders the other.
         share = self._share
@@ -232,6 +223,27 @@ class SafetyFilter(LeafSystem):
             joint = int(np.argmax(unsafe_joints if unsafe_joints.any() else outside))
         return FilterVerdict(
             u_safe, intervened, bool(unsafe_joints.any()), joint, a, (low, high), predicted
+        )
+
+    def _hold(self, inertia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """phi_1, phi_2 of each joint over the hold: q'(dt) = q' + a phi_1 and q(dt) =
+        q + q' dt + a phi_2, the acceleration decaying with the joint's damping."""
+        dt = self._dt
+        rate = self._damping / inertia
+        small = rate * dt < 1e-6
+        safe_rate = np.where(small, 1.0, rate)
+        phi1 = np.where(small, dt, -np.expm1(-safe_rate * dt) / safe_rate)
+        return phi1, np.where(small, 0.5 * dt * dt, (dt - phi1) / safe_rate)
+
+    def _reach(self, beta: np.ndarray, inertia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The largest acceleration each joint surely has up and down: u = beta + alpha_jj
+        a within the effort limits (infinite without them)."""
+        if self._effort is None:
+            return np.full(self._m, np.inf), np.full(self._m, np.inf)
+        floor = 1e-3 * self._effort
+        return (
+            np.maximum(self._effort - beta, floor) / inertia,
+            np.maximum(self._effort + beta, floor) / inertia,
         )
 
     def _nearest(self, a, low, high, beta, alpha) -> np.ndarray | None:
