@@ -3,6 +3,8 @@
 - :mod:`~fbl_drake.analysis.persistency_of_excitation`: Gram reports (rank with its
   tolerance, conditioning, verdict, named dependencies, bootstrap sampling error) of
   G = E[psi psi^T] from distributions or logged data, and of W = E[Psi^T A_p^T A_p Psi].
+- :mod:`~fbl_drake.analysis.running_gram`: the Gram matrix of visited (x, v) kept as
+  transitions arrive, its report, leverage, and D- and E-optimal scores of candidates.
 - :mod:`~fbl_drake.analysis.continuous_problem`: samples of a model's A_p, b_p and the loss
   of P for any parameterization.
 - :mod:`~fbl_drake.analysis.problem_optimum`: theta* of P in closed form, scored on P and
@@ -58,18 +60,21 @@ from fbl_drake.analysis.problem_optimum import (
     discrete_loss,
     problem_optimum,
 )
+from fbl_drake.analysis.running_gram import GramFigures, RunningGram
 from fbl_drake.analysis.visited_transitions import VisitedTransitions
 
 __all__ = [
     "BootstrapSpread",
     "ConvexityProbe",
     "ExcitationReport",
+    "GramFigures",
     "LineProbe",
     "LossQuadratic",
     "NearDependency",
     "OptimumComparison",
     "PlantSamples",
     "ProblemOptimum",
+    "RunningGram",
     "SliceProbe",
     "VisitedTransitions",
     "basis_function_names",

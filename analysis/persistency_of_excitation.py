@@ -553,13 +553,33 @@ def _design_block_sums(
         upper = np.zeros((D, D), order="F")
         for chunk in _chunks(rows):
             psi = finite_design(parameterization, x[chunk], v[chunk], chunk.start)
-            # psi^T psi into the upper triangle (half the work of psi.T @ psi).
-            upper = scipy.linalg.blas.dsyrk(
-                1.0, psi.T, beta=1.0, c=upper, trans=0, overwrite_c=True
-            )
-        sums.append(np.triu(upper) + np.triu(upper, 1).T)
+            upper = add_outer_products(upper, psi)
+        sums.append(symmetric_from_upper(upper))
         counts.append(rows.stop - rows.start)
     return sums, counts
+
+
+def add_outer_products(upper: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``upper`` + rows^T rows in its upper triangle (BLAS dsyrk: half the work of
+    rows.T @ rows); the lower triangle is left as it was.
+
+    Parameters
+    ----------
+    upper : (D, D) array, Fortran order
+        The running sum (updated in place when its layout allows).
+    rows : (N, D) array
+
+    Returns
+    -------
+    (D, D) array
+        The sum; read it through :func:`symmetric_from_upper`.
+    """
+    return scipy.linalg.blas.dsyrk(1.0, rows.T, beta=1.0, c=upper, trans=0, overwrite_c=True)
+
+
+def symmetric_from_upper(upper: np.ndarray) -> np.ndarray:
+    """The symmetric matrix whose upper triangle is ``upper``'s."""
+    return np.triu(upper) + np.triu(upper, 1).T
 
 
 def _weighted_block_sums(
@@ -616,7 +636,7 @@ def _gram_report(
     short_names = namer(parameterization, settings.state_names)
     sums, counts = block_sums(settings.num_blocks if num_bootstrap else 1)
     gram = sum(sums) / num_samples
-    rtol, reason = _relative_tolerance(settings.rtol, len(gram))
+    rtol, reason = relative_tolerance(settings.rtol, len(gram))
     eigenvalues = np.linalg.eigvalsh(gram)
     rank, tolerance, condition, range_condition = rank_figures(eigenvalues, rtol)
     condition_limit = settings.condition_limit
@@ -649,8 +669,21 @@ def _gram_report(
     )
 
 
-def _relative_tolerance(rtol: float | None, dimension: int) -> tuple[float, str]:
-    """The rank's relative tolerance (default: the double-precision floor) and why."""
+def relative_tolerance(rtol: float | None, dimension: int) -> tuple[float, str]:
+    """The rank's relative tolerance (default: the double-precision floor) and why.
+
+    Parameters
+    ----------
+    rtol : float or None
+        A tolerance the caller gives, or None for dimension * machine epsilon.
+    dimension : int
+        The matrix's size.
+
+    Returns
+    -------
+    (float, str)
+        The relative tolerance and the sentence saying why.
+    """
     floor = dimension * np.finfo(float).eps
     if rtol is None:
         return floor, _TOLERANCE_REASON.format(rtol=floor)
