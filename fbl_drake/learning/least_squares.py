@@ -8,7 +8,16 @@ import numpy as np
 import torch
 
 from fbl_drake.learning.learner import Learner
+from fbl_drake.learning.recursive_least_squares import (
+    RecursiveLeastSquares,
+    ridge_fit,
+    ridge_grid,
+)
 from fbl_drake.learning.rollout_batch import RolloutBatch
+
+#: Transitions relabelled and added to the normal equations at once (bounds the memory of
+#: their design rows).
+RELABEL_CHUNK = 8192
 
 
 @dataclass
@@ -22,6 +31,13 @@ class LeastSquaresConfig:
             ``input_scale`` (input units when it has none).
         holdout_fraction: share of transitions held out to choose the ridge weight.
         ridge_min, ridge_max, ridge_count: the log-spaced grid of ridge weights tried.
+        incremental: keep the normal equations (sum psi psi^T, sum psi y^T) of the
+            relabelled transitions, each relabelled and added once as it arrives, instead
+            of relabelling and summing every transition again at each fit: a round then
+            costs its new transitions, the held-out rows' design and one solve, and the
+            memory is p^2 instead of every transition's design row. The same fit up to
+            round-off; a run's figures move in the last digits, since round-off in one
+            round's theta changes the next round's rollouts (False: the seeded figures).
     """
 
     rounds: int = 3
@@ -31,6 +47,7 @@ class LeastSquaresConfig:
     ridge_min: float = 1e-12
     ridge_max: float = 1e2
     ridge_count: int = 29
+    incremental: bool = False
 
     def validate(self) -> None:
         if self.rounds < 1:
@@ -61,6 +78,9 @@ class LeastSquares(Learner):
     u_hat_theta(x_k, a_k) = u_k by ridge regression over all transitions so far, the ridge
     weight chosen on held-out transitions.
 
+    With ``incremental`` each transition is relabelled once and added to the normal
+    equations (:class:`~fbl_drake.learning.recursive_least_squares.RecursiveLeastSquares`).
+
     Built as every :class:`Learner`, with a :class:`LeastSquaresConfig` (whose ``rounds``
     are the epochs) and a problem whose parameterization is linear in theta; the seed also
     draws the held-out split.
@@ -79,6 +99,15 @@ class LeastSquares(Learner):
         self.ridge = math.nan
         self.split_state: dict[str, Any] | None = None
         self._nominal = problem.make_controller("nominal")  # u_m for the relabelling
+        self._reset_normal_equations()
+
+    def _reset_normal_equations(self) -> None:
+        """No transition relabelled yet (after set-up and loading a checkpoint: the stored
+        transitions are relabelled and added at the next fit)."""
+        p = self.problem
+        self._a = np.zeros((0, p.parameterization.num_outputs))
+        self._target = np.zeros((0, p.num_inputs))
+        self.normal_equations = RecursiveLeastSquares(p.parameterization.num_design, p.num_inputs)
 
     @property
     def num_transitions(self) -> int:
@@ -123,39 +152,65 @@ class LeastSquares(Learner):
 
     def relabel(self) -> tuple[np.ndarray, np.ndarray]:
         """(design psi(x_k, a_k), target u_k - u_m(x_k, a_k)) of all stored transitions."""
+        a, target = self.relabel_transitions(self._x, self._x_next, self._u)
+        return self.problem.parameterization.design(self._x, a), target
+
+    def relabel_transitions(
+        self, x: np.ndarray, x_next: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(a_k, u_k - u_m(x_k, a_k)) of transitions (x_k, x_{k+1}, u_k), T rows each:
+        the virtual input each produced (Bbar a_k = xi_{k+1} - Abar xi_k, least squares)
+        and the correction that would have given u_k there."""
         p = self.problem
-        a = p.reference.achieved_input(p.xi(self._x), p.xi(self._x_next))
+        a = p.reference.achieved_input(p.xi(x), p.xi(x_next))
         nominal = self._nominal
-        u_m = np.array([nominal.CalcControl(x, ak) for x, ak in zip(self._x, a, strict=True)])
-        return p.parameterization.design(self._x, a), self._u - u_m
+        u_m = np.array([nominal.CalcControl(xk, ak) for xk, ak in zip(x, a, strict=True)])
+        return a, np.asarray(u, float) - u_m.reshape(len(x), -1)
+
+    def _add_new_transitions(self) -> None:
+        """Relabel the transitions stored since the last fit and add them to the normal
+        equations, in chunks of RELABEL_CHUNK."""
+        design = self.problem.parameterization.design
+        for start in range(len(self._a), self.num_transitions, RELABEL_CHUNK):
+            rows = slice(start, min(start + RELABEL_CHUNK, self.num_transitions))
+            a, target = self.relabel_transitions(self._x[rows], self._x_next[rows], self._u[rows])
+            self.normal_equations.add(design(self._x[rows], a), target)
+            self._a = np.concatenate([self._a, a])
+            self._target = np.concatenate([self._target, target])
 
     def fit(self) -> tuple[np.ndarray, float, float]:
-        """Ridge fit of theta; returns (theta, chosen ridge weight, held-out RMS residual)."""
-        psi, target = self.relabel()
+        """Ridge fit of theta; returns (theta, chosen ridge weight, held-out RMS residual).
+
+        A fresh random share ``holdout_fraction`` of every stored transition is held out
+        to choose the weight (relative to the mean diagonal of the training Gram matrix),
+        and theta is then fitted on every transition at that weight
+        (:func:`~fbl_drake.learning.recursive_least_squares.ridge_fit`). With
+        ``incremental`` the sums come from the normal equations updated as transitions
+        arrived (each relabelled once), the training sums as theirs minus the held-out
+        rows'; otherwise every transition is relabelled and summed again.
+        """
         cfg = self.config
-        T = len(psi)
+        if cfg.incremental:
+            self._add_new_transitions()
+        else:
+            psi, target = self.relabel()
+        T = self.num_transitions
         # The generator as the split found it: a refit of the same transitions
         # (``fbl_drake fit`` of this run's log) draws the same held-out set from it.
         self.split_state = self.rng.bit_generator.state
         order = self.rng.permutation(T)
         n_hold = max(1, int(round(cfg.holdout_fraction * T)))
         hold, train = order[:n_hold], order[n_hold:]
-        grid = np.geomspace(cfg.ridge_min, cfg.ridge_max, cfg.ridge_count)
-        # Ridge weights are relative to the mean diagonal of the Gram matrix; one symmetric
-        # eigendecomposition serves the whole grid.
-        gram, rhs = psi[train].T @ psi[train], psi[train].T @ target[train]
-        scale = np.trace(gram) / len(gram)
-        eigenvalues, V = np.linalg.eigh(gram)
-        Vt_rhs = V.T @ rhs
-        errors = []
-        for lam in grid:
-            w = V @ (Vt_rhs / (eigenvalues + lam * scale)[:, None])
-            errors.append(np.mean((psi[hold] @ w - target[hold]) ** 2))
-        best = int(np.argmin(errors))
-        lam = float(grid[best])
-        gram_all = psi.T @ psi
-        w = np.linalg.solve(gram_all + lam * scale * np.eye(len(gram_all)), psi.T @ target)
-        return w.T.ravel(), lam, float(np.sqrt(errors[best]))
+        grid = ridge_grid(cfg.ridge_min, cfg.ridge_max, cfg.ridge_count)
+        if cfg.incremental:
+            hold_design = self.problem.parameterization.design(self._x[hold], self._a[hold])
+            result = self.normal_equations.fit(hold_design, self._target[hold], grid)
+        else:
+            train_sums = psi[train].T @ psi[train], psi[train].T @ target[train]
+            result = ridge_fit(
+                psi.T @ psi, psi.T @ target, *train_sums, psi[hold], target[hold], grid
+            )
+        return result.theta, result.ridge, result.holdout_rms
 
     def _extra_state(self) -> dict[str, Any]:
         return {
@@ -172,3 +227,4 @@ class LeastSquares(Learner):
         self._u = extra["u"].numpy().copy()
         self.ridge = float(extra["ridge"])
         self.split_state = extra.get("split_rng") or None  # absent from older checkpoints
+        self._reset_normal_equations()

@@ -1,0 +1,298 @@
+"""Least squares updated as transitions arrive: incremental normal equations, the ridge
+chosen on held-out transitions, an acceptance rule, and trust from coverage.
+
+:class:`RecursiveLeastSquares` accumulates G = sum psi psi^T and R = sum psi y^T of the
+relabelled transitions (design rows psi(x_k, a_k), targets y_k = u_k - u_m(x_k, a_k)) and
+solves on demand with the ridge choice of :class:`~fbl_drake.learning.least_squares.LeastSquares`
+(:func:`choose_ridge`): given the held-out rows (which are among those added), the training
+sums are G - G_hold and R - R_hold, each ridge weight of the grid is relative to the mean
+diagonal of the training Gram matrix, one eigendecomposition serves the whole grid, the
+weight with the least mean squared held-out residual is kept and theta is refitted on
+every transition at that weight. A transition costs p^2 flops to add (p the design's
+size) and a solve p^3, whatever the number of transitions so far.
+
+:func:`accept_update` is the acceptance rule of an online learner: a candidate is taken
+only if its RMS residual on the held-out transitions, in input units, is below the law in
+use's on the same transitions. :class:`TrustedCorrection` blends a correction toward zero
+where its coverage is poor: Delta u_trusted = w(h) Delta u with h(x, v) the leverage of
+(x, v) under the Gram matrix of the fit's transitions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RidgeFit:
+    """One ridge fit of the normal equations.
+
+    Attributes:
+        theta: the fitted parameters, (m p,), stored input by input (as
+            ``LinearCorrection`` does).
+        ridge: the chosen ridge weight, relative to the mean diagonal of the training Gram
+            matrix.
+        holdout_rms: RMS residual on the held-out rows of the fit on the training rows at
+            that weight (input units): the candidate's honest loss.
+        holdout_errors: the mean squared held-out residual at every weight of the grid.
+        scale: the mean diagonal of the training Gram matrix (the ridge's unit).
+    """
+
+    theta: np.ndarray
+    ridge: float
+    holdout_rms: float
+    holdout_errors: np.ndarray
+    scale: float
+
+
+def ridge_grid(ridge_min: float, ridge_max: float, ridge_count: int) -> np.ndarray:
+    """The log-spaced grid of relative ridge weights (``LeastSquaresConfig``'s)."""
+    return np.geomspace(ridge_min, ridge_max, ridge_count)
+
+
+def choose_ridge(
+    train_gram: np.ndarray,
+    train_rhs: np.ndarray,
+    hold_design: np.ndarray,
+    hold_target: np.ndarray,
+    grid: np.ndarray,
+) -> tuple[float, float, np.ndarray]:
+    """The relative ridge weight whose fit on the training rows predicts the held-out
+    rows best (``LeastSquares``' choice).
+
+    Each weight of ``grid`` is relative to the mean diagonal of the training Gram matrix;
+    one symmetric eigendecomposition serves the whole grid.
+
+    Args:
+        train_gram: (p, p) sum of psi psi^T over the training rows.
+        train_rhs: (p, m) sum of psi y^T over them.
+        hold_design: (H, p) the held-out rows' psi (H >= 1).
+        hold_target: (H, m) their targets.
+        grid: relative ridge weights tried.
+
+    Returns:
+        (ridge, scale, errors): the chosen relative weight, the mean diagonal of
+        ``train_gram`` (the weight's unit) and the mean squared held-out residual at every
+        weight of the grid.
+    """
+    scale = np.trace(train_gram) / len(train_gram)
+    eigenvalues, V = np.linalg.eigh(train_gram)
+    Vt_rhs = V.T @ train_rhs
+    errors = []
+    for lam in grid:
+        w = V @ (Vt_rhs / (eigenvalues + lam * scale)[:, None])
+        errors.append(np.mean((hold_design @ w - hold_target) ** 2))
+    best = int(np.argmin(errors))
+    return float(grid[best]), float(scale), np.asarray(errors)
+
+
+def ridge_fit(
+    gram: np.ndarray,
+    rhs: np.ndarray,
+    train_gram: np.ndarray,
+    train_rhs: np.ndarray,
+    hold_design: np.ndarray,
+    hold_target: np.ndarray,
+    grid: np.ndarray,
+) -> RidgeFit:
+    """The ridge chosen on held-out rows (:func:`choose_ridge`), then theta solved from
+    ``gram + ridge * scale * I`` and ``rhs``, the sums over every row.
+
+    Args:
+        gram, rhs: (p, p) and (p, m) sums over every row, held-out ones included.
+        train_gram, train_rhs: the same sums over the training rows only.
+        hold_design, hold_target, grid: as :func:`choose_ridge`.
+
+    Returns:
+        The :class:`RidgeFit`.
+    """
+    ridge, scale, errors = choose_ridge(train_gram, train_rhs, hold_design, hold_target, grid)
+    w = np.linalg.solve(gram + ridge * scale * np.eye(len(gram)), rhs)
+    best = int(np.argmin(errors))
+    return RidgeFit(w.T.ravel(), ridge, float(np.sqrt(errors[best])), errors, scale)
+
+
+def holdout_rms(theta: np.ndarray, design: np.ndarray, target: np.ndarray) -> float:
+    """RMS residual of a law's correction on relabelled rows, in input units.
+
+    Args:
+        theta: (m p,) parameters, input by input (zeros: the nominal law).
+        design: (H, p) rows psi(x_k, a_k).
+        target: (H, m) targets u_k - u_m(x_k, a_k).
+
+    Returns:
+        sqrt(mean over rows and inputs of (psi theta_i - y_i)^2): what
+        :attr:`RidgeFit.holdout_rms` measures for a candidate.
+    """
+    weights = np.reshape(theta, (target.shape[1], design.shape[1]))
+    return float(np.sqrt(np.mean((design @ weights.T - target) ** 2)))
+
+
+def accept_update(candidate_rms: float, current_rms: float) -> bool:
+    """The acceptance rule: take a candidate only if it beats the law in use.
+
+    Both losses are the RMS residual of the relabelled fit on the same most recent
+    held-out transitions (:func:`holdout_rms`, input units; the candidate's is its
+    :attr:`RidgeFit.holdout_rms`, fitted without those rows). Ties and non-finite candidate
+    losses keep the law in use.
+
+    Args:
+        candidate_rms: the candidate's held-out RMS residual.
+        current_rms: the law in use's on the same rows.
+
+    Returns:
+        True to take the candidate.
+    """
+    if not math.isfinite(candidate_rms):
+        return False
+    return not math.isfinite(current_rms) or candidate_rms < current_rms
+
+
+class RecursiveLeastSquares:
+    """Normal equations of a linear-in-theta correction, updated as rows arrive.
+
+    Holds G = sum psi psi^T (p x p), R = sum psi y^T (p x m) and the number of rows, in
+    float64; :meth:`fit` solves them with :func:`ridge_fit`. Memory is p (p + m)
+    numbers, whatever the number of rows.
+
+    Args:
+        num_design: p, the size of psi (``LinearCorrection.num_design``).
+        num_inputs: m, the size of a target (plant inputs).
+    """
+
+    def __init__(self, num_design: int, num_inputs: int):
+        if num_design < 1 or num_inputs < 1:
+            raise ValueError(
+                f"need num_design >= 1 and num_inputs >= 1, got {num_design}, {num_inputs}"
+            )
+        self.num_design = int(num_design)
+        self.num_inputs = int(num_inputs)
+        self.gram = np.zeros((num_design, num_design))
+        self.rhs = np.zeros((num_design, num_inputs))
+        self.num_rows = 0
+
+    def add(self, design: np.ndarray, target: np.ndarray) -> None:
+        """Add rows: design (T, p) psi(x_k, a_k), target (T, m) u_k - u_m(x_k, a_k).
+
+        Raises:
+            ValueError: for the wrong shapes or non-finite values.
+        """
+        design = np.atleast_2d(np.asarray(design, float))
+        target = np.atleast_2d(np.asarray(target, float))
+        if design.shape[1] != self.num_design or target.shape != (len(design), self.num_inputs):
+            raise ValueError(
+                f"need design (T, {self.num_design}) and target (T, {self.num_inputs}), got "
+                f"{design.shape} and {target.shape}"
+            )
+        if not (np.all(np.isfinite(design)) and np.all(np.isfinite(target))):
+            raise ValueError("rows to add must be finite")
+        self.gram += design.T @ design
+        self.rhs += design.T @ target
+        self.num_rows += len(design)
+
+    def fit(self, hold_design: np.ndarray, hold_target: np.ndarray, grid: np.ndarray) -> RidgeFit:
+        """Choose the ridge on held-out rows (already added) and solve on every row.
+
+        Args:
+            hold_design: (H, p) the held-out rows' psi, H >= 1.
+            hold_target: (H, m) their targets.
+            grid: relative ridge weights (:func:`ridge_grid`).
+
+        Returns:
+            The :class:`RidgeFit`.
+
+        Raises:
+            ValueError: with fewer than two rows, or no held-out row.
+        """
+        if self.num_rows < 2 or len(hold_design) < 1:
+            raise ValueError(
+                f"a fit needs >= 2 rows and >= 1 held out, got {self.num_rows} and "
+                f"{len(hold_design)}"
+            )
+        train_gram = self.gram - hold_design.T @ hold_design
+        train_rhs = self.rhs - hold_design.T @ hold_target
+        return ridge_fit(self.gram, self.rhs, train_gram, train_rhs, hold_design, hold_target, grid)
+
+    def solve(self, ridge: float) -> np.ndarray:
+        """theta from every row at a relative ridge weight (unit: G's mean diagonal)."""
+        scale = float(np.trace(self.gram)) / self.num_design
+        weights = np.linalg.solve(self.gram + ridge * scale * np.eye(self.num_design), self.rhs)
+        return weights.T.ravel()
+
+
+class Coverage(Protocol):
+    """What :class:`TrustedCorrection` needs of a Gram matrix of visited (x, v): the
+    leverage of points and the number of rows behind it (``fbl_drake.analysis.RunningGram``
+    is one)."""
+
+    num_samples: int
+    num_design: int
+
+    def leverage(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """h(x, v) = psi^T (G + eps I)^-1 psi at each of N points, shape (N,)."""
+        ...
+
+
+def trust_weight(h: np.ndarray, h0: float, h1: float) -> np.ndarray:
+    """w(h): 1 for h <= h0, 0 for h >= h1, a cubic smoothstep in between (C^1).
+
+    Args:
+        h: leverages.
+        h0, h1: where the weight starts to fall and where it reaches 0 (0 <= h0 < h1).
+
+    Returns:
+        Weights in [0, 1], the shape of ``h``.
+    """
+    if not 0 <= h0 < h1:
+        raise ValueError(f"need 0 <= h0 < h1, got {h0}, {h1}")
+    s = np.clip((np.asarray(h, float) - h0) / (h1 - h0), 0.0, 1.0)
+    return 1.0 - s * s * (3.0 - 2.0 * s)
+
+
+class TrustedCorrection:
+    """A correction trusted where the fit's transitions cover (x, v), blended away
+    elsewhere: Delta u_trusted = w(h(x, v)) Delta u(x, v).
+
+    h is the leverage under the coverage's Gram matrix G of N rows, psi^T (G + eps I)^-1
+    psi: over the N rows themselves it averages (effective rank) / N <= p / N, and for a
+    new point it grows with the squared distance from the rows along the directions they
+    hardly excite, which is where a least-squares fit extrapolates. The weight is 1 up to
+    h0 = ``low`` p / N and 0 from h1 = ``high`` p / N (defaults 2 and 20: 2 p / N is the
+    usual high-leverage mark of regression diagnostics, and ten times it is far outside
+    the rows), a smoothstep between.
+
+    Args:
+        correction: Delta u(x, v) for arrays of N points, shape (N, m).
+        coverage: the Gram matrix of the fit's (x, v) (:class:`Coverage`).
+        low, high: h0 and h1 in multiples of p / N.
+    """
+
+    def __init__(
+        self,
+        correction: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        coverage: Coverage,
+        low: float = 2.0,
+        high: float = 20.0,
+    ):
+        if coverage.num_samples < 1:
+            raise ValueError("the coverage holds no rows: nothing is trusted yet")
+        average = coverage.num_design / coverage.num_samples
+        self.correction = correction
+        self.coverage = coverage
+        self.h0 = low * average
+        self.h1 = high * average
+        trust_weight(np.zeros(1), self.h0, self.h1)  # checks low < high
+
+    def weights(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """w(h(x, v)) at N points, shape (N,)."""
+        return trust_weight(self.coverage.leverage(x, v), self.h0, self.h1)
+
+    def __call__(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The blended correction w(h) Delta u at N points, shape (N, m)."""
+        x, v = np.atleast_2d(x), np.atleast_2d(v)
+        return self.weights(x, v)[:, None] * self.correction(x, v)

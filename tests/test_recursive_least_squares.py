@@ -1,0 +1,157 @@
+"""RecursiveLeastSquares against LeastSquares.refit on the same transitions (the double
+pendulum and the arm with a small basis), the acceptance rule, the trust weight and the
+trusted correction."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fbl_drake.analysis import RunningGram
+from fbl_drake.bases import AngleFeatures, LinearCorrection, PolynomialBasis
+from fbl_drake.experiments.config import load_config
+from fbl_drake.experiments.train_job import build_problem
+from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
+from fbl_drake.learning.recursive_least_squares import (
+    RecursiveLeastSquares,
+    TrustedCorrection,
+    accept_update,
+    holdout_rms,
+    ridge_grid,
+    trust_weight,
+)
+
+SYSTEMS = {
+    "double-pendulum": ["basis=rbf", "basis.num_functions=20"],
+    "arm": ["system=arm", "learner=least-squares", "basis.degree=1", "basis.num_state_samples=200"],
+}
+
+
+@pytest.fixture(scope="module", params=sorted(SYSTEMS))
+def fitted(request):
+    """A LeastSquares learner after two small rounds, on each system."""
+    problem = build_problem(load_config(overrides=SYSTEMS[request.param]))
+    rollouts = 40 if request.param == "arm" else 30
+    learner = LeastSquares(problem, LeastSquaresConfig(rounds=2, rollouts_per_round=rollouts))
+    learner.learn()
+    return learner
+
+
+def test_normal_equations_fed_in_batches_give_refits_theta(fitted):
+    stored = fitted.stored_transitions()
+    T = fitted.num_transitions
+    p = fitted.problem.parameterization
+    rls = RecursiveLeastSquares(p.num_design, fitted.problem.num_inputs)
+    a_all, target_all = [], []
+    for rows in np.array_split(np.arange(T), 5):  # transitions arriving in five batches
+        a, target = fitted.relabel_transitions(*(stored[k][rows] for k in ("x", "x_next", "u")))
+        rls.add(p.design(stored["x"][rows], a), target)
+        a_all.append(a)
+        target_all.append(target)
+    a, target = np.concatenate(a_all), np.concatenate(target_all)
+    # The last refit's held-out split, drawn again from the generator as it found it.
+    rng = np.random.default_rng()
+    rng.bit_generator.state = fitted.split_state
+    cfg = fitted.config
+    hold = rng.permutation(T)[: max(1, round(cfg.holdout_fraction * T))]
+    grid = ridge_grid(cfg.ridge_min, cfg.ridge_max, cfg.ridge_count)
+    result = rls.fit(p.design(stored["x"][hold], a[hold]), target[hold], grid)
+    assert rls.num_rows == T
+    assert result.ridge == fitted.ridge
+    scale = np.linalg.norm(fitted.theta)
+    assert np.linalg.norm(result.theta - fitted.theta) <= 1e-9 * scale
+    psi = p.design(stored["x"], a)
+    weights = fitted.theta.reshape(fitted.problem.num_inputs, -1)
+    assert holdout_rms(result.theta, psi, target) == pytest.approx(
+        np.sqrt(np.mean((psi @ weights.T - target) ** 2)), rel=1e-9
+    )
+    # solve: every row at a weight relative to the whole G's mean diagonal.
+    unit = np.trace(psi.T @ psi) / p.num_design
+    direct = np.linalg.solve(
+        psi.T @ psi + fitted.ridge * unit * np.eye(p.num_design), psi.T @ target
+    )
+    solved = rls.solve(fitted.ridge)
+    assert np.linalg.norm(solved - direct.T.ravel()) <= 1e-9 * np.linalg.norm(solved)
+
+
+def test_incremental_least_squares_fits_the_same_theta_to_round_off(fitted):
+    # One round: the same rollouts whatever the fit (theta starts at zero), and the same
+    # split (the same generator), so only the sums' round-off differs.
+    problem = fitted.problem
+    rollouts = fitted.config.rollouts_per_round
+
+    def one_round(incremental: bool) -> LeastSquares:
+        config = LeastSquaresConfig(rounds=1, rollouts_per_round=rollouts, incremental=incremental)
+        learner = LeastSquares(problem, config, seed=3)
+        learner.learn()
+        return learner
+
+    direct, incremental = one_round(False), one_round(True)
+    assert incremental.ridge == direct.ridge
+    scale = np.linalg.norm(direct.theta)
+    assert np.linalg.norm(incremental.theta - direct.theta) <= 1e-9 * scale
+    assert incremental.normal_equations.num_rows == direct.num_transitions
+    assert direct.normal_equations.num_rows == 0  # the default path sums afresh each fit
+    psi, target = incremental.relabel()
+    np.testing.assert_allclose(
+        incremental.normal_equations.gram, psi.T @ psi, rtol=1e-12, atol=1e-9
+    )
+
+
+def test_a_checkpointed_incremental_learner_rebuilds_its_normal_equations(fitted):
+    problem = fitted.problem
+    config = LeastSquaresConfig(rounds=1, rollouts_per_round=20, incremental=True)
+    learner = LeastSquares(problem, config, seed=4)
+    learner.learn()
+    state = learner.state_dict()
+    again = LeastSquares(problem, config, seed=4)
+    again.load_state_dict(state)
+    assert again.normal_equations.num_rows == 0
+    again._add_new_transitions()
+    np.testing.assert_array_equal(again.normal_equations.gram, learner.normal_equations.gram)
+
+
+def test_holdout_rms_and_the_acceptance_rule():
+    design = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    target = np.array([[1.0], [2.0], [3.0]])
+    # theta = (1, 2) fits exactly; zeros (the nominal law) leave the targets themselves.
+    assert holdout_rms(np.array([1.0, 2.0]), design, target) == 0.0
+    assert holdout_rms(np.zeros(2), design, target) == pytest.approx(math.sqrt(14 / 3))
+    assert accept_update(0.1, 0.2)
+    assert not accept_update(0.2, 0.2)  # a tie keeps the law in use
+    assert not accept_update(0.3, 0.2)
+    assert not accept_update(math.nan, 0.2)
+    assert accept_update(0.3, math.inf)
+
+
+def test_trust_weight_is_one_then_a_smoothstep_then_zero():
+    h = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 10.0])
+    np.testing.assert_allclose(trust_weight(h, 1.0, 3.0), [1.0, 1.0, 0.5, 0.0, 0.0, 0.0])
+    # C^1: the slope vanishes at both ends.
+    d = 1e-6
+    for edge in (1.0, 3.0):
+        slope = (trust_weight(edge + d, 1.0, 3.0) - trust_weight(edge - d, 1.0, 3.0)) / (2 * d)
+        assert abs(slope) < 1e-5
+    with pytest.raises(ValueError, match="h0 < h1"):
+        trust_weight(h, 2.0, 1.0)
+
+
+def test_trusted_correction_keeps_the_covered_points_and_drops_the_far_ones():
+    correction = LinearCorrection(AngleFeatures(1), PolynomialBasis(1, 1), num_inputs=1)
+    rng = np.random.default_rng(0)
+    x, v = rng.uniform(-1, 1, (400, 1)), rng.uniform(-1, 1, (400, 1))
+    coverage = RunningGram(correction)
+    coverage.add(x, v)
+    theta = np.array([1.0, 2.0, 3.0, 4.0])
+    trusted = TrustedCorrection(lambda x, v: correction.correction(theta, x, v), coverage)
+    assert trusted.h0 == pytest.approx(2 * 4 / 400) and trusted.h1 == pytest.approx(20 * 4 / 400)
+    # Points in the middle of the data keep the whole correction; its corners, whose
+    # leverage is up to (1 + 3 + 3 + 9) / N = 4 p / N, start to be blended.
+    middle = (np.abs(x[:, 0]) < 0.5) & (np.abs(v[:, 0]) < 0.5)
+    np.testing.assert_array_equal(trusted.weights(x[middle], v[middle]), 1.0)
+    inside = trusted(x[middle], v[middle])
+    np.testing.assert_array_equal(inside, correction.correction(theta, x[middle], v[middle]))
+    corner = trusted.weights(np.array([[1.0]]), np.array([[1.0]]))[0]
+    assert 0 < corner < 1
+    far = trusted(np.array([[30.0]]), np.array([[0.5]]))
+    assert far.shape == (1, 1) and far[0, 0] == 0.0
