@@ -144,14 +144,15 @@ def test_trusted_correction_keeps_the_covered_points_and_drops_the_far_ones():
     coverage.add(x, v)
     theta = np.array([1.0, 2.0, 3.0, 4.0])
     trusted = TrustedCorrection(lambda x, v: correction.correction(theta, x, v), coverage)
-    assert trusted.h0 == pytest.approx(2 * 4 / 400) and trusted.h1 == pytest.approx(20 * 4 / 400)
-    # Points in the middle of the data keep the whole correction; its corners, whose
-    # leverage is up to (1 + 3 + 3 + 9) / N = 4 p / N, start to be blended.
-    middle = (np.abs(x[:, 0]) < 0.5) & (np.abs(v[:, 0]) < 0.5)
-    np.testing.assert_array_equal(trusted.weights(x[middle], v[middle]), 1.0)
-    inside = trusted(x[middle], v[middle])
-    np.testing.assert_array_equal(inside, correction.correction(theta, x[middle], v[middle]))
-    corner = trusted.weights(np.array([[1.0]]), np.array([[1.0]]))[0]
+    assert trusted.h0 == pytest.approx(10 * 4 / 400)
+    assert trusted.h1 == pytest.approx(100 * 4 / 400)
+    # The rows themselves (leverage up to about (1 + 3 + 3 + 9) / N = 4 p / N at the
+    # corners) keep the whole correction.
+    np.testing.assert_array_equal(trusted.weights(x, v), 1.0)
+    np.testing.assert_array_equal(trusted(x, v), correction.correction(theta, x, v))
+    # Between h0 and h1 the weight falls; beyond, nothing is left.
+    tight = TrustedCorrection(trusted.correction, coverage, low=1.0, high=8.0)
+    corner = tight.weights(np.array([[1.0]]), np.array([[1.0]]))[0]
     assert 0 < corner < 1
     far = trusted(np.array([[30.0]]), np.array([[0.5]]))
     assert far.shape == (1, 1) and far[0, 0] == 0.0

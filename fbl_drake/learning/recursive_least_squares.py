@@ -262,9 +262,13 @@ class TrustedCorrection:
     psi: over the N rows themselves it averages (effective rank) / N <= p / N, and for a
     new point it grows with the squared distance from the rows along the directions they
     hardly excite, which is where a least-squares fit extrapolates. The weight is 1 up to
-    h0 = ``low`` p / N and 0 from h1 = ``high`` p / N (defaults 2 and 20: 2 p / N is the
-    usual high-leverage mark of regression diagnostics, and ten times it is far outside
-    the rows), a smoothstep between.
+    h0 = ``low`` p / N and 0 from h1 = ``high`` p / N, a smoothstep between. The defaults,
+    10 and 100, are measured on the arm (``bench/online.py``: p = 1,968, N = 2,000 along a
+    narrow distribution): a fit with N close to p nearly interpolates its rows, so fresh
+    transitions of the same narrow distribution already have leverage around 16 p / N
+    (the rows' own median is 0.6 p / N), while points of X x V sit near 3e4 p / N. The
+    usual high-leverage mark of regression diagnostics, 2 p / N, would blend away most of
+    the correction where the data are (it is meant for N much larger than p).
 
     Args:
         correction: Delta u(x, v) for arrays of N points, shape (N, m).
@@ -276,8 +280,8 @@ class TrustedCorrection:
         self,
         correction: Callable[[np.ndarray, np.ndarray], np.ndarray],
         coverage: Coverage,
-        low: float = 2.0,
-        high: float = 20.0,
+        low: float = 10.0,
+        high: float = 100.0,
     ):
         if coverage.num_samples < 1:
             raise ValueError("the coverage holds no rows: nothing is trusted yet")
