@@ -220,6 +220,17 @@ def test_quadrotor_bench_runs_in_quick_mode(tmp_path):
             ["bench/basis_study.py"], {"default_basis", "poly2_optimum_normalised_loss"}, marks=SLOW
         ),
         (["-m", "fbl_drake.analysis.theorem_one"], {"exact_basis_max_input_error"}),
+        (
+            ["bench/online.py"],
+            {
+                "eigvalsh_s",
+                "d_gain_ms",
+                "e_score_ms",
+                "heldout_normalised_learned",
+                "heldout_normalised_blend_10_100",
+                "narrow_heldout_normalised_blend_10_100",
+            },
+        ),
     ],
 )
 def test_analysis_scripts_run_in_quick_mode(command, names, tmp_path):

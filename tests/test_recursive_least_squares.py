@@ -124,6 +124,26 @@ def test_holdout_rms_and_the_acceptance_rule():
     assert accept_update(0.3, math.inf)
 
 
+def test_propose_takes_a_better_fit_and_keeps_an_exact_law():
+    rng = np.random.default_rng(7)
+    true = rng.standard_normal(2 * 6)
+    design = rng.standard_normal((300, 6))
+    target = design @ true.reshape(2, 6).T  # noise-free: the true law's residual is 0
+    rls = RecursiveLeastSquares(6, 2)
+    for rows in np.array_split(np.arange(300), 3):
+        rls.add(design[rows], target[rows])
+    recent = slice(240, 300)  # the most recent transitions held out
+    grid = ridge_grid(1e-12, 1e2, 29)
+    fit, current, accept = rls.propose(design[recent], target[recent], grid, np.zeros(12))
+    assert accept and current == pytest.approx(
+        holdout_rms(np.zeros(12), design[recent], target[recent])
+    )
+    assert fit.holdout_rms < 1e-4 * current
+    np.testing.assert_allclose(fit.theta, true, atol=1e-8)
+    _, current, accept = rls.propose(design[recent], target[recent], grid, true)
+    assert not accept and current < 1e-12
+
+
 def test_trust_weight_is_one_then_a_smoothstep_then_zero():
     h = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 10.0])
     np.testing.assert_allclose(trust_weight(h, 1.0, 3.0), [1.0, 1.0, 0.5, 0.0, 0.0, 0.0])

@@ -218,6 +218,31 @@ class RecursiveLeastSquares:
         train_rhs = self.rhs - hold_design.T @ hold_target
         return ridge_fit(self.gram, self.rhs, train_gram, train_rhs, hold_design, hold_target, grid)
 
+    def propose(
+        self,
+        hold_design: np.ndarray,
+        hold_target: np.ndarray,
+        grid: np.ndarray,
+        theta_in_use: np.ndarray,
+    ) -> tuple[RidgeFit, float, bool]:
+        """A candidate fit and whether to take it (:func:`accept_update`).
+
+        The held-out rows are the most recent transitions (already added); the candidate
+        is scored by its fit without them (:attr:`RidgeFit.holdout_rms`), the law in use
+        by its own residual on them (:func:`holdout_rms`). Taking it means using
+        ``fit.theta``, the fit on every row at the chosen weight.
+
+        Args:
+            hold_design, hold_target, grid: as :meth:`fit`.
+            theta_in_use: the parameters of the law in use (zeros: the nominal law).
+
+        Returns:
+            (the candidate fit, the law in use's held-out RMS, accept).
+        """
+        fit = self.fit(hold_design, hold_target, grid)
+        current = holdout_rms(theta_in_use, hold_design, hold_target)
+        return fit, current, accept_update(fit.holdout_rms, current)
+
     def solve(self, ridge: float) -> np.ndarray:
         """theta from every row at a relative ridge weight (unit: G's mean diagonal)."""
         scale = float(np.trace(self.gram)) / self.num_design
