@@ -4,9 +4,10 @@ trust from coverage, on the arm in process. Prints one ``name: value`` per line.
     python bench/online.py           # 2,000 transitions, p = 1,968 (about a minute or two)
     python bench/online.py --quick   # a tiny budget (degree-1 basis), to check the script runs
 
-Costs (one BLAS thread): ``eigvalsh_s`` of G (a report), ``cholesky_s`` of G + eps I,
-``d_gain_ms`` and ``e_score_ms`` per candidate of ``--k`` rows once psi is known (the
-E-score's eigenvectors are ``e_subspace_s``, once per change of G), ``leverage_us`` per
+Costs (one BLAS thread): ``eigvalsh_s`` of G (a report), ``cholesky_s`` the first D-gain
+after a change of G (the factor of G + eps I and one candidate), ``d_gain_ms`` and
+``e_score_ms`` per candidate of ``--k`` rows once psi is known, ``e_subspace_s`` the first
+E-score after a change of G (its 80 eigenvectors and one candidate), ``leverage_us`` per
 point (its design included), ``add_ms_per_transition`` (psi and the rank-k update of G).
 
 Trust: least squares (one round of ``--transitions`` one-step rollouts, the library's
@@ -65,14 +66,17 @@ def cost_figures(running: RunningGram, problem, rng, k: int) -> None:
     p = problem.parameterization
     emit("dimension", running.num_design)
     emit("eigvalsh_s", best_of(lambda: np.linalg.eigvalsh(running.gram)))
-    emit("cholesky_s", best_of(running._cholesky))
     x = problem.state_box.sample(rng, k)
     v = problem.virtual_input_radius * rng.uniform(-1, 1, (k, p.num_outputs)) / 3
     design = p.design(x, v)
-    running.d_gain(design)  # the factor, once
+    gram, n = running.gram, running.num_samples
+
+    def first(score: str) -> None:  # a fresh copy's first score: its factor or vectors
+        getattr(RunningGram.from_gram(p, gram, n), score)(design)
+
+    emit("cholesky_s", best_of(lambda: first("d_gain")))
     emit("d_gain_ms", 1e3 * best_of(lambda: running.d_gain(design), 10))
-    emit("e_subspace_s", best_of(running._weakest_directions, 1))
-    running.e_score(design)
+    emit("e_subspace_s", best_of(lambda: first("e_score"), 1))
     emit("e_score_ms", 1e3 * best_of(lambda: running.e_score(design), 10))
     xs = problem.state_box.sample(rng, 1000)
     vs = rng.uniform(-1, 1, (1000, p.num_outputs))
@@ -109,8 +113,9 @@ def trust_figures(config, args) -> None:
     figures = coverage.report()
     emit("narrow_gram_rank", figures.rank)
     emit("narrow_gram_condition_range", figures.range_condition_number)
-    stored = learner.stored_transitions()
-    own = coverage.leverage(stored["x"][:500], learner._a[:500])
+    stored = {name: rows[:500] for name, rows in learner.stored_transitions().items()}
+    a, _ = learner.relabel_transitions(stored["x"], stored["x_next"], stored["u"])
+    own = coverage.leverage(stored["x"], a)
     emit("average_leverage_p_over_n", coverage.num_design / coverage.num_samples)
     emit("training_leverage_median", float(np.median(own)))
     nominal_worker, worker = problem.make_worker("nominal"), problem.make_worker("learned")

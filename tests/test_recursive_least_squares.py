@@ -106,8 +106,9 @@ def test_a_checkpointed_incremental_learner_rebuilds_its_normal_equations(fitted
     state = learner.state_dict()
     again = LeastSquares(problem, config, seed=4)
     again.load_state_dict(state)
-    assert again.normal_equations.num_rows == 0
-    again._add_new_transitions()
+    assert again.normal_equations.num_rows == 0  # rebuilt from the stored transitions
+    again.refit()
+    assert again.normal_equations.num_rows == learner.num_transitions
     np.testing.assert_array_equal(again.normal_equations.gram, learner.normal_equations.gram)
 
 
