@@ -247,8 +247,9 @@ class RunningGram:
 
         Parameters
         ----------
-        candidates : sequence of (x, v)
-            Each a batch of k_j points, x (k_j, n), v (k_j, q).
+        candidates : sequence of tuple
+            Each a pair of arrays ``(x, v)``: a batch of k_j points, x of shape (k_j, n)
+            and v of shape (k_j, q).
         criterion : {"d", "e"}
 
         Returns
