@@ -178,6 +178,11 @@ def test_malformed_statuses_are_refused_named_and_counted(tmp_path):
     assert metrics["refused_messages"] == 3 and metrics["transitions"] == 200
     assert metrics["refused_size"] == metrics["refused_non_finite"] == 1
     assert metrics["refused_stale"] == 1
+    # The visited Gram matrix, live: 200 transitions cannot span 1,968 functions.
+    assert 0 < metrics["visited_rank"] <= 200
+    assert metrics["visited_rank"] + metrics["visited_rank_deficit"] == 1968
+    assert metrics["visited_lambda_min"] > 0 and metrics["visited_condition"] >= 1
+    assert (run / "figures" / "coverage.png").read_bytes().startswith(b"\x89PNG")
 
 
 @pytest.mark.parametrize(

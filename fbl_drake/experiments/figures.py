@@ -260,3 +260,33 @@ def plot_intervention(
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_coverage(
+    history: Sequence[Mapping[str, float]], path: str | Path, title: str = ""
+) -> Path:
+    """The visited Gram matrix against the transitions learned from: its rank (of the
+    basis size) and lambda_min on its range, beside the normalised batch loss, one point
+    per epoch (rows with ``visited_rank``)."""
+    path = Path(path)
+    rows = [h for h in history if "visited_rank" in h]
+    transitions = np.cumsum([h["transitions"] for h in history])
+    done = [t for t, h in zip(transitions, history, strict=True) if "visited_rank" in h]
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+    size = rows[0]["visited_rank"] + rows[0]["visited_rank_deficit"] if rows else 0
+    top.plot(done, [h["visited_rank"] for h in rows], "o-", label="rank of G")
+    top.axhline(size, color="0.4", ls=":", label=f"basis size {size}")
+    top.set_ylabel("rank")
+    right = top.twinx()
+    right.semilogy(done, [h["visited_lambda_min"] for h in rows], "s--", color="C1",
+                   label="lambda_min on G's range")  # fmt: skip
+    right.set_ylabel("lambda_min", color="C1")
+    top.legend(loc="lower right", fontsize=8)
+    bottom.semilogy(transitions, [h["normalised_batch_loss"] for h in history], "o-", color="C2")
+    bottom.set_ylabel("batch loss (normalised)")
+    bottom.set_xlabel("transitions learned from")
+    top.set_title(title or "coverage of the basis by the visited (x, v)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

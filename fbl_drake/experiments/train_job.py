@@ -34,12 +34,14 @@ from fbl_drake.experiments.evaluation import (
     tracking_figures,
 )
 from fbl_drake.experiments.figures import (
+    plot_coverage,
     plot_learning_curve,
     plot_tracking,
     plot_tracking_3d,
     plot_tracking_error,
 )
 from fbl_drake.experiments.json_files import dumps_strict
+from fbl_drake.experiments.visited_coverage import VisitedCoverage
 from fbl_drake.learning.learner import Callback, Learner
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker
 from fbl_drake.learning.problem import LinearizationProblem, make_correction
@@ -297,6 +299,14 @@ class _EpochRecorder:
         if run.resume and self._visited_path.exists():
             self._visited = VisitedTransitions.load(self._visited_path)
             self._visited.truncate(min(learner.epoch, self._visited.num_epochs))
+        # On a robot, the visited Gram matrix live (its eigenvalues cost about 0.4 s per
+        # epoch for the arm's 1,968 functions; in process `analyse gram RUN` reports it).
+        self._coverage = None
+        parameterization = run.problem.parameterization
+        if run.config.workers.backend == ROBOT_BACKEND and isinstance(
+            parameterization, LinearCorrection
+        ):
+            self._coverage = VisitedCoverage(parameterization, self._visited)
 
     def __call__(self, learner: Learner, metrics: dict[str, float]) -> bool | None:
         epochs, every = self._epochs, self._run.config.evaluation.every
@@ -304,6 +314,8 @@ class _EpochRecorder:
         metrics["normalised_batch_loss"] = metrics["batch_loss"] / _reference_loss(
             self._nominal_loss, learner
         )
+        if self._coverage is not None:
+            metrics.update(self._coverage.add(learner.last_batch))
         due = learner.epoch % every == 0 or learner.epoch in (1, epochs) or epochs <= every
         if self._evaluator is not None and due:
             heldout = self._evaluator.mean_loss("learned", learner.theta)
@@ -318,7 +330,13 @@ class _EpochRecorder:
         if learner.epoch % VISITED_SAVE_EVERY == 0 or learner.epoch == epochs or stop:
             self._visited.save(self._visited_path)  # ~50 ms for 100,000 rows: not every epoch
         self._bar.update(1)
-        self._bar.set_postfix(loss=f"{metrics['normalised_batch_loss']:.3g}")
+        postfix = {"loss": f"{metrics['normalised_batch_loss']:.3g}"}
+        if "visited_rank" in metrics:
+            postfix["rank"] = (
+                f"{metrics['visited_rank']}/{metrics['visited_rank'] + metrics['visited_rank_deficit']}"
+            )
+            postfix["lambda_min"] = f"{metrics['visited_lambda_min']:.2g}"
+        self._bar.set_postfix(postfix)
         return False if stop else None
 
     def _record(self, learner: Learner) -> None:
@@ -358,6 +376,12 @@ def _train_on_robot(run: _Run, learner: Learner, progress: bool, start: float) -
         title=f"{run.config.system} on the robot, {run.config.learner_name}",
         reference="epoch 1, the initial correction",
     )
+    if any("visited_rank" in h for h in history):
+        plot_coverage(
+            history,
+            run.folder / "figures" / "coverage.png",
+            title=f"{run.config.system} on the robot: the visited Gram matrix",
+        )
     summary = result.summary()
     (run.folder / EVALUATION_FILE).write_text(dumps_strict(summary, indent=2), encoding="utf-8")
     return result
