@@ -327,3 +327,46 @@ class RunningGram:
             range_condition_number=range_condition,
             seconds=seconds,
         )
+
+
+class LeverageSketch:
+    """The leverage h = psi^T G_eps^-1 psi of a :class:`RunningGram`, estimated at a
+    fraction of its cost: h = ||L^-1 psi||^2 (L L^T = G_eps) is estimated by
+    ||S L^-1 psi||^2 / k with S a k x p matrix of standard normal entries (a
+    Johnson-Lindenstrauss sketch), so each point costs k p multiply-adds instead of the
+    p^2 / 2 of a triangular solve: for the arm's p = 1,968 and k = 128, about 40 us
+    against 0.75 ms, which is what a robot's command can afford. The estimate is unbiased
+    with a relative standard deviation of sqrt(2 / k) (0.125 at k = 128): enough for a
+    trust weight that falls over a factor of 10 in h.
+
+    Attributes ``num_samples`` and ``num_design`` are the Gram matrix's, so the sketch
+    stands in for it wherever only leverages are asked (``TrustedCorrection``).
+
+    Parameters
+    ----------
+    gram : RunningGram
+        The Gram matrix, as it is now (later rows do not reach the sketch).
+    size : int
+        k, the sketch's rows (>= 1).
+    rng : numpy.random.Generator
+        Draws S.
+    """
+
+    def __init__(self, gram: RunningGram, size: int = 128, rng: np.random.Generator | None = None):
+        if size < 1:
+            raise ValueError(f"size must be >= 1, got {size}")
+        rng = np.random.default_rng(0) if rng is None else rng
+        self.parameterization = gram.parameterization
+        self.num_samples, self.num_design = gram.num_samples, gram.num_design
+        factor = gram._cached("cholesky", gram._cholesky)
+        sketch = rng.standard_normal((size, gram.num_design))
+        # M = S L^-1, from L^T M^T = S^T.
+        self._matrix = scipy.linalg.solve_triangular(
+            factor, sketch.T, lower=True, trans="T", check_finite=False
+        ).T / np.sqrt(size)
+
+    def leverage(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The estimated h(x_i, v_i) at N points, shape (N,)."""
+        x, v = paired_samples(x, v)
+        z = finite_design(self.parameterization, x, v, 0) @ self._matrix.T
+        return np.einsum("ij,ij->i", z, z)

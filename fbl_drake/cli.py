@@ -310,6 +310,7 @@ def _control(args: argparse.Namespace) -> int:
         CONTROL_DIR,
         ControlStopped,
         run_control,
+        run_trust,
         write_control,
         write_stopped,
     )
@@ -342,8 +343,19 @@ def _control(args: argparse.Namespace) -> int:
     link = RobotLink(IiwaTorqueAdapter(factory.num_inputs), config.robot, lcm_log, limits=limits)
     settings = {"run": str(args.run), "controller": args.controller, "duration": duration,
                 "settle": settle, "lcm_url": config.robot.lcm_url}  # fmt: skip
+    trust = None
+    if config.robot.trust_coverage and law.correction is not None:
+        correction = law.correction
+        theta = correction.GetTheta(correction.CreateDefaultContext())
+        trust = run_trust(args.run, problem, theta)
+        if trust is None:
+            print("note: no visited.npz in the run folder, or a correction not linear in "
+                  "theta: the correction is used untrusted (robot.trust_coverage)",
+                  file=sys.stderr)  # fmt: skip
     try:
-        record = run_control(config, problem, law, link, args.controller, duration, settle)
+        record = run_control(
+            config, problem, law, link, args.controller, duration, settle, trust=trust
+        )
     except RobotLost as error:
         print(f"robot: {error}; nothing was scored", file=sys.stderr)
         return 4

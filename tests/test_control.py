@@ -231,3 +231,31 @@ def test_control_refuses_to_score_a_run_that_did_not_settle(arm_run, tmp_path):
 
 if __name__ == "__main__":
     fake_robot(sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), float(sys.argv[4]))
+
+
+def test_the_correction_is_trusted_where_the_run_visited_and_blended_away_elsewhere(tmp_path):
+    """``run_trust`` from a run's visited.npz: weight 1 at what it visited, 0 far away
+    (points of X x V a narrow run never saw), in a few tens of microseconds a command."""
+    from fbl_drake.analysis.visited_transitions import VisitedTransitions
+    from fbl_drake.experiments.config import load_config
+    from fbl_drake.experiments.control_job import run_trust
+    from fbl_drake.experiments.train_job import VISITED_FILE, build_problem
+    from fbl_drake.learning.rollout_batch import RolloutBatch
+
+    problem = build_problem(load_config(None, ["system=arm", "learner=least-squares"]))
+    rng = np.random.default_rng(0)
+    centre = np.r_[problem.factory.reference_centre, np.zeros(7)]
+    batch = RolloutBatch.empty(4000, 1, 14, 7)
+    batch.x[:, 0] = centre + rng.uniform(-0.05, 0.05, (4000, 14))  # a narrow run
+    batch.v[:, 0] = rng.uniform(-0.2, 0.2, (4000, 7))
+    batch.valid[:] = True
+    visited = VisitedTransitions()
+    visited.add(batch)
+    visited.save(tmp_path / VISITED_FILE)
+    theta = rng.normal(size=problem.parameterization.num_parameters)
+    trust = run_trust(tmp_path, problem, theta)
+    near = trust.weights(batch.x[:20, 0], batch.v[:20, 0])
+    far_x = problem.state_box.sample(rng, 20)
+    far = trust.weights(far_x, rng.uniform(-1, 1, (20, 7)))
+    assert np.median(near) == 1.0 and np.all(far == 0.0), (near, far)
+    assert run_trust(tmp_path / "nowhere", problem, theta) is None  # fit's folders

@@ -189,3 +189,23 @@ def test_factor_is_refreshed_when_g_changes(tiny):
 def test_bad_input_gets_a_clear_error(tiny, call, message):
     with pytest.raises(ValueError, match=message):
         call(RunningGram(tiny))
+
+
+def test_the_leverage_sketch_is_unbiased_and_close_and_follows_its_seed(quadratic):
+    from fbl_drake.analysis.running_gram import LeverageSketch
+
+    rng = np.random.default_rng(0)
+    running = RunningGram(quadratic)
+    running.add(*random_points(rng, 200, 2))
+    x, v = random_points(rng, 50, 2)
+    x[25:] *= 3  # half the points far from the data: leverages over orders of magnitude
+    exact = running.leverage(x, v)
+    sketch = LeverageSketch(running, 512, np.random.default_rng(1))
+    estimate = sketch.leverage(x, v)
+    # Relative standard deviation sqrt(2 / 512) = 0.0625 per point.
+    assert np.all(np.abs(estimate / exact - 1) < 0.35)
+    assert abs(np.mean(estimate / exact) - 1) < 0.05
+    assert np.median(exact[25:]) > 10 * np.median(exact[:25])
+    again = LeverageSketch(running, 512, np.random.default_rng(1)).leverage(x, v)
+    np.testing.assert_array_equal(estimate, again)
+    assert (sketch.num_samples, sketch.num_design) == (200, running.num_design)

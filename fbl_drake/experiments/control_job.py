@@ -15,6 +15,7 @@ from fbl_drake.experiments.figures import plot_intervention
 from fbl_drake.experiments.json_files import dumps_strict
 from fbl_drake.experiments.train_job import write_tracking_figures
 from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.learning.recursive_least_squares import TrustedCorrection
 from fbl_drake.robot.robot_link import TIME_TOLERANCE, RobotLink
 from fbl_drake.robot.safe_commands import RobotSafetyStop, SafeCommands, joint_names
 from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
@@ -40,6 +41,8 @@ class ControlStopped(RuntimeError):
         self.controller, self.trace, self.statistics = controller, trace, statistics
 
 
+#: Rows of the sketch that estimates a command's leverage (relative error sqrt(2 / k)).
+TRUST_SKETCH_SIZE = 128
 #: Where ``control`` writes inside a run folder (unless ``--output``).
 CONTROL_DIR = "robot"
 
@@ -90,12 +93,14 @@ class _Loop:
         K: np.ndarray,
         link: RobotLink,
         safety: SafeCommands,
+        trust: TrustedCorrection | None = None,
     ):
         self.problem, self.law, self.K, self.link, self.safety = problem, law, K, link, safety
+        self.trust = trust
         self.context = law.CreateDefaultContext()
         self._first = None
         #: Every step sent, settling included (what a stopped run leaves).
-        self.trace = {name: [] for name in ("time", "x", "u_law", "u", "intervened")}
+        self.trace = {name: [] for name in ("time", "x", "u_law", "u", "intervened", "trust")}
 
     def arrays(self) -> dict[str, np.ndarray]:
         """:attr:`trace` as arrays."""
@@ -103,8 +108,31 @@ class _Loop:
         trace["intervened"] = trace["intervened"].astype(bool)
         return trace
 
+    def statistics(self) -> dict[str, float]:
+        """The trust weights' mean and minimum over the steps sent (1 without trust)."""
+        weights = np.asarray(self.trace["trust"], float)
+        if not weights.size:
+            return {}
+        return {
+            "trust_weight_mean": float(weights.mean()),
+            "trust_weight_min": float(weights.min()),
+        }
+
+    def warm_up(self, x: np.ndarray) -> None:
+        """Evaluate the law, the trust and the filter once at ``x``: their first calls
+        build what later calls reuse (measured: 0.4 s), which must not delay the first
+        command."""
+        v = np.zeros(self.problem.num_outputs)
+        u = self.law.CalcInput(self.context, x, v)
+        if self.trust is not None:
+            self.trust.weights(x[None], v[None])
+        self.safety.filter.Filter(x, u)
+        self.safety.filter.Filter(x, u + 1e3)  # a replacement: the QP's first solve
+
     def first_status(self):
-        """The robot's first status (answered by the next :meth:`step`)."""
+        """The robot's first status from now on (answered by the next :meth:`step`):
+        statuses that queued up before (while the law warmed up) are passed over."""
+        self.link.drain()
         self._first = self.link.wait_until(-math.inf)
         return self._first[0]
 
@@ -130,13 +158,17 @@ class _Loop:
         self._first = None
         v = feedforward - self.K @ (self.problem.xi(status.x) - xi_d)
         u_law = self.law.CalcInput(self.context, status.x, v)
+        weight = 1.0
+        if self.trust is not None:  # the correction blended away from the run's data
+            weight = float(self.trust.weights(status.x[None], v[None])[0])
+            u_law = u_law - (1.0 - weight) * self.law.CalcCorrection(self.context)
         if self.law.correction is not None:
             u_law = self.safety.bounded(self.law, self.context, u_law)
         filtered = self.safety.filtered_commands
         _, sent, stop = self.safety.command(status.time, status.x, u_law)
         self.link.send(status, arrived, sent)
         intervened = self.safety.filtered_commands > filtered
-        values = (status.time, status.x, u_law, sent, intervened)
+        values = (status.time, status.x, u_law, sent, intervened, weight)
         for name, value in zip(self.trace, values, strict=True):
             self.trace[name].append(value)
         if stop is not None:
@@ -153,13 +185,15 @@ def run_control(
     duration: float,
     settle: float,
     log: Callable[[str], None] = print,
+    trust: TrustedCorrection | None = None,
 ) -> ControlRecord:
     """Settle the robot at the in-process tracking run's start state, then track the
     reference of ``config.tracking`` from its t = 0 for ``duration`` s (robot time), both
     with ``law`` and the LQR gain of the tracking settings, one command per dt.
 
     Every command goes through ``safety`` (the learned correction bounded to
-    ``robot.max_correction``, the safety filter, the effort limits). Settling must end
+    ``robot.max_correction``, the safety filter, the effort limits); with ``trust`` the
+    learned correction is first blended toward zero by its weights at (x, v). Settling must end
     within ``robot.settle_tolerance`` of the start state (the largest joint error), or
     the run is not scored.
 
@@ -174,15 +208,16 @@ def run_control(
     source = make_reference_source(problem, tracking)
     K = LqrTrackingLaw(problem.reference, tracking.state_cost, tracking.input_cost).K
     safety = SafeCommands(problem, config.robot)
-    loop = _Loop(problem, law, K, link, safety)
+    loop = _Loop(problem, law, K, link, safety, trust)
     try:
         settle_error, times, arrays, result = _settle_and_track(
             config, problem, loop, source, duration, settle, log
         )
     except (RobotSafetyStop, NotSettled) as error:
-        statistics = {**link.statistics(), **safety.statistics()}
+        statistics = {**link.statistics(), **safety.statistics(), **loop.statistics()}
         raise ControlStopped(str(error), controller, loop.arrays(), statistics) from error
-    statistics = {**link.statistics(), **safety.statistics(), "settle_error_rad": settle_error}
+    statistics = {**link.statistics(), **safety.statistics(), **loop.statistics(),
+                  "settle_error_rad": settle_error}  # fmt: skip
     return ControlRecord(
         controller, times, tracking=result, statistics=statistics, trace=loop.arrays(), **arrays
     )
@@ -195,7 +230,9 @@ def _settle_and_track(config, problem, loop: _Loop, source, duration: float, set
     source_context = source.CreateDefaultContext()
     set_point = np.zeros(problem.reference.num_xi)  # the start state's outputs, at rest
     y_slots = problem.reference.y_slots
-    set_point[y_slots] = problem.xi(start_state(problem, source, tracking.initial_error))[y_slots]
+    x_start = start_state(problem, source, tracking.initial_error)
+    set_point[y_slots] = problem.xi(x_start)[y_slots]
+    loop.warm_up(x_start)
     status = loop.first_status()
     start = status.time
     log(f"robot found at t = {start:.3f} s; settling for {settle:g} s")
@@ -317,3 +354,26 @@ def write_intervention_figure(
         path,
         joint_names(problem)[joint],
     )
+
+
+def run_trust(run_dir: Path, problem: LinearizationProblem, theta) -> TrustedCorrection | None:
+    """The trust in a run's correction from what it visited (``visited.npz``: the Gram
+    matrix of its (x, v)); None for a correction that is not linear in theta, or a run
+    folder without ``visited.npz`` (``fit``'s)."""
+    from fbl_drake.analysis.running_gram import LeverageSketch, RunningGram
+    from fbl_drake.analysis.visited_transitions import VisitedTransitions
+    from fbl_drake.bases.linear_correction import LinearCorrection
+    from fbl_drake.experiments.train_job import VISITED_FILE
+
+    path = Path(run_dir) / VISITED_FILE
+    parameterization = problem.parameterization
+    if not isinstance(parameterization, LinearCorrection) or not path.exists():
+        return None
+    visited = VisitedTransitions.load(path)
+    if not len(visited):
+        return None
+    gram = RunningGram(parameterization)
+    gram.add(visited.x, visited.v)
+    # The leverage from a sketch: about 40 us a command instead of 0.75 ms for the arm.
+    coverage = LeverageSketch(gram, TRUST_SKETCH_SIZE, np.random.default_rng(0))
+    return TrustedCorrection(lambda x, v: parameterization.correction(theta, x, v), coverage)

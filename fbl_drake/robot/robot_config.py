@@ -48,6 +48,10 @@ class RobotConfig:
             waits for before it believes the robot's clock at all.
         return_timeout_s: robot time the nominal law has to bring the arm back into X
             before a batch (s, > 0); a run that cannot stops safely.
+        trust_coverage: ``control`` blends the learned correction toward zero where the
+            (x, v) lie far from the transitions the run learned from (their leverage under
+            the run's visited Gram matrix, ``TrustedCorrection``'s weights): a law learned
+            from little data is then the nominal law away from its data.
         settle_tolerance: ``control`` scores a run only if settling ended this close to the
             start state (the largest joint error, rad, > 0). Measured on the stand-in after
             3 s, against an LQR law without integral action: the ideal law leaves the
@@ -88,6 +92,7 @@ class RobotConfig:
     clock_resync: int = 5
     return_timeout_s: float = 30.0
     settle_tolerance: float = 0.6
+    trust_coverage: bool = True
     fallback_margin: float = 0.25
     max_correction: float = 30.0
     motion: str = "min-jerk"
