@@ -1,0 +1,30 @@
+"""``bench/floor.py`` in its quick mode: every system runs, prints each figure, and the
+floor (the plant alone under the recorded held inputs) simulates the training diagram's
+motion."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SYSTEMS = ("double_pendulum", "quadrotor", "arm")
+FIGURES = ("rollout_ms", "plant_ms", "rollout_over_plant", "floor_state_error")
+
+
+@pytest.mark.slow  # three systems' problems built and a few rollouts timed (about 10 s)
+def test_bench_floor_prints_every_figure_and_the_floor_repeats_the_motion(tmp_path):
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "floor.py"), "--quick"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=600, check=True,
+    ).stdout  # fmt: skip
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
+    f = {name: float(value) for name, value in (line.split(": ") for line in lines)}
+    names = {f"{system}_{figure}" for system in SYSTEMS for figure in FIGURES}
+    assert names <= set(f), names - set(f)
+    for system in SYSTEMS:
+        assert f[f"{system}_rollout_ms"] > 0 and f[f"{system}_plant_ms"] > 0
+        assert f[f"{system}_floor_state_error"] <= 1e-9
