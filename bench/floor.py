@@ -22,6 +22,10 @@ rollouts (the same x_0, the same held u_k):
 - ``<system>_floor_state_error``: the largest difference between the two runs' final
   states (the floor simulates the same motion: round-off).
 
+``--blocks`` chooses the forms of the training diagram's blocks (``workers.blocks``:
+``python``, the readable reference, or ``drake``, Drake's C++ parts where they do the
+block's job; default: the configuration's).
+
 """
 
 # ruff: noqa: E402
@@ -41,6 +45,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from fbl_drake.diagrams.linearizing_law import SetPlantParameters, SetPlantState
 from fbl_drake.diagrams.simulation import ConfigureSimulator
+from fbl_drake.diagrams.training_diagram import BLOCK_FORMS
 from fbl_drake.experiments.config import PAPER_RBF_BASIS, load_config
 from fbl_drake.experiments.train_job import build_problem, format_figures
 from fbl_drake.learning.problem import LinearizationProblem
@@ -113,10 +118,15 @@ class PlantFloor:
 
 
 def measure(
-    name: str, overrides: list[str], num_rollouts: int, noise_std: float, repeats: int
+    name: str,
+    overrides: list[str],
+    num_rollouts: int,
+    noise_std: float,
+    repeats: int,
+    blocks: str | None = None,
 ) -> dict[str, float]:
     """The figures of one system (module docstring)."""
-    config = load_config(overrides=overrides)
+    config = load_config(overrides=[*overrides, *([f"workers.blocks={blocks}"] if blocks else [])])
     problem = build_problem(config)
     rng = np.random.default_rng(0)
     requests = RolloutRequests.sample(
@@ -159,6 +169,7 @@ def main() -> None:
     )
     parser.add_argument("--quick", action="store_true", help="tiny sizes: checks the script runs")
     parser.add_argument("--repeats", type=int, default=9, help="interleaved repeats")
+    parser.add_argument("--blocks", choices=BLOCK_FORMS, help="the blocks' forms")
     parser.add_argument("--only", action="append", choices=[s[0] for s in SYSTEMS])
     args = parser.parse_args()
     repeats = 2 if args.quick else args.repeats
@@ -166,7 +177,7 @@ def main() -> None:
         if args.only and name not in args.only:
             continue
         rollouts = 4 if args.quick else rollouts
-        figures = measure(name, overrides, rollouts, noise_std, repeats)
+        figures = measure(name, overrides, rollouts, noise_std, repeats, args.blocks)
         print(format_figures(figures), flush=True)
 
 

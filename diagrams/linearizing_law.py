@@ -25,11 +25,18 @@ from fbl_drake.systems.output_derivatives import OutputDerivatives
 
 @dataclass
 class LinearizingLaw:
-    """Handles of u_hat = u_m(x, v) + Delta u_theta(x, v) inside a builder."""
+    """Handles of u_hat = u_m(x, v) + Delta u_theta(x, v) inside a builder: ``nominal`` is
+    the block of u_m in the diagram (``controller`` itself, or its C++ form), ``controller``
+    the linearizing controller whose numpy methods a learner calls."""
 
     controller: LinearizingController
     correction: LearnedCorrection | None
     u_hat: OutputPort
+    nominal: System | None = None
+
+    def __post_init__(self) -> None:
+        if self.nominal is None:
+            self.nominal = self.controller
 
 
 def AsController(model: LinearizingController | MultibodyPlant) -> LinearizingController:
@@ -94,6 +101,7 @@ def AddLinearizingLaw(
     parameterization: Parameterization | None = None,
     theta: np.ndarray | None = None,
     name: str = "linearizing_law",
+    blocks: str = "python",
 ) -> LinearizingLaw:
     """Add u_hat(x, v) = u_m(x, v) [+ Delta u_theta(x, v)] to ``builder``; inputs unconnected.
 
@@ -105,25 +113,29 @@ def AddLinearizingLaw(
         parameterization: the learned correction's family; ``None`` adds no correction.
         theta: default parameters of the correction.
         name: prefix of the added systems' names.
+        blocks: ``"python"`` adds the controller itself; ``"drake"`` its C++ form
+            (``MakeDrakeForm``) where it has one, with the same name and ports.
     """
-    controller = builder.AddNamedSystem(f"{name}/nominal", AsController(controller))
+    controller = AsController(controller)
+    form = controller.MakeDrakeForm() if blocks == "drake" else None
+    nominal = builder.AddNamedSystem(f"{name}/nominal", form or controller)
     if parameterization is None:
-        return LinearizingLaw(controller, None, controller.GetOutputPort("u"))
+        return LinearizingLaw(controller, None, nominal.GetOutputPort("u"), nominal)
     correction = builder.AddNamedSystem(
         f"{name}/correction", LearnedCorrection(parameterization, theta)
     )
     m = parameterization.num_inputs
     adder = builder.AddNamedSystem(f"{name}/u_hat", Adder(2, m))
-    builder.Connect(controller.GetOutputPort("u"), adder.get_input_port(0))
+    builder.Connect(nominal.GetOutputPort("u"), adder.get_input_port(0))
     builder.Connect(correction.get_output_port(), adder.get_input_port(1))
-    return LinearizingLaw(controller, correction, adder.get_output_port())
+    return LinearizingLaw(controller, correction, adder.get_output_port(), nominal)
 
 
 def ConnectLawInputs(
     builder: DiagramBuilder, law: LinearizingLaw, x_port: OutputPort, v_port: OutputPort
 ) -> None:
     """Wire the state and virtual input into every block of the law."""
-    for system in (law.controller, law.correction):
+    for system in (law.nominal, law.correction):
         if system is not None:
             builder.Connect(x_port, system.GetInputPort("x"))
             builder.Connect(v_port, system.GetInputPort("v"))

@@ -6,9 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder, System
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, System
 from pydrake.systems.primitives import Adder, LogVectorOutput, VectorLogSink, ZeroOrderHold
 
+from fbl_drake import checks
 from fbl_drake.bases.parameterization import Parameterization
 from fbl_drake.diagrams.linearizing_law import (
     AddLinearizingLaw,
@@ -23,27 +24,42 @@ from fbl_drake.diagrams.linearizing_law import (
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.linearization.xi_map import XiMap
 from fbl_drake.plant_interface import PlantInputPort, PlantStatePort
+from fbl_drake.systems.held_table_source import HeldTableSource
 from fbl_drake.systems.linearizing_controller import LinearizingController
 from fbl_drake.systems.loss_logger import LossLogger
+from fbl_drake.systems.loss_residual import LossResidual
 from fbl_drake.systems.sample_sequence_source import SampleSequenceSource
+
+#: The forms of the training diagram's blocks: ``python``, the readable reference
+#: (LeafSystems in Python), or ``drake``: the tables, the loss and the nominal law built of
+#: Drake's C++ parts where they do the block's job (the learned correction stays Python).
+BLOCK_FORMS = ("python", "drake")
 
 
 @dataclass
 class TrainingDiagram:
     """The built training diagram and the handles a rollout needs; ``plant_parameters``
     (None: the plant's defaults) are the numeric Context parameters every context of
-    the diagram gives the plant (``SetPlantParameters``)."""
+    the diagram gives the plant (``SetPlantParameters``); ``blocks`` the blocks' forms
+    (:data:`BLOCK_FORMS`)."""
 
     diagram: Diagram
     plant: System
     law: LinearizingLaw
-    virtual_input: SampleSequenceSource
-    exploration_noise: SampleSequenceSource
+    virtual_input: SampleSequenceSource | HeldTableSource
+    exploration_noise: SampleSequenceSource | HeldTableSource
     loggers: dict[str, VectorLogSink]
     reference: ReferenceModel
     num_steps: int
     xi_map: XiMap
     plant_parameters: np.ndarray | None = None
+    loss: LossLogger | LossResidual | None = None
+    blocks: str = "python"
+
+    def LoggedLosses(self, context: Context) -> np.ndarray:
+        """l at each sample the loss log of ``context`` holds (t_0, t_1, ...; l_k at
+        t_{k+1}), whichever form the loss block has."""
+        return self.loss.Losses(self.loggers["loss"].FindLog(context).data())
 
 
 def BuildTrainingDiagram(
@@ -55,6 +71,7 @@ def BuildTrainingDiagram(
     parameterization: Parameterization | None = None,
     theta: np.ndarray | None = None,
     plant_parameters: np.ndarray | None = None,
+    blocks: str = "python",
 ) -> TrainingDiagram:
     """Wire the sampled-data learning loop of the paper's section III-B.
 
@@ -77,13 +94,19 @@ def BuildTrainingDiagram(
         theta: the correction's default parameters (default: the family's initial ones).
         plant_parameters: the plant's numeric Context parameters, for a plant that keeps
             them there (Drake's ``PendulumPlant``); None: its defaults.
+        blocks: ``"python"`` (LeafSystems in Python) or ``"drake"``: the v and w tables
+            as HeldTableSources, the loss as a LossResidual (the exported and logged
+            ``loss`` is then the residual, squared by ``TrainingDiagram.LoggedLosses``)
+            and the nominal law in its C++ form where it has one (``MakeDrakeForm``);
+            the same rollouts to round-off.
 
     Raises:
-        ValueError: if sizes disagree, ``num_steps`` < 1, or ``plant_parameters`` are
-            of the wrong size or not finite.
+        ValueError: if sizes disagree, ``num_steps`` < 1, ``plant_parameters`` are
+            of the wrong size or not finite, or ``blocks`` is unknown.
     """
     if isinstance(num_steps, bool) or not isinstance(num_steps, int | np.integer) or num_steps < 1:
         raise ValueError(f"num_steps must be >= 1, got {num_steps}")
+    checks.one_of("blocks", blocks, BLOCK_FORMS)
     controller, xi_map = AsController(controller), AsXiMap(xi)
     n, m = CheckLoopSizes(plant, controller, xi_map, reference, parameterization)
     plant_parameters = CheckPlantParameters(plant, plant_parameters)
@@ -93,10 +116,11 @@ def BuildTrainingDiagram(
     builder.AddNamedSystem("plant", plant)
     x_port = PlantStatePort(plant)
     xi_port = AddXi(builder, xi_map, x_port)
-    v_source = builder.AddNamedSystem("virtual_input", SampleSequenceSource(q, num_steps, dt))
-    w_source = builder.AddNamedSystem("exploration_noise", SampleSequenceSource(m, num_steps, dt))
-    v_port, w_port = v_source.GetOutputPort("y"), w_source.GetOutputPort("y")
-    law = AddLinearizingLaw(builder, controller, parameterization, theta)
+    table = HeldTableSource if blocks == "drake" else SampleSequenceSource
+    v_source = builder.AddNamedSystem("virtual_input", table(q, num_steps, dt))
+    w_source = builder.AddNamedSystem("exploration_noise", table(m, num_steps, dt))
+    v_port, w_port = v_source.get_output_port(), w_source.get_output_port()
+    law = AddLinearizingLaw(builder, controller, parameterization, theta, blocks=blocks)
     ConnectLawInputs(builder, law, x_port, v_port)
     u = builder.AddNamedSystem("u", Adder(2, m))
     builder.Connect(law.u_hat, u.get_input_port(0))
@@ -104,7 +128,9 @@ def BuildTrainingDiagram(
     zoh = builder.AddNamedSystem("zoh", ZeroOrderHold(dt, m))
     builder.Connect(u.get_output_port(), zoh.get_input_port())
     builder.Connect(zoh.get_output_port(), PlantInputPort(plant))
-    loss = builder.AddNamedSystem("loss", LossLogger(reference))
+    loss = builder.AddNamedSystem(
+        "loss", LossResidual(reference) if blocks == "drake" else LossLogger(reference)
+    )
     builder.Connect(xi_port, loss.GetInputPort("xi"))
     builder.Connect(v_port, loss.GetInputPort("v"))
 
@@ -113,7 +139,7 @@ def BuildTrainingDiagram(
         "xi": xi_port,
         "u_hat": law.u_hat,
         "u": zoh.get_output_port(),
-        "loss": loss.GetOutputPort("loss"),
+        "loss": loss.get_output_port(),
     }
 
     loggers = {}
@@ -125,4 +151,4 @@ def BuildTrainingDiagram(
     diagram = builder.Build()
     diagram.set_name("training_diagram")
     handles = (diagram, plant, law, v_source, w_source, loggers, reference, num_steps, xi_map)
-    return TrainingDiagram(*handles, plant_parameters)
+    return TrainingDiagram(*handles, plant_parameters, loss, blocks)

@@ -75,7 +75,9 @@ class LinearizationEnv(gymnasium.Env):
         self.problem = problem
         self.action = action
         self.state_bound = float(state_bound)
-        training = problem.build_training_diagram("nominal")
+        # The Python tables: an episode writes w between steps of one Context, which a
+        # HeldTableSource (its table in the System, not the Context) does not invalidate.
+        training = problem.build_training_diagram("nominal", blocks="python")
         self._training = training
         self._n, self._q = training.xi_map.num_states, training.reference.num_inputs
         self._m = problem.num_inputs  # the plant's inputs: actions are in u-space
@@ -149,7 +151,7 @@ class LinearizationEnv(gymnasium.Env):
         except (RuntimeError, ValueError):  # Drake's integration errors, non-finite values
             failed = True
         x_log = training.loggers["x"].FindLog(ctx).data()
-        loss_log = training.loggers["loss"].FindLog(ctx).data()[0]
+        loss_log = training.LoggedLosses(ctx)
         if not failed and x_log.shape[1] > k + 1 and loss_log.size > k + 1:
             x, loss = x_log[:, k + 1], float(loss_log[k + 1])
             failed = not (

@@ -36,6 +36,7 @@ from fbl_drake.bases.basis_config import (
     PolynomialConfig,
     RbfConfig,
 )
+from fbl_drake.diagrams.training_diagram import BLOCK_FORMS
 from fbl_drake.experiments.tracking_config import (
     REFERENCE_KINDS,
     REFERENCES,
@@ -172,15 +173,20 @@ class WorkersConfig:
         num_workers: processes or actors (1 for ``serial``).
         ray_address: ``ray`` only: an existing cluster's address (``auto``,
             ``ray://host:10001``); empty starts a local Ray instance.
+        blocks: the forms of the training diagram's blocks: ``python`` (the readable
+            reference) or ``drake`` (the tables, the loss and the nominal law of Drake's
+            C++ parts where they do the block's job; the same batches to round-off).
     """
 
     backend: str = "serial"
     num_workers: int = 1
     ray_address: str = ""
+    blocks: str = "python"
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
         checks.one_of("workers.backend", self.backend, ALL_BACKENDS)
+        checks.one_of("workers.blocks", self.blocks, BLOCK_FORMS)
         if isinstance(self.num_workers, bool) or self.num_workers < 1:
             raise ValueError(f"workers.num_workers must be >= 1, got {self.num_workers!r}")
         if self.backend == ROBOT_BACKEND and self.num_workers != 1:

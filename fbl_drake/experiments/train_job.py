@@ -81,6 +81,7 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
         divergence_penalty=config.divergence_penalty,
         integrator_accuracy=config.integrator_accuracy,
         virtual_input_radius=config.virtual_input_radius,
+        blocks=config.workers.blocks,
     )
 
 

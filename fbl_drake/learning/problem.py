@@ -11,7 +11,11 @@ from fbl_drake import checks
 from fbl_drake.bases.basis_config import BasisConfig
 from fbl_drake.bases.make_parameterization import basis_settings, make_parameterization
 from fbl_drake.bases.parameterization import Parameterization
-from fbl_drake.diagrams.training_diagram import BuildTrainingDiagram, TrainingDiagram
+from fbl_drake.diagrams.training_diagram import (
+    BLOCK_FORMS,
+    BuildTrainingDiagram,
+    TrainingDiagram,
+)
 from fbl_drake.learning.rollout_worker import SerialRolloutWorker
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox
@@ -35,6 +39,9 @@ class LinearizationProblem:
         divergence_penalty, integrator_accuracy: passed to the rollout workers.
         virtual_input_radius: V, the distribution of virtual inputs, is uniform on the ball
             of this radius (the paper: 1); it should cover the v that tracking asks for.
+        blocks: the forms of the training diagram's blocks (``BLOCK_FORMS``: ``python``,
+            the readable reference, or ``drake``, Drake's C++ parts where they do the
+            block's job).
     """
 
     def __init__(
@@ -48,7 +55,9 @@ class LinearizationProblem:
         divergence_penalty: float = 100.0,
         integrator_accuracy: float = 1e-4,
         virtual_input_radius: float = 1.0,
+        blocks: str = "python",
     ):
+        self.blocks = checks.one_of("blocks", blocks, BLOCK_FORMS)
         self.virtual_input_radius = checks.positive("virtual_input_radius", virtual_input_radius)
         self.factory = factory
         self.nominal_scale = checks.positive("nominal_scale", nominal_scale)
@@ -131,10 +140,17 @@ class LinearizationProblem:
         gives the nominal one: the correction is added on top)."""
         return self.factory.make_controller(self.model_params(controller))
 
-    def build_training_diagram(self, controller: str = "learned") -> TrainingDiagram:
+    def build_training_diagram(
+        self, controller: str = "learned", blocks: str | None = None
+    ) -> TrainingDiagram:
         """The training diagram for the ``learned`` (nominal + correction), ``nominal`` or
-        ``ideal`` (true model) controller."""
-        return BuildTrainingDiagram(**self.loop_arguments(controller), num_steps=self.num_steps)
+        ``ideal`` (true model) controller, its blocks in the form ``blocks`` (default: the
+        problem's)."""
+        return BuildTrainingDiagram(
+            **self.loop_arguments(controller),
+            num_steps=self.num_steps,
+            blocks=self.blocks if blocks is None else blocks,
+        )
 
     def make_worker(self, controller: str = "learned", **options: Any) -> SerialRolloutWorker:
         """A serial worker of ``controller``'s training diagram, with the problem's

@@ -98,7 +98,7 @@ class SerialRolloutWorker(RolloutWorker):
         )
         self._n = training.xi_map.num_states
         self._q = training.reference.num_inputs
-        self._m = training.exploration_noise.GetOutputPort("y").size()
+        self._m = training.exploration_noise.get_output_port().size()
 
     def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
         return score_diverged_steps(self.collect_shard(theta, requests), self.divergence_penalty)
@@ -177,7 +177,7 @@ class SerialRolloutWorker(RolloutWorker):
         x = loggers["x"].FindLog(ctx).data().T  # samples at t_0..t_N (fewer if it failed)
         u_hat = loggers["u_hat"].FindLog(ctx).data().T
         u = loggers["u"].FindLog(ctx).data().T
-        loss = loggers["loss"].FindLog(ctx).data()[0]
+        loss = training.LoggedLosses(ctx)
         steps = max(min(len(x), len(u), len(loss)) - 1, 0)
         steps = min(steps, N)
         # Step k is completed when x_{k+1}, u_k (logged at t_{k+1}) and l_k are finite and

@@ -7,7 +7,13 @@ import sys
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.common.cpp_template import TemplateClass
-from pydrake.systems.framework import BasicVector_, Context, LeafSystem_, SystemScalarConverter
+from pydrake.systems.framework import (
+    BasicVector_,
+    Context,
+    LeafSystem_,
+    System_,
+    SystemScalarConverter,
+)
 
 from fbl_drake.drake_templates import InstantiateTemplate
 
@@ -107,6 +113,12 @@ def LinearizingController_(param):
             """For states (N, n): True where the controller regularised its decoupling
             matrix rather than inverting it exactly (never, for controllers that do not)."""
             return np.zeros(len(np.atleast_2d(x)), bool)
+
+        def MakeDrakeForm(self) -> System_[T] | None:
+            """A new System of Drake's C++ parts with this block's ports (x, v -> u) and
+            its outputs to round-off, for a diagram that wants no Python call in its
+            loop; None where the controller has no such form (this one: none)."""
+            return None
 
         def _calc_u(self, context: Context, output: BasicVector_[T]) -> None:
             output.SetFromVector(

@@ -38,6 +38,11 @@ class LossLogger(LeafSystem):
             "loss", 1, self._calc_loss, prerequisites_of_calc={self.all_sources_ticket()}
         )
 
+    @staticmethod
+    def Losses(log: np.ndarray) -> np.ndarray:
+        """l at each logged sample from a log of the loss port, (1, samples)."""
+        return log[0]
+
     def _sample(self, context: Context, discrete_state) -> None:
         xi = self._xi_port.Eval(context)
         v = self._v_port.Eval(context)

@@ -13,6 +13,10 @@ from pydrake.systems.framework import BasicVector_, Context
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from fbl_drake.drake_templates import InstantiateTemplate
+from fbl_drake.systems.inverse_dynamics_linearizing_controller import (
+    InverseDynamicsLinearizingController,
+)
+from fbl_drake.systems.joint_friction import JointFriction
 from fbl_drake.systems.linearizing_controller import SCALARS, LinearizingController_
 
 
@@ -155,6 +159,22 @@ def MultibodyLinearizingController_(T):
             beta = self._control(scratch, x, np.zeros(self._nv))
             alpha = self._actuation_inv @ self._model.CalcMassMatrix(scratch.context)
             return beta, alpha
+
+        def MakeDrakeForm(self) -> InverseDynamicsLinearizingController | None:
+            """This law as Drake's C++ ``InverseDynamics`` and primitives
+            (:class:`InverseDynamicsLinearizingController`, on this model and its
+            ``model_context``); None for an AutoDiffXd block, or a tau_e that is not a
+            :class:`JointFriction` block's ``CalcFriction``."""
+            if T is not float:
+                return None
+            friction = None
+            if self._generalized_forces is not None:
+                friction = getattr(self._generalized_forces, "__self__", None)
+                if not isinstance(friction, JointFriction):
+                    return None
+            return InverseDynamicsLinearizingController(
+                self._model, self._actuation_inv, friction, self._model_context
+            )
 
         def _calc_u(self, context: Context, output: BasicVector_[T]) -> None:
             x = self._x_port.Eval(context)

@@ -1,0 +1,137 @@
+"""The training diagram's blocks in Drake's C++ parts (``blocks="drake"``) against their
+Python forms: the same outputs to round-off, block by block and rollout by rollout, and no
+Python call between holds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydrake.systems.framework import Diagram
+
+from fbl_drake.experiments.config import PAPER_RBF_BASIS, load_config
+from fbl_drake.experiments.train_job import build_problem
+from fbl_drake.learning.rollout_requests import RolloutRequests
+from fbl_drake.plants import ArmFactory, DoublePendulumFactory
+from fbl_drake.systems.held_table_source import HeldTableSource
+from fbl_drake.systems.inverse_dynamics_linearizing_controller import (
+    InverseDynamicsLinearizingController,
+)
+from fbl_drake.systems.sample_sequence_source import SampleSequenceSource
+
+#: Each benchmark's system, learner and basis.
+SYSTEMS = {
+    "double_pendulum": ["system=double-pendulum", "learner=reinforce", *PAPER_RBF_BASIS],
+    "quadrotor": ["system=quadrotor", "learner=least-squares", "basis.degree=2"],
+    "arm": ["system=arm", "learner=least-squares"],
+}
+
+
+def _problem(system: str, blocks: str):
+    return build_problem(load_config(overrides=[*SYSTEMS[system], f"workers.blocks={blocks}"]))
+
+
+def _requests(problem, num_rollouts: int = 4, seed: int = 0) -> RolloutRequests:
+    return RolloutRequests.sample(
+        np.random.default_rng(seed), problem.state_box, num_rollouts, problem.num_steps,
+        problem.num_inputs, 0.5 * problem.input_scale, problem.virtual_input_radius,
+        num_outputs=problem.num_outputs,
+    )  # fmt: skip
+
+
+def _leaves(diagram: Diagram) -> list:
+    leaves = []
+    for system in diagram.GetSystems():
+        leaves += _leaves(system) if isinstance(system, Diagram) else [system]
+    return leaves
+
+
+def _is_python(system) -> bool:
+    """True for a LeafSystem whose Calcs are Python: its nearest pydrake class is
+    LeafSystem itself (a subclass of a C++ system, HeldTableSource's TrajectorySource,
+    keeps its C++ Calcs)."""
+    cpp = next(c for c in type(system).__mro__ if c.__module__.startswith("pydrake"))
+    return cpp.__name__.startswith("LeafSystem")
+
+
+def test_held_table_source_plays_the_python_table_at_and_between_the_samples():
+    dt, table = 0.05, np.random.default_rng(0).standard_normal((5, 3))
+    python, drake = SampleSequenceSource(3, 5, dt), HeldTableSource(3, 5, dt)
+    contexts = [python.CreateDefaultContext(), drake.CreateDefaultContext()]
+    python.SetTable(contexts[0], table)
+    drake.SetTable(contexts[1], table)
+    k = np.arange(7)
+    for t in np.concatenate([k * dt, k * dt + 0.4 * dt, k * dt - 1e-12]).clip(0):
+        values = []
+        for system, context in zip((python, drake), contexts, strict=True):
+            context.SetTime(t)
+            values.append(system.get_output_port().Eval(context))
+        np.testing.assert_array_equal(values[0], values[1], err_msg=f"t = {t}")
+    with pytest.raises(ValueError, match="shape"):
+        drake.SetTable(contexts[1], table[:4])
+    with pytest.raises(ValueError, match="non-finite"):
+        drake.SetTable(contexts[1], np.full((5, 3), np.nan))
+
+
+@pytest.mark.parametrize("factory", [DoublePendulumFactory(), ArmFactory()], ids=["dp", "arm"])
+def test_inverse_dynamics_form_gives_the_multibody_controllers_u(factory):
+    """The arm's ideal controller has tau_e (joint friction): its C++ form has it too."""
+    rng = np.random.default_rng(1)
+    for params in (factory.nominal_params(0.8), factory.true_params()):
+        controller = factory.make_controller(params)
+        form = controller.MakeDrakeForm()
+        assert isinstance(form, InverseDynamicsLinearizingController)
+        context = form.CreateDefaultContext()
+        for x in factory.default_state_box().sample(rng, 5):
+            v = rng.standard_normal(controller.num_outputs)
+            form.GetInputPort("x").FixValue(context, x)
+            form.GetInputPort("v").FixValue(context, v)
+            u = form.GetOutputPort("u").Eval(context)
+            np.testing.assert_allclose(u, controller.CalcControl(x, v), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("system", list(SYSTEMS))
+def test_drake_blocks_give_the_python_blocks_rollouts(system):
+    batches = {}
+    for blocks in ("python", "drake"):
+        problem = _problem(system, blocks)
+        theta = 1e-3 * np.random.default_rng(2).standard_normal(
+            problem.parameterization.num_parameters
+        )
+        batches[blocks] = problem.make_worker().collect(theta, _requests(problem))
+    python, drake = batches["python"], batches["drake"]
+    assert python.valid.all()
+    np.testing.assert_array_equal(python.valid, drake.valid)
+    for field in ("x", "u_hat", "u", "loss"):
+        np.testing.assert_allclose(
+            getattr(drake, field), getattr(python, field), rtol=1e-12, atol=1e-14,
+            err_msg=field,
+        )  # fmt: skip
+
+
+def test_drake_blocks_leave_python_only_in_the_correction_and_only_at_the_holds():
+    problem = _problem("double_pendulum", "drake")
+    worker = problem.make_worker()
+    diagram = worker.training.diagram
+    python = [leaf.get_name() for leaf in _leaves(diagram) if _is_python(leaf)]
+    assert python == ["linearizing_law/correction"]
+    reference = _problem("double_pendulum", "python").make_worker().training.diagram
+    assert len([leaf for leaf in _leaves(reference) if _is_python(leaf)]) == 5
+
+    times = []
+    correction = worker.training.law.correction
+    calc = correction.parameterization.correction
+
+    def counted(theta, x, v):
+        times.append(float(correction_context.get_time()))
+        return calc(theta, x, v)
+
+    correction_context = correction.GetMyContextFromRoot(worker._context)
+    correction.parameterization.correction = counted
+    requests = _requests(problem, num_rollouts=3)
+    worker.collect(None, requests)
+    dt, N = problem.reference.dt, problem.num_steps
+    # One call per hold, at t_0 .. t_{N-1}, and the u_hat logger's at t_N: none between.
+    holds = np.round(np.array(times) / dt)
+    np.testing.assert_allclose(np.array(times), holds * dt, atol=1e-12)
+    assert len(times) == 3 * (N + 1)
+    assert sorted(set(holds)) == list(range(N + 1))
