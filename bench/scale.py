@@ -3,6 +3,7 @@ Prints one ``name: value`` per line.
 
     python bench/scale.py              # the full benchmark (several minutes)
     python bench/scale.py --quick      # tiny sizes, to check the script runs (also --smoke)
+    python bench/scale.py --blocks drake   # the training diagram's blocks of Drake's C++ parts
 
 For each case (the double pendulum's REINFORCE epoch, 50 rollouts x 5 steps, and its
 least-squares round, 1000 x 5; the quadrotor's 50 x 25 and 250 x 25) and each backend
@@ -119,9 +120,15 @@ def process_cpu_s(pid: int) -> float:
 
 
 def measure_case(
-    name: str, system: str, num_rollouts: int, noise_std: float, repeats: int, quick: bool
+    name: str,
+    system: str,
+    num_rollouts: int,
+    noise_std: float,
+    repeats: int,
+    quick: bool,
+    blocks: str = "python",
 ) -> dict[str, float]:
-    problem = build_problem(load_config(overrides=[f"system={system}"]))
+    problem = build_problem(load_config(overrides=[f"system={system}", f"workers.blocks={blocks}"]))
     rng = np.random.default_rng(0)
     # The same requests on every backend; a fresh set for each repeat (and the warm-up).
     requests = [
@@ -209,6 +216,12 @@ def main() -> None:
         help="comma-separated cases to run (default: all)",
     )
     parser.add_argument(
+        "--blocks",
+        choices=("python", "drake"),
+        default="python",
+        help="the forms of the training diagram's blocks (workers.blocks)",
+    )
+    parser.add_argument(
         "--compare",
         action="store_true",
         help="also compare the project's REINFORCE with SB3 PPO (needs the gym extra)",
@@ -233,7 +246,9 @@ def main() -> None:
             continue
         rollouts = QUICK_ROLLOUTS[name] if args.quick else num_rollouts
         figures = {f"{name}_cpu_speedup_ceiling_2": measure_ceiling(repeats, args.quick)}
-        figures.update(measure_case(name, system, rollouts, noise_std, repeats, args.quick))
+        figures.update(
+            measure_case(name, system, rollouts, noise_std, repeats, args.quick, args.blocks)
+        )
         for key, value in figures.items():
             emit(key, value)
         if name == "dp_reinforce":

@@ -97,8 +97,8 @@ def BuildTrainingDiagram(
         blocks: ``"python"`` (LeafSystems in Python) or ``"drake"``: the v and w tables
             as HeldTableSources, the loss as a LossResidual (the exported and logged
             ``loss`` is then the residual, squared by ``TrainingDiagram.LoggedLosses``)
-            and the nominal law in its C++ form where it has one (``MakeDrakeForm``);
-            the same rollouts to round-off.
+            and the nominal law and xi(x) in their C++ forms where they have one
+            (``MakeDrakeForm``); the same rollouts to round-off.
 
     Raises:
         ValueError: if sizes disagree, ``num_steps`` < 1, ``plant_parameters`` are
@@ -115,7 +115,7 @@ def BuildTrainingDiagram(
     builder = DiagramBuilder()
     builder.AddNamedSystem("plant", plant)
     x_port = PlantStatePort(plant)
-    xi_port = AddXi(builder, xi_map, x_port)
+    xi_port = AddXi(builder, xi_map, x_port, blocks)
     table = HeldTableSource if blocks == "drake" else SampleSequenceSource
     v_source = builder.AddNamedSystem("virtual_input", table(q, num_steps, dt))
     w_source = builder.AddNamedSystem("exploration_noise", table(m, num_steps, dt))

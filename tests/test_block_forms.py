@@ -16,7 +16,9 @@ from fbl_drake.systems.held_table_source import HeldTableSource
 from fbl_drake.systems.inverse_dynamics_linearizing_controller import (
     InverseDynamicsLinearizingController,
 )
+from fbl_drake.systems.output_derivatives import OutputDerivatives
 from fbl_drake.systems.sample_sequence_source import SampleSequenceSource
+from fbl_drake.systems.symbolic_output_derivatives import SymbolicOutputDerivatives
 
 #: Each benchmark's system, learner and basis.
 SYSTEMS = {
@@ -135,3 +137,18 @@ def test_drake_blocks_leave_python_only_in_the_correction_and_only_at_the_holds(
     np.testing.assert_allclose(np.array(times), holds * dt, atol=1e-12)
     assert len(times) == 3 * (N + 1)
     assert sorted(set(holds)) == list(range(N + 1))
+
+
+def test_symbolic_xi_gives_the_derived_maps_xi():
+    problem = _problem("quadrotor", "python")
+    python = OutputDerivatives(problem.xi_map)
+    drake = python.MakeDrakeForm()
+    assert isinstance(drake, SymbolicOutputDerivatives)
+    contexts = [python.CreateDefaultContext(), drake.CreateDefaultContext()]
+    for x in problem.state_box.sample(np.random.default_rng(3), 5):
+        values = []
+        for system, context in zip((python, drake), contexts, strict=True):
+            system.GetInputPort("x").FixValue(context, x)
+            values.append(system.GetOutputPort("xi").Eval(context))
+        np.testing.assert_allclose(values[1], values[0], rtol=1e-13, atol=1e-13)
+    assert OutputDerivatives(ArmFactory().xi_map()).MakeDrakeForm() is None  # no bound_xi
