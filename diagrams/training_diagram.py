@@ -56,6 +56,14 @@ class TrainingDiagram:
     loss: LossLogger | LossResidual | None = None
     blocks: str = "python"
 
+    def LoggedUHat(self, context: Context) -> np.ndarray:
+        """u_hat_k at each sample the u_hat log of ``context`` holds, (samples, m): row k
+        is u_hat(x_k, v_k). The Python form logs u_hat at t_k; the C++ form logs a hold of
+        it (sampled at t_k, logged at t_{k+1}), so the law is evaluated once per hold and
+        not in ``Initialize`` or at t_N, and a failed step's u_hat is not logged."""
+        data = self.loggers["u_hat"].FindLog(context).data().T
+        return data[1:] if self.blocks == "drake" else data
+
     def LoggedLosses(self, context: Context) -> np.ndarray:
         """l at each sample the loss log of ``context`` holds (t_0, t_1, ...; l_k at
         t_{k+1}), whichever form the loss block has."""
@@ -96,9 +104,10 @@ def BuildTrainingDiagram(
             them there (Drake's ``PendulumPlant``); None: its defaults.
         blocks: ``"python"`` (LeafSystems in Python) or ``"drake"``: the v and w tables
             as HeldTableSources, the loss as a LossResidual (the exported and logged
-            ``loss`` is then the residual, squared by ``TrainingDiagram.LoggedLosses``)
-            and the nominal law and xi(x) in their C++ forms where they have one
-            (``MakeDrakeForm``); the same rollouts to round-off.
+            ``loss`` is then the residual, squared by ``TrainingDiagram.LoggedLosses``),
+            the nominal law and xi(x) in their C++ forms where they have one
+            (``MakeDrakeForm``), and u_hat logged through a hold (``LoggedUHat``); the
+            same rollouts to round-off.
 
     Raises:
         ValueError: if sizes disagree, ``num_steps`` < 1, ``plant_parameters`` are
@@ -128,6 +137,11 @@ def BuildTrainingDiagram(
     zoh = builder.AddNamedSystem("zoh", ZeroOrderHold(dt, m))
     builder.Connect(u.get_output_port(), zoh.get_input_port())
     builder.Connect(zoh.get_output_port(), PlantInputPort(plant))
+    logged_u_hat = law.u_hat
+    if blocks == "drake":  # logged as held: no evaluation of the law at t_0 or t_N
+        u_hat_hold = builder.AddNamedSystem("u_hat_hold", ZeroOrderHold(dt, m))
+        builder.Connect(law.u_hat, u_hat_hold.get_input_port())
+        logged_u_hat = u_hat_hold.get_output_port()
     loss = builder.AddNamedSystem(
         "loss", LossResidual(reference) if blocks == "drake" else LossLogger(reference)
     )
@@ -146,7 +160,8 @@ def BuildTrainingDiagram(
     for name, port in signals.items():
         builder.ExportOutput(port, name)
         if name != "xi":
-            loggers[name] = LogVectorOutput(port, builder, dt)
+            logged = logged_u_hat if name == "u_hat" else port
+            loggers[name] = LogVectorOutput(logged, builder, dt)
             loggers[name].set_name(f"log_{name}")
     diagram = builder.Build()
     diagram.set_name("training_diagram")

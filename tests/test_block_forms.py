@@ -132,11 +132,40 @@ def test_drake_blocks_leave_python_only_in_the_correction_and_only_at_the_holds(
     requests = _requests(problem, num_rollouts=3)
     worker.collect(None, requests)
     dt, N = problem.reference.dt, problem.num_steps
-    # One call per hold, at t_0 .. t_{N-1}, and the u_hat logger's at t_N: none between.
+    # One call per hold, at t_0 .. t_{N-1} (u_hat is logged through a hold): none
+    # between the holds, none in Initialize, none at t_N.
     holds = np.round(np.array(times) / dt)
     np.testing.assert_allclose(np.array(times), holds * dt, atol=1e-12)
-    assert len(times) == 3 * (N + 1)
-    assert sorted(set(holds)) == list(range(N + 1))
+    assert len(times) == 3 * N
+    assert sorted(holds) == sorted(list(range(N)) * 3)
+
+
+@pytest.mark.parametrize("cause", ["state_bound", "min_step_size"])
+def test_diverged_rollouts_are_the_same_in_both_forms(cause):
+    """A rollout stopped by the state bound (its step logged) or by the integrator (its
+    step's u_hat not logged in the C++ form: evaluated from the law's numpy methods)."""
+    # The bound stops three of the eight mid-rollout; the floor on the step stops every
+    # one in its first step, after the hold at t_0.
+    options = {"state_bound": 4.0} if cause == "state_bound" else {"min_step_size": 1.1e-4}
+    batches = {}
+    for blocks in ("python", "drake"):
+        problem = _problem("double_pendulum", blocks)
+        theta = 5.0 * np.random.default_rng(4).standard_normal(
+            problem.parameterization.num_parameters
+        )
+        requests = _requests(problem, num_rollouts=8, seed=5)
+        batches[blocks] = problem.make_worker(**options).collect(theta, requests)
+    python, drake = batches["python"], batches["drake"]
+    assert python.diverged.sum() == (3 if cause == "state_bound" else 8)
+    failed = np.argmin(python.valid, axis=1)[python.diverged]
+    assert np.all(python.u_hat[python.diverged, failed] != 0)  # the failed step's action
+    for field in ("valid", "scored", "diverged"):
+        np.testing.assert_array_equal(getattr(drake, field), getattr(python, field))
+    for field in ("x", "u_hat", "u", "loss"):
+        np.testing.assert_allclose(
+            getattr(drake, field), getattr(python, field), rtol=1e-12, atol=1e-14,
+            err_msg=field,
+        )  # fmt: skip
 
 
 def test_symbolic_xi_gives_the_derived_maps_xi():

@@ -91,6 +91,7 @@ class SerialRolloutWorker(RolloutWorker):
         self._v_context = training.virtual_input.GetMyContextFromRoot(ctx)
         self._w_context = training.exploration_noise.GetMyContextFromRoot(ctx)
         correction = training.law.correction
+        self._theta = None  # the correction's parameters of the running collection
         self._built_theta = (
             None
             if correction is None
@@ -129,6 +130,7 @@ class SerialRolloutWorker(RolloutWorker):
             # None: the correction's parameters as built (zero correction for linear bases).
             theta = self._built_theta if theta is None else theta
             correction.SetTheta(self._default_context_of(correction), theta)
+            self._theta = correction.GetTheta(self._default_context_of(correction))
         R, n, q, m = requests.num_rollouts, self._n, self._q, self._m
         batch = RolloutBatch.empty(R, N, n, m, q)
         batch.v[:] = requests.v
@@ -175,7 +177,7 @@ class SerialRolloutWorker(RolloutWorker):
         except (RuntimeError, ValueError):  # Drake's integration errors, non-finite values
             failed = True
         x = loggers["x"].FindLog(ctx).data().T  # samples at t_0..t_N (fewer if it failed)
-        u_hat = loggers["u_hat"].FindLog(ctx).data().T
+        u_hat = training.LoggedUHat(ctx)
         u = loggers["u"].FindLog(ctx).data().T
         loss = training.LoggedLosses(ctx)
         steps = max(min(len(x), len(u), len(loss)) - 1, 0)
@@ -204,6 +206,23 @@ class SerialRolloutWorker(RolloutWorker):
             batch.diverged[r] = True
             batch.loss[r, completed] = self.divergence_penalty
             batch.scored[r, completed] = True
-            if completed < len(u_hat):
-                batch.u_hat[r, completed] = u_hat[completed]
-                batch.u[r, completed] = u_hat[completed] + requests.w[r, completed]
+            u_hat_k = u_hat[completed] if completed < len(u_hat) else None
+            if u_hat_k is None and training.blocks == "drake" and completed < len(x):
+                u_hat_k = self._failed_u_hat(x[completed], requests.v[r, completed])
+            if u_hat_k is not None:
+                batch.u_hat[r, completed] = u_hat_k
+                batch.u[r, completed] = u_hat_k + requests.w[r, completed]
+
+    def _failed_u_hat(self, x: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+        """u_hat(x_k, v_k) of a failed step that the C++ form's held log does not hold,
+        from the law's numpy methods (the diagram's adder of u_m and Delta u, the same
+        sum); None where the law cannot be evaluated there, as the Python form's log
+        then holds no sample."""
+        law = self.training.law
+        try:
+            u_hat = law.controller.CalcControl(x, v)
+            if law.correction is not None:
+                u_hat = u_hat + law.correction.parameterization.correction(self._theta, x, v)
+        except (ArithmeticError, ValueError, RuntimeError):
+            return None
+        return np.asarray(u_hat, float)
