@@ -20,11 +20,12 @@ rollouts (the same x_0, the same held u_k):
 - ``<system>_rollout_over_plant``: the median over the repeats of their ratio (each repeat
   times both back to back, so a shared machine's load falls on both alike);
 - ``<system>_floor_state_error``: the largest difference between the two runs' final
-  states (the floor simulates the same motion: round-off).
-
-``--blocks`` chooses the forms of the training diagram's blocks (``workers.blocks``:
-``python``, the readable reference, or ``drake``, Drake's C++ parts where they do the
-block's job; default: the configuration's).
+  states (the floor simulates the same motion: round-off);
+- ``<system>_<form>_rollout_ms`` and ``<system>_<form>_rollout_over_plant`` for both forms
+  of the training diagram's blocks (``workers.blocks``: ``python``, the readable
+  reference, and ``drake``, Drake's C++ parts where they do the block's job), timed in
+  turn with the plant in every repeat; the unprefixed figures are those of ``--blocks``
+  (default: the configuration's).
 
 """
 
@@ -123,20 +124,21 @@ def measure(
     num_rollouts: int,
     noise_std: float,
     repeats: int,
-    blocks: str | None = None,
+    blocks: str,
 ) -> dict[str, float]:
     """The figures of one system (module docstring)."""
-    config = load_config(overrides=[*overrides, *([f"workers.blocks={blocks}"] if blocks else [])])
-    problem = build_problem(config)
+    workers = {}
+    for form in BLOCK_FORMS:
+        problem = build_problem(load_config(overrides=[*overrides, f"workers.blocks={form}"]))
+        workers[form] = problem.make_worker()
     rng = np.random.default_rng(0)
     requests = RolloutRequests.sample(
         rng, problem.state_box, num_rollouts, problem.num_steps, problem.num_inputs,
         noise_std * problem.input_scale, problem.virtual_input_radius,
         num_outputs=problem.num_outputs,
     )  # fmt: skip
-    worker = problem.make_worker()
     theta = problem.parameterization.initial_parameters()
-    batch = worker.collect_shard(theta, requests)
+    batch = workers[blocks].collect_shard(theta, requests)
     assert batch.valid.all(), f"{name}: a benchmark rollout diverged"
     floor = PlantFloor(problem)
 
@@ -146,21 +148,25 @@ def measure(
     final = run_floor()
     n = batch.x.shape[2]
     error = float(np.max(np.abs(final[:, :n] - batch.x[:, -1])))
-    rollout, plant, ratio = [], [], []
+    times = {form: [] for form in (*BLOCK_FORMS, "plant")}
     for _ in range(repeats):
-        start = time.process_time()
-        worker.collect_shard(theta, requests)
-        rollout.append((time.process_time() - start) / num_rollouts * 1e3)
-        start = time.process_time()
-        run_floor()
-        plant.append((time.process_time() - start) / num_rollouts * 1e3)
-        ratio.append(rollout[-1] / plant[-1])
-    return {
-        f"{name}_rollout_ms": statistics.median(rollout),
-        f"{name}_plant_ms": statistics.median(plant),
-        f"{name}_rollout_over_plant": statistics.median(ratio),
+        for form in times:
+            start = time.process_time()
+            run_floor() if form == "plant" else workers[form].collect_shard(theta, requests)
+            times[form].append((time.process_time() - start) / num_rollouts * 1e3)
+    plant = np.array(times["plant"])
+    figures = {
+        f"{name}_rollout_ms": statistics.median(times[blocks]),
+        f"{name}_plant_ms": statistics.median(times["plant"]),
+        f"{name}_rollout_over_plant": float(np.median(np.array(times[blocks]) / plant)),
         f"{name}_floor_state_error": error,
     }
+    for form in BLOCK_FORMS:
+        figures[f"{name}_{form}_rollout_ms"] = statistics.median(times[form])
+        figures[f"{name}_{form}_rollout_over_plant"] = float(
+            np.median(np.array(times[form]) / plant)
+        )
+    return figures
 
 
 def main() -> None:
@@ -169,7 +175,12 @@ def main() -> None:
     )
     parser.add_argument("--quick", action="store_true", help="tiny sizes: checks the script runs")
     parser.add_argument("--repeats", type=int, default=9, help="interleaved repeats")
-    parser.add_argument("--blocks", choices=BLOCK_FORMS, help="the blocks' forms")
+    parser.add_argument(
+        "--blocks",
+        choices=BLOCK_FORMS,
+        default=load_config().workers.blocks,
+        help="the forms whose figures are *_rollout_ms (default: the configuration's)",
+    )
     parser.add_argument("--only", action="append", choices=[s[0] for s in SYSTEMS])
     args = parser.parse_args()
     repeats = 2 if args.quick else args.repeats
