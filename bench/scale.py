@@ -50,6 +50,7 @@ from pathlib import Path
 import numpy as np
 from reference_loop import ReferenceLoop
 
+from fbl_drake.diagrams.training_diagram import BLOCK_FORMS
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.train_job import build_problem, format_figures
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker
@@ -126,7 +127,7 @@ def measure_case(
     noise_std: float,
     repeats: int,
     quick: bool,
-    blocks: str = "python",
+    blocks: str = "drake",
 ) -> dict[str, float]:
     problem = build_problem(load_config(overrides=[f"system={system}", f"workers.blocks={blocks}"]))
     rng = np.random.default_rng(0)
@@ -217,8 +218,8 @@ def main() -> None:
     )
     parser.add_argument(
         "--blocks",
-        choices=("python", "drake"),
-        default="python",
+        choices=BLOCK_FORMS,
+        default=load_config().workers.blocks,
         help="the forms of the training diagram's blocks (workers.blocks)",
     )
     parser.add_argument(

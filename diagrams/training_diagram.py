@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder, System
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort, System
 from pydrake.systems.primitives import Adder, LogVectorOutput, VectorLogSink, ZeroOrderHold
 
 from fbl_drake import checks
@@ -31,8 +31,10 @@ from fbl_drake.systems.loss_residual import LossResidual
 from fbl_drake.systems.sample_sequence_source import SampleSequenceSource
 
 #: The forms of the training diagram's blocks: ``python``, the readable reference
-#: (LeafSystems in Python), or ``drake``: the tables, the loss and the nominal law built of
-#: Drake's C++ parts where they do the block's job (the learned correction stays Python).
+#: (LeafSystems in Python), or ``drake``: the tables, the loss, the nominal law and a
+#: derived xi built of Drake's C++ parts where they do the block's job (the learned
+#: correction stays Python, called once per hold). This builder's default is ``python``;
+#: ``LinearizationProblem`` and ``workers.blocks`` default to ``drake``.
 BLOCK_FORMS = ("python", "drake")
 
 
@@ -68,6 +70,26 @@ class TrainingDiagram:
         """l at each sample the loss log of ``context`` holds (t_0, t_1, ...; l_k at
         t_{k+1}), whichever form the loss block has."""
         return self.loss.Losses(self.loggers["loss"].FindLog(context).data())
+
+
+def _AddLoggers(
+    builder: DiagramBuilder, signals: dict[str, OutputPort], dt: float, held_u_hat: bool
+) -> dict[str, VectorLogSink]:
+    """Export every signal and log all but xi every dt; with ``held_u_hat``, u_hat through a
+    ZeroOrderHold (sampled at t_k, logged at t_{k+1}), so that logging never evaluates the
+    law (at t_0 in ``Initialize``, at t_N)."""
+    loggers = {}
+    for name, port in signals.items():
+        builder.ExportOutput(port, name)
+        if name == "xi":
+            continue
+        if name == "u_hat" and held_u_hat:
+            hold = builder.AddNamedSystem("u_hat_hold", ZeroOrderHold(dt, port.size()))
+            builder.Connect(port, hold.get_input_port())
+            port = hold.get_output_port()
+        loggers[name] = LogVectorOutput(port, builder, dt)
+        loggers[name].set_name(f"log_{name}")
+    return loggers
 
 
 def BuildTrainingDiagram(
@@ -137,11 +159,6 @@ def BuildTrainingDiagram(
     zoh = builder.AddNamedSystem("zoh", ZeroOrderHold(dt, m))
     builder.Connect(u.get_output_port(), zoh.get_input_port())
     builder.Connect(zoh.get_output_port(), PlantInputPort(plant))
-    logged_u_hat = law.u_hat
-    if blocks == "drake":  # logged as held: no evaluation of the law at t_0 or t_N
-        u_hat_hold = builder.AddNamedSystem("u_hat_hold", ZeroOrderHold(dt, m))
-        builder.Connect(law.u_hat, u_hat_hold.get_input_port())
-        logged_u_hat = u_hat_hold.get_output_port()
     loss = builder.AddNamedSystem(
         "loss", LossResidual(reference) if blocks == "drake" else LossLogger(reference)
     )
@@ -156,13 +173,7 @@ def BuildTrainingDiagram(
         "loss": loss.get_output_port(),
     }
 
-    loggers = {}
-    for name, port in signals.items():
-        builder.ExportOutput(port, name)
-        if name != "xi":
-            logged = logged_u_hat if name == "u_hat" else port
-            loggers[name] = LogVectorOutput(logged, builder, dt)
-            loggers[name].set_name(f"log_{name}")
+    loggers = _AddLoggers(builder, signals, dt, held_u_hat=blocks == "drake")
     diagram = builder.Build()
     diagram.set_name("training_diagram")
     handles = (diagram, plant, law, v_source, w_source, loggers, reference, num_steps, xi_map)

@@ -47,10 +47,11 @@ def test_an_episode_scores_what_the_training_diagram_logs(problem, scale):
     actions = np.random.default_rng(0).uniform(-1, 1, (problem.num_steps, 2)).astype(np.float32)
     info, observations, rewards, ends = run_episode(env, 3, actions)
     assert ends == [(False, False)] * (problem.num_steps - 1) + [(False, True)]
-    # The nominal diagram with noise w = Delta u gives the same losses and states.
+    # The nominal diagram with noise w = Delta u gives the same losses and states (the
+    # env's blocks are the Python forms: bit for bit with those).
     w = np.asarray(scale) * actions.astype(float)
     requests = RolloutRequests(info["x0"][None], info["v"][None], w[None])
-    batch = problem.make_worker("nominal").collect(None, requests)
+    batch = problem.make_worker("nominal", blocks="python").collect(None, requests)
     np.testing.assert_array_equal(-rewards, batch.loss[0])
     np.testing.assert_array_equal(observations[:, :4], batch.x[0].astype(np.float32))
     np.testing.assert_array_equal(observations[:-1, 4:], info["v"].astype(np.float32))

@@ -334,7 +334,7 @@ def test_gym_env_actions_have_m_entries(problem):
     rewards = [env.step(a.astype(np.float32))[1] for a in actions]
     w = np.array([1.0, 2.0]) * actions.astype(np.float32).astype(float)
     requests = RolloutRequests(info["x0"][None], info["v"][None], w[None])
-    batch = problem.make_worker("nominal").collect(None, requests)
+    batch = problem.make_worker("nominal", blocks="python").collect(None, requests)
     np.testing.assert_array_equal(-np.array(rewards), batch.loss[0])
 
 

@@ -173,15 +173,16 @@ class WorkersConfig:
         num_workers: processes or actors (1 for ``serial``).
         ray_address: ``ray`` only: an existing cluster's address (``auto``,
             ``ray://host:10001``); empty starts a local Ray instance.
-        blocks: the forms of the training diagram's blocks: ``python`` (the readable
-            reference) or ``drake`` (the tables, the loss and the nominal law of Drake's
-            C++ parts where they do the block's job; the same batches to round-off).
+        blocks: the forms of the training diagram's blocks: ``drake`` (the default: the
+            tables, the loss, the nominal law and a derived xi of Drake's C++ parts where
+            they do the block's job; every benchmark's seeded figures to the digit) or
+            ``python`` (the readable reference; the same batches to round-off).
     """
 
     backend: str = "serial"
     num_workers: int = 1
     ray_address: str = ""
-    blocks: str = "python"
+    blocks: str = "drake"
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""

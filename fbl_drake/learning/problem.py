@@ -39,9 +39,9 @@ class LinearizationProblem:
         divergence_penalty, integrator_accuracy: passed to the rollout workers.
         virtual_input_radius: V, the distribution of virtual inputs, is uniform on the ball
             of this radius (the paper: 1); it should cover the v that tracking asks for.
-        blocks: the forms of the training diagram's blocks (``BLOCK_FORMS``: ``python``,
-            the readable reference, or ``drake``, Drake's C++ parts where they do the
-            block's job).
+        blocks: the forms of the training diagram's blocks (``BLOCK_FORMS``: ``drake``,
+            the default, Drake's C++ parts where they do the block's job, or ``python``,
+            the readable reference; the same batches to round-off).
     """
 
     def __init__(
@@ -55,7 +55,7 @@ class LinearizationProblem:
         divergence_penalty: float = 100.0,
         integrator_accuracy: float = 1e-4,
         virtual_input_radius: float = 1.0,
-        blocks: str = "python",
+        blocks: str = "drake",
     ):
         self.blocks = checks.one_of("blocks", blocks, BLOCK_FORMS)
         self.virtual_input_radius = checks.positive("virtual_input_radius", virtual_input_radius)
@@ -152,16 +152,19 @@ class LinearizationProblem:
             blocks=self.blocks if blocks is None else blocks,
         )
 
-    def make_worker(self, controller: str = "learned", **options: Any) -> SerialRolloutWorker:
+    def make_worker(
+        self, controller: str = "learned", blocks: str | None = None, **options: Any
+    ) -> SerialRolloutWorker:
         """A serial worker of ``controller``'s training diagram, with the problem's
         divergence penalty and integrator accuracy unless ``options`` (keyword arguments
-        of :class:`SerialRolloutWorker`, e.g. ``state_bound``) say otherwise."""
+        of :class:`SerialRolloutWorker`, e.g. ``state_bound``) say otherwise; its blocks in
+        the form ``blocks`` (default: the problem's)."""
         settings = {
             "divergence_penalty": self.divergence_penalty,
             "integrator_accuracy": self.integrator_accuracy,
             **options,
         }
-        return SerialRolloutWorker(self.build_training_diagram(controller), **settings)
+        return SerialRolloutWorker(self.build_training_diagram(controller, blocks), **settings)
 
     def __getstate__(self) -> dict[str, Any]:
         # A derived xi map holds symbolic expressions and compiled functions, which do not

@@ -202,16 +202,27 @@ class SerialRolloutWorker(RolloutWorker):
         batch.valid[r] = ok
         batch.scored[r, :completed] = True
         if failed or completed < N:
-            # The step that failed is scored with the penalty; its action is known.
-            batch.diverged[r] = True
-            batch.loss[r, completed] = self.divergence_penalty
-            batch.scored[r, completed] = True
-            u_hat_k = u_hat[completed] if completed < len(u_hat) else None
-            if u_hat_k is None and training.blocks == "drake" and completed < len(x):
-                u_hat_k = self._failed_u_hat(x[completed], requests.v[r, completed])
-            if u_hat_k is not None:
-                batch.u_hat[r, completed] = u_hat_k
-                batch.u[r, completed] = u_hat_k + requests.w[r, completed]
+            self._score_failed_step(requests, r, completed, x, u_hat, batch)
+
+    def _score_failed_step(
+        self,
+        requests: RolloutRequests,
+        r: int,
+        k: int,
+        x: np.ndarray,
+        u_hat: np.ndarray,
+        batch: RolloutBatch,
+    ) -> None:
+        """The step k that failed is scored with the penalty; its action is known."""
+        batch.diverged[r] = True
+        batch.loss[r, k] = self.divergence_penalty
+        batch.scored[r, k] = True
+        u_hat_k = u_hat[k] if k < len(u_hat) else None
+        if u_hat_k is None and self.training.blocks == "drake" and k < len(x):
+            u_hat_k = self._failed_u_hat(x[k], requests.v[r, k])
+        if u_hat_k is not None:
+            batch.u_hat[r, k] = u_hat_k
+            batch.u[r, k] = u_hat_k + requests.w[r, k]
 
     def _failed_u_hat(self, x: np.ndarray, v: np.ndarray) -> np.ndarray | None:
         """u_hat(x_k, v_k) of a failed step that the C++ form's held log does not hold,
