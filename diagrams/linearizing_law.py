@@ -141,18 +141,14 @@ def ConnectLawInputs(
             builder.Connect(v_port, system.GetInputPort("v"))
 
 
-def AddXi(
-    builder: DiagramBuilder, xi_map: XiMap, x_port: OutputPort, blocks: str = "python"
-) -> OutputPort:
+def AddXi(builder: DiagramBuilder, xi_map: XiMap, x_port: OutputPort) -> OutputPort:
     """Add the block xi(x) fed by ``x_port``: a MatrixGain when xi is linear, else an
-    :class:`OutputDerivatives` block (with ``blocks="drake"``, its C++ form where the map
-    has one, ``MakeDrakeForm``). Returns its output port."""
+    :class:`OutputDerivatives` block. Returns its output port."""
     if xi_map.xi_matrix is not None:
         xi = builder.AddNamedSystem("xi", MatrixGain(np.asarray(xi_map.xi_matrix)))
         builder.Connect(x_port, xi.get_input_port())
         return xi.get_output_port()
-    xi = OutputDerivatives(xi_map)
-    xi = builder.AddNamedSystem("xi", (xi.MakeDrakeForm() if blocks == "drake" else None) or xi)
+    xi = builder.AddNamedSystem("xi", OutputDerivatives(xi_map))
     builder.Connect(x_port, xi.GetInputPort("x"))
     return xi.GetOutputPort("xi")
 

@@ -31,8 +31,8 @@ from fbl_drake.systems.loss_residual import LossResidual
 from fbl_drake.systems.sample_sequence_source import SampleSequenceSource
 
 #: The forms of the training diagram's blocks: ``python``, the readable reference
-#: (LeafSystems in Python), or ``drake``: the tables, the loss, the nominal law and a
-#: derived xi built of Drake's C++ parts where they do the block's job (the learned
+#: (LeafSystems in Python), or ``drake``: the tables, the loss and the nominal law
+#: built of Drake's C++ parts where they do the block's job (the learned
 #: correction stays Python, called once per hold). This builder's default is ``python``;
 #: ``LinearizationProblem`` and ``workers.blocks`` default to ``drake``.
 BLOCK_FORMS = ("python", "drake")
@@ -127,8 +127,9 @@ def BuildTrainingDiagram(
         blocks: ``"python"`` (LeafSystems in Python) or ``"drake"``: the v and w tables
             as HeldTableSources, the loss as a LossResidual (the exported and logged
             ``loss`` is then the residual, squared by ``TrainingDiagram.LoggedLosses``),
-            the nominal law and xi(x) in their C++ forms where they have one
-            (``MakeDrakeForm``), and u_hat logged through a hold (``LoggedUHat``); the
+            the nominal law in its C++ form where it has one (``MakeDrakeForm``;
+            a derived xi(x) stays Python: Drake's SymbolicVectorSystem of it cost more,
+            docs/double_pendulum.md), and u_hat logged through a hold (``LoggedUHat``); the
             same rollouts to round-off.
 
     Raises:
@@ -146,7 +147,7 @@ def BuildTrainingDiagram(
     builder = DiagramBuilder()
     builder.AddNamedSystem("plant", plant)
     x_port = PlantStatePort(plant)
-    xi_port = AddXi(builder, xi_map, x_port, blocks)
+    xi_port = AddXi(builder, xi_map, x_port)
     table = HeldTableSource if blocks == "drake" else SampleSequenceSource
     v_source = builder.AddNamedSystem("virtual_input", table(q, num_steps, dt))
     w_source = builder.AddNamedSystem("exploration_noise", table(m, num_steps, dt))

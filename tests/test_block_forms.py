@@ -16,9 +16,7 @@ from fbl_drake.systems.held_table_source import HeldTableSource
 from fbl_drake.systems.inverse_dynamics_linearizing_controller import (
     InverseDynamicsLinearizingController,
 )
-from fbl_drake.systems.output_derivatives import OutputDerivatives
 from fbl_drake.systems.sample_sequence_source import SampleSequenceSource
-from fbl_drake.systems.symbolic_output_derivatives import SymbolicOutputDerivatives
 
 #: Each benchmark's system, learner and basis.
 SYSTEMS = {
@@ -166,18 +164,3 @@ def test_diverged_rollouts_are_the_same_in_both_forms(cause):
             getattr(drake, field), getattr(python, field), rtol=1e-12, atol=1e-14,
             err_msg=field,
         )  # fmt: skip
-
-
-def test_symbolic_xi_gives_the_derived_maps_xi():
-    problem = _problem("quadrotor", "python")
-    python = OutputDerivatives(problem.xi_map)
-    drake = python.MakeDrakeForm()
-    assert isinstance(drake, SymbolicOutputDerivatives)
-    contexts = [python.CreateDefaultContext(), drake.CreateDefaultContext()]
-    for x in problem.state_box.sample(np.random.default_rng(3), 5):
-        values = []
-        for system, context in zip((python, drake), contexts, strict=True):
-            system.GetInputPort("x").FixValue(context, x)
-            values.append(system.GetOutputPort("xi").Eval(context))
-        np.testing.assert_allclose(values[1], values[0], rtol=1e-13, atol=1e-13)
-    assert OutputDerivatives(ArmFactory().xi_map()).MakeDrakeForm() is None  # no bound_xi

@@ -174,7 +174,7 @@ class WorkersConfig:
         ray_address: ``ray`` only: an existing cluster's address (``auto``,
             ``ray://host:10001``); empty starts a local Ray instance.
         blocks: the forms of the training diagram's blocks: ``drake`` (the default: the
-            tables, the loss, the nominal law and a derived xi of Drake's C++ parts where
+            tables, the loss and the nominal law of Drake's C++ parts where
             they do the block's job; every benchmark's seeded figures to the digit) or
             ``python`` (the readable reference; the same batches to round-off).
     """

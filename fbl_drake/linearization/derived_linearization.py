@@ -94,10 +94,8 @@ class _Derivation:
         decoupling: np.ndarray,
         xi_symbolic_matrix: np.ndarray | None,
         symbols: list,
-        variables: tuple[list[Variable], list[Variable]] = ([], []),
     ):
         self.relative_degree = relative_degree
-        self.state_variables, self.parameter_variables = variables
         self.num_states = num_states
         self.num_inputs = num_inputs
         self.parameter_names = parameter_names
@@ -175,14 +173,6 @@ class DerivedLinearization(XiMap):
             "drift": np.array(self._d.drift_expressions, dtype=object),
             "decoupling": self._d.decoupling_expressions,
         }
-
-    def bound_xi(self) -> tuple[list[Variable], list[Expression]]:
-        """The state Variables and the symbolic xi with this binding's parameter values
-        substituted (Drake Expressions of the state alone)."""
-        expressions = [_expr(e) for e in self._d.xi_expressions]
-        for variable, value in zip(self._d.parameter_variables, self._p, strict=True):
-            expressions = [e.Substitute(variable, Expression(value)) for e in expressions]
-        return list(self._d.state_variables), expressions
 
     def _check_state(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, float)
@@ -412,7 +402,6 @@ def derive_linearization(
         np.array([chain.decoupling_row for chain in chains], dtype=object),
         _linear_matrix(xi, x, zero),
         symbols,
-        (list(x), list(p)),
     )
     linearization = DerivedLinearization(derivation, default_p)
     _check_decoupling(linearization, samples, max_condition)

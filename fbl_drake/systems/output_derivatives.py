@@ -5,7 +5,6 @@ from __future__ import annotations
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from fbl_drake.linearization.xi_map import XiMap
-from fbl_drake.systems.symbolic_output_derivatives import SymbolicOutputDerivatives
 
 
 class OutputDerivatives(LeafSystem):
@@ -32,13 +31,6 @@ class OutputDerivatives(LeafSystem):
     @property
     def xi_map(self) -> XiMap:
         return self._xi_map
-
-    def MakeDrakeForm(self) -> SymbolicOutputDerivatives | None:
-        """This block as Drake's C++ ``SymbolicVectorSystem`` of the map's symbolic xi
-        (:class:`SymbolicOutputDerivatives`), for a map that has one (``bound_xi``: a
-        derived linearization); None otherwise."""
-        bound_xi = getattr(self._xi_map, "bound_xi", None)
-        return None if bound_xi is None else SymbolicOutputDerivatives(*bound_xi())
 
     def _calc_xi(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._xi_map.xi(self._x_port.Eval(context)))
