@@ -7,7 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort, System
-from pydrake.systems.primitives import Adder, LogVectorOutput, VectorLogSink, ZeroOrderHold
+from pydrake.systems.primitives import (
+    Adder,
+    LogVectorOutput,
+    Multiplexer,
+    VectorLogSink,
+    ZeroOrderHold,
+)
 
 from fbl_drake import checks
 from fbl_drake.bases.parameterization import Parameterization
@@ -57,39 +63,61 @@ class TrainingDiagram:
     plant_parameters: np.ndarray | None = None
     loss: LossLogger | LossResidual | None = None
     blocks: str = "python"
+    log_rows: dict[str, slice] | None = None
+
+    def Logged(self, context: Context, name: str) -> np.ndarray:
+        """The log of signal ``name`` (``x``, ``u_hat``, ``u``, ``loss``) in ``context``,
+        (size, samples): its own logger's, or its rows of the one logger of the C++ form
+        (``log_rows``)."""
+        if self.log_rows is None:
+            return self.loggers[name].FindLog(context).data()
+        return self.loggers["signals"].FindLog(context).data()[self.log_rows[name]]
 
     def LoggedUHat(self, context: Context) -> np.ndarray:
         """u_hat_k at each sample the u_hat log of ``context`` holds, (samples, m): row k
         is u_hat(x_k, v_k). The Python form logs u_hat at t_k; the C++ form logs a hold of
         it (sampled at t_k, logged at t_{k+1}), so the law is evaluated once per hold and
         not in ``Initialize`` or at t_N, and a failed step's u_hat is not logged."""
-        data = self.loggers["u_hat"].FindLog(context).data().T
+        data = self.Logged(context, "u_hat").T
         return data[1:] if self.blocks == "drake" else data
 
     def LoggedLosses(self, context: Context) -> np.ndarray:
         """l at each sample the loss log of ``context`` holds (t_0, t_1, ...; l_k at
         t_{k+1}), whichever form the loss block has."""
-        return self.loss.Losses(self.loggers["loss"].FindLog(context).data())
+        return self.loss.Losses(self.Logged(context, "loss"))
 
 
 def _AddLoggers(
-    builder: DiagramBuilder, signals: dict[str, OutputPort], dt: float, held_u_hat: bool
-) -> dict[str, VectorLogSink]:
-    """Export every signal and log all but xi every dt; with ``held_u_hat``, u_hat through a
-    ZeroOrderHold (sampled at t_k, logged at t_{k+1}), so that logging never evaluates the
-    law (at t_0 in ``Initialize``, at t_N)."""
-    loggers = {}
+    builder: DiagramBuilder, signals: dict[str, OutputPort], dt: float, drake: bool
+) -> tuple[dict[str, VectorLogSink], dict[str, slice] | None]:
+    """Export every signal and log all but xi every dt: a logger each (the Python form),
+    or (``drake``) u_hat through a ZeroOrderHold (sampled at t_k, logged at t_{k+1}, so
+    that logging never evaluates the law: at t_0 in ``Initialize``, at t_N) and every
+    signal through one ``Multiplexer`` into one logger, whose rows of each are returned."""
+    logged = {}
     for name, port in signals.items():
         builder.ExportOutput(port, name)
         if name == "xi":
             continue
-        if name == "u_hat" and held_u_hat:
+        if name == "u_hat" and drake:
             hold = builder.AddNamedSystem("u_hat_hold", ZeroOrderHold(dt, port.size()))
             builder.Connect(port, hold.get_input_port())
             port = hold.get_output_port()
-        loggers[name] = LogVectorOutput(port, builder, dt)
-        loggers[name].set_name(f"log_{name}")
-    return loggers
+        logged[name] = port
+    if not drake:
+        loggers = {name: LogVectorOutput(port, builder, dt) for name, port in logged.items()}
+        for name, logger in loggers.items():
+            logger.set_name(f"log_{name}")
+        return loggers, None
+    sizes = [port.size() for port in logged.values()]
+    stack = builder.AddNamedSystem("logged_signals", Multiplexer(sizes))
+    for i, port in enumerate(logged.values()):
+        builder.Connect(port, stack.get_input_port(i))
+    logger = LogVectorOutput(stack.get_output_port(), builder, dt)
+    logger.set_name("log_signals")
+    ends = np.cumsum([0, *sizes])
+    rows = {name: slice(ends[i], ends[i + 1]) for i, name in enumerate(logged)}
+    return {"signals": logger}, rows
 
 
 def BuildTrainingDiagram(
@@ -174,8 +202,8 @@ def BuildTrainingDiagram(
         "loss": loss.get_output_port(),
     }
 
-    loggers = _AddLoggers(builder, signals, dt, held_u_hat=blocks == "drake")
+    loggers, log_rows = _AddLoggers(builder, signals, dt, drake=blocks == "drake")
     diagram = builder.Build()
     diagram.set_name("training_diagram")
     handles = (diagram, plant, law, v_source, w_source, loggers, reference, num_steps, xi_map)
-    return TrainingDiagram(*handles, plant_parameters, loss, blocks)
+    return TrainingDiagram(*handles, plant_parameters, loss, blocks, log_rows)

@@ -176,9 +176,9 @@ class SerialRolloutWorker(RolloutWorker):
             self._simulator.AdvanceTo(N * dt)
         except (RuntimeError, ValueError):  # Drake's integration errors, non-finite values
             failed = True
-        x = loggers["x"].FindLog(ctx).data().T  # samples at t_0..t_N (fewer if it failed)
+        x = training.Logged(ctx, "x").T  # samples at t_0..t_N (fewer if it failed)
         u_hat = training.LoggedUHat(ctx)
-        u = loggers["u"].FindLog(ctx).data().T
+        u = training.Logged(ctx, "u").T
         loss = training.LoggedLosses(ctx)
         steps = max(min(len(x), len(u), len(loss)) - 1, 0)
         steps = min(steps, N)
