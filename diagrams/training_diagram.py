@@ -65,26 +65,31 @@ class TrainingDiagram:
     blocks: str = "python"
     log_rows: dict[str, slice] | None = None
 
-    def Logged(self, context: Context, name: str) -> np.ndarray:
-        """The log of signal ``name`` (``x``, ``u_hat``, ``u``, ``loss``) in ``context``,
-        (size, samples): its own logger's, or its rows of the one logger of the C++ form
-        (``log_rows``)."""
+    def LoggedSignals(self, context: Context) -> dict[str, np.ndarray]:
+        """The logs of ``context``, read once: ``x``, ``u_hat``, ``u`` as (samples, size)
+        and ``loss`` as (samples,). Samples are at t_0, t_1, ...: x_k at t_k, the held u_k
+        and l_k at t_{k+1}; row k of ``u_hat`` is u_hat(x_k, v_k) in both forms (the
+        Python form logs u_hat at t_k; the C++ form a hold of it, sampled at t_k and
+        logged at t_{k+1}, so the law is evaluated once per hold and not in
+        ``Initialize`` or at t_N, and a failed step's u_hat is not logged). Each signal
+        has its own logger, or its rows of the C++ form's one logger (``log_rows``)."""
         if self.log_rows is None:
-            return self.loggers[name].FindLog(context).data()
-        return self.loggers["signals"].FindLog(context).data()[self.log_rows[name]]
-
-    def LoggedUHat(self, context: Context) -> np.ndarray:
-        """u_hat_k at each sample the u_hat log of ``context`` holds, (samples, m): row k
-        is u_hat(x_k, v_k). The Python form logs u_hat at t_k; the C++ form logs a hold of
-        it (sampled at t_k, logged at t_{k+1}), so the law is evaluated once per hold and
-        not in ``Initialize`` or at t_N, and a failed step's u_hat is not logged."""
-        data = self.Logged(context, "u_hat").T
-        return data[1:] if self.blocks == "drake" else data
+            logs = {name: self.loggers[name].FindLog(context).data() for name in self.loggers}
+        else:
+            data = self.loggers["signals"].FindLog(context).data()
+            logs = {name: data[rows] for name, rows in self.log_rows.items()}
+        u_hat = logs["u_hat"].T
+        return {
+            "x": logs["x"].T,
+            "u_hat": u_hat[1:] if self.blocks == "drake" else u_hat,
+            "u": logs["u"].T,
+            "loss": self.loss.Losses(logs["loss"]),
+        }
 
     def LoggedLosses(self, context: Context) -> np.ndarray:
         """l at each sample the loss log of ``context`` holds (t_0, t_1, ...; l_k at
         t_{k+1}), whichever form the loss block has."""
-        return self.loss.Losses(self.Logged(context, "loss"))
+        return self.LoggedSignals(context)["loss"]
 
 
 def _AddLoggers(
@@ -157,7 +162,7 @@ def BuildTrainingDiagram(
             ``loss`` is then the residual, squared by ``TrainingDiagram.LoggedLosses``),
             the nominal law in its C++ form where it has one (``MakeDrakeForm``;
             a derived xi(x) stays Python: Drake's SymbolicVectorSystem of it cost more,
-            docs/double_pendulum.md), and u_hat logged through a hold (``LoggedUHat``); the
+            docs/double_pendulum.md), and u_hat logged through a hold (``LoggedSignals``); the
             same rollouts to round-off.
 
     Raises:

@@ -176,10 +176,8 @@ class SerialRolloutWorker(RolloutWorker):
             self._simulator.AdvanceTo(N * dt)
         except (RuntimeError, ValueError):  # Drake's integration errors, non-finite values
             failed = True
-        x = training.Logged(ctx, "x").T  # samples at t_0..t_N (fewer if it failed)
-        u_hat = training.LoggedUHat(ctx)
-        u = training.Logged(ctx, "u").T
-        loss = training.LoggedLosses(ctx)
+        logs = training.LoggedSignals(ctx)  # samples at t_0..t_N (fewer if it failed)
+        x, u_hat, u, loss = logs["x"], logs["u_hat"], logs["u"], logs["loss"]
         steps = max(min(len(x), len(u), len(loss)) - 1, 0)
         steps = min(steps, N)
         # Step k is completed when x_{k+1}, u_k (logged at t_{k+1}) and l_k are finite and

@@ -40,14 +40,17 @@ class HeldTableSource(TrajectorySource):
         self._size, self._num_samples = int(size), int(num_samples)
         k = np.arange(1, self._num_samples)
         self._breaks = np.concatenate([[0.0], (k - TIME_SLACK) * period, [num_samples * period]])
-        super().__init__(self._held(np.zeros((self._num_samples, self._size))))
+        self._samples = np.zeros((self._size, self._num_samples + 1))  # the last row twice
+        super().__init__(self._held(self._samples[:, :-1].T))
 
     @property
     def num_samples(self) -> int:
         return self._num_samples
 
     def _held(self, table: np.ndarray) -> PiecewisePolynomial:
-        return PiecewisePolynomial.ZeroOrderHold(self._breaks, np.vstack([table, table[-1:]]).T)
+        self._samples[:, :-1] = table.T
+        self._samples[:, -1] = table[-1]
+        return PiecewisePolynomial.ZeroOrderHold(self._breaks, self._samples)
 
     def SetTable(self, context: Context, table: np.ndarray) -> None:
         """Play a (num_samples, size) table from now on (``context`` is not written: the
@@ -62,6 +65,6 @@ class HeldTableSource(TrajectorySource):
             raise ValueError(
                 f"table must have shape ({self._num_samples}, {self._size}), got {table.shape}"
             )
-        if not np.all(np.isfinite(table)):
+        if not np.isfinite(table).all():
             raise ValueError(f"table of {self.get_name()!r} holds non-finite values")
         self.UpdateTrajectory(self._held(table))
