@@ -28,3 +28,18 @@ def test_bench_floor_prints_every_figure_and_the_floor_repeats_the_motion(tmp_pa
     for system in SYSTEMS:
         assert f[f"{system}_rollout_ms"] > 0 and f[f"{system}_plant_ms"] > 0
         assert f[f"{system}_floor_state_error"] <= 1e-9
+
+
+@pytest.mark.slow  # three systems' problems, every block duplicated in both forms (about 20 s)
+def test_bench_block_costs_prints_every_block_of_both_forms(tmp_path):
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "block_costs.py"), "--quick"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=600, check=True,
+    ).stdout  # fmt: skip
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
+    names = {line.split(": ")[0] for line in lines}
+    blocks = ("v_table", "w_table", "nominal_law", "loss")
+    for system in SYSTEMS:
+        assert {f"{system}_{form}_{b}_ms" for form in ("python", "drake") for b in blocks} <= names
+        assert {f"{system}_python_correction_ms", f"{system}_leaf_ms"} <= names
