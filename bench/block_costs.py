@@ -47,6 +47,8 @@ from fbl_drake.systems.loss_residual import LossResidual
 from fbl_drake.systems.sample_sequence_source import SampleSequenceSource
 
 BLOCKS = ("v_table", "w_table", "nominal_law", "correction", "loss")
+#: The output a hold reads of the blocks with more than one.
+OUTPUTS = {"nominal_law": "u", "correction": "delta_u"}
 
 
 def _duplicate(builder, block: str, form: str, problem: LinearizationProblem):
@@ -73,7 +75,7 @@ def _duplicate(builder, block: str, form: str, problem: LinearizationProblem):
     builder.AddSystem(duplicate)
     builder.Connect(x, duplicate.GetInputPort("x"))
     builder.Connect(v, duplicate.GetInputPort("v"))
-    return duplicate.get_output_port()
+    return duplicate.GetOutputPort(OUTPUTS[block])
 
 
 def _original(builder, block: str):
@@ -85,7 +87,8 @@ def _original(builder, block: str):
         "correction": "linearizing_law/correction",
         "loss": "loss",
     }[block]
-    return systems[name].get_output_port()
+    output = OUTPUTS.get(block)
+    return systems[name].GetOutputPort(output) if output else systems[name].get_output_port()
 
 
 def _with_build_hook(hook: Callable, make: Callable):
