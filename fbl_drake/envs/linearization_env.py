@@ -91,8 +91,10 @@ class LinearizationEnv(gymnasium.Env):
         self.problem = problem
         self.action = action
         self.state_bound = float(state_bound)
+        # The Python tables: an episode writes w between steps of one Context, which a
+        # HeldTableSource (its table in the System, not the Context) does not invalidate.
         training = BuildTrainingDiagram(
-            **problem.loop_arguments("nominal"), num_steps=self.episode_steps
+            **problem.loop_arguments("nominal"), num_steps=self.episode_steps, blocks="python"
         )
         self._training = training
         self._n, self._q = training.xi_map.num_states, training.reference.num_inputs
@@ -161,7 +163,7 @@ class LinearizationEnv(gymnasium.Env):
         training.exploration_noise.SetTable(self._w_context, self._w)
         failed = AdvanceDiverges(self._simulator, (k + 1) * self._dt, initialize=k == 0)
         x_log = training.loggers["x"].FindLog(ctx).data()
-        loss_log = training.loggers["loss"].FindLog(ctx).data()[0]
+        loss_log = training.LoggedLosses(ctx)
         if not failed and x_log.shape[1] > k + 1 and loss_log.size > k + 1:
             x, loss = x_log[:, k + 1], float(loss_log[k + 1])
             failed = not (

@@ -37,6 +37,7 @@ from fbl_drake.bases.basis_config import (
     PolynomialConfig,
     RbfConfig,
 )
+from fbl_drake.diagrams.training_diagram import BLOCK_FORMS
 from fbl_drake.experiments.tracking_config import (
     REFERENCE_KINDS,
     REFERENCES,
@@ -173,15 +174,21 @@ class WorkersConfig:
         num_workers: processes or actors (1 for ``serial``).
         ray_address: ``ray`` only: an existing cluster's address (``auto``,
             ``ray://host:10001``); empty starts a local Ray instance.
+        blocks: the forms of the training diagram's blocks: ``drake`` (the default: the
+            tables, the loss and the nominal law of Drake's C++ parts where
+            they do the block's job; every benchmark's seeded figures to the digit) or
+            ``python`` (the readable reference; the same batches to round-off).
     """
 
     backend: str = "serial"
     num_workers: int = 1
     ray_address: str = ""
+    blocks: str = "drake"
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad setting."""
         checks.one_of("workers.backend", self.backend, ALL_BACKENDS)
+        checks.one_of("workers.blocks", self.blocks, BLOCK_FORMS)
         if isinstance(self.num_workers, bool) or self.num_workers < 1:
             raise checks.ConfigError(f"workers.num_workers must be >= 1, got {self.num_workers!r}")
         if self.backend == ROBOT_BACKEND and self.num_workers != 1:

@@ -96,6 +96,7 @@ class SerialRolloutWorker(RolloutWorker):
         self._v_context = training.virtual_input.GetMyContextFromRoot(ctx)
         self._w_context = training.exploration_noise.GetMyContextFromRoot(ctx)
         correction = training.law.correction
+        self._theta = None  # the correction's parameters of the running collection
         self._built_theta = (
             None
             if correction is None
@@ -103,7 +104,7 @@ class SerialRolloutWorker(RolloutWorker):
         )
         self._n = training.xi_map.num_states
         self._q = training.reference.num_inputs
-        self._m = training.exploration_noise.GetOutputPort("y").size()
+        self._m = training.exploration_noise.get_output_port().size()
 
     def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
         return score_diverged_steps(self.collect_shard(theta, requests), self.divergence_penalty)
@@ -134,6 +135,7 @@ class SerialRolloutWorker(RolloutWorker):
             # None: the correction's parameters as built (zero correction for linear bases).
             theta = self._built_theta if theta is None else theta
             correction.SetTheta(self._default_context_of(correction), theta)
+            self._theta = correction.GetTheta(self._default_context_of(correction))
         R, n, q, m = requests.num_rollouts, self._n, self._q, self._m
         batch = RolloutBatch.empty(R, N, n, m, q)
         batch.v[:] = requests.v
@@ -174,10 +176,8 @@ class SerialRolloutWorker(RolloutWorker):
             logger.FindMutableLog(ctx).Clear()
         self._configure_integrator()
         failed = AdvanceDiverges(self._simulator, N * dt, initialize=True)
-        x = loggers["x"].FindLog(ctx).data().T  # samples at t_0..t_N (fewer if it failed)
-        u_hat = loggers["u_hat"].FindLog(ctx).data().T
-        u = loggers["u"].FindLog(ctx).data().T
-        loss = loggers["loss"].FindLog(ctx).data()[0]
+        logs = training.LoggedSignals(ctx)  # samples at t_0..t_N (fewer if it failed)
+        x, u_hat, u, loss = logs["x"], logs["u_hat"], logs["u"], logs["loss"]
         steps = max(min(len(x), len(u), len(loss)) - 1, 0)
         steps = min(steps, N)
         # Step k is completed when x_{k+1}, u_k (logged at t_{k+1}) and l_k are finite and
@@ -200,10 +200,38 @@ class SerialRolloutWorker(RolloutWorker):
         batch.valid[r] = ok
         batch.scored[r, :completed] = True
         if failed or completed < N:
-            # The step that failed is scored with the penalty; its action is known.
-            batch.diverged[r] = True
-            batch.loss[r, completed] = self.divergence_penalty
-            batch.scored[r, completed] = True
-            if completed < len(u_hat):
-                batch.u_hat[r, completed] = u_hat[completed]
-                batch.u[r, completed] = u_hat[completed] + requests.w[r, completed]
+            self._score_failed_step(requests, r, completed, x, u_hat, batch)
+
+    def _score_failed_step(
+        self,
+        requests: RolloutRequests,
+        r: int,
+        k: int,
+        x: np.ndarray,
+        u_hat: np.ndarray,
+        batch: RolloutBatch,
+    ) -> None:
+        """The step k that failed is scored with the penalty; its action is known."""
+        batch.diverged[r] = True
+        batch.loss[r, k] = self.divergence_penalty
+        batch.scored[r, k] = True
+        u_hat_k = u_hat[k] if k < len(u_hat) else None
+        if u_hat_k is None and self.training.blocks == "drake" and k < len(x):
+            u_hat_k = self._failed_u_hat(x[k], requests.v[r, k])
+        if u_hat_k is not None:
+            batch.u_hat[r, k] = u_hat_k
+            batch.u[r, k] = u_hat_k + requests.w[r, k]
+
+    def _failed_u_hat(self, x: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+        """u_hat(x_k, v_k) of a failed step that the C++ form's held log does not hold,
+        from the law's numpy methods (the diagram's adder of u_m and Delta u, the same
+        sum); None where the law cannot be evaluated there, as the Python form's log
+        then holds no sample."""
+        law = self.training.law
+        try:
+            u_hat = law.controller.CalcControl(x, v)
+            if law.correction is not None:
+                u_hat = u_hat + law.correction.parameterization.correction(self._theta, x, v)
+        except (ArithmeticError, ValueError, RuntimeError):
+            return None
+        return np.asarray(u_hat, float)
