@@ -182,9 +182,8 @@ def boundary(args) -> None:
     count = 300 if args.quick else args.fuzz_count
     robot_boundary.fuzz_phase(StandIn, emit, url_for(5), args.output, count)
     if not args.quick:
-        robot_boundary.unstable_phase(
-            train_on_robot, control, emit, (url_for(6), url_for(7)), args.output, args.rate
-        )
+        urls = tuple(url_for(index) for index in range(6, 10))
+        robot_boundary.unstable_phase(train_on_robot, control, emit, urls, args.output, args.rate)
     robot_boundary.filter_cost(emit, 200 if args.quick else 2000)
 
 

@@ -12,9 +12,12 @@ URL of its own; every figure is printed as ``name: value``.
    state the robot reported).
 2. **An unstable law** (``unstable_*``): least squares from one round of 2,000
    transitions (a law that extrapolates wildly), then ``control RUN`` at real time on the
-   square wave: ``unstable_exit_code`` (0 tracked safely, 4 stopped safely),
-   ``unstable_limit_stops`` (the driver's, this run), ``unstable_filtered_commands``,
-   ``unstable_correction_clipped``, and ``tracking_l2_unstable`` if it was scored.
+   square wave with the correction untrusted (``robot.trust_coverage=false``: the filter
+   alone between the law and the arm): ``unstable_exit_code`` (0 tracked safely, 4
+   stopped safely), ``unstable_limit_stops`` (the driver's, this run),
+   ``unstable_filtered_commands``, ``unstable_correction_clipped``, and
+   ``tracking_l2_unstable`` if it was scored; then with the default trust by coverage
+   (``trusted_*``) and the nominal law (``tracking_l2_nominal_same_stand_in``).
 3. **The filter's cost** (``filter_us_per_command``): the median over 2,000 states and
    commands drawn in X x V of one :meth:`SafetyFilter.Filter` call, in this process; and
    ``filter_us_per_replacement``, the same over states whose shoulder is 0.1-0.3 rad from
@@ -92,11 +95,16 @@ def unstable_phase(train_on_robot, control, emit, urls, output: Path, rate: floa
     )
     emit("unstable_transitions", sum(r["transitions"] for r in rows))
     emit("unstable_training_filtered_commands", rows[-1]["filtered_commands"])
-    code, figures = control(run, urls[1], "learned", output, None, check=False)
-    emit("unstable_exit_code", code)
-    for name in ("robot_limit_stops", "filtered_commands", "correction_clipped", "commands"):
-        emit(f"unstable_{name.removeprefix('robot_')}", figures.get(name, float("nan")))
-    emit("tracking_l2_unstable", figures.get("tracking_l2_learned", float("nan")))
+    untrusted = ("robot.trust_coverage=false",)
+    for prefix, overrides, url in (("unstable", untrusted, urls[1]), ("trusted", (), urls[2])):
+        code, figures = control(run, url, "learned", output, None, False, overrides, prefix)
+        emit(f"{prefix}_exit_code", code)
+        for name in ("robot_limit_stops", "filtered_commands", "correction_clipped",
+                     "commands", "missed_commands"):  # fmt: skip
+            emit(f"{prefix}_{name.removeprefix('robot_')}", figures.get(name, float("nan")))
+        emit(f"tracking_l2_{prefix}", figures.get("tracking_l2_learned", float("nan")))
+    figures = control(run, urls[3], "nominal", output, None)
+    emit("tracking_l2_nominal_same_stand_in", figures["tracking_l2_nominal"])
 
 
 def filter_cost(emit, samples: int = 2000) -> None:

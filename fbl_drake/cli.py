@@ -305,12 +305,26 @@ def _add_control(sub: argparse._SubParsersAction) -> None:
     add_config_options(control)
 
 
+def _control_trust(run: Path, config, problem, law):
+    """The trust in the law's correction from the run's visited (x, v) (robot.trust_coverage),
+    or None."""
+    from fbl_drake.experiments.control_job import run_trust
+
+    if not (config.robot.trust_coverage and law.correction is not None):
+        return None
+    correction = law.correction
+    trust = run_trust(run, problem, correction.GetTheta(correction.CreateDefaultContext()))
+    if trust is None:
+        print("note: no visited.npz in the run folder, or a correction not linear in theta: "
+              "the correction is used untrusted (robot.trust_coverage)", file=sys.stderr)  # fmt: skip
+    return trust
+
+
 def _control(args: argparse.Namespace) -> int:
     from fbl_drake.experiments.control_job import (
         CONTROL_DIR,
         ControlStopped,
         run_control,
-        run_trust,
         write_control,
         write_stopped,
     )
@@ -343,15 +357,7 @@ def _control(args: argparse.Namespace) -> int:
     link = RobotLink(IiwaTorqueAdapter(factory.num_inputs), config.robot, lcm_log, limits=limits)
     settings = {"run": str(args.run), "controller": args.controller, "duration": duration,
                 "settle": settle, "lcm_url": config.robot.lcm_url}  # fmt: skip
-    trust = None
-    if config.robot.trust_coverage and law.correction is not None:
-        correction = law.correction
-        theta = correction.GetTheta(correction.CreateDefaultContext())
-        trust = run_trust(args.run, problem, theta)
-        if trust is None:
-            print("note: no visited.npz in the run folder, or a correction not linear in "
-                  "theta: the correction is used untrusted (robot.trust_coverage)",
-                  file=sys.stderr)  # fmt: skip
+    trust = _control_trust(args.run, config, problem, law)
     try:
         record = run_control(
             config, problem, law, link, args.controller, duration, settle, trust=trust
