@@ -154,12 +154,23 @@ def link_figures(rows: list[dict], dt: float, prefix: str = "") -> None:
     emit(prefix + "limit_stops", last.get("robot_limit_stops", float("nan")))
 
 
-def control(run: Path, url: str, controller: str, output: Path, duration: float | None, check=True):
-    """``control RUN`` against a stand-in at real time: its JSON figures (``check``: raise
-    if it fails), or (its exit code, its figures) with ``check`` False."""
-    stand_in = StandIn(url, 1.0, output / f"control_{controller}_stand_in.log")
-    folder = output / f"control_{run.name}_{controller}"
+def control(
+    run: Path,
+    url: str,
+    controller: str,
+    output: Path,
+    duration: float | None,
+    check=True,
+    overrides: tuple[str, ...] = (),
+    name: str = "",
+):
+    """``control RUN`` against a stand-in at real time (``-o`` ``overrides``): its JSON
+    figures (``check``: raise if it fails), or (its exit code, its figures) with ``check``
+    False; its output in ``control_<run>_<controller><name>``."""
+    stand_in = StandIn(url, 1.0, output / f"control_{controller}{name}_stand_in.log")
+    folder = output / f"control_{run.name}_{controller}{name}"
     args = ["control", str(run), "--lcm", url, "--controller", controller, "--output", str(folder)]
+    args += [a for o in overrides for a in ("-o", o)]
     if duration is not None:
         args += ["--duration", str(duration)]
     try:
