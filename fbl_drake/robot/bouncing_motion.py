@@ -25,10 +25,10 @@ class BouncingMotion(ExploratoryMotion):
     integral action; :meth:`recentre` turns every output toward the box's centre.
 
     Args:
-        reference, y_low, y_high, rate_limit, rng, gain, inset, integral: as
-            :class:`ExploratoryMotion`'s.
-        target_period: the longest hold of a drawn rate (s, > 0).
+        reference, y_low, y_high, rate_limit, rng: as :class:`ExploratoryMotion`'s.
         acceleration: the ramp between rates (rad/s^2, > 0).
+        **options: :class:`ExploratoryMotion`'s ``target_period`` (here the longest hold
+            of a drawn rate, s), ``gain``, ``inset`` and ``integral``.
     """
 
     def __init__(
@@ -38,15 +38,10 @@ class BouncingMotion(ExploratoryMotion):
         y_high: np.ndarray,
         rate_limit: float,
         rng: np.random.Generator,
-        target_period: float = 2.0,
-        gain: float = 10.0,
-        inset: float = 0.1,
-        integral: float = 1.0,
         acceleration: float = 2.0,
+        **options: float,
     ):
-        super().__init__(
-            reference, y_low, y_high, rate_limit, rng, target_period, gain, inset, integral
-        )
+        super().__init__(reference, y_low, y_high, rate_limit, rng, **options)
         self._top = 0.9 * checks.positive("rate_limit", rate_limit)
         self._acceleration = checks.positive("acceleration", acceleration, "rad/s^2")
         self._state: dict[str, np.ndarray] | None = None
