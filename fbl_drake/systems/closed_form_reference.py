@@ -123,13 +123,20 @@ class ClosedFormReference(LeafSystem):
     def relative_degree(self) -> tuple[int, ...]:
         return self._gamma
 
-    def _check(self, values: Mapping[str, object]) -> dict[str, float | np.ndarray]:
-        """Validate parameter values; by default each must be a finite number.
+    #: Parameters that must also be >= 0 (a radius, a frequency).
+    NON_NEGATIVE: tuple[str, ...] = ()
 
-        Subclasses override this for arrays or ranges. It sees the constructor's full set of
+    def _check(self, values: Mapping[str, object]) -> dict[str, float | np.ndarray]:
+        """Validate parameter values; by default each must be a finite number, and those
+        named in :attr:`NON_NEGATIVE` >= 0.
+
+        Subclasses override this for arrays. It sees the constructor's full set of
         defaults and, from ``SetReference``, only the fields being set.
         """
-        return {name: check_finite_number(name, value) for name, value in values.items()}
+        return {
+            name: check_finite_number(name, value, 0.0 if name in self.NON_NEGATIVE else None)
+            for name, value in values.items()
+        }
 
     def SetReference(self, context: Context, **values: object) -> None:
         """Write the given parameters (the others are kept) into this system's context.

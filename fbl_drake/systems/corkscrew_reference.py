@@ -3,22 +3,18 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from fbl_drake.systems.closed_form_reference import (
     ClosedFormReference,
     ReferenceParameters,
-    check_finite_number,
     check_num_outputs,
     polynomial_chain,
     sinusoid_chain,
 )
 from fbl_drake.systems.figure_eight_reference import QUADROTOR_OUTPUTS
-
-# Parameters that must not be negative; the others only need to be finite.
-_NON_NEGATIVE = ("radius", "yaw_frequency")
 
 
 def _x(t: float, order: int, p: ReferenceParameters) -> np.ndarray:
@@ -74,6 +70,8 @@ class CorkscrewReference(ClosedFormReference):
             finite number, or the radius or yaw frequency is negative.
     """
 
+    NON_NEGATIVE = ("radius", "yaw_frequency")
+
     def __init__(
         self,
         relative_degree: Sequence[int] = (4, 4, 4, 2),
@@ -96,9 +94,3 @@ class CorkscrewReference(ClosedFormReference):
                 yaw_frequency=yaw_frequency,
             ),
         )
-
-    def _check(self, values: Mapping[str, object]) -> dict[str, float]:
-        return {
-            name: check_finite_number(name, value, minimum=0.0 if name in _NON_NEGATIVE else None)
-            for name, value in values.items()
-        }

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from fbl_drake.systems.closed_form_reference import (
     ClosedFormReference,
     ReferenceParameters,
-    check_finite_number,
     check_num_outputs,
     sinusoid_chain,
 )
@@ -69,6 +68,8 @@ class FigureEightReference(ClosedFormReference):
             finite number, or the frequency is negative.
     """
 
+    NON_NEGATIVE = ("frequency",)
+
     def __init__(
         self,
         relative_degree: Sequence[int] = (4, 4, 4, 2),
@@ -89,9 +90,3 @@ class FigureEightReference(ClosedFormReference):
                 frequency=frequency,
             ),
         )
-
-    def _check(self, values: Mapping[str, object]) -> dict[str, float]:
-        return {
-            name: check_finite_number(name, value, minimum=0.0 if name == "frequency" else None)
-            for name, value in values.items()
-        }
