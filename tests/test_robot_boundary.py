@@ -120,7 +120,7 @@ def test_the_filter_passes_safe_commands_bit_for_bit_and_brakes_unsafe_ones(arm_
     _, sent, stop = safety.command(1.5, x_out, controller.CalcControl(x_out, np.zeros(7)))
     assert stop is not None and "0.01 rad past its limit 1.7017" in stop
     assert np.all(np.abs(sent) <= arm_problem.factory.effort_limits)
-    assert safety.filtered_commands == 1 and len(safety.interventions) == 1  # through command()
+    assert safety.filtered_commands == 1  # through command()
 
 
 def test_the_filter_block_gives_what_its_numpy_method_gives(arm_problem):

@@ -7,13 +7,16 @@ from pathlib import Path
 
 import numpy as np
 
+from fbl_drake.analysis.running_gram import LeverageSketch, RunningGram
+from fbl_drake.analysis.visited_transitions import VisitedTransitions
+from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.diagrams.learned_law import LearnedLaw
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
 from fbl_drake.experiments.config import ExperimentConfig
 from fbl_drake.experiments.evaluation import make_reference_source, start_state, tracking_figures
 from fbl_drake.experiments.figures import plot_intervention
 from fbl_drake.experiments.json_files import dumps_strict
-from fbl_drake.experiments.train_job import write_tracking_figures
+from fbl_drake.experiments.train_job import VISITED_FILE, write_tracking_figures
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.recursive_least_squares import TrustedCorrection
 from fbl_drake.robot.robot_link import TIME_TOLERANCE, RobotLink
@@ -360,11 +363,6 @@ def run_trust(run_dir: Path, problem: LinearizationProblem, theta) -> TrustedCor
     """The trust in a run's correction from what it visited (``visited.npz``: the Gram
     matrix of its (x, v)); None for a correction that is not linear in theta, or a run
     folder without ``visited.npz`` (``fit``'s)."""
-    from fbl_drake.analysis.running_gram import LeverageSketch, RunningGram
-    from fbl_drake.analysis.visited_transitions import VisitedTransitions
-    from fbl_drake.bases.linear_correction import LinearCorrection
-    from fbl_drake.experiments.train_job import VISITED_FILE
-
     path = Path(run_dir) / VISITED_FILE
     parameterization = problem.parameterization
     if not isinstance(parameterization, LinearCorrection) or not path.exists():

@@ -3,8 +3,6 @@ the safety filter, the effort limits; every intervention counted."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from fbl_drake import checks
@@ -13,8 +11,6 @@ from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.robot.robot_config import RobotConfig
 from fbl_drake.systems.safety_filter import FilterVerdict, SafetyFilter
 
-#: Interventions kept (with the state and both commands) for the run's figure.
-KEPT_INTERVENTIONS = 2000
 #: The half-life of the filter's slack (s of robot time): how long a prediction error
 #: keeps widening the room the filter leaves.
 SLACK_HALF_LIFE = 2.0
@@ -24,19 +20,6 @@ class RobotSafetyStop(RuntimeError):
     """No safe command was found (a joint past its braking curve), or the arm could not be
     brought back into X: collection or control stopped, the robot's watchdog holds the
     arm."""
-
-
-@dataclass(frozen=True)
-class Intervention:
-    """One command the filter replaced: robot time (s), the joint it acted on, the state,
-    the command before and after."""
-
-    time: float
-    joint: int
-    x: np.ndarray
-    u_before: np.ndarray
-    u_after: np.ndarray
-    unsafe: bool
 
 
 def joint_names(problem: LinearizationProblem) -> tuple[str, ...]:
@@ -112,7 +95,6 @@ class SafeCommands:
         self._bound = config.max_correction * problem.input_scale
         self._names = joint_names(problem)
         self.correction_clipped = self.filtered_commands = 0
-        self.interventions: list[Intervention] = []
         m, dt = problem.num_inputs, problem.reference.dt
         self._slack = (np.zeros(m), np.zeros(m))
         self._decay = 0.5 ** (dt / SLACK_HALF_LIFE)
@@ -158,12 +140,6 @@ class SafeCommands:
         u_safe = verdict.u_safe
         if verdict.intervened:
             self.filtered_commands += 1
-            if len(self.interventions) < KEPT_INTERVENTIONS:
-                self.interventions.append(
-                    Intervention(
-                        time, verdict.joint, np.array(x), np.array(u), u_safe, verdict.unsafe
-                    )
-                )
         sent = u_safe if self._limits is None else np.clip(u_safe, -self._limits, self._limits)
         return u_safe, sent, self._stop_reason(time, x, verdict) if verdict.unsafe else None
 

@@ -216,7 +216,7 @@ class SafetyFilter(LeafSystem):
                 a_safe = np.clip(a, low, high)
             u_safe = beta + alpha @ a_safe
         sent = u_safe if self._effort is None else np.clip(u_safe, -self._effort, self._effort)
-        a_sent = a if sent is u else np.linalg.solve(alpha, sent - beta)
+        a_sent = a if sent is u or np.array_equal(sent, u) else np.linalg.solve(alpha, sent - beta)
         predicted = np.concatenate([q + qd * dt + a_sent * phi2, qd + a_sent * phi1])
         joint = None
         if intervened:
