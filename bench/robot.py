@@ -2,8 +2,8 @@
 the stand-in robot, beside the in-process simulated arm on the same settings. Prints one
 ``name: value`` per line.
 
-    python bench/robot.py                  # the paper's budget (least squares, 125,001)
-    python bench/robot.py --rate 5         # the full budget's real-time rate (default 5)
+    python bench/robot.py --rate 3         # a third of the paper's budget on the robot
+    python bench/robot.py --budget 125001  # the paper's whole budget on the robot
     python bench/robot.py --quick          # tiny budgets, to check the script runs
 
 Three phases, each a real pair of processes (``python -m fbl_drake robot arm`` and the
@@ -18,15 +18,26 @@ command line of a user) on an LCM URL of its own:
    ``refused_messages`` (statuses the learner refused plus commands the stand-in
    refused) and the stand-in's ``late_commands`` (commands that arrived after the timing
    effect's delay had passed).
-2. **The full budget** (``full_*``): least squares at the paper's budget (3 rounds of
-   41,667 one-step transitions) against the stand-in at ``--rate``, then ``control RUN``
-   at real time for the learned, nominal and ideal laws on the square wave:
-   ``tracking_l2_robot``, ``tracking_l2_nominal``, ``tracking_l2_ideal`` (the total l2
-   error, as in-process tracking scores it) and their ratio ``robot_over_nominal``.
-3. **In process** (``sim_*``): the same config trained in this process's simulator
-   (``workers.backend=process``, two workers) and tracked in simulation:
-   ``sim_tracking_l2_learned``, ``sim_tracking_l2_nominal``, ``sim_tracking_l2_ideal``;
-   ``robot_over_sim`` = ``tracking_l2_robot`` / ``sim_tracking_l2_learned``.
+2. **A short run** (``small_*``): one round of ``--small`` (2,000) transitions at
+   ``--rate``, then ``control RUN`` of the learned and the nominal law on the square wave:
+   ``small_tracking_l2_robot`` against ``small_tracking_l2_nominal``.
+3. **The budget** (``full_*``): least squares on 3 rounds of ``--budget`` / 3 (default a
+   third of the paper's 125,001) against the stand-in at ``--rate``, learning while the
+   arm moves (``robot.update_every``) along the designed motion (``robot.motion``), then
+   ``control RUN`` at real time for the learned, nominal and ideal laws on the square
+   wave: ``tracking_l2_robot``, ``tracking_l2_nominal``, ``tracking_l2_ideal`` (the total
+   l2 error, as in-process tracking scores it) and their ratios; the visited Gram
+   matrix's ``visited_rank_deficit`` and ``visited_condition``; ``fallback_share``
+   (commands from the fallback or replaced by the filter, over all commands);
+   ``safety_stops``; the updates taken while the arm moved.
+4. **In process** (``sim_*``): the same config trained in this process's simulator
+   (``workers.backend=process``, two workers) on the paper's budget (3 rounds of 41,667)
+   and tracked in simulation: ``sim_tracking_l2_learned``, ``sim_tracking_l2_nominal``,
+   ``sim_tracking_l2_ideal``, ``sim_visited_condition``; ``robot_over_sim`` =
+   ``tracking_l2_robot`` / ``sim_tracking_l2_learned``. Its first transitions (as many as
+   the robot's) are replayed through the same online update as the robot's
+   (``online_least_squares.replay``), and ``online.png`` draws both runs' coverage and
+   held-out loss against the transitions learned from.
 
 The stand-in runs the arm with every effect, ``timing`` included (a 2 +- 1 ms delay from
 the status a command answers), which the in-process arm does not simulate.
@@ -54,6 +65,8 @@ from fbl_drake.learning.least_squares import LeastSquaresConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_ROUNDS, PAPER_ROLLOUTS = 3, 41667
+#: The robot's budget by default: a third of the paper's.
+BUDGET = 41667
 
 
 def emit(name: str, value: float | int) -> None:
@@ -205,15 +218,17 @@ def url_for(index: int) -> str:
 def parse_arguments() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", "--smoke", action="store_true", help="tiny budgets")
-    parser.add_argument("--rate", type=float, default=5.0, help="the full budget's rate")
+    parser.add_argument("--rate", type=float, default=5.0, help="the stand-in's rate in training")
     parser.add_argument("--realtime-transitions", type=int, default=1200)
+    parser.add_argument("--budget", type=int, default=BUDGET, help="the robot's transitions")
+    parser.add_argument("--small", type=int, default=2000, help="the short run's transitions")
     parser.add_argument(
         "--realtime-only", action="store_true", help="phase 1 alone (the real-time figures)"
     )
     parser.add_argument(
         "--resume-full",
         action="store_true",
-        help="skip phase 1 and continue phase 2's run folder (a run that stopped)",
+        help="skip phases 1 and 2 and continue phase 3's run folder (a run that stopped)",
     )
     parser.add_argument(
         "--boundary",
@@ -237,9 +252,42 @@ def realtime_phase(args, dt: float) -> None:
     print(f"stand-in: {summary}", file=sys.stderr, flush=True)
 
 
-def full_phase(args, dt: float, budget: list[str]) -> float:
-    """Phase 2: the full budget at ``--rate``, then ``control`` of each law; the learned
-    law's tracking l2."""
+def small_phase(args, budget: list[str]) -> None:
+    """Phase 2: a short run, and whether its law leaves the user worse off than the
+    nominal one."""
+    count = 150 if args.quick else args.small
+    run, rows, _, _ = train_on_robot(
+        args.output, "small", url_for(10), args.rate,
+        [*budget, "learner.rounds=1", f"learner.rollouts_per_round={count}"],
+    )  # fmt: skip
+    emit("small_transitions", sum(r["transitions"] for r in rows))
+    duration = 2.0 if args.quick else None
+    tracking = {c: control(run, url_for(11 + i), c, args.output, duration)
+                for i, c in enumerate(("learned", "nominal"))}  # fmt: skip
+    learned, nominal = (tracking[c][f"tracking_l2_{c}"] for c in ("learned", "nominal"))
+    emit("small_tracking_l2_robot", learned)
+    emit("small_tracking_l2_nominal", nominal)
+    emit("small_robot_over_nominal", learned / nominal)
+    emit("small_trust_weight_mean", tracking["learned"].get("trust_weight_mean", float("nan")))
+
+
+def run_figures(rows: list[dict]) -> None:
+    """The budget run's coverage, fallback and updates, from its metrics."""
+    last = rows[-1]
+    commands = sum(r["transitions"] for r in rows)
+    for name in ("visited_rank", "visited_rank_deficit", "visited_condition"):
+        emit(name, last.get(name, float("nan")))
+    emit("fallback_steps", last["fallback_steps"])
+    emit("filtered_commands", last["filtered_commands"])
+    emit("fallback_share", (last["fallback_steps"] + last["filtered_commands"]) / commands)
+    emit("safety_stops", 0)  # a safety stop ends the run with exit code 4: fbl() raised
+    for name in ("online_updates", "online_updates_taken", "designed_segments", "designed_misses"):
+        emit(name, last.get(name, 0))
+
+
+def full_phase(args, dt: float, budget: list[str]) -> tuple[float, Path]:
+    """Phase 3: the budget at ``--rate``, then ``control`` of each law; the learned
+    law's tracking l2 and the run folder."""
     run, rows, summary, wall = train_on_robot(
         args.output, "full", url_for(1), args.rate, budget, resume=args.resume_full
     )
@@ -248,25 +296,28 @@ def full_phase(args, dt: float, budget: list[str]) -> float:
     emit("full_collection_s", sum(r["time_simulation_s"] for r in rows))
     emit("full_update_s", sum(r["time_update_s"] for r in rows))
     link_figures(rows, dt, "full_")
+    run_figures(rows)
     print(f"stand-in: {summary}", file=sys.stderr, flush=True)
     duration = 2.0 if args.quick else None
     tracking = {c: control(run, url_for(2 + i), c, args.output, duration)
                 for i, c in enumerate(("learned", "nominal", "ideal"))}  # fmt: skip
     robot_l2 = tracking["learned"]["tracking_l2_learned"]
     emit("tracking_l2_robot", robot_l2)
-    emit("tracking_l2_nominal", tracking["nominal"]["tracking_l2_nominal"])
-    emit("tracking_l2_ideal", tracking["ideal"]["tracking_l2_ideal"])
-    emit("robot_over_nominal", robot_l2 / tracking["nominal"]["tracking_l2_nominal"])
+    for c in ("nominal", "ideal"):
+        emit(f"tracking_l2_{c}", tracking[c][f"tracking_l2_{c}"])
+        emit(f"robot_over_{c}", robot_l2 / tracking[c][f"tracking_l2_{c}"])
+    emit("trust_weight_mean", tracking["learned"].get("trust_weight_mean", float("nan")))
     emit("control_latency_p99_ms", tracking["learned"].get("latency_p99_ms", float("nan")))
     emit("control_missed_commands", tracking["learned"].get("missed_commands", float("nan")))
-    return robot_l2
+    return robot_l2, run
 
 
-def sim_phase(args, budget: list[str], robot_l2: float) -> None:
-    """Phase 3: the same settings trained and tracked in process."""
+def sim_phase(args, budget: list[str], robot_l2: float, robot_run: Path) -> None:
+    """Phase 4: the settings trained and tracked in process on the paper's budget; its
+    first transitions replayed through the robot's online update; both curves drawn."""
     sim = apply_overrides(
         SYSTEMS["arm"].defaults(LeastSquaresConfig),
-        [*budget, "workers.backend=process", "workers.num_workers=2"],
+        [*budget, "workers.backend=process", "workers.num_workers=2", "record_transitions=true"],
     )
     if args.quick:
         sim = apply_overrides(sim, ["tracking.duration=2.0"])
@@ -280,6 +331,50 @@ def sim_phase(args, budget: list[str], robot_l2: float) -> None:
         emit(f"sim_tracking_l2_{name}", figures[f"tracking_l2_{name}"])
     emit("sim_transitions", figures["transitions"])
     emit("robot_over_sim", robot_l2 / figures["tracking_l2_learned"])
+    online_curves(args, sim, result.folder, robot_run)
+
+
+def online_curves(args, sim, sim_run: Path, robot_run: Path) -> None:
+    """The in-process run's visited condition, its first transitions replayed through
+    the robot's online update, and the figure of both runs' curves."""
+    import numpy as np
+
+    from fbl_drake.analysis import RunningGram
+    from fbl_drake.analysis.visited_transitions import VisitedTransitions
+    from fbl_drake.experiments.figures import plot_online
+    from fbl_drake.experiments.train_job import build_problem
+
+    problem = build_problem(sim)
+    visited = VisitedTransitions.load(sim_run / "visited.npz")
+    gram = RunningGram(problem.parameterization)
+    gram.add(visited.x, visited.v)
+    emit("sim_visited_condition", gram.report().range_condition_number)
+    robot_rows = [
+        json.loads(line) for line in (robot_run / "online.jsonl").read_text().splitlines()
+    ]
+    count = robot_rows[-1]["transitions"] if robot_rows else 0
+    sim_rows = replay_run(problem, sim, sim_run / "transitions", count, np.random.default_rng(0))
+    path = plot_online({"robot": robot_rows, "in process": sim_rows}, args.output / "online.png",
+                       title="the arm: learning while the transitions arrive")  # fmt: skip
+    print(f"figure: {path}", file=sys.stderr, flush=True)
+
+
+def replay_run(problem, config, transitions: Path, count: int, rng) -> list[dict]:
+    """The first ``count`` valid logged transitions of a run, replayed through the online
+    update with the robot's settings (``robot.update_every``, ``robot.update_holdout``,
+    the learner's ridge grid)."""
+    import numpy as np
+
+    from fbl_drake.learning.online_least_squares import OnlineLeastSquares, replay
+    from fbl_drake.learning.recursive_least_squares import ridge_grid
+    from fbl_drake.robot.transition_log import read_transitions
+
+    records = read_transitions(transitions)
+    keep = np.flatnonzero(records["valid"])[:count]
+    learner, robot = config.learner, config.robot
+    grid = ridge_grid(learner.ridge_min, learner.ridge_max, learner.ridge_count)
+    online = OnlineLeastSquares(problem, robot.update_every, robot.update_holdout, grid)
+    return replay(online, *(records[k][keep] for k in ("x", "u", "x_next")), rng)
 
 
 def main() -> None:
@@ -292,11 +387,16 @@ def main() -> None:
     if not args.resume_full:
         realtime_phase(args, dt)
     if not (args.realtime_only or args.boundary):
-        rounds, rollouts = (1, 150) if args.quick else (PAPER_ROUNDS, PAPER_ROLLOUTS)
-        budget = [f"learner.rounds={rounds}", f"learner.rollouts_per_round={rollouts}"]
-        if args.quick:
-            budget.append("basis.degree=1")
-        sim_phase(args, budget, full_phase(args, dt, budget))
+        quick = ["basis.degree=1"] if args.quick else []
+        if not args.resume_full:
+            small_phase(args, quick)
+        total = 450 if args.quick else args.budget
+        budget = [*quick, "learner.rounds=3", f"learner.rollouts_per_round={-(-total // 3)}"]
+        robot_l2, run = full_phase(args, dt, budget)
+        emit("full_transitions", -(-total // 3) * 3)
+        rounds, rollouts = (3, 150) if args.quick else (PAPER_ROUNDS, PAPER_ROLLOUTS)
+        paper = [*quick, f"learner.rounds={rounds}", f"learner.rollouts_per_round={rollouts}"]
+        sim_phase(args, paper, robot_l2, run)
     reference.finish()
 
 

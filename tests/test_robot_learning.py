@@ -190,12 +190,15 @@ def test_malformed_statuses_are_refused_named_and_counted(tmp_path):
     [
         ("workers.num_workers=2", "workers.backend=robot drives one robot"),
         ("robot.lcm_url=nowhere", "robot.lcm_url must be an LCM URL"),
+        ("robot.update_holdout=1000", r"robot.update_holdout \(1000\) must be less than"),
+        ("robot.update_every=0", "robot.motion=designed chooses segments by the Gram"),
     ],
 )
 def test_bad_robot_settings_are_refused_before_anything_starts(tmp_path, override, message):
     config = SYSTEMS["arm"].defaults(LeastSquaresConfig)
     with pytest.raises(ValueError, match=message):
-        apply_overrides(config, ["workers.backend=robot", override]).validate()
+        overrides = ["workers.backend=robot", "robot.motion=designed", override]
+        apply_overrides(config, overrides).validate()
     double = SYSTEMS["double-pendulum"].defaults()
     with pytest.raises(ValueError, match="speaks Drake's iiwa protocol for seven-joint arms"):
         apply_overrides(double, ["workers.backend=robot"]).validate()
@@ -258,3 +261,65 @@ def test_a_driver_that_restarts_resynchronises_the_clock_and_the_run_says_so(tmp
     assert len(log["row"]) == 240 and lost >= 1
     metrics = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
     assert metrics["clock_resyncs"] == 1 and metrics["transitions"] == 240 - lost
+
+
+def test_the_law_changes_while_the_arm_moves_along_the_designed_motion(tmp_path):
+    """One round of 600 transitions, a proposal every 150: each is judged on the most
+    recent 30, the law in use changes mid-batch (the commands' corrections are zero until
+    the first proposal taken, then not), the motion's segments are chosen by the design,
+    and the run writes online.jsonl and its figure."""
+    run = tmp_path / "run"
+    with running_stand_in("--realtime-rate", RATE) as stand_in:
+        code, err = _finish(_learner(
+            run, stand_in.url, "learner.rollouts_per_round=600", "basis.degree=1",
+            "robot.motion=designed", "robot.update_every=150", "robot.update_holdout=30",
+            "robot.design_candidates=4", "robot.target_period=1.0",
+        ))  # fmt: skip
+    assert code == 0, err
+    rows = [json.loads(line) for line in (run / "online.jsonl").read_text().splitlines()]
+    assert [r["transitions"] for r in rows] == [150, 300, 450, 600]
+    assert all(r["holdout"] == 30 for r in rows) and rows[0]["accepted"]
+    assert rows[0]["candidate_rms"] < rows[0]["current_rms"]
+    assert "update at 150 transitions: held-out rms" in err
+    metrics = [json.loads(line) for line in (run / "metrics.jsonl").open()][-1]
+    assert metrics["online_updates"] == 4
+    assert metrics["online_updates_taken"] == sum(r["accepted"] for r in rows)
+    assert metrics["designed_segments"] >= 1
+    assert metrics["designed_segments"] + metrics["designed_misses"] >= 3
+    # The commands: the nominal law's until the first proposal taken reached the loop,
+    # then a correction (the trust's weight keeps some of it).
+    log = read_transitions(run / "transitions")
+    problem = build_problem(
+        apply_overrides(SYSTEMS["arm"].defaults(LeastSquaresConfig), ["basis.degree=1"])
+    )
+    nominal = problem.make_controller("nominal")
+    corrections = np.array([
+        np.abs(u_hat - nominal.CalcControl(x, v)).max()
+        for x, v, u_hat in zip(log["x"], log["v"], log["u_hat"], strict=True)
+    ])  # fmt: skip
+    assert corrections[:150].max() < 1e-9 and corrections[150:].max() > 1e-6
+    assert (run / "figures" / "online.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_collection_stops_on_a_coverage_certificate(tmp_path):
+    """With robot.coverage_target, the first proposal whose Gram matrix has full rank
+    and a condition within the target ends collection and training, whatever the count
+    asked for."""
+    run = tmp_path / "run"
+    with running_stand_in("--realtime-rate", RATE) as stand_in:
+        code, err = _finish(_learner(
+            run, stand_in.url, "learner.rollouts_per_round=900", "basis.degree=1",
+            "learner.rounds=3", "robot.update_every=150", "robot.update_holdout=30",
+            "robot.coverage_target=1e14",
+        ))  # fmt: skip
+    assert code == 0, err
+    rows = [json.loads(line) for line in (run / "online.jsonl").read_text().splitlines()]
+    certified = [
+        r for r in rows if r["visited_rank_deficit"] == 0 and r["visited_condition"] <= 1e14
+    ]
+    assert certified and certified[0] is rows[-1]
+    stopped_at = rows[-1]["transitions"]
+    assert f"coverage certificate after {stopped_at} transitions" in err
+    assert _records(run) < 900  # the rest of the round was not collected
+    metrics = [json.loads(line) for line in (run / "metrics.jsonl").open()]
+    assert len(metrics) == 1 and metrics[0]["transitions"] <= stopped_at + 1

@@ -162,11 +162,12 @@ class _Loop:
         v = feedforward - self.K @ (self.problem.xi(status.x) - xi_d)
         u_law = self.law.CalcInput(self.context, status.x, v)
         weight = 1.0
-        if self.trust is not None:  # the correction blended away from the run's data
-            weight = float(self.trust.weights(status.x[None], v[None])[0])
-            u_law = u_law - (1.0 - weight) * self.law.CalcCorrection(self.context)
         if self.law.correction is not None:
-            u_law = self.safety.bounded(self.law, self.context, u_law)
+            correction = self.law.CalcCorrection(self.context)
+            if self.trust is not None:  # the correction blended away from the run's data
+                weight = float(self.trust.weights(status.x[None], v[None])[0])
+                u_law, correction = u_law - (1.0 - weight) * correction, weight * correction
+            u_law = self.safety.bounded(u_law, correction)
         filtered = self.safety.filtered_commands
         _, sent, stop = self.safety.command(status.time, status.x, u_law)
         self.link.send(status, arrived, sent)

@@ -290,3 +290,47 @@ def plot_coverage(
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_online(
+    curves: Mapping[str, Sequence[Mapping[str, float]]], path: str | Path, title: str = ""
+) -> Path:
+    """Learning while the transitions arrive, one curve per source (``{"robot": rows,
+    "in process": rows}``, rows as a robot run's ``online.jsonl``): the rank and
+    lambda_min (on its range) of the Gram matrix of the transitions learned from, and the
+    held-out RMS residual of each proposal against the law in use's, against the
+    transitions learned from."""
+    path = Path(path)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6.5, 5.5), sharex=True)
+    right = top.twinx()
+    size = None
+    for index, (label, rows) in enumerate(curves.items()):
+        colour = f"C{index}"
+        n = [r["transitions"] for r in rows]
+        size = size or (rows[0]["visited_rank"] + rows[0]["visited_rank_deficit"] if rows else None)
+        top.plot(n, [r["visited_rank"] for r in rows], "o-", ms=3, color=colour,
+                 label=f"{label}: rank")  # fmt: skip
+        right.semilogy(n, [r["visited_lambda_min"] for r in rows], "--", color=colour,
+                       label=f"{label}: lambda_min")  # fmt: skip
+        bottom.semilogy(n, [r["current_rms"] for r in rows], "-", color=colour,
+                        label=f"{label}: law in use")  # fmt: skip
+        taken = [r for r in rows if r["accepted"]]
+        bottom.semilogy([r["transitions"] for r in taken], [r["candidate_rms"] for r in taken],
+                        "o", ms=4, color=colour, label=f"{label}: proposal taken")  # fmt: skip
+        refused = [r for r in rows if not r["accepted"]]
+        bottom.semilogy([r["transitions"] for r in refused],
+                        [r["candidate_rms"] for r in refused], "x", ms=6, color=colour,
+                        label=f"{label}: proposal refused")  # fmt: skip
+    if size:
+        top.axhline(size, color="0.4", ls=":", label=f"basis size {size}")
+    top.set_ylabel("rank of G")
+    right.set_ylabel("lambda_min on G's range (dashed)")
+    top.legend(loc="lower right", fontsize=7)
+    bottom.set_ylabel("held-out RMS residual\n(input units)")
+    bottom.set_xlabel("transitions learned from")
+    bottom.legend(fontsize=7)
+    top.set_title(title or "learning while the transitions arrive")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,5 +1,6 @@
 """The main job: train a correction, evaluate it, and write a run folder."""
 
+import json
 import math
 import time
 from collections.abc import Callable
@@ -36,6 +37,7 @@ from fbl_drake.experiments.evaluation import (
 from fbl_drake.experiments.figures import (
     plot_coverage,
     plot_learning_curve,
+    plot_online,
     plot_tracking,
     plot_tracking_3d,
     plot_tracking_error,
@@ -43,11 +45,13 @@ from fbl_drake.experiments.figures import (
 from fbl_drake.experiments.json_files import dumps_strict
 from fbl_drake.experiments.visited_coverage import VisitedCoverage
 from fbl_drake.learning.learner import Callback, Learner
+from fbl_drake.learning.least_squares import LeastSquaresConfig
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker
 from fbl_drake.learning.problem import LinearizationProblem, make_correction
+from fbl_drake.learning.recursive_least_squares import ridge_grid
 from fbl_drake.learning.rollout_worker import RolloutWorker
 from fbl_drake.plants import PlantFactory
-from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
+from fbl_drake.robot.robot_rollout_worker import ONLINE_FILE, RobotRolloutWorker
 
 CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE, VISITED_FILE = (
     "config.yaml",
@@ -101,7 +105,11 @@ def build_worker(
     w = config.workers
     if w.backend == ROBOT_BACKEND:
         folder = None if run_dir is None else Path(run_dir) / TRANSITIONS_FOLDER
-        return RobotRolloutWorker(problem, config.robot, folder, seed=config.seed)
+        learner = config.learner
+        grid = None  # the law changes while the arm moves for least squares alone
+        if isinstance(learner, LeastSquaresConfig):
+            grid = ridge_grid(learner.ridge_min, learner.ridge_max, learner.ridge_count)
+        return RobotRolloutWorker(problem, config.robot, folder, seed=config.seed, ridge_grid=grid)
     try:
         return make_rollout_worker(
             problem, w.backend, w.num_workers, "learned", ray_address=w.ray_address
@@ -308,6 +316,8 @@ class _EpochRecorder:
             parameterization, LinearCorrection
         ):
             self._coverage = VisitedCoverage(parameterization, self._visited)
+        if isinstance(learner.worker, RobotRolloutWorker):  # the fit's figures, live
+            learner.worker.on_update = self._live
 
     def __call__(self, learner: Learner, metrics: dict[str, float]) -> bool | None:
         epochs, every = self._epochs, self._run.config.evaluation.every
@@ -325,6 +335,10 @@ class _EpochRecorder:
             f.write(dumps_strict(metrics) + "\n")
         callback = self._run.callback
         stop = callback is not None and callback(learner, metrics) is False
+        certified = getattr(learner.worker, "coverage_certified", None)
+        if certified:  # the robot's collection stopped on robot.coverage_target
+            self._run.log(certified)
+            stop = True
         self._visited.add(learner.last_batch)
         if self._run.config.record_transitions:
             self._record(learner)
@@ -339,6 +353,15 @@ class _EpochRecorder:
             postfix["lambda_min"] = f"{metrics['visited_lambda_min']:.2g}"
         self._bar.set_postfix(postfix)
         return False if stop else None
+
+    def _live(self, figures: dict[str, float]) -> None:
+        """The online fit's newest coverage in the progress bar, as it arrives."""
+        size = figures["visited_rank"] + figures["visited_rank_deficit"]
+        self._bar.set_postfix(
+            {"rank": f"{figures['visited_rank']}/{size}",
+             "lambda_min": f"{figures['visited_lambda_min']:.2g}",
+             "updates": figures["updates_taken"]}
+        )  # fmt: skip
 
     def _record(self, learner: Learner) -> None:
         """Append the epoch's valid transitions to ``transitions/`` (``record_transitions``)."""
@@ -382,6 +405,14 @@ def _train_on_robot(run: _Run, learner: Learner, progress: bool, start: float) -
             history,
             run.folder / "figures" / "coverage.png",
             title=f"{run.config.system} on the robot: the visited Gram matrix",
+        )
+    online = run.folder / ONLINE_FILE
+    if online.exists():
+        rows = [json.loads(line) for line in online.read_text(encoding="utf-8").splitlines()]
+        plot_online(
+            {"robot": rows},
+            run.folder / "figures" / "online.png",
+            title=f"{run.config.system} on the robot: learning while the arm moves",
         )
     summary = result.summary()
     (run.folder / EVALUATION_FILE).write_text(dumps_strict(summary, indent=2), encoding="utf-8")

@@ -13,7 +13,7 @@ from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
 PEAK_RATE = 1.875
 
 
-def _minimum_jerk(tau: float) -> tuple[float, float, float]:
+def minimum_jerk(tau: float) -> tuple[float, float, float]:
     """s(tau), s'(tau), s''(tau) of the minimum-jerk profile 10 tau^3 - 15 tau^4 + 6 tau^5."""
     tau = min(max(tau, 0.0), 1.0)
     s = tau**3 * (10 - 15 * tau + 6 * tau**2)
@@ -88,10 +88,19 @@ class ExploratoryMotion:
     def centre(self) -> np.ndarray:
         return 0.5 * (self._low + self._high)
 
+    def shortest_duration(self, start: np.ndarray, target: np.ndarray) -> float:
+        """The shortest segment from ``start`` to ``target`` whose peak rate is within
+        0.8 of X's rate range (s)."""
+        return PEAK_RATE * float(np.max(np.abs(target - start))) / self._rate
+
     def _start_segment(self, t: float, start: np.ndarray, target: np.ndarray) -> None:
-        travel = float(np.max(np.abs(target - start)))
-        duration = max(self._period, PEAK_RATE * travel / self._rate)
+        target, duration = self._next_segment(start, target)
         self._segment = (t, duration, start, target)
+
+    def _next_segment(self, start: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, float]:
+        """The segment from ``start``: here to the drawn ``target``, in at least
+        ``target_period`` s (a subclass may choose another)."""
+        return target, max(self._period, self.shortest_duration(start, target))
 
     def recentre(self, t: float, y: np.ndarray) -> None:
         """Go from ``y`` to the box's centre, starting at ``t`` (unless already on the way:
@@ -101,7 +110,9 @@ class ExploratoryMotion:
             start_time, duration, _, target = self._segment
             if np.array_equal(target, self.centre) and t < start_time + duration:
                 return
-        self._start_segment(t, np.asarray(y, float), self.centre)
+        y, centre = np.asarray(y, float), self.centre
+        duration = max(self._period, self.shortest_duration(y, centre))
+        self._segment = (t, duration, y, centre)
 
     def restart(self) -> None:
         """Forget the segment and the integral (the robot's clock was re-synchronised): the
@@ -119,7 +130,7 @@ class ExploratoryMotion:
             begin = target if t < start_time + duration + self._period else np.asarray(y, float)
             self._start_segment(t, begin, self._draw())
             start_time, duration, start, target = self._segment
-        s, ds, dds = _minimum_jerk((t - start_time) / duration)
+        s, ds, dds = minimum_jerk((t - start_time) / duration)
         travel = target - start
         return start + travel * s, travel * ds / duration, travel * dds / duration**2
 

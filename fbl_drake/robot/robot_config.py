@@ -5,7 +5,7 @@ from dataclasses import dataclass
 from fbl_drake import checks
 
 #: The robot's own motions during collection (``robot.motion``).
-MOTIONS = ("min-jerk", "bounce")
+MOTIONS = ("min-jerk", "bounce", "designed")
 #: Drake's default LCM URL with ``ttl=0``: multicast that never leaves this machine.
 DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
 
@@ -48,10 +48,11 @@ class RobotConfig:
             waits for before it believes the robot's clock at all.
         return_timeout_s: robot time the nominal law has to bring the arm back into X
             before a batch (s, > 0); a run that cannot stops safely.
-        trust_coverage: ``control`` blends the learned correction toward zero where the
-            (x, v) lie far from the transitions the run learned from (their leverage under
-            the run's visited Gram matrix, ``TrustedCorrection``'s weights): a law learned
-            from little data is then the nominal law away from its data.
+        trust_coverage: collection and ``control`` blend the learned correction toward
+            zero where the (x, v) lie far from the transitions the law learned from (their
+            leverage under those transitions' Gram matrix, ``TrustedCorrection``'s
+            weights): a law learned from little data is then the nominal law away from its
+            data.
         settle_tolerance: ``control`` scores a run only if settling ended this close to the
             start state (the largest joint error, rad, > 0). Measured on the stand-in after
             3 s, against an LQR law without integral action: the ideal law leaves the
@@ -65,7 +66,12 @@ class RobotConfig:
         motion: the robot's own motion during collection: ``min-jerk`` (minimum-jerk
             segments between targets drawn in X, ``ExploratoryMotion``) or ``bounce``
             (rates drawn over X's rate range, each joint bouncing through X's box,
-            ``BouncingMotion``).
+            ``BouncingMotion``) or ``designed`` (minimum-jerk segments, each chosen among
+            ``design_candidates`` random ones for the most it adds to the log-determinant
+            of the Gram matrix of the transitions learned from, among those the safety
+            filter accepts, ``DesignedMotion``; needs least squares with
+            ``update_every`` > 0).
+        design_candidates: candidate segments drawn for each one ``designed`` takes (>= 1).
         target_period: the exploratory motion picks a new joint target in X this often
             (robot time, s, > 0; ``bounce``: the longest hold of a drawn rate).
         motion_gain: the exploratory motion's LQR weight ratio (state : input, > 0).
@@ -73,6 +79,17 @@ class RobotConfig:
             position gain per second (>= 0): the law's own model error (friction, which
             the nominal law lacks, stalls the light wrist) would otherwise hold the arm
             off its targets.
+        update_every: learning while the arm moves: a least-squares fit of every
+            transition so far is proposed every this many transitions and used from then
+            on if it beats the law in use on the most recent ``update_holdout``
+            transitions (0: the law changes only between rounds; only for least squares,
+            whose rounds still refit everything).
+        update_holdout: the most recent transitions a proposal is judged on (>= 1, less
+            than ``update_every``).
+        coverage_target: collection stops, and training after that round, once the Gram
+            matrix of the transitions learned from has full rank and a condition number
+            at most this (a coverage certificate instead of a count; 0: off; checked at
+            each proposal).
         log_lcm: write every message of both channels to ``lcm.log`` in the run folder,
             in LCM's own log format (``lcm-logplayer`` replays it).
     """
@@ -96,9 +113,13 @@ class RobotConfig:
     fallback_margin: float = 0.25
     max_correction: float = 30.0
     motion: str = "min-jerk"
+    design_candidates: int = 16
     target_period: float = 2.0
     motion_gain: float = 30.0
     motion_integral: float = 3.0
+    update_every: int = 1000
+    update_holdout: int = 200
+    coverage_target: float = 0.0
     log_lcm: bool = True
 
     def validate(self) -> "RobotConfig":
@@ -139,4 +160,24 @@ class RobotConfig:
         checks.greater_than(
             "robot.max_correction", self.max_correction, 0, "input scale, inf: none"
         )
+        checks.integer("robot.design_candidates", self.design_candidates)
+        checks.non_negative("robot.coverage_target", self.coverage_target)
+        if self.coverage_target and not self.update_every:
+            raise checks.ConfigError(
+                "robot.coverage_target is checked at each proposal of learning while the "
+                "arm moves: it needs robot.update_every > 0"
+            )
+        checks.integer("robot.update_every", self.update_every, minimum=0)
+        if self.motion == "designed" and not self.update_every:
+            raise checks.ConfigError(
+                "robot.motion=designed chooses segments by the Gram matrix of what the "
+                "law learns from while the arm moves: it needs robot.update_every > 0"
+            )
+        if self.update_every:
+            checks.integer("robot.update_holdout", self.update_holdout, minimum=1)
+            if not self.update_holdout < self.update_every:
+                raise checks.ConfigError(
+                    f"robot.update_holdout ({self.update_holdout}) must be less than "
+                    f"robot.update_every ({self.update_every})"
+                )
         return self

@@ -3,29 +3,43 @@
 from __future__ import annotations
 
 import gc
+import json
 import os
+import sys
 from collections.abc import Callable
+from concurrent.futures import Future
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
+from fbl_drake import checks
+from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.diagrams.learned_law import LearnedLaw
+from fbl_drake.learning.online_least_squares import OnlineLeastSquares
 from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.learning.recursive_least_squares import TrustedCorrection
 from fbl_drake.learning.rollout_batch import RolloutBatch, score_diverged_steps
 from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import RolloutWorker
+from fbl_drake.robot.background_fit import BackgroundFit, FitResult
 from fbl_drake.robot.bouncing_motion import BouncingMotion
+from fbl_drake.robot.designed_motion import DesignedMotion
 from fbl_drake.robot.exploratory_motion import ExploratoryMotion
 from fbl_drake.robot.iiwa_adapter import IiwaTorqueAdapter
 from fbl_drake.robot.robot_adapter import RobotAdapter, RobotStatus
 from fbl_drake.robot.robot_config import RobotConfig
 from fbl_drake.robot.robot_link import RobotLink, _stderr, next_log_path
-from fbl_drake.robot.safe_commands import RobotSafetyStop, SafeCommands
+from fbl_drake.robot.safe_commands import MakeSafetyFilter, RobotSafetyStop, SafeCommands
 from fbl_drake.robot.status_guard import RobotLimits
-from fbl_drake.robot.transition_log import TransitionLog, batch_key
+from fbl_drake.robot.transition_log import TransitionLog, batch_key, read_transitions
 
 __all__ = ["RobotRolloutWorker", "RobotSafetyStop"]
 
+#: Each proposal of learning while the arm moves, one JSON line, in the run folder.
+ONLINE_FILE = "online.jsonl"
+#: The interpreter's switch interval during collection (s).
+SWITCH_INTERVAL = 2e-4
 #: Two statuses this far from dt apart still make one step (s): utime is in microseconds.
 STEP_TOLERANCE = 2e-6
 
@@ -77,6 +91,9 @@ class RobotRolloutWorker(RolloutWorker):
         adapter: the robot's protocol (default: Drake's iiwa protocol, torque only).
         seed: the seed of the motion's targets.
         log: where the worker's messages go (stderr).
+        ridge_grid: the least-squares learner's relative ridge weights: with it (and
+            ``robot.update_every`` > 0, a correction linear in theta) the law changes while
+            the arm moves (:class:`BackgroundFit`); None: only between batches.
     """
 
     def __init__(
@@ -87,6 +104,7 @@ class RobotRolloutWorker(RolloutWorker):
         adapter: RobotAdapter | None = None,
         seed: int = 0,
         log: Callable[[str], None] = _stderr,
+        ridge_grid: np.ndarray | None = None,
     ):
         self.problem, self.config = problem, config.validate()
         self.adapter = adapter or IiwaTorqueAdapter(problem.num_inputs)
@@ -101,17 +119,17 @@ class RobotRolloutWorker(RolloutWorker):
         y_low = np.asarray(problem.factory.output_map(np.asarray(box.low)), float)
         y_high = np.asarray(problem.factory.output_map(np.asarray(box.high)), float)
         self._box = (np.asarray(box.low), np.asarray(box.high))
-        motion = BouncingMotion if config.motion == "bounce" else ExploratoryMotion
-        self.motion = motion(
-            problem.reference,
-            y_low,
-            y_high,
-            rate_limit=float(np.max(self._box[1][len(y_low) :])),
-            rng=np.random.default_rng([seed, 19]),
-            target_period=config.target_period,
-            gain=config.motion_gain,
-            integral=config.motion_integral,
-        )
+        self.fit: BackgroundFit | None = None
+        if (
+            ridge_grid is not None
+            and config.update_every > 0
+            and isinstance(problem.parameterization, LinearCorrection)
+        ):
+            online = OnlineLeastSquares(
+                problem, config.update_every, config.update_holdout, ridge_grid
+            )
+            self.fit = BackgroundFit(online, np.random.default_rng([seed, 23]))
+        self.motion = self._make_motion(y_low, y_high, seed)
         self.safety = SafeCommands(problem, self.config)
         self._link: RobotLink | None = None
         self._transitions: TransitionLog | None = None
@@ -119,6 +137,63 @@ class RobotRolloutWorker(RolloutWorker):
         self.resumed_transitions = 0
         self.return_time_s = 0.0
         self._resyncs = 0
+        self._trust: TrustedCorrection | None = None
+        #: Called with the newest coverage's figures (and ``updates_taken``) after each
+        #: proposal, in the loop's thread: a progress bar's postfix.
+        self.on_update: Callable[[dict[str, float]], None] | None = None
+        #: Why collection stopped on ``robot.coverage_target`` (None: it has not).
+        self.coverage_certified: str | None = None
+        self._fit_loaded = False
+        self.updates = self.updates_taken = 0
+
+    def _make_motion(self, y_low: np.ndarray, y_high: np.ndarray, seed: int):
+        config, problem = self.config, self.problem
+        options = dict(
+            rate_limit=float(np.max(self._box[1][len(y_low) :])),
+            rng=np.random.default_rng([seed, 19]),
+            target_period=config.target_period,
+            gain=config.motion_gain,
+            integral=config.motion_integral,
+        )
+        if config.motion == "designed":
+            if self.fit is None:
+                raise checks.ConfigError(
+                    "robot.motion=designed needs the least-squares learner and a "
+                    "correction linear in theta (it designs from their Gram matrix)"
+                )
+            self._design_filter = MakeSafetyFilter(problem, config)
+            self._design_law = problem.make_controller("nominal")
+            return DesignedMotion(
+                problem.reference, y_low, y_high, chooser=self._choose,
+                candidates=config.design_candidates, v_radius=problem.virtual_input_radius,
+                **options,
+            )  # fmt: skip
+        motion = BouncingMotion if config.motion == "bounce" else ExploratoryMotion
+        return motion(problem.reference, y_low, y_high, **options)
+
+    def _choose(self, draw) -> Future:
+        """:class:`DesignedMotion`'s chooser: in the design thread, the candidates ``draw``
+        gives and the one of the largest D-optimal gain (the log-determinant's rise, from
+        the coverage's sketch) whose predicted path the safety filter passes; None
+        without a coverage yet."""
+        coverage = self.fit.coverage
+        if coverage is None:
+            done = Future()
+            done.set_result(([], None))
+            return done
+        return self.fit.design(lambda: self._best_candidate(coverage, *draw()))
+
+    def _best_candidate(self, coverage, candidates, paths) -> tuple[list, int | None]:
+        design = self.problem.parameterization.design
+        scores = [coverage.sketched_d_gain(design(x, v)) for x, v in paths]
+        for index in np.argsort(scores)[::-1]:
+            x, v = paths[index]
+            if not any(
+                self._design_filter.Filter(xk, self._design_law.CalcControl(xk, vk)).intervened
+                for xk, vk in zip(x, v, strict=True)
+            ):
+                return candidates, int(index)
+        return candidates, None
 
     # Connection ------------------------------------------------------------------------
     @property
@@ -150,15 +225,30 @@ class RobotRolloutWorker(RolloutWorker):
         run), the safety layer's counts, states found outside X and the robot time spent
         bringing the arm back into X."""
         stats = self.link.statistics() if self._link is not None else {}
+        online = {}
+        if self.fit is not None:
+            online = {"online_updates": self.updates, "online_updates_taken": self.updates_taken}
+            if self.fit.online.history:
+                last = self.fit.online.history[-1]
+                online["online_candidate_rms"] = last.candidate_rms
+                online["online_current_rms"] = last.current_rms
+            if isinstance(self.motion, DesignedMotion):
+                online["designed_segments"] = self.motion.choices
+                online["designed_misses"] = self.motion.misses
+            if self.fit.coverage is not None:
+                online.update({f"online_{k}": v for k, v in self.fit.coverage.figures().items()})
         return {
             **stats,
             **self.safety.statistics(),
             "outside_x": self.outside_x,
             "fallback_steps": self.fallback_steps,
             "return_to_x_s": self.return_time_s,
+            **online,
         }
 
     def close(self) -> None:
+        if self.fit is not None:
+            self.fit.close()
         if self._link is not None:
             self._link.close()
             self._link = None
@@ -171,13 +261,22 @@ class RobotRolloutWorker(RolloutWorker):
         """Run the requests' v_k and w_k on the robot with ``theta`` (see the class).
 
         Python's cyclic garbage collector is paused meanwhile (and run once after): a
-        collection in the middle of a step would delay that step's command.
+        collection in the middle of a step would delay that step's command. The
+        interpreter's switch interval is ``SWITCH_INTERVAL`` meanwhile (Python's default
+        is 5 ms): the fit's and the design's threads hand the interpreter back to this
+        loop that soon when a status arrives. BLAS runs one thread meanwhile: OpenBLAS's
+        threads spin between calls, and on a small machine they took the cores from the
+        loop and the robot's process (measured on 2 cores with the designed motion: 90
+        commands of 2,000 missed and a 99th-percentile latency of 3.9 ms, against ...).
         """
-        enabled = gc.isenabled()
+        enabled, interval = gc.isenabled(), sys.getswitchinterval()
         gc.disable()
+        sys.setswitchinterval(SWITCH_INTERVAL)
         try:
-            return self._collect(theta, requests)
+            with threadpool_limits(limits=1, user_api="blas"):
+                return self._collect(theta, requests)
         finally:
+            sys.setswitchinterval(interval)
             if enabled:
                 gc.enable()
                 gc.collect()
@@ -192,9 +291,12 @@ class RobotRolloutWorker(RolloutWorker):
         log = self._log_of()
         number = None if log is None else log.batch_number(batch_key(theta, requests.v, requests.w))
         first = 0 if number is None else self._restore(log, number, batch)
+        self._start_online(log, theta)
         status, arrived = self._return_to_x()
         pending = None  # the step whose end status came: recorded once the next command is out
         for r in range(first, R):
+            if self.coverage_certified:  # the rest of the batch is not collected
+                break
             batch.x[r, 0] = status.x
             for k in range(N):
                 sent, stop = self._command(status, arrived, requests.v[r, k], requests.w[r, k])
@@ -206,7 +308,91 @@ class RobotRolloutWorker(RolloutWorker):
                 pending, status = (r, k, status, sent, end), end
         if pending is not None:
             self._record(batch, number, *pending)
+        if self.fit is not None:  # the proposals in flight, finished (nothing is sent now)
+            for result in self.fit.wait():
+                self._note(result)
         return score_diverged_steps(batch, p.divergence_penalty)
+
+    # Learning while the arm moves -------------------------------------------------------
+    def _start_online(self, log: TransitionLog | None, theta: np.ndarray | None) -> None:
+        """Before a batch: the fit's queue finished; on the first batch of this process,
+        every valid transition already logged observed (a resumed run's); the batch's
+        theta the law in use; the trust from the coverage of every transition so far."""
+        if self.fit is None:
+            return
+        if not self._fit_loaded:
+            self._fit_loaded = True
+            if log is not None:
+                records = read_transitions(log.folder)
+                for i in np.flatnonzero(records["valid"]):
+                    self.fit.online.observe(records["x"][i], records["u"][i], records["x_next"][i])
+            self.fit.refresh_coverage()
+        for result in self.fit.wait():
+            self._note(result)
+        if theta is not None:
+            self.fit.use(theta)
+        if self.fit.online.observed and self.fit.coverage is None:
+            self.fit.refresh_coverage()
+            self.fit.wait()
+        self._trust_coverage()
+
+    def _trust_coverage(self) -> None:
+        coverage = None if self.fit is None else self.fit.coverage
+        if self.config.trust_coverage and coverage is not None and coverage.num_samples:
+            self._trust = TrustedCorrection(self._correction, coverage)
+
+    def _correction(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return self.problem.parameterization.correction(self.fit.theta, x, v)
+
+    def _poll_fit(self) -> None:
+        """Take what the fit's thread finished: a new law, a new coverage."""
+        result = self.fit.poll()
+        if result is None:
+            return
+        if result.theta is not None:
+            self.law.SetTheta(self._law_context, result.theta)
+        self._trust_coverage()
+        self._note(result)
+
+    def _note(self, result: FitResult) -> None:
+        record, coverage = result.record, result.coverage
+        if record is None:
+            return
+        self.updates += 1
+        self.updates_taken += int(record.accepted)
+        verdict = "taken" if record.accepted else "kept the law in use"
+        figures = ""
+        if coverage is not None:
+            figures = (
+                f"; visited rank {coverage.rank}/{coverage.num_design}, lambda_min "
+                f"{coverage.min_eigenvalue:.3g}, condition {coverage.condition:.3g}"
+            )
+        if self._transitions_dir is not None:
+            row = {**record.as_dict(), **({} if coverage is None else coverage.figures())}
+            with (self._transitions_dir.parent / ONLINE_FILE).open("a", encoding="utf-8") as f:
+                f.write(json.dumps(row) + "\n")
+        target = self.config.coverage_target
+        if (
+            target
+            and coverage is not None
+            and not self.coverage_certified
+            and coverage.rank == coverage.num_design
+            and coverage.condition <= target
+        ):
+            self.coverage_certified = (
+                f"coverage certificate after {record.transitions} transitions: the Gram "
+                f"matrix of the transitions learned from has full rank "
+                f"{coverage.num_design} and condition {coverage.condition:.3g} <= "
+                f"robot.coverage_target {target:g}; collection stops"
+            )
+            self._log(self.coverage_certified)
+        if self.on_update is not None and coverage is not None:
+            self.on_update({**coverage.figures(), "updates_taken": self.updates_taken})
+        self._log(
+            f"update at {record.transitions} transitions: held-out rms "
+            f"{record.candidate_rms:.4g} against {record.current_rms:.4g} in use, "
+            f"{verdict}{figures}"
+        )
 
     def _wait_step(self, status: RobotStatus) -> tuple[RobotStatus, float]:
         """The status dt after ``status`` (or the first after a re-synchronised clock:
@@ -269,12 +455,18 @@ class RobotRolloutWorker(RolloutWorker):
         self._check_x(status)
         xi = p.xi(x)
         v = self.motion.virtual_input(status.time, xi) + v_request
+        if self.fit is not None:
+            self._poll_fit()
         if self._fallback:
             self.fallback_steps += 1
             u_hat = self._nominal.CalcInput(self._nominal_context, x, v)
         else:
             u_hat = self.law.CalcInput(self._law_context, x, v)
-            u_hat = self.safety.bounded(self.law, self._law_context, u_hat)
+            correction = self.law.CalcCorrection(self._law_context)
+            if self._trust is not None:  # the correction blended away from the data
+                weight = float(self._trust.weights(x[None], v[None])[0])
+                u_hat, correction = u_hat - (1.0 - weight) * correction, weight * correction
+            u_hat = self.safety.bounded(u_hat, correction)
         u, u_send, stop = self.safety.command(status.time, x, u_hat + w)
         self.link.send(status, arrived, u_send)
         return (xi, v, u_hat, u), stop
@@ -288,6 +480,8 @@ class RobotRolloutWorker(RolloutWorker):
         batch.v[r, k], batch.u_hat[r, k], batch.u[r, k] = v, u_hat, u
         batch.x[r, k + 1], batch.loss[r, k] = end.x, loss
         batch.valid[r, k] = batch.scored[r, k] = valid
+        if valid and self.fit is not None:
+            self.fit.observe(status.x, u, end.x)
         if self._transitions is not None:
             self._transitions.append(
                 number, r, k, status.time, valid, x=status.x, v=v, u_hat=u_hat, u=u,

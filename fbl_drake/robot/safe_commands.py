@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 
 from fbl_drake import checks
-from fbl_drake.diagrams.learned_law import LearnedLaw
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.robot.robot_config import RobotConfig
 from fbl_drake.systems.safety_filter import FilterVerdict, SafetyFilter
@@ -116,10 +115,9 @@ class SafeCommands:
             q_slack, v_slack = np.maximum(q_slack, error[:m]), np.maximum(v_slack, error[m:])
         self._slack = (q_slack, v_slack)
 
-    def bounded(self, law: LearnedLaw, context, u_hat: np.ndarray) -> np.ndarray:
-        """``u_hat`` (just computed by ``law`` in ``context``) with its correction clipped
-        to ``robot.max_correction`` x the input scale."""
-        correction = law.CalcCorrection(context)
+    def bounded(self, u_hat: np.ndarray, correction: np.ndarray) -> np.ndarray:
+        """``u_hat`` with its learned part ``correction`` (the correction the law added,
+        after any blending) clipped to ``robot.max_correction`` x the input scale."""
         clipped = np.clip(correction, -self._bound, self._bound)
         if np.any(clipped != correction):
             self.correction_clipped += 1

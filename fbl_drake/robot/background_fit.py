@@ -1,0 +1,138 @@
+"""Least squares learned while the arm moves: the online fit's costly steps in a thread
+beside the robot's real-time loop."""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from fbl_drake.learning.online_least_squares import Coverage, OnlineLeastSquares, UpdateRecord
+
+#: Rows observed between two hand-overs to the thread (each costs p^2 flops a row there).
+ABSORB_EVERY = 100
+#: How much nicer than the loop the fit's and the design's threads are.
+THREAD_NICENESS = 10
+
+
+def _lower_priority() -> None:
+    """This thread's nice value raised by ``THREAD_NICENESS`` (Linux schedules threads
+    alone): the robot's loop and the robot's own process go first."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), THREAD_NICENESS)
+    except (AttributeError, OSError):  # not Linux, or not allowed: the default priority
+        pass
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """What the thread finished: the record of a proposal (None when it only absorbed
+    rows), the accepted theta (None if the proposal was not taken) and the coverage after
+    it (None when it only absorbed rows)."""
+
+    record: UpdateRecord | None
+    theta: np.ndarray | None
+    coverage: Coverage | None
+
+
+class BackgroundFit:
+    """An :class:`OnlineLeastSquares` whose absorbing, fitting and coverage run in one
+    worker thread, in the order they were asked for, while the loop's thread observes
+    transitions and polls for results.
+
+    The loop's thread calls :meth:`observe` after each valid transition (the relabelling,
+    about 30 us for the arm) and :meth:`poll` before each command; every
+    ``ABSORB_EVERY`` transitions the rows are handed over, and every ``update_every`` a
+    proposal is queued with the most recent ``holdout`` transitions and the law in use's
+    theta as the loop's thread knows it then. A proposal is a p^3 fit and a coverage (about
+    2 s for the arm's p = 1,968, one BLAS thread), in numpy's LAPACK, which runs without
+    Python's global interpreter lock.
+
+    Args:
+        online: the fit (its ``update_every``, ``holdout`` and grid).
+        rng: draws each coverage's leverage sketch.
+    """
+
+    def __init__(self, online: OnlineLeastSquares, rng: np.random.Generator):
+        self.online = online
+        self._rng = rng
+        self._pool = ThreadPoolExecutor(1, "fbl-online-fit", initializer=_lower_priority)
+        self._pending: list[Future] = []
+        self._design_pool = ThreadPoolExecutor(1, "fbl-design", initializer=_lower_priority)
+        self.coverage: Coverage | None = None
+
+    @property
+    def theta(self) -> np.ndarray:
+        """The law in use's parameters, as the loop's thread knows them."""
+        return self.online.theta
+
+    def use(self, theta: np.ndarray) -> None:
+        """Make ``theta`` the law in use (a learner's fit between batches)."""
+        self.online.theta = np.asarray(theta, float).copy()
+
+    def observe(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray) -> None:
+        """One valid transition; hands rows (and a proposal, when due) to the thread."""
+        online = self.online
+        online.observe(x, u, x_next)
+        if online.update_due:
+            self._submit(online.take_holdout())
+        elif online.observed % ABSORB_EVERY == 0:
+            self._submit(None)
+
+    def refresh_coverage(self) -> None:
+        """Queue the rows observed so far and a coverage of them (no proposal)."""
+        self._submit(None, coverage=True)
+
+    def _submit(self, holdout, coverage: bool = False) -> None:
+        rows = self.online.take_rows()
+        theta = self.online.theta.copy()
+        self._pending.append(self._pool.submit(self._work, rows, holdout, theta, coverage))
+
+    def _work(self, rows, holdout, theta, coverage: bool) -> FitResult:
+        online = self.online
+        online.absorb(*rows)
+        if holdout is None:
+            return FitResult(None, None, online.coverage(self._rng) if coverage else None)
+        fit, record = online.propose(*holdout, theta)
+        return FitResult(record, None if fit is None else fit.theta, online.coverage(self._rng))
+
+    def poll(self) -> FitResult | None:
+        """The oldest finished result with a proposal or a coverage (its theta, if taken,
+        becomes the law in use; its coverage the current one), or None; never waits.
+
+        Raises:
+            Whatever the thread raised.
+        """
+        while self._pending and self._pending[0].done():
+            result = self._pending.pop(0).result()
+            if result.coverage is not None:
+                self.coverage = result.coverage
+            if result.theta is not None:
+                self.online.theta = result.theta
+            if result.record is not None or result.coverage is not None:
+                return result
+        return None
+
+    def wait(self) -> list[FitResult]:
+        """Every queued result, waited for (between batches, nothing to send)."""
+        results = []
+        while self._pending:
+            self._pending[0].result()
+            result = self.poll()
+            if result is not None:
+                results.append(result)
+        return results
+
+    def design(self, choose: Callable[[], int | None]) -> Future:
+        """Run ``choose`` (a choice among candidate motions, :class:`DesignedMotion`'s) in
+        the design thread, beside the fit's: a proposal takes seconds, a choice must be
+        ready within a segment."""
+        return self._design_pool.submit(choose)
+
+    def close(self) -> None:
+        self._design_pool.shutdown(wait=True, cancel_futures=True)
+        self._pool.shutdown(wait=True, cancel_futures=True)
