@@ -12,7 +12,6 @@ from pathlib import Path
 
 from fbl_drake import checks
 from fbl_drake.experiments.config import (
-    ALL_BACKENDS,
     ATTITUDES,
     LEARNERS,
     REFERENCES,
@@ -21,6 +20,7 @@ from fbl_drake.experiments.config import (
     load_config,
     with_epochs,
 )
+from fbl_drake.experiments.config_schema import ALL_BACKENDS
 from fbl_drake.learning.divergence_stop import LearningDiverged
 from fbl_drake.robot.robot_config import DEFAULT_LCM_URL
 from fbl_drake.robot.robot_link import RobotLost

@@ -1,7 +1,7 @@
 """Gymnasium ids of the plant families: ``gymnasium.make("fbl_drake/DoublePendulum-v0")``.
 
 The ids are registered when :mod:`fbl_drake.envs` is imported. Each names a family of
-``fbl_drake.experiments.config.SYSTEMS``; its entry point,
+``fbl_drake.experiments.systems.SYSTEMS``; its entry point,
 :func:`fbl_drake.experiments.gym_envs.make_env`, builds the family's learning problem from
 its default experiment (plus a config file and overrides, if given) and wraps it in a
 :class:`~fbl_drake.envs.LinearizationEnv`. Gymnasium resolves an entry point only when an
@@ -23,7 +23,7 @@ VERSION = 0
 VERSIONS = {"arm": 1, "arm-hand": 1}
 #: Where Gymnasium finds the environments (resolved at ``gymnasium.make``).
 ENTRY_POINT = "fbl_drake.experiments.gym_envs:make_env"
-#: Each plant family (a key of ``config.SYSTEMS``) and the name of its id.
+#: Each plant family (a key of ``systems.SYSTEMS``) and the name of its id.
 FAMILIES = {
     "double-pendulum": "DoublePendulum",
     "quadrotor": "Quadrotor",

@@ -19,13 +19,13 @@ from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.diagrams.tracking_diagram import TrackingResult
 from fbl_drake.experiments.config import (
     LEARNERS,
-    ROBOT_BACKEND,
     SYSTEMS,
     ExperimentConfig,
     SquareWaveConfig,
     dump_config,
     load_config,
 )
+from fbl_drake.experiments.config_schema import ROBOT_BACKEND
 from fbl_drake.experiments.evaluation import (
     Evaluator,
     LossEvaluation,
