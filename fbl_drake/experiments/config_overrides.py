@@ -97,6 +97,8 @@ def process_worker_overrides(num_workers: int) -> list[str]:
 
 
 def parse_override(item: str) -> dict[str, Any]:
+    """``KEY=VALUE`` as the nested mapping it sets (``learner.rounds=5``: ``{"learner":
+    {"rounds": 5}}``), the value read as YAML."""
     key, sep, value = item.partition("=")
     if not sep or not key.strip():
         raise checks.ConfigError(f"override {item!r} must look like KEY=VALUE (e.g. seed=3)")
@@ -308,6 +310,7 @@ def _not_applying(
 
 
 def setting_at(config: Any, path: tuple[str, ...]) -> Any:
+    """The setting of ``config`` at the dotted ``path`` (``("tracking", "reference")``)."""
     for part in path:
         config = getattr(config, part)
     return config
