@@ -18,10 +18,12 @@ from numbers import Integral, Real
 __all__ = [
     "ConfigError",
     "at_least",
+    "boolean",
     "finite",
     "finite_number",
     "greater_than",
     "integer",
+    "key",
     "non_negative",
     "one_of",
     "positive",
@@ -31,6 +33,16 @@ __all__ = [
 class ConfigError(ValueError):
     """A bad setting, config file or argument: the message names it, what is expected and
     the value given (``learner.epochs must be an integer >= 1, got 0``)."""
+
+
+def key(prefix: str, name: str) -> str:
+    """The full key of setting ``name`` of the settings at ``prefix``: ``learner.rounds``
+    (the experiment's own settings have the empty prefix: ``seed``).
+
+    Every settings dataclass names its settings so, in ``validate(prefix)``, whose default
+    ``prefix`` is its own key in the experiment config (``learner``, ``tracking``).
+    """
+    return f"{prefix}.{name}" if prefix else name
 
 
 def _is_number(value: object) -> bool:
@@ -91,6 +103,13 @@ def integer(name: str, value: object, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, Integral) or value < minimum:
         raise _fail(name, f"an integer >= {minimum}", value, "")
     return int(value)
+
+
+def boolean(name: str, value: object) -> bool:
+    """``value``, which must be true or false (not a number)."""
+    if not isinstance(value, bool):
+        raise ConfigError(f"{name} must be true or false, got {value!r}")
+    return value
 
 
 def one_of(name: str, value: object, choices: Collection) -> object:

@@ -10,7 +10,7 @@ types, which must not be strings.
 """
 
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, Self
 
 from fbl_drake import checks
 from fbl_drake.bases.mlp_correction import MLP_STRUCTURES
@@ -43,17 +43,18 @@ class PolynomialConfig:
     cos_degree: int | None = 1
     num_state_samples: int = NUM_STATE_SAMPLES
 
-    def validate(self, prefix: str = "") -> None:
-        """Raise ConfigError naming the first bad setting (``prefix``: its path, ``basis.``)."""
-        checks.integer(f"{prefix}degree", self.degree, minimum=0)
+    def validate(self, prefix: str = "basis") -> Self:
+        """Raise ConfigError naming the first bad setting (``prefix``: its key, ``basis``)."""
+        checks.integer(checks.key(prefix, "degree"), self.degree, minimum=0)
         if self.cos_degree is not None:
             try:
-                checks.integer(f"{prefix}cos_degree", self.cos_degree, minimum=0)
+                checks.integer(checks.key(prefix, "cos_degree"), self.cos_degree, minimum=0)
             except ValueError:
                 raise checks.ConfigError(
-                    f"{prefix}cos_degree must be an integer >= 0 or None, got {self.cos_degree!r}"
+                    f"{checks.key(prefix, 'cos_degree')} must be an integer >= 0 or None, got {self.cos_degree!r}"
                 ) from None
-        checks.integer(f"{prefix}num_state_samples", self.num_state_samples)
+        checks.integer(checks.key(prefix, "num_state_samples"), self.num_state_samples)
+        return self
 
 
 @dataclass
@@ -73,15 +74,16 @@ class RbfConfig:
     width_scale: float = 1.0
     num_state_samples: int = NUM_STATE_SAMPLES
 
-    def validate(self, prefix: str = "") -> None:
-        """Raise ConfigError naming the first bad setting (``prefix``: its path, ``basis.``)."""
-        checks.integer(f"{prefix}num_functions", self.num_functions, minimum=2)
-        checks.positive(f"{prefix}width_scale", self.width_scale)
+    def validate(self, prefix: str = "basis") -> Self:
+        """Raise ConfigError naming the first bad setting (``prefix``: its key, ``basis``)."""
+        checks.integer(checks.key(prefix, "num_functions"), self.num_functions, minimum=2)
+        checks.positive(checks.key(prefix, "width_scale"), self.width_scale)
         if self.num_state_samples < self.num_functions:
             raise checks.ConfigError(
-                f"{prefix}num_state_samples ({self.num_state_samples}) must be >= "
-                f"{prefix}num_functions ({self.num_functions})"
+                f"{checks.key(prefix, 'num_state_samples')} ({self.num_state_samples}) must be >= "
+                f"{checks.key(prefix, 'num_functions')} ({self.num_functions})"
             )
+        return self
 
 
 @dataclass
@@ -101,15 +103,16 @@ class MlpConfig:
     mlp_structure: str = "affine"
     num_state_samples: int = NUM_STATE_SAMPLES
 
-    def validate(self, prefix: str = "") -> None:
-        """Raise ConfigError naming the first bad setting (``prefix``: its path, ``basis.``)."""
+    def validate(self, prefix: str = "basis") -> Self:
+        """Raise ConfigError naming the first bad setting (``prefix``: its key, ``basis``)."""
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise checks.ConfigError(
-                f"{prefix}hidden_sizes must list one or more widths >= 1 (e.g. [64, 64]), got "
+                f"{checks.key(prefix, 'hidden_sizes')} must list one or more widths >= 1 (e.g. [64, 64]), got "
                 f"{self.hidden_sizes!r}"
             )
-        checks.one_of(f"{prefix}mlp_structure", self.mlp_structure, MLP_STRUCTURES)
-        checks.integer(f"{prefix}num_state_samples", self.num_state_samples)
+        checks.one_of(checks.key(prefix, "mlp_structure"), self.mlp_structure, MLP_STRUCTURES)
+        checks.integer(checks.key(prefix, "num_state_samples"), self.num_state_samples)
+        return self
 
 
 #: The settings of any kind of correction; the first is the default's (the experiment

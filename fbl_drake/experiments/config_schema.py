@@ -13,7 +13,9 @@ No ``from __future__ import annotations`` here or in modules of config dataclass
 Drake's typed YAML loader reads the field types, which must not be strings.
 """
 
+import functools
 from dataclasses import dataclass, field
+from typing import Self
 
 from fbl_drake import checks
 from fbl_drake.bases.basis_config import BASES, BasisConfig, PolynomialConfig
@@ -34,10 +36,10 @@ __all__ = [
     "ExperimentConfig",
     "VARIANTS",
     "WorkersConfig",
+    "defaults_for",
     "ROBOT_BACKEND",
     "ROBOT_SYSTEMS",
     "ALL_BACKENDS",
-    "defaults_for",
 ]
 
 ATTITUDES = ATTITUDE_MODELS
@@ -58,11 +60,12 @@ class EvaluationConfig:
     seed: int = 20260101
     every: int = 25
 
-    def validate(self) -> None:
-        """Raise ConfigError naming the first bad setting."""
-        checks.integer("evaluation.num_samples", self.num_samples)
-        checks.integer("evaluation.seed", self.seed, minimum=0)
-        checks.integer("evaluation.every", self.every)
+    def validate(self, prefix: str = "evaluation") -> Self:
+        """Check every setting; raise ConfigError naming the first bad one."""
+        checks.integer(checks.key(prefix, "num_samples"), self.num_samples)
+        checks.integer(checks.key(prefix, "seed"), self.seed, minimum=0)
+        checks.integer(checks.key(prefix, "every"), self.every)
+        return self
 
 
 #: The backend whose plant is a robot over LCM (fbl_drake.robot), beside the simulating ones.
@@ -78,9 +81,10 @@ class WorkersConfig:
     """Where training rollouts run (every simulating backend gives the same batches).
 
     Attributes:
-        backend: ``serial`` (one Simulator in the main process), ``process`` (local
-            worker processes), ``ray`` (Ray actors; the ``ray`` extra) or ``robot`` (a
-            robot over LCM, ``robot.*``: transitions along its own motion, docs/robot.md).
+        backend: a key of :data:`WORKER_BACKENDS`: ``serial`` (one Simulator in the main
+            process), ``process`` (local worker processes), ``ray`` (Ray actors; the
+            ``ray`` extra) or ``robot`` (a robot over LCM, ``robot.*``: transitions along
+            its own motion, docs/robot.md).
         num_workers: processes or actors (1 for ``serial``).
         ray_address: ``ray`` only: an existing cluster's address (``auto``,
             ``ray://host:10001``); empty starts a local Ray instance.
@@ -95,25 +99,27 @@ class WorkersConfig:
     ray_address: str = ""
     blocks: str = "drake"
 
-    def validate(self) -> None:
-        """Raise ConfigError naming the first bad setting."""
-        checks.one_of("workers.backend", self.backend, ALL_BACKENDS)
-        checks.one_of("workers.blocks", self.blocks, BLOCK_FORMS)
-        if isinstance(self.num_workers, bool) or self.num_workers < 1:
-            raise checks.ConfigError(f"workers.num_workers must be >= 1, got {self.num_workers!r}")
+    def validate(self, prefix: str = "workers") -> Self:
+        """Check every setting; raise ConfigError naming the first bad one."""
+        backend, count = checks.key(prefix, "backend"), checks.key(prefix, "num_workers")
+        checks.one_of(backend, self.backend, ALL_BACKENDS)
+        checks.one_of(checks.key(prefix, "blocks"), self.blocks, BLOCK_FORMS)
+        checks.integer(count, self.num_workers)
         if self.backend == ROBOT_BACKEND and self.num_workers != 1:
             raise checks.ConfigError(
-                f"workers.num_workers={self.num_workers}: workers.backend=robot drives one robot"
+                f"{count}={self.num_workers}: {backend}=robot drives one robot"
             )
         if self.backend == "serial" and self.num_workers != 1:
             raise checks.ConfigError(
-                f"workers.num_workers={self.num_workers} needs workers.backend=process or "
-                "ray (serial runs one worker)"
+                f"{count}={self.num_workers} needs {backend}=process or ray (serial runs one "
+                "worker)"
             )
         if self.ray_address and self.backend != "ray":
             raise checks.ConfigError(
-                f"workers.ray_address {self.ray_address!r} is read by workers.backend=ray only"
+                f"{checks.key(prefix, 'ray_address')} {self.ray_address!r} is read by "
+                f"{backend}=ray only"
             )
+        return self
 
 
 @dataclass
@@ -191,42 +197,45 @@ class ExperimentConfig:
             f"of {tuple(e.settings_class.__name__ for e in LEARNERS.values())}"
         )
 
-    def validate(self) -> "ExperimentConfig":
-        """Check every setting; raise ConfigError naming the first bad one."""
-        checks.one_of("system", self.system, SYSTEMS)
-        checks.integer("seed", self.seed, minimum=0)
+    def validate(self, prefix: str = "") -> Self:
+        """Check every setting; raise ConfigError naming the first bad one (``prefix``:
+        the experiment's own key, empty)."""
+        key = functools.partial(checks.key, prefix)
+        checks.one_of(key("system"), self.system, SYSTEMS)
+        checks.integer(key("seed"), self.seed, minimum=0)
         for name in ("nominal_scale", "dt", "integrator_accuracy", "virtual_input_radius"):
-            checks.positive(name, getattr(self, name))
-        checks.integer("num_steps", self.num_steps)
-        checks.integer("checkpoint_every", self.checkpoint_every)
-        checks.non_negative("rate_limit", self.rate_limit)
-        checks.non_negative("divergence_penalty", self.divergence_penalty)
-        self.divergence_stop.validate()
-        checks.one_of("attitude", self.attitude, ATTITUDES)
-        self._validate_variants()
-        self.learner.validate()
-        self.basis.validate("basis.")
-        self.evaluation.validate()
-        self.tracking.validate()
-        self.workers.validate()
+            checks.positive(key(name), getattr(self, name))
+        checks.integer(key("num_steps"), self.num_steps)
+        checks.integer(key("checkpoint_every"), self.checkpoint_every)
+        checks.non_negative(key("rate_limit"), self.rate_limit)
+        checks.non_negative(key("divergence_penalty"), self.divergence_penalty)
+        self.divergence_stop.validate(key("divergence_stop"))
+        checks.one_of(key("attitude"), self.attitude, ATTITUDES)
+        self._validate_variants(prefix)
+        self.learner.validate(key("learner"))
+        self.basis.validate(key("basis"))
+        self.evaluation.validate(key("evaluation"))
+        self.tracking.validate(key("tracking"))
+        self.workers.validate(key("workers"))
         self.robot.validate()
-        if self.workers.backend == ROBOT_BACKEND and self.system not in ROBOT_SYSTEMS:
-            raise checks.ConfigError(
-                f"workers.backend=robot speaks Drake's iiwa protocol for seven-joint arms: "
-                f"system {ROBOT_SYSTEMS[0]} only, not {self.system} (another robot is one "
-                "RobotAdapter subclass, docs/robot.md)"
-            )
-        self.arm.validate()
-        if not isinstance(self.record_transitions, bool):
-            raise checks.ConfigError(
-                f"record_transitions must be true or false, got {self.record_transitions!r}"
-            )
+        self._validate_backend_system(prefix)
+        self.arm.validate(key("arm"))
+        checks.boolean(key("record_transitions"), self.record_transitions)
         if "arm" in SYSTEMS[self.system].own_settings:
             self.arm.check_hold(self.dt)
-        self._validate_own_settings()
+        self._validate_own_settings(prefix)
         return self
 
-    def _validate_variants(self) -> None:
+    def _validate_backend_system(self, prefix: str) -> None:
+        """The rollout backend drives this plant family."""
+        if self.workers.backend == ROBOT_BACKEND and self.system not in ROBOT_SYSTEMS:
+            raise checks.ConfigError(
+                f"{checks.key(prefix, 'workers.backend')}=robot speaks Drake's iiwa protocol "
+                f"for seven-joint arms: system {ROBOT_SYSTEMS[0]} only, not {self.system} "
+                "(another robot is one RobotAdapter subclass, docs/robot.md)"
+            )
+
+    def _validate_variants(self, prefix: str) -> None:
         """Each tagged setting holds one of its union's classes."""
         _ = self.learner_name
         for value, kinds, name in (
@@ -235,11 +244,11 @@ class ExperimentConfig:
         ):
             if type(value) not in kinds.values():
                 raise checks.ConfigError(
-                    f"{name} of type {type(value).__name__} unknown; expected one of "
+                    f"{checks.key(prefix, name)} of type {type(value).__name__} unknown; expected one of "
                     f"{tuple(cls.__name__ for cls in kinds.values())}"
                 )
 
-    def _validate_own_settings(self) -> None:
+    def _validate_own_settings(self, prefix: str) -> None:
         """A setting that one plant family alone reads keeps its default on the others."""
         defaults = ExperimentConfig()
         for system, entry in SYSTEMS.items():
@@ -248,7 +257,8 @@ class ExperimentConfig:
                     continue  # read by this family too (the arm's settings by arm-hand)
                 if system != self.system and getattr(self, name) != getattr(defaults, name):
                     raise checks.ConfigError(
-                        f"{name} applies to system {system} only, not to {self.system}; "
+                        f"{checks.key(prefix, name)} applies to system {system} only, not to "
+                        f"{self.system}; "
                         f"leave it out"
                     )
 

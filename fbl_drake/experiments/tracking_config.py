@@ -7,7 +7,7 @@ types, which must not be strings.
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, Self
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
@@ -36,11 +36,12 @@ class SinusoidConfig:
     frequency: float = 1.0
     offset: float = 0.0
 
-    def validate(self, prefix: str = "") -> None:
-        """Raise ConfigError naming the first bad setting (``prefix``: its path)."""
-        checks.finite(f"{prefix}amplitude", self.amplitude)
-        checks.non_negative(f"{prefix}frequency", self.frequency, unit="rad/s")
-        checks.finite(f"{prefix}offset", self.offset)
+    def validate(self, prefix: str = "tracking.reference") -> Self:
+        """Raise ConfigError naming the first bad setting (``prefix``: its key)."""
+        checks.finite(checks.key(prefix, "amplitude"), self.amplitude)
+        checks.non_negative(checks.key(prefix, "frequency"), self.frequency, unit="rad/s")
+        checks.finite(checks.key(prefix, "offset"), self.offset)
+        return self
 
     def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
         """The reference system around ``centre`` (one entry per output)."""
@@ -69,11 +70,12 @@ class SquareWaveConfig:
     offset: float = 0.0
     period: float = 5.0
 
-    def validate(self, prefix: str = "") -> None:
-        """Raise ConfigError naming the first bad setting (``prefix``: its path)."""
-        checks.finite(f"{prefix}amplitude", self.amplitude)
-        checks.finite(f"{prefix}offset", self.offset)
-        checks.positive(f"{prefix}period", self.period)
+    def validate(self, prefix: str = "tracking.reference") -> Self:
+        """Raise ConfigError naming the first bad setting (``prefix``: its key)."""
+        checks.finite(checks.key(prefix, "amplitude"), self.amplitude)
+        checks.finite(checks.key(prefix, "offset"), self.offset)
+        checks.positive(checks.key(prefix, "period"), self.period)
+        return self
 
     def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
         """The reference system around ``centre`` (one entry per output)."""
@@ -89,8 +91,9 @@ class FigureEightConfig:
 
     name: ClassVar[str] = "figure-eight"
 
-    def validate(self, prefix: str = "") -> None:
+    def validate(self, prefix: str = "tracking.reference") -> Self:
         """Nothing to check."""
+        return self
 
     def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
         """The reference system (its path is absolute: ``centre`` is not used)."""
@@ -104,8 +107,9 @@ class CorkscrewConfig:
 
     name: ClassVar[str] = "corkscrew"
 
-    def validate(self, prefix: str = "") -> None:
+    def validate(self, prefix: str = "tracking.reference") -> Self:
         """Nothing to check."""
+        return self
 
     def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
         """The reference system (its path is absolute: ``centre`` is not used)."""
@@ -131,16 +135,21 @@ class CircleConfig:
     normal: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0])
     offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
-    def validate(self, prefix: str = "") -> None:
-        """Raise ConfigError naming the first bad setting (``prefix``: its path)."""
-        checks.non_negative(f"{prefix}radius", self.radius, unit="m")
-        checks.positive(f"{prefix}period", self.period, unit="s")
+    def validate(self, prefix: str = "tracking.reference") -> Self:
+        """Raise ConfigError naming the first bad setting (``prefix``: its key)."""
+        checks.non_negative(checks.key(prefix, "radius"), self.radius, unit="m")
+        checks.positive(checks.key(prefix, "period"), self.period, unit="s")
         for name in ("normal", "offset"):
             value = np.asarray(getattr(self, name), float)
             if value.shape != (3,) or not np.all(np.isfinite(value)):
-                raise checks.ConfigError(f"{prefix}{name} must be 3 finite numbers, got {value!r}")
+                raise checks.ConfigError(
+                    f"{checks.key(prefix, name)} must be 3 finite numbers, got {value!r}"
+                )
         if not np.linalg.norm(self.normal) > 0:
-            raise checks.ConfigError(f"{prefix}normal must not be zero, got {self.normal!r}")
+            raise checks.ConfigError(
+                f"{checks.key(prefix, 'normal')} must not be zero, got {self.normal!r}"
+            )
+        return self
 
     def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
         """The reference system around ``centre`` (three coordinates)."""
@@ -187,10 +196,11 @@ class TrackingConfig:
     state_cost: float = 10.0
     input_cost: float = 1.0
 
-    def validate(self, prefix: str = "tracking.") -> None:
+    def validate(self, prefix: str = "tracking") -> Self:
         """Raise ConfigError naming the first bad setting."""
-        self.reference.validate(f"{prefix}reference.")
-        checks.positive(f"{prefix}duration", self.duration)
-        checks.finite(f"{prefix}initial_error", self.initial_error)
-        checks.positive(f"{prefix}state_cost", self.state_cost)
-        checks.positive(f"{prefix}input_cost", self.input_cost)
+        self.reference.validate(checks.key(prefix, "reference"))
+        checks.positive(checks.key(prefix, "duration"), self.duration)
+        checks.finite(checks.key(prefix, "initial_error"), self.initial_error)
+        checks.positive(checks.key(prefix, "state_cost"), self.state_cost)
+        checks.positive(checks.key(prefix, "input_cost"), self.input_cost)
+        return self

@@ -14,6 +14,7 @@ after each epoch and says when to stop; :meth:`Learner.learn
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Self
 
 from fbl_drake import checks
 
@@ -56,15 +57,16 @@ class DivergenceStop:
     diverged_share: float = 0.5
     patience: int = 3
 
-    def validate(self, prefix: str = "divergence_stop.") -> "DivergenceStop":
+    def validate(self, prefix: str = "divergence_stop") -> Self:
         """Check every setting; raise ConfigError naming the first bad one."""
-        if not isinstance(self.enabled, bool):
-            raise checks.ConfigError(f"{prefix}enabled must be true or false, got {self.enabled!r}")
-        checks.greater_than(f"{prefix}loss_growth", self.loss_growth, 1.0)
-        share = checks.positive(f"{prefix}diverged_share", self.diverged_share)
+        checks.boolean(checks.key(prefix, "enabled"), self.enabled)
+        checks.greater_than(checks.key(prefix, "loss_growth"), self.loss_growth, 1.0)
+        share = checks.positive(checks.key(prefix, "diverged_share"), self.diverged_share)
         if share > 1:
-            raise checks.ConfigError(f"{prefix}diverged_share must be in (0, 1], got {share!r}")
-        checks.integer(f"{prefix}patience", self.patience)
+            raise checks.ConfigError(
+                f"{checks.key(prefix, 'diverged_share')} must be in (0, 1], got {share!r}"
+            )
+        checks.integer(checks.key(prefix, "patience"), self.patience)
         return self
 
     def _diverging(self, row: dict[str, float], first_loss: float | None) -> str | None:

@@ -8,7 +8,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterator
-from typing import Any, Protocol
+from typing import Any, Protocol, Self
 
 import numpy as np
 import torch
@@ -30,8 +30,8 @@ Callback = Callable[["Learner", dict[str, float]], bool | None]
 class LearnerSettings(Protocol):
     """A learner's settings: a dataclass that checks itself."""
 
-    def validate(self, prefix: str = "learner.") -> None:
-        """Raise ConfigError naming the first bad setting (``prefix``: the settings' path
+    def validate(self, prefix: str = "learner") -> Self:
+        """Raise ConfigError naming the first bad setting (``prefix``: the settings' key
         in the experiment config)."""
 
 

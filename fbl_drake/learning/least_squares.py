@@ -2,7 +2,7 @@
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import torch
@@ -50,25 +50,26 @@ class LeastSquaresConfig:
     ridge_count: int = 29
     incremental: bool = False
 
-    def validate(self, prefix: str = "learner.") -> None:
+    def validate(self, prefix: str = "learner") -> Self:
         """Raise ConfigError naming the first bad setting.
 
         Args:
-            prefix: the settings' path in the experiment config (``learner.``).
+            prefix: the settings' key in the experiment config (``learner``).
         """
-        checks.integer(f"{prefix}rounds", self.rounds)
-        checks.integer(f"{prefix}rollouts_per_round", self.rollouts_per_round)
-        checks.non_negative(f"{prefix}noise_std", self.noise_std)
+        checks.integer(checks.key(prefix, "rounds"), self.rounds)
+        checks.integer(checks.key(prefix, "rollouts_per_round"), self.rollouts_per_round)
+        checks.non_negative(checks.key(prefix, "noise_std"), self.noise_std)
         if not 0 < self.holdout_fraction < 1:
             raise checks.ConfigError(
-                f"{prefix}holdout_fraction must be in (0, 1), got {self.holdout_fraction}"
+                f"{checks.key(prefix, 'holdout_fraction')} must be in (0, 1), got {self.holdout_fraction}"
             )
         if not (0 < self.ridge_min <= self.ridge_max and self.ridge_count >= 1):
             raise checks.ConfigError(
-                f"{prefix}ridge_min, ridge_max, ridge_count: the ridge grid needs 0 < "
+                f"{checks.key(prefix, 'ridge_min')}, ridge_max, ridge_count: the ridge grid needs 0 < "
                 f"ridge_min <= ridge_max and ridge_count >= 1, got {self.ridge_min}, "
                 f"{self.ridge_max}, {self.ridge_count}"
             )
+        return self
 
 
 class LeastSquares(Learner):

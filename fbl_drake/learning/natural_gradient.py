@@ -12,6 +12,7 @@ chosen so that the batch's mean KL divergence between the old and new policies,
 
 import math
 from dataclasses import dataclass
+from typing import Self
 
 import numpy as np
 import torch
@@ -43,19 +44,20 @@ class NaturalGradientConfig(ReinforceConfig):
     damping: float = 1e-3
     fisher_decay: float = 0.99
 
-    def validate(self, prefix: str = "learner.") -> None:
+    def validate(self, prefix: str = "learner") -> Self:
         """Raise ConfigError naming the first bad setting.
 
         Args:
-            prefix: the settings' path in the experiment config (``learner.``).
+            prefix: the settings' key in the experiment config (``learner``).
         """
         super().validate(prefix)
         for name in ("max_kl", "damping"):
-            checks.positive(f"{prefix}{name}", getattr(self, name))
+            checks.positive(checks.key(prefix, name), getattr(self, name))
         if not 0 <= self.fisher_decay < 1:
             raise checks.ConfigError(
-                f"{prefix}fisher_decay must be in [0, 1), got {self.fisher_decay}"
+                f"{checks.key(prefix, 'fisher_decay')} must be in [0, 1), got {self.fisher_decay}"
             )
+        return self
 
 
 def natural_gradient_step(

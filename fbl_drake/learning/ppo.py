@@ -4,7 +4,7 @@ normalised advantages and the clipped surrogate, several epochs of minibatches p
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import torch
@@ -112,14 +112,14 @@ class PPOConfig:
     def __post_init__(self) -> None:
         self.validate()
 
-    def validate(self, prefix: str = "learner.") -> None:
+    def validate(self, prefix: str = "learner") -> Self:
         """Raise ConfigError naming the first bad setting.
 
         Args:
-            prefix: the settings' path in the experiment config (``learner.``).
+            prefix: the settings' key in the experiment config (``learner``).
         """
         for name in ("epochs", "rollouts_per_epoch", "optimisation_epochs", "minibatch_size"):
-            checks.integer(f"{prefix}{name}", getattr(self, name))
+            checks.integer(checks.key(prefix, name), getattr(self, name))
         for name in (
             "sigma",
             "sigma_final",
@@ -127,33 +127,38 @@ class PPOConfig:
             "learning_rate_final",
             "value_learning_rate",
         ):
-            checks.positive(f"{prefix}{name}", getattr(self, name))
+            checks.positive(checks.key(prefix, name), getattr(self, name))
         for name in ("gamma", "gae_lambda"):
             value = getattr(self, name)
             if not 0 <= value <= 1:
                 raise checks.ConfigError(
-                    f"{prefix}{name} must be in [0, 1], got {value!r} (gamma 0: per-step credit)"
+                    f"{checks.key(prefix, name)} must be in [0, 1], got {value!r} (gamma 0: per-step credit)"
                 )
         if not 0 < self.clip_range < 1:
             raise checks.ConfigError(
-                f"{prefix}clip_range must be in (0, 1) (e.g. 0.2), got {self.clip_range!r}"
+                f"{checks.key(prefix, 'clip_range')} must be in (0, 1) (e.g. 0.2), got {self.clip_range!r}"
             )
-        checks.positive(f"{prefix}max_grad_norm", self.max_grad_norm)
+        checks.positive(checks.key(prefix, "max_grad_norm"), self.max_grad_norm)
         if not (self.target_kl > 0):  # also catches NaN; .inf turns it off
             raise checks.ConfigError(
-                f"{prefix}target_kl must be > 0 (.inf: no early stop), got {self.target_kl!r}"
+                f"{checks.key(prefix, 'target_kl')} must be > 0 (.inf: no early stop), got {self.target_kl!r}"
             )
-        checks.non_negative(f"{prefix}entropy_coefficient", self.entropy_coefficient)
+        checks.non_negative(checks.key(prefix, "entropy_coefficient"), self.entropy_coefficient)
         checks.one_of(
-            f"{prefix}learning_rate_schedule", self.learning_rate_schedule, SIGMA_SCHEDULES
+            checks.key(prefix, "learning_rate_schedule"),
+            self.learning_rate_schedule,
+            SIGMA_SCHEDULES,
         )
-        checks.one_of(f"{prefix}sigma_schedule", self.sigma_schedule, PPO_SIGMA_SCHEDULES)
-        checks.one_of(f"{prefix}dtype", self.dtype, tuple(PPO_DTYPES))
+        checks.one_of(
+            checks.key(prefix, "sigma_schedule"), self.sigma_schedule, PPO_SIGMA_SCHEDULES
+        )
+        checks.one_of(checks.key(prefix, "dtype"), self.dtype, tuple(PPO_DTYPES))
         if not self.value_hidden_sizes or min(self.value_hidden_sizes) < 1:
             raise checks.ConfigError(
-                f"{prefix}value_hidden_sizes must list one or more widths >= 1 (e.g. [64, 64]), "
+                f"{checks.key(prefix, 'value_hidden_sizes')} must list one or more widths >= 1 (e.g. [64, 64]), "
                 f"got {self.value_hidden_sizes!r}"
             )
+        return self
 
     @property
     def learns_sigma(self) -> bool:

@@ -1,7 +1,7 @@
 """REINFORCE with an average-reward baseline and per-step credit (the paper's learner)."""
 
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, Self
 
 import numpy as np
 import torch
@@ -47,23 +47,24 @@ class ReinforceConfig:
     normalize_advantages: bool = True
     antithetic: bool = False
 
-    def validate(self, prefix: str = "learner.") -> None:
+    def validate(self, prefix: str = "learner") -> Self:
         """Raise ConfigError naming the first bad setting.
 
         Args:
-            prefix: the settings' path in the experiment config (``learner.``).
+            prefix: the settings' key in the experiment config (``learner``).
         """
-        checks.integer(f"{prefix}epochs", self.epochs)
-        checks.integer(f"{prefix}rollouts_per_epoch", self.rollouts_per_epoch)
+        checks.integer(checks.key(prefix, "epochs"), self.epochs)
+        checks.integer(checks.key(prefix, "rollouts_per_epoch"), self.rollouts_per_epoch)
         for name in ("sigma", "sigma_final", "learning_rate"):
-            checks.positive(f"{prefix}{name}", getattr(self, name))
-        checks.one_of(f"{prefix}sigma_schedule", self.sigma_schedule, SIGMA_SCHEDULES)
-        checks.one_of(f"{prefix}optimizer", self.optimizer, OPTIMIZERS)
+            checks.positive(checks.key(prefix, name), getattr(self, name))
+        checks.one_of(checks.key(prefix, "sigma_schedule"), self.sigma_schedule, SIGMA_SCHEDULES)
+        checks.one_of(checks.key(prefix, "optimizer"), self.optimizer, OPTIMIZERS)
         if self.antithetic and self.rollouts_per_epoch % 2:
             raise checks.ConfigError(
-                f"{prefix}rollouts_per_epoch must be even with antithetic pairs, got "
+                f"{checks.key(prefix, 'rollouts_per_epoch')} must be even with antithetic pairs, got "
                 f"{self.rollouts_per_epoch}"
             )
+        return self
 
 
 class SigmaSchedule(Protocol):

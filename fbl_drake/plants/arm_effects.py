@@ -1,7 +1,9 @@
 """The unmodelled effects of the simulated arm, as experiment settings."""
 
+import functools
 import math
 from dataclasses import dataclass, field
+from typing import Self
 
 import numpy as np
 
@@ -74,55 +76,57 @@ class ArmEffects:
     SIMULATED_EFFECTS = ("actuator_lag", "springs", "friction", "inertial_errors")
     EFFECTS = (*SIMULATED_EFFECTS, "timing")
 
-    def validate(self, stand_in: bool = False) -> "ArmEffects":
+    def validate(self, prefix: str = "arm", stand_in: bool = False) -> Self:
         """Check the settings; raise ConfigError naming the first bad one.
 
         Args:
+            prefix: the settings' key in the experiment config (``arm``).
             stand_in: the settings are the stand-in robot's, which simulates ``timing``
                 (elsewhere, ``timing`` in ``effects`` is an error).
         """
+        key = functools.partial(checks.key, prefix)
         unknown = [e for e in self.effects if e not in self.EFFECTS]
         if unknown or len(set(self.effects)) != len(self.effects):
             raise checks.ConfigError(
-                f"arm.effects {self.effects!r} must be distinct names from {self.EFFECTS}"
+                f"{key('effects')} {self.effects!r} must be distinct names from {self.EFFECTS}"
             )
         if "timing" in self.effects and not stand_in:
             raise checks.ConfigError(
-                "arm.effects: the timing effect is the stand-in robot's (python -m fbl_drake "
+                f"{key('effects')}: the timing effect is the stand-in robot's (python -m fbl_drake "
                 "robot arm); the arm simulated in this process applies each command at its "
-                "hold's instant exactly: remove timing from arm.effects"
+                f"hold's instant exactly: remove timing from {key('effects')}"
             )
         for name in ("command_latency", "period_jitter"):
-            checks.non_negative(f"arm.{name}", getattr(self, name), "s")
+            checks.non_negative(key(name), getattr(self, name), "s")
         if not (math.isfinite(self.actuator_bandwidth) and self.actuator_bandwidth > 0):
             raise checks.ConfigError(
-                f"arm.actuator_bandwidth must be finite and > 0 (Hz), got "
-                f"{self.actuator_bandwidth}; remove actuator_lag from arm.effects to switch "
+                f"{key('actuator_bandwidth')} must be finite and > 0 (Hz), got "
+                f"{self.actuator_bandwidth}; remove actuator_lag from {key('effects')} to switch "
                 "the lag off"
             )
         if not (0 <= self.mass_error < 1):
             raise checks.ConfigError(
-                f"arm.mass_error must be in [0, 1) (a relative error; 1 or more can make a "
+                f"{key('mass_error')} must be in [0, 1) (a relative error; 1 or more can make a "
                 f"mass non-positive), got {self.mass_error}"
             )
         if not (math.isfinite(self.com_error) and self.com_error >= 0):
             raise checks.ConfigError(
-                f"arm.com_error must be finite and >= 0 (m), got {self.com_error}"
+                f"{key('com_error')} must be finite and >= 0 (m), got {self.com_error}"
             )
         if not self.joint_range > 0:  # also NaN
             raise checks.ConfigError(
-                f"arm.joint_range must be > 0 (rad; .inf for the whole joint range), got "
+                f"{key('joint_range')} must be > 0 (rad; .inf for the whole joint range), got "
                 f"{self.joint_range}"
             )
         if not (math.isfinite(self.time_step) and self.time_step >= 0):
             raise checks.ConfigError(
-                f"arm.time_step must be finite and >= 0 (s; 0 for the continuous plant), got "
+                f"{key('time_step')} must be finite and >= 0 (s; 0 for the continuous plant), got "
                 f"{self.time_step}"
             )
         try:
             self.to_params()
         except ValueError as error:
-            raise checks.ConfigError(str(error).replace("ArmParams.", "arm.")) from None
+            raise checks.ConfigError(str(error).replace("ArmParams.", f"{prefix}.")) from None
         return self
 
     def check_hold(self, dt: float) -> None:
