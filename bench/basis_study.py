@@ -35,10 +35,10 @@ from fbl_drake.experiments.config import load_config, process_worker_overrides
 from fbl_drake.experiments.evaluation import track_all
 from fbl_drake.experiments.train_job import (
     build_problem,
-    build_worker,
     format_figures,
     make_learner,
 )
+from fbl_drake.experiments.worker_backends import build_worker
 
 #: system -> label -> basis overrides.
 CANDIDATES = {

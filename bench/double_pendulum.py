@@ -33,10 +33,10 @@ from fbl_drake.experiments.config import PAPER_RBF_BASIS, load_config, process_w
 from fbl_drake.experiments.evaluation import Evaluator, track_all
 from fbl_drake.experiments.train_job import (
     build_problem,
-    build_worker,
     format_figures,
     make_learner,
 )
+from fbl_drake.experiments.worker_backends import build_worker
 
 SMOKE = ["evaluation.num_samples=50", "tracking.duration=1.0", "basis.num_functions=20"]
 #: Each learner's tiny budget.

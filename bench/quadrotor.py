@@ -47,10 +47,10 @@ from fbl_drake.experiments.evaluation import Evaluator, track, track_linear_refe
 from fbl_drake.experiments.figures import plot_tracking_3d
 from fbl_drake.experiments.train_job import (
     build_problem,
-    build_worker,
     format_figures,
     make_learner,
 )
+from fbl_drake.experiments.worker_backends import build_worker
 from fbl_drake.learning.rollout_worker import RolloutWorker
 
 SCALES = (0.33, 0.6, 0.8)

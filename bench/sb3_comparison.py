@@ -56,10 +56,10 @@ from fbl_drake.experiments.config import (
 from fbl_drake.experiments.evaluation import Evaluator, heldout_requests
 from fbl_drake.experiments.train_job import (
     build_problem,
-    build_worker,
     format_figures,
     make_learner,
 )
+from fbl_drake.experiments.worker_backends import build_worker
 from fbl_drake.learning.learner import torch_threads
 from fbl_drake.learning.rollout_requests import RolloutRequests
 

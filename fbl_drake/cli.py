@@ -20,7 +20,7 @@ from fbl_drake.experiments.config import (
     load_config,
     with_epochs,
 )
-from fbl_drake.experiments.config_schema import ALL_BACKENDS
+from fbl_drake.experiments.worker_backends import WORKER_BACKENDS
 from fbl_drake.learning.divergence_stop import LearningDiverged
 from fbl_drake.robot.robot_config import DEFAULT_LCM_URL
 from fbl_drake.robot.robot_link import RobotLost
@@ -136,7 +136,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     train.add_argument(
         "--backend",
-        choices=ALL_BACKENDS,
+        choices=tuple(WORKER_BACKENDS),
         help="where rollouts run (workers.backend): serial (default), process (local "
         "processes) or ray (Ray actors; pip install 'fbl-drake[ray]'), the same "
         "batches on each; or robot (the arm over LCM, docs/robot.md)",

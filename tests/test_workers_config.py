@@ -10,7 +10,8 @@ import pytest
 
 from fbl_drake.cli import main
 from fbl_drake.experiments.config import load_config, process_worker_overrides
-from fbl_drake.experiments.train_job import build_problem, build_worker
+from fbl_drake.experiments.train_job import build_problem
+from fbl_drake.experiments.worker_backends import WORKER_BACKENDS, build_worker
 from fbl_drake.learning.checkpoint import load_checkpoint
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker
 from fbl_drake.learning.process_worker import ProcessRolloutWorker
@@ -92,6 +93,20 @@ def test_make_rollout_worker_rejects_bad_arguments():
         make_rollout_worker(problem, "process", 2, ray_address="auto")
     with pytest.raises(ValueError, match="num_workers"):
         make_rollout_worker(problem, "process", 0)
+
+
+def test_one_registry_names_every_backend():
+    from fbl_drake.cli import _parser
+
+    assert tuple(WORKER_BACKENDS) == ("serial", "process", "ray", "robot")
+    train = next(
+        action.choices["train"]
+        for action in _parser()._actions
+        if getattr(action, "choices", None) and "train" in action.choices
+    )
+    backend = next(a for a in train._actions if a.dest == "backend")
+    assert tuple(backend.choices) == tuple(WORKER_BACKENDS)
+    assert [n for n, b in WORKER_BACKENDS.items() if not b.simulated] == ["robot"]
 
 
 def test_build_worker_follows_the_config():

@@ -23,9 +23,9 @@ from fbl_drake.diagrams.training_diagram import BLOCK_FORMS
 from fbl_drake.experiments.learners import LEARNERS, LearnerConfig
 from fbl_drake.experiments.systems import SYSTEMS
 from fbl_drake.experiments.tracking_config import REFERENCE_KINDS, TrackingConfig
+from fbl_drake.experiments.worker_backends import WORKER_BACKENDS
 from fbl_drake.learning.divergence_stop import DivergenceStop
 from fbl_drake.learning.least_squares import LeastSquaresConfig
-from fbl_drake.learning.make_rollout_worker import BACKENDS
 from fbl_drake.plants import ArmEffects
 from fbl_drake.plants.quadrotor_plant import ATTITUDE_MODELS
 from fbl_drake.robot.robot_config import RobotConfig
@@ -37,9 +37,6 @@ __all__ = [
     "VARIANTS",
     "WorkersConfig",
     "defaults_for",
-    "ROBOT_BACKEND",
-    "ROBOT_SYSTEMS",
-    "ALL_BACKENDS",
 ]
 
 ATTITUDES = ATTITUDE_MODELS
@@ -68,14 +65,6 @@ class EvaluationConfig:
         return self
 
 
-#: The backend whose plant is a robot over LCM (fbl_drake.robot), beside the simulating ones.
-ROBOT_BACKEND = "robot"
-ALL_BACKENDS = (*BACKENDS, ROBOT_BACKEND)
-#: The plant families a robot can be: an adapter of their state and input (Drake's iiwa
-#: protocol speaks seven joints).
-ROBOT_SYSTEMS = ("arm",)
-
-
 @dataclass
 class WorkersConfig:
     """Where training rollouts run (every simulating backend gives the same batches).
@@ -102,17 +91,13 @@ class WorkersConfig:
     def validate(self, prefix: str = "workers") -> Self:
         """Check every setting; raise ConfigError naming the first bad one."""
         backend, count = checks.key(prefix, "backend"), checks.key(prefix, "num_workers")
-        checks.one_of(backend, self.backend, ALL_BACKENDS)
+        checks.one_of(backend, self.backend, WORKER_BACKENDS)
         checks.one_of(checks.key(prefix, "blocks"), self.blocks, BLOCK_FORMS)
         checks.integer(count, self.num_workers)
-        if self.backend == ROBOT_BACKEND and self.num_workers != 1:
+        one_worker = WORKER_BACKENDS[self.backend].one_worker
+        if one_worker and self.num_workers != 1:
             raise checks.ConfigError(
-                f"{count}={self.num_workers}: {backend}=robot drives one robot"
-            )
-        if self.backend == "serial" and self.num_workers != 1:
-            raise checks.ConfigError(
-                f"{count}={self.num_workers} needs {backend}=process or ray (serial runs one "
-                "worker)"
+                f"{count}={self.num_workers}: {backend}={self.backend} {one_worker}"
             )
         if self.ray_address and self.backend != "ray":
             raise checks.ConfigError(
@@ -228,11 +213,12 @@ class ExperimentConfig:
 
     def _validate_backend_system(self, prefix: str) -> None:
         """The rollout backend drives this plant family."""
-        if self.workers.backend == ROBOT_BACKEND and self.system not in ROBOT_SYSTEMS:
+        backend = WORKER_BACKENDS[self.workers.backend]
+        if backend.systems and self.system not in backend.systems:
             raise checks.ConfigError(
-                f"{checks.key(prefix, 'workers.backend')}=robot speaks Drake's iiwa protocol "
-                f"for seven-joint arms: system {ROBOT_SYSTEMS[0]} only, not {self.system} "
-                "(another robot is one RobotAdapter subclass, docs/robot.md)"
+                f"{checks.key(prefix, 'workers.backend')}={self.workers.backend} drives "
+                f"system {', '.join(backend.systems)} only, not {self.system}: it "
+                f"{backend.systems_reason}"
             )
 
     def _validate_variants(self, prefix: str) -> None:

@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from fbl_drake import checks
 from fbl_drake.analysis.persistency_of_excitation import (
     ExcitationReport,
     excitation_of_distribution,
@@ -25,7 +24,6 @@ from fbl_drake.experiments.config import (
     dump_config,
     load_config,
 )
-from fbl_drake.experiments.config_schema import ROBOT_BACKEND
 from fbl_drake.experiments.evaluation import (
     Evaluator,
     LossEvaluation,
@@ -42,12 +40,11 @@ from fbl_drake.experiments.figures import (
 )
 from fbl_drake.experiments.json_files import dumps_strict
 from fbl_drake.experiments.visited_coverage import VisitedCoverage
+from fbl_drake.experiments.worker_backends import WORKER_BACKENDS, build_worker
 from fbl_drake.learning.learner import Callback, Learner
-from fbl_drake.learning.make_rollout_worker import make_rollout_worker
 from fbl_drake.learning.problem import LinearizationProblem, make_correction
 from fbl_drake.learning.rollout_worker import RolloutWorker
 from fbl_drake.plants import PlantFactory
-from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
 
 CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE, VISITED_FILE = (
     "config.yaml",
@@ -56,8 +53,6 @@ CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE, VISITED_FILE = (
     "evaluation.json",
     "visited.npz",
 )
-#: The folder of a robot run's transitions (fbl_drake.robot.transition_log).
-TRANSITIONS_FOLDER = "transitions"
 #: Epochs between saves of the visited (x, v), and after the last; a run resumed after an
 #: interruption lacks the transitions of the epochs since the last save.
 VISITED_SAVE_EVERY = 50
@@ -88,33 +83,6 @@ def build_problem(config: ExperimentConfig) -> LinearizationProblem:
     )
 
 
-def build_worker(
-    config: ExperimentConfig, problem: LinearizationProblem, run_dir: str | Path | None = None
-) -> RolloutWorker:
-    """The training rollout worker of ``config.workers`` (serial, processes, Ray actors, or
-    a robot over LCM whose transitions go to ``run_dir/transitions``); close it when done
-    (it is a context manager).
-
-    Raises:
-        ConfigError: for the ``ray`` backend when Ray cannot be imported.
-    """
-    w = config.workers
-    if w.backend == ROBOT_BACKEND:
-        folder = None if run_dir is None else Path(run_dir) / TRANSITIONS_FOLDER
-        return RobotRolloutWorker(problem, config.robot, folder, seed=config.seed)
-    try:
-        return make_rollout_worker(
-            problem, w.backend, w.num_workers, "learned", ray_address=w.ray_address
-        )
-    except ImportError as error:
-        if w.backend != "ray":
-            raise
-        raise checks.ConfigError(
-            f"workers.backend=ray needs Ray, which does not import here ({error}); "
-            "pip install 'fbl-drake[ray]', or choose --backend process"
-        ) from error
-
-
 def make_learner(
     config: ExperimentConfig, problem: LinearizationProblem, worker: RolloutWorker | None = None
 ) -> Learner:
@@ -128,12 +96,29 @@ def make_learner(
 
 
 @dataclass
-class RobotRunResult:
-    """What training on a robot measured (its tracking is ``fbl_drake control RUN``'s)."""
+class TrainingResult:
+    """What any training run measured (:func:`run_training`): a :class:`RunResult` in
+    simulation, a :class:`RobotRunResult` on a robot.
+
+    Attributes:
+        run_dir: the run folder.
+        wall_time_s: the run's time, from start to its figures.
+        transitions: training transitions collected.
+    """
 
     run_dir: Path
     wall_time_s: float
     transitions: int
+
+    def summary(self) -> dict[str, float]:
+        """The figures ``evaluation.json`` holds and the command line prints."""
+        raise NotImplementedError
+
+
+@dataclass
+class RobotRunResult(TrainingResult):
+    """What training on a robot measured (its tracking is ``fbl_drake control RUN``'s)."""
+
     first_batch_loss: float
     last_batch_loss: float
     robot: dict[str, float]
@@ -150,14 +135,11 @@ class RobotRunResult:
 
 
 @dataclass
-class RunResult:
-    """What the main job measured."""
+class RunResult(TrainingResult):
+    """What the main job measured in simulation: held-out losses and tracking runs."""
 
-    run_dir: Path
     losses: LossEvaluation
     tracking: dict[str, TrackingResult]
-    wall_time_s: float
-    transitions: int
     divergences: int
     excitation: ExcitationReport | None = None
     #: The outputs the tracking figures score (None: all).
@@ -195,7 +177,7 @@ def run_training(
     render: bool = True,
     log: Callable[[str], None] = print,
     callback: Callback | None = None,
-) -> RunResult | RobotRunResult:
+) -> TrainingResult:
     """Train ``config.learner``, evaluate, and write the run folder ``run_dir``.
 
     The folder gets ``config.yaml`` (resolved), ``checkpoint.pt`` (atomic, every
@@ -243,7 +225,7 @@ def run_training(
         (run_dir / CONFIG_FILE).write_text(dump_config(config), encoding="utf-8")
         run = _Run(config, problem, run_dir, resume, log, callback)
         learner = _start_learner(run, worker)
-        if config.workers.backend == ROBOT_BACKEND:
+        if not WORKER_BACKENDS[config.workers.backend].simulated:
             return _train_on_robot(run, learner, progress, start)
         evaluator = Evaluator(problem, config.evaluation, learned_worker=learner.worker)
         nominal_loss = evaluator.mean_loss("nominal")
@@ -304,9 +286,8 @@ class _EpochRecorder:
         # epoch for the arm's 1,968 functions; in process `analyse gram RUN` reports it).
         self._coverage = None
         parameterization = run.problem.parameterization
-        if run.config.workers.backend == ROBOT_BACKEND and isinstance(
-            parameterization, LinearCorrection
-        ):
+        simulated = WORKER_BACKENDS[run.config.workers.backend].simulated
+        if not simulated and isinstance(parameterization, LinearCorrection):
             self._coverage = VisitedCoverage(parameterization, self._visited)
 
     def __call__(self, learner: Learner, metrics: dict[str, float]) -> bool | None:
@@ -432,9 +413,9 @@ def _measure(run: _Run, learner: Learner, evaluator: Evaluator, start: float) ->
     history = learner.history
     return RunResult(
         run.folder,
-        losses,
-        tracking,
         time.perf_counter() - start,
+        losses=losses,
+        tracking=tracking,
         transitions=sum(int(h["transitions"]) for h in history),
         divergences=sum(int(h["diverged"]) for h in history),
         excitation=excitation,

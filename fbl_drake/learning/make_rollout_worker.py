@@ -8,8 +8,9 @@ from fbl_drake import checks
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_worker import RolloutWorker
 
-#: serial: one reused Simulator in this process; process: local worker processes; ray:
-#: Ray actors, on a local Ray instance or an existing cluster (the ``ray`` extra).
+#: The simulating backends: serial: one reused Simulator in this process; process: local
+#: worker processes; ray: Ray actors, on a local Ray instance or an existing cluster (the
+#: ``ray`` extra). The experiment layer's ``WORKER_BACKENDS`` adds the robot.
 BACKENDS = ("serial", "process", "ray")
 
 
