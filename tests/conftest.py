@@ -2,7 +2,8 @@
 
 ``problem``: the learning problem of the default config with the module's
 ``PROBLEM_OVERRIDES`` (a list of ``-o`` overrides; none: the double pendulum's defaults),
-built once per module.
+built once per module. ``interrupt_round_two``: least squares' second update raises
+KeyboardInterrupt (as Ctrl-C in round two); calling it restores the update.
 """
 
 import pytest
@@ -15,3 +16,20 @@ from fbl_drake.experiments.train_job import build_problem
 def problem(request):
     overrides = list(getattr(request.module, "PROBLEM_OVERRIDES", ()))
     return build_problem(load_config(overrides=overrides))
+
+
+@pytest.fixture
+def interrupt_round_two(monkeypatch):
+    from fbl_drake.learning.least_squares import LeastSquares
+
+    update = LeastSquares.update
+    calls = []
+
+    def interrupted_in_round_two(self, batch):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return update(self, batch)
+
+    monkeypatch.setattr(LeastSquares, "update", interrupted_in_round_two)
+    return lambda: monkeypatch.setattr(LeastSquares, "update", update)

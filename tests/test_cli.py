@@ -147,20 +147,8 @@ def test_resume_of_a_finished_run_reevaluates_it(run_dir, tmp_path):
     assert float(figures["normalised_loss"]) == pytest.approx(float(first["normalised_loss"]), 1e-4)
 
 
-def test_resume_continues_an_interrupted_run(tmp_path, monkeypatch):
-    from fbl_drake.learning.least_squares import LeastSquares
-
+def test_resume_continues_an_interrupted_run(tmp_path, interrupt_round_two):
     output = tmp_path / "run"
-    update = LeastSquares.update
-    calls = []
-
-    def interrupted_in_round_two(self, batch):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return update(self, batch)
-
-    monkeypatch.setattr(LeastSquares, "update", interrupted_in_round_two)
     code, _, stderr = train(output, "--no-render", *SMALL)
     assert code == 130
     assert "interrupted" in stderr and "--resume" in stderr
@@ -168,7 +156,7 @@ def test_resume_continues_an_interrupted_run(tmp_path, monkeypatch):
     first_row = (output / "metrics.jsonl").read_text().splitlines()
     assert len(first_row) == 1
 
-    monkeypatch.setattr(LeastSquares, "update", update)
+    interrupt_round_two()  # restored
     code, stdout, stderr = train(output, "--resume", "--no-render")
     assert code == 0, stderr
     assert "at epoch 1" in stdout

@@ -359,41 +359,25 @@ def test_a_setting_of_another_plant_family_is_rejected():
     assert load_config(overrides=["system=quadrotor", "attitude=rigid-body"]).validate()
 
 
-def test_malformed_yaml_file_raises_value_error_naming_the_file(tmp_path):
-    path = tmp_path / "broken.yaml"
-    path.write_text("seed: [1, 2\nlearner: reinforce\n", encoding="utf-8")
-    with pytest.raises(ValueError, match="broken.yaml"):
-        load_config(path)
-
-
-def test_a_yaml_file_that_is_not_a_mapping_is_rejected(tmp_path):
-    path = tmp_path / "list.yaml"
-    path.write_text("- 1\n- 2\n", encoding="utf-8")
-    with pytest.raises(ValueError, match="list.yaml"):
-        load_config(path)
-
-
-def test_unknown_key_in_a_file_is_rejected(tmp_path):
-    path = tmp_path / "typo.yaml"
-    path.write_text("reinforce:\n  learning_rat: 0.1\n", encoding="utf-8")
-    with pytest.raises(ValueError, match="learning_rat"):
-        load_config(path)
-
-
-def test_invalid_values_in_a_file_are_rejected(tmp_path):
-    path = tmp_path / "neg.yaml"
-    path.write_text("tracking:\n  period: -1.0\n", encoding="utf-8")
-    with pytest.raises(ValueError, match="tracking.period"):
-        load_config(path)
-    path.write_text("tracking:\n  reference: !SquareWaveConfig {period: -1.0}\n")
-    with pytest.raises(ValueError, match="tracking.reference.period"):
-        load_config(path)
-
-
-def test_unknown_key_in_a_tagged_setting_is_rejected(tmp_path):
-    path = tmp_path / "typo.yaml"
-    path.write_text("learner: !ReinforceConfig\n  learning_rat: 0.1\n", encoding="utf-8")
-    with pytest.raises(ValueError, match="learning_rat"):
+@pytest.mark.parametrize(
+    ("name", "text", "named"),
+    [
+        ("broken.yaml", "seed: [1, 2\nlearner: reinforce\n", "broken.yaml"),  # malformed YAML
+        ("list.yaml", "- 1\n- 2\n", "list.yaml"),  # not a mapping
+        ("typo.yaml", "reinforce:\n  learning_rat: 0.1\n", "learning_rat"),  # unknown key
+        ("tagged.yaml", "learner: !ReinforceConfig\n  learning_rat: 0.1\n", "learning_rat"),
+        ("neg.yaml", "tracking:\n  period: -1.0\n", "tracking.period"),  # an old-style value
+        (
+            "neg.yaml",
+            "tracking:\n  reference: !SquareWaveConfig {period: -1.0}\n",
+            "tracking.reference.period",
+        ),
+    ],
+)
+def test_a_bad_file_is_rejected_naming_it_or_its_key(tmp_path, name, text, named):
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ValueError, match=named):
         load_config(path)
 
 

@@ -8,6 +8,7 @@ import pickle
 import numpy as np
 import pytest
 import torch
+from batch_helpers import fixed_rollout_loss
 from state_helpers import assert_same_state
 
 from fbl_drake.bases.parameterization import Parameterization
@@ -88,14 +89,7 @@ def test_reinforce_lowers_its_rollout_loss_on_a_seeded_run():
     start = learner.theta.copy()
     history = learner.learn()
 
-    fixed = RolloutRequests.sample(
-        np.random.default_rng(99), problem.state_box, 100, problem.num_steps, 2, 0.0
-    )
-    worker = problem.make_worker("learned")
-
-    def rollout_loss(theta):
-        batch = worker.collect(theta, fixed)
-        return float(batch.loss[batch.scored].mean())
+    rollout_loss = fixed_rollout_loss(problem)
 
     assert rollout_loss(learner.theta) < 0.85 * rollout_loss(start)
     batch_losses = [row["batch_loss"] for row in history]

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from batch_helpers import fixed_rollout_loss
 from state_helpers import assert_same_state
 
 from fbl_drake.checks import ConfigError
@@ -34,7 +35,6 @@ from fbl_drake.learning.ppo import (
     value_loss,
 )
 from fbl_drake.learning.reinforce import sigma_at
-from fbl_drake.learning.rollout_requests import RolloutRequests
 
 WALL_TIME_FIELDS = ("time_simulation_s", "time_update_s")
 SMALL = {"epochs": 3, "rollouts_per_epoch": 8, "minibatch_size": 16, "optimisation_epochs": 3}
@@ -205,14 +205,7 @@ def test_ppo_lowers_the_loss_on_a_seeded_run(problem):
     )  # fmt: skip
     start = learner.theta.copy()
     history = learner.learn()
-    fixed = RolloutRequests.sample(
-        np.random.default_rng(99), problem.state_box, 100, problem.num_steps, 2, 0.0
-    )
-    worker = problem.make_worker("learned")
-
-    def rollout_loss(theta):
-        batch = worker.collect(theta, fixed)
-        return float(batch.loss[batch.scored].mean())
+    rollout_loss = fixed_rollout_loss(problem)
 
     assert rollout_loss(learner.theta) < 0.5 * rollout_loss(start)
     heldout = Evaluator(problem, EvaluationConfig(num_samples=300)).evaluate(learner.theta)

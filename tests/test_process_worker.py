@@ -1,6 +1,7 @@
 """ProcessRolloutWorker: the same batches as the serial worker, errors, lost processes,
 clean shutdown (no orphan process), and resuming under another backend."""
 
+import functools
 import multiprocessing
 import os
 import signal
@@ -9,12 +10,12 @@ import sys
 import textwrap
 import time
 import warnings
-from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from batch_helpers import assert_batches_identical, requests_for
 from process_tree import descendants
 
 from fbl_drake.experiments.config import load_config
@@ -22,7 +23,7 @@ from fbl_drake.experiments.train_job import build_problem
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.process_worker import ProcessRolloutWorker, RemoteTraceback
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
-from fbl_drake.learning.rollout_batch import RolloutBatch, merge_shards
+from fbl_drake.learning.rollout_batch import merge_shards
 from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import SerialRolloutWorker
 from fbl_drake.learning.sharded_rollout_worker import (
@@ -56,18 +57,8 @@ def pool(problem):
         yield worker
 
 
-def requests_for(problem, seed: int, num_rollouts: int, noise_std: float = 0.3):
-    rng = np.random.default_rng(seed)
-    return RolloutRequests.sample(
-        rng, problem.state_box, num_rollouts, problem.num_steps, problem.num_inputs, noise_std
-    )
-
-
-def assert_batches_identical(a: RolloutBatch, b: RolloutBatch) -> None:
-    for f in fields(RolloutBatch):
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        assert x.dtype == y.dtype and x.shape == y.shape, f.name
-        np.testing.assert_array_equal(x, y, err_msg=f.name)  # NaN equals NaN here
+#: The requests of these tests: with exploration noise unless they say otherwise.
+requests_for = functools.partial(requests_for, noise_std=0.3)
 
 
 def running_children(pids) -> list[int]:

@@ -6,7 +6,6 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -14,12 +13,12 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 
+from batch_helpers import assert_batches_identical, requests_for  # noqa: E402
+
 from fbl_drake.checks import ConfigError  # noqa: E402
 from fbl_drake.experiments.config import load_config  # noqa: E402
 from fbl_drake.learning.make_rollout_worker import make_rollout_worker  # noqa: E402
 from fbl_drake.learning.ray_worker import RayRolloutWorker, _check_reachable  # noqa: E402
-from fbl_drake.learning.rollout_batch import RolloutBatch  # noqa: E402
-from fbl_drake.learning.rollout_requests import RolloutRequests  # noqa: E402
 from fbl_drake.learning.sharded_rollout_worker import (  # noqa: E402
     RolloutWorkerError,
     WorkerLostWarning,
@@ -48,18 +47,6 @@ def actors(local_ray, problem):
     worker = RayRolloutWorker(problem, 2, **OPTIONS)
     yield worker
     worker.close()
-
-
-def requests_for(problem, seed: int, num_rollouts: int, noise_std: float = 0.0):
-    rng = np.random.default_rng(seed)
-    return RolloutRequests.sample(
-        rng, problem.state_box, num_rollouts, problem.num_steps, problem.num_inputs, noise_std
-    )
-
-
-def assert_batches_identical(a: RolloutBatch, b: RolloutBatch) -> None:
-    for f in fields(RolloutBatch):
-        np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name), err_msg=f.name)
 
 
 def running(pids) -> list[int]:

@@ -1,11 +1,13 @@
 """Rollout requests and the serial rollout worker: shapes, sampling, determinism, divergence."""
 
+import functools
 import multiprocessing
 import time
 from dataclasses import fields
 
 import numpy as np
 import pytest
+from batch_helpers import assert_batches_identical, requests_for
 
 from fbl_drake.learning.divergence_stop import DivergenceStop, LearningDiverged
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
@@ -28,19 +30,7 @@ def worker(problem):
     return problem.make_worker("learned")
 
 
-def requests_for(problem, seed: int, num_rollouts: int = R, noise_std: float = 0.0):
-    rng = np.random.default_rng(seed)
-    return RolloutRequests.sample(
-        rng, problem.state_box, num_rollouts, problem.num_steps, problem.num_inputs, noise_std
-    )
-
-
-def assert_batches_identical(a: RolloutBatch, b: RolloutBatch) -> None:
-    for f in fields(RolloutBatch):
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        assert x.dtype == y.dtype and x.shape == y.shape, f.name
-        # Bit-identical, NaN padding included.
-        assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f.name
+requests_for = functools.partial(requests_for, num_rollouts=R)
 
 
 # RolloutRequests ---------------------------------------------------------------------------

@@ -122,15 +122,21 @@ def test_build_worker_follows_the_config():
 # Command line -------------------------------------------------------------------------------
 
 
+def assert_the_serial_run(output, stdout, serial_run, backend: str, num_workers: int) -> None:
+    """``output`` ran on ``backend`` with ``num_workers`` and gave ``serial_run``'s figures
+    and metrics."""
+    workers = load_config(output / "config.yaml").workers
+    assert (workers.backend, workers.num_workers) == (backend, num_workers)
+    serial_output, serial_stdout = serial_run
+    assert figures_of(stdout) == figures_of(serial_stdout)
+    assert metrics_of(output) == metrics_of(serial_output)
+
+
 def test_workers_alone_selects_processes_and_gives_the_serial_run(serial_run, tmp_path):
     output = tmp_path / "run"
     code, stdout, stderr = train(output, "--workers", "2", *SMALL)
     assert code == 0, stderr
-    workers = load_config(output / "config.yaml").workers
-    assert (workers.backend, workers.num_workers) == ("process", 2)
-    serial_output, serial_stdout = serial_run
-    assert figures_of(stdout) == figures_of(serial_stdout)
-    assert metrics_of(output) == metrics_of(serial_output)
+    assert_the_serial_run(output, stdout, serial_run, "process", 2)
 
 
 def test_bad_workers_flags_exit_2(tmp_path):
@@ -140,20 +146,10 @@ def test_bad_workers_flags_exit_2(tmp_path):
     assert code == 2 and "workers.num_workers=2" in stderr
 
 
-def test_a_run_interrupted_under_processes_resumes_under_serial(serial_run, tmp_path, monkeypatch):
-    from fbl_drake.learning.least_squares import LeastSquares
-
-    update = LeastSquares.update
-    calls = []
-
-    def interrupted_in_round_two(self, batch):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return update(self, batch)
-
+def test_a_run_interrupted_under_processes_resumes_under_serial(
+    serial_run, tmp_path, interrupt_round_two
+):
     before = {p.pid for p in multiprocessing.active_children()}
-    monkeypatch.setattr(LeastSquares, "update", interrupted_in_round_two)
     output = tmp_path / "run"
     code, _, stderr = train(output, "--workers", "2", *SMALL)
     assert code == 130 and "--resume" in stderr
@@ -161,14 +157,10 @@ def test_a_run_interrupted_under_processes_resumes_under_serial(serial_run, tmp_
     # The worker processes were stopped with the run.
     assert {p.pid for p in multiprocessing.active_children()} - before == set()
 
-    monkeypatch.setattr(LeastSquares, "update", update)
+    interrupt_round_two()  # restored
     code, stdout, stderr = train(output, "--resume", "--backend", "serial")
     assert code == 0, stderr
-    workers = load_config(output / "config.yaml").workers
-    assert (workers.backend, workers.num_workers) == ("serial", 1)
-    serial_output, serial_stdout = serial_run
-    assert figures_of(stdout) == figures_of(serial_stdout)
-    assert metrics_of(output) == metrics_of(serial_output)
+    assert_the_serial_run(output, stdout, serial_run, "serial", 1)
 
 
 def test_process_worker_overrides_select_processes_beyond_one_worker():
