@@ -57,33 +57,18 @@ def test_plant_structure(plant_and_params):
     np.testing.assert_array_equal(plant.MakeActuationMatrix(), np.eye(2))
 
 
-def test_mass_matrix(plant_and_params, states):
+@pytest.mark.parametrize(
+    ("method", "term"),
+    [("CalcMassMatrix", 0), ("CalcBiasTerm", 1), ("CalcGravityGeneralizedForces", 2)],
+)
+def test_the_plant_matches_the_closed_form(plant_and_params, states, method, term):
+    """The mass matrix, the bias term and the gravity forces of the closed form."""
     plant, params = plant_and_params
     ctx = plant.CreateDefaultContext()
     for x in states:
         plant.SetPositionsAndVelocities(ctx, x)
-        mass, _, _ = closed_form(params, x)
-        np.testing.assert_allclose(plant.CalcMassMatrix(ctx), mass, rtol=1e-12, atol=1e-12)
-
-
-def test_bias_term(plant_and_params, states):
-    plant, params = plant_and_params
-    ctx = plant.CreateDefaultContext()
-    for x in states:
-        plant.SetPositionsAndVelocities(ctx, x)
-        _, bias, _ = closed_form(params, x)
-        np.testing.assert_allclose(plant.CalcBiasTerm(ctx), bias, rtol=1e-12, atol=1e-12)
-
-
-def test_gravity_generalized_forces(plant_and_params, states):
-    plant, params = plant_and_params
-    ctx = plant.CreateDefaultContext()
-    for x in states:
-        plant.SetPositionsAndVelocities(ctx, x)
-        _, _, tau_g = closed_form(params, x)
-        np.testing.assert_allclose(
-            plant.CalcGravityGeneralizedForces(ctx), tau_g, rtol=1e-12, atol=1e-12
-        )
+        expected = closed_form(params, x)[term]
+        np.testing.assert_allclose(getattr(plant, method)(ctx), expected, rtol=1e-12, atol=1e-12)
 
 
 def test_hanging_down_is_an_equilibrium(plant_and_params):

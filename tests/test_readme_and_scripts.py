@@ -22,23 +22,26 @@ def _run(args, cwd, timeout=600):
     return result.stdout
 
 
-def test_readme_python_example_runs(tmp_path):
-    blocks = re.findall(r"```python\n(.*?)```", README, flags=re.S)
-    assert blocks, "the README has a Python example"
+def _run_example(text: str, naming: str, tmp_path) -> str:
+    """Run the first ```python block of ``text`` that contains ``naming`` as a script in
+    ``tmp_path``; its standard output."""
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    example = next((b for b in blocks if naming in b), None)
+    assert example is not None, f"no Python example naming {naming!r}"
     script = tmp_path / "example.py"
-    script.write_text(blocks[0], encoding="utf-8")
-    out = _run([sys.executable, str(script)], cwd=tmp_path)
+    script.write_text(example, encoding="utf-8")
+    return _run([sys.executable, str(script)], cwd=tmp_path)
+
+
+def test_readme_python_example_runs(tmp_path):
+    out = _run_example(README, "", tmp_path)
     assert (tmp_path / "training_diagram.svg").read_text().lstrip().startswith(("<?xml", "<svg"))
     numbers = [float(t) for t in re.findall(r"[-+]?\d+\.\d+(?:e[-+]?\d+)?|nan", out)]
     assert len(numbers) >= 5  # the first sample is NaN, then five losses
 
 
 def test_usage_derived_linearization_example_runs(tmp_path):
-    blocks = re.findall(r"```python\n(.*?)```", USAGE, flags=re.S)
-    example = next(b for b in blocks if "derive_linearization" in b)
-    script = tmp_path / "derived.py"
-    script.write_text(example, encoding="utf-8")
-    out = _run([sys.executable, str(script)], cwd=tmp_path)
+    out = _run_example(USAGE, "derive_linearization", tmp_path)
     assert "(4, 4, 4, 2)" in out
 
 
@@ -258,11 +261,7 @@ def test_basis_study_fits_by_least_squares_whatever_the_systems_learner(tmp_path
 
 
 def test_usage_analysis_example_runs(tmp_path):
-    blocks = re.findall(r"```python\n(.*?)```", USAGE, flags=re.S)
-    example = next(b for b in blocks if "fbl_drake.analysis" in b)
-    script = tmp_path / "analysis_example.py"
-    script.write_text(example, encoding="utf-8")
-    out = _run([sys.executable, str(script)], cwd=tmp_path)
+    out = _run_example(USAGE, "fbl_drake.analysis", tmp_path)
     assert "rank 78 of 84" in out
     # sin^2 + cos^2 = 1 named (coefficients in RMS units, to sampling accuracy).
     assert re.search(r"\(sin q2\)\^2 ~ \+1\.6\d \[1\] -(1|0\.9\d+) \[\(cos q2\)\^2\]", out), out

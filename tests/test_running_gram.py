@@ -27,6 +27,13 @@ def random_points(rng, num, num_states=1):
     return rng.uniform(-1, 1, (num, num_states)), rng.uniform(-1, 1, (num, 2))
 
 
+def direct_d_gain(running, candidate) -> float:
+    """log det(G_eps + C^T C) - log det(G_eps) by slogdet, G_eps the running Gram matrix
+    plus its eps I."""
+    g_eps = running.gram + running.eps * np.eye(running.gram.shape[0])
+    return np.linalg.slogdet(g_eps + candidate.T @ candidate)[1] - np.linalg.slogdet(g_eps)[1]
+
+
 def test_gram_of_hand_points_is_the_sum_of_outer_products(tiny):
     x = np.zeros((3, 1))
     v = np.array([[1.0, 0.0], [0.0, 2.0], [1.0, -1.0]])
@@ -51,9 +58,7 @@ def test_d_gain_is_the_log_det_ratio_by_hand_and_by_slogdet(tiny):
     running = RunningGram(tiny, ridge=1e-6)
     running.add(x, v)
     candidate = tiny.design(*random_points(rng, 4))
-    g_eps = running.gram + running.eps * np.eye(3)
-    direct = np.linalg.slogdet(g_eps + candidate.T @ candidate)[1] - np.linalg.slogdet(g_eps)[1]
-    assert running.d_gain(candidate) == pytest.approx(direct, rel=1e-12)
+    assert running.d_gain(candidate) == pytest.approx(direct_d_gain(running, candidate), rel=1e-12)
 
 
 def test_determinant_lemma_holds_on_a_larger_basis_and_rank_deficient_g(quadratic):
@@ -62,9 +67,7 @@ def test_determinant_lemma_holds_on_a_larger_basis_and_rank_deficient_g(quadrati
     running.add(*random_points(rng, 10, 2))  # 10 rows for p = 18: rank 10
     assert running.report().rank == 10
     candidate = quadratic.design(*random_points(rng, 5, 2))
-    g_eps = running.gram + running.eps * np.eye(18)
-    direct = np.linalg.slogdet(g_eps + candidate.T @ candidate)[1] - np.linalg.slogdet(g_eps)[1]
-    assert running.d_gain(candidate) == pytest.approx(direct, rel=1e-9)
+    assert running.d_gain(candidate) == pytest.approx(direct_d_gain(running, candidate), rel=1e-9)
 
 
 def test_leverage_matches_a_direct_solve(quadratic):

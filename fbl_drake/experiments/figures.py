@@ -51,10 +51,7 @@ def plot_learning_curve(
     ax.set_title(title or "learning curve")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize=8, framealpha=0.8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _saved(fig, path)
 
 
 def _label(name: str, result: TrackingResult) -> str:
@@ -103,10 +100,7 @@ def plot_tracking(
     axes[0, 0].legend(fontsize=8, loc="upper right")
     axes[0, 0].set_title(title or "tracking")
     axes[-1, 0].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _saved(fig, path)
 
 
 def plot_tracking_3d(
@@ -147,10 +141,7 @@ def plot_tracking_3d(
     ax.set_zlabel("z [m]")
     ax.set_title(title or "tracking")
     ax.legend(fontsize=8, loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _saved(fig, path)
 
 
 def plot_tracking_error(
@@ -203,10 +194,7 @@ def plot_tracking_error(
         ax.set_yscale("log")
         ax.grid(True, axis="y", which="both", alpha=0.3)
         ax.legend(fontsize=8, loc="best")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _saved(fig, path)
 
 
 def plot_intervention(
@@ -256,10 +244,7 @@ def plot_intervention(
     axes[1, 0].legend(loc="best", fontsize=8)
     axes[0, 0].set_title(f"{joint}: {len(marked)} commands replaced")
     axes[0, 1].set_title(f"the second around t = {times[focus]:.2f} s, nearest its limit")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _saved(fig, path, dpi=120)
 
 
 def plot_coverage(
@@ -286,7 +271,12 @@ def plot_coverage(
     bottom.set_ylabel("batch loss (normalised)")
     bottom.set_xlabel("transitions learned from")
     top.set_title(title or "coverage of the basis by the visited (x, v)")
+    return _saved(fig, path, dpi=120)
+
+
+def _saved(fig: plt.Figure, path: Path, dpi: float | None = None) -> Path:
+    """Lay ``fig`` out, write it to ``path`` (at ``dpi``; None: matplotlib's) and close it."""
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
