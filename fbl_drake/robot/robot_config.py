@@ -122,62 +122,65 @@ class RobotConfig:
     coverage_target: float = 0.0
     log_lcm: bool = True
 
-    def validate(self) -> "RobotConfig":
-        """Check the settings; raise ConfigError naming the first bad one."""
+    def validate(self, prefix: str = "robot") -> "RobotConfig":
+        """Check the settings; raise ConfigError naming the first bad one (its full key
+        under ``prefix``); returns self."""
         if not (isinstance(self.lcm_url, str) and "://" in self.lcm_url):
             raise checks.ConfigError(
-                f"robot.lcm_url must be an LCM URL such as {DEFAULT_LCM_URL!r}, got "
+                f"{checks.key(prefix, 'lcm_url')} must be an LCM URL such as {DEFAULT_LCM_URL!r}, got "
                 f"{self.lcm_url!r}"
             )
         for name in ("status_channel", "command_channel", "driver_channel"):
             value = getattr(self, name)
             if not (isinstance(value, str) and value):
                 raise checks.ConfigError(
-                    f"robot.{name} must be a non-empty channel name, got {value!r}"
+                    f"{checks.key(prefix, name)} must be a non-empty channel name, got {value!r}"
                 )
         for name in (
             "status_wait_s", "status_timeout_s", "target_period", "motion_gain",
             "rate_factor", "clock_window", "max_clock_rate", "return_timeout_s",
             "settle_tolerance",
         ):  # fmt: skip
-            checks.positive(f"robot.{name}", getattr(self, name))
+            checks.positive(checks.key(prefix, name), getattr(self, name))
         if not self.status_timeout_s > self.status_wait_s:
             raise checks.ConfigError(
-                f"robot.status_timeout_s ({self.status_timeout_s}) must exceed "
-                f"robot.status_wait_s ({self.status_wait_s})"
+                f"{checks.key(prefix, 'status_timeout_s')} ({self.status_timeout_s}) must exceed "
+                f"{checks.key(prefix, 'status_wait_s')} ({self.status_wait_s})"
             )
-        checks.non_negative("robot.safety_margin", self.safety_margin, "rad")
-        checks.non_negative("robot.motion_integral", self.motion_integral)
-        checks.one_of("robot.motion", self.motion, MOTIONS)
-        checks.non_negative("robot.position_tolerance", self.position_tolerance, "rad")
-        checks.integer("robot.clock_resync", self.clock_resync, minimum=2)
-        brake = checks.positive("robot.brake_share", self.brake_share)
+        checks.non_negative(checks.key(prefix, "safety_margin"), self.safety_margin, "rad")
+        checks.non_negative(checks.key(prefix, "motion_integral"), self.motion_integral)
+        checks.one_of(checks.key(prefix, "motion"), self.motion, MOTIONS)
+        checks.non_negative(
+            checks.key(prefix, "position_tolerance"), self.position_tolerance, "rad"
+        )
+        checks.integer(checks.key(prefix, "clock_resync"), self.clock_resync, minimum=2)
+        brake = checks.positive(checks.key(prefix, "brake_share"), self.brake_share)
         if brake > 1:
             raise checks.ConfigError(
-                f"robot.brake_share must be in (0, 1], got {self.brake_share!r}"
+                f"{checks.key(prefix, 'brake_share')} must be in (0, 1], got {self.brake_share!r}"
             )
-        checks.non_negative("robot.fallback_margin", self.fallback_margin, "rad")
+        checks.non_negative(checks.key(prefix, "fallback_margin"), self.fallback_margin, "rad")
         checks.greater_than(
-            "robot.max_correction", self.max_correction, 0, "input scale, inf: none"
+            checks.key(prefix, "max_correction"), self.max_correction, 0, "input scale, inf: none"
         )
-        checks.integer("robot.design_candidates", self.design_candidates)
-        checks.non_negative("robot.coverage_target", self.coverage_target)
+        checks.integer(checks.key(prefix, "design_candidates"), self.design_candidates)
+        checks.non_negative(checks.key(prefix, "coverage_target"), self.coverage_target)
         if self.coverage_target and not self.update_every:
             raise checks.ConfigError(
-                "robot.coverage_target is checked at each proposal of learning while the "
-                "arm moves: it needs robot.update_every > 0"
+                f"{checks.key(prefix, 'coverage_target')} is checked at each proposal of learning while the "
+                f"arm moves: it needs {checks.key(prefix, 'update_every')} > 0"
             )
-        checks.integer("robot.update_every", self.update_every, minimum=0)
+        checks.integer(checks.key(prefix, "update_every"), self.update_every, minimum=0)
         if self.motion == "designed" and not self.update_every:
             raise checks.ConfigError(
-                "robot.motion=designed chooses segments by the Gram matrix of what the "
-                "law learns from while the arm moves: it needs robot.update_every > 0"
+                f"{checks.key(prefix, 'motion')}=designed chooses segments by the Gram matrix of what the "
+                f"law learns from while the arm moves: it needs {checks.key(prefix, 'update_every')} > 0"
             )
         if self.update_every:
-            checks.integer("robot.update_holdout", self.update_holdout, minimum=1)
+            checks.integer(checks.key(prefix, "update_holdout"), self.update_holdout, minimum=1)
             if not self.update_holdout < self.update_every:
                 raise checks.ConfigError(
-                    f"robot.update_holdout ({self.update_holdout}) must be less than "
-                    f"robot.update_every ({self.update_every})"
+                    f"{checks.key(prefix, 'update_holdout')} ({self.update_holdout}) must be less than "
+                    f"{checks.key(prefix, 'update_every')} ({self.update_every})"
                 )
         return self
