@@ -77,7 +77,11 @@ class VisitedTransitions:
     def add(self, batch: RolloutBatch) -> None:
         """Add one epoch's batch (its valid transitions, in rollout order)."""
         t = batch.transitions()
-        x, v = t["x"], t["v"]
+        self.add_rows(t["x"], t["v"])
+
+    def add_rows(self, x: np.ndarray, v: np.ndarray) -> None:
+        """Add one epoch's valid transitions (x, v), (T, n) and (T, q), in order."""
+        x, v = np.asarray(x, float), np.asarray(v, float)
         index = self.num_seen + np.arange(len(x))
         keep = index % self.stride == 0
         epoch = self.num_epochs + 1

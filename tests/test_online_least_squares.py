@@ -14,7 +14,6 @@ from fbl_drake.learning.online_least_squares import OnlineLeastSquares, coverage
 from fbl_drake.learning.recursive_least_squares import ridge_grid
 from fbl_drake.robot.background_fit import BackgroundFit
 from fbl_drake.robot.designed_motion import DesignedMotion
-from fbl_drake.robot.exploratory_motion import ExploratoryMotion
 
 PROBLEM_OVERRIDES = ["basis=rbf", "basis.num_functions=20"]
 GRID = ridge_grid(1e-12, 1e2, 29)
@@ -135,40 +134,36 @@ def test_the_designed_motion_predicts_its_candidates_paths_and_takes_the_chosen_
         candidates, paths = draw()
         asked.append((candidates, paths))
         future = Future()
-        future.set_result((candidates, 2))
+        future.set_result((candidates, 1))
         return future
 
     problem, motion = _arm_motion(chooser, candidates=4, target_period=1.0)
+    dt = problem.reference.dt
     centre = np.asarray(problem.factory.reference_centre)
     motion.desired(0.0, centre)  # the first segment: no choice yet, a random one
     assert motion.misses == 1 and len(asked) == 1
-    (candidates, paths) = asked[0]
-    _, duration, start, target = motion._segment
-    # The choice asked for starts where this segment ends.
-    x, v = paths[0]
-    np.testing.assert_allclose(x[0, :7], target)
-    assert x.shape[1] == 14 and len(x) == len(v) <= 48
-    # The prediction is ExploratoryMotion's own desired path between the same points.
-    reference = ExploratoryMotion(problem.reference, start, target, 0.5, np.random.default_rng())
-    t_end = duration
-    motion.desired(t_end, target)  # the next segment: the chooser's index 2
+    _, duration, _, target = motion._segment
+    candidates, paths = asked[0]
+    for x, v in paths:  # the choice asked for starts where this segment ends
+        np.testing.assert_allclose(x[0], np.r_[target, np.zeros(7)], atol=1e-12)
+        assert x.shape[1] == 14 and len(x) == len(v) <= 48
+    motion.desired(duration, target)  # the next segment: the chooser's index 1
     assert motion.choices == 1
-    chosen_target, chosen_duration = candidates[2]
-    np.testing.assert_allclose(motion._segment[3], chosen_target)
-    assert motion._segment[1] == chosen_duration
-    reference._segment = (t_end, chosen_duration, target, chosen_target)
-    x2, v2 = asked[1][1][0]  # the path predicted from the chosen segment's end
-    np.testing.assert_allclose(x2[0, :7], chosen_target)
-    dt = problem.reference.dt
-    y_d, rate_d, _ = reference.desired(t_end + 3 * dt, target)
-    x_chosen, _ = motion.predicted_path(target, chosen_target, chosen_duration)
-    rows = np.unique(np.linspace(0, int(chosen_duration / dt) - 1, len(x_chosen)).astype(int))
-    if 3 in rows:
-        np.testing.assert_allclose(x_chosen[list(rows).index(3)], np.r_[y_d, rate_d], atol=1e-9)
-    # Every candidate's peak rate is within 0.8 of X's rate range.
-    for (cand_target, cand_duration), (cx, _) in zip(candidates, paths, strict=True):
-        assert np.abs(cx[:, 7:]).max() <= 0.4 + 1e-9
-        assert cand_duration >= motion.shortest_duration(target, cand_target) - 1e-12
+    start_time, chosen_duration, start, chosen_target = motion._segment
+    assert (chosen_target == candidates[1][0]).all() and chosen_duration == candidates[1][1]
+    # The prediction is the path the motion's own desired outputs take.
+    x, v = motion.predicted_path(start, chosen_target, chosen_duration)
+    steps = np.unique(np.linspace(0, int(chosen_duration / dt) - 1, len(x)).astype(int))
+    for row, k in list(enumerate(steps))[::7]:
+        y_d, rate_d, accel_d = motion.desired(start_time + k * dt, start)
+        np.testing.assert_allclose(x[row], np.r_[y_d, rate_d], atol=1e-9)
+        assert np.linalg.norm(v[row] - accel_d) <= 1.0 + 1e-9  # plus a draw from V (radius 1)
+    # Random targets peak at 0.8 of X's rate range, sweeps at X's rate range.
+    for index, ((_, _), (cx, _)) in enumerate(zip(candidates, paths, strict=True)):
+        peak = np.abs(cx[:, 7:]).max()
+        assert peak <= (0.5 if index % 2 else 0.4) + 1e-9
+    sweep_rates = np.abs(paths[1][0][:, 7:]).max(axis=0)
+    assert sweep_rates.min() > 0.3  # every joint of a sweep moves fast
 
 
 def test_a_choice_not_ready_in_time_is_a_random_segment_counted_as_missed():

@@ -274,6 +274,7 @@ def test_the_law_changes_while_the_arm_moves_along_the_designed_motion(tmp_path)
             run, stand_in.url, "learner.rollouts_per_round=600", "basis.degree=1",
             "robot.motion=designed", "robot.update_every=150", "robot.update_holdout=30",
             "robot.design_candidates=4", "robot.target_period=1.0",
+            "robot.trust_coverage=false",  # 150 transitions cover little: trust is ~0
         ))  # fmt: skip
     assert code == 0, err
     rows = [json.loads(line) for line in (run / "online.jsonl").read_text().splitlines()]
@@ -287,7 +288,7 @@ def test_the_law_changes_while_the_arm_moves_along_the_designed_motion(tmp_path)
     assert metrics["designed_segments"] >= 1
     assert metrics["designed_segments"] + metrics["designed_misses"] >= 3
     # The commands: the nominal law's until the first proposal taken reached the loop,
-    # then a correction (the trust's weight keeps some of it).
+    # then the proposal's correction.
     log = read_transitions(run / "transitions")
     problem = build_problem(
         apply_overrides(SYSTEMS["arm"].defaults(LeastSquaresConfig), ["basis.degree=1"])
@@ -322,4 +323,5 @@ def test_collection_stops_on_a_coverage_certificate(tmp_path):
     assert f"coverage certificate after {stopped_at} transitions" in err
     assert _records(run) < 900  # the rest of the round was not collected
     metrics = [json.loads(line) for line in (run / "metrics.jsonl").open()]
-    assert len(metrics) == 1 and metrics[0]["transitions"] <= stopped_at + 1
+    # The steps taken while the certifying proposal was computed were collected too.
+    assert len(metrics) == 1 and stopped_at <= metrics[0]["transitions"] < 450

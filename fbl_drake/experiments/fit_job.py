@@ -7,12 +7,14 @@ from pathlib import Path
 import numpy as np
 
 from fbl_drake import checks
+from fbl_drake.analysis.visited_transitions import VisitedTransitions
 from fbl_drake.experiments.config import ExperimentConfig, dump_config, load_config
 from fbl_drake.experiments.evaluation import Evaluator, LossEvaluation
 from fbl_drake.experiments.json_files import dumps_strict
 from fbl_drake.experiments.train_job import (
     CHECKPOINT_FILE,
     CONFIG_FILE,
+    VISITED_FILE,
     build_problem,
     make_learner,
 )
@@ -22,7 +24,7 @@ from fbl_drake.learning.least_squares import LeastSquares
 from fbl_drake.robot.transition_log import LAYOUT_FILE, read_transitions
 
 #: The fields a fit reads from each valid record.
-FIT_FIELDS = ("x", "x_next", "u", "loss")
+FIT_FIELDS = ("x", "v", "x_next", "u", "loss")
 
 
 @dataclass
@@ -31,7 +33,9 @@ class LoggedTransitions:
 
     Attributes:
         folders: the transition folders read.
-        x, x_next, u: (T, n), (T, n), (T, q) the transitions.
+        x, x_next, u: (T, n), (T, n), (T, m) the transitions.
+        v: (T, q) the virtual inputs they were collected with (what the run's law was
+            asked for: its visited (x, v), whose Gram matrix ``control`` trusts by).
         loss: (T,) their logged one-step losses (under the law that collected them).
         skipped: records left out as not valid (a step cut short, non-finite data).
         meta: each folder's layout (system, dt, source, as its writer recorded them).
@@ -39,6 +43,7 @@ class LoggedTransitions:
 
     folders: list[Path]
     x: np.ndarray
+    v: np.ndarray
     x_next: np.ndarray
     u: np.ndarray
     loss: np.ndarray
@@ -199,7 +204,8 @@ def fit_transitions(
     """Fit least squares to ``data`` with :class:`LeastSquares`' own relabelling and ridge
     choice (:meth:`LeastSquares.refit`), and write the run folder ``output``:
     ``config.yaml``, ``checkpoint.pt`` (read by ``evaluate``, ``track``, ``control`` and
-    :func:`LoadLearnedLaw`) and ``fit.json``.
+    :func:`LoadLearnedLaw`), ``fit.json`` and ``visited.npz`` (the fitted (x, v), which
+    ``control`` trusts the correction by).
 
     The held-out split is the one of the least-squares run that logged exactly these
     transitions when ``data`` is that run's own log (so its theta is reproduced), else one
@@ -246,4 +252,7 @@ def fit_transitions(
     (output / CONFIG_FILE).write_text(dump_config(config), encoding="utf-8")
     learner.save(output / CHECKPOINT_FILE)
     (output / FIT_FILE).write_text(dumps_strict(result.figures(), indent=2), encoding="utf-8")
+    visited = VisitedTransitions()
+    visited.add_rows(data.x, data.v)
+    visited.save(output / VISITED_FILE)  # control trusts the correction by its coverage
     return result

@@ -63,14 +63,15 @@ class RobotConfig:
             input scale (for the arm: rad/s² of joint acceleration, > 0; inf: no bound).
         fallback_margin: a joint this far outside X's range switches the rest of the batch
             to the nominal law (rad, >= 0): a learned law that lets the arm run away.
-        motion: the robot's own motion during collection: ``min-jerk`` (minimum-jerk
-            segments between targets drawn in X, ``ExploratoryMotion``) or ``bounce``
+        motion: the robot's own motion during collection: ``designed`` (the default,
+            below), ``min-jerk`` (minimum-jerk segments between targets drawn in X,
+            ``ExploratoryMotion``) or ``bounce``
             (rates drawn over X's rate range, each joint bouncing through X's box,
             ``BouncingMotion``) or ``designed`` (minimum-jerk segments, each chosen among
             ``design_candidates`` random ones for the most it adds to the log-determinant
             of the Gram matrix of the transitions learned from, among those the safety
-            filter accepts, ``DesignedMotion``; needs least squares with
-            ``update_every`` > 0).
+            filter accepts, ``DesignedMotion``; needs ``update_every`` > 0; with another
+            learner than least squares, ``min-jerk``, said on the log).
         design_candidates: candidate segments drawn for each one ``designed`` takes (>= 1).
         target_period: the exploratory motion picks a new joint target in X this often
             (robot time, s, > 0; ``bounce``: the longest hold of a drawn rate).
@@ -112,7 +113,7 @@ class RobotConfig:
     trust_coverage: bool = True
     fallback_margin: float = 0.25
     max_correction: float = 30.0
-    motion: str = "min-jerk"
+    motion: str = "designed"
     design_candidates: int = 16
     target_period: float = 2.0
     motion_gain: float = 30.0

@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from fbl_drake import checks
 from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.diagrams.learned_law import LearnedLaw
 from fbl_drake.learning.online_least_squares import OnlineLeastSquares
@@ -155,12 +154,13 @@ class RobotRolloutWorker(RolloutWorker):
             gain=config.motion_gain,
             integral=config.motion_integral,
         )
-        if config.motion == "designed":
-            if self.fit is None:
-                raise checks.ConfigError(
-                    "robot.motion=designed needs the least-squares learner and a "
-                    "correction linear in theta (it designs from their Gram matrix)"
-                )
+        if config.motion == "designed" and self.fit is None:
+            self._log(
+                "robot.motion=designed designs from the Gram matrix of a least-squares fit "
+                "while the arm moves; this learner has none: minimum-jerk segments to random "
+                "targets (robot.motion=min-jerk) instead"
+            )
+        elif config.motion == "designed":
             self._design_filter = MakeSafetyFilter(problem, config)
             self._design_law = problem.make_controller("nominal")
             return DesignedMotion(
