@@ -157,7 +157,8 @@ def ideal_without_lag(overrides: list[str]) -> float:
     return Evaluator(build_problem(config), config.evaluation).mean_loss("ideal")
 
 
-def main() -> None:
+def parse_arguments() -> argparse.Namespace:
+    """The command line; ``learners`` becomes the list of learners named."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a tiny budget (smoke test)")
     parser.add_argument("--workers", type=int, default=1, help="rollout worker processes")
@@ -180,15 +181,94 @@ def main() -> None:
     )
     parser.add_argument("-o", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
+    args.learners = [name.strip() for name in args.learners.split(",") if name.strip()]
+    unknown = set(args.learners) - {"ppo", "least-squares"}
+    if unknown:
+        parser.error(f"--learners {sorted(unknown)} unknown; expected ppo, least-squares")
+    return args
+
+
+def ppo_phase(overrides: list[str], output: Path, reuse: bool, results: dict) -> None:
+    """PPO's run: its costs, losses, tracking and effort figures; its tracking results
+    into ``results``."""
+    figures, tracking, training = train("ppo", overrides, output, reuse)
+    emit("wall_s", training)
+    emit("simulation_s", figures["simulation_s"])
+    emit("update_s", figures["update_s"])
+    emit("transitions", figures["transitions"])
+    emit("transitions_per_s", figures["transitions"] / training if training > 0 else 0.0)
+    emit("diverged_rollouts", figures["diverged_rollouts"])
+    emit("nominal_loss", figures["nominal_loss"])
+    emit("ideal_loss", figures["ideal_loss"])
+    emit("ideal_normalised_loss", figures["ideal_loss"] / figures["nominal_loss"])
+    emit(
+        "ideal_normalised_loss_without_lag",
+        ideal_without_lag(overrides) / figures["nominal_loss"],
+    )
+    emit("normalised_loss", figures["normalised_loss"])
+    emit("gap_closed", figures["gap_closed"])
+    for name in ("ideal", "nominal", "learned"):
+        emit(f"tracking_l2_{name}", tracking[name].total_l2_error())
+    emit("effort_limit_share", figures["effort_limit_share_training"])
+    limits = ArmFactory().effort_limits
+    for name in ("ideal", "nominal", "learned"):
+        emit(f"effort_limit_share_tracking_{name}", tracking[name].share_at_limits(limits))
+    results.update(
+        ideal=tracking["ideal"],
+        nominal=tracking["nominal"],
+        ppo=tracking["learned"],
+        linear=tracking["linear"],
+    )
+
+
+def least_squares_phase(overrides: list[str], output: Path, reuse: bool, results: dict) -> None:
+    """Least squares' run (``ls_*``); its tracking results into ``results`` beside PPO's."""
+    figures, tracking, training = train("least-squares", overrides, output, reuse)
+    emit("ls_wall_s", training)
+    emit("ls_simulation_s", figures["simulation_s"])
+    emit("ls_update_s", figures["update_s"])
+    emit("ls_transitions", figures["transitions"])
+    emit("ls_normalised_loss", figures["normalised_loss"])
+    emit("ls_gap_closed", figures["gap_closed"])
+    emit("tracking_l2_ls", tracking["learned"].total_l2_error())
+    emit("ls_effort_limit_share", figures["effort_limit_share_training"])
+    limits = ArmFactory().effort_limits
+    emit("effort_limit_share_tracking_ls", tracking["learned"].share_at_limits(limits))
+    results.setdefault("ideal", tracking["ideal"])
+    results.setdefault("nominal", tracking["nominal"])
+    results["least squares"] = tracking["learned"]
+    results.setdefault("linear", tracking["linear"])
+
+
+def tracking_figures(results: dict, overrides: list[str], learner: str, output: Path) -> None:
+    """``tracking_l2_linear`` and Fig. 2b's two plots of every controller's tracking."""
+    # The desired linear system: the floor the reference model and LQR put under every
+    # controller (no law can make the arm track better than the system it linearizes to).
+    results["linear"] = results.pop("linear")  # drawn last, dotted
+    emit("tracking_l2_linear", results["linear"].total_l2_error())
+    config = load_config(overrides=["system=arm", f"learner={learner}", *overrides])
+    labels = ArmFactory.output_labels
+    period = config.tracking.reference.period
+    title = f"arm, square wave (period {period:g} s)"
+    error_path = plot_tracking_error(
+        results,
+        output / "fig2b_tracking_error.png",
+        title=title,
+        period=period,
+    )
+    joints_path = plot_tracking(
+        results, output / "fig2b_joints.png", title=title, output_labels=labels
+    )
+    print(f"figure: {error_path}\nfigure: {joints_path}")
+
+
+def main() -> None:
+    args = parse_arguments()
     reference_loop = ReferenceLoop(emit=emit).start()
     common = list(args.overrides) + process_worker_overrides(args.workers)
     overrides = {name: (QUICK[name] if args.quick else []) + common for name in QUICK}
     args.output.mkdir(parents=True, exist_ok=True)
-
-    learners = [name.strip() for name in args.learners.split(",") if name.strip()]
-    unknown = set(learners) - {"ppo", "least-squares"}
-    if unknown:
-        parser.error(f"--learners {sorted(unknown)} unknown; expected ppo, least-squares")
+    learners = args.learners
     costs = transition_costs(
         learners[0], overrides[learners[0]], args.transitions, args.compare_forms
     )
@@ -196,72 +276,10 @@ def main() -> None:
         emit(name, value)
     results = {}
     if "ppo" in learners:
-        figures, tracking, training = train("ppo", overrides["ppo"], args.output, args.reuse)
-        emit("wall_s", training)
-        emit("simulation_s", figures["simulation_s"])
-        emit("update_s", figures["update_s"])
-        emit("transitions", figures["transitions"])
-        emit("transitions_per_s", figures["transitions"] / training if training > 0 else 0.0)
-        emit("diverged_rollouts", figures["diverged_rollouts"])
-        emit("nominal_loss", figures["nominal_loss"])
-        emit("ideal_loss", figures["ideal_loss"])
-        emit("ideal_normalised_loss", figures["ideal_loss"] / figures["nominal_loss"])
-        emit(
-            "ideal_normalised_loss_without_lag",
-            ideal_without_lag(overrides["ppo"]) / figures["nominal_loss"],
-        )
-        emit("normalised_loss", figures["normalised_loss"])
-        emit("gap_closed", figures["gap_closed"])
-        for name in ("ideal", "nominal", "learned"):
-            emit(f"tracking_l2_{name}", tracking[name].total_l2_error())
-        emit("effort_limit_share", figures["effort_limit_share_training"])
-        limits = ArmFactory().effort_limits
-        for name in ("ideal", "nominal", "learned"):
-            emit(f"effort_limit_share_tracking_{name}", tracking[name].share_at_limits(limits))
-        results.update(
-            ideal=tracking["ideal"],
-            nominal=tracking["nominal"],
-            ppo=tracking["learned"],
-            linear=tracking["linear"],
-        )
+        ppo_phase(overrides["ppo"], args.output, args.reuse, results)
     if "least-squares" in learners:
-        figures, tracking, training = train(
-            "least-squares", overrides["least-squares"], args.output, args.reuse
-        )
-        emit("ls_wall_s", training)
-        emit("ls_simulation_s", figures["simulation_s"])
-        emit("ls_update_s", figures["update_s"])
-        emit("ls_transitions", figures["transitions"])
-        emit("ls_normalised_loss", figures["normalised_loss"])
-        emit("ls_gap_closed", figures["gap_closed"])
-        emit("tracking_l2_ls", tracking["learned"].total_l2_error())
-        emit("ls_effort_limit_share", figures["effort_limit_share_training"])
-        limits = ArmFactory().effort_limits
-        emit("effort_limit_share_tracking_ls", tracking["learned"].share_at_limits(limits))
-        results.setdefault("ideal", tracking["ideal"])
-        results.setdefault("nominal", tracking["nominal"])
-        results["least squares"] = tracking["learned"]
-        results.setdefault("linear", tracking["linear"])
-    # The desired linear system: the floor the reference model and LQR put under every
-    # controller (no law can make the arm track better than the system it linearizes to).
-    results["linear"] = results.pop("linear")  # drawn last, dotted
-    emit("tracking_l2_linear", results["linear"].total_l2_error())
-    config = load_config(
-        overrides=["system=arm", f"learner={learners[0]}", *overrides[learners[0]]]
-    )
-    labels = ArmFactory.output_labels
-    period = config.tracking.reference.period
-    title = f"arm, square wave (period {period:g} s)"
-    error_path = plot_tracking_error(
-        results,
-        args.output / "fig2b_tracking_error.png",
-        title=title,
-        period=period,
-    )
-    joints_path = plot_tracking(
-        results, args.output / "fig2b_joints.png", title=title, output_labels=labels
-    )
-    print(f"figure: {error_path}\nfigure: {joints_path}")
+        least_squares_phase(overrides["least-squares"], args.output, args.reuse, results)
+    tracking_figures(results, overrides[learners[0]], learners[0], args.output)
     reference_loop.finish()
     for name, value in costs.items():
         if name.startswith("cpu_ms"):  # the target is a multiple of the reference loop
