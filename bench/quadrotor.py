@@ -127,7 +127,7 @@ def train(config, every: int):
     return problem, learner, evaluator, wall, curve, worker.cpu_s
 
 
-def main() -> None:
+def parse_arguments() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--quick", "--smoke", action="store_true", help="a tiny budget (smoke test)"
@@ -149,7 +149,11 @@ def main() -> None:
         help="only draw fig3b_learning_curves.png from the curves earlier runs saved in DIRs",
     )
     add_config_options(parser)
-    args = parser.parse_args()
+    return parser.parse_args()
+
+
+def main() -> None:
+    args = parse_arguments()
     reference_loop = ReferenceLoop(emit=emit).start()
     if args.curves:
         args.output.mkdir(parents=True, exist_ok=True)
@@ -169,53 +173,10 @@ def main() -> None:
     curves, paths = {}, {}
     middle = sorted(args.scales)[len(args.scales) // 2] if args.scales else None
     for scale in args.scales:
-        tag = f"scale_{scale:g}"
         overrides = base + [f"nominal_scale={scale}"]
-        ls_overrides = ["learner=least-squares", *overrides, *quick_ls]
-        ls_config = load_config(args.config, ls_overrides)
-        problem, ls, evaluator, wall, _, _ = train(ls_config, every=10**9)
-        losses = evaluator.evaluate(ls.theta)
-        emit(f"{tag}.ls_wall_s", wall)
-        emit(f"{tag}.ls_normalised_loss", losses.normalised)
-        emit(f"{tag}.ls_gap_closed", losses.gap_closed)
-        emit(f"{tag}.ls_transitions", sum(int(h["transitions"]) for h in ls.history))
-        emit(f"{tag}.ideal_normalised_loss", losses.ideal / losses.nominal)
-        thetas = {"ls": ls.theta}
-        ppo_problem = None
-        if not args.no_ppo:
-            # The MLP: the system's basis for PPO.
-            ppo_overrides = ["learner=ppo", *overrides, *quick_ppo]
-            ppo_overrides += process_worker_overrides(args.workers)
-            if args.ppo_epochs:
-                ppo_overrides.append(f"learner.epochs={args.ppo_epochs}")
-            ppo_config = load_config(args.config, ppo_overrides)
-            every = max(1, ppo_config.learner.epochs // 50)
-            ppo_problem, ppo, ppo_eval, ppo_wall, curve, sim_cpu = train(ppo_config, every)
-            ppo_losses = ppo_eval.evaluate(ppo.theta)
-            emit_ppo_costs(tag, ppo, ppo_wall, sim_cpu)
-            emit(f"{tag}.ppo_normalised_loss", ppo_losses.normalised)
-            emit(f"{tag}.ppo_gap_closed", ppo_losses.gap_closed)
-            emit(f"{tag}.ppo_diverged_rollouts", sum(int(h["diverged"]) for h in ppo.history))
-            curves[scale] = (curve, ppo_losses.nominal)
-            save_curve(args.output / f"curve_scale_{scale:g}.json", curve, ppo_losses.nominal)
-        for reference in REFERENCES:
-            choice = f"tracking.reference={reference.replace('_', '-')}"
-            tracking = load_config(args.config, ls_overrides + [choice]).tracking
-            results = {
-                "ideal": track(problem, "ideal", None, tracking),
-                "nominal": track(problem, "nominal", None, tracking),
-                "least squares": track(problem, "learned", thetas["ls"], tracking),
-            }
-            if ppo_problem is not None:
-                results["ppo"] = track(ppo_problem, "learned", ppo.theta, tracking)
-            results["linear"] = track_linear_reference(problem, tracking)  # the floor
-            named = (("ideal", "ideal"), ("nominal", "nominal"), ("least squares", "ls"))
-            for name, key in (*named, ("linear", "linear")):
-                emit(f"{tag}.{reference}.rms_{key}", results[name].rms_error)
-            if "ppo" in results:
-                emit(f"{tag}.{reference}.rms_ppo", results["ppo"].rms_error)
-            if scale == middle:
-                paths[reference] = results
+        results = scale_phase(args, scale, overrides, quick_ls, quick_ppo, curves)
+        if scale == middle:
+            paths = results
     for reference, results in paths.items():
         title = f"{reference.replace('_', '-')} at nominal scale {middle:g}"
         plot_tracking_3d(results, args.output / f"fig3a_{reference}.png", title)
@@ -223,6 +184,77 @@ def main() -> None:
         plot_learning_curves(curves, args.output / "fig3b_learning_curves.png")
     print(f"figures: {args.output}")
     reference_loop.finish()
+
+
+def scale_phase(
+    args, scale: float, overrides: list[str], quick_ls: list[str], quick_ppo: list[str], curves
+) -> dict[str, dict]:
+    """One nominal scaling: least squares, PPO (its curve into ``curves``) and both
+    references' tracking; returns each reference's tracking results."""
+    tag = f"scale_{scale:g}"
+    ls_overrides = ["learner=least-squares", *overrides, *quick_ls]
+    ls_config = load_config(args.config, ls_overrides)
+    problem, ls, evaluator, wall, _, _ = train(ls_config, every=10**9)
+    losses = evaluator.evaluate(ls.theta)
+    emit(f"{tag}.ls_wall_s", wall)
+    emit(f"{tag}.ls_normalised_loss", losses.normalised)
+    emit(f"{tag}.ls_gap_closed", losses.gap_closed)
+    emit(f"{tag}.ls_transitions", sum(int(h["transitions"]) for h in ls.history))
+    emit(f"{tag}.ideal_normalised_loss", losses.ideal / losses.nominal)
+    ppo_problem, ppo = None, None
+    if not args.no_ppo:
+        ppo_problem, ppo = ppo_phase(args, scale, overrides + quick_ppo, curves)
+    return {
+        reference: tracking_phase(
+            args, tag, reference, ls_overrides, (problem, ls.theta), (ppo_problem, ppo)
+        )
+        for reference in REFERENCES
+    }
+
+
+def ppo_phase(args, scale: float, overrides: list[str], curves) -> tuple:
+    """PPO at one scaling: its costs, losses and curve (saved, and into ``curves``);
+    returns its problem and learner."""
+    tag = f"scale_{scale:g}"
+    # The MLP: the system's basis for PPO.
+    ppo_overrides = ["learner=ppo", *overrides]
+    ppo_overrides += process_worker_overrides(args.workers)
+    if args.ppo_epochs:
+        ppo_overrides.append(f"learner.epochs={args.ppo_epochs}")
+    ppo_config = load_config(args.config, ppo_overrides)
+    every = max(1, ppo_config.learner.epochs // 50)
+    ppo_problem, ppo, ppo_eval, ppo_wall, curve, sim_cpu = train(ppo_config, every)
+    ppo_losses = ppo_eval.evaluate(ppo.theta)
+    emit_ppo_costs(tag, ppo, ppo_wall, sim_cpu)
+    emit(f"{tag}.ppo_normalised_loss", ppo_losses.normalised)
+    emit(f"{tag}.ppo_gap_closed", ppo_losses.gap_closed)
+    emit(f"{tag}.ppo_diverged_rollouts", sum(int(h["diverged"]) for h in ppo.history))
+    curves[scale] = (curve, ppo_losses.nominal)
+    save_curve(args.output / f"curve_scale_{scale:g}.json", curve, ppo_losses.nominal)
+    return ppo_problem, ppo
+
+
+def tracking_phase(args, tag: str, reference: str, ls_overrides, ls, ppo) -> dict:
+    """One reference tracked by ideal, nominal, least squares (``ls``: its problem and
+    theta), PPO (``ppo``: its problem and learner, or None) and the desired linear system;
+    their RMS errors; returns the results."""
+    (problem, ls_theta), (ppo_problem, ppo_learner) = ls, ppo
+    choice = f"tracking.reference={reference.replace('_', '-')}"
+    tracking = load_config(args.config, ls_overrides + [choice]).tracking
+    results = {
+        "ideal": track(problem, "ideal", None, tracking),
+        "nominal": track(problem, "nominal", None, tracking),
+        "least squares": track(problem, "learned", ls_theta, tracking),
+    }
+    if ppo_problem is not None:
+        results["ppo"] = track(ppo_problem, "learned", ppo_learner.theta, tracking)
+    results["linear"] = track_linear_reference(problem, tracking)  # the floor
+    named = (("ideal", "ideal"), ("nominal", "nominal"), ("least squares", "ls"))
+    for name, key in (*named, ("linear", "linear")):
+        emit(f"{tag}.{reference}.rms_{key}", results[name].rms_error)
+    if "ppo" in results:
+        emit(f"{tag}.{reference}.rms_ppo", results["ppo"].rms_error)
+    return results
 
 
 def emit_ppo_costs(tag: str, ppo, wall: float, simulation_cpu_s: float) -> None:
