@@ -104,65 +104,30 @@ def make_env(config, scale: np.ndarray, problem=None):
     return LinearizationEnv(problem or build_problem(config), action_scale=scale)
 
 
-def compare(
-    quick: bool = False,
-    system: str = "double-pendulum",
-    epochs: int | None = None,
-    overrides: Sequence[str] = (),
-    sb3_scale: str | None = None,
-    workers: int = 1,
-    sb3_torch_threads: int | None = None,
-) -> dict[str, float]:
-    """Train both, return the figures (``own_*``, ``sb3_*``). ``overrides`` (``KEY=VALUE``)
-    change the config after the bench's own settings: on the quadrotor SB3 takes its PPO
-    settings from it, so ``ppo.*`` overrides reach both. ``sb3_scale`` is SB3's action
-    scale: ``ideal`` (per input, the 99th percentile of the ideal correction, which knows
-    the true plant) or ``input`` (the plant's ``input_scale`` times the project's initial
-    sigma, what the project's learner starts from); None: the system's ``SB3_SCALE``.
-    ``workers``: cores for each (module docstring). ``sb3_torch_threads``: torch's threads
-    during SB3's run (None: as the process has them, one per core, what SB3 gets by
-    default; the project's learners update on one thread)."""
-    sb3_scale = sb3_scale or SB3_SCALE[system]
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.logger import Logger
-    from stable_baselines3.common.vec_env import SubprocVecEnv
-
-    learner_name = LEARNER[system]
-    extra = [f"system={system}", f"learner={learner_name}"] + SETTINGS[system]
+def own_config(quick: bool, system: str, epochs: int | None, overrides, workers: int):
+    """The project's learner's config: the bench's settings, the quick budget, ``epochs``,
+    then the user's ``overrides`` and the worker processes."""
+    extra = [f"system={system}", f"learner={LEARNER[system]}"] + SETTINGS[system]
     extra += (QUICK[system] + ["evaluation.num_samples=50"]) if quick else []
     if epochs is None and system == "quadrotor" and not quick:
         epochs = QUADROTOR_EPOCHS
     if epochs is not None:
         extra.append(f"learner.epochs={epochs}")
-    config = load_config(overrides=[*extra, *overrides, *process_worker_overrides(workers)])
-    problem = build_problem(config)
-    evaluator = Evaluator(problem, config.evaluation)
-    nominal = evaluator.mean_loss("nominal")
-    held = heldout_requests(problem, config.evaluation)
+    return load_config(overrides=[*extra, *overrides, *process_worker_overrides(workers)])
+
+
+def sb3_action_scale(config, problem, held: RolloutRequests, sb3_scale: str) -> np.ndarray:
+    """SB3's action scale per input (``compare``'s ``sb3_scale``)."""
     if sb3_scale == "ideal":
-        scale = action_scale(problem, held)
-    elif sb3_scale == "input":
+        return action_scale(problem, held)
+    if sb3_scale == "input":
         sigma = config.learner.sigma
-        scale = sigma * np.asarray(problem.input_scale, dtype=float)
-    else:
-        raise ValueError(f"sb3_scale must be 'ideal' or 'input', got {sb3_scale!r}")
+        return sigma * np.asarray(problem.input_scale, dtype=float)
+    raise ValueError(f"sb3_scale must be 'ideal' or 'input', got {sb3_scale!r}")
 
-    with build_worker(config, problem) as worker:  # serial, or `workers` processes
-        learner = make_learner(config, problem, worker)
-        start = time.perf_counter()
-        learner.learn()
-        own_wall = time.perf_counter() - start
-    transitions = sum(int(h["transitions"]) for h in learner.history)
-    own_loss = evaluator.mean_loss("learned", learner.theta) / nominal
 
-    if workers == 1:
-        env = make_env(config, scale, problem)
-    else:
-        env = SubprocVecEnv(
-            [functools.partial(make_env, config, scale)] * workers, start_method="forkserver"
-        )
+def sb3_settings(config, problem, quick: bool, system: str, workers: int) -> dict:
+    """SB3 PPO's settings, ``n_steps`` per environment of ``workers``."""
     if quick:
         settings = {"n_steps": 50, "batch_size": 25, "n_epochs": 1, "gamma": 0.99}
     elif system == "quadrotor":  # the project's PPO settings, in SB3's names
@@ -185,26 +150,94 @@ def compare(
     if settings["n_steps"] % workers:
         raise ValueError(f"a rollout of {settings['n_steps']} steps does not split over {workers}")
     settings["n_steps"] //= workers  # per environment: the same rollout size in all
+    return settings
+
+
+def train_own(config, problem) -> tuple:
+    """The project's learner trained on ``config``'s workers; returns it and its wall s."""
+    with build_worker(config, problem) as worker:  # serial, or `workers` processes
+        learner = make_learner(config, problem, worker)
+        start = time.perf_counter()
+        learner.learn()
+        own_wall = time.perf_counter() - start
+    return learner, own_wall
+
+
+def train_sb3(config, problem, scale, settings: dict, workers: int, threads: int, steps: int):
+    """SB3's PPO for ``steps`` environment steps on ``workers`` environments and torch's
+    ``threads``; returns the model and its wall s."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    if workers == 1:
+        env = make_env(config, scale, problem)
+    else:
+        env = SubprocVecEnv(
+            [functools.partial(make_env, config, scale)] * workers, start_method="forkserver"
+        )
     model = PPO("MlpPolicy", env, seed=config.seed, device="cpu", **settings)
     # A logger that writes nowhere: SB3's default makes an empty /tmp/SB3-<date> folder.
     model.set_logger(Logger(folder=None, output_formats=[]))
-    threads = torch.get_num_threads() if sb3_torch_threads is None else sb3_torch_threads
     with torch_threads(threads):
         start = time.perf_counter()
-        model.learn(total_timesteps=transitions)
+        model.learn(total_timesteps=steps)
         sb3_wall = time.perf_counter() - start
-    sb3_steps = int(model.num_timesteps)
     env.close()
+    return model, sb3_wall
 
+
+def sb3_heldout_loss(model, problem, held: RolloutRequests, scale, nominal: float) -> float:
+    """SB3's deterministic Delta u(x, v) applied through the nominal training diagram for
+    one step from each held-out (x, v), over the nominal's loss."""
     observations = np.concatenate([held.x0, held.v[:, 0]], axis=1).astype(np.float32)
     actions, _ = model.predict(observations, deterministic=True)
     delta_u = scale * np.clip(actions.astype(float), -1.0, 1.0)
     requests = RolloutRequests(held.x0, held.v, delta_u[:, None, :])
     sb3_batch = problem.make_worker("nominal").collect(None, requests)
-    sb3_loss = float(np.mean(sb3_batch.loss)) / nominal
+    return float(np.mean(sb3_batch.loss)) / nominal
+
+
+def compare(
+    quick: bool = False,
+    system: str = "double-pendulum",
+    epochs: int | None = None,
+    overrides: Sequence[str] = (),
+    sb3_scale: str | None = None,
+    workers: int = 1,
+    sb3_torch_threads: int | None = None,
+) -> dict[str, float]:
+    """Train both, return the figures (``own_*``, ``sb3_*``). ``overrides`` (``KEY=VALUE``)
+    change the config after the bench's own settings: on the quadrotor SB3 takes its PPO
+    settings from it, so ``ppo.*`` overrides reach both. ``sb3_scale`` is SB3's action
+    scale: ``ideal`` (per input, the 99th percentile of the ideal correction, which knows
+    the true plant) or ``input`` (the plant's ``input_scale`` times the project's initial
+    sigma, what the project's learner starts from); None: the system's ``SB3_SCALE``.
+    ``workers``: cores for each (module docstring). ``sb3_torch_threads``: torch's threads
+    during SB3's run (None: as the process has them, one per core, what SB3 gets by
+    default; the project's learners update on one)."""
+    sb3_scale = sb3_scale or SB3_SCALE[system]
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    import stable_baselines3  # noqa: F401  (missing: fail before the project's learner runs)
+
+    config = own_config(quick, system, epochs, overrides, workers)
+    problem = build_problem(config)
+    evaluator = Evaluator(problem, config.evaluation)
+    nominal = evaluator.mean_loss("nominal")
+    held = heldout_requests(problem, config.evaluation)
+    scale = sb3_action_scale(config, problem, held, sb3_scale)
+    learner, own_wall = train_own(config, problem)
+    transitions = sum(int(h["transitions"]) for h in learner.history)
+    own_loss = evaluator.mean_loss("learned", learner.theta) / nominal
+    settings = sb3_settings(config, problem, quick, system, workers)
+    threads = torch.get_num_threads() if sb3_torch_threads is None else sb3_torch_threads
+    model, sb3_wall = train_sb3(config, problem, scale, settings, workers, threads, transitions)
+    sb3_steps = int(model.num_timesteps)
+    sb3_loss = sb3_heldout_loss(model, problem, held, scale, nominal)
     return {
         "compare_system": system,
-        "compare_learner": learner_name,
+        "compare_learner": LEARNER[system],
         "compare_transitions": transitions,
         "compare_workers": workers,
         "sb3_torch_threads": threads,
