@@ -140,43 +140,69 @@ def measure_case(
     ]
     theta = problem.parameterization.initial_parameters()
     figures: dict[str, float] = {}
-    workers, times, transitions, critical_cpu = {}, {}, {}, {}
+    workers = {}
     try:
         for label, backend, count in backends(quick):
             start = time.perf_counter()
             workers[label] = make_rollout_worker(problem, backend, count)
             figures[f"{name}_{label}_startup_s"] = time.perf_counter() - start
             workers[label].collect(theta, requests[0])  # warm-up
-            times[label], critical_cpu[label] = [], []
-        for r in range(1, repeats + 1):
-            for label, worker in workers.items():
-                pids = getattr(worker, "pids", [])
-                cpu_before = [process_cpu_s(pid) for pid in pids]
-                parent_before = time.process_time()
-                start = time.perf_counter()
-                batch = worker.collect(theta, requests[r])
-                times[label].append(time.perf_counter() - start)
-                parent = time.process_time() - parent_before
-                busiest = max(
-                    (process_cpu_s(pid) - b for pid, b in zip(pids, cpu_before, strict=True)),
-                    default=0.0,
-                )
-                critical_cpu[label].append(parent + busiest)
-                transitions[label] = transitions.get(label, 0) + batch.num_transitions
-        # The fixed cost of one call to one process: a one-rollout request, many times.
-        one = RolloutRequests(requests[0].x0[:1], requests[0].v[:1], requests[0].w[:1])
-        round_trips = {"serial": [], "process_1": []}
-        for _ in range(5 if quick else 40):
-            for label in round_trips:
-                start = time.perf_counter()
-                workers[label].collect(theta, one)
-                round_trips[label].append(time.perf_counter() - start)
+        times, critical_cpu, transitions = time_epochs(workers, theta, requests[1:])
+        round_trips = time_round_trips(workers, theta, requests[0], quick)
     finally:
         for worker in workers.values():
             worker.close()
-    serial = statistics.median(times["serial"])
     # Means: /proc counts CPU time in ticks of 10 ms, too coarse for one small epoch.
     serial_cpu = statistics.fmean(critical_cpu["serial"])
+    figures.update(epoch_figures(name, times, critical_cpu, serial_cpu, transitions, repeats))
+    figures.update(projected_figures(name, serial_cpu, num_rollouts, round_trips))
+    return figures
+
+
+def time_epochs(workers: dict, theta, requests: list) -> tuple[dict, dict, dict]:
+    """Each worker's wall seconds and critical-path CPU seconds (the main process's plus
+    the busiest worker's) of each of ``requests``, the workers taken in turn within each;
+    and the transitions each collected."""
+    times = {label: [] for label in workers}
+    critical_cpu = {label: [] for label in workers}
+    transitions = {}
+    for epoch_requests in requests:
+        for label, worker in workers.items():
+            pids = getattr(worker, "pids", [])
+            cpu_before = [process_cpu_s(pid) for pid in pids]
+            parent_before = time.process_time()
+            start = time.perf_counter()
+            batch = worker.collect(theta, epoch_requests)
+            times[label].append(time.perf_counter() - start)
+            parent = time.process_time() - parent_before
+            busiest = max(
+                (process_cpu_s(pid) - b for pid, b in zip(pids, cpu_before, strict=True)),
+                default=0.0,
+            )
+            critical_cpu[label].append(parent + busiest)
+            transitions[label] = transitions.get(label, 0) + batch.num_transitions
+    return times, critical_cpu, transitions
+
+
+def time_round_trips(workers: dict, theta, requests: RolloutRequests, quick: bool) -> dict:
+    """The fixed cost of one call to one process: a one-rollout request, many times, on
+    serial and on process x1."""
+    one = RolloutRequests(requests.x0[:1], requests.v[:1], requests.w[:1])
+    round_trips = {"serial": [], "process_1": []}
+    for _ in range(5 if quick else 40):
+        for label in round_trips:
+            start = time.perf_counter()
+            workers[label].collect(theta, one)
+            round_trips[label].append(time.perf_counter() - start)
+    return round_trips
+
+
+def epoch_figures(
+    name: str, times, critical_cpu, serial_cpu: float, transitions, repeats: int
+) -> dict:
+    """Each backend's epoch time, transitions per second, critical CPU and speed-ups."""
+    figures = {}
+    serial = statistics.median(times["serial"])
     for label, samples in times.items():
         epoch = statistics.median(samples)
         figures[f"{name}_{label}_epoch_s"] = epoch
@@ -187,6 +213,12 @@ def measure_case(
             figures[f"{name}_cpu_speedup_{label}"] = serial_cpu / statistics.fmean(
                 critical_cpu[label]
             )
+    return figures
+
+
+def projected_figures(name: str, serial_cpu: float, num_rollouts: int, round_trips) -> dict:
+    """The serial CPU per rollout, the call overhead and the projected epoch times."""
+    figures = {}
     per_rollout = serial_cpu / num_rollouts  # on a core of its own
     overhead = max(
         0.0, statistics.median(round_trips["process_1"]) - statistics.median(round_trips["serial"])
@@ -199,7 +231,8 @@ def measure_case(
     return figures
 
 
-def main() -> None:
+def parse_arguments() -> argparse.Namespace:
+    """The command line; ``cases`` becomes the list of cases chosen."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -228,13 +261,32 @@ def main() -> None:
         help="also compare the project's REINFORCE with SB3 PPO (needs the gym extra)",
     )
     args = parser.parse_args()
-    reference_loop = ReferenceLoop(emit=emit).start()
     if args.repeats < 1:
         parser.error(f"--repeats must be >= 1, got {args.repeats}")
-    chosen = args.cases.split(",")
-    unknown = set(chosen) - {c[0] for c in CASES}
+    args.cases = args.cases.split(",")
+    unknown = set(args.cases) - {c[0] for c in CASES}
     if unknown:
         parser.error(f"unknown cases {sorted(unknown)}; expected some of {[c[0] for c in CASES]}")
+    return args
+
+
+def case_phase(case: tuple, repeats: int, quick: bool, blocks: str) -> None:
+    """One case: the machine's ceiling just before, then its figures on every backend."""
+    name, system, num_rollouts, noise_std = case
+    rollouts = QUICK_ROLLOUTS[name] if quick else num_rollouts
+    figures = {f"{name}_cpu_speedup_ceiling_2": measure_ceiling(repeats, quick)}
+    figures.update(measure_case(name, system, rollouts, noise_std, repeats, quick, blocks))
+    for key, value in figures.items():
+        emit(key, value)
+    if name == "dp_reinforce":
+        emit("speedup_process_2", figures[f"{name}_speedup_process_2"])
+        emit("speedup_ray_2", figures.get(f"{name}_speedup_ray_2", math.nan))
+        emit("cpu_speedup_ceiling_2", figures[f"{name}_cpu_speedup_ceiling_2"])
+
+
+def main() -> None:
+    args = parse_arguments()
+    reference_loop = ReferenceLoop(emit=emit).start()
     total = time.perf_counter()
     repeats = 1 if args.quick else args.repeats
     emit("repeats", repeats)
@@ -242,20 +294,9 @@ def main() -> None:
         print(
             "ray is not installed: no ray figures (pip install 'fbl-drake[ray]')", file=sys.stderr
         )
-    for name, system, num_rollouts, noise_std in CASES:
-        if name not in chosen or (args.quick and name not in QUICK_ROLLOUTS):
-            continue
-        rollouts = QUICK_ROLLOUTS[name] if args.quick else num_rollouts
-        figures = {f"{name}_cpu_speedup_ceiling_2": measure_ceiling(repeats, args.quick)}
-        figures.update(
-            measure_case(name, system, rollouts, noise_std, repeats, args.quick, args.blocks)
-        )
-        for key, value in figures.items():
-            emit(key, value)
-        if name == "dp_reinforce":
-            emit("speedup_process_2", figures[f"{name}_speedup_process_2"])
-            emit("speedup_ray_2", figures.get(f"{name}_speedup_ray_2", math.nan))
-            emit("cpu_speedup_ceiling_2", figures[f"{name}_cpu_speedup_ceiling_2"])
+    for case in CASES:
+        if case[0] in args.cases and not (args.quick and case[0] not in QUICK_ROLLOUTS):
+            case_phase(case, repeats, args.quick, args.blocks)
     if args.compare:
         from sb3_comparison import compare
 
