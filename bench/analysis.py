@@ -95,36 +95,31 @@ def learner_figures(
     return final, (reached[0] if reached else "not_reached"), wall
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("--quick", "--smoke", action="store_true", help="tiny budget")
-    add_config_options(parser)
-    args = parser.parse_args()
-    reference_loop = ReferenceLoop(emit=emit).start()
-    base = (QUICK if args.quick else []) + list(args.overrides)
-    paper = QUICK_PAPER_BASIS if args.quick else PAPER_BASIS
+def budget(name: str, quick: bool) -> list[str]:
+    """The learner ``name`` and, with ``quick``, its tiny budget."""
+    return [f"learner={name}", *(QUICK_LEARNER[name] if quick else [])]
 
-    def budget(name: str) -> list[str]:
-        return [f"learner={name}", *(QUICK_LEARNER[name] if args.quick else [])]
 
-    total = time.perf_counter()
-
-    # The paper's basis: Gram, optimum, the three learners.
-    paper_config = load_config(args.config, paper + base + budget("least-squares"))
+def paper_basis_phase(args, base: list[str], paper: list[str]) -> ExperimentConfig:
+    """The paper's basis: Gram, optimum, the three learners; returns its least-squares
+    config."""
+    paper_config = load_config(args.config, paper + base + budget("least-squares", args.quick))
     optimum = basis_figures(paper_config, args.quick, "")
     for name in LEARNERS:
-        config = load_config(args.config, paper + base + budget(name))
+        config = load_config(args.config, paper + base + budget(name, args.quick))
         final, transitions, wall = learner_figures(config, optimum, 1 if "least" in name else 25)
         key = name.replace("-", "_")
         emit(f"{key}_normalised_loss", final)
         emit(f"{key}_transitions_to_2x_optimum", transitions)
         emit(f"{key}_wall_s", wall)
+    return paper_config
 
-    # The wall time of a Gram report (as ``analyse gram`` makes it: 20 bootstrap resamples).
+
+def gram_wall_phase(paper_config: ExperimentConfig, quick: bool) -> None:
+    """The wall time of a Gram report (as ``analyse gram`` makes it: 20 bootstrap
+    resamples)."""
     problem = build_problem(paper_config)
-    samples = 5000 if args.quick else 100_000
+    samples = 5000 if quick else 100_000
     start = time.perf_counter()
     excitation_of_distribution(
         problem.parameterization,
@@ -136,13 +131,15 @@ def main() -> None:
     emit("gram_wall_s", time.perf_counter() - start)
     emit("gram_wall_samples", samples)
 
-    # The default basis (whatever the config's defaults are, after -o overrides; in quick
-    # mode cut down: an RBF default to 20 functions, a polynomial one to degree 2).
-    default = load_config(args.config, base + budget("least-squares"))
+
+def default_basis_phase(args, base: list[str]) -> None:
+    """The default basis (whatever the config's defaults are, after -o overrides; in quick
+    mode cut down: an RBF default to 20 functions, a polynomial one to degree 2)."""
+    default = load_config(args.config, base + budget("least-squares", args.quick))
     if args.quick:
         cut = {"rbf": "basis.num_functions=20", "polynomial": "basis.degree=2"}
         base = base + [cut[default.basis.kind]]
-        default = load_config(args.config, base + budget("least-squares"))
+        default = load_config(args.config, base + budget("least-squares", args.quick))
     b = default.basis
     if b.kind == "rbf":
         label = f"rbf{b.num_functions}_w{b.width_scale:g}"
@@ -151,10 +148,26 @@ def main() -> None:
     emit("default_basis", label)
     default_optimum = basis_figures(default, args.quick, "default_")
     final, transitions, _ = learner_figures(
-        load_config(args.config, base + budget("least-squares")), default_optimum, 1
+        load_config(args.config, base + budget("least-squares", args.quick)), default_optimum, 1
     )
     emit("default_least_squares_normalised_loss", final)
     emit("default_least_squares_transitions_to_2x_optimum", transitions)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--quick", "--smoke", action="store_true", help="tiny budget")
+    add_config_options(parser)
+    args = parser.parse_args()
+    reference_loop = ReferenceLoop(emit=emit).start()
+    base = (QUICK if args.quick else []) + list(args.overrides)
+    paper = QUICK_PAPER_BASIS if args.quick else PAPER_BASIS
+    total = time.perf_counter()
+    paper_config = paper_basis_phase(args, base, paper)
+    gram_wall_phase(paper_config, args.quick)
+    default_basis_phase(args, base)
     emit("bench_wall_s", time.perf_counter() - total)
     reference_loop.finish()
 
