@@ -200,7 +200,8 @@ def plot(rows: list[Row], baselines: dict, path: str, system: str) -> None:
     plt.close(fig)
 
 
-def main() -> None:
+def parse_arguments() -> argparse.Namespace:
+    """The command line; ``--only`` checked against the system's candidates."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -223,11 +224,37 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the analysis's samples")
     add_config_options(parser)
     args = parser.parse_args()
-    reference_loop = ReferenceLoop().start()
     candidates = CANDIDATES[args.system]
     unknown = sorted(set(args.only or ()) - set(candidates))
     if unknown:
         parser.error(f"--only {unknown}: not candidates of {args.system}: {sorted(candidates)}")
+    return args
+
+
+def print_row(row: Row) -> None:
+    """One candidate's figures, ``<label>_*``."""
+    label = row.label
+    print(
+        format_figures(
+            {
+                f"{label}_dimension": row.dimension,
+                f"{label}_gram_rank": row.rank,
+                f"{label}_gram_condition_range": row.condition_range,
+                f"{label}_optimum_normalised_loss": row.optimum,
+                f"{label}_least_squares_normalised_loss": row.least_squares,
+                f"{label}_tracking_rms": row.tracking,
+                f"{label}_step_us": row.step_us,
+                f"{label}_least_squares_transitions": row.transitions,
+            }
+        ),
+        flush=True,
+    )
+
+
+def main() -> None:
+    args = parse_arguments()
+    reference_loop = ReferenceLoop().start()
+    candidates = CANDIDATES[args.system]
     labels = args.only or (QUICK_CANDIDATES[args.system] if args.quick else tuple(candidates))
     # Least squares whatever the system's default learner (the arm's is PPO): its
     # system-learner defaults (the arm's RBFs, rounds and round size) apply, then QUICK's
@@ -241,21 +268,7 @@ def main() -> None:
             label, base + candidates[label], args.quick, args.seed, args.optimum_samples
         )
         rows.append(row)
-        print(
-            format_figures(
-                {
-                    f"{label}_dimension": row.dimension,
-                    f"{label}_gram_rank": row.rank,
-                    f"{label}_gram_condition_range": row.condition_range,
-                    f"{label}_optimum_normalised_loss": row.optimum,
-                    f"{label}_least_squares_normalised_loss": row.least_squares,
-                    f"{label}_tracking_rms": row.tracking,
-                    f"{label}_step_us": row.step_us,
-                    f"{label}_least_squares_transitions": row.transitions,
-                }
-            ),
-            flush=True,
-        )
+        print_row(row)
     print(format_figures(baselines))
     chosen = pick(rows, baselines["tracking_rms_ideal"])
     print(f"default_basis: {chosen.label}")
