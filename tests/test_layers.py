@@ -1,5 +1,6 @@
 """The structure docs/architecture.md states, checked on the code: no import runs back up
-the layers, and no function is longer than 60 lines of code."""
+the layers, and no function of the library or of its benchmarks (bench/) is longer than
+60 lines of code."""
 
 import ast
 from pathlib import Path
@@ -31,6 +32,8 @@ LAYERS = {
 SOURCES = {"fbl_drake": ROOT / "fbl_drake", "fbl_drake.diagrams": ROOT / "diagrams",
            "fbl_drake.analysis": ROOT / "analysis", "fbl_drake.models": ROOT / "models"}  # fmt: skip
 MAX_LINES = 60
+#: Where no function may be longer than ``MAX_LINES``: the library's files and the benches'.
+LENGTH_CHECKED = {**SOURCES, "bench": ROOT / "bench"}
 
 
 def _modules() -> dict[str, Path]:
@@ -95,10 +98,10 @@ def _code_lines(node: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
     return node.end_lineno - node.lineno + 1 - _docstring_lines(node) - classes
 
 
-@pytest.mark.parametrize("package", sorted(SOURCES))
+@pytest.mark.parametrize("package", sorted(LENGTH_CHECKED))
 def test_no_function_is_longer_than_sixty_lines(package):
     long = []
-    for path in SOURCES[package].rglob("*.py"):
+    for path in LENGTH_CHECKED[package].rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
                 if (lines := _code_lines(node)) > MAX_LINES:
