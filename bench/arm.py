@@ -188,14 +188,20 @@ def parse_arguments() -> argparse.Namespace:
     return args
 
 
+def emit_costs(prefix: str, figures: dict[str, float], training: float) -> None:
+    """A run's training time, its split into simulation and update, and its transitions
+    (``prefix``: ``ls_`` for least squares)."""
+    emit(f"{prefix}wall_s", training)
+    emit(f"{prefix}simulation_s", figures["simulation_s"])
+    emit(f"{prefix}update_s", figures["update_s"])
+    emit(f"{prefix}transitions", figures["transitions"])
+
+
 def ppo_phase(overrides: list[str], output: Path, reuse: bool, results: dict) -> None:
     """PPO's run: its costs, losses, tracking and effort figures; its tracking results
     into ``results``."""
     figures, tracking, training = train("ppo", overrides, output, reuse)
-    emit("wall_s", training)
-    emit("simulation_s", figures["simulation_s"])
-    emit("update_s", figures["update_s"])
-    emit("transitions", figures["transitions"])
+    emit_costs("", figures, training)
     emit("transitions_per_s", figures["transitions"] / training if training > 0 else 0.0)
     emit("diverged_rollouts", figures["diverged_rollouts"])
     emit("nominal_loss", figures["nominal_loss"])
@@ -224,10 +230,7 @@ def ppo_phase(overrides: list[str], output: Path, reuse: bool, results: dict) ->
 def least_squares_phase(overrides: list[str], output: Path, reuse: bool, results: dict) -> None:
     """Least squares' run (``ls_*``); its tracking results into ``results`` beside PPO's."""
     figures, tracking, training = train("least-squares", overrides, output, reuse)
-    emit("ls_wall_s", training)
-    emit("ls_simulation_s", figures["simulation_s"])
-    emit("ls_update_s", figures["update_s"])
-    emit("ls_transitions", figures["transitions"])
+    emit_costs("ls_", figures, training)
     emit("ls_normalised_loss", figures["normalised_loss"])
     emit("ls_gap_closed", figures["gap_closed"])
     emit("tracking_l2_ls", tracking["learned"].total_l2_error())
