@@ -331,7 +331,7 @@ def sim_phase(args, budget: list[str], robot_l2: float, robot_run: Path) -> None
         emit(f"sim_tracking_l2_{name}", figures[f"tracking_l2_{name}"])
     emit("sim_transitions", figures["transitions"])
     emit("robot_over_sim", robot_l2 / figures["tracking_l2_learned"])
-    online_curves(args, sim, result.folder, robot_run)
+    online_curves(args, sim, args.output / "sim", robot_run)
 
 
 def online_curves(args, sim, sim_run: Path, robot_run: Path) -> None:
@@ -387,13 +387,14 @@ def main() -> None:
     if not args.resume_full:
         realtime_phase(args, dt)
     if not (args.realtime_only or args.boundary):
-        quick = ["basis.degree=1"] if args.quick else []
+        quick = []
+        if args.quick:
+            quick = ["basis.degree=1", "robot.update_every=100", "robot.update_holdout=20"]
         if not args.resume_full:
             small_phase(args, quick)
         total = 450 if args.quick else args.budget
         budget = [*quick, "learner.rounds=3", f"learner.rollouts_per_round={-(-total // 3)}"]
         robot_l2, run = full_phase(args, dt, budget)
-        emit("full_transitions", -(-total // 3) * 3)
         rounds, rollouts = (3, 150) if args.quick else (PAPER_ROUNDS, PAPER_ROLLOUTS)
         paper = [*quick, f"learner.rounds={rounds}", f"learner.rollouts_per_round={rollouts}"]
         sim_phase(args, paper, robot_l2, run)
