@@ -242,3 +242,28 @@ def test_the_bouncing_motion_spreads_its_rates_over_x_and_stays_in_the_box():
     for k in range(2, 30):
         _, rate, _ = motion.desired(0.05 * k, np.zeros(3))
     assert rate[0] < 0 and rate[1] > 0  # back toward the centre
+
+
+def test_a_proposal_taken_ends_the_fallback_and_one_refused_does_not():
+    from fbl_drake.experiments.config import SYSTEMS
+    from fbl_drake.experiments.train_job import build_problem
+    from fbl_drake.learning.least_squares import LeastSquaresConfig
+    from fbl_drake.learning.online_least_squares import UpdateRecord
+    from fbl_drake.learning.recursive_least_squares import ridge_grid
+    from fbl_drake.robot.background_fit import FitResult
+    from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
+
+    problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
+    said = []
+    worker = RobotRolloutWorker(
+        problem, RobotConfig(lcm_url=_url()), log=said.append, ridge_grid=ridge_grid(1e-6, 1, 3)
+    )
+    worker._fallback = True
+    refused = UpdateRecord(1000, 200, 0.6, 0.5, False, 1e-3)
+    worker._note(FitResult(refused, None, None))
+    assert worker._fallback and worker.updates == 1 and worker.updates_taken == 0
+    taken = UpdateRecord(2000, 200, 0.4, 0.5, True, 1e-3)
+    worker._note(FitResult(taken, np.zeros(problem.parameterization.num_parameters), None))
+    assert not worker._fallback and worker.updates_taken == 1
+    assert "the proposal at 2000 transitions ends the fallback" in said
+    worker.close()

@@ -360,6 +360,9 @@ class RobotRolloutWorker(RolloutWorker):
             return
         self.updates += 1
         self.updates_taken += int(record.accepted)
+        if record.accepted and self._fallback:  # a new law, fitted on the run-away too
+            self._fallback = False
+            self._log(f"the proposal at {record.transitions} transitions ends the fallback")
         verdict = "taken" if record.accepted else "kept the law in use"
         figures = ""
         if coverage is not None:
@@ -522,7 +525,12 @@ class RobotRolloutWorker(RolloutWorker):
                 np.any(q < low[:q_count] - far) or np.any(q > high[:q_count] + far)
             ):
                 self._fallback = True
+                until = (
+                    "the next proposal taken (learning goes on)"
+                    if self.fit is not None
+                    else "the end of this batch"
+                )
                 self._log(
                     f"fallback: the arm left X by more than robot.fallback_margin {far:g} rad "
-                    f"at t={status.time:.3f} s; the rest of this batch runs the nominal law"
+                    f"at t={status.time:.3f} s; the nominal law runs until {until}"
                 )
