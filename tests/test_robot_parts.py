@@ -267,3 +267,32 @@ def test_a_proposal_taken_ends_the_fallback_and_one_refused_does_not():
     assert not worker._fallback and worker.updates_taken == 1
     assert "the proposal at 2000 transitions ends the fallback" in said
     worker.close()
+
+
+def test_a_batch_starts_with_the_last_proposal_taken_not_the_rounds_refit():
+    from fbl_drake.experiments.config import SYSTEMS
+    from fbl_drake.experiments.train_job import build_problem
+    from fbl_drake.learning.least_squares import LeastSquaresConfig
+    from fbl_drake.learning.online_least_squares import UpdateRecord
+    from fbl_drake.learning.recursive_least_squares import ridge_grid
+    from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
+
+    problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
+    said = []
+    worker = RobotRolloutWorker(
+        problem, RobotConfig(lcm_url=_url()), log=said.append, ridge_grid=ridge_grid(1e-6, 1, 3)
+    )
+    x = np.r_[problem.factory.reference_centre, np.zeros(7)]
+    refit = np.random.default_rng(0).normal(size=problem.parameterization.num_parameters)
+    worker._start_online(None, refit)  # no proposal taken yet: the round's refit
+    worker.law.SetTheta(worker._law_context, refit)
+    worker.law.CalcInput(worker._law_context, x, np.ones(7))
+    assert np.abs(worker.law.CalcCorrection(worker._law_context)).max() > 0
+    np.testing.assert_array_equal(worker.fit.theta, refit)
+    worker.fit.online.history.append(UpdateRecord(1000, 200, 0.4, 0.5, True, 1e-3))
+    worker.fit.use(np.zeros_like(refit))  # the proposal taken: the nominal law here
+    worker._start_online(None, refit)
+    worker.law.CalcInput(worker._law_context, x, np.ones(7))
+    assert np.abs(worker.law.CalcCorrection(worker._law_context)).max() == 0
+    assert any("the batch starts with the law taken at 1000 transitions" in m for m in said)
+    worker.close()

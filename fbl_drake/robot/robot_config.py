@@ -86,7 +86,8 @@ class RobotConfig:
             transition so far is proposed every this many transitions and used from then
             on if it beats the law in use on the most recent ``update_holdout``
             transitions (0: the law changes only between rounds; only for least squares,
-            whose rounds still refit everything).
+            whose rounds still refit everything for the run's result, while the robot
+            keeps the last proposal taken).
         update_holdout: the most recent transitions a proposal is judged on (>= 1, less
             than ``update_every``).
         coverage_target: collection stops, and training after that round, once the Gram

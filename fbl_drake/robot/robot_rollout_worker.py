@@ -316,8 +316,11 @@ class RobotRolloutWorker(RolloutWorker):
     # Learning while the arm moves -------------------------------------------------------
     def _start_online(self, log: TransitionLog | None, theta: np.ndarray | None) -> None:
         """Before a batch: the fit's queue finished; on the first batch of this process,
-        every valid transition already logged observed (a resumed run's); the batch's
-        theta the law in use; the trust from the coverage of every transition so far."""
+        every valid transition already logged observed (a resumed run's); the law in use
+        the last proposal taken, or the batch's theta while none has been (the learner's
+        round fit is the run's result, but it was judged on no held-out transitions: on
+        the robot only a proposal that beat the law in use replaces it); the trust from
+        the coverage of every transition so far."""
         if self.fit is None:
             return
         if not self._fit_loaded:
@@ -329,7 +332,14 @@ class RobotRolloutWorker(RolloutWorker):
             self.fit.refresh_coverage()
         for result in self.fit.wait():
             self._note(result)
-        if theta is not None:
+        taken = [r for r in self.fit.online.history if r.accepted]
+        if taken:
+            self.law.SetTheta(self._law_context, self.fit.theta)
+            self._log(
+                f"the batch starts with the law taken at {taken[-1].transitions} transitions "
+                "(the round's refit was judged on no held-out transitions)"
+            )
+        elif theta is not None:
             self.fit.use(theta)
         if self.fit.online.observed and self.fit.coverage is None:
             self.fit.refresh_coverage()
