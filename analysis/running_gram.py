@@ -44,6 +44,7 @@ from fbl_drake.analysis.persistency_of_excitation import (
     symmetric_from_upper,
 )
 from fbl_drake.bases.linear_correction import LinearCorrection
+from fbl_drake.learning.online_least_squares import log_det_gain
 
 #: Rows of psi evaluated and solved at once by :meth:`RunningGram.leverage` and
 #: :meth:`RunningGram.add` (bounds their memory: 2,048 x 1,968 doubles are 32 MB).
@@ -220,9 +221,7 @@ class RunningGram:
     def d_gain(self, design: np.ndarray) -> float:
         """log det(G_eps + Psi_c^T Psi_c) - log det(G_eps) of candidate rows Psi_c (k, p),
         as log det(I_k + Z^T Z), Z = L^-1 Psi_c^T (the matrix determinant lemma)."""
-        z = self._whiten(self._check_design(design))
-        inner = np.eye(z.shape[1]) + z.T @ z
-        return 2.0 * float(np.sum(np.log(np.diag(np.linalg.cholesky(inner)))))
+        return log_det_gain(self._whiten(self._check_design(design)).T)
 
     def e_score(self, design: np.ndarray) -> float:
         """The Rayleigh-Ritz estimate of lambda_min(G + Psi_c^T Psi_c) on the span of the

@@ -109,8 +109,8 @@ def test_the_background_fit_proposes_in_its_own_thread(problem, transitions):
     assert len(proposals) == len(stored["x"]) // 100 and proposals[0].record.accepted
     assert threads and all(name.startswith("fbl-online-fit") for name in threads)
     assert online.normal_equations.num_rows == len(stored["x"])
-    np.testing.assert_array_equal(fit.theta, proposals[-1].theta if proposals[-1].theta
-                                  is not None else fit.theta)  # fmt: skip
+    taken = [r.theta for r in proposals if r.theta is not None]
+    np.testing.assert_array_equal(fit.theta, taken[-1])  # the last proposal taken is in use
     assert fit.coverage is not None and fit.coverage.num_samples == (len(stored["x"]) // 100) * 100
 
 

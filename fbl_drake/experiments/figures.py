@@ -320,7 +320,4 @@ def plot_online(
     bottom.set_xlabel("transitions learned from")
     bottom.legend(fontsize=7)
     top.set_title(title or "learning while the transitions arrive")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _saved(fig, path, dpi=120)

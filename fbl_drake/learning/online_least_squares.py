@@ -20,6 +20,14 @@ COVERAGE_RIDGE = 1e-8
 SKETCH_SIZE = 128
 
 
+def log_det_gain(z: np.ndarray) -> float:
+    """log det(I_k + Z Z^T) of k rows Z (one k x k Cholesky): the D-optimal gain of
+    candidate rows Psi once whitened, Z = Psi W with G_eps^-1 = W W^T (the matrix
+    determinant lemma)."""
+    inner = np.eye(len(z)) + z @ z.T
+    return 2.0 * float(np.sum(np.log(np.diag(np.linalg.cholesky(inner)))))
+
+
 @dataclass(frozen=True)
 class Coverage:
     """What the normal equations' Gram matrix G = sum psi(x_k, a_k) psi^T says at one moment.
@@ -64,17 +72,13 @@ class Coverage:
     def d_gain(self, design: np.ndarray) -> float:
         """log det(G_eps + Psi^T Psi) - log det(G_eps) of candidate rows Psi (k, p): the
         D-optimal gain, log det(I_k + Z Z^T) with Z = Psi W (the matrix determinant lemma)."""
-        z = np.atleast_2d(design) @ self.factor
-        inner = np.eye(len(z)) + z @ z.T
-        return 2.0 * float(np.sum(np.log(np.diag(np.linalg.cholesky(inner)))))
+        return log_det_gain(np.atleast_2d(design) @ self.factor)
 
     def sketched_d_gain(self, design: np.ndarray) -> float:
         """The D-optimal gain with Z = Psi M^T (the sketch) in place of Psi W: k rows cost
         k p 128 multiply-adds instead of k p^2 (3 ms instead of 60 for 48 rows of the
         arm's basis), with the sketch's error in each entry of Z Z^T."""
-        z = np.atleast_2d(design) @ self.sketch.T
-        inner = np.eye(len(z)) + z @ z.T
-        return 2.0 * float(np.sum(np.log(np.diag(np.linalg.cholesky(inner)))))
+        return log_det_gain(np.atleast_2d(design) @ self.sketch.T)
 
     def figures(self) -> dict[str, float]:
         """``visited_rank``, ``visited_rank_deficit``, ``visited_lambda_min`` and
