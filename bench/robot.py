@@ -6,7 +6,7 @@ the stand-in robot, beside the in-process simulated arm on the same settings. Pr
     python bench/robot.py --budget 125001  # the paper's whole budget on the robot
     python bench/robot.py --quick          # tiny budgets, to check the script runs
 
-Three phases, each a real pair of processes (``python -m fbl_drake robot arm`` and the
+Five phases, each real processes (``python -m fbl_drake robot arm`` and the
 command line of a user) on an LCM URL of its own:
 
 1. **Real time.** The stand-in at real-time rate 1; ``train arm --backend robot`` collects
@@ -18,10 +18,16 @@ command line of a user) on an LCM URL of its own:
    ``refused_messages`` (statuses the learner refused plus commands the stand-in
    refused) and the stand-in's ``late_commands`` (commands that arrived after the timing
    effect's delay had passed).
-2. **A short run** (``small_*``): one round of ``--small`` (2,000) transitions at
+2. **Several robots, one learner** (``--fleet-only`` alone): one round of
+   ``--fleet-transitions`` (3,000) with least squares learning while the arms move, on one
+   stand-in and then on two (``--lcm`` twice), each at ``--fleet-rate`` (1: real time):
+   ``one_robot_collection_s``, ``two_robots_collection_s`` and their ratio
+   ``two_robots_speedup``; each run's missed commands, latency, fallback steps and
+   updates taken.
+3. **A short run** (``small_*``): one round of ``--small`` (2,000) transitions at
    ``--rate``, then ``control RUN`` of the learned and the nominal law on the square wave:
    ``small_tracking_l2_robot`` against ``small_tracking_l2_nominal``.
-3. **The budget** (``full_*``): least squares on 3 rounds of ``--budget`` / 3 (default a
+4. **The budget** (``full_*``): least squares on 3 rounds of ``--budget`` / 3 (default a
    third of the paper's 125,001) against the stand-in at ``--rate``, learning while the
    arm moves (``robot.update_every``) along the designed motion (``robot.motion``), then
    ``control RUN`` at real time for the learned, nominal and ideal laws on the square
@@ -30,7 +36,7 @@ command line of a user) on an LCM URL of its own:
    matrix's ``visited_rank_deficit`` and ``visited_condition``; ``fallback_share``
    (commands from the fallback or replaced by the filter, over all commands);
    ``safety_stops``; the updates taken while the arm moved.
-4. **In process** (``sim_*``): the same config trained in this process's simulator
+5. **In process** (``sim_*``): the same config trained in this process's simulator
    (``workers.backend=process``, two workers) on the paper's budget (3 rounds of 41,667)
    and tracked in simulation: ``sim_tracking_l2_learned``, ``sim_tracking_l2_nominal``,
    ``sim_tracking_l2_ideal``, ``sim_visited_condition``; ``robot_over_sim`` =
@@ -130,20 +136,26 @@ def robot_config(output: Path, name: str, overrides: list[str]) -> Path:
 
 
 def train_on_robot(
-    output: Path, name: str, url: str, rate: float, overrides: list[str], resume: bool = False
+    output: Path,
+    name: str,
+    url: str | list[str],
+    rate: float,
+    overrides: list[str],
+    resume: bool = False,
 ):
-    """Train against a stand-in at ``rate`` (``resume``: continue the run folder); the run
-    folder, its metrics and the stand-in's summary line."""
-    run = output / name
+    """Train against a stand-in at ``rate`` on ``url`` (a list: one stand-in on each, all
+    feeding the one learner; ``resume``: continue the run folder); the run folder, its
+    metrics and the (first) stand-in's summary line."""
+    run, urls = output / name, [url] if isinstance(url, str) else list(url)
     args = ["--resume"] if resume else ["--config", str(robot_config(output, name, overrides))]
-    log = output / f"{name}_stand_in{'_resumed' if resume else ''}.log"
-    stand_in = StandIn(url, rate, log)
+    logs = [f"{name}_stand_in{i or ''}{'_resumed' if resume else ''}.log" for i in range(len(urls))]
+    stand_ins = [StandIn(u, rate, output / log) for u, log in zip(urls, logs, strict=True)]
     start = time.perf_counter()
     try:
-        fbl("train", "arm", *args, "--backend", "robot", "--lcm", url,
+        fbl("train", "arm", *args, "--backend", "robot", *(a for u in urls for a in ("--lcm", u)),
             "--output", str(run), "--no-progress", "--no-render")  # fmt: skip
     finally:
-        summary = stand_in.stop()
+        summary = [stand_in.stop() for stand_in in stand_ins][0]
     wall = time.perf_counter() - start
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     return run, rows, summary, wall
@@ -199,6 +211,30 @@ def control(
     return figures if check else (done.returncode, figures)
 
 
+def fleet_phase(args) -> None:
+    """Several robots, one learner: the same round (least squares learning while the arms
+    move) on one stand-in, then on two, each at ``--fleet-rate``; the collection's wall
+    time, the speed-up and the link's figures of each."""
+    count = 300 if args.quick else args.fleet_transitions
+    settings = ["learner.rounds=1", f"learner.rollouts_per_round={count}"]
+    if args.quick:
+        settings += ["basis.degree=1", "robot.update_every=100", "robot.update_holdout=20"]
+    emit("fleet_rate", args.fleet_rate)
+    emit("fleet_transitions", count)
+    collection = {}
+    for label, urls in (("one_robot", [url_for(15)]), ("two_robots", [url_for(16), url_for(17)])):
+        _, rows, _, _ = train_on_robot(
+            args.output, f"fleet_{label}", urls, args.fleet_rate, settings
+        )
+        last = rows[-1]
+        collection[label] = sum(r["time_simulation_s"] for r in rows)
+        emit(f"{label}_collection_s", collection[label])
+        for name in ("missed_commands", "latency_median_ms", "latency_p99_ms", "fallback_steps",
+                     "online_updates_taken"):  # fmt: skip
+            emit(f"{label}_{name}", last.get(name, float("nan")))
+    emit("two_robots_speedup", collection["one_robot"] / collection["two_robots"])
+
+
 def boundary(args) -> None:
     """The boundary's phases (bench/robot_boundary.py), before the real-time phase."""
     import robot_boundary
@@ -228,7 +264,7 @@ def parse_arguments() -> argparse.Namespace:
     parser.add_argument(
         "--resume-full",
         action="store_true",
-        help="skip phases 1 and 2 and continue phase 3's run folder (a run that stopped)",
+        help="skip phases 1 to 3 and continue phase 4's run folder (a run that stopped)",
     )
     parser.add_argument(
         "--boundary",
@@ -237,6 +273,15 @@ def parse_arguments() -> argparse.Namespace:
         "filter's cost, then the real-time phase (bench/robot_boundary.py)",
     )
     parser.add_argument("--fuzz-count", type=int, default=10_000, help="with --boundary")
+    parser.add_argument(
+        "--fleet-only", action="store_true", help="the phase of two robots, one learner, alone"
+    )
+    parser.add_argument(
+        "--fleet-transitions", type=int, default=3000, help="the round of that phase"
+    )
+    parser.add_argument(
+        "--fleet-rate", type=float, default=1.0, help="the stand-ins' rate in that phase"
+    )
     parser.add_argument("--output", type=Path, default=ROOT / "bench_output" / "robot")
     return parser.parse_args()
 
@@ -384,9 +429,11 @@ def main() -> None:
     if args.boundary:
         boundary(args)
     dt = SYSTEMS["arm"].defaults().dt
-    if not args.resume_full:
+    if not args.resume_full and not args.fleet_only:
         realtime_phase(args, dt)
-    if not (args.realtime_only or args.boundary):
+    if not (args.realtime_only or args.boundary or args.resume_full):
+        fleet_phase(args)
+    if not (args.realtime_only or args.boundary or args.fleet_only):
         quick = []
         if args.quick:
             quick = ["basis.degree=1", "robot.update_every=100", "robot.update_holdout=20"]

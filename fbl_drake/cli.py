@@ -2,6 +2,7 @@
 ...``."""
 
 import argparse
+import json
 import signal
 import sys
 import threading
@@ -144,8 +145,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     train.add_argument(
         "--lcm",
         metavar="URL",
+        action="append",
         help="the robot's LCM bus (robot.lcm_url; with --backend robot), e.g. "
-        "udpm://239.255.76.67:7667?ttl=0",
+        "udpm://239.255.76.67:7667?ttl=0; repeated, several robots feeding one learner "
+        "(robot.lcm_urls), each on its own bus",
     )
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     train.add_argument("--no-render", action="store_true", help="skip rendering the diagrams")
@@ -451,8 +454,10 @@ def _train(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise checks.ConfigError(f"--workers must be >= 1, got {args.workers}")
     backend = _backend_overrides(args)
-    if args.lcm is not None:
-        backend.append(f"robot.lcm_url={args.lcm}")
+    if args.lcm and len(args.lcm) == 1:
+        backend.append(f"robot.lcm_url={args.lcm[0]}")
+    elif args.lcm:
+        backend.append(f"robot.lcm_urls={json.dumps(args.lcm)}")
     config = load_config(config_file, overrides + backend + [f"system={args.system}"])
     config = apply_overrides(config, _workers_overrides(args, config.workers.backend))
     if args.epochs is not None:

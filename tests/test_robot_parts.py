@@ -3,6 +3,7 @@ settings, the iiwa adapter and the link (over a real LCM bus inside this process
 
 import itertools
 import os
+from concurrent.futures import Future
 
 import lcm
 import numpy as np
@@ -106,6 +107,18 @@ def test_exploratory_motion_needs_relative_degree_two():
     "override, message",
     [
         ({"lcm_url": "localhost"}, "robot.lcm_url must be an LCM URL"),
+        (
+            {"lcm_urls": ["udpm://239.255.76.67:7667?ttl=0"] * 2},
+            "robot.lcm_urls names 'udpm://239.255.76.67:7667\\?ttl=0' twice: each robot needs a bus",
+        ),
+        (
+            {"lcm_urls": ["udpm://239.255.76.67:7667?ttl=0", "localhost"]},
+            "robot.lcm_urls must hold LCM URLs such as .* got 'localhost'",
+        ),
+        (
+            {"lcm_urls": ["udpm://239.255.76.67:7667?ttl=0"]},
+            "robot.lcm_urls is for two robots or more.*one robot's bus is robot.lcm_url",
+        ),
         ({"status_channel": ""}, "robot.status_channel must be a non-empty channel name"),
         ({"status_timeout_s": 0.5}, r"robot.status_timeout_s \(0.5\) must exceed"),
         ({"safety_margin": -1.0}, "robot.safety_margin must be finite and >= 0"),
@@ -259,11 +272,20 @@ def test_a_proposal_taken_ends_the_fallback_and_one_refused_does_not():
         problem, RobotConfig(lcm_url=_url()), log=said.append, ridge_grid=ridge_grid(1e-6, 1, 3)
     )
     worker._fallback = True
-    refused = UpdateRecord(1000, 200, 0.6, 0.5, False, 1e-3)
-    worker._note(FitResult(refused, None, None))
+
+    def finished(record, theta):  # what the fit's thread hands back, as the loop polls it
+        record = FitResult(record, theta, None)
+        worker.fit.online.history.append(record.record)
+        worker.fit._pending.append(future := Future())
+        future.set_result(record)
+        worker._poll_fit()
+
+    finished(UpdateRecord(1000, 200, 0.6, 0.5, False, 1e-3), None)
     assert worker._fallback and worker.updates == 1 and worker.updates_taken == 0
-    taken = UpdateRecord(2000, 200, 0.4, 0.5, True, 1e-3)
-    worker._note(FitResult(taken, np.zeros(problem.parameterization.num_parameters), None))
+    finished(
+        UpdateRecord(2000, 200, 0.4, 0.5, True, 1e-3),
+        np.zeros(problem.parameterization.num_parameters),
+    )
     assert not worker._fallback and worker.updates_taken == 1
     assert "the proposal at 2000 transitions ends the fallback" in said
     worker.close()
@@ -284,14 +306,14 @@ def test_a_batch_starts_with_the_last_proposal_taken_not_the_rounds_refit():
     )
     x = np.r_[problem.factory.reference_centre, np.zeros(7)]
     refit = np.random.default_rng(0).normal(size=problem.parameterization.num_parameters)
-    worker._start_online(None, refit)  # no proposal taken yet: the round's refit
+    worker.start_online(refit)  # no proposal taken yet: the round's refit
     worker.law.SetTheta(worker._law_context, refit)
     worker.law.CalcInput(worker._law_context, x, np.ones(7))
     assert np.abs(worker.law.CalcCorrection(worker._law_context)).max() > 0
     np.testing.assert_array_equal(worker.fit.theta, refit)
     worker.fit.online.history.append(UpdateRecord(1000, 200, 0.4, 0.5, True, 1e-3))
     worker.fit.use(np.zeros_like(refit))  # the proposal taken: the nominal law here
-    worker._start_online(None, refit)
+    worker.start_online(refit)
     worker.law.CalcInput(worker._law_context, x, np.ones(7))
     assert np.abs(worker.law.CalcCorrection(worker._law_context)).max() == 0
     assert any("the batch starts with the law taken at 1000 transitions" in m for m in said)

@@ -47,6 +47,7 @@ from fbl_drake.learning.learner import Callback, Learner
 from fbl_drake.learning.problem import LinearizationProblem, make_correction
 from fbl_drake.learning.rollout_worker import RolloutWorker
 from fbl_drake.plants import PlantFactory
+from fbl_drake.robot.robot_fleet_worker import RobotFleetWorker
 from fbl_drake.robot.robot_rollout_worker import ONLINE_FILE, RobotRolloutWorker
 
 CONFIG_FILE, CHECKPOINT_FILE, METRICS_FILE, EVALUATION_FILE, VISITED_FILE = (
@@ -292,7 +293,7 @@ class _EpochRecorder:
         simulated = WORKER_BACKENDS[run.config.workers.backend].simulated
         if not simulated and isinstance(parameterization, LinearCorrection):
             self._coverage = VisitedCoverage(parameterization, self._visited)
-        if isinstance(learner.worker, RobotRolloutWorker):  # the fit's figures, live
+        if isinstance(learner.worker, (RobotRolloutWorker, RobotFleetWorker)):  # live figures
             learner.worker.on_update = self._live
 
     def __call__(self, learner: Learner, metrics: dict[str, float]) -> bool | None:

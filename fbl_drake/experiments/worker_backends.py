@@ -20,6 +20,7 @@ from fbl_drake.learning.make_rollout_worker import make_rollout_worker
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.recursive_least_squares import ridge_grid
 from fbl_drake.learning.rollout_worker import RolloutWorker
+from fbl_drake.robot.robot_fleet_worker import RobotFleetWorker
 from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
 
 if TYPE_CHECKING:
@@ -87,12 +88,15 @@ def _robot(
     config: ExperimentConfig, problem: LinearizationProblem, run_dir: Path | None
 ) -> RolloutWorker:
     """A robot over LCM (``robot.*``), its transitions logged to ``run_dir/transitions``;
-    with the least-squares learner, the law changes while the arm moves (its ridge grid)."""
+    with the least-squares learner, the law changes while the arm moves (its ridge grid).
+    Several robots (``robot.lcm_urls``) feed one log and one fit (:class:`RobotFleetWorker`)."""
     folder = None if run_dir is None else Path(run_dir) / TRANSITIONS_FOLDER
     learner = config.learner
     grid = None  # the law changes while the arm moves for least squares alone
     if isinstance(learner, LeastSquaresConfig):
         grid = ridge_grid(learner.ridge_min, learner.ridge_max, learner.ridge_count)
+    if config.robot.lcm_urls:
+        return RobotFleetWorker(problem, config.robot, folder, seed=config.seed, ridge_grid=grid)
     return RobotRolloutWorker(problem, config.robot, folder, seed=config.seed, ridge_grid=grid)
 
 
@@ -109,7 +113,7 @@ WORKER_BACKENDS: dict[str, WorkerBackend] = {
     "robot": WorkerBackend(
         _robot,
         simulated=False,
-        one_worker="drives one robot",
+        one_worker="drives one robot on each bus (robot.lcm_urls for several)",
         systems=("arm",),
         systems_reason=(
             "speaks Drake's iiwa protocol for seven-joint arms (another robot is one "

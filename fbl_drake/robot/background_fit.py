@@ -52,6 +52,11 @@ class BackgroundFit:
     2 s for the arm's p = 1,968, one BLAS thread), in numpy's LAPACK, which runs without
     Python's global interpreter lock.
 
+    Several robots' loops may share one fit, each in a thread of its own: observing and
+    polling hold a lock, each finished result is returned to one caller, and every loop
+    follows the law in use and the coverage by :attr:`version` (which every result that
+    changes either raises) rather than by the results it polled itself.
+
     Args:
         online: the fit (its ``update_every``, ``holdout`` and grid).
         rng: draws each coverage's leverage sketch.
@@ -63,7 +68,18 @@ class BackgroundFit:
         self._pool = ThreadPoolExecutor(1, "fbl-online-fit", initializer=_lower_priority)
         self._pending: list[Future] = []
         self._design_pool = ThreadPoolExecutor(1, "fbl-design", initializer=_lower_priority)
+        self._lock = threading.Lock()
         self.coverage: Coverage | None = None
+        #: Raised by every result that changes the law in use or the coverage.
+        self.version = 0
+        #: Raised by every proposal taken (a new law fitted on what the arms did since).
+        self.taken_version = 0
+        #: Proposals judged and proposals taken so far, over every loop sharing the fit.
+        self.updates = self.updates_taken = 0
+        #: Why collection stopped on a coverage certificate (None: it has not).
+        self.certified: str | None = None
+        #: The transitions already logged were observed (by the first batch of a run).
+        self.loaded = False
 
     @property
     def theta(self) -> np.ndarray:
@@ -77,15 +93,17 @@ class BackgroundFit:
     def observe(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray) -> None:
         """One valid transition; hands rows (and a proposal, when due) to the thread."""
         online = self.online
-        online.observe(x, u, x_next)
-        if online.update_due:
-            self._submit(online.take_holdout())
-        elif online.observed % ABSORB_EVERY == 0:
-            self._submit(None)
+        with self._lock:
+            online.observe(x, u, x_next)
+            if online.update_due:
+                self._submit(online.take_holdout())
+            elif online.observed % ABSORB_EVERY == 0:
+                self._submit(None)
 
     def refresh_coverage(self) -> None:
         """Queue the rows observed so far and a coverage of them (no proposal)."""
-        self._submit(None, coverage=True)
+        with self._lock:
+            self._submit(None, coverage=True)
 
     def _submit(self, holdout, coverage: bool = False) -> None:
         rows = self.online.take_rows()
@@ -107,21 +125,31 @@ class BackgroundFit:
         Raises:
             Whatever the thread raised.
         """
-        while self._pending and self._pending[0].done():
-            result = self._pending.pop(0).result()
-            if result.coverage is not None:
-                self.coverage = result.coverage
-            if result.theta is not None:
-                self.online.theta = result.theta
-            if result.record is not None or result.coverage is not None:
-                return result
+        with self._lock:
+            while self._pending and self._pending[0].done():
+                result = self._pending.pop(0).result()
+                if result.coverage is not None:
+                    self.coverage = result.coverage
+                if result.theta is not None:
+                    self.online.theta = result.theta
+                    self.taken_version += 1
+                if result.record is not None:
+                    self.updates += 1
+                    self.updates_taken += int(result.record.accepted)
+                if result.record is not None or result.coverage is not None:
+                    self.version += 1
+                    return result
         return None
 
     def wait(self) -> list[FitResult]:
         """Every queued result, waited for (between batches, nothing to send)."""
         results = []
         while self._pending:
-            self._pending[0].result()
+            with self._lock:
+                first = self._pending[0] if self._pending else None
+            if first is None:
+                break
+            first.result()
             result = self.poll()
             if result is not None:
                 results.append(result)

@@ -1,6 +1,7 @@
 """The settings ``robot.*``: where the robot is on LCM and how the learner treats it."""
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 
 from fbl_drake import checks
 
@@ -20,6 +21,10 @@ class RobotConfig:
 
     Attributes:
         lcm_url: the LCM bus (``udpm://GROUP:PORT?ttl=0`` keeps it on this machine).
+        lcm_urls: several robots feeding one learner, each on a bus of its own (two or
+            more distinct URLs; ``--lcm`` repeated): each robot collects a shard of every
+            batch, and all of them feed one transition log and one fit. Empty (the
+            default): the one robot on ``lcm_url``.
         status_channel: the driver's status messages (Drake's iiwa driver: ``IIWA_STATUS``,
             ``lcmt_iiwa_status`` every ``kIiwaLcmStatusPeriod`` = 5 ms).
         command_channel: the commands the learner sends (``IIWA_COMMAND``,
@@ -99,6 +104,7 @@ class RobotConfig:
     """
 
     lcm_url: str = DEFAULT_LCM_URL
+    lcm_urls: list[str] = field(default_factory=list)
     status_channel: str = "IIWA_STATUS"
     command_channel: str = "IIWA_COMMAND"
     driver_channel: str = "IIWA_DRIVER_STATE"
@@ -126,6 +132,15 @@ class RobotConfig:
     coverage_target: float = 0.0
     log_lcm: bool = True
 
+    @property
+    def urls(self) -> list[str]:
+        """Every robot's bus: ``lcm_urls``, or ``[lcm_url]``."""
+        return list(self.lcm_urls) or [self.lcm_url]
+
+    def for_robot(self, index: int) -> "RobotConfig":
+        """These settings for robot ``index`` of :attr:`urls` alone."""
+        return dataclasses.replace(self, lcm_url=self.urls[index], lcm_urls=[])
+
     def validate(self, prefix: str = "robot") -> "RobotConfig":
         """Check the settings; raise ConfigError naming the first bad one (its full key
         under ``prefix``); returns self."""
@@ -134,6 +149,7 @@ class RobotConfig:
                 f"{checks.key(prefix, 'lcm_url')} must be an LCM URL such as {DEFAULT_LCM_URL!r}, got "
                 f"{self.lcm_url!r}"
             )
+        self._validate_urls(prefix)
         for name in ("status_channel", "command_channel", "driver_channel"):
             value = getattr(self, name)
             if not (isinstance(value, str) and value):
@@ -167,6 +183,11 @@ class RobotConfig:
         checks.greater_than(
             checks.key(prefix, "max_correction"), self.max_correction, 0, "input scale, inf: none"
         )
+        self._validate_learning(prefix)
+        return self
+
+    def _validate_learning(self, prefix: str) -> None:
+        """The settings of learning while the arm moves and of the designed motion."""
         checks.integer(checks.key(prefix, "design_candidates"), self.design_candidates)
         checks.non_negative(checks.key(prefix, "coverage_target"), self.coverage_target)
         if self.coverage_target and not self.update_every:
@@ -187,4 +208,26 @@ class RobotConfig:
                     f"{checks.key(prefix, 'update_holdout')} ({self.update_holdout}) must be less than "
                     f"{checks.key(prefix, 'update_every')} ({self.update_every})"
                 )
-        return self
+
+    def _validate_urls(self, prefix: str) -> None:
+        urls, key = self.lcm_urls, checks.key(prefix, "lcm_urls")
+        if not isinstance(urls, list) or not urls:
+            if urls != []:
+                raise checks.ConfigError(f"{key} must be a list of LCM URLs, got {urls!r}")
+            return
+        for url in urls:
+            if not (isinstance(url, str) and "://" in url):
+                raise checks.ConfigError(
+                    f"{key} must hold LCM URLs such as {DEFAULT_LCM_URL!r}, got {url!r}"
+                )
+        repeated = sorted({url for url in urls if urls.count(url) > 1})
+        if repeated:
+            raise checks.ConfigError(
+                f"{key} names {repeated[0]!r} twice: each robot needs a bus of its own (two "
+                "robots on one bus would answer each other's statuses)"
+            )
+        if len(urls) < 2:
+            raise checks.ConfigError(
+                f"{key} is for two robots or more, got {urls!r}; one robot's bus is "
+                f"{checks.key(prefix, 'lcm_url')}"
+            )

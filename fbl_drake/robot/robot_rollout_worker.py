@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from pathlib import Path
 
@@ -33,7 +34,7 @@ from fbl_drake.robot.safe_commands import MakeSafetyFilter, RobotSafetyStop, Saf
 from fbl_drake.robot.status_guard import RobotLimits
 from fbl_drake.robot.transition_log import TransitionLog, batch_key, read_transitions
 
-__all__ = ["RobotRolloutWorker", "RobotSafetyStop"]
+__all__ = ["RobotRolloutWorker", "RobotSafetyStop", "real_time_collection"]
 
 #: Each proposal of learning while the arm moves, one JSON line, in the run folder.
 ONLINE_FILE = "online.jsonl"
@@ -41,6 +42,33 @@ ONLINE_FILE = "online.jsonl"
 SWITCH_INTERVAL = 2e-4
 #: Two statuses this far from dt apart still make one step (s): utime is in microseconds.
 STEP_TOLERANCE = 2e-6
+
+
+@contextlib.contextmanager
+def real_time_collection() -> Iterator[None]:
+    """This process set for real-time loops, and set back after: Python's cyclic garbage
+    collector paused (and run once after), the interpreter's switch interval
+    ``SWITCH_INTERVAL``, BLAS on one thread.
+
+    Python's cyclic collector, run in the middle of a step, would delay that step's
+    command. The switch interval is 5 ms by default; at ``SWITCH_INTERVAL`` the fit's and
+    the design's threads (and the other robots' loops) hand the interpreter back to a loop
+    that soon when its status arrives. OpenBLAS's threads spin between calls, and on a
+    small machine they took the cores from the loop and the robot's process (measured on
+    2 cores with the designed motion: 90 commands of 2,000 missed and a 99th-percentile
+    latency of 3.9 ms).
+    """
+    enabled, interval = gc.isenabled(), sys.getswitchinterval()
+    gc.disable()
+    sys.setswitchinterval(SWITCH_INTERVAL)
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
+    finally:
+        sys.setswitchinterval(interval)
+        if enabled:
+            gc.enable()
+            gc.collect()
 
 
 class RobotRolloutWorker(RolloutWorker):
@@ -83,9 +111,14 @@ class RobotRolloutWorker(RolloutWorker):
     extrapolating from too few transitions) switches the rest of the batch to the nominal
     law (counted, ``fallback_steps``).
 
+    Several robots can feed one learner (:class:`RobotFleetWorker`): each is one of these
+    workers on a bus of its own, given the fleet's shared ``fit`` and ``transition_log``;
+    each then runs its shard of a batch (:meth:`collect_shard`), follows the law the
+    shared fit takes, and stops at the next rollout once :attr:`halt` is set.
+
     Args:
         problem: the learning problem (its nominal model, correction, reference model, X).
-        config: the bus and the motion (``robot.*``).
+        config: the bus and the motion (``robot.*``; ``robot.lcm_url`` is this robot's).
         transitions_dir: where transitions are appended (None: not logged).
         adapter: the robot's protocol (default: Drake's iiwa protocol, torque only).
         seed: the seed of the motion's targets.
@@ -93,6 +126,12 @@ class RobotRolloutWorker(RolloutWorker):
         ridge_grid: the least-squares learner's relative ridge weights: with it (and
             ``robot.update_every`` > 0, a correction linear in theta) the law changes while
             the arm moves (:class:`BackgroundFit`); None: only between batches.
+        fit: a fit shared with other robots (its owner starts and finishes each batch's
+            learning, :meth:`start_online`); None: this worker's own, from ``ridge_grid``.
+        transition_log: a log shared with other robots (None: this worker's own, in
+            ``transitions_dir``).
+        index: this robot's number among several (0 alone): its motion's seed, and the
+            name of its LCM log (``lcm.log`` for robot 0, ``lcm-robot1.log`` ...).
     """
 
     def __init__(
@@ -104,8 +143,12 @@ class RobotRolloutWorker(RolloutWorker):
         seed: int = 0,
         log: Callable[[str], None] = _stderr,
         ridge_grid: np.ndarray | None = None,
+        fit: BackgroundFit | None = None,
+        transition_log: TransitionLog | None = None,
+        index: int = 0,
     ):
         self.problem, self.config = problem, config.validate()
+        self.index = index
         self.adapter = adapter or IiwaTorqueAdapter(problem.num_inputs)
         self._transitions_dir = None if transitions_dir is None else Path(transitions_dir)
         self._log, self._seed = log, seed
@@ -118,9 +161,11 @@ class RobotRolloutWorker(RolloutWorker):
         y_low = np.asarray(problem.factory.output_map(np.asarray(box.low)), float)
         y_high = np.asarray(problem.factory.output_map(np.asarray(box.high)), float)
         self._box = (np.asarray(box.low), np.asarray(box.high))
-        self.fit: BackgroundFit | None = None
+        self.fit: BackgroundFit | None = fit
+        self._shared = fit is not None
         if (
-            ridge_grid is not None
+            fit is None
+            and ridge_grid is not None
             and config.update_every > 0
             and isinstance(problem.parameterization, LinearCorrection)
         ):
@@ -131,7 +176,8 @@ class RobotRolloutWorker(RolloutWorker):
         self.motion = self._make_motion(y_low, y_high, seed)
         self.safety = SafeCommands(problem, self.config)
         self._link: RobotLink | None = None
-        self._transitions: TransitionLog | None = None
+        self._transitions: TransitionLog | None = transition_log
+        self._shared_log = transition_log is not None
         self.outside_x = self.fallback_steps = 0
         self.resumed_transitions = 0
         self.return_time_s = 0.0
@@ -140,16 +186,30 @@ class RobotRolloutWorker(RolloutWorker):
         #: Called with the newest coverage's figures (and ``updates_taken``) after each
         #: proposal, in the loop's thread: a progress bar's postfix.
         self.on_update: Callable[[dict[str, float]], None] | None = None
-        #: Why collection stopped on ``robot.coverage_target`` (None: it has not).
-        self.coverage_certified: str | None = None
-        self._fit_loaded = False
-        self.updates = self.updates_taken = 0
+        #: Set (to why) by another thread: this robot's shard ends at its next rollout.
+        self.halt: str | None = None
+        self._fit_version = self._taken_version = 0
+
+    @property
+    def coverage_certified(self) -> str | None:
+        """Why collection stopped on ``robot.coverage_target`` (None: it has not)."""
+        return None if self.fit is None else self.fit.certified
+
+    @property
+    def updates(self) -> int:
+        """Proposals judged while the arm moved (over every robot sharing the fit)."""
+        return 0 if self.fit is None else self.fit.updates
+
+    @property
+    def updates_taken(self) -> int:
+        """Proposals taken while the arm moved (over every robot sharing the fit)."""
+        return 0 if self.fit is None else self.fit.updates_taken
 
     def _make_motion(self, y_low: np.ndarray, y_high: np.ndarray, seed: int):
         config, problem = self.config, self.problem
         options = dict(
             rate_limit=float(np.max(self._box[1][len(y_low) :])),
-            rng=np.random.default_rng([seed, 19]),
+            rng=np.random.default_rng([seed, 19] + ([self.index] if self.index else [])),
             target_period=config.target_period,
             gain=config.motion_gain,
             integral=config.motion_integral,
@@ -203,7 +263,8 @@ class RobotRolloutWorker(RolloutWorker):
             lcm_log = None
             if self.config.log_lcm and self._transitions_dir is not None:
                 self._transitions_dir.parent.mkdir(parents=True, exist_ok=True)
-                lcm_log = next_log_path(self._transitions_dir.parent)
+                stem = f"lcm-robot{self.index}" if self.index else "lcm"
+                lcm_log = next_log_path(self._transitions_dir.parent, stem)
             self._link = RobotLink(
                 self.adapter, self.config, lcm_log, self._log, RobotLimits.of(self.problem.factory)
             )
@@ -247,41 +308,33 @@ class RobotRolloutWorker(RolloutWorker):
         }
 
     def close(self) -> None:
-        if self.fit is not None:
+        """Close the link, and the fit and the log unless they are shared (their owner
+        closes those)."""
+        if self.fit is not None and not self._shared:
             self.fit.close()
         if self._link is not None:
             self._link.close()
             self._link = None
-        if self._transitions is not None:
+        if self._transitions is not None and not self._shared_log:
             self._transitions.close()
             self._transitions = None
 
     # Collection ------------------------------------------------------------------------
     def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
-        """Run the requests' v_k and w_k on the robot with ``theta`` (see the class).
+        """Run the requests' v_k and w_k on the robot with ``theta`` (see the class), with
+        the process set for a real-time loop (:func:`real_time_collection`) meanwhile."""
+        with real_time_collection():
+            batch = self.collect_shard(theta, requests)
+            if self.fit is not None:  # the proposals in flight, finished (nothing is sent now)
+                for result in self.fit.wait():
+                    self._note(result)
+            return batch
 
-        Python's cyclic garbage collector is paused meanwhile (and run once after): a
-        collection in the middle of a step would delay that step's command. The
-        interpreter's switch interval is ``SWITCH_INTERVAL`` meanwhile (Python's default
-        is 5 ms): the fit's and the design's threads hand the interpreter back to this
-        loop that soon when a status arrives. BLAS runs one thread meanwhile: OpenBLAS's
-        threads spin between calls, and on a small machine they took the cores from the
-        loop and the robot's process (measured on 2 cores with the designed motion: 90
-        commands of 2,000 missed and a 99th-percentile latency of 3.9 ms, against ...).
-        """
-        enabled, interval = gc.isenabled(), sys.getswitchinterval()
-        gc.disable()
-        sys.setswitchinterval(SWITCH_INTERVAL)
-        try:
-            with threadpool_limits(limits=1, user_api="blas"):
-                return self._collect(theta, requests)
-        finally:
-            sys.setswitchinterval(interval)
-            if enabled:
-                gc.enable()
-                gc.collect()
-
-    def _collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
+    def collect_shard(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
+        """:meth:`collect` without setting the process up or finishing the fit's work: one
+        robot's shard of a batch several robots collect (their :class:`RobotFleetWorker`
+        does both, once). With a shared fit, the batch's learning is the fit owner's to
+        start (:meth:`start_online`): this robot takes the law in use from the fit."""
         p = self.problem
         R, N = requests.num_rollouts, requests.num_steps
         batch = RolloutBatch.empty(R, N, len(self._box[0]), p.num_inputs, p.num_outputs)
@@ -291,11 +344,14 @@ class RobotRolloutWorker(RolloutWorker):
         log = self._log_of()
         number = None if log is None else log.batch_number(batch_key(theta, requests.v, requests.w))
         first = 0 if number is None else self._restore(log, number, batch)
-        self._start_online(log, theta)
+        if not self._shared:
+            self.start_online(theta)
+        else:
+            self._join_online()
         status, arrived = self._return_to_x()
         pending = None  # the step whose end status came: recorded once the next command is out
         for r in range(first, R):
-            if self.coverage_certified:  # the rest of the batch is not collected
+            if self.coverage_certified or self.halt:  # the rest of the batch is not collected
                 break
             batch.x[r, 0] = status.x
             for k in range(N):
@@ -308,13 +364,10 @@ class RobotRolloutWorker(RolloutWorker):
                 pending, status = (r, k, status, sent, end), end
         if pending is not None:
             self._record(batch, number, *pending)
-        if self.fit is not None:  # the proposals in flight, finished (nothing is sent now)
-            for result in self.fit.wait():
-                self._note(result)
         return score_diverged_steps(batch, p.divergence_penalty)
 
     # Learning while the arm moves -------------------------------------------------------
-    def _start_online(self, log: TransitionLog | None, theta: np.ndarray | None) -> None:
+    def start_online(self, theta: np.ndarray | None) -> None:
         """Before a batch: the fit's queue finished; on the first batch of this process,
         every valid transition already logged observed (a resumed run's); the law in use
         the last proposal taken, or the batch's theta while none has been (the learner's
@@ -323,8 +376,9 @@ class RobotRolloutWorker(RolloutWorker):
         the coverage of every transition so far."""
         if self.fit is None:
             return
-        if not self._fit_loaded:
-            self._fit_loaded = True
+        log = self._log_of()
+        if not self.fit.loaded:
+            self.fit.loaded = True
             if log is not None:
                 records = read_transitions(log.folder)
                 for i in np.flatnonzero(records["valid"]):
@@ -345,6 +399,20 @@ class RobotRolloutWorker(RolloutWorker):
             self.fit.refresh_coverage()
             self.fit.wait()
         self._trust_coverage()
+        self._fit_version, self._taken_version = self.fit.version, self.fit.taken_version
+
+    def _join_online(self) -> None:
+        """A shard's start with a shared fit, once its owner started the batch: the law in
+        use is the fit's, and so is the trust."""
+        fit = self.fit
+        self.law.SetTheta(self._law_context, fit.theta)
+        self._trust_coverage()
+        self._fit_version, self._taken_version = fit.version, fit.taken_version
+
+    def finish_online(self) -> None:
+        """After a batch: the proposals in flight, finished and noted (nothing is sent)."""
+        for result in [] if self.fit is None else self.fit.wait():
+            self._note(result)
 
     def _trust_coverage(self) -> None:
         coverage = None if self.fit is None else self.fit.coverage
@@ -355,24 +423,33 @@ class RobotRolloutWorker(RolloutWorker):
         return self.problem.parameterization.correction(self.fit.theta, x, v)
 
     def _poll_fit(self) -> None:
-        """Take what the fit's thread finished: a new law, a new coverage."""
+        """Take what the fit's thread finished (a new law, a new coverage), whether this
+        loop polled it or another robot's loop sharing the fit did."""
         result = self.fit.poll()
-        if result is None:
+        self._follow_fit()
+        if result is not None:
+            self._note(result)
+
+    def _follow_fit(self) -> None:
+        """The fit's law in use and coverage, if either changed since this loop last
+        looked; a new law ends the fallback (it was fitted on the run-away too)."""
+        fit = self.fit
+        if fit.version == self._fit_version:
             return
-        if result.theta is not None:
-            self.law.SetTheta(self._law_context, result.theta)
+        self._fit_version = fit.version
+        if fit.taken_version != self._taken_version:
+            self._taken_version = fit.taken_version
+            self.law.SetTheta(self._law_context, fit.theta)
+            if self._fallback:
+                self._fallback = False
+                taken = [r.transitions for r in fit.online.history if r.accepted]
+                self._log(f"the proposal at {taken[-1]} transitions ends the fallback")
         self._trust_coverage()
-        self._note(result)
 
     def _note(self, result: FitResult) -> None:
         record, coverage = result.record, result.coverage
         if record is None:
             return
-        self.updates += 1
-        self.updates_taken += int(record.accepted)
-        if record.accepted and self._fallback:  # a new law, fitted on the run-away too
-            self._fallback = False
-            self._log(f"the proposal at {record.transitions} transitions ends the fallback")
         verdict = "taken" if record.accepted else "kept the law in use"
         figures = ""
         if coverage is not None:
@@ -392,13 +469,13 @@ class RobotRolloutWorker(RolloutWorker):
             and coverage.rank == coverage.num_design
             and coverage.condition <= target
         ):
-            self.coverage_certified = (
+            self.fit.certified = (
                 f"coverage certificate after {record.transitions} transitions: the Gram "
                 f"matrix of the transitions learned from has full rank "
                 f"{coverage.num_design} and condition {coverage.condition:.3g} <= "
                 f"robot.coverage_target {target:g}; collection stops"
             )
-            self._log(self.coverage_certified)
+            self._log(self.fit.certified)
         if self.on_update is not None and coverage is not None:
             self.on_update({**coverage.figures(), "updates_taken": self.updates_taken})
         self._log(

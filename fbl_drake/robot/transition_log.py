@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,8 @@ class TransitionLog:
     Every record is flushed to the operating system as it is appended, so a process killed
     at any moment loses at most the record it was writing (a torn last record is dropped
     when the log is read). Reading never executes anything from the files
-    (``numpy.fromfile`` and JSON).
+    (``numpy.fromfile`` and JSON). Several robots' loops may append to one log, each in a
+    thread of its own: a record and a batch's number are each written under a lock.
 
     Fields of a record: ``batch`` (its batch's number), ``row`` and ``step`` (where the
     transition stands in its batch), ``time`` (the robot's clock at x_k, s), ``valid``
@@ -78,6 +80,7 @@ class TransitionLog:
         self.width = sum(width for _, width in self.fields)
         self._batches = _read_batches(self.folder / BATCHES_FILE)
         self._records = open(self.folder / RECORDS_FILE, "ab")  # noqa: SIM115 (held open)
+        self._lock = threading.Lock()
         self._truncate_torn_record()
 
     def _truncate_torn_record(self) -> None:
@@ -89,12 +92,13 @@ class TransitionLog:
 
     def batch_number(self, key: str) -> int:
         """The number of the batch with ``key``: its old one, or the next (recorded)."""
-        if key not in self._batches:
-            self._batches[key] = len(self._batches)
-            with open(self.folder / BATCHES_FILE, "a", encoding="utf-8") as f:
-                f.write(json.dumps({"key": key, "batch": self._batches[key]}) + "\n")
-                f.flush()
-        return self._batches[key]
+        with self._lock:
+            if key not in self._batches:
+                self._batches[key] = len(self._batches)
+                with open(self.folder / BATCHES_FILE, "a", encoding="utf-8") as f:
+                    f.write(json.dumps({"key": key, "batch": self._batches[key]}) + "\n")
+                    f.flush()
+            return self._batches[key]
 
     def append(self, batch: int, row: int, step: int, time: float, valid: bool, **arrays) -> None:
         """Append one transition (``arrays``: x, v, u_hat, u, x_next, loss) and flush it."""
@@ -104,12 +108,14 @@ class TransitionLog:
         ).astype(float)
         if record.size != self.width:
             raise ValueError(f"a transition record has {self.width} numbers, got {record.size}")
-        self._records.write(record.tobytes())
-        self._records.flush()
+        with self._lock:
+            self._records.write(record.tobytes())
+            self._records.flush()
 
     def records_of(self, batch: int) -> dict[str, np.ndarray]:
         """Every record of batch number ``batch`` so far (fields as arrays)."""
-        self._records.flush()
+        with self._lock:
+            self._records.flush()
         records = read_transitions(self.folder)
         keep = records["batch"] == batch
         return {name: value[keep] for name, value in records.items()}
