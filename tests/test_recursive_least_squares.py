@@ -177,3 +177,33 @@ def test_trusted_correction_keeps_the_covered_points_and_drops_the_far_ones():
     assert 0 < corner < 1
     far = trusted(np.array([[30.0]]), np.array([[0.5]]))
     assert far.shape == (1, 1) and far[0, 0] == 0.0
+
+
+def test_outside_x_the_trusted_correction_is_the_nearest_state_in_xs():
+    """blend: inside the box the law's correction times its weight; outside it the
+    correction and the weight of x clipped into the box, in place of the law's."""
+    correction = LinearCorrection(AngleFeatures(1), PolynomialBasis(1, 1), num_inputs=1)
+    rng = np.random.default_rng(0)
+    x, v = rng.uniform(-1, 1, (400, 1)), rng.uniform(-1, 1, (400, 1))
+    coverage = RunningGram(correction)
+    coverage.add(x, v)
+    theta = np.array([1.0, 2.0, 3.0, 4.0])
+    delta = lambda x, v: correction.correction(theta, x, v)  # noqa: E731
+    trusted = TrustedCorrection(delta, coverage, box=(np.array([-1.0]), np.array([1.0])))
+    plain = TrustedCorrection(delta, coverage)
+    u_m = np.array([0.25])  # the nominal law's part of the command
+    for point in (np.array([0.3]), np.array([30.0])):
+        v_k = np.array([0.5])
+        law_correction = delta(point[None], v_k[None])[0]
+        u, used, weight = trusted.blend(point, v_k, u_m + law_correction, law_correction)
+        nearest = np.clip(point, -1.0, 1.0)
+        expected = delta(nearest[None], v_k[None])[0]
+        assert weight == trusted.weights(nearest[None], v_k[None])[0] == 1.0
+        np.testing.assert_allclose(used, expected)
+        np.testing.assert_allclose(u, u_m + expected)
+    # Without a box, the far point keeps the nominal law alone.
+    far = np.array([30.0])
+    far_correction = delta(far[None], v_k[None])[0]
+    u, used, weight = plain.blend(far, v_k, u_m + far_correction, far_correction)
+    assert weight == 0.0 and used[0] == 0.0
+    np.testing.assert_allclose(u, u_m)

@@ -165,8 +165,7 @@ class _Loop:
         if self.law.correction is not None:
             correction = self.law.CalcCorrection(self.context)
             if self.trust is not None:  # the correction blended away from the run's data
-                weight = float(self.trust.weights(status.x[None], v[None])[0])
-                u_law, correction = u_law - (1.0 - weight) * correction, weight * correction
+                u_law, correction, weight = self.trust.blend(status.x, v, u_law, correction)
             u_law = self.safety.bounded(u_law, correction)
         filtered = self.safety.filtered_commands
         _, sent, stop = self.safety.command(status.time, status.x, u_law)
@@ -375,4 +374,7 @@ def run_trust(run_dir: Path, problem: LinearizationProblem, theta) -> TrustedCor
     gram.add(visited.x, visited.v)
     # The leverage from a sketch: about 40 us a command instead of 0.75 ms for the arm.
     coverage = LeverageSketch(gram, TRUST_SKETCH_SIZE, np.random.default_rng(0))
-    return TrustedCorrection(lambda x, v: parameterization.correction(theta, x, v), coverage)
+    box = (np.asarray(problem.state_box.low), np.asarray(problem.state_box.high))
+    return TrustedCorrection(
+        lambda x, v: parameterization.correction(theta, x, v), coverage, box=box
+    )

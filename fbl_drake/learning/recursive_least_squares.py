@@ -295,10 +295,18 @@ class TrustedCorrection:
     usual high-leverage mark of regression diagnostics, 2 p / N, would blend away most of
     the correction where the data are (it is meant for N much larger than p).
 
+    Outside X (``box``) the correction and its weight are those of the nearest state in X
+    (:meth:`blend`): the basis is fitted inside X, and beyond it both the fit's
+    extrapolation and the leverage grow without bound, so an arm that left X would get the
+    nominal law alone exactly where it needs the correction to come back (measured on the
+    stand-in: the light wrist, its Coulomb friction unknown to the nominal model, stalled
+    0.2 rad outside X for 35 s of robot time at a time, until the fallback took over).
+
     Args:
         correction: Delta u(x, v) for arrays of N points, shape (N, m).
         coverage: the Gram matrix of the fit's (x, v) (:class:`Coverage`).
         low, high: h0 and h1 in multiples of p / N.
+        box: X's (low, high) bounds of x (None: the leverage at x itself, everywhere).
     """
 
     def __init__(
@@ -307,6 +315,7 @@ class TrustedCorrection:
         coverage: Coverage,
         low: float = 10.0,
         high: float = 100.0,
+        box: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         if coverage.num_samples < 1:
             raise ValueError("the coverage holds no rows: nothing is trusted yet")
@@ -316,10 +325,26 @@ class TrustedCorrection:
         self.h0 = low * average
         self.h1 = high * average
         trust_weight(np.zeros(1), self.h0, self.h1)  # checks low < high
+        self.box = None if box is None else (np.asarray(box[0], float), np.asarray(box[1], float))
 
     def weights(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """w(h(x, v)) at N points, shape (N,)."""
         return trust_weight(self.coverage.leverage(x, v), self.h0, self.h1)
+
+    def blend(
+        self, x: np.ndarray, v: np.ndarray, u: np.ndarray, correction: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """One command's law with its correction trusted: ``u`` the law's output at
+        (x, v) with ``correction`` its Delta u; returns (u with w Delta u in place of Delta u,
+        w Delta u, w). Outside ``box``, Delta u and w are those of x clipped into it."""
+        if self.box is not None:
+            inside = np.clip(x, *self.box)
+            if not np.array_equal(inside, x):
+                nearest = self.correction(inside[None], v[None])[0]
+                weight = float(self.weights(inside[None], v[None])[0])
+                return u - correction + weight * nearest, weight * nearest, weight
+        weight = float(self.weights(x[None], v[None])[0])
+        return u - (1.0 - weight) * correction, weight * correction, weight
 
     def __call__(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The blended correction w(h) Delta u at N points, shape (N, m)."""

@@ -417,7 +417,7 @@ class RobotRolloutWorker(RolloutWorker):
     def _trust_coverage(self) -> None:
         coverage = None if self.fit is None else self.fit.coverage
         if self.config.trust_coverage and coverage is not None and coverage.num_samples:
-            self._trust = TrustedCorrection(self._correction, coverage)
+            self._trust = TrustedCorrection(self._correction, coverage, box=self._box)
 
     def _correction(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         return self.problem.parameterization.correction(self.fit.theta, x, v)
@@ -554,8 +554,7 @@ class RobotRolloutWorker(RolloutWorker):
             u_hat = self.law.CalcInput(self._law_context, x, v)
             correction = self.law.CalcCorrection(self._law_context)
             if self._trust is not None:  # the correction blended away from the data
-                weight = float(self._trust.weights(x[None], v[None])[0])
-                u_hat, correction = u_hat - (1.0 - weight) * correction, weight * correction
+                u_hat, correction, _ = self._trust.blend(x, v, u_hat, correction)
             u_hat = self.safety.bounded(u_hat, correction)
         u, u_send, stop = self.safety.command(status.time, x, u_hat + w)
         self.link.send(status, arrived, u_send)
