@@ -318,3 +318,38 @@ def test_a_batch_starts_with_the_last_proposal_taken_not_the_rounds_refit():
     assert np.abs(worker.law.CalcCorrection(worker._law_context)).max() == 0
     assert any("the batch starts with the law taken at 1000 transitions" in m for m in said)
     worker.close()
+
+
+def test_with_the_trust_only_a_joint_moving_away_beyond_the_margin_falls_back():
+    """With the trust (the law beyond X is the nearest state's), the nominal law runs at a
+    step only while a joint beyond X + robot.fallback_margin still moves away from X; a
+    joint stalled out there, or coming back, keeps the trusted law."""
+    from fbl_drake.analysis import RunningGram
+    from fbl_drake.experiments.config import SYSTEMS
+    from fbl_drake.experiments.train_job import build_problem
+    from fbl_drake.learning.least_squares import LeastSquaresConfig
+    from fbl_drake.learning.recursive_least_squares import TrustedCorrection, ridge_grid
+    from fbl_drake.robot.robot_adapter import RobotStatus
+    from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
+
+    problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
+    said = []
+    worker = RobotRolloutWorker(
+        problem, RobotConfig(lcm_url=_url()), log=said.append, ridge_grid=ridge_grid(1e-6, 1, 3)
+    )
+    low, high = (np.asarray(b) for b in (problem.state_box.low, problem.state_box.high))
+    gram = RunningGram(problem.parameterization)
+    rng = np.random.default_rng(0)
+    gram.add(rng.uniform(low, high, (20, 14)), rng.uniform(-1, 1, (20, 7)))
+    worker._trust = TrustedCorrection(worker._correction, gram, box=(low, high))
+    centre = 0.5 * (low + high)
+    out = centre.copy()
+    out[6] = high[6] + 0.3  # the wrist 0.3 rad beyond X (the margin is 0.25)
+    for rate, falls_back in ((0.2, True), (0.0, False), (-0.2, False), (0.2, True)):
+        out[13] = rate
+        worker._check_x(RobotStatus(1.0, out.copy()))
+        assert worker._fallback is falls_back, rate
+    worker._check_x(RobotStatus(1.0, centre))
+    assert not worker._fallback
+    assert sum("joint 7 is " in m and "moving away" in m for m in said) == 2
+    worker.close()

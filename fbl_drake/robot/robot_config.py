@@ -67,9 +67,11 @@ class RobotConfig:
         max_correction: the learned correction's bound per input, in units of the family's
             input scale (for the arm: rad/s² of joint acceleration, > 0; inf: no bound).
         fallback_margin: a joint this far outside X's range switches to the nominal law
-            (rad, >= 0): a learned law that lets the arm run away. While the law changes
-            as the arm moves, until the next proposal taken (fitted on the run-away too);
-            otherwise for the rest of the batch.
+            (rad, >= 0): a learned law that lets the arm run away. With the trust
+            (``trust_coverage``; the correction beyond X is then the nearest state's in
+            X), only at the steps where such a joint still moves away from X. Without,
+            while the law changes as the arm moves, until the next proposal taken (fitted
+            on the run-away too); otherwise for the rest of the batch.
         motion: the robot's own motion during collection: ``designed`` (the default,
             below), ``min-jerk`` (minimum-jerk segments between targets drawn in X,
             ``ExploratoryMotion``) or ``bounce``

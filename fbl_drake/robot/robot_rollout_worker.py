@@ -108,8 +108,9 @@ class RobotRolloutWorker(RolloutWorker):
     on the log with the robot time it took; not recorded). A state outside X's joint range
     sends the motion back to X's centre (counted, ``outside_x``); one further out than
     ``robot.fallback_margin`` (a learned law that does not hold the arm: a fit
-    extrapolating from too few transitions) switches the rest of the batch to the nominal
-    law (counted, ``fallback_steps``).
+    extrapolating from too few transitions) switches to the nominal law (counted,
+    ``fallback_steps``): with the trust, at each step a joint that far out still moves
+    away from X; without, until the next proposal taken (or the batch's end).
 
     Several robots can feed one learner (:class:`RobotFleetWorker`): each is one of these
     workers on a bus of its own, given the fleet's shared ``fit`` and ``transition_log``;
@@ -599,16 +600,34 @@ class RobotRolloutWorker(RolloutWorker):
 
     def _check_x(self, status: RobotStatus) -> None:
         """Recentre the motion outside X's joint box; fall back to the nominal law further
-        out than ``robot.fallback_margin``."""
+        out than ``robot.fallback_margin``: with the trust, only while a joint that far out
+        still moves away from X (the law there is the nearest state's in X, so a state out
+        there is no sign of a fit that extrapolates; a stalled joint gets the law that can
+        bring it back, the nominal law alone could not move the light wrist against its
+        friction); without, until the next proposal taken or the batch's end."""
         x, (low, high) = status.x, self._box
         q_count = len(x) // 2
-        q = x[:q_count]
+        q, rate, far = x[:q_count], x[q_count:], self.config.fallback_margin
+        beyond_low, beyond_high = q < low[:q_count] - far, q > high[:q_count] + far
+        if self._trust is not None:
+            away = bool(np.any(beyond_low & (rate < 0)) or np.any(beyond_high & (rate > 0)))
+            if away and not self._fallback:
+                joint = int(
+                    np.flatnonzero((beyond_low & (rate < 0)) | (beyond_high & (rate > 0)))[0]
+                )
+                self._log(
+                    f"fallback: joint {joint + 1} is {q[joint]:.3f} rad, beyond X by more than "
+                    f"robot.fallback_margin {far:g} rad, and moving away at t={status.time:.3f} "
+                    "s; the nominal law runs while it does"
+                )
+            self._fallback = away
         if np.any(q < low[:q_count]) or np.any(q > high[:q_count]):
             self.outside_x += 1
             self.motion.recentre(status.time, q)
-            far = self.config.fallback_margin
-            if not self._fallback and (
-                np.any(q < low[:q_count] - far) or np.any(q > high[:q_count] + far)
+            if (
+                self._trust is None
+                and not self._fallback
+                and (np.any(beyond_low) or np.any(beyond_high))
             ):
                 self._fallback = True
                 until = (
