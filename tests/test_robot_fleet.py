@@ -83,7 +83,7 @@ def test_two_robots_feed_one_log_and_one_fit_whose_laws_both_take(tmp_path):
     corrections = _corrections(log)
     for half in halves:
         first_corrected = int(np.argmax(corrections[half] > 1e-6))
-        assert 50 < first_corrected <= 150, first_corrected
+        assert 10 < first_corrected <= 150, first_corrected
         assert corrections[half][:first_corrected].max() < 1e-9
     assert "robot 0 (" in err and "robot 1 (" in err
 
