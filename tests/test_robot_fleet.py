@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from lcm_helpers import ROOT, StandIn, running_stand_in, unique_lcm_url, wait_until
 
 from fbl_drake.experiments.config import SYSTEMS, apply_overrides
@@ -88,6 +89,7 @@ def test_two_robots_feed_one_log_and_one_fit_whose_laws_both_take(tmp_path):
     assert "robot 0 (" in err and "robot 1 (" in err
 
 
+@pytest.mark.slow  # about 25 s: the default run keeps the fleet's other test
 def test_a_robot_lost_mid_batch_leaves_its_shard_to_the_other(tmp_path):
     """The second stand-in is killed after some transitions: the learner says that robot
     is lost, the first robot continues its shard after the rows it logged, and the round
