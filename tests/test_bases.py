@@ -184,6 +184,17 @@ def test_polynomial_order_is_fixed_and_batched():
     np.testing.assert_array_equal(PolynomialBasis(2, 2).exponents, basis.exponents)
 
 
+@pytest.mark.parametrize(
+    ("d", "degree", "caps"), [(1, 0, None), (11, 3, None), (21, 2, None), (4, 3, (3, 1, 3, 1))]
+)
+def test_polynomial_one_point_path_is_the_batched_one_bit_for_bit(d, degree, caps):
+    basis = PolynomialBasis(d, degree, caps)
+    z = 3.0 * np.random.default_rng(5).normal(size=(20, d))
+    batched = basis(z)
+    for k in range(len(z)):
+        np.testing.assert_array_equal(basis(z[k]), batched[k])
+
+
 @pytest.mark.parametrize(("d", "degree"), [(1, 0), (3, 1), (3, 3), (6, 2)])
 def test_polynomial_counts(d, degree):
     assert PolynomialBasis(d, degree).num_functions == math.comb(d + degree, degree)

@@ -73,9 +73,21 @@ class PolynomialBasis(Basis):
                 for k, f in zip(ks, features, strict=True)
             ]
             self._steps.append((np.array(ks), np.array(parents), np.array(features)))
+        # The monomials of each degree are consecutive: for one point, each degree's
+        # products are written into its slice (the same products as the gather above).
+        self._slices = [
+            (slice(int(ks[0]), int(ks[-1]) + 1), parents, features)
+            for ks, parents, features in self._steps
+        ]
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
         z = self._check(z)
+        if z.ndim == 1:  # one point, once per control step
+            values = np.empty(self.num_functions)
+            values[0] = 1.0
+            for out, parents, features in self._slices:
+                np.multiply(values.take(parents), z.take(features), out=values[out])
+            return values
         values = np.empty(z.shape[:-1] + (self.num_functions,))
         values[..., 0] = 1.0
         for ks, parents, features in self._steps:
