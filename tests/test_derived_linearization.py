@@ -178,6 +178,18 @@ def test_regularised_near_singular_decoupling_is_bounded_and_reported():
         DerivedLinearizingController(lin, max_condition=0.5)
 
 
+def test_regularized_states_are_the_state_by_state_svd_decisions():
+    """The batched flags (a Frobenius bound first, the SVD for what it leaves) are the
+    SVD's decision state by state, on invertible but badly conditioned states too."""
+    factory = QuadrotorFactory("paper")
+    controller = factory.make_controller(factory.true_params())
+    states = factory.default_state_box().sample(np.random.default_rng(3), 60)
+    states[:20, 9] = np.logspace(-12, 0, 20)  # thrust from almost none up
+    flags = controller.RegularizedStates(states)
+    assert 0 < flags.sum() < 20
+    assert flags.tolist() == [controller.IsRegularized(x) for x in states]
+
+
 def test_decouplings_of_many_states_equal_one_state_calls_floored_or_not():
     factory = QuadrotorFactory("paper")
     controller = factory.make_controller(factory.true_params())

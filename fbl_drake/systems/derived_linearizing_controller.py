@@ -147,12 +147,28 @@ class DerivedLinearizingController(LinearizingController):
         """Vectorised :meth:`IsRegularized` for states (N, n) (one call per rollout)."""
         x = np.atleast_2d(np.asarray(x, float))
         _, A = self._linearization.drift_and_decoupling(x)
-        finite = np.all(np.isfinite(A), axis=(1, 2))
+        undecided = np.all(np.isfinite(A), axis=(1, 2))
         flags = np.zeros(len(x), bool)
-        if finite.any():
-            s = np.linalg.svd(A[finite], compute_uv=False)
-            flags[finite] = s[:, -1] <= s[:, 0] / self._max_condition
+        if undecided.any() and A.shape[1] == A.shape[2]:
+            # CalcControl's Frobenius bound clears the well-conditioned states without an
+            # SVD (the SVDs took a fifth of a quadrotor rollout's Python outside Drake).
+            undecided[undecided] = ~self._proven_well_conditioned(A[undecided])
+        if undecided.any():
+            s = np.linalg.svd(A[undecided], compute_uv=False)
+            flags[undecided] = s[:, -1] <= s[:, 0] / self._max_condition
         return flags
+
+    def _proven_well_conditioned(self, A: np.ndarray) -> np.ndarray:
+        """For square matrices (N, q, q): True where ||A||_F ||A^-1||_F < max_condition,
+        which bounds cond_2(A) (not regularised); False for the others, or for all if one
+        is singular (the SVD decides those)."""
+        try:
+            A_inv = np.linalg.inv(A)
+        except np.linalg.LinAlgError:
+            return np.zeros(len(A), bool)
+        squares = np.sum(A * A, axis=(1, 2)) * np.sum(A_inv * A_inv, axis=(1, 2))
+        with np.errstate(invalid="ignore"):
+            return np.sqrt(squares) < self._max_condition
 
     def _calc_regularized(self, context: Context, output: BasicVector) -> None:
         output.SetAtIndex(0, float(self.IsRegularized(self._x_port.Eval(context))))
