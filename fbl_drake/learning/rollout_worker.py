@@ -178,6 +178,8 @@ class SerialRolloutWorker(RolloutWorker):
         failed = AdvanceDiverges(self._simulator, N * dt, initialize=True)
         logs = training.LoggedSignals(ctx)  # samples at t_0..t_N (fewer if it failed)
         x, u_hat, u, loss = logs["x"], logs["u_hat"], logs["u"], logs["loss"]
+        if not failed and self._record_whole(r, N, x, u_hat, u, loss, batch):
+            return
         steps = max(min(len(x), len(u), len(loss)) - 1, 0)
         steps = min(steps, N)
         # Step k is completed when x_{k+1}, u_k (logged at t_{k+1}) and l_k are finite and
@@ -201,6 +203,36 @@ class SerialRolloutWorker(RolloutWorker):
         batch.scored[r, :completed] = True
         if failed or completed < N:
             self._score_failed_step(requests, r, completed, x, u_hat, batch)
+
+    def _record_whole(
+        self,
+        r: int,
+        N: int,
+        x: np.ndarray,
+        u_hat: np.ndarray,
+        u: np.ndarray,
+        loss: np.ndarray,
+        batch: RolloutBatch,
+    ) -> bool:
+        """Record rollout r at once if all its N steps completed (every sample logged,
+        finite and within the state bound, as the step-by-step checks would find); False,
+        recording nothing, otherwise."""
+        if not (len(x) == len(u) == len(loss) == N + 1 and len(u_hat) >= N):
+            return False
+        # NaN fails both comparisons, so the bound also checks that x is finite.
+        if not (
+            np.abs(x[1:]).max() < self.state_bound
+            and np.isfinite(u[1:]).all()
+            and np.isfinite(loss[1:]).all()
+        ):
+            return False
+        batch.x[r] = x
+        batch.u_hat[r] = u_hat[:N]
+        batch.u[r] = u[1:]
+        batch.loss[r] = loss[1:]
+        batch.valid[r] = True
+        batch.scored[r] = True
+        return True
 
     def _score_failed_step(
         self,
