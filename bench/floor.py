@@ -25,7 +25,15 @@ rollouts (the same x_0, the same held u_k):
   of the training diagram's blocks (``workers.blocks``: ``python``, the readable
   reference, and ``drake``, Drake's C++ parts where they do the block's job), timed in
   turn with the plant in every repeat; the unprefixed figures are those of ``--blocks``
-  (default: the configuration's).
+  (default: the configuration's);
+- ``<system>_no_correction_rollout_ms`` and ``<system>_no_correction_rollout_over_plant``:
+  the training diagram of ``--blocks`` without the learned correction (the nominal law
+  alone), timed in the same turns: what the rest of the diagram costs, so a bound under
+  the ratio whatever form the correction takes;
+- ``<system>_python_calls_per_rollout`` and ``<system>_python_calls_between_holds``: the
+  Python functions Drake enters in one batch of ``--blocks`` (counted by
+  ``fbl_drake.learning.python_callbacks.PythonCallbacks``, untimed), per rollout, and how
+  many of them came at no sample time t_k (between the holds).
 
 """
 
@@ -50,6 +58,7 @@ from fbl_drake.diagrams.training_diagram import BLOCK_FORMS
 from fbl_drake.experiments.config import PAPER_RBF_BASIS, load_config
 from fbl_drake.experiments.train_job import build_problem, format_figures
 from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.learning.python_callbacks import PythonCallbacks
 from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.plant_interface import PlantInputPort, PlantStatePort
 
@@ -118,6 +127,29 @@ class PlantFloor:
         return PlantStatePort(self.plant).Eval(self.plant_context)
 
 
+def _workers(overrides: list[str], blocks: str) -> tuple[LinearizationProblem, dict]:
+    """The problem (of ``blocks``) and a serial worker of each block form, and of
+    ``blocks`` without the learned correction (``no_correction``)."""
+    workers = {}
+    for form in BLOCK_FORMS:
+        problem = build_problem(load_config(overrides=[*overrides, f"workers.blocks={form}"]))
+        workers[form] = problem.make_worker()
+        if form == blocks:
+            workers["no_correction"], chosen = problem.make_worker("nominal"), problem
+    return chosen, workers
+
+
+def python_calls(worker, theta, requests: RolloutRequests, dt: float) -> dict[str, float]:
+    """The Python functions Drake enters in a batch (``PythonCallbacks``): per rollout,
+    and how many came between the holds (at no sample time)."""
+    with PythonCallbacks(worker.context) as calls:
+        worker.collect_shard(theta, requests)
+    return {
+        "python_calls_per_rollout": len(calls.records) / requests.num_rollouts,
+        "python_calls_between_holds": calls.between_samples(dt),
+    }
+
+
 def measure(
     name: str,
     overrides: list[str],
@@ -127,10 +159,7 @@ def measure(
     blocks: str,
 ) -> dict[str, float]:
     """The figures of one system (module docstring)."""
-    workers = {}
-    for form in BLOCK_FORMS:
-        problem = build_problem(load_config(overrides=[*overrides, f"workers.blocks={form}"]))
-        workers[form] = problem.make_worker()
+    problem, workers = _workers(overrides, blocks)
     rng = np.random.default_rng(0)
     requests = RolloutRequests.sample(
         rng, problem.state_box, num_rollouts, problem.num_steps, problem.num_inputs,
@@ -148,25 +177,31 @@ def measure(
     final = run_floor()
     n = batch.x.shape[2]
     error = float(np.max(np.abs(final[:, :n] - batch.x[:, -1])))
-    times = {form: [] for form in (*BLOCK_FORMS, "plant")}
+    times = {form: [] for form in (*workers, "plant")}
     for _ in range(repeats):
         for form in times:
             start = time.process_time()
-            run_floor() if form == "plant" else workers[form].collect_shard(theta, requests)
+            if form == "plant":
+                run_floor()
+            else:
+                workers[form].collect_shard(None if form == "no_correction" else theta, requests)
             times[form].append((time.process_time() - start) / num_rollouts * 1e3)
     plant = np.array(times["plant"])
+
+    def ratio(form: str) -> float:
+        return float(np.median(np.array(times[form]) / plant))
+
     figures = {
         f"{name}_rollout_ms": statistics.median(times[blocks]),
         f"{name}_plant_ms": statistics.median(times["plant"]),
-        f"{name}_rollout_over_plant": float(np.median(np.array(times[blocks]) / plant)),
+        f"{name}_rollout_over_plant": ratio(blocks),
         f"{name}_floor_state_error": error,
     }
-    for form in BLOCK_FORMS:
+    for form in (*BLOCK_FORMS, "no_correction"):
         figures[f"{name}_{form}_rollout_ms"] = statistics.median(times[form])
-        figures[f"{name}_{form}_rollout_over_plant"] = float(
-            np.median(np.array(times[form]) / plant)
-        )
-    return figures
+        figures[f"{name}_{form}_rollout_over_plant"] = ratio(form)
+    calls = python_calls(workers[blocks], theta, requests, problem.reference.dt)
+    return figures | {f"{name}_{key}": value for key, value in calls.items()}
 
 
 def main() -> None:

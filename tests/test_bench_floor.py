@@ -11,7 +11,15 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SYSTEMS = ("double_pendulum", "quadrotor", "arm")
-FIGURES = ("rollout_ms", "plant_ms", "rollout_over_plant", "floor_state_error")
+FIGURES = (
+    "rollout_ms",
+    "plant_ms",
+    "rollout_over_plant",
+    "floor_state_error",
+    "no_correction_rollout_over_plant",
+    "python_calls_per_rollout",
+    "python_calls_between_holds",
+)
 
 
 @pytest.mark.slow  # three systems' problems built and a few rollouts timed (about 10 s)
@@ -28,6 +36,7 @@ def test_bench_floor_prints_every_figure_and_the_floor_repeats_the_motion(tmp_pa
     for system in SYSTEMS:
         assert f[f"{system}_rollout_ms"] > 0 and f[f"{system}_plant_ms"] > 0
         assert f[f"{system}_floor_state_error"] <= 1e-9
+        assert f[f"{system}_python_calls_between_holds"] == 0
 
 
 @pytest.mark.slow  # three systems' problems, every block duplicated in both forms (about 20 s)

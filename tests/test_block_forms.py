@@ -4,12 +4,15 @@ Python call between holds."""
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import pytest
 from pydrake.systems.framework import Diagram
 
 from fbl_drake.experiments.config import PAPER_RBF_BASIS, load_config
 from fbl_drake.experiments.train_job import build_problem
+from fbl_drake.learning.python_callbacks import PythonCallbacks
 from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.plants import ArmFactory, DoublePendulumFactory
 from fbl_drake.systems.held_table_source import HeldTableSource
@@ -136,6 +139,38 @@ def test_drake_blocks_leave_python_only_in_the_correction_and_only_at_the_holds(
     np.testing.assert_allclose(np.array(times), holds * dt, atol=1e-12)
     assert len(times) == 3 * N
     assert sorted(holds) == sorted(list(range(N)) * 3)
+
+
+#: The Python Calcs of each system's C++ form: the correction, and the quadrotor's derived
+#: controller and xi(x) (Drake's SymbolicVectorSystem of them costs more, docs).
+PYTHON_CALCS = {
+    "double_pendulum": {"LearnedCorrection._calc_delta_u"},
+    "quadrotor": {
+        "LearnedCorrection._calc_delta_u",
+        "LinearizingController_.<locals>.LinearizingControllerImpl._calc_u",
+        "OutputDerivatives._calc_xi",
+    },
+    "arm": {"LearnedCorrection._calc_delta_u"},
+}
+
+
+@pytest.mark.parametrize("system", list(SYSTEMS))
+def test_drake_blocks_run_python_only_at_the_samples_once_each(system):
+    """Every Python function Drake enters during the rollouts, counted: each block's Calc
+    at most once per sample time, none between them; the correction once per hold."""
+    problem = _problem(system, "drake")
+    worker = problem.make_worker()
+    R, N = 3, problem.num_steps
+    with PythonCallbacks(worker.context) as calls:
+        worker.collect(None, _requests(problem, num_rollouts=R))
+    counts = calls.counts()
+    assert set(counts) == PYTHON_CALCS[system]
+    assert calls.between_samples(problem.reference.dt) == 0
+    assert counts["LearnedCorrection._calc_delta_u"] == R * N
+    dt = problem.reference.dt
+    for name in counts:  # once per sample time t_0..t_N of each rollout, at most
+        samples = Counter(round(t / dt) for calc, t in calls.records if calc == name)
+        assert set(samples) <= set(range(N + 1)) and max(samples.values()) <= R, name
 
 
 @pytest.mark.parametrize("cause", ["state_bound", "min_step_size"])

@@ -6,6 +6,7 @@ import abc
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Context
 
 from fbl_drake import checks
 from fbl_drake.diagrams.linearizing_law import SetPlantParameters, SetPlantState
@@ -105,6 +106,11 @@ class SerialRolloutWorker(RolloutWorker):
         self._n = training.xi_map.num_states
         self._q = training.reference.num_inputs
         self._m = training.exploration_noise.get_output_port().size()
+
+    @property
+    def context(self) -> Context:
+        """The root Context its Simulator advances, reused by every rollout."""
+        return self._context
 
     def collect(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
         return score_diverged_steps(self.collect_shard(theta, requests), self.divergence_penalty)
