@@ -12,7 +12,12 @@ cached read: no extra Calc). Both are timed in turn in every repeat on the rollo
 ``bench/floor.py``; ``<system>_<form>_<block>_ms`` is the median of the paired differences,
 CPU ms per rollout. ``<system>_leaf_ms`` is what one C++ leaf costs a rollout for being in
 the diagram: ten ``MatrixGain``\\ s on the plant's state added to the floor (the plant
-alone, ``bench/floor.py``), over ten.
+alone, ``bench/floor.py``), over ten. ``<system>_structure_ms`` and
+``<system>_structure_over_plant``: the floor with the rest of the C++ form's diagram beside
+it (the tables, the nominal law's C++ form, the adders, the second hold, xi, the loss and
+the one logger of a ``Multiplexer``), every Python block (the correction; a derived law or
+xi) a ``ConstantVectorSource`` of its size: what Drake charges for the diagram's structure
+alone, a bound under the ratio whatever runs in Python.
 """
 
 # ruff: noqa: E402
@@ -28,7 +33,14 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput, MatrixGain, ZeroOrderHold
+from pydrake.systems.primitives import (
+    Adder,
+    ConstantVectorSource,
+    LogVectorOutput,
+    MatrixGain,
+    Multiplexer,
+    ZeroOrderHold,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -164,7 +176,11 @@ def measure(name, overrides, noise_std, num_rollouts, repeats) -> dict[str, floa
     def floor_run(f):
         return lambda: [f.run(x0, u) for x0, u in zip(requests.x0, held, strict=True)]
 
+    structure = _with_build_hook(
+        lambda b: _add_structure(b, problems["drake"]), lambda: PlantFloor(problem)
+    )
     runs["floor"], runs["floor_with_gains"] = floor_run(floor), floor_run(gains)
+    runs["floor_with_structure"] = floor_run(structure)
     times = {key: [] for key in runs}
     for _ in range(repeats):
         for key, run in runs.items():
@@ -176,7 +192,55 @@ def measure(name, overrides, noise_std, num_rollouts, repeats) -> dict[str, floa
             figures[f"{name}_{form}_{block}_ms"] = float(np.median(np.array(samples) - base))
     extra = np.array(times["floor_with_gains"]) - np.array(times["floor"])
     figures[f"{name}_leaf_ms"] = float(np.median(extra)) / 10
+    with_structure = np.array(times["floor_with_structure"])
+    figures[f"{name}_structure_ms"] = float(np.median(with_structure))
+    figures[f"{name}_structure_over_plant"] = float(np.median(with_structure / times["floor"]))
     return figures
+
+
+def _add_structure(builder, problem: LinearizationProblem) -> None:
+    """The C++ form's blocks beside the floor's plant (module docstring): fed by its state,
+    feeding nothing the plant reads."""
+    systems = {system.get_name(): system for system in builder.GetSystems()}
+    x = PlantStatePort(systems["plant"])
+    dt, steps, m, q = (
+        problem.reference.dt,
+        problem.num_steps,
+        problem.num_inputs,
+        problem.num_outputs,
+    )
+    v = builder.AddSystem(HeldTableSource(q, steps, dt)).get_output_port()
+    w = builder.AddSystem(HeldTableSource(m, steps, dt)).get_output_port()
+    nominal = problem.make_controller("nominal").MakeDrakeForm()
+    if nominal is None:
+        u_m = builder.AddSystem(ConstantVectorSource(np.zeros(m))).get_output_port()
+    else:
+        builder.AddSystem(nominal)
+        builder.Connect(x, nominal.GetInputPort("x"))
+        builder.Connect(v, nominal.GetInputPort("v"))
+        u_m = nominal.GetOutputPort("u")
+    ports = [u_m, builder.AddSystem(ConstantVectorSource(np.zeros(m))).get_output_port(), w]
+    u_hat, u = builder.AddSystem(Adder(2, m)), builder.AddSystem(Adder(2, m))
+    for i in range(2):
+        builder.Connect(ports[i], u_hat.get_input_port(i))
+    builder.Connect(u_hat.get_output_port(), u.get_input_port(0))
+    builder.Connect(w, u.get_input_port(1))
+    held = builder.AddSystem(ZeroOrderHold(dt, m))
+    builder.Connect(u_hat.get_output_port(), held.get_input_port())
+    matrix = problem.xi_map.xi_matrix
+    if matrix is None:
+        xi = builder.AddSystem(ConstantVectorSource(np.zeros(problem.reference.num_xi)))
+    else:
+        xi = builder.AddSystem(MatrixGain(np.asarray(matrix)))
+        builder.Connect(x, xi.get_input_port())
+    loss = builder.AddSystem(LossResidual(problem.reference))
+    builder.Connect(xi.get_output_port(), loss.GetInputPort("xi"))
+    builder.Connect(v, loss.GetInputPort("v"))
+    logged = [x, held.get_output_port(), u.get_output_port(), loss.get_output_port()]
+    stack = builder.AddSystem(Multiplexer([port.size() for port in logged]))
+    for i, port in enumerate(logged):
+        builder.Connect(port, stack.get_input_port(i))
+    LogVectorOutput(stack.get_output_port(), builder, dt)
 
 
 def floor_plant(builder):
