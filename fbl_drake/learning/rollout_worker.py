@@ -225,7 +225,7 @@ class SerialRolloutWorker(RolloutWorker):
         recording nothing, otherwise."""
         if not (len(x) == len(u) == len(loss) == N + 1 and len(u_hat) >= N):
             return False
-        # NaN fails both comparisons, so the bound also checks that x is finite.
+        # NaN and inf fail the comparison, so the bound also checks that x is finite.
         if not (
             np.abs(x[1:]).max() < self.state_bound
             and np.isfinite(u[1:]).all()
