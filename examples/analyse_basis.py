@@ -20,10 +20,6 @@ Run: ``python examples/analyse_basis.py [--quick] [--output DIR]`` (about 15 s;
 ``--quick`` or ``FBL_EXAMPLES_QUICK=1``: fewer samples and a coarser probe).
 """
 
-import argparse
-import os
-from pathlib import Path
-
 import numpy as np
 
 from fbl_drake.analysis import (
@@ -36,18 +32,16 @@ from fbl_drake.analysis import (
     problem_optimum,
     sample_plant,
 )
+from fbl_drake.cli import example_parser
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.train_job import build_problem
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--output", type=Path, default=Path("runs/examples/analyse_basis"))
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        default=os.environ.get("FBL_EXAMPLES_QUICK") == "1",
-        help="fewer samples, a coarser probe (the smoke test's budget)",
+    parser = example_parser(
+        __doc__,
+        "runs/examples/analyse_basis",
+        "fewer samples, a coarser probe (the smoke test's budget)",
     )
     args = parser.parse_args(argv)
     args.output.mkdir(parents=True, exist_ok=True)

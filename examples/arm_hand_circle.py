@@ -17,12 +17,9 @@ Run: ``python examples/arm_hand_circle.py [--quick] [--output DIR]`` (about 2 mi
 about 30 s).
 """
 
-import argparse
-import os
-from pathlib import Path
-
 import numpy as np
 
+from fbl_drake.cli import example_parser
 from fbl_drake.experiments.animation import write_tracking_animation
 from fbl_drake.experiments.config import apply_overrides, defaults_for
 from fbl_drake.experiments.evaluation import track_all
@@ -34,14 +31,7 @@ from fbl_drake.plants.arm_plant import ArmFrictionForces, MakeArmModel
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--output", type=Path, default=Path("runs/examples/arm_hand_circle"))
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        default=os.environ.get("FBL_EXAMPLES_QUICK") == "1",
-        help="a small budget (the smoke test's)",
-    )
+    parser = example_parser(__doc__, "runs/examples/arm_hand_circle")
     args = parser.parse_args(argv)
     args.output.mkdir(parents=True, exist_ok=True)
 

@@ -21,11 +21,8 @@ Run: ``python examples/bring_your_own_plant.py [--quick] [--output DIR]`` (about
 ``--quick`` or ``FBL_EXAMPLES_QUICK=1``: a smaller budget and a 3 s tracking run).
 """
 
-import argparse
-import os
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import Box, Sphere
@@ -34,6 +31,7 @@ from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from fbl_drake.bases import make_parameterization
+from fbl_drake.cli import example_parser
 from fbl_drake.experiments.animation import (
     DESIRED_COLOR,
     PLANT_COLOR,
@@ -134,14 +132,7 @@ def draw_van_der_pol(meshcat, factory, result):
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--output", type=Path, default=Path("runs/examples/own_plant"))
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        default=os.environ.get("FBL_EXAMPLES_QUICK") == "1",
-        help="a small budget (the smoke test's)",
-    )
+    parser = example_parser(__doc__, "runs/examples/own_plant")
     args = parser.parse_args(argv)
     args.output.mkdir(parents=True, exist_ok=True)
 

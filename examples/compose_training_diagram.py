@@ -15,14 +15,13 @@ rendered to SVG (Graphviz) or, without Graphviz, to DOT text.
 Run: ``python examples/compose_training_diagram.py [--output DIR]``.
 """
 
-import argparse
 import shutil
-from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from fbl_drake.bases import make_parameterization
+from fbl_drake.cli import example_parser
 from fbl_drake.diagrams.render import RenderDiagram
 from fbl_drake.diagrams.training_diagram import BuildTrainingDiagram, TrainingDiagram
 from fbl_drake.linearization import ReferenceModel
@@ -42,10 +41,8 @@ def rollout_losses(training: TrainingDiagram, x0: np.ndarray, v: np.ndarray) -> 
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--output", type=Path, default=Path("runs/examples/compose"))
     # The smoke tests pass --quick (or FBL_EXAMPLES_QUICK=1); this example is quick anyway.
-    parser.add_argument("--quick", action="store_true", help="no effect: already quick")
+    parser = example_parser(__doc__, "runs/examples/compose", "no effect: already quick")
     args = parser.parse_args(argv)
 
     factory = DoublePendulumFactory()

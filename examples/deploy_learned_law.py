@@ -16,8 +16,6 @@ Run: ``python examples/deploy_learned_law.py [--run RUN_DIR] [--quick] [--output
 (about 30 s on 2 cores; ``--quick`` or ``FBL_EXAMPLES_QUICK=1``: a few seconds).
 """
 
-import argparse
-import os
 from pathlib import Path
 
 import matplotlib
@@ -35,6 +33,7 @@ from pydrake.systems.primitives import (  # noqa: E402
     ZeroOrderHold,
 )
 
+from fbl_drake.cli import example_parser  # noqa: E402
 from fbl_drake.diagrams.render import RenderDiagram  # noqa: E402
 from fbl_drake.experiments import LoadLearnedLaw  # noqa: E402
 from fbl_drake.experiments.config import (  # noqa: E402
@@ -115,16 +114,13 @@ def simulate(law, dt: float, duration: float):
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--output", type=Path, default=Path("runs/examples/deploy_learned_law"))
-    parser.add_argument(
-        "--run", type=Path, help="a double-pendulum run folder (default: train one)"
+    parser = example_parser(
+        __doc__,
+        "runs/examples/deploy_learned_law",
+        "a short run and a 4 s simulation (the smoke test budget)",
     )
     parser.add_argument(
-        "--quick",
-        action="store_true",
-        default=os.environ.get("FBL_EXAMPLES_QUICK") == "1",
-        help="a short run and a 4 s simulation (the smoke test budget)",
+        "--run", type=Path, help="a double-pendulum run folder (default: train one)"
     )
     args = parser.parse_args(argv)
     run_dir = args.run or train(args.output / "run", args.quick)

@@ -16,13 +16,11 @@ Run: ``python examples/drake_pendulum.py [--quick] [--output DIR]`` (about 15 s;
 ``--quick`` or ``FBL_EXAMPLES_QUICK=1``: one round of least squares, a 4 s tracking run).
 """
 
-import argparse
 import math
-import os
-from pathlib import Path
 
 from pydrake.examples import PendulumPlant
 
+from fbl_drake.cli import example_parser
 from fbl_drake.experiments.config import PolynomialConfig, TrackingConfig
 from fbl_drake.experiments.evaluation import track_all
 from fbl_drake.experiments.figures import plot_tracking
@@ -32,11 +30,7 @@ from fbl_drake.plants import ContextParameterFactory, StateBox
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--output", type=Path, default=Path("runs/examples/drake_pendulum"))
-    parser.add_argument(
-        "--quick", action="store_true", default=os.environ.get("FBL_EXAMPLES_QUICK") == "1"
-    )
+    parser = example_parser(__doc__, "runs/examples/drake_pendulum")
     args = parser.parse_args(argv)
 
     factory = ContextParameterFactory(

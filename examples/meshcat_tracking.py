@@ -20,10 +20,7 @@ Run: ``python examples/meshcat_tracking.py [--system quadrotor] [--quick] [--out
 budget and a 2 s run).
 """
 
-import argparse
-import os
-from pathlib import Path
-
+from fbl_drake.cli import example_parser
 from fbl_drake.experiments.animation import DRAWINGS, write_tracking_animation
 from fbl_drake.experiments.config import load_config
 from fbl_drake.experiments.evaluation import track_all
@@ -32,16 +29,13 @@ from fbl_drake.plants import PLANT_FACTORIES
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = example_parser(
+        __doc__,
+        "runs/examples/meshcat_tracking",
+        "a tiny training budget and a 2 s run (the smoke test's)",
+    )
     drawn = sorted(set(DRAWINGS) & set(PLANT_FACTORIES))
     parser.add_argument("--system", choices=drawn, default="quadrotor")
-    parser.add_argument("--output", type=Path, default=Path("runs/examples/meshcat_tracking"))
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        default=os.environ.get("FBL_EXAMPLES_QUICK") == "1",
-        help="a tiny training budget and a 2 s run (the smoke test's)",
-    )
     args = parser.parse_args(argv)
     output = args.output / args.system
     output.mkdir(parents=True, exist_ok=True)

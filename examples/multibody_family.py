@@ -16,13 +16,11 @@ Run: ``python examples/multibody_family.py [--quick] [--output DIR]`` (about 3 s
 ``--quick`` or ``FBL_EXAMPLES_QUICK=1``: one round of least squares, a 5 s tracking run).
 """
 
-import argparse
 import math
-import os
-from pathlib import Path
 
 from pydrake.common import FindResourceOrThrow
 
+from fbl_drake.cli import example_parser
 from fbl_drake.experiments.config import (
     EvaluationConfig,
     PolynomialConfig,
@@ -37,11 +35,7 @@ from fbl_drake.plants import MultibodyFamily, StateBox
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--output", type=Path, default=Path("runs/examples/multibody_family"))
-    parser.add_argument(
-        "--quick", action="store_true", default=os.environ.get("FBL_EXAMPLES_QUICK") == "1"
-    )
+    parser = example_parser(__doc__, "runs/examples/multibody_family")
     args = parser.parse_args(argv)
 
     rounds, duration = (1, 5.0) if args.quick else (2, 10.0)  # the smoke test's budget

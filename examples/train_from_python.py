@@ -17,15 +17,12 @@ Run: ``python examples/train_from_python.py [--quick] [--output DIR]`` (about 30
 2 cores; ``--quick`` or ``FBL_EXAMPLES_QUICK=1``: 2 rounds, a few seconds).
 """
 
-import argparse
-import os
-from pathlib import Path
-
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from fbl_drake.cli import example_parser  # noqa: E402
 from fbl_drake.experiments.config import (  # noqa: E402
     EvaluationConfig,
     ExperimentConfig,
@@ -55,13 +52,8 @@ class EarlyStop:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--output", type=Path, default=Path("runs/examples/train_from_python"))
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        default=os.environ.get("FBL_EXAMPLES_QUICK") == "1",
-        help="two rounds (the smoke test budget)",
+    parser = example_parser(
+        __doc__, "runs/examples/train_from_python", "two rounds (the smoke test budget)"
     )
     args = parser.parse_args(argv)
 

@@ -2,6 +2,7 @@
 ...``."""
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -47,6 +48,23 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
         "-o basis=rbf, -o tracking.reference=square-wave); a dotted key sets one setting of "
         "the one in use (-o learner.learning_rate=0.01 -o basis.width_scale=0.5)",
     )
+
+
+def example_parser(
+    doc: str, output: str, quick_help: str = "a small budget (the smoke test's)"
+) -> argparse.ArgumentParser:
+    """The command line of a script in ``examples/``: the first line of its docstring
+    ``doc``, ``--output DIR`` (default ``output``) and ``--quick``, on also with
+    ``FBL_EXAMPLES_QUICK=1`` (as the smoke tests run it)."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--output", type=Path, default=Path(output))
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        default=os.environ.get("FBL_EXAMPLES_QUICK") == "1",
+        help=quick_help,
+    )
+    return parser
 
 
 def _parser() -> argparse.ArgumentParser:
