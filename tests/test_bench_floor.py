@@ -2,27 +2,17 @@
 floor (the plant alone under the recorded held inputs) simulates the training diagram's
 motion."""
 
-import re
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
+from script_helpers import bench_figures
 
-ROOT = Path(__file__).resolve().parents[1]
 SYSTEMS = ("double_pendulum", "quadrotor", "arm")
 FIGURES = ("rollout_ms", "plant_ms", "rollout_over_plant", "floor_state_error")
 
 
 @pytest.mark.slow  # three systems' problems built and a few rollouts timed (about 10 s)
 def test_bench_floor_prints_every_figure_and_the_floor_repeats_the_motion(tmp_path):
-    out = subprocess.run(
-        [sys.executable, str(ROOT / "bench" / "floor.py"), "--quick"],
-        cwd=tmp_path, capture_output=True, text=True, timeout=600, check=True,
-    ).stdout  # fmt: skip
-    lines = [line for line in out.splitlines() if line.strip()]
-    assert all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
-    f = {name: float(value) for name, value in (line.split(": ") for line in lines)}
+    figures = bench_figures("floor.py", "--quick", cwd=tmp_path)
+    f = {name: float(value) for name, value in figures.items()}
     names = {f"{system}_{figure}" for system in SYSTEMS for figure in FIGURES}
     assert names <= set(f), names - set(f)
     for system in SYSTEMS:
@@ -32,13 +22,7 @@ def test_bench_floor_prints_every_figure_and_the_floor_repeats_the_motion(tmp_pa
 
 @pytest.mark.slow  # three systems' problems, every block duplicated in both forms (about 20 s)
 def test_bench_block_costs_prints_every_block_of_both_forms(tmp_path):
-    out = subprocess.run(
-        [sys.executable, str(ROOT / "bench" / "block_costs.py"), "--quick"],
-        cwd=tmp_path, capture_output=True, text=True, timeout=600, check=True,
-    ).stdout  # fmt: skip
-    lines = [line for line in out.splitlines() if line.strip()]
-    assert all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
-    names = {line.split(": ")[0] for line in lines}
+    names = set(bench_figures("block_costs.py", "--quick", cwd=tmp_path))
     blocks = ("v_table", "w_table", "nominal_law", "loss")
     for system in SYSTEMS:
         assert {f"{system}_{form}_{b}_ms" for form in ("python", "drake") for b in blocks} <= names

@@ -1,14 +1,9 @@
 """``bench/plants.py`` in its smoke mode: every part runs, prints each
 figure its docstring names, and meets the targets at the test suite's reduced budgets."""
 
-import re
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
+from script_helpers import bench_figures
 
-ROOT = Path(__file__).resolve().parents[1]
 NAMES = {
     "pendulum_rms_learned", "pendulum_rms_ideal", "pendulum_user_lines",
     "acrobot_rms_learned", "acrobot_rms_ideal", "acrobot_rms_nominal",
@@ -20,13 +15,8 @@ NAMES = {
 
 @pytest.mark.slow  # three parts' training runs at reduced budgets (about two minutes)
 def test_bench_plants_prints_every_figure_and_meets_the_targets(tmp_path):
-    out = subprocess.run(
-        [sys.executable, str(ROOT / "bench" / "plants.py"), "--smoke"],
-        cwd=tmp_path, capture_output=True, text=True, timeout=900, check=True,
-    ).stdout  # fmt: skip
-    lines = [line for line in out.splitlines() if line.strip()]
-    assert all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
-    f = {name: float(value) for name, value in (line.split(": ") for line in lines)}
+    figures = bench_figures("plants.py", "--smoke", cwd=tmp_path, timeout=900)
+    f = {name: float(value) for name, value in figures.items()}
     assert NAMES <= set(f), NAMES - set(f)
     assert f["pendulum_user_lines"] < 40
     assert f["pendulum_rms_learned"] <= 1.5 * f["pendulum_rms_ideal"]

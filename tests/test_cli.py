@@ -3,13 +3,13 @@
 import contextlib
 import io
 import json
-import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from script_helpers import env_with_module
 
 from fbl_drake.cli import main
 from fbl_drake.experiments.config import load_config
@@ -412,10 +412,9 @@ def test_arm_effects_are_configurable_from_the_command_line(tmp_path):
 
 def test_the_ray_backend_without_ray_exits_2_with_a_one_line_error(tmp_path):
     # A real process whose `import ray` fails, as where the ray extra is not installed.
-    fake = tmp_path / "no_ray"
-    fake.mkdir()
-    (fake / "ray.py").write_text("raise ImportError(\"No module named 'ray'\")\n")
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(fake), *sys.path])}
+    env = env_with_module(
+        tmp_path / "no_ray", "ray", "raise ImportError(\"No module named 'ray'\")\n"
+    )
     output = tmp_path / "run"
     result = subprocess.run(
         [sys.executable, "-m", "fbl_drake", "train", "double-pendulum", "--backend", "ray",

@@ -2,11 +2,11 @@
 or file error is one line ``error: ...`` and exit code 2 (``--debug``: its traceback);
 any other error keeps its traceback and asks to be reported as a bug."""
 
-import os
 import subprocess
 import sys
 
 import pytest
+from script_helpers import env_with_module
 
 from fbl_drake.checks import ConfigError
 from fbl_drake.cli import BUG_HINT
@@ -94,10 +94,9 @@ def test_a_file_error_is_one_line(tmp_path):
 def test_an_error_that_is_not_the_user_s_keeps_its_traceback_and_asks_for_a_report(tmp_path):
     # A real process whose Ray is broken (its import raises ValueError): not a setting of
     # the user's, so not "error: ..." and exit 2.
-    fake = tmp_path / "broken_ray"
-    fake.mkdir()
-    (fake / "ray.py").write_text('raise ValueError("a broken installation of ray")\n')
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(fake), *sys.path])}
+    env = env_with_module(
+        tmp_path / "broken_ray", "ray", 'raise ValueError("a broken installation of ray")\n'
+    )
     result = fbl_drake(
         "train", "double-pendulum", "--backend", "ray", "--output", tmp_path / "run",
         "--no-progress", "--no-render", env=env,

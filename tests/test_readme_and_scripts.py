@@ -2,24 +2,16 @@
 
 import json
 import re
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from script_helpers import bench_figures, printed_figures, run_script
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 #: The usage guide the README links: the command line, the systems and the tools.
 USAGE = (ROOT / "docs" / "usage.md").read_text(encoding="utf-8")
-
-
-def _run(args, cwd, timeout=600):
-    result = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout)
-    assert result.returncode == 0, (
-        f"{args} failed:\n{result.stdout[-2000:]}\n{result.stderr[-4000:]}"
-    )
-    return result.stdout
 
 
 def _run_example(text: str, naming: str, tmp_path) -> str:
@@ -30,7 +22,7 @@ def _run_example(text: str, naming: str, tmp_path) -> str:
     assert example is not None, f"no Python example naming {naming!r}"
     script = tmp_path / "example.py"
     script.write_text(example, encoding="utf-8")
-    return _run([sys.executable, str(script)], cwd=tmp_path)
+    return run_script([sys.executable, str(script)], cwd=tmp_path)
 
 
 def test_readme_python_example_runs(tmp_path):
@@ -54,7 +46,7 @@ def test_readme_names_the_two_commands_and_ci_runs_the_test_command():
 
 def test_shell_scripts_parse():
     for script in (ROOT / "scripts" / "setup.sh", ROOT / ".ci" / "run"):
-        _run(["bash", "-n", str(script)], cwd=ROOT)
+        run_script(["bash", "-n", str(script)], cwd=ROOT)
 
 
 #: Each bench script's smoke run costs a fresh interpreter, the problem's build and its
@@ -63,67 +55,56 @@ def test_shell_scripts_parse():
 SLOW = pytest.mark.slow
 
 
+#: Figures each bench script's smoke run prints (among others).
+BENCH_FIGURES = {
+    "double_pendulum.py": {
+        "reinforce_wall_s",
+        "reinforce_normalised_loss",
+        "least_squares_normalised_loss",
+        "least_squares_transitions",
+        "tracking_rms_ideal",
+        "tracking_rms_nominal",
+        "tracking_rms_reinforce",
+        "tracking_rms_least_squares",
+    },
+    "rbf_width.py": set(),
+    "scale.py": {
+        "dp_reinforce_serial_epoch_s",
+        "dp_reinforce_process_2_transitions_per_s",
+        "dp_reinforce_projected_epoch_s_128",
+        "speedup_process_2",
+        "speedup_ray_2",
+    },
+    "stand_in.py": set(),
+    "robot.py": {
+        "latency_p99_ms",
+        "missed_commands",
+        "refused_messages",
+        "tracking_l2_robot",
+        "tracking_l2_nominal",
+        "sim_tracking_l2_learned",
+        "robot_over_sim",
+    },
+    "task_space_variants.py": {
+        "kp10_3x5000_learned_rms",
+        "kp40_3x5000_nominal_rms",
+        "kp10_2x3000_learned_lost_s",
+        "hold_none_kp40_w2_excursion",
+    },
+}
+
+
 @SLOW
-@pytest.mark.parametrize(
-    "script",
-    [
-        "double_pendulum.py",
-        "rbf_width.py",
-        "scale.py",
-        "stand_in.py",
-        "robot.py",
-        "task_space_variants.py",
-    ],
-)
+@pytest.mark.parametrize("script", list(BENCH_FIGURES))
 def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
-    args = [sys.executable, str(ROOT / "bench" / script), "--smoke"]
+    args = ["--smoke"]
     if script == "robot.py":  # its run folders, not the checkout's bench_output/
         args += ["--output", str(tmp_path / "out")]
-    out = _run(args, cwd=tmp_path)
-    lines = [line for line in out.splitlines() if line.strip()]
-    assert lines and all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
-    if script == "double_pendulum.py":
-        names = {line.split(":")[0] for line in lines}
-        assert {
-            "reinforce_wall_s",
-            "reinforce_normalised_loss",
-            "least_squares_normalised_loss",
-            "least_squares_transitions",
-            "tracking_rms_ideal",
-            "tracking_rms_nominal",
-            "tracking_rms_reinforce",
-            "tracking_rms_least_squares",
-        } <= names
-    if script == "robot.py":
-        names = {line.split(":")[0] for line in lines}
-        assert {
-            "latency_p99_ms",
-            "missed_commands",
-            "refused_messages",
-            "tracking_l2_robot",
-            "tracking_l2_nominal",
-            "sim_tracking_l2_learned",
-            "robot_over_sim",
-        } <= names
+    figures = bench_figures(script, *args, cwd=tmp_path)
+    assert BENCH_FIGURES[script] <= set(figures), BENCH_FIGURES[script] - set(figures)
     if script == "task_space_variants.py":
-        figures = dict(line.split(": ", 1) for line in lines)
         for run in ("metric_euclidean_0.1ms", "posture_none_1ms", "hold_posture_kp10"):
             assert float(figures[f"{run}_rms"]) > 0, run
-        assert {
-            "kp10_3x5000_learned_rms",
-            "kp40_3x5000_nominal_rms",
-            "kp10_2x3000_learned_lost_s",
-            "hold_none_kp40_w2_excursion",
-        } <= set(figures)
-    if script == "scale.py":
-        names = {line.split(":")[0] for line in lines}
-        assert {
-            "dp_reinforce_serial_epoch_s",
-            "dp_reinforce_process_2_transitions_per_s",
-            "dp_reinforce_projected_epoch_s_128",
-            "speedup_process_2",
-            "speedup_ray_2",
-        } <= names
 
 
 @SLOW  # SB3 and the project trained side by side (the Gym adapter: tests/test_gym_env.py)
@@ -131,7 +112,7 @@ def test_bench_scripts_run_in_smoke_mode(script, tmp_path):
 def test_sb3_comparison_runs_in_smoke_mode(system, inputs, tmp_path):
     pytest.importorskip("stable_baselines3", reason="the gym extra is not installed")
     script = str(ROOT / "bench" / "sb3_comparison.py")
-    out = _run([sys.executable, script, "--quick", "--system", system], cwd=tmp_path)
+    out = run_script([sys.executable, script, "--quick", "--system", system], cwd=tmp_path)
     figures = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
     for name in (
         "own_transitions_per_s",
@@ -159,7 +140,7 @@ def test_sb3_comparison_on_two_cores_keeps_the_projects_numbers(tmp_path):
     script = str(ROOT / "bench" / "sb3_comparison.py")
     runs = {}
     for workers in ("1", "2"):
-        out = _run([sys.executable, script, "--quick", "--workers", workers], cwd=tmp_path)
+        out = run_script([sys.executable, script, "--quick", "--workers", workers], cwd=tmp_path)
         runs[workers] = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
     assert runs["2"]["compare_workers"] == "2" and runs["1"]["compare_workers"] == "1"
     assert runs["2"]["own_normalised_loss"] == runs["1"]["own_normalised_loss"]
@@ -170,7 +151,7 @@ def test_sb3_comparison_on_two_cores_keeps_the_projects_numbers(tmp_path):
 @pytest.mark.slow
 def test_readme_main_job_runs_as_written(tmp_path):
     """The README's main job with its default settings (about a minute)."""
-    out = _run(
+    out = run_script(
         [sys.executable, "-m", "fbl_drake", "train", "double-pendulum", "--no-progress"],
         cwd=tmp_path,
         timeout=1800,
@@ -182,11 +163,8 @@ def test_readme_main_job_runs_as_written(tmp_path):
 @SLOW  # two learners, two references x five controllers, a second process
 def test_quadrotor_bench_runs_in_quick_mode(tmp_path):
     script = ROOT / "bench" / "quadrotor.py"
-    args = [sys.executable, str(script), "--quick", "--scales", "0.6", "--output", "figs"]
-    out = _run(args, cwd=tmp_path)
-    lines = [line for line in out.splitlines() if line.strip()]
-    assert all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
-    names = {line.split(":")[0] for line in lines}
+    args = ["--quick", "--scales", "0.6", "--output", "figs"]
+    names = set(bench_figures("quadrotor.py", *args, cwd=tmp_path))
     expected = {"linearization_us_per_step"} | {
         f"scale_0.6.{name}"
         for name in ("ppo_wall_s", "ppo_normalised_loss", "ls_normalised_loss", "ls_transitions")
@@ -200,7 +178,9 @@ def test_quadrotor_bench_runs_in_quick_mode(tmp_path):
     # The saved curve draws Fig. 3b again, alone or beside other runs' curves.
     curve = json.loads((tmp_path / "figs" / "curve_scale_0.6.json").read_text())
     assert curve["epochs"] == [0, 1, 2] and len(curve["losses"]) == 3
-    _run([sys.executable, str(script), "--curves", "figs", "--output", "merged"], cwd=tmp_path)
+    run_script(
+        [sys.executable, str(script), "--curves", "figs", "--output", "merged"], cwd=tmp_path
+    )
     assert (tmp_path / "merged" / "fig3b_learning_curves.png").read_bytes().startswith(b"\x89PNG")
 
 
@@ -243,10 +223,7 @@ def test_quadrotor_bench_runs_in_quick_mode(tmp_path):
 )
 def test_analysis_scripts_run_in_quick_mode(command, names, tmp_path):
     args = [str(ROOT / c) if c.endswith(".py") else c for c in command]
-    out = _run([sys.executable, *args, "--quick"], cwd=tmp_path)
-    lines = [line for line in out.splitlines() if line.strip()]
-    assert lines and all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
-    assert names <= {line.split(":")[0] for line in lines}
+    assert names <= set(printed_figures([*args, "--quick"], cwd=tmp_path))
 
 
 @SLOW  # a bench script's run on the arm
@@ -254,7 +231,9 @@ def test_basis_study_fits_by_least_squares_whatever_the_systems_learner(tmp_path
     # The arm's default learner is PPO (100 epochs of 1,250 rollouts); the study's rows are
     # least squares': QUICK's one round of 60 one-step rollouts.
     script = str(ROOT / "bench" / "basis_study.py")
-    out = _run([sys.executable, script, "--quick", "--system", "arm", "--only", "poly1"], tmp_path)
+    out = run_script(
+        [sys.executable, script, "--quick", "--system", "arm", "--only", "poly1"], tmp_path
+    )
     figures = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
     assert figures["poly1_least_squares_transitions"] == "60", out
     assert figures["default_basis"] == "poly1", out
@@ -270,11 +249,7 @@ def test_usage_analysis_example_runs(tmp_path):
 
 @SLOW  # PPO and least squares on the arm, tracking, figures
 def test_arm_bench_runs_in_quick_mode(tmp_path):
-    args = [sys.executable, str(ROOT / "bench" / "arm.py"), "--quick", "--output", "figs"]
-    out = _run(args, cwd=tmp_path)
-    lines = [line for line in out.splitlines() if line.strip()]
-    assert all(re.fullmatch(r"[a-z0-9_.]+: \S+", line) for line in lines), out
-    figures = dict(line.split(": ", 1) for line in lines)
+    figures = bench_figures("arm.py", "--quick", "--output", "figs", cwd=tmp_path)
     expected = {
         "wall_s", "transitions_per_s", "normalised_loss", "gap_closed", "tracking_l2_ideal",
         "tracking_l2_nominal", "tracking_l2_learned", "ls_normalised_loss", "tracking_l2_ls",
@@ -290,7 +265,7 @@ def test_arm_bench_runs_in_quick_mode(tmp_path):
 def test_the_robot_boundary_bench_runs_in_smoke_mode(tmp_path):
     """``bench/robot.py --boundary --smoke``: 300 malformed statuses against a real learner
     and stand-in, the filter's cost, the real-time phase."""
-    out = _run([sys.executable, str(ROOT / "bench" / "robot.py"), "--boundary", "--smoke",
+    out = run_script([sys.executable, str(ROOT / "bench" / "robot.py"), "--boundary", "--smoke",
                 "--output", str(tmp_path)], cwd=tmp_path)  # fmt: skip
     figures = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
     assert figures["fuzz_messages"] == "300" and figures["fuzz_crashes"] == "0"
