@@ -16,11 +16,6 @@ from fbl_drake.systems.multibody_linearizing_controller import MultibodyLineariz
 
 
 @pytest.fixture(scope="module")
-def factory():
-    return DoublePendulumFactory()
-
-
-@pytest.fixture(scope="module")
 def samples(factory):
     return factory.default_state_box().sample(np.random.default_rng(5), 64)
 

@@ -161,6 +161,20 @@ def test_near_rank_loss_the_singular_values_are_floored(rank_losing_plant):
 # Corrections -----------------------------------------------------------------------------
 
 
+def _batched_correction(correction, theta, x, v, torch_atol: float) -> np.ndarray:
+    """Delta u (N, m) of the states x and virtual inputs v (N, q), checked to equal the
+    correction state by state and its torch form."""
+    batched = correction.correction(theta, x, v)
+    assert batched.shape == (len(x), M)
+    one = np.array([correction.correction(theta, xi, vi) for xi, vi in zip(x, v, strict=True)])
+    np.testing.assert_allclose(one, batched, rtol=1e-12, atol=1e-14)
+    torch_form = correction.correction_torch(
+        torch.from_numpy(theta), torch.from_numpy(x), torch.from_numpy(v)
+    )
+    np.testing.assert_allclose(torch_form.detach().numpy(), batched, rtol=1e-12, atol=torch_atol)
+    return batched
+
+
 def test_linear_correction_maps_v_of_q_to_delta_u_of_m():
     features = AngleFeatures(NX, (0, 1))
     basis = PolynomialBasis(features.num_features, 1)
@@ -171,14 +185,7 @@ def test_linear_correction_maps_v_of_q_to_delta_u_of_m():
     rng = np.random.default_rng(2)
     theta = rng.standard_normal(correction.num_parameters)
     x, v = rng.uniform(-1, 1, (6, NX)), rng.uniform(-1, 1, (6, Q))
-    batched = correction.correction(theta, x, v)
-    assert batched.shape == (6, M)
-    one = np.array([correction.correction(theta, xi, vi) for xi, vi in zip(x, v, strict=True)])
-    np.testing.assert_allclose(one, batched, rtol=1e-12, atol=1e-14)
-    torch_form = correction.correction_torch(
-        torch.from_numpy(theta), torch.from_numpy(x), torch.from_numpy(v)
-    )
-    np.testing.assert_allclose(torch_form.detach().numpy(), batched, rtol=1e-12)
+    batched = _batched_correction(correction, theta, x, v, torch_atol=0.0)
     # Row i of Delta u is psi . theta_i: theta stored input by input.
     np.testing.assert_allclose(batched, correction.design(x, v) @ theta.reshape(M, -1).T)
     with pytest.raises(ValueError, match=r"v must have 1 entries \(q"):
@@ -206,15 +213,7 @@ def test_mlp_correction_maps_v_of_q_to_delta_u_of_m(factory, structure):
     assert mlp.network.layer_sizes[-1] == outputs
     rng = np.random.default_rng(4)
     theta = rng.standard_normal(mlp.num_parameters) * 0.3
-    x, v = samples[:5], rng.uniform(-1, 1, (5, Q))
-    batched = mlp.correction(theta, x, v)
-    assert batched.shape == (5, M)
-    one = np.array([mlp.correction(theta, xi, vi) for xi, vi in zip(x, v, strict=True)])
-    np.testing.assert_allclose(one, batched, rtol=1e-12, atol=1e-14)
-    torch_form = mlp.correction_torch(
-        torch.from_numpy(theta), torch.from_numpy(x), torch.from_numpy(v)
-    )
-    np.testing.assert_allclose(torch_form.detach().numpy(), batched, rtol=1e-12, atol=1e-14)
+    _batched_correction(mlp, theta, samples[:5], rng.uniform(-1, 1, (5, Q)), torch_atol=1e-14)
     with pytest.raises(ValueError, match=r"input_scale must be 2 finite values"):
         make_parameterization(
             "mlp", samples, (0, 1), M, np.random.default_rng(1), input_scale=(1.0,), num_outputs=Q

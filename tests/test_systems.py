@@ -12,7 +12,6 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.controllers import InverseDynamics
 
 from fbl_drake.bases import AngleFeatures, LinearCorrection, PolynomialBasis
-from fbl_drake.linearization import ReferenceModel
 from fbl_drake.plants import DoublePendulumFactory, DoublePendulumParams, MakeDoublePendulumPlant
 from fbl_drake.systems.derived_linearizing_controller import DerivedLinearizingController
 from fbl_drake.systems.learned_correction import LearnedCorrection
@@ -77,11 +76,6 @@ def port_layout(system) -> tuple[dict[str, int], dict[str, int]]:
 @pytest.fixture(scope="module")
 def controller() -> MultibodyLinearizingController:
     return MultibodyLinearizingController(MakeDoublePendulumPlant(PARAMS))
-
-
-@pytest.fixture(scope="module")
-def reference() -> ReferenceModel:
-    return ReferenceModel((2, 2), DT)
 
 
 @pytest.fixture(scope="module")

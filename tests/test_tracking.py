@@ -15,7 +15,6 @@ from fbl_drake.diagrams.tracking_diagram import (
     TrackingDiagram,
 )
 from fbl_drake.linearization import ReferenceModel
-from fbl_drake.plants import DoublePendulumFactory
 from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
 from fbl_drake.systems.sinusoid_reference import SinusoidReference
 from fbl_drake.systems.square_wave_reference import SquareWaveReference
@@ -244,16 +243,6 @@ def test_square_wave_rejects_bad_arguments(kwargs, name):
 
 
 # ------------------------------------------------------------------------ tracking diagram
-
-
-@pytest.fixture(scope="module")
-def factory() -> DoublePendulumFactory:
-    return DoublePendulumFactory()
-
-
-@pytest.fixture(scope="module")
-def reference() -> ReferenceModel:
-    return ReferenceModel((2, 2), DT)
 
 
 def _tracking(factory, reference, scale: float = 1.0, source=None, **kwargs) -> TrackingDiagram:

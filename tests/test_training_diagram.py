@@ -11,7 +11,6 @@ from pydrake.systems.analysis import Simulator
 from fbl_drake.bases import AngleFeatures, LinearCorrection, PolynomialBasis
 from fbl_drake.diagrams.training_diagram import BuildTrainingDiagram, TrainingDiagram
 from fbl_drake.linearization import ReferenceModel
-from fbl_drake.plants import DoublePendulumFactory
 
 DT = 0.05
 NUM_STEPS = 5
@@ -62,16 +61,6 @@ def unit_disc(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
     radius = np.sqrt(rng.uniform(size=shape))
     angle = rng.uniform(0.0, 2 * np.pi, size=shape)
     return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
-
-
-@pytest.fixture(scope="module")
-def factory() -> DoublePendulumFactory:
-    return DoublePendulumFactory()
-
-
-@pytest.fixture(scope="module")
-def reference() -> ReferenceModel:
-    return ReferenceModel((2, 2), DT)
 
 
 @pytest.fixture(scope="module")
