@@ -37,12 +37,7 @@ class LinearCorrection(Parameterization):
             raise ValueError(
                 f"basis takes {basis.num_features} features but the feature map gives {features.num_features}"
             )
-        num_outputs = num_inputs if num_outputs is None else num_outputs
-        if not 1 <= num_outputs <= num_inputs:
-            raise ValueError(
-                f"a correction needs 1 <= num_outputs (q, virtual inputs) <= num_inputs "
-                f"(m, plant inputs), got q = {num_outputs}, m = {num_inputs}"
-            )
+        num_outputs = self.checked_num_outputs(num_inputs, num_outputs)
         self.features = features
         self.basis = basis
         self.num_states = features.num_states

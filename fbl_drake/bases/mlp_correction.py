@@ -161,12 +161,7 @@ class MlpCorrection(Parameterization):
             raise ValueError(
                 f"MLP structure {structure!r} unknown; expected one of {MLP_STRUCTURES}"
             )
-        num_outputs = num_inputs if num_outputs is None else num_outputs
-        if not 1 <= num_outputs <= num_inputs:
-            raise ValueError(
-                f"a correction needs 1 <= num_outputs (q, virtual inputs) <= num_inputs "
-                f"(m, plant inputs), got q = {num_outputs}, m = {num_inputs}"
-            )
+        num_outputs = self.checked_num_outputs(num_inputs, num_outputs)
         hidden = tuple(int(h) for h in hidden_sizes)
         if not hidden or any(h < 1 for h in hidden):
             raise ValueError(

@@ -31,6 +31,17 @@ class Parameterization(abc.ABC):
     def num_outputs(self, value: int) -> None:
         self.__dict__["_num_outputs"] = int(value)
 
+    @staticmethod
+    def checked_num_outputs(num_inputs: int, num_outputs: int | None) -> int:
+        """q, ``num_outputs`` (None: m = ``num_inputs``), checked to be in 1..m."""
+        num_outputs = num_inputs if num_outputs is None else num_outputs
+        if not 1 <= num_outputs <= num_inputs:
+            raise ValueError(
+                f"a correction needs 1 <= num_outputs (q, virtual inputs) <= num_inputs "
+                f"(m, plant inputs), got q = {num_outputs}, m = {num_inputs}"
+            )
+        return num_outputs
+
     @abc.abstractmethod
     def initial_parameters(self) -> np.ndarray:
         """The starting theta (zero correction for linear bases)."""
