@@ -14,6 +14,22 @@ from fbl_drake.systems.linearizing_controller import LinearizingController
 MAX_CONDITION = 1e6
 
 
+def _proven_inverse(M: np.ndarray, max_condition: float) -> np.ndarray | None:
+    """M^-1 where the Frobenius product proves M no worse conditioned than
+    ``max_condition``, else None.
+
+    cond_2(M) <= ||M||_F ||M^-1||_F, so a product below ``max_condition`` proves M would
+    not be regularised, the same decision as its SVD's. None when the product is not below
+    it, or M is singular or non-finite (inv raises or the product is NaN): the SVD decides.
+    """
+    try:
+        M_inv = np.linalg.inv(M)
+    except np.linalg.LinAlgError:
+        return None
+    product = math.sqrt(float(np.vdot(M, M)) * float(np.vdot(M_inv, M_inv)))
+    return M_inv if product < max_condition else None
+
+
 class DerivedLinearizingController(LinearizingController):
     """Feedback linearization of any control-affine model: u = A(x)^-1 (v - b(x)).
 
@@ -85,33 +101,20 @@ class DerivedLinearizingController(LinearizingController):
         b, A = self._linearization.drift_and_decoupling(x)
         if A.shape[0] != A.shape[1]:
             return self._wide_control(x, v, b, A)
-        # The common case, once per control step, without an SVD (a third of the cost):
-        # cond_2(A) <= ||A||_F ||A^-1||_F, so a Frobenius product below max_condition
-        # proves A is not regularised, the same decision as the SVD's. Otherwise (or A
-        # singular or non-finite: the product is NaN or inv raises) the SVD decides.
-        try:
-            A_inv = np.linalg.inv(A)
-        except np.linalg.LinAlgError:
-            A_inv = None
+        # The common case, once per control step, without an SVD (a third of the cost);
+        # otherwise the SVD decides.
+        A_inv = _proven_inverse(A, self._max_condition)
         if A_inv is not None:
-            product = math.sqrt(float(np.vdot(A, A)) * float(np.vdot(A_inv, A_inv)))
-            if product < self._max_condition:
-                return A_inv @ (v - b)
+            return A_inv @ (v - b)
         b, A_inv, _ = self._inverse(x)
         return A_inv @ (v - b)
 
     def _wide_control(self, x: np.ndarray, v: np.ndarray, b: np.ndarray, A: np.ndarray):
         """A^+ (v - b) for a wide A (q < m): A^T (A A^T)^-1 (v - b) where the Frobenius
         bound proves cond(A A^T) = cond(A)^2 below max_condition^2, else by the SVD."""
-        G = A @ A.T
-        try:
-            G_inv = np.linalg.inv(G)
-        except np.linalg.LinAlgError:
-            G_inv = None
+        G_inv = _proven_inverse(A @ A.T, self._max_condition**2)
         if G_inv is not None:
-            product = math.sqrt(float(np.vdot(G, G)) * float(np.vdot(G_inv, G_inv)))
-            if product < self._max_condition**2:
-                return A.T @ (G_inv @ (v - b))
+            return A.T @ (G_inv @ (v - b))
         b, A_inv, _ = self._inverse(x)
         return A_inv @ (v - b)
 
