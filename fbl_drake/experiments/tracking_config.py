@@ -85,35 +85,37 @@ class SquareWaveConfig:
 
 
 @dataclass
-class FigureEightConfig:
+class _FixedPathConfig:
+    """A reference whose path is fixed: it has no settings."""
+
+    #: The reference system, made from the relative degree alone.
+    source: ClassVar[type[LeafSystem]]
+
+    def validate(self, prefix: str = "tracking.reference") -> Self:
+        """Nothing to check."""
+        return self
+
+    def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
+        """The reference system (its path is absolute: ``centre`` is not used)."""
+        return self.source(relative_degree)
+
+
+@dataclass
+class FigureEightConfig(_FixedPathConfig):
     """The quadrotor's figure-eight (the paper's Fig. 3a; :class:`FigureEightReference`):
     its path is fixed, it has no settings."""
 
     name: ClassVar[str] = "figure-eight"
-
-    def validate(self, prefix: str = "tracking.reference") -> Self:
-        """Nothing to check."""
-        return self
-
-    def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
-        """The reference system (its path is absolute: ``centre`` is not used)."""
-        return FigureEightReference(relative_degree)
+    source: ClassVar[type[LeafSystem]] = FigureEightReference
 
 
 @dataclass
-class CorkscrewConfig:
+class CorkscrewConfig(_FixedPathConfig):
     """The quadrotor's climbing helix (:class:`CorkscrewReference`): its path is fixed, it
     has no settings."""
 
     name: ClassVar[str] = "corkscrew"
-
-    def validate(self, prefix: str = "tracking.reference") -> Self:
-        """Nothing to check."""
-        return self
-
-    def make_source(self, relative_degree: Sequence[int], centre: np.ndarray) -> LeafSystem:
-        """The reference system (its path is absolute: ``centre`` is not used)."""
-        return CorkscrewReference(relative_degree)
+    source: ClassVar[type[LeafSystem]] = CorkscrewReference
 
 
 @dataclass
