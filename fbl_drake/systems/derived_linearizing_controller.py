@@ -5,10 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context
 
 from fbl_drake.linearization.derived_linearization import DerivedLinearization
-from fbl_drake.systems.linearizing_controller import LinearizingController
+from fbl_drake.systems.regularizing_controller import RegularizingController
 
 #: Default bound on the decoupling matrix's condition number before it is regularised.
 MAX_CONDITION = 1e6
@@ -30,7 +29,7 @@ def _proven_inverse(M: np.ndarray, max_condition: float) -> np.ndarray | None:
     return M_inv if product < max_condition else None
 
 
-class DerivedLinearizingController(LinearizingController):
+class DerivedLinearizingController(RegularizingController):
     """Feedback linearization of any control-affine model: u = A(x)^-1 (v - b(x)).
 
     b and A come from :func:`~fbl_drake.linearization.derived_linearization.derive_linearization`
@@ -62,24 +61,7 @@ class DerivedLinearizingController(LinearizingController):
     """
 
     def __init__(self, linearization: DerivedLinearization, max_condition: float = MAX_CONDITION):
-        if not (math.isfinite(max_condition) and max_condition > 1):
-            raise ValueError(f"max_condition must be a finite number > 1, got {max_condition!r}")
-        super().__init__(
-            linearization.num_states,
-            linearization.num_inputs,
-            num_outputs=linearization.num_outputs,
-        )
-        self._linearization = linearization
-        self._max_condition = float(max_condition)
-        self.DeclareVectorOutputPort("regularized", 1, self._calc_regularized)
-
-    @property
-    def linearization(self) -> DerivedLinearization:
-        return self._linearization
-
-    @property
-    def max_condition(self) -> float:
-        return self._max_condition
+        super().__init__(linearization, max_condition)
 
     def _inverse(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         """(b(x), the (regularised) pseudo-inverse of A(x) (m, q), whether it was
@@ -156,6 +138,3 @@ class DerivedLinearizingController(LinearizingController):
             s = np.linalg.svd(A[finite], compute_uv=False)
             flags[finite] = s[:, -1] <= s[:, 0] / self._max_condition
         return flags
-
-    def _calc_regularized(self, context: Context, output: BasicVector) -> None:
-        output.SetAtIndex(0, float(self.IsRegularized(self._x_port.Eval(context))))

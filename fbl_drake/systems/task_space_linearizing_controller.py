@@ -6,14 +6,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context
 
 from fbl_drake import checks
 from fbl_drake.linearization.task_space_linearization import (
     TaskSpaceLinearization,
     TaskSpaceTerms,
 )
-from fbl_drake.systems.linearizing_controller import LinearizingController
+from fbl_drake.systems.regularizing_controller import RegularizingController
 
 #: Default bound on cond(A R) before its singular values are floored. Over the arm's X the
 #: hand's A R (the inertia metric) is conditioned 2.7-6.4; 1e-4 rad from a singular
@@ -60,7 +59,7 @@ class PostureTask:
 METRICS = ("inertia", "euclidean")
 
 
-class TaskSpaceLinearizingController(LinearizingController):
+class TaskSpaceLinearizingController(RegularizingController):
     """Feedback linearization of y = h(q), a point's position, with more inputs than
     outputs: u = A^+ (v - b) + (I - A^+ A) tau_0.
 
@@ -124,8 +123,7 @@ class TaskSpaceLinearizingController(LinearizingController):
         metric: str = "inertia",
         hold_inertia: tuple[float, ...] | None = None,
     ):
-        if not (math.isfinite(max_condition) and max_condition > 1):
-            raise ValueError(f"max_condition must be a finite number > 1, got {max_condition!r}")
+        super().__init__(linearization, max_condition)
         self._metric = checks.one_of("metric", metric, METRICS)
         m, nv = linearization.num_inputs, linearization.num_states // 2
         self._posture = None if posture is None else posture.validate(m)
@@ -133,24 +131,12 @@ class TaskSpaceLinearizingController(LinearizingController):
         if hold.shape != (nv,) or not np.all(np.isfinite(hold) & (hold >= 0)):
             raise ValueError(f"hold_inertia must be {nv} finite numbers >= 0, got {hold_inertia!r}")
         self._hold_inertia = np.diag(hold)
-        super().__init__(linearization.num_states, m, num_outputs=linearization.num_outputs)
-        self.DeclareVectorOutputPort("regularized", 1, self._calc_regularized)
-        self._linearization = linearization
-        self._max_condition = float(max_condition)
         self._actuation = linearization.actuation_matrix
         self._actuation_inv = np.linalg.pinv(self._actuation)
 
     @property
-    def linearization(self) -> TaskSpaceLinearization:
-        return self._linearization
-
-    @property
     def posture(self) -> PostureTask | None:
         return self._posture
-
-    @property
-    def max_condition(self) -> float:
-        return self._max_condition
 
     @property
     def metric(self) -> str:
@@ -204,11 +190,6 @@ class TaskSpaceLinearizingController(LinearizingController):
         beta, alpha = self.CalcDecoupling(x)
         return beta + alpha @ np.asarray(v, float)
 
-    def CalcDecouplings(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`CalcDecoupling` for states (N, n): beta (N, m), alpha (N, m, q)."""
-        pairs = [self.CalcDecoupling(state) for state in np.atleast_2d(np.asarray(x, float))]
-        return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
-
     def IsRegularized(self, x: np.ndarray) -> bool:
         """True when A(x) R is conditioned worse than ``max_condition`` (regularised)."""
         return self._decompose(np.asarray(x, float))[3]
@@ -216,11 +197,3 @@ class TaskSpaceLinearizingController(LinearizingController):
     def RegularizedStates(self, x: np.ndarray) -> np.ndarray:
         """:meth:`IsRegularized` for states (N, n)."""
         return np.array([self.IsRegularized(state) for state in np.atleast_2d(x)], bool)
-
-    def _calc_u(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(
-            self.CalcControl(self._x_port.Eval(context), self._v_port.Eval(context))
-        )
-
-    def _calc_regularized(self, context: Context, output: BasicVector) -> None:
-        output.SetAtIndex(0, float(self.IsRegularized(self._x_port.Eval(context))))
