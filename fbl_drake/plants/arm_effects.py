@@ -109,20 +109,13 @@ class ArmEffects:
                 f"{key('mass_error')} must be in [0, 1) (a relative error; 1 or more can make a "
                 f"mass non-positive), got {self.mass_error}"
             )
-        if not (math.isfinite(self.com_error) and self.com_error >= 0):
-            raise checks.ConfigError(
-                f"{key('com_error')} must be finite and >= 0 (m), got {self.com_error}"
-            )
+        checks.non_negative(key("com_error"), self.com_error, "m")
         if not self.joint_range > 0:  # also NaN
             raise checks.ConfigError(
                 f"{key('joint_range')} must be > 0 (rad; .inf for the whole joint range), got "
                 f"{self.joint_range}"
             )
-        if not (math.isfinite(self.time_step) and self.time_step >= 0):
-            raise checks.ConfigError(
-                f"{key('time_step')} must be finite and >= 0 (s; 0 for the continuous plant), got "
-                f"{self.time_step}"
-            )
+        checks.non_negative(key("time_step"), self.time_step, "s; 0 for the continuous plant")
         try:
             self.to_params()
         except ValueError as error:
