@@ -56,6 +56,13 @@ class TanhCorrection(Parameterization):
         return torch.tanh(torch.cat([x, v], dim=-1) @ w1.T + b1) @ w2.T
 
 
+def probe_from_start(parameterization, objective, samples, rng, **options):
+    """:func:`probe_convexity` through the parameterization's initial theta, over the
+    samples' (x, v)."""
+    theta = parameterization.initial_parameters()
+    return probe_convexity(parameterization, objective, theta, samples.x, samples.v, rng, **options)
+
+
 def test_continuous_loss_of_a_linear_basis_is_exactly_quadratic(pendulum):
     problem, samples = pendulum
     p = problem.parameterization
@@ -88,12 +95,10 @@ def test_discrete_loss_of_a_linear_basis_is_close_to_quadratic(pendulum):
     p = problem.parameterization
     rng = np.random.default_rng(1)
     requests = RolloutRequests.sample(rng, problem.state_box, 20, 1, problem.num_inputs)
-    probe = probe_convexity(
+    probe = probe_from_start(
         p,
         discrete_objective(problem, requests),
-        p.initial_parameters(),
-        samples.x,
-        samples.v,
+        samples,
         rng,
         num_lines=1,
         num_points=7,
@@ -110,12 +115,10 @@ def test_probe_works_for_a_nonlinear_parameterization_and_says_what_it_sees(pend
     problem, samples = pendulum
     net = TanhCorrection(problem.factory.num_states, problem.num_inputs)
     rng = np.random.default_rng(3)
-    probe = probe_convexity(
+    probe = probe_from_start(
         net,
         continuous_objective(net, samples),
-        net.initial_parameters(),
-        samples.x,
-        samples.v,
+        samples,
         rng,
         num_lines=2,
         num_points=9,
@@ -139,10 +142,9 @@ def test_a_concave_objective_is_reported_not_convex(pendulum):
     def concave(theta):
         return -continuous_loss(p, theta, samples)
 
-    probe = probe_convexity(
-        p, concave, p.initial_parameters(), samples.x, samples.v, np.random.default_rng(0),
-        num_lines=1, num_points=5, slice_points=3,
-    )  # fmt: skip
+    probe = probe_from_start(
+        p, concave, samples, np.random.default_rng(0), num_lines=1, num_points=5, slice_points=3
+    )
     assert not probe.lines[0].convex and not probe.convex_on_probe
     assert probe.figures()["probe_continuous_convex"] == 0
 
@@ -153,9 +155,9 @@ def test_the_same_seed_gives_the_same_probe(pendulum):
     objective = continuous_objective(p, samples)
 
     def run():
-        return probe_convexity(
-            p, objective, p.initial_parameters(), samples.x, samples.v,
-            np.random.default_rng(9), num_lines=2, num_points=5, slice_points=0,
+        return probe_from_start(
+            p, objective, samples, np.random.default_rng(9), num_lines=2, num_points=5,
+            slice_points=0,
         )  # fmt: skip
 
     first, second = run(), run()
@@ -177,10 +179,9 @@ def test_bad_settings_get_a_clear_error(pendulum, options, message):
     problem, samples = pendulum
     p = problem.parameterization
     with pytest.raises(ValueError, match=message):
-        probe_convexity(
-            p, continuous_objective(p, samples), p.initial_parameters(), samples.x, samples.v,
-            np.random.default_rng(0), **options,
-        )  # fmt: skip
+        probe_from_start(
+            p, continuous_objective(p, samples), samples, np.random.default_rng(0), **options
+        )
     with pytest.raises(ValueError, match="theta"):
         probe_convexity(
             p, continuous_objective(p, samples), np.zeros(2), samples.x, samples.v,
