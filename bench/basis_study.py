@@ -40,43 +40,45 @@ from fbl_drake.experiments.train_job import (
 )
 from fbl_drake.experiments.worker_backends import build_worker
 
+
+def rbfs(widths: dict[int, tuple[float, ...]]) -> dict[str, list[str]]:
+    """RBF bases: for each number of functions, each width scale (``rbf150_w0.5``)."""
+    return {
+        f"rbf{n}_w{w:g}": ["basis=rbf", f"basis.num_functions={n}", f"basis.width_scale={w}"]
+        for n, scales in widths.items()
+        for w in scales
+    }
+
+
+def polynomials(degrees: tuple[int, ...], cos_capped: tuple[int, ...]) -> dict[str, list[str]]:
+    """Polynomial bases of each degree (``poly3``), then of each degree in ``cos_capped``
+    with each cos q's power capped at 1 (``poly3_c1``: the same span without the
+    monomials sin² + cos² = 1 makes dependent)."""
+    full = {f"poly{d}": (d, "null") for d in degrees}
+    capped = {f"poly{d}_c1": (d, 1) for d in cos_capped}
+    return {
+        label: ["basis=polynomial", f"basis.degree={d}", f"basis.cos_degree={cos}"]
+        for label, (d, cos) in {**full, **capped}.items()
+    }
+
+
 #: system -> label -> basis overrides.
 CANDIDATES = {
     "double-pendulum": {
-        "rbf50_w0.5": ["basis=rbf", "basis.num_functions=50", "basis.width_scale=0.5"],
-        "rbf50_w1": ["basis=rbf", "basis.num_functions=50", "basis.width_scale=1.0"],
-        "rbf150_w0.25": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=0.25"],
-        "rbf150_w0.5": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=0.5"],
-        "rbf150_w1": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
-        "rbf150_w2": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=2.0"],
-        "rbf300_w0.5": ["basis=rbf", "basis.num_functions=300", "basis.width_scale=0.5"],
-        "rbf300_w1": ["basis=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
-        "poly2": ["basis=polynomial", "basis.degree=2", "basis.cos_degree=null"],
-        "poly3": ["basis=polynomial", "basis.degree=3", "basis.cos_degree=null"],
-        "poly4": ["basis=polynomial", "basis.degree=4", "basis.cos_degree=null"],
-        # The same spans without the monomials sin² + cos² = 1 makes dependent.
-        "poly3_c1": ["basis=polynomial", "basis.degree=3", "basis.cos_degree=1"],
-        "poly4_c1": ["basis=polynomial", "basis.degree=4", "basis.cos_degree=1"],
+        **rbfs({50: (0.5, 1.0), 150: (0.25, 0.5, 1.0, 2.0), 300: (0.5, 1.0)}),
+        **polynomials((2, 3, 4), cos_capped=(3, 4)),
     },
     # Polynomials in (sin/cos of the angles, rates, thrust, thrust rate): degree 3 (the
     # quadrotor's default) against lower degrees, and RBFs over the same 13 features.
     "quadrotor": {
-        "poly1": ["basis=polynomial", "basis.degree=1", "basis.cos_degree=null"],
-        "poly2": ["basis=polynomial", "basis.degree=2", "basis.cos_degree=null"],
-        "poly3": ["basis=polynomial", "basis.degree=3", "basis.cos_degree=null"],
-        "poly3_c1": ["basis=polynomial", "basis.degree=3", "basis.cos_degree=1"],
-        "rbf150_w1": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
-        "rbf300_w1": ["basis=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
+        **polynomials((1, 2, 3), cos_capped=(3,)),
+        **rbfs({150: (1.0,), 300: (1.0,)}),
     },
     # 21 features (sin/cos of 7 angles, 7 rates): RBFs of several sizes and widths against
     # polynomials of degree 1 and 2.
     "arm": {
-        "rbf150_w0.5": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=0.5"],
-        "rbf150_w1": ["basis=rbf", "basis.num_functions=150", "basis.width_scale=1.0"],
-        "rbf300_w1": ["basis=rbf", "basis.num_functions=300", "basis.width_scale=1.0"],
-        "poly1": ["basis=polynomial", "basis.degree=1", "basis.cos_degree=null"],
-        "poly2": ["basis=polynomial", "basis.degree=2", "basis.cos_degree=null"],
-        "poly2_c1": ["basis=polynomial", "basis.degree=2", "basis.cos_degree=1"],
+        **rbfs({150: (0.5, 1.0), 300: (1.0,)}),
+        **polynomials((1, 2), cos_capped=(2,)),
     },
 }
 QUICK_CANDIDATES = {
