@@ -19,7 +19,7 @@ import torch
 
 from fbl_drake import checks
 from fbl_drake.learning.learner import Learner
-from fbl_drake.learning.reinforce import ReinforceConfig, sigma_at
+from fbl_drake.learning.reinforce import ReinforceConfig, ScheduledExploration
 from fbl_drake.learning.rollout_batch import RolloutBatch
 
 
@@ -107,8 +107,8 @@ def natural_gradient_step(
     return step, {"grad_norm": float(np.linalg.norm(g)), "eta": eta, "kl": 0.5 * eta**2 * curvature}
 
 
-class NaturalGradient(Learner):
-    """REINFORCE's policy, rollouts and per-step credit (:func:`sigma_at`,
+class NaturalGradient(ScheduledExploration, Learner):
+    """REINFORCE's policy, rollouts and per-step credit (:class:`ScheduledExploration`,
     :meth:`ScoredSteps.advantages`), with the natural-gradient step instead of an
     optimiser's.
 
@@ -126,17 +126,6 @@ class NaturalGradient(Learner):
         # The step is F^-1 g scaled to the trust region: no torch optimiser (building one
         # would also import torch's compiler stack, seconds, for nothing).
         self._gram: np.ndarray | None = None  # the running average of G
-
-    def noise_std(self) -> np.ndarray:
-        """This epoch's policy sigma per input: REINFORCE's schedule (:func:`sigma_at`)
-        times the problem's ``input_scale``."""
-        return sigma_at(self.config, self.epoch, self.planned_epochs) * self.problem.input_scale
-
-    def num_rollouts(self) -> int:
-        return self.config.rollouts_per_epoch
-
-    def antithetic_exploration(self) -> bool:
-        return self.config.antithetic
 
     def divergence_advice(self) -> str:
         c = self.config
@@ -158,7 +147,7 @@ class NaturalGradient(Learner):
             psi, steps.exploration, advantage, sigma, cfg.max_kl, cfg.damping, self._gram
         )
         self.theta = self.theta + step
-        return {"sigma": sigma_at(cfg, self.epoch, self.planned_epochs), **metrics}
+        return {"sigma": self.sigma(), **metrics}
 
     def _extra_state(self) -> dict:
         gram = None if self._gram is None else torch.from_numpy(self._gram.copy())

@@ -93,7 +93,30 @@ def sigma_at(config: SigmaSchedule, epoch: int, epochs: int) -> float:
     return scheduled(config.sigma_schedule, config.sigma, config.sigma_final, epoch, epochs)
 
 
-class Reinforce(Learner):
+class ScheduledExploration:
+    """The exploration REINFORCE and the natural gradient share, for a :class:`Learner`
+    whose config has their settings: ``rollouts_per_epoch`` rollouts an epoch, noise of
+    standard deviation sigma (on the config's sigma schedule over ``planned_epochs``)
+    times the problem's ``input_scale`` per input, mirrored pairs with ``antithetic``.
+
+    A mixin: listed before :class:`Learner` among a learner's bases.
+    """
+
+    def sigma(self) -> float:
+        """This epoch's sigma (:func:`sigma_at`)."""
+        return sigma_at(self.config, self.epoch, self.planned_epochs)
+
+    def num_rollouts(self) -> int:
+        return self.config.rollouts_per_epoch
+
+    def noise_std(self) -> np.ndarray:
+        return self.sigma() * self.problem.input_scale
+
+    def antithetic_exploration(self) -> bool:
+        return self.config.antithetic
+
+
+class Reinforce(ScheduledExploration, Learner):
     """Gaussian policy u ~ N(u_hat_theta(x, v), sigma² diag(s)²), s the problem's
     ``input_scale``; each action is credited with the
     loss of its own step (l_k depends only on x_k and u_k), minus the batch's average
@@ -117,18 +140,6 @@ class Reinforce(Learner):
         """A fresh optimiser of :meth:`update` on ``_theta_t``."""
         optimizer = torch.optim.Adam if self.config.optimizer == "adam" else torch.optim.SGD
         return optimizer([self._theta_t], lr=self.config.learning_rate)
-
-    def sigma(self) -> float:
-        return sigma_at(self.config, self.epoch, self.planned_epochs)
-
-    def num_rollouts(self) -> int:
-        return self.config.rollouts_per_epoch
-
-    def noise_std(self) -> np.ndarray:
-        return self.sigma() * self.problem.input_scale
-
-    def antithetic_exploration(self) -> bool:
-        return self.config.antithetic
 
     def divergence_advice(self) -> str:
         c = self.config
