@@ -13,6 +13,7 @@ bug of the library, and keeps its traceback.
 
 import math
 from collections.abc import Collection
+from dataclasses import fields
 from numbers import Integral, Real
 
 __all__ = [
@@ -26,6 +27,7 @@ __all__ = [
     "key",
     "non_negative",
     "one_of",
+    "parameter_fields",
     "positive",
 ]
 
@@ -117,3 +119,21 @@ def one_of(name: str, value: object, choices: Collection) -> object:
     if value not in choices:
         raise ConfigError(f"{name} {value!r} unknown; expected one of {tuple(choices)}")
     return value
+
+
+def parameter_fields(params: object, positive: Collection[str]) -> None:
+    """Check every field of the dataclass ``params`` (physical parameters): all finite,
+    then > 0 those named in ``positive`` (masses, lengths), then >= 0 the others
+    (friction, gravity); the messages name ``ClassName.field``."""
+    named = [
+        (f"{type(params).__name__}.{f.name}", getattr(params, f.name), f.name in positive)
+        for f in fields(params)
+    ]
+    for name, value, _ in named:
+        finite(name, value)
+    for name, value, must_be_positive in named:
+        if must_be_positive:
+            greater_than(name, value, 0)
+    for name, value, must_be_positive in named:
+        if not must_be_positive:
+            at_least(name, value, 0)

@@ -10,16 +10,14 @@ reference keeps the pole's swing small.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
-from string import Template
+from dataclasses import dataclass
 
 import numpy as np
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
 from fbl_drake import checks
-from fbl_drake.models import model_text
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox
+from fbl_drake.plants.template_plant import MakeTemplatePlant
 
 
 @dataclass(frozen=True)
@@ -43,12 +41,7 @@ class CartPoleParams:
     gravity: float = 9.81
 
     def __post_init__(self) -> None:
-        for name, value in asdict(self).items():
-            checks.finite(f"CartPoleParams.{name}", value)
-        for name in ("cart_mass", "pole_mass", "pole_length"):
-            checks.greater_than(f"CartPoleParams.{name}", getattr(self, name), 0)
-        for name in ("cart_damping", "pole_damping", "gravity"):
-            checks.at_least(f"CartPoleParams.{name}", getattr(self, name), 0)
+        checks.parameter_fields(self, positive=("cart_mass", "pole_mass", "pole_length"))
 
     def scaled(self, mass: float) -> CartPoleParams:
         """Cart and pole masses times ``mass``; length, friction and gravity kept."""
@@ -72,14 +65,8 @@ def MakeCartPolePlant(params: CartPoleParams) -> MultibodyPlant:
     Args:
         params: the physical parameters.
     """
-    sdf = Template(model_text("cart_pole.sdf")).substitute(
-        {k: repr(float(v)) for k, v in asdict(params).items()}
-    )
-    plant = MultibodyPlant(time_step=0.0)
-    Parser(plant).AddModelsFromString(sdf, "sdf")
-    plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -params.gravity])
-    plant.Finalize()  # The parser made the cart's actuator; the pole's effort limit is 0.
-    return plant
+    # The parser makes the cart's actuator; the pole's effort limit is 0.
+    return MakeTemplatePlant("cart_pole.sdf", params)
 
 
 class CartPoleFactory(PlantFactory):

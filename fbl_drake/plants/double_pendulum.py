@@ -3,17 +3,15 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
-from string import Template
+from dataclasses import dataclass
 
 import numpy as np
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
 from fbl_drake import checks
 from fbl_drake.linearization.xi_map import LinearXiMap
-from fbl_drake.models import model_text
 from fbl_drake.plants.plant_factory import PlantFactory, StateBox
+from fbl_drake.plants.template_plant import MakeTemplatePlant
 from fbl_drake.systems.multibody_linearizing_controller import MultibodyLinearizingController
 
 
@@ -37,12 +35,7 @@ class DoublePendulumParams:
     gravity: float = 9.81
 
     def __post_init__(self) -> None:
-        for name, value in asdict(self).items():
-            checks.finite(f"DoublePendulumParams.{name}", value)
-        for name in ("m1", "m2", "l1", "l2"):
-            checks.greater_than(f"DoublePendulumParams.{name}", getattr(self, name), 0)
-        for name in ("damping1", "damping2", "gravity"):
-            checks.at_least(f"DoublePendulumParams.{name}", getattr(self, name), 0)
+        checks.parameter_fields(self, positive=("m1", "m2", "l1", "l2"))
 
     def scaled(self, mass: float, length: float) -> DoublePendulumParams:
         """Masses times ``mass`` and lengths times ``length``; friction and gravity kept."""
@@ -65,14 +58,8 @@ def MakeDoublePendulumPlant(params: DoublePendulumParams) -> MultibodyPlant:
     Args:
         params: the physical parameters.
     """
-    sdf = Template(model_text("double_pendulum.sdf")).substitute(
-        {k: repr(float(v)) for k, v in asdict(params).items()}
-    )
-    plant = MultibodyPlant(time_step=0.0)
-    Parser(plant).AddModelsFromString(sdf, "sdf")
-    plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -params.gravity])
-    plant.Finalize()  # The parser made one actuator per joint from its effort limit.
-    return plant
+    # The parser makes one actuator per joint from its effort limit.
+    return MakeTemplatePlant("double_pendulum.sdf", params)
 
 
 class DoublePendulumFactory(PlantFactory):
