@@ -27,6 +27,27 @@ from fbl_drake.robot.robot_config import DEFAULT_LCM_URL
 from fbl_drake.robot.robot_link import RobotLost
 from fbl_drake.robot.safe_commands import RobotSafetyStop
 
+#: The help of ``-o KEY=VALUE`` where it sets any setting of the experiment config.
+OVERRIDE_HELP = (
+    "override one setting, dotted keys, YAML values; repeatable. A name chooses "
+    "a learner, basis or reference with the system's defaults (-o learner=reinforce, "
+    "-o basis=rbf, -o tracking.reference=square-wave); a dotted key sets one setting of "
+    "the one in use (-o learner.learning_rate=0.01 -o basis.width_scale=0.5)"
+)
+
+
+def add_override_option(parser: argparse.ArgumentParser, help: str = OVERRIDE_HELP) -> None:
+    """Add the repeatable ``-o KEY=VALUE`` (``--set``), collected in ``overrides``."""
+    parser.add_argument(
+        "-o",
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=help,
+    )
+
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
     """Add ``--config FILE`` and repeatable ``-o KEY=VALUE`` (used by the CLI and bench)."""
@@ -36,18 +57,7 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="YAML file of an ExperimentConfig (unknown keys are errors)",
     )
-    parser.add_argument(
-        "-o",
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override one setting, dotted keys, YAML values; repeatable. A name chooses "
-        "a learner, basis or reference with the system's defaults (-o learner=reinforce, "
-        "-o basis=rbf, -o tracking.reference=square-wave); a dotted key sets one setting of "
-        "the one in use (-o learner.learning_rate=0.01 -o basis.width_scale=0.5)",
-    )
+    add_override_option(parser)
 
 
 def example_parser(
@@ -434,13 +444,8 @@ def _add_robot(sub: argparse._SubParsersAction) -> None:
     robot.add_argument(
         "--duration", type=float, metavar="S", help="stop after S seconds of robot time"
     )
-    robot.add_argument(
-        "-o",
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
+    add_override_option(
+        robot,
         help="override one setting of the arm (arm.*: -o arm.effects=[actuator_lag,timing] "
         "-o arm.command_latency=0.005 -o arm.seed=2) or of the bus (robot.status_channel, "
         "robot.command_channel, robot.driver_channel); repeatable",
