@@ -318,40 +318,28 @@ def test_a_checkpoint_of_the_other_learner_raises_value_error(problem, tmp_path,
 
 
 @pytest.mark.parametrize(
-    ("settings", "named"),
+    ("config", "learner", "settings", "named"),
     [
-        ({"sigma": 0.0}, "learner.sigma"),
-        ({"sigma_final": -1.0}, "learner.sigma_final"),
-        ({"learning_rate": float("nan")}, "learner.learning_rate"),
-        ({"optimizer": "rmsprop"}, "learner.optimizer"),
-        ({"sigma_schedule": "cosine"}, "learner.sigma_schedule"),
-        ({"epochs": 0}, "learner.epochs"),
-        ({"rollouts_per_epoch": 0}, "learner.rollouts_per_epoch"),
+        (ReinforceConfig, Reinforce, {"sigma": 0.0}, "learner.sigma"),
+        (ReinforceConfig, Reinforce, {"sigma_final": -1.0}, "learner.sigma_final"),
+        (ReinforceConfig, Reinforce, {"learning_rate": float("nan")}, "learner.learning_rate"),
+        (ReinforceConfig, Reinforce, {"optimizer": "rmsprop"}, "learner.optimizer"),
+        (ReinforceConfig, Reinforce, {"sigma_schedule": "cosine"}, "learner.sigma_schedule"),
+        (ReinforceConfig, Reinforce, {"epochs": 0}, "learner.epochs"),
+        (ReinforceConfig, Reinforce, {"rollouts_per_epoch": 0}, "learner.rollouts_per_epoch"),
+        (LeastSquaresConfig, LeastSquares, {"holdout_fraction": 1.5}, "learner.holdout_fraction"),
+        (LeastSquaresConfig, LeastSquares, {"holdout_fraction": 0.0}, "learner.holdout_fraction"),
+        (LeastSquaresConfig, LeastSquares, {"rounds": 0}, "learner.rounds"),
+        (LeastSquaresConfig, LeastSquares, {"rollouts_per_round": 0}, "learner.rollouts_per_round"),
+        (LeastSquaresConfig, LeastSquares, {"noise_std": -0.1}, "learner.noise_std"),
+        (LeastSquaresConfig, LeastSquares, {"ridge_min": 1.0, "ridge_max": 0.1}, "ridge"),
     ],
 )
-def test_bad_reinforce_settings_fail_at_construction(problem, settings, named):
+def test_bad_settings_fail_at_construction(problem, config, learner, settings, named):
     with pytest.raises(ValueError, match=named):
-        ReinforceConfig(**settings).validate()
+        config(**settings).validate()
     with pytest.raises(ValueError, match=named):
-        Reinforce(problem, ReinforceConfig(**settings))
-
-
-@pytest.mark.parametrize(
-    ("settings", "named"),
-    [
-        ({"holdout_fraction": 1.5}, "learner.holdout_fraction"),
-        ({"holdout_fraction": 0.0}, "learner.holdout_fraction"),
-        ({"rounds": 0}, "learner.rounds"),
-        ({"rollouts_per_round": 0}, "learner.rollouts_per_round"),
-        ({"noise_std": -0.1}, "learner.noise_std"),
-        ({"ridge_min": 1.0, "ridge_max": 0.1}, "ridge"),
-    ],
-)
-def test_bad_least_squares_settings_fail_at_construction(problem, settings, named):
-    with pytest.raises(ValueError, match=named):
-        LeastSquaresConfig(**settings).validate()
-    with pytest.raises(ValueError, match=named):
-        LeastSquares(problem, LeastSquaresConfig(**settings))
+        learner(problem, config(**settings))
 
 
 def test_checkpoint_every_below_one_raises(problem):
