@@ -138,10 +138,8 @@ def parameter_names(
 
     Parameters
     ----------
-    parameterization : LinearCorrection
-    state_names : sequence of str, optional
-    detail : bool
-        As :func:`basis_function_names`.
+    parameterization, state_names, detail
+        As :func:`design_names`.
 
     Returns
     -------
