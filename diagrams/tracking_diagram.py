@@ -227,6 +227,17 @@ def _ExportAndLog(
     return loggers
 
 
+def _BuildLogged(
+    builder: DiagramBuilder, name: str, signals: dict[str, OutputPort], dt: float
+) -> tuple[Diagram, dict[str, VectorLogSink]]:
+    """The diagram ``name``, built with every signal exported and those of :data:`LOGGED`
+    logged every ``dt``, and its loggers."""
+    loggers = _ExportAndLog(builder, signals, dt)
+    diagram = builder.Build()
+    diagram.set_name(name)
+    return diagram, loggers
+
+
 def BuildTrackingDiagram(
     plant: System,
     controller: LinearizingController | MultibodyPlant,
@@ -291,9 +302,7 @@ def BuildTrackingDiagram(
         "v": v_port,
         "u": zoh.get_output_port(),
     }
-    loggers = _ExportAndLog(builder, signals, reference.dt)
-    diagram = builder.Build()
-    diagram.set_name("tracking_diagram")
+    diagram, loggers = _BuildLogged(builder, "tracking_diagram", signals, reference.dt)
     return TrackingDiagram(
         diagram,
         plant,
@@ -351,18 +360,16 @@ def BuildLinearTrackingDiagram(
     v_port = tracking_law.GetOutputPort("v")
     builder.Connect(v_port, chain.get_input_port())
     signals = {"x": xi_port, "xi": xi_port, "xi_d": source.GetOutputPort("xi_d"), "v": v_port}
-    loggers = _ExportAndLog(builder, signals, reference.dt)
-    diagram = builder.Build()
-    diagram.set_name("linear_tracking_diagram")
+    diagram, loggers = _BuildLogged(builder, "linear_tracking_diagram", signals, reference.dt)
     return TrackingDiagram(
         diagram,
-        chain,
-        None,
-        tracking_law,
-        reference_source,
-        loggers,
-        reference,
-        LinearXiMap(np.eye(n)),
+        plant=chain,  # the simulated system is the linear one itself
+        law=None,
+        tracking_law=tracking_law,
+        reference_source=reference_source,
+        loggers=loggers,
+        reference=reference,
+        xi_map=LinearXiMap(np.eye(n)),  # its state is xi
     )
 
 
