@@ -167,18 +167,13 @@ def test_the_same_seed_gives_the_same_probe(pendulum):
 
 
 @pytest.mark.parametrize(
-    ("options", "message"),
-    [
-        ({"num_lines": 0}, "num_lines"),
-        ({"num_points": 3}, "num_points"),
-        ({"slice_points": 2}, "slice_points"),
-        ({"radius": 0.0}, "radius"),
-    ],
+    "options", [{"num_lines": 0}, {"num_points": 3}, {"slice_points": 2}, {"radius": 0.0}]
 )
-def test_bad_settings_get_a_clear_error(pendulum, options, message):
+def test_bad_settings_get_a_clear_error(pendulum, options):
     problem, samples = pendulum
     p = problem.parameterization
-    with pytest.raises(ValueError, match=message):
+    (option,) = options
+    with pytest.raises(ValueError, match=option):  # the error names the option
         probe_from_start(
             p, continuous_objective(p, samples), samples, np.random.default_rng(0), **options
         )
