@@ -5,16 +5,31 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context
 
 from fbl_drake.linearization.derived_linearization import DerivedLinearization
-from fbl_drake.systems.linearizing_controller import LinearizingController
+from fbl_drake.systems.regularizing_controller import RegularizingController
 
 #: Default bound on the decoupling matrix's condition number before it is regularised.
 MAX_CONDITION = 1e6
 
 
-class DerivedLinearizingController(LinearizingController):
+def _proven_inverse(M: np.ndarray, max_condition: float) -> np.ndarray | None:
+    """M^-1 where the Frobenius product proves M no worse conditioned than
+    ``max_condition``, else None.
+
+    cond_2(M) <= ||M||_F ||M^-1||_F, so a product below ``max_condition`` proves M would
+    not be regularised, the same decision as its SVD's. None when the product is not below
+    it, or M is singular or non-finite (inv raises or the product is NaN): the SVD decides.
+    """
+    try:
+        M_inv = np.linalg.inv(M)
+    except np.linalg.LinAlgError:
+        return None
+    product = math.sqrt(float(np.vdot(M, M)) * float(np.vdot(M_inv, M_inv)))
+    return M_inv if product < max_condition else None
+
+
+class DerivedLinearizingController(RegularizingController):
     """Feedback linearization of any control-affine model: u = A(x)^-1 (v - b(x)).
 
     b and A come from :func:`~fbl_drake.linearization.derived_linearization.derive_linearization`
@@ -46,24 +61,7 @@ class DerivedLinearizingController(LinearizingController):
     """
 
     def __init__(self, linearization: DerivedLinearization, max_condition: float = MAX_CONDITION):
-        if not (math.isfinite(max_condition) and max_condition > 1):
-            raise ValueError(f"max_condition must be a finite number > 1, got {max_condition!r}")
-        super().__init__(
-            linearization.num_states,
-            linearization.num_inputs,
-            num_outputs=linearization.num_outputs,
-        )
-        self._linearization = linearization
-        self._max_condition = float(max_condition)
-        self.DeclareVectorOutputPort("regularized", 1, self._calc_regularized)
-
-    @property
-    def linearization(self) -> DerivedLinearization:
-        return self._linearization
-
-    @property
-    def max_condition(self) -> float:
-        return self._max_condition
+        super().__init__(linearization, max_condition)
 
     def _inverse(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         """(b(x), the (regularised) pseudo-inverse of A(x) (m, q), whether it was
@@ -85,33 +83,20 @@ class DerivedLinearizingController(LinearizingController):
         b, A = self._linearization.drift_and_decoupling(x)
         if A.shape[0] != A.shape[1]:
             return self._wide_control(x, v, b, A)
-        # The common case, once per control step, without an SVD (a third of the cost):
-        # cond_2(A) <= ||A||_F ||A^-1||_F, so a Frobenius product below max_condition
-        # proves A is not regularised, the same decision as the SVD's. Otherwise (or A
-        # singular or non-finite: the product is NaN or inv raises) the SVD decides.
-        try:
-            A_inv = np.linalg.inv(A)
-        except np.linalg.LinAlgError:
-            A_inv = None
+        # The common case, once per control step, without an SVD (a third of the cost);
+        # otherwise the SVD decides.
+        A_inv = _proven_inverse(A, self._max_condition)
         if A_inv is not None:
-            product = math.sqrt(float(np.vdot(A, A)) * float(np.vdot(A_inv, A_inv)))
-            if product < self._max_condition:
-                return A_inv @ (v - b)
+            return A_inv @ (v - b)
         b, A_inv, _ = self._inverse(x)
         return A_inv @ (v - b)
 
     def _wide_control(self, x: np.ndarray, v: np.ndarray, b: np.ndarray, A: np.ndarray):
         """A^+ (v - b) for a wide A (q < m): A^T (A A^T)^-1 (v - b) where the Frobenius
         bound proves cond(A A^T) = cond(A)^2 below max_condition^2, else by the SVD."""
-        G = A @ A.T
-        try:
-            G_inv = np.linalg.inv(G)
-        except np.linalg.LinAlgError:
-            G_inv = None
+        G_inv = _proven_inverse(A @ A.T, self._max_condition**2)
         if G_inv is not None:
-            product = math.sqrt(float(np.vdot(G, G)) * float(np.vdot(G_inv, G_inv)))
-            if product < self._max_condition**2:
-                return A.T @ (G_inv @ (v - b))
+            return A.T @ (G_inv @ (v - b))
         b, A_inv, _ = self._inverse(x)
         return A_inv @ (v - b)
 
@@ -169,6 +154,3 @@ class DerivedLinearizingController(LinearizingController):
         squares = np.sum(A * A, axis=(1, 2)) * np.sum(A_inv * A_inv, axis=(1, 2))
         with np.errstate(invalid="ignore"):
             return np.sqrt(squares) < self._max_condition
-
-    def _calc_regularized(self, context: Context, output: BasicVector) -> None:
-        output.SetAtIndex(0, float(self.IsRegularized(self._x_port.Eval(context))))
