@@ -157,13 +157,20 @@ def test_trust_weight_is_one_then_a_smoothstep_then_zero():
         trust_weight(h, 2.0, 1.0)
 
 
-def test_trusted_correction_keeps_the_covered_points_and_drops_the_far_ones():
+def _covered_correction():
+    """A one-input correction linear in theta = (1, 2, 3, 4), the (x, v) of its 400 rows
+    uniform in [-1, 1]^2, and their Gram matrix."""
     correction = LinearCorrection(AngleFeatures(1), PolynomialBasis(1, 1), num_inputs=1)
     rng = np.random.default_rng(0)
     x, v = rng.uniform(-1, 1, (400, 1)), rng.uniform(-1, 1, (400, 1))
     coverage = RunningGram(correction)
     coverage.add(x, v)
     theta = np.array([1.0, 2.0, 3.0, 4.0])
+    return correction, theta, x, v, coverage
+
+
+def test_trusted_correction_keeps_the_covered_points_and_drops_the_far_ones():
+    correction, theta, x, v, coverage = _covered_correction()
     trusted = TrustedCorrection(lambda x, v: correction.correction(theta, x, v), coverage)
     assert trusted.h0 == pytest.approx(10 * 4 / 400)
     assert trusted.h1 == pytest.approx(100 * 4 / 400)
@@ -182,12 +189,7 @@ def test_trusted_correction_keeps_the_covered_points_and_drops_the_far_ones():
 def test_outside_x_the_trusted_correction_is_the_nearest_state_in_xs():
     """blend: inside the box the law's correction times its weight; outside it the
     correction and the weight of x clipped into the box, in place of the law's."""
-    correction = LinearCorrection(AngleFeatures(1), PolynomialBasis(1, 1), num_inputs=1)
-    rng = np.random.default_rng(0)
-    x, v = rng.uniform(-1, 1, (400, 1)), rng.uniform(-1, 1, (400, 1))
-    coverage = RunningGram(correction)
-    coverage.add(x, v)
-    theta = np.array([1.0, 2.0, 3.0, 4.0])
+    correction, theta, _, _, coverage = _covered_correction()
     delta = lambda x, v: correction.correction(theta, x, v)  # noqa: E731
     trusted = TrustedCorrection(delta, coverage, box=(np.array([-1.0]), np.array([1.0])))
     plain = TrustedCorrection(delta, coverage)
