@@ -109,9 +109,12 @@ class DivergenceStop:
         epochs = "; ".join(
             f"epoch {int(row['epoch'])}: {why}" for row, why in zip(rows, recent, strict=True)
         )
-        first = (
-            "the first epoch had no finite batch loss"
-            if first_loss is None
-            else f"first epoch's batch loss {first_loss:.3g}"
+        if first_loss is None:  # every epoch so far diverged: say so, epoch 1 apart
+            return (
+                f"the first epoch had no finite batch loss and the last {self.patience} "
+                f"epochs diverged ({epochs})"
+            )
+        return (
+            f"the last {self.patience} epochs diverged (first epoch's batch loss "
+            f"{first_loss:.3g}; {epochs})"
         )
-        return f"the last {self.patience} epochs diverged ({first}; {epochs})"
