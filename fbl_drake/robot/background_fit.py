@@ -11,7 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.learning.online_least_squares import Coverage, OnlineLeastSquares, UpdateRecord
+from fbl_drake.learning.problem import LinearizationProblem
+from fbl_drake.robot.robot_config import RobotConfig
 
 #: Rows observed between two hand-overs to the thread (each costs p^2 flops a row there).
 ABSORB_EVERY = 100
@@ -80,6 +83,26 @@ class BackgroundFit:
         self.certified: str | None = None
         #: The transitions already logged were observed (by the first batch of a run).
         self.loaded = False
+
+    @classmethod
+    def of(
+        cls,
+        problem: LinearizationProblem,
+        config: RobotConfig,
+        ridge_grid: np.ndarray | None,
+        seed: int,
+    ) -> BackgroundFit | None:
+        """The fit of learning while the arm moves: with the least-squares learner's
+        ``ridge_grid``, ``robot.update_every`` > 0 and a correction linear in theta; None
+        otherwise (the law then changes only between batches)."""
+        if (
+            ridge_grid is None
+            or not config.update_every
+            or not isinstance(problem.parameterization, LinearCorrection)
+        ):
+            return None
+        online = OnlineLeastSquares(problem, config.update_every, config.update_holdout, ridge_grid)
+        return cls(online, np.random.default_rng([seed, 23]))
 
     @property
     def theta(self) -> np.ndarray:

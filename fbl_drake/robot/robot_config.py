@@ -213,10 +213,10 @@ class RobotConfig:
 
     def _validate_urls(self, prefix: str) -> None:
         urls, key = self.lcm_urls, checks.key(prefix, "lcm_urls")
-        if not isinstance(urls, list) or not urls:
-            if urls != []:
-                raise checks.ConfigError(f"{key} must be a list of LCM URLs, got {urls!r}")
+        if urls == []:  # one robot, on lcm_url
             return
+        if not isinstance(urls, list):
+            raise checks.ConfigError(f"{key} must be a list of LCM URLs, got {urls!r}")
         for url in urls:
             if not (isinstance(url, str) and "://" in url):
                 raise checks.ConfigError(

@@ -10,8 +10,6 @@ from pathlib import Path
 
 import numpy as np
 
-from fbl_drake.bases.linear_correction import LinearCorrection
-from fbl_drake.learning.online_least_squares import OnlineLeastSquares
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.rollout_batch import RolloutBatch
 from fbl_drake.learning.rollout_requests import RolloutRequests
@@ -27,8 +25,8 @@ from fbl_drake.robot.transition_log import TransitionLog
 
 __all__ = ["RobotFleetWorker"]
 
-#: Counts summed over the robots in :meth:`RobotFleetWorker.statistics`; every other
-#: figure of a robot is its worst (the largest latency) or the fit's, shared.
+#: The figures :meth:`RobotFleetWorker.statistics` gives as the worst robot's (the
+#: largest); the fit's are given once, every other figure is summed over the robots.
 _WORST = ("latency_median_ms", "latency_p99_ms", "latency_max_ms", "return_to_x_s")
 
 
@@ -80,16 +78,10 @@ class RobotFleetWorker(ShardedRolloutWorker):
         urls = config.urls
         super().__init__(problem, len(urls), "learned", None, {})
         self.config, self._log = config, log
-        self.fit = self._make_fit(problem, config, ridge_grid, seed)
+        self.fit = BackgroundFit.of(problem, config, ridge_grid, seed)
         self._transitions = None
         if transitions_dir is not None:
-            self._transitions = TransitionLog(
-                Path(transitions_dir),
-                len(problem.state_box.low),
-                problem.num_inputs,
-                meta={"system": problem.factory.name, "dt": problem.reference.dt},
-                num_outputs=problem.num_outputs,
-            )
+            self._transitions = TransitionLog.of(Path(transitions_dir), problem)
         self.robots = [
             RobotRolloutWorker(
                 problem,
@@ -105,17 +97,6 @@ class RobotFleetWorker(ShardedRolloutWorker):
         ]
         self._pool = ThreadPoolExecutor(len(urls), "fbl-robot")
         self._jobs: dict[int, Future] = {}
-
-    @staticmethod
-    def _make_fit(problem, config, ridge_grid, seed) -> BackgroundFit | None:
-        if (
-            ridge_grid is None
-            or not config.update_every
-            or not isinstance(problem.parameterization, LinearCorrection)
-        ):
-            return None
-        online = OnlineLeastSquares(problem, config.update_every, config.update_holdout, ridge_grid)
-        return BackgroundFit(online, np.random.default_rng([seed, 23]))
 
     # What the learner and the main job read ------------------------------------------------
     @property
@@ -143,8 +124,8 @@ class RobotFleetWorker(ShardedRolloutWorker):
         total: dict[str, float] = {"robots": self.num_workers}
         for name in dict.fromkeys(k for stats in per_robot for k in stats):
             values = [stats[name] for stats in per_robot if name in stats]
-            if name.startswith("online_") or name.startswith("designed_"):
-                total[name] = values[0] if name.startswith("online_") else sum(values)
+            if name.startswith("online_"):  # the shared fit's, the same in every robot
+                total[name] = values[0]
             elif name in _WORST:
                 total[name] = float(np.nanmax(values)) if np.isfinite(values).any() else np.nan
             else:

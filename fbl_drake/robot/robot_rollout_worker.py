@@ -14,9 +14,7 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.diagrams.learned_law import LearnedLaw
-from fbl_drake.learning.online_least_squares import OnlineLeastSquares
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.recursive_least_squares import TrustedCorrection
 from fbl_drake.learning.rollout_batch import RolloutBatch, score_diverged_steps
@@ -162,18 +160,8 @@ class RobotRolloutWorker(RolloutWorker):
         y_low = np.asarray(problem.factory.output_map(np.asarray(box.low)), float)
         y_high = np.asarray(problem.factory.output_map(np.asarray(box.high)), float)
         self._box = (np.asarray(box.low), np.asarray(box.high))
-        self.fit: BackgroundFit | None = fit
         self._shared = fit is not None
-        if (
-            fit is None
-            and ridge_grid is not None
-            and config.update_every > 0
-            and isinstance(problem.parameterization, LinearCorrection)
-        ):
-            online = OnlineLeastSquares(
-                problem, config.update_every, config.update_holdout, ridge_grid
-            )
-            self.fit = BackgroundFit(online, np.random.default_rng([seed, 23]))
+        self.fit = fit if self._shared else BackgroundFit.of(problem, config, ridge_grid, seed)
         self.motion = self._make_motion(y_low, y_high, seed)
         self.safety = SafeCommands(problem, self.config)
         self._link: RobotLink | None = None
@@ -273,13 +261,7 @@ class RobotRolloutWorker(RolloutWorker):
 
     def _log_of(self) -> TransitionLog | None:
         if self._transitions is None and self._transitions_dir is not None:
-            self._transitions = TransitionLog(
-                self._transitions_dir,
-                len(self._box[0]),
-                self.problem.num_inputs,
-                meta={"system": self.problem.factory.name, "dt": self.problem.reference.dt},
-                num_outputs=self.problem.num_outputs,
-            )
+            self._transitions = TransitionLog.of(self._transitions_dir, self.problem)
         return self._transitions
 
     def statistics(self) -> dict[str, float]:
@@ -326,9 +308,7 @@ class RobotRolloutWorker(RolloutWorker):
         the process set for a real-time loop (:func:`real_time_collection`) meanwhile."""
         with real_time_collection():
             batch = self.collect_shard(theta, requests)
-            if self.fit is not None:  # the proposals in flight, finished (nothing is sent now)
-                for result in self.fit.wait():
-                    self._note(result)
+            self.finish_online()
             return batch
 
     def collect_shard(self, theta: np.ndarray | None, requests: RolloutRequests) -> RolloutBatch:
@@ -610,11 +590,10 @@ class RobotRolloutWorker(RolloutWorker):
         q, rate, far = x[:q_count], x[q_count:], self.config.fallback_margin
         beyond_low, beyond_high = q < low[:q_count] - far, q > high[:q_count] + far
         if self._trust is not None:
-            away = bool(np.any(beyond_low & (rate < 0)) or np.any(beyond_high & (rate > 0)))
+            running_away = (beyond_low & (rate < 0)) | (beyond_high & (rate > 0))
+            away = bool(running_away.any())
             if away and not self._fallback:
-                joint = int(
-                    np.flatnonzero((beyond_low & (rate < 0)) | (beyond_high & (rate > 0)))[0]
-                )
+                joint = int(np.argmax(running_away))
                 self._log(
                     f"fallback: joint {joint + 1} is {q[joint]:.3f} rad, beyond X by more than "
                     f"robot.fallback_margin {far:g} rad, and moving away at t={status.time:.3f} "

@@ -83,6 +83,18 @@ class TransitionLog:
         self._lock = threading.Lock()
         self._truncate_torn_record()
 
+    @classmethod
+    def of(cls, folder: str | os.PathLike, problem) -> TransitionLog:
+        """The log of a learning problem's transitions (its n, m, q; its system and dt
+        recorded) in ``folder``."""
+        return cls(
+            folder,
+            len(problem.state_box.low),
+            problem.num_inputs,
+            meta={"system": problem.factory.name, "dt": problem.reference.dt},
+            num_outputs=problem.num_outputs,
+        )
+
     def _truncate_torn_record(self) -> None:
         size = self._records.tell()
         whole = size - size % (8 * self.width)
