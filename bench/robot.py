@@ -282,6 +282,10 @@ def parse_arguments() -> argparse.Namespace:
     parser.add_argument(
         "--fleet-rate", type=float, default=1.0, help="the stand-ins' rate in that phase"
     )
+    parser.add_argument(
+        "--full-only", action="store_true",
+        help="the budget phase alone (its training and the control of each law)",
+    )  # fmt: skip
     parser.add_argument("--output", type=Path, default=ROOT / "bench_output" / "robot")
     return parser.parse_args()
 
@@ -399,6 +403,14 @@ def online_curves(args, sim, sim_run: Path, robot_run: Path) -> None:
     ]
     count = robot_rows[-1]["transitions"] if robot_rows else 0
     sim_rows = replay_run(problem, sim, sim_run / "transitions", count, np.random.default_rng(0))
+    # The Gram matrix of the rows least squares fits, psi(x, a) with a the virtual input
+    # each transition achieved, on as many transitions in each run: the fit's own
+    # persistency of excitation (the visited condition above is of the commanded v).
+    if robot_rows and sim_rows:
+        robot_fit, sim_fit = robot_rows[-1]["visited_condition"], sim_rows[-1]["visited_condition"]
+        emit("fit_visited_condition", robot_fit)
+        emit("sim_fit_visited_condition", sim_fit)
+        emit("fit_condition_over_sim", robot_fit / sim_fit)
     path = plot_online({"robot": robot_rows, "in process": sim_rows}, args.output / "online.png",
                        title="the arm: learning while the transitions arrive")  # fmt: skip
     print(f"figure: {path}", file=sys.stderr, flush=True)
@@ -429,19 +441,23 @@ def main() -> None:
     if args.boundary:
         boundary(args)
     dt = SYSTEMS["arm"].defaults().dt
-    if not args.resume_full and not args.fleet_only:
+    alone = args.resume_full or args.full_only
+    if not (alone or args.fleet_only):
         realtime_phase(args, dt)
-    if not (args.realtime_only or args.boundary or args.resume_full):
+    if not (args.realtime_only or args.boundary or alone):
         fleet_phase(args)
     if not (args.realtime_only or args.boundary or args.fleet_only):
         quick = []
         if args.quick:
             quick = ["basis.degree=1", "robot.update_every=100", "robot.update_holdout=20"]
-        if not args.resume_full:
+        if not alone:
             small_phase(args, quick)
         total = 450 if args.quick else args.budget
         budget = [*quick, "learner.rounds=3", f"learner.rollouts_per_round={-(-total // 3)}"]
         robot_l2, run = full_phase(args, dt, budget)
+        if args.full_only:
+            reference.finish()
+            return
         rounds, rollouts = (3, 150) if args.quick else (PAPER_ROUNDS, PAPER_ROLLOUTS)
         paper = [*quick, f"learner.rounds={rounds}", f"learner.rollouts_per_round={rollouts}"]
         sim_phase(args, paper, robot_l2, run)

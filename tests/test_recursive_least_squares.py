@@ -209,3 +209,22 @@ def test_outside_x_the_trusted_correction_is_the_nearest_state_in_xs():
     u, used, weight = plain.blend(far, v_k, u_m + far_correction, far_correction)
     assert weight == 0.0 and used[0] == 0.0
     np.testing.assert_allclose(u, u_m)
+
+
+def test_with_v_radius_the_trust_is_the_leverage_at_v_scaled_into_vs_ball():
+    """Beyond V the weight is that of v scaled onto V's sphere (the correction is affine
+    in v); inside V it is v's own. Without v_radius a large v is not trusted at all."""
+    correction, theta, _, _, coverage = _covered_correction()
+    delta = lambda x, v: correction.correction(theta, x, v)  # noqa: E731
+    plain = TrustedCorrection(delta, coverage)
+    scaled = TrustedCorrection(delta, coverage, v_radius=1.0)
+    x = np.array([[0.2], [0.2], [-0.4]])
+    v = np.array([[0.5], [40.0], [-40.0]])
+    on_sphere = np.array([[0.5], [1.0], [-1.0]])
+    np.testing.assert_array_equal(scaled.weights(x, v), plain.weights(x, on_sphere))
+    np.testing.assert_array_equal(scaled.weights(x, v), 1.0)
+    np.testing.assert_array_equal(plain.weights(x[1:], v[1:]), 0.0)
+    # The correction itself is still the law's at v: only its weight is taken in V.
+    np.testing.assert_allclose(scaled(x, v), delta(x, v))
+    with pytest.raises(ValueError, match="v_radius"):
+        TrustedCorrection(delta, coverage, v_radius=0.0)

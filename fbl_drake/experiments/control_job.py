@@ -376,5 +376,6 @@ def run_trust(run_dir: Path, problem: LinearizationProblem, theta) -> TrustedCor
     coverage = LeverageSketch(gram, TRUST_SKETCH_SIZE, np.random.default_rng(0))
     box = (np.asarray(problem.state_box.low), np.asarray(problem.state_box.high))
     return TrustedCorrection(
-        lambda x, v: parameterization.correction(theta, x, v), coverage, box=box
-    )
+        lambda x, v: parameterization.correction(theta, x, v), coverage, box=box,
+        v_radius=problem.virtual_input_radius,
+    )  # fmt: skip

@@ -27,6 +27,8 @@ from typing import Protocol
 
 import numpy as np
 
+from fbl_drake import checks
+
 
 @dataclass(frozen=True)
 class RidgeFit:
@@ -302,11 +304,23 @@ class TrustedCorrection:
     stand-in: the light wrist, its Coulomb friction unknown to the nominal model, stalled
     0.2 rad outside X for 35 s of robot time at a time, until the fallback took over).
 
+    With ``v_radius`` the leverage is taken at v scaled into V's ball of that radius
+    (v itself inside it). The correction is affine in v by the linearizing law's own
+    structure, Delta u = alpha(x) + beta(x) v (exact for a control-affine plant), so
+    beyond V it extends along a line the fit already has, not into what the basis has not
+    seen. Without it, a law whose model is wrong locks itself out: the motion asks for
+    the large v the nominal law needs to move the arm (on the stand-in 5-8 rad/s^2 of
+    offset on three joints, against V's radius 3), the fit's rows hold the virtual inputs
+    actually achieved (near 0 +- 2), and measured on a run's log the leverage at the
+    commanded v blended the whole correction away for 90-100 % of the commands of the
+    first 10,000 transitions, so the motion went on needing the large v.
+
     Args:
         correction: Delta u(x, v) for arrays of N points, shape (N, m).
         coverage: the Gram matrix of the fit's (x, v) (:class:`Coverage`).
         low, high: h0 and h1 in multiples of p / N.
         box: X's (low, high) bounds of x (None: the leverage at x itself, everywhere).
+        v_radius: V's radius (None: the leverage at v itself).
     """
 
     def __init__(
@@ -316,6 +330,7 @@ class TrustedCorrection:
         low: float = 10.0,
         high: float = 100.0,
         box: tuple[np.ndarray, np.ndarray] | None = None,
+        v_radius: float | None = None,
     ):
         if coverage.num_samples < 1:
             raise ValueError("the coverage holds no rows: nothing is trusted yet")
@@ -326,9 +341,14 @@ class TrustedCorrection:
         self.h1 = high * average
         trust_weight(np.zeros(1), self.h0, self.h1)  # checks low < high
         self.box = None if box is None else (np.asarray(box[0], float), np.asarray(box[1], float))
+        self.v_radius = None if v_radius is None else checks.positive("v_radius", v_radius)
 
     def weights(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """w(h(x, v)) at N points, shape (N,)."""
+        """w(h(x, v)) at N points (v scaled into V's ball with ``v_radius``), shape (N,)."""
+        if self.v_radius is not None:
+            v = np.atleast_2d(v)
+            norm = np.linalg.norm(v, axis=1, keepdims=True)
+            v = v * (self.v_radius / np.maximum(norm, self.v_radius))
         return trust_weight(self.coverage.leverage(x, v), self.h0, self.h1)
 
     def blend(

@@ -398,7 +398,10 @@ class RobotRolloutWorker(RolloutWorker):
     def _trust_coverage(self) -> None:
         coverage = None if self.fit is None else self.fit.coverage
         if self.config.trust_coverage and coverage is not None and coverage.num_samples:
-            self._trust = TrustedCorrection(self._correction, coverage, box=self._box)
+            self._trust = TrustedCorrection(
+                self._correction, coverage, box=self._box,
+                v_radius=self.problem.virtual_input_radius,
+            )  # fmt: skip
 
     def _correction(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         return self.problem.parameterization.correction(self.fit.theta, x, v)
