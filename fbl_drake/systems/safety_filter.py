@@ -3,17 +3,34 @@ limits are replaced by the nearest ones that do not."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
+from scipy.linalg.lapack import dgesv, dgetrs
 
 from fbl_drake import checks
 from fbl_drake.systems.linearizing_controller import LinearizingController
 
 #: Joint accelerations within this much of a bound are within it (rad/s^2).
 ACCELERATION_TOLERANCE = 1e-9
+
+
+class _Bounds(NamedTuple):
+    """Per joint (lists): the accelerations allowed (``low``, ``high``), whether none
+    keeps the joint inside (``unsafe``), whether the command's is outside them
+    (``outside``), the hold's phi_1, phi_2 and q + q' dt (``coast``)."""
+
+    low: list
+    high: list
+    unsafe: list
+    outside: list
+    phi1: list
+    phi2: list
+    coast: list
 
 
 @dataclass(frozen=True)
@@ -134,6 +151,12 @@ class SafetyFilter(LeafSystem):
             raise ValueError(f"velocity_limits must be > 0, got {self._velocity}")
         self._effort = None if effort_limits is None else np.asarray(effort_limits, float)
         self._damping = self._joint_damping()
+        # What every verdict uses, computed once: a joint's slack leaves it at least a tenth
+        # of its room and of its velocity limit; the per-joint figures as Python floats.
+        self._most_room = 0.45 * (self._high - self._low)
+        self._least_velocity = 0.1 * self._velocity
+        self._effort_list = None if self._effort is None else self._effort.tolist()
+        self._least_effort = None if self._effort is None else -self._effort
         # The replacement's QP, built once; each call updates its coefficients.
         self._program = MathematicalProgram()
         a = self._program.NewContinuousVariables(m, "a")
@@ -181,70 +204,82 @@ class SafetyFilter(LeafSystem):
                 limits (rad/s, at most 90 % of them); None: none.
         """
         x, u = np.asarray(x, float), np.asarray(u, float)
-        m, dt = self._m, self._dt
+        m = self._m
         low_q, high_q, velocity = self._low, self._high, self._velocity
         if slack is not None:
-            room = np.minimum(slack[0], 0.45 * (high_q - low_q))
+            room = np.minimum(slack[0], self._most_room)
             low_q, high_q = low_q + room, high_q - room
-            velocity = np.maximum(velocity - slack[1], 0.1 * velocity)
-        q, qd = x[:m], x[m:]
+            velocity = np.maximum(velocity - slack[1], self._least_velocity)
         beta, alpha = (np.asarray(value, float) for value in self._law.CalcDecoupling(x))
-        a = np.linalg.solve(alpha, u - beta)
-        inertia = np.maximum(np.diag(alpha), 1e-12)
-        phi1, phi2 = self._hold(inertia)
-        reach_up, reach_down = self._reach(beta, inertia)
-        # Braking toward the upper limit decelerates (reach_down), toward the lower one
-        # accelerates (reach_up): gravity helps one way and hinders the other.
-        share = self._share
-        upper = _highest_acceleration(q + qd * dt, qd, high_q, phi1, phi2, share * reach_down)
-        lower = -_highest_acceleration(-(q + qd * dt), -qd, -low_q, phi1, phi2, share * reach_up)
-        v_low, v_high = (-velocity - qd) / phi1, (velocity - qd) / phi1
-        low, high = np.maximum(lower, v_low), np.minimum(upper, v_high)
-        crossed = low > high
-        if crossed.any():  # the position bound wins over the velocity limit
-            low = np.where(crossed, lower, low)
-            high = np.where(crossed, np.maximum(upper, lower), high)
-        # No command keeps the joint inside: its bounds cross, or the braking they ask for
-        # is more than the joint can do.
-        unsafe_joints = (lower > upper) | (upper < -reach_down) | (lower > reach_up)
-        outside = (a < low - ACCELERATION_TOLERANCE) | (a > high + ACCELERATION_TOLERANCE)
-        u_safe, intervened = u, bool(outside.any() or unsafe_joints.any())
+        factor, pivots, a, info = dgesv(alpha, u - beta)  # numpy's solve costs 3 x as much
+        if info > 0:
+            raise np.linalg.LinAlgError(f"the decoupling matrix at {x} is singular")
+        bounds = self._bounds(x, beta, alpha, low_q, high_q, velocity, a)
+        low, high = np.array(bounds.low), np.array(bounds.high)
+        unsafe_joints, outside = bounds.unsafe, bounds.outside
+        u_safe, intervened = u, any(outside) or any(unsafe_joints)
         if intervened:
             a_safe = self._nearest(a, low, high, beta, alpha)
             if a_safe is None:  # no torques within the effort limits keep the bounds
-                unsafe_joints = unsafe_joints | outside
-                a_safe = np.clip(a, low, high)
+                unsafe_joints = [s or o for s, o in zip(unsafe_joints, outside, strict=True)]
+                a_safe = np.minimum(np.maximum(a, low), high)
             u_safe = beta + alpha @ a_safe
-        sent = u_safe if self._effort is None else np.clip(u_safe, -self._effort, self._effort)
-        a_sent = a if sent is u or np.array_equal(sent, u) else np.linalg.solve(alpha, sent - beta)
-        predicted = np.concatenate([q + qd * dt + a_sent * phi2, qd + a_sent * phi1])
+        sent = u_safe
+        if self._effort is not None:
+            sent = np.minimum(np.maximum(u_safe, self._least_effort), self._effort)
+        a_sent = a if sent is u or (sent == u).all() else dgetrs(factor, pivots, sent - beta)[0]
+        phi1, phi2, coast = (np.array(values) for values in bounds[4:])
+        predicted = np.concatenate([coast + a_sent * phi2, x[m:] + a_sent * phi1])
         joint = None
         if intervened:
-            joint = int(np.argmax(unsafe_joints if unsafe_joints.any() else outside))
+            joint = (unsafe_joints if any(unsafe_joints) else outside).index(True)
         return FilterVerdict(
-            u_safe, intervened, bool(unsafe_joints.any()), joint, a, (low, high), predicted
+            u_safe, intervened, any(unsafe_joints), joint, a, (low, high), predicted
         )
 
-    def _hold(self, inertia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """phi_1, phi_2 of each joint over the hold: q'(dt) = q' + a phi_1 and q(dt) =
-        q + q' dt + a phi_2, the acceleration decaying with the joint's damping."""
-        dt = self._dt
-        rate = self._damping / inertia
-        small = rate * dt < 1e-6
-        safe_rate = np.where(small, 1.0, rate)
-        phi1 = np.where(small, dt, -np.expm1(-safe_rate * dt) / safe_rate)
-        return phi1, np.where(small, 0.5 * dt * dt, (dt - phi1) / safe_rate)
-
-    def _reach(self, beta: np.ndarray, inertia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The largest acceleration each joint surely has up and down: u = beta + alpha_jj
-        a within the effort limits (infinite without them)."""
-        if self._effort is None:
-            return np.full(self._m, np.inf), np.full(self._m, np.inf)
-        floor = 1e-3 * self._effort
-        return (
-            np.maximum(self._effort - beta, floor) / inertia,
-            np.maximum(self._effort + beta, floor) / inertia,
-        )
+    def _bounds(self, x, beta, alpha, low_q, high_q, velocity, a) -> _Bounds:
+        """The bounds of the joint accelerations at state ``x`` (the class's), joint by
+        joint in Python floats: for the arm's 7 joints a verdict costs about 30 us so,
+        55 us with each step an operation on numpy arrays of 7 entries."""
+        m, dt, share = self._m, self._dt, self._share
+        effort = self._effort_list
+        q, qd, beta, a = x[:m].tolist(), x[m:].tolist(), beta.tolist(), a.tolist()
+        low_q, high_q, velocity = low_q.tolist(), high_q.tolist(), velocity.tolist()
+        bounds = _Bounds([], [], [], [], [], [], [])
+        # q'(dt) = q' + a phi_1 and q(dt) = q + q' dt + a phi_2, the acceleration decaying
+        # over the hold with each joint's damping (numpy's expm1, for every joint at once).
+        inertias = np.maximum(alpha.diagonal(), 1e-12)
+        rates = self._damping / inertias
+        decays = np.expm1(-rates * dt).tolist()
+        for j, (inertia, rate) in enumerate(zip(inertias.tolist(), rates.tolist(), strict=True)):
+            if rate * dt < 1e-6:
+                phi1, phi2 = dt, 0.5 * dt * dt
+            else:
+                phi1 = -decays[j] / rate
+                phi2 = (dt - phi1) / rate
+            # The largest acceleration the joint surely has up and down: u = beta +
+            # alpha_jj a within the effort limits (infinite without them).
+            reach_up = reach_down = math.inf
+            if effort is not None:
+                floor = 1e-3 * effort[j]
+                reach_up = max(effort[j] - beta[j], floor) / inertia
+                reach_down = max(effort[j] + beta[j], floor) / inertia
+            coast = q[j] + qd[j] * dt
+            # Braking toward the upper limit decelerates (reach_down), toward the lower one
+            # accelerates (reach_up): gravity helps one way and hinders the other.
+            upper = _highest_acceleration(coast, qd[j], high_q[j], phi1, phi2, share * reach_down)
+            lower = -_highest_acceleration(-coast, -qd[j], -low_q[j], phi1, phi2, share * reach_up)
+            low = max(lower, (-velocity[j] - qd[j]) / phi1)
+            high = min(upper, (velocity[j] - qd[j]) / phi1)
+            if low > high:  # the position bound wins over the velocity limit
+                low, high = lower, max(upper, lower)
+            # No command keeps the joint inside: its bounds cross, or the braking they ask
+            # for is more than the joint can do.
+            unsafe = lower > upper or upper < -reach_down or lower > reach_up
+            outside = a[j] < low - ACCELERATION_TOLERANCE or a[j] > high + ACCELERATION_TOLERANCE
+            for values, value in zip(bounds, (low, high, unsafe, outside, phi1, phi2, coast)):
+                values.append(value)
+        return bounds
 
     def _nearest(self, a, low, high, beta, alpha) -> np.ndarray | None:
         """The accelerations nearest ``a`` within [low, high] whose torques beta + alpha a
@@ -274,20 +309,16 @@ class SafetyFilter(LeafSystem):
 
 
 def _highest_acceleration(
-    coast: np.ndarray,
-    qd: np.ndarray,
-    bound: np.ndarray,
-    phi1: np.ndarray,
-    phi2: np.ndarray,
-    brake: np.ndarray,
-) -> np.ndarray:
+    coast: float, qd: float, bound: float, phi1: float, phi2: float, brake: float
+) -> float:
     """The largest a with q(dt) + max(q'(dt), 0)^2 / (2 b) <= ``bound``, where q(dt) =
     ``coast`` + a phi_2 and q'(dt) = ``qd`` + a phi_1 (the left side grows with a)."""
     room = bound - coast
     coasting = room / phi2  # q'(dt) <= 0 at the bound: no braking distance
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        r = phi2 / phi1
-        # q'(dt) = w > 0 at the bound: w^2 / (2 b) + r w - r qd - room = 0.
-        w = brake * (-r + np.sqrt(r * r + 2 * (r * qd + room) / brake))
-        braking = (w - qd) / phi1
-    return np.where(np.isfinite(brake) & (coasting > -qd / phi1), braking, coasting)
+    if not (math.isfinite(brake) and coasting > -qd / phi1):
+        return coasting
+    # q'(dt) = w > 0 at the bound: w^2 / (2 b) + r w - r qd - room = 0 (the root is real:
+    # r qd + room > 0 here).
+    r = phi2 / phi1
+    w = brake * (-r + math.sqrt(r * r + 2 * (r * qd + room) / brake))
+    return (w - qd) / phi1
