@@ -346,6 +346,14 @@ class TrustedCorrection:
         weight = float(self.weights(x[None], v[None])[0])
         return u - (1.0 - weight) * correction, weight * correction, weight
 
+    def trusted(self, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
+        """One command's trusted correction w(h) Delta u at (x, v) and its weight w;
+        outside ``box``, Delta u and w of x clipped into it (as :meth:`blend`)."""
+        if self.box is not None:
+            x = np.clip(x, *self.box)
+        weight = float(self.weights(x[None], v[None])[0])
+        return weight * self.correction(x[None], v[None])[0], weight
+
     def __call__(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The blended correction w(h) Delta u at N points, shape (N, m)."""
         x, v = np.atleast_2d(x), np.atleast_2d(v)

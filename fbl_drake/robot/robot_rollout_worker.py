@@ -20,6 +20,7 @@ from fbl_drake.learning.recursive_least_squares import TrustedCorrection
 from fbl_drake.learning.rollout_batch import RolloutBatch, score_diverged_steps
 from fbl_drake.learning.rollout_requests import RolloutRequests
 from fbl_drake.learning.rollout_worker import RolloutWorker
+from fbl_drake.learning.trusted_linear_correction import TrustedLinearCorrection
 from fbl_drake.robot.background_fit import BackgroundFit, FitResult
 from fbl_drake.robot.bouncing_motion import BouncingMotion
 from fbl_drake.robot.designed_motion import DesignedMotion
@@ -398,7 +399,9 @@ class RobotRolloutWorker(RolloutWorker):
     def _trust_coverage(self) -> None:
         coverage = None if self.fit is None else self.fit.coverage
         if self.config.trust_coverage and coverage is not None and coverage.num_samples:
-            self._trust = TrustedCorrection(self._correction, coverage, box=self._box)
+            self._trust = TrustedLinearCorrection(
+                self.problem.parameterization, self.fit.theta, coverage, box=self._box
+            )
 
     def _correction(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         return self.problem.parameterization.correction(self.fit.theta, x, v)
@@ -532,10 +535,12 @@ class RobotRolloutWorker(RolloutWorker):
             self.fallback_steps += 1
             u_hat = self._nominal.CalcInput(self._nominal_context, x, v)
         else:
-            u_hat = self.law.CalcInput(self._law_context, x, v)
-            correction = self.law.CalcCorrection(self._law_context)
             if self._trust is not None:  # the correction blended away from the data
-                u_hat, correction, _ = self._trust.blend(x, v, u_hat, correction)
+                correction, _ = self._trust.trusted(x, v)
+                u_hat = self._nominal.CalcInput(self._nominal_context, x, v) + correction
+            else:
+                u_hat = self.law.CalcInput(self._law_context, x, v)
+                correction = self.law.CalcCorrection(self._law_context)
             u_hat = self.safety.bounded(u_hat, correction)
         u, u_send, stop = self.safety.command(status.time, x, u_hat + w)
         self.link.send(status, arrived, u_send)
