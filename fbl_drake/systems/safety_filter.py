@@ -277,7 +277,9 @@ class SafetyFilter(LeafSystem):
             # for is more than the joint can do.
             unsafe = lower > upper or upper < -reach_down or lower > reach_up
             outside = a[j] < low - ACCELERATION_TOLERANCE or a[j] > high + ACCELERATION_TOLERANCE
-            for values, value in zip(bounds, (low, high, unsafe, outside, phi1, phi2, coast)):
+            for values, value in zip(
+                bounds, (low, high, unsafe, outside, phi1, phi2, coast), strict=True
+            ):
                 values.append(value)
         return bounds
 
