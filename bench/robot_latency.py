@@ -8,10 +8,12 @@ process and over LCM against the stand-in robot. Prints one ``name: value`` per 
 1. **The pieces** (in this process, one BLAS thread): the median cost of one command's
    pieces over ``--samples`` states of X at ``VELOCITY_SHARE`` of its rates (a tenth of
    them 15 % further out) and virtual inputs of V, with a seeded theta and the coverage of seeded transitions:
-   ``law_us`` (``LearnedLaw.CalcInput`` and ``CalcCorrection``), ``trust_us``
-   (``TrustedCorrection.blend``, the leverage included), ``safety_us``
+   ``law_us`` (the nominal law, ``CalcControl``), ``trust_us`` (the trusted
+   correction, ``TrustedLinearCorrection.trusted``), ``safety_us``
    (``SafeCommands.bounded`` and ``command``, the safety filter) and ``command_us``
    (the three in a row, as ``RobotRolloutWorker`` answers a status);
+   ``reference_law_trust_us``, the learned law with its correction and
+   ``TrustedCorrection.blend`` (the reference of the first two);
    ``filtered_share``, the share of those commands the filter replaced.
 2. **Over LCM** (real processes, each run on an LCM URL of its own): for each rate R of
    ``--rates`` in turn, the stand-in at real-time rate R (``python -m fbl_drake robot
@@ -46,7 +48,7 @@ from fbl_drake.experiments.config import SYSTEMS
 from fbl_drake.experiments.train_job import build_problem
 from fbl_drake.learning.least_squares import LeastSquaresConfig
 from fbl_drake.learning.online_least_squares import coverage_of
-from fbl_drake.learning.recursive_least_squares import TrustedCorrection
+from fbl_drake.learning.trusted_linear_correction import TrustedLinearCorrection
 from fbl_drake.robot.robot_config import RobotConfig
 from fbl_drake.robot.safe_commands import SafeCommands
 
@@ -83,26 +85,27 @@ def piece_costs(samples: int, gram_rows: int) -> None:
     law = LearnedLaw(problem.make_controller("nominal"), parameterization)
     context = law.CreateDefaultContext()
     law.SetTheta(context, theta)
-    trust = TrustedCorrection(
-        lambda x, v: parameterization.correction(theta, x, v), coverage, box=box
-    )
+    nominal = problem.make_controller("nominal")
+    trust = TrustedLinearCorrection(parameterization, theta, coverage, box=box)
     safety = SafeCommands(problem, RobotConfig())
     states, virtual = draw(samples)
     states[::10] = box[0] + (states[::10] - box[0]) * 1.15  # a tenth beyond X
     noise = 0.1 * rng.standard_normal((samples, problem.num_inputs)) * problem.input_scale
-    times = {name: [] for name in ("law", "trust", "safety", "command")}
+    times = {name: [] for name in ("law", "trust", "safety", "command", "reference_law_trust")}
     dt = problem.reference.dt
     for k, (x, v, w) in enumerate(zip(states, virtual, noise, strict=True)):
         start = time.perf_counter()
-        u_hat = law.CalcInput(context, x, v)
-        correction = law.CalcCorrection(context)
+        u_m = nominal.CalcControl(x, v)
         law_done = time.perf_counter()
-        u_hat, correction, _ = trust.blend(x, v, u_hat, correction)
+        correction, _ = trust.trusted(x, v)
         trust_done = time.perf_counter()
-        safety.command(k * dt, x, safety.bounded(u_hat, correction) + w)
+        safety.command(k * dt, x, safety.bounded(u_m + correction, correction) + w)
         end = time.perf_counter()
+        u_hat = law.CalcInput(context, x, v)
+        trust.blend(x, v, u_hat, law.CalcCorrection(context))
         for name, seconds in (("law", law_done - start), ("trust", trust_done - law_done),
-                              ("safety", end - trust_done), ("command", end - start)):  # fmt: skip
+                              ("safety", end - trust_done), ("command", end - start),
+                              ("reference_law_trust", time.perf_counter() - end)):  # fmt: skip
             times[name].append(seconds)
     for name, seconds in times.items():
         emit(f"{name}_us", 1e6 * statistics.median(seconds))

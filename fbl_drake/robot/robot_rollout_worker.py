@@ -156,6 +156,8 @@ class RobotRolloutWorker(RolloutWorker):
         self._law_context = self.law.CreateDefaultContext()
         self._nominal = LearnedLaw(problem.make_controller("nominal"))
         self._nominal_context = self._nominal.CreateDefaultContext()
+        # The same u_m outside any diagram (6 us a command against 24 through the diagram).
+        self._nominal_controller = problem.make_controller("nominal")
         self._fallback = False
         box = problem.state_box
         y_low = np.asarray(problem.factory.output_map(np.asarray(box.low)), float)
@@ -537,7 +539,7 @@ class RobotRolloutWorker(RolloutWorker):
         else:
             if self._trust is not None:  # the correction blended away from the data
                 correction, _ = self._trust.trusted(x, v)
-                u_hat = self._nominal.CalcInput(self._nominal_context, x, v) + correction
+                u_hat = self._nominal_controller.CalcControl(x, v) + correction
             else:
                 u_hat = self.law.CalcInput(self._law_context, x, v)
                 correction = self.law.CalcCorrection(self._law_context)
