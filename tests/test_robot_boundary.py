@@ -123,6 +123,34 @@ def test_the_filter_passes_safe_commands_bit_for_bit_and_brakes_unsafe_ones(arm_
     assert safety.filtered_commands == 1  # through command()
 
 
+def test_the_filter_predicts_the_hold_with_the_learned_correction_taken_out(arm_problem):
+    """A correction declared to command() is the torque the nominal model misses: the
+    filter judges u minus it, and a replaced command keeps it. The same u undeclared is
+    predicted to fling the joint and is replaced."""
+    controller = arm_problem.make_controller("nominal")
+    x = np.r_[arm_problem.factory.reference_centre, np.zeros(7)]
+    gentle = controller.CalcControl(x, np.full(7, 0.5))
+    # What the law learned the model misses, as friction on the light wrist would be:
+    # on the nominal model alone it would spin the wrist past its velocity limit.
+    correction = np.r_[np.zeros(6), 0.5 * arm_problem.factory.effort_limits[6]]
+    declared, undeclared = (SafeCommands(arm_problem, RobotConfig()) for _ in range(2))
+    logged, _, stop = declared.command(0.0, x, gentle + correction, correction)
+    assert stop is None and declared.filtered_commands == 0
+    np.testing.assert_allclose(logged, gentle + correction)
+    np.testing.assert_allclose(declared._prediction[1], declared.filter.Filter(x, gentle).predicted)
+    logged, _, _ = undeclared.command(0.0, x, gentle + correction)
+    assert undeclared.filtered_commands == 1 and logged[6] < gentle[6] + correction[6]
+    # Pushed past what the corrected model allows (the shoulder near its limit, fast),
+    # the command is the filter's answer for u - correction with the correction put back.
+    x_fast = x.copy()
+    x_fast[0], x_fast[7] = arm_problem.factory.position_limits[1][0] - 0.2, 2.0
+    push = controller.CalcControl(x_fast, np.full(7, 10.0))
+    logged, _, _ = declared.command(0.05, x_fast, push + correction, correction)
+    expected = declared.filter.Filter(x_fast, push, declared.slack)
+    assert declared.filtered_commands == 1 and expected.intervened
+    np.testing.assert_allclose(logged, expected.u_safe + correction)
+
+
 def test_the_filter_block_gives_what_its_numpy_method_gives(arm_problem):
     block = MakeSafetyFilter(arm_problem, RobotConfig())
     context = block.CreateDefaultContext()

@@ -218,9 +218,10 @@ def test_the_robot_worker_bounds_the_correction_it_sends():
     correction = worker.law.CalcCorrection(worker._law_context)
     nominal = problem.make_controller("nominal").CalcControl(x, v)
     np.testing.assert_allclose(u_hat - correction, nominal, atol=1e-9)
-    bounded = worker.safety.bounded(u_hat, correction)
+    bounded, kept = worker.safety.bounded(u_hat, correction)
     bound = 2.0 * problem.input_scale
     np.testing.assert_allclose(bounded - nominal, np.clip(correction, -bound, bound), atol=1e-9)
+    np.testing.assert_array_equal(kept, np.clip(correction, -bound, bound))
     assert np.abs(correction).max() > bound.max() and worker.safety.correction_clipped == 1
     worker.close()
 

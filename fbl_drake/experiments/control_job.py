@@ -161,14 +161,16 @@ class _Loop:
         self._first = None
         v = feedforward - self.K @ (self.problem.xi(status.x) - xi_d)
         u_law = self.law.CalcInput(self.context, status.x, v)
-        weight = 1.0
+        weight, correction = 1.0, None
         if self.law.correction is not None:
             correction = self.law.CalcCorrection(self.context)
             if self.trust is not None:  # the correction blended away from the run's data
                 u_law, correction, weight = self.trust.blend(status.x, v, u_law, correction)
-            u_law = self.safety.bounded(u_law, correction)
+            u_law, correction = self.safety.bounded(u_law, correction)
+            if self.trust is None:  # an untrusted correction is not the filter's model
+                correction = None
         filtered = self.safety.filtered_commands
-        _, sent, stop = self.safety.command(status.time, status.x, u_law)
+        _, sent, stop = self.safety.command(status.time, status.x, u_law, correction)
         self.link.send(status, arrived, sent)
         intervened = self.safety.filtered_commands > filtered
         values = (status.time, status.x, u_law, sent, intervened, weight)

@@ -536,7 +536,7 @@ class RobotRolloutWorker(RolloutWorker):
             self._poll_fit()
         if self._fallback:
             self.fallback_steps += 1
-            u_hat = self._nominal.CalcInput(self._nominal_context, x, v)
+            u_hat, correction = self._nominal.CalcInput(self._nominal_context, x, v), None
         else:
             if self._trust is not None:  # the correction blended away from the data
                 correction, _ = self._trust.trusted(x, v)
@@ -544,8 +544,10 @@ class RobotRolloutWorker(RolloutWorker):
             else:
                 u_hat = self.law.CalcInput(self._law_context, x, v)
                 correction = self.law.CalcCorrection(self._law_context)
-            u_hat = self.safety.bounded(u_hat, correction)
-        u, u_send, stop = self.safety.command(status.time, x, u_hat + w)
+            u_hat, correction = self.safety.bounded(u_hat, correction)
+            if self._trust is None:  # an untrusted correction is not the filter's model
+                correction = None
+        u, u_send, stop = self.safety.command(status.time, x, u_hat + w, correction)
         self.link.send(status, arrived, u_send)
         return (xi, v, u_hat, u), stop
 

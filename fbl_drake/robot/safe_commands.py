@@ -115,27 +115,45 @@ class SafeCommands:
             q_slack, v_slack = np.maximum(q_slack, error[:m]), np.maximum(v_slack, error[m:])
         self._slack = (q_slack, v_slack)
 
-    def bounded(self, u_hat: np.ndarray, correction: np.ndarray) -> np.ndarray:
+    def bounded(self, u_hat: np.ndarray, correction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``u_hat`` with its learned part ``correction`` (the correction the law added,
-        after any blending) clipped to ``robot.max_correction`` x the input scale."""
+        after any blending) clipped to ``robot.max_correction`` x the input scale, and
+        that clipped correction: (u, the correction in u)."""
         clipped = np.clip(correction, -self._bound, self._bound)
         if np.any(clipped != correction):
             self.correction_clipped += 1
-            return u_hat - correction + clipped
-        return u_hat
+            return u_hat - correction + clipped, clipped
+        return u_hat, correction
 
     def command(
-        self, time: float, x: np.ndarray, u: np.ndarray
+        self, time: float, x: np.ndarray, u: np.ndarray, correction: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, str | None]:
         """For input ``u`` at state ``x`` and robot time ``time``: (the command to log, the
         command to send, which is the logged one clipped to the effort limits, and None or
         the reason of the :class:`RobotSafetyStop` the caller raises once it has sent
         the command: no command keeps the joints inside their limits, and the one to
-        send brakes as hard as it can)."""
+        send brakes as hard as it can).
+
+        ``correction``, the learned part of ``u`` (:meth:`bounded`'s) as far as the data
+        cover it (the trusted correction: an untrusted one is not passed), is the torque
+        the law has learned the nominal model misses: the hold is predicted on the nominal
+        model driven by ``u - correction``, and a replaced command keeps it. Predicted on
+        ``u`` itself, a correction that overcomes friction the model lacks is predicted
+        to fling the joint (on the stand-in's light wrist, 0.1 N m of Coulomb friction
+        is 100 rad/s^2 on its 1e-3 kg m^2): the prediction's errors widen the slack
+        until the filter replaces the commands of a law that works (measured: 4,598
+        replaced in a run of 41,667 transitions, against 1,139 with a less trusted law).
+        A correction that is wrong shows in the errors of this prediction all the same,
+        and the slack widens; an untrusted one, judged as part of the model, flung the
+        shoulder at 2.7 rad/s within 150 transitions of a degree-1 fit."""
         self._update_slack(time, x)
-        verdict = self.filter.Filter(x, u, self._slack)
+        if correction is None:
+            verdict = self.filter.Filter(x, u, self._slack)
+            u_safe = verdict.u_safe
+        else:
+            verdict = self.filter.Filter(x, u - correction, self._slack)
+            u_safe = verdict.u_safe + correction if verdict.intervened else u
         self._prediction = (time, verdict.predicted)
-        u_safe = verdict.u_safe
         if verdict.intervened:
             self.filtered_commands += 1
         sent = u_safe if self._limits is None else np.clip(u_safe, -self._limits, self._limits)
