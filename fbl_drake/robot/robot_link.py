@@ -78,6 +78,8 @@ class RobotLink:
         # Python), so a burst would be dropped uncounted; this one queues them.
         self.lcm = lcm.LCM(config.lcm_url)
         self._event_log = None
+        # Messages recorded and not yet handed to the writer's thread (see _hand_over).
+        self._unwritten: list[tuple[int, str, bytes]] = []
         if lcm_log is not None:
             # Written by a thread of its own: a file write that stalls (the page cache
             # flushing) must not delay a command.
@@ -115,11 +117,20 @@ class RobotLink:
 
     def _record(self, channel: str, data: bytes) -> None:
         if self._event_log is not None:
-            self._events.put((int(time.time() * 1e6), channel, data))
+            self._unwritten.append((int(time.time() * 1e6), channel, data))
+
+    def _hand_over(self) -> None:
+        """The messages recorded so far, to the writer's thread: called before waiting for
+        a status, so that thread wakes while this one waits, not while it answers one (a
+        thread woken then takes Python's interpreter lock from the answer)."""
+        if self._unwritten:
+            self._events.put(self._unwritten)
+            self._unwritten = []
 
     def _write_events(self) -> None:
-        while (event := self._events.get()) is not None:
-            self._event_log.write_event(*event)
+        while (events := self._events.get()) is not None:
+            for event in events:
+                self._event_log.write_event(*event)
 
     def _on_status(self, channel: str, data: bytes) -> None:
         arrived = time.perf_counter()
@@ -148,9 +159,9 @@ class RobotLink:
 
     def poll(self, timeout_s: float = 0.0) -> None:
         """Handle what has arrived, waiting up to ``timeout_s`` for the first message."""
-        self.lcm.handle_timeout(int(max(timeout_s, 0.0) * 1000))
-        while self.lcm.handle_timeout(0) > 0:
-            pass
+        if self.lcm.handle_timeout(int(max(timeout_s, 0.0) * 1000)) > 0:
+            while self.lcm.handle_timeout(0) > 0:
+                pass
         self._polled = time.perf_counter()
 
     def drain(self) -> None:
@@ -174,6 +185,7 @@ class RobotLink:
                 status, arrived, resynced = self._pending.popleft()
                 if resynced or status.time >= robot_time - TIME_TOLERANCE:
                     return status, arrived
+            self._hand_over()
             self.poll(0.05)
             if self._pending:
                 silent_since, warned = time.perf_counter(), False
@@ -237,6 +249,7 @@ class RobotLink:
     def close(self) -> None:
         """Close the LCM log (the bus closes with the object)."""
         if self._event_log is not None:
+            self._hand_over()
             self._events.put(None)
             self._writer.join()
             self._event_log.close()
