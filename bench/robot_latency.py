@@ -8,10 +8,11 @@ process and over LCM against the stand-in robot. Prints one ``name: value`` per 
 1. **The pieces** (in this process, one BLAS thread): the median cost of one command's
    pieces over ``--samples`` states of X at ``VELOCITY_SHARE`` of its rates (a tenth of
    them 15 % further out) and virtual inputs of V, with a seeded theta and the coverage of seeded transitions:
-   ``law_us`` (the nominal law, ``CalcControl``), ``trust_us`` (the trusted
-   correction, ``TrustedLinearCorrection.trusted``), ``safety_us``
-   (``SafeCommands.bounded`` and ``command``, the safety filter) and ``command_us``
-   (the three in a row, as ``RobotRolloutWorker`` answers a status);
+   ``law_us`` (the nominal law: the model evaluated once at x,
+   ``SafetyFilter.CalcDecoupling``, and u_m = beta + alpha v), ``trust_us`` (the
+   trusted correction, ``TrustedLinearCorrection.trusted``), ``safety_us``
+   (``SafeCommands.bounded`` and ``command``, the safety filter, given that evaluation)
+   and ``command_us`` (the three in a row, as ``RobotRolloutWorker`` answers a status);
    ``reference_law_trust_us``, the learned law with its correction and
    ``TrustedCorrection.blend`` (the reference of the first two);
    ``filtered_share``, the share of those commands the filter replaced.
@@ -85,7 +86,6 @@ def piece_costs(samples: int, gram_rows: int) -> None:
     law = LearnedLaw(problem.make_controller("nominal"), parameterization)
     context = law.CreateDefaultContext()
     law.SetTheta(context, theta)
-    nominal = problem.make_controller("nominal")
     trust = TrustedLinearCorrection(parameterization, theta, coverage, box=box)
     safety = SafeCommands(problem, RobotConfig())
     states, virtual = draw(samples)
@@ -95,12 +95,13 @@ def piece_costs(samples: int, gram_rows: int) -> None:
     dt = problem.reference.dt
     for k, (x, v, w) in enumerate(zip(states, virtual, noise, strict=True)):
         start = time.perf_counter()
-        u_m = nominal.CalcControl(x, v)
+        beta, alpha = decoupling = safety.filter.CalcDecoupling(x)
+        u_m = beta + alpha @ v
         law_done = time.perf_counter()
         correction, _ = trust.trusted(x, v)
         trust_done = time.perf_counter()
         u_hat, correction = safety.bounded(u_m + correction, correction)
-        safety.command(k * dt, x, u_hat + w, correction)
+        safety.command(k * dt, x, u_hat + w, correction, decoupling)
         end = time.perf_counter()
         u_hat = law.CalcInput(context, x, v)
         trust.blend(x, v, u_hat, law.CalcCorrection(context))

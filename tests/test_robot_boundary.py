@@ -165,3 +165,24 @@ def test_the_filter_block_gives_what_its_numpy_method_gives(arm_problem):
     assert block.GetOutputPort("unsafe").Eval(context)[0] == float(verdict.unsafe)
     with pytest.raises(ValueError, match="quadrotor states no joint position or velocity limits"):
         MakeSafetyFilter(build_problem(SYSTEMS["quadrotor"].defaults()), RobotConfig())
+
+
+def test_one_evaluation_of_the_model_serves_the_nominal_law_and_the_filter(arm_problem):
+    """The loop evaluates the nominal model once per status: u_m = beta + alpha v is the
+    nominal law to round-off, and the filter given that decoupling says what it says
+    evaluating the model itself, bit for bit."""
+    block = MakeSafetyFilter(arm_problem, RobotConfig())
+    controller = arm_problem.make_controller("nominal")
+    x = np.r_[arm_problem.factory.reference_centre, np.zeros(7)]
+    x[0], x[7] = arm_problem.factory.position_limits[1][0] - 0.2, 2.0
+    v = np.full(7, 10.0)
+    beta, alpha = decoupling = block.CalcDecoupling(x)
+    np.testing.assert_allclose(
+        beta + alpha @ v, controller.CalcControl(x, v), rtol=1e-12, atol=1e-9
+    )
+    slack = (np.full(7, 0.01), np.full(7, 0.1))
+    for u in (controller.CalcControl(x, np.full(7, 0.5)), controller.CalcControl(x, v)):
+        given, evaluated = block.Filter(x, u, slack, decoupling), block.Filter(x, u, slack)
+        assert given.intervened == evaluated.intervened
+        np.testing.assert_array_equal(given.u_safe, evaluated.u_safe)
+        np.testing.assert_array_equal(given.predicted, evaluated.predicted)

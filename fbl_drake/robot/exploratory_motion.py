@@ -143,6 +143,6 @@ class ExploratoryMotion:
         y_d, rate_d, accel_d = self.desired(t, y)
         xi_d = np.empty_like(xi)
         xi_d[0::2], xi_d[1::2] = y_d, rate_d
-        bound = self._integral_bound
-        self._integral = np.clip(self._integral + (y - y_d) * self._dt, -bound, bound)
+        bound, integral = self._integral_bound, self._integral + (y - y_d) * self._dt
+        self._integral = np.minimum(np.maximum(integral, -bound), bound)  # np.clip's, cheaper
         return accel_d - self._K @ (xi - xi_d) - self._integral_gain * self._integral

@@ -48,5 +48,5 @@ class IiwaTorqueAdapter(RobotAdapter):
         message.num_joints = 0
         message.joint_position = []
         message.num_torques = self.num_joints
-        message.joint_torque = [float(value) for value in u]
+        message.joint_torque = np.asarray(u, float).tolist()
         return message.encode()

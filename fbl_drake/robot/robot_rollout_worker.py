@@ -156,13 +156,13 @@ class RobotRolloutWorker(RolloutWorker):
         self._law_context = self.law.CreateDefaultContext()
         self._nominal = LearnedLaw(problem.make_controller("nominal"))
         self._nominal_context = self._nominal.CreateDefaultContext()
-        # The same u_m outside any diagram (6 us a command against 24 through the diagram).
-        self._nominal_controller = problem.make_controller("nominal")
         self._fallback = False
         box = problem.state_box
         y_low = np.asarray(problem.factory.output_map(np.asarray(box.low)), float)
         y_high = np.asarray(problem.factory.output_map(np.asarray(box.high)), float)
         self._box = (np.asarray(box.low), np.asarray(box.high))
+        m = problem.num_inputs
+        self._q_box = (self._box[0][:m].copy(), self._box[1][:m].copy())  # X's joint range
         self._shared = fit is not None
         self.fit = fit if self._shared else BackgroundFit.of(problem, config, ridge_grid, seed)
         self.motion = self._make_motion(y_low, y_high, seed)
@@ -214,7 +214,6 @@ class RobotRolloutWorker(RolloutWorker):
             )
         elif config.motion == "designed":
             self._design_filter = MakeSafetyFilter(problem, config)
-            self._design_law = problem.make_controller("nominal")
             return DesignedMotion(
                 problem.reference, y_low, y_high, chooser=self._choose,
                 candidates=config.design_candidates, v_radius=problem.virtual_input_radius,
@@ -241,11 +240,16 @@ class RobotRolloutWorker(RolloutWorker):
         for index in np.argsort(scores)[::-1]:
             x, v = paths[index]
             if not any(
-                self._design_filter.Filter(xk, self._design_law.CalcControl(xk, vk)).intervened
-                for xk, vk in zip(x, v, strict=True)
+                self._design_verdict(xk, vk).intervened for xk, vk in zip(x, v, strict=True)
             ):
                 return candidates, int(index)
         return candidates, None
+
+    def _design_verdict(self, x: np.ndarray, v: np.ndarray):
+        """The safety filter's verdict on the nominal law's command at (x, v), the model
+        evaluated once for both."""
+        beta, alpha = decoupling = self._design_filter.CalcDecoupling(x)
+        return self._design_filter.Filter(x, beta + alpha @ v, decoupling=decoupling)
 
     # Connection ------------------------------------------------------------------------
     @property
@@ -342,6 +346,8 @@ class RobotRolloutWorker(RolloutWorker):
                 sent, stop = self._command(status, arrived, requests.v[r, k], requests.w[r, k])
                 if pending is not None:
                     self._record(batch, number, *pending)
+                if self.fit is not None:  # the next command follows what the fit finished
+                    self._poll_fit()
                 if stop is not None:
                     raise RobotSafetyStop(f"{stop}; the transitions so far are logged")
                 end, arrived = self._wait_step(status)
@@ -520,9 +526,8 @@ class RobotRolloutWorker(RolloutWorker):
         return status, arrived
 
     def _inside_x(self, x: np.ndarray) -> bool:
-        m, (low, high) = self.problem.num_inputs, self._box
-        q = x[:m]
-        return bool(np.all(q >= low[:m]) and np.all(q <= high[:m]))
+        (low, high), q = self._q_box, x[: self.problem.num_inputs]
+        return bool((q >= low).all() and (q <= high).all())
 
     def _command(self, status: RobotStatus, arrived: float, v_request, w) -> tuple:
         """Answer ``status`` at once: v = the motion's + ``v_request``, u = u_hat + ``w``
@@ -532,22 +537,22 @@ class RobotRolloutWorker(RolloutWorker):
         self._check_x(status)
         xi = p.xi(x)
         v = self.motion.virtual_input(status.time, xi) + v_request
-        if self.fit is not None:
-            self._poll_fit()
+        # The nominal model at x, evaluated once: u_m = beta + alpha v, and the filter's.
+        beta, alpha = decoupling = self.safety.filter.CalcDecoupling(x)
         if self._fallback:
             self.fallback_steps += 1
-            u_hat, correction = self._nominal.CalcInput(self._nominal_context, x, v), None
+            u_hat, correction = beta + alpha @ v, None
         else:
             if self._trust is not None:  # the correction blended away from the data
                 correction, _ = self._trust.trusted(x, v)
-                u_hat = self._nominal_controller.CalcControl(x, v) + correction
+                u_hat = beta + alpha @ v + correction
             else:
                 u_hat = self.law.CalcInput(self._law_context, x, v)
                 correction = self.law.CalcCorrection(self._law_context)
             u_hat, correction = self.safety.bounded(u_hat, correction)
             if self._trust is None:  # an untrusted correction is not the filter's model
                 correction = None
-        u, u_send, stop = self.safety.command(status.time, x, u_hat + w, correction)
+        u, u_send, stop = self.safety.command(status.time, x, u_hat + w, correction, decoupling)
         self.link.send(status, arrived, u_send)
         return (xi, v, u_hat, u), stop
 
@@ -595,6 +600,10 @@ class RobotRolloutWorker(RolloutWorker):
         there is no sign of a fit that extrapolates; a stalled joint gets the law that can
         bring it back, the nominal law alone could not move the light wrist against its
         friction); without, until the next proposal taken or the batch's end."""
+        if self._inside_x(status.x):  # nothing to do (most states): no joint beyond X
+            if self._trust is not None:
+                self._fallback = False
+            return
         x, (low, high) = status.x, self._box
         q_count = len(x) // 2
         q, rate, far = x[:q_count], x[q_count:], self.config.fallback_margin

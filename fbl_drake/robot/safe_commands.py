@@ -126,7 +126,12 @@ class SafeCommands:
         return u_hat, correction
 
     def command(
-        self, time: float, x: np.ndarray, u: np.ndarray, correction: np.ndarray | None = None
+        self,
+        time: float,
+        x: np.ndarray,
+        u: np.ndarray,
+        correction: np.ndarray | None = None,
+        decoupling: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, str | None]:
         """For input ``u`` at state ``x`` and robot time ``time``: (the command to log, the
         command to send, which is the logged one clipped to the effort limits, and None or
@@ -145,13 +150,16 @@ class SafeCommands:
         replaced in a run of 41,667 transitions, against 1,139 with a less trusted law).
         A correction that is wrong shows in the errors of this prediction all the same,
         and the slack widens; an untrusted one, judged as part of the model, flung the
-        shoulder at 2.7 rad/s within 150 transitions of a degree-1 fit."""
+        shoulder at 2.7 rad/s within 150 transitions of a degree-1 fit.
+
+        ``decoupling`` is the filter's model at ``x`` (``filter.CalcDecoupling``) when the
+        caller evaluated it for its own law (None: evaluated here)."""
         self._update_slack(time, x)
         if correction is None:
-            verdict = self.filter.Filter(x, u, self._slack)
+            verdict = self.filter.Filter(x, u, self._slack, decoupling)
             u_safe = verdict.u_safe
         else:
-            verdict = self.filter.Filter(x, u - correction, self._slack)
+            verdict = self.filter.Filter(x, u - correction, self._slack, decoupling)
             u_safe = verdict.u_safe + correction if verdict.intervened else u
         self._prediction = (time, verdict.predicted)
         if verdict.intervened:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -88,6 +89,14 @@ class StatusGuard:
         self.adapter, self.limits, self._log = adapter, limits, log
         self._tolerance = config.position_tolerance
         self._rate = None if limits.max_rate is None else config.rate_factor * limits.max_rate
+        # The bounds each status is checked against, computed once.
+        self._positions = None
+        if limits.joint_range is not None:
+            low, high = (np.asarray(limit, float) for limit in limits.joint_range)
+            self._positions = (low - self._tolerance, high + self._tolerance)
+        self._effort = None
+        if limits.max_effort is not None:
+            self._effort = np.asarray(limits.max_effort, float) * (1 + 1e-9)
         self.clock = RobotClock(config.clock_window, config.max_clock_rate, config.clock_resync)
         self.refusals: Counter[str] = Counter({kind: 0 for kind in REFUSAL_KINDS})
         self.accepted = 0
@@ -141,19 +150,19 @@ class StatusGuard:
 
     def _check_plausible(self, status: RobotStatus) -> None:
         x, limits = np.asarray(status.x, float), self.limits
-        if not np.isfinite(status.time):
+        if not math.isfinite(status.time):
             raise MessageRefused(f"status time is {status.time}, expected finite", "non-finite")
         if x.shape != (self.adapter.num_states,):
             raise MessageRefused(
                 f"status state has {x.size} entries, expected {self.adapter.num_states}", "size"
             )
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise MessageRefused("status state holds a non-finite value", "non-finite")
         n = len(x) // 2
         q, qd = x[:n], x[n:]
-        if limits.joint_range is not None:
+        if self._positions is not None:
             low, high = limits.joint_range
-            over = (q < low - self._tolerance) | (q > high + self._tolerance)
+            over = (q < self._positions[0]) | (q > self._positions[1])
             if over.any():
                 j = int(np.argmax(over))
                 raise MessageRefused(
@@ -171,9 +180,9 @@ class StatusGuard:
                     f"velocity limit, {self._rate[j]:g} rad/s",
                     "rate",
                 )
-        if status.torque is not None and limits.max_effort is not None:
+        if status.torque is not None and self._effort is not None:
             torque = np.asarray(status.torque, float)
-            over = np.abs(torque) > limits.max_effort * (1 + 1e-9)
+            over = np.abs(torque) > self._effort
             if over.any():
                 j = int(np.argmax(over))
                 raise MessageRefused(

@@ -190,11 +190,19 @@ class SafetyFilter(LeafSystem):
             ) / step
         return np.maximum(damping, 0.0)
 
+    def CalcDecoupling(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(beta(x), alpha(x)) of the filter's model (its law's, u = beta + alpha v): what
+        :meth:`Filter` predicts with; a caller that also needs the nominal law at ``x``
+        evaluates the model once and passes it to :meth:`Filter`."""
+        beta, alpha = self._law.CalcDecoupling(np.asarray(x, float))
+        return np.asarray(beta, float), np.asarray(alpha, float)
+
     def Filter(
         self,
         x: np.ndarray,
         u: np.ndarray,
         slack: tuple[np.ndarray, np.ndarray] | None = None,
+        decoupling: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> FilterVerdict:
         """The verdict on command ``u`` at state ``x`` (numpy, outside any diagram).
 
@@ -202,6 +210,8 @@ class SafetyFilter(LeafSystem):
             slack: (position, rate) per joint: the joints are kept that much further
                 inside their limits (rad) and their rates that much below the velocity
                 limits (rad/s, at most 90 % of them); None: none.
+            decoupling: :meth:`CalcDecoupling` at ``x``, if the caller has it (None:
+                evaluated here).
         """
         x, u = np.asarray(x, float), np.asarray(u, float)
         m = self._m
@@ -210,7 +220,7 @@ class SafetyFilter(LeafSystem):
             room = np.minimum(slack[0], self._most_room)
             low_q, high_q = low_q + room, high_q - room
             velocity = np.maximum(velocity - slack[1], self._least_velocity)
-        beta, alpha = (np.asarray(value, float) for value in self._law.CalcDecoupling(x))
+        beta, alpha = self.CalcDecoupling(x) if decoupling is None else decoupling
         factor, pivots, a, info = dgesv(alpha, u - beta)  # numpy's solve costs 3 x as much
         if info > 0:
             raise np.linalg.LinAlgError(f"the decoupling matrix at {x} is singular")
