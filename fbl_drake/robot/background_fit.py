@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -20,6 +21,12 @@ from fbl_drake.robot.robot_config import RobotConfig
 ABSORB_EVERY = 100
 #: How much nicer than the loop the fit's and the design's threads are.
 THREAD_NICENESS = 10
+#: The design thread's turn: how long it may run Python once a loop starts waiting for a
+#: status (s), well under the shortest status period it meets (0.5 ms at 10 x real time).
+TURN_S = 2e-4
+#: The longest the design's thread waits for a turn (s): with no loop waiting for statuses
+#: (between batches) it goes on at this pace.
+TURN_TIMEOUT = 0.01
 
 
 def _lower_priority() -> None:
@@ -71,6 +78,7 @@ class BackgroundFit:
         self._pool = ThreadPoolExecutor(1, "fbl-online-fit", initializer=_lower_priority)
         self._pending: list[Future] = []
         self._design_pool = ThreadPoolExecutor(1, "fbl-design", initializer=_lower_priority)
+        self._turn, self._granted, self._closed = threading.Event(), -np.inf, False
         self._lock = threading.Lock()
         self.coverage: Coverage | None = None
         #: Raised by every result that changes the law in use or the coverage.
@@ -181,9 +189,30 @@ class BackgroundFit:
     def design(self, choose: Callable[[], int | None]) -> Future:
         """Run ``choose`` (a choice among candidate motions, :class:`DesignedMotion`'s) in
         the design thread, beside the fit's: a proposal takes seconds, a choice must be
-        ready within a segment."""
+        ready within a segment. ``choose`` calls :meth:`pause` between its pieces."""
         return self._design_pool.submit(choose)
 
+    def grant(self) -> None:
+        """Called by a robot's loop as it starts waiting for a status: the design's thread
+        may run its Python for the next ``TURN_S`` (:meth:`pause`)."""
+        self._granted = time.perf_counter()
+        self._turn.set()
+
+    def pause(self) -> None:
+        """In the design's thread, between two pieces of its Python (each well under
+        ``TURN_S``): go on within a turn, else wait for the next (at most
+        ``TURN_TIMEOUT``). Python runs one thread at a time: a loop whose status arrives
+        while this thread runs Python waits for the interpreter, up to the switch interval
+        and again at each call that releases it, which put the 99th percentile of the
+        learner's latency at 7 ms on the commands whose path met the design's work
+        (0.95 ms on the others; the arm on the stand-in at 3 x real time, 2 cores)."""
+        if self._closed or time.perf_counter() - self._granted < TURN_S:
+            return
+        self._turn.clear()
+        self._turn.wait(TURN_TIMEOUT)
+
     def close(self) -> None:
+        self._closed = True  # a choice under way finishes without waiting for turns
+        self._turn.set()
         self._design_pool.shutdown(wait=True, cancel_futures=True)
         self._pool.shutdown(wait=True, cancel_futures=True)

@@ -18,10 +18,10 @@ SCORED_ROWS = 48
 
 #: Candidates (target, duration) and their predicted (x, v) rows.
 Candidates = tuple[list[tuple[np.ndarray, float]], list[tuple[np.ndarray, np.ndarray]]]
-#: A chooser: given a function that draws the candidates, a Future of (the candidates,
-#: the index of the one to take or None when nothing is known to choose by), computed
-#: away from the real-time loop.
-Chooser = Callable[[Callable[[], Candidates]], Future]
+#: A chooser: given a function that draws the candidates (called with a function to call
+#: before each one, or with none), a Future of (the candidates, the index of the one to
+#: take or None when nothing is known to choose by), computed away from the real-time loop.
+Chooser = Callable[[Callable[..., Candidates]], Future]
 
 
 class DesignedMotion(ExploratoryMotion):
@@ -124,18 +124,21 @@ class DesignedMotion(ExploratoryMotion):
         longest = max(self._period, shortest)
         return target, float(rng.uniform(shortest, longest)) if longest > shortest else shortest
 
-    def candidates(self, start: np.ndarray) -> Candidates:
+    def candidates(self, start: np.ndarray, pause: Callable[[], None] | None = None) -> Candidates:
         """``candidates`` random segments from ``start`` and their predicted paths (drawn
-        with the design's own generator: call it from one thread only)."""
-        drawn = [
-            self._candidate(start, self._design_rng, sweep=index % 2 == 1)
-            for index in range(self._count)
-        ]
-        return drawn, [self.predicted_path(start, *candidate) for candidate in drawn]
+        with the design's own generator: call it from one thread only), ``pause`` called
+        before each."""
+        drawn, paths = [], []
+        for index in range(self._count):
+            if pause is not None:
+                pause()
+            drawn.append(self._candidate(start, self._design_rng, sweep=index % 2 == 1))
+            paths.append(self.predicted_path(start, *drawn[-1]))
+        return drawn, paths
 
     def _ask(self, start: np.ndarray) -> None:
         start = np.array(start, float)
-        self._asked = (start, self._chooser(lambda: self.candidates(start)))
+        self._asked = (start, self._chooser(lambda pause=None: self.candidates(start, pause)))
 
     def predicted_path(
         self, start: np.ndarray, target: np.ndarray, duration: float

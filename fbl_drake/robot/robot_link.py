@@ -94,6 +94,8 @@ class RobotLink:
         self._driver_start: dict[str, float] | None = None
         self.statuses = self.commands = self.missed_commands = 0
         self.latencies_s: list[float] = []
+        #: Called each time the link starts waiting for a status (None: nothing is).
+        self.on_wait: Callable[[], None] | None = None
         for channel, handler in (
             (config.status_channel, self._on_status),
             (config.driver_channel, self._on_driver_state),
@@ -186,6 +188,8 @@ class RobotLink:
                 if resynced or status.time >= robot_time - TIME_TOLERANCE:
                     return status, arrived
             self._hand_over()
+            if self.on_wait is not None:
+                self.on_wait()
             self.poll(0.05)
             if self._pending:
                 silent_since, warned = time.perf_counter(), False

@@ -232,11 +232,14 @@ class RobotRolloutWorker(RolloutWorker):
             done = Future()
             done.set_result(([], None))
             return done
-        return self.fit.design(lambda: self._best_candidate(coverage, *draw()))
+        fit = self.fit
+        return fit.design(lambda: self._best_candidate(coverage, *draw(fit.pause)))
 
     def _best_candidate(self, coverage, candidates, paths) -> tuple[list, int | None]:
-        design = self.problem.parameterization.design
-        scores = [coverage.sketched_d_gain(design(x, v)) for x, v in paths]
+        design, scores = self.problem.parameterization.design, []
+        for x, v in paths:
+            self.fit.pause()
+            scores.append(coverage.sketched_d_gain(design(x, v)))
         for index in np.argsort(scores)[::-1]:
             x, v = paths[index]
             if not any(
@@ -247,7 +250,8 @@ class RobotRolloutWorker(RolloutWorker):
 
     def _design_verdict(self, x: np.ndarray, v: np.ndarray):
         """The safety filter's verdict on the nominal law's command at (x, v), the model
-        evaluated once for both."""
+        evaluated once for both (after the fit's :meth:`~BackgroundFit.pause`)."""
+        self.fit.pause()
         beta, alpha = decoupling = self._design_filter.CalcDecoupling(x)
         return self._design_filter.Filter(x, beta + alpha @ v, decoupling=decoupling)
 
@@ -264,6 +268,8 @@ class RobotRolloutWorker(RolloutWorker):
             self._link = RobotLink(
                 self.adapter, self.config, lcm_log, self._log, RobotLimits.of(self.problem.factory)
             )
+            if self.fit is not None:  # the design's Python runs while the loop waits
+                self._link.on_wait = self.fit.grant
         return self._link
 
     def _log_of(self) -> TransitionLog | None:
