@@ -354,3 +354,28 @@ def test_with_the_trust_only_a_joint_moving_away_beyond_the_margin_falls_back():
     assert not worker._fallback
     assert sum("joint 7 is " in m and "moving away" in m for m in said) == 2
     worker.close()
+
+
+def test_the_loop_thread_runs_real_time_and_the_threads_it_starts_do_not():
+    """real_time_thread sets this thread first-in first-out where the process may (else
+    nothing), and puts the policy back; a fit or design thread started inside it sets
+    itself back to time-shared."""
+    import os
+    import threading
+
+    from fbl_drake.robot.background_fit import _lower_priority
+    from fbl_drake.robot.robot_rollout_worker import real_time_thread
+
+    me = threading.get_native_id()
+    before, seen = os.sched_getscheduler(me), {}
+
+    def started():
+        _lower_priority()
+        seen["policy"] = os.sched_getscheduler(threading.get_native_id())
+
+    with real_time_thread():
+        assert os.sched_getscheduler(me) in (os.SCHED_FIFO, before)
+        thread = threading.Thread(target=started)
+        thread.start()
+        thread.join()
+    assert seen["policy"] == os.SCHED_OTHER and os.sched_getscheduler(me) == before

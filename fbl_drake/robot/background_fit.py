@@ -30,10 +30,15 @@ TURN_TIMEOUT = 0.01
 
 
 def _lower_priority() -> None:
-    """This thread's nice value raised by ``THREAD_NICENESS`` (Linux schedules threads
-    alone): the robot's loop and the robot's own process go first."""
+    """This thread scheduled as time-shared (not the real-time policy of a loop that
+    started it, :func:`~fbl_drake.robot.robot_rollout_worker.real_time_thread`) with its
+    nice value raised by ``THREAD_NICENESS`` (Linux schedules threads alone): the robot's
+    loop and the robot's own process go first."""
+    thread = threading.get_native_id()
     try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), THREAD_NICENESS)
+        if os.sched_getscheduler(thread) != os.SCHED_OTHER:
+            os.sched_setscheduler(thread, os.SCHED_OTHER, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, thread, THREAD_NICENESS)
     except (AttributeError, OSError):  # not Linux, or not allowed: the default priority
         pass
 

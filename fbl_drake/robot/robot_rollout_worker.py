@@ -7,6 +7,7 @@ import gc
 import json
 import os
 import sys
+import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from pathlib import Path
@@ -41,6 +42,29 @@ ONLINE_FILE = "online.jsonl"
 SWITCH_INTERVAL = 2e-4
 #: Two statuses this far from dt apart still make one step (s): utime is in microseconds.
 STEP_TOLERANCE = 2e-6
+#: The real-time priority of a robot's loop thread while it collects (``real_time_thread``).
+LOOP_PRIORITY = 10
+
+
+@contextlib.contextmanager
+def real_time_thread() -> Iterator[None]:
+    """This thread under Linux's first-in first-out real-time policy at
+    ``LOOP_PRIORITY`` in the block, where the process may set it (else unchanged): a
+    status then wakes the loop at once, and so does Python's interpreter lock handed back
+    to it, where a time-shared thread waited for a core behind the robot's process and the
+    fit's thread. Threads it starts inherit the policy: the fit's and the design's set
+    themselves back (``background_fit._lower_priority``)."""
+    thread = getattr(threading, "get_native_id", lambda: 0)()
+    try:
+        policy, param = os.sched_getscheduler(thread), os.sched_getparam(thread)
+        os.sched_setscheduler(thread, os.SCHED_FIFO, os.sched_param(LOOP_PRIORITY))
+    except (AttributeError, OSError):  # not Linux, or not allowed
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(thread, policy, param)
 
 
 @contextlib.contextmanager
@@ -343,12 +367,18 @@ class RobotRolloutWorker(RolloutWorker):
         else:
             self._join_online()
         status, arrived = self._return_to_x()
+        with real_time_thread():
+            self._collect_rows(batch, number, requests, first, status, arrived)
+        return score_diverged_steps(batch, p.divergence_penalty)
+
+    def _collect_rows(self, batch, number, requests, first, status, arrived) -> None:
+        """Rollouts ``first``, ... of the batch, from ``status`` on (see the class)."""
         pending = None  # the step whose end status came: recorded once the next command is out
-        for r in range(first, R):
+        for r in range(first, requests.num_rollouts):
             if self.coverage_certified or self.halt:  # the rest of the batch is not collected
                 break
             batch.x[r, 0] = status.x
-            for k in range(N):
+            for k in range(requests.num_steps):
                 sent, stop = self._command(status, arrived, requests.v[r, k], requests.w[r, k])
                 if pending is not None:
                     self._record(batch, number, *pending)
@@ -360,7 +390,6 @@ class RobotRolloutWorker(RolloutWorker):
                 pending, status = (r, k, status, sent, end), end
         if pending is not None:
             self._record(batch, number, *pending)
-        return score_diverged_steps(batch, p.divergence_penalty)
 
     # Learning while the arm moves -------------------------------------------------------
     def start_online(self, theta: np.ndarray | None) -> None:
