@@ -7,6 +7,7 @@ import gc
 import json
 import os
 import sys
+import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from pathlib import Path
@@ -41,6 +42,29 @@ ONLINE_FILE = "online.jsonl"
 SWITCH_INTERVAL = 2e-4
 #: Two statuses this far from dt apart still make one step (s): utime is in microseconds.
 STEP_TOLERANCE = 2e-6
+#: The real-time priority of a robot's loop thread while it collects (``real_time_thread``).
+LOOP_PRIORITY = 10
+
+
+@contextlib.contextmanager
+def real_time_thread() -> Iterator[None]:
+    """This thread under Linux's first-in first-out real-time policy at
+    ``LOOP_PRIORITY`` in the block, where the process may set it (else unchanged): a
+    status then wakes the loop at once, and so does Python's interpreter lock handed back
+    to it, where a time-shared thread waited for a core behind the robot's process and the
+    fit's thread. Threads it starts inherit the policy: the fit's and the design's set
+    themselves back (``background_fit._lower_priority``)."""
+    thread = getattr(threading, "get_native_id", lambda: 0)()
+    try:
+        policy, param = os.sched_getscheduler(thread), os.sched_getparam(thread)
+        os.sched_setscheduler(thread, os.SCHED_FIFO, os.sched_param(LOOP_PRIORITY))
+    except (AttributeError, OSError):  # not Linux, or not allowed
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(thread, policy, param)
 
 
 @contextlib.contextmanager
@@ -156,13 +180,13 @@ class RobotRolloutWorker(RolloutWorker):
         self._law_context = self.law.CreateDefaultContext()
         self._nominal = LearnedLaw(problem.make_controller("nominal"))
         self._nominal_context = self._nominal.CreateDefaultContext()
-        # The same u_m outside any diagram (6 us a command against 24 through the diagram).
-        self._nominal_controller = problem.make_controller("nominal")
         self._fallback = False
         box = problem.state_box
         y_low = np.asarray(problem.factory.output_map(np.asarray(box.low)), float)
         y_high = np.asarray(problem.factory.output_map(np.asarray(box.high)), float)
         self._box = (np.asarray(box.low), np.asarray(box.high))
+        m = problem.num_inputs
+        self._q_box = (self._box[0][:m].copy(), self._box[1][:m].copy())  # X's joint range
         self._shared = fit is not None
         self.fit = fit if self._shared else BackgroundFit.of(problem, config, ridge_grid, seed)
         self.motion = self._make_motion(y_low, y_high, seed)
@@ -214,7 +238,6 @@ class RobotRolloutWorker(RolloutWorker):
             )
         elif config.motion == "designed":
             self._design_filter = MakeSafetyFilter(problem, config)
-            self._design_law = problem.make_controller("nominal")
             return DesignedMotion(
                 problem.reference, y_low, y_high, chooser=self._choose,
                 candidates=config.design_candidates, v_radius=problem.virtual_input_radius,
@@ -233,19 +256,28 @@ class RobotRolloutWorker(RolloutWorker):
             done = Future()
             done.set_result(([], None))
             return done
-        return self.fit.design(lambda: self._best_candidate(coverage, *draw()))
+        fit = self.fit
+        return fit.design(lambda: self._best_candidate(coverage, *draw(fit.pause)))
 
     def _best_candidate(self, coverage, candidates, paths) -> tuple[list, int | None]:
-        design = self.problem.parameterization.design
-        scores = [coverage.sketched_d_gain(design(x, v)) for x, v in paths]
+        design, scores = self.problem.parameterization.design, []
+        for x, v in paths:
+            self.fit.pause()
+            scores.append(coverage.sketched_d_gain(design(x, v)))
         for index in np.argsort(scores)[::-1]:
             x, v = paths[index]
             if not any(
-                self._design_filter.Filter(xk, self._design_law.CalcControl(xk, vk)).intervened
-                for xk, vk in zip(x, v, strict=True)
+                self._design_verdict(xk, vk).intervened for xk, vk in zip(x, v, strict=True)
             ):
                 return candidates, int(index)
         return candidates, None
+
+    def _design_verdict(self, x: np.ndarray, v: np.ndarray):
+        """The safety filter's verdict on the nominal law's command at (x, v), the model
+        evaluated once for both (after the fit's :meth:`~BackgroundFit.pause`)."""
+        self.fit.pause()
+        beta, alpha = decoupling = self._design_filter.CalcDecoupling(x)
+        return self._design_filter.Filter(x, beta + alpha @ v, decoupling=decoupling)
 
     # Connection ------------------------------------------------------------------------
     @property
@@ -260,6 +292,8 @@ class RobotRolloutWorker(RolloutWorker):
             self._link = RobotLink(
                 self.adapter, self.config, lcm_log, self._log, RobotLimits.of(self.problem.factory)
             )
+            if self.fit is not None:  # the design's Python runs while the loop waits
+                self._link.on_wait = self.fit.grant
         return self._link
 
     def _log_of(self) -> TransitionLog | None:
@@ -333,22 +367,29 @@ class RobotRolloutWorker(RolloutWorker):
         else:
             self._join_online()
         status, arrived = self._return_to_x()
+        with real_time_thread():
+            self._collect_rows(batch, number, requests, first, status, arrived)
+        return score_diverged_steps(batch, p.divergence_penalty)
+
+    def _collect_rows(self, batch, number, requests, first, status, arrived) -> None:
+        """Rollouts ``first``, ... of the batch, from ``status`` on (see the class)."""
         pending = None  # the step whose end status came: recorded once the next command is out
-        for r in range(first, R):
+        for r in range(first, requests.num_rollouts):
             if self.coverage_certified or self.halt:  # the rest of the batch is not collected
                 break
             batch.x[r, 0] = status.x
-            for k in range(N):
+            for k in range(requests.num_steps):
                 sent, stop = self._command(status, arrived, requests.v[r, k], requests.w[r, k])
                 if pending is not None:
                     self._record(batch, number, *pending)
+                if self.fit is not None:  # the next command follows what the fit finished
+                    self._poll_fit()
                 if stop is not None:
                     raise RobotSafetyStop(f"{stop}; the transitions so far are logged")
                 end, arrived = self._wait_step(status)
                 pending, status = (r, k, status, sent, end), end
         if pending is not None:
             self._record(batch, number, *pending)
-        return score_diverged_steps(batch, p.divergence_penalty)
 
     # Learning while the arm moves -------------------------------------------------------
     def start_online(self, theta: np.ndarray | None) -> None:
@@ -520,9 +561,8 @@ class RobotRolloutWorker(RolloutWorker):
         return status, arrived
 
     def _inside_x(self, x: np.ndarray) -> bool:
-        m, (low, high) = self.problem.num_inputs, self._box
-        q = x[:m]
-        return bool(np.all(q >= low[:m]) and np.all(q <= high[:m]))
+        (low, high), q = self._q_box, x[: self.problem.num_inputs]
+        return bool((q >= low).all() and (q <= high).all())
 
     def _command(self, status: RobotStatus, arrived: float, v_request, w) -> tuple:
         """Answer ``status`` at once: v = the motion's + ``v_request``, u = u_hat + ``w``
@@ -532,22 +572,22 @@ class RobotRolloutWorker(RolloutWorker):
         self._check_x(status)
         xi = p.xi(x)
         v = self.motion.virtual_input(status.time, xi) + v_request
-        if self.fit is not None:
-            self._poll_fit()
+        # The nominal model at x, evaluated once: u_m = beta + alpha v, and the filter's.
+        beta, alpha = decoupling = self.safety.filter.CalcDecoupling(x)
         if self._fallback:
             self.fallback_steps += 1
-            u_hat, correction = self._nominal.CalcInput(self._nominal_context, x, v), None
+            u_hat, correction = beta + alpha @ v, None
         else:
             if self._trust is not None:  # the correction blended away from the data
                 correction, _ = self._trust.trusted(x, v)
-                u_hat = self._nominal_controller.CalcControl(x, v) + correction
+                u_hat = beta + alpha @ v + correction
             else:
                 u_hat = self.law.CalcInput(self._law_context, x, v)
                 correction = self.law.CalcCorrection(self._law_context)
             u_hat, correction = self.safety.bounded(u_hat, correction)
             if self._trust is None:  # an untrusted correction is not the filter's model
                 correction = None
-        u, u_send, stop = self.safety.command(status.time, x, u_hat + w, correction)
+        u, u_send, stop = self.safety.command(status.time, x, u_hat + w, correction, decoupling)
         self.link.send(status, arrived, u_send)
         return (xi, v, u_hat, u), stop
 
@@ -595,6 +635,10 @@ class RobotRolloutWorker(RolloutWorker):
         there is no sign of a fit that extrapolates; a stalled joint gets the law that can
         bring it back, the nominal law alone could not move the light wrist against its
         friction); without, until the next proposal taken or the batch's end."""
+        if self._inside_x(status.x):  # nothing to do (most states): no joint beyond X
+            if self._trust is not None:
+                self._fallback = False
+            return
         x, (low, high) = status.x, self._box
         q_count = len(x) // 2
         q, rate, far = x[:q_count], x[q_count:], self.config.fallback_margin
