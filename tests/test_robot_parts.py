@@ -342,7 +342,9 @@ def test_with_the_trust_only_a_joint_moving_away_beyond_the_margin_falls_back():
     gram = RunningGram(problem.parameterization)
     rng = np.random.default_rng(0)
     gram.add(rng.uniform(low, high, (20, 14)), rng.uniform(-1, 1, (20, 7)))
-    worker._trust = TrustedCorrection(worker._correction, gram, box=(low, high))
+    theta = np.zeros(problem.parameterization.num_parameters)
+    correction = lambda x, v: problem.parameterization.correction(theta, x, v)  # noqa: E731
+    worker._trust = TrustedCorrection(correction, gram, box=(low, high))
     centre = 0.5 * (low + high)
     out = centre.copy()
     out[6] = high[6] + 0.3  # the wrist 0.3 rad beyond X (the margin is 0.25)

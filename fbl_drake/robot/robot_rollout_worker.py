@@ -54,7 +54,7 @@ def real_time_thread() -> Iterator[None]:
     to it, where a time-shared thread waited for a core behind the robot's process and the
     fit's thread. Threads it starts inherit the policy: the fit's and the design's set
     themselves back (``background_fit._lower_priority``)."""
-    thread = getattr(threading, "get_native_id", lambda: 0)()
+    thread = threading.get_native_id()
     try:
         policy, param = os.sched_getscheduler(thread), os.sched_getparam(thread)
         os.sched_setscheduler(thread, os.SCHED_FIFO, os.sched_param(LOOP_PRIORITY))
@@ -446,9 +446,6 @@ class RobotRolloutWorker(RolloutWorker):
                 self.problem.parameterization, self.fit.theta, coverage, box=self._box,
                 v_radius=self.problem.virtual_input_radius,
             )  # fmt: skip
-
-    def _correction(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        return self.problem.parameterization.correction(self.fit.theta, x, v)
 
     def _poll_fit(self) -> None:
         """Take what the fit's thread finished (a new law, a new coverage), whether this
