@@ -12,6 +12,7 @@ from fbl_drake.analysis import RunningGram
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
 from fbl_drake.learning.online_least_squares import OnlineLeastSquares, coverage_of
 from fbl_drake.learning.recursive_least_squares import ridge_grid
+from fbl_drake.learning.rollout_requests import step_within_ball
 from fbl_drake.robot.background_fit import BackgroundFit
 from fbl_drake.robot.designed_motion import DesignedMotion
 
@@ -157,7 +158,9 @@ def test_the_designed_motion_predicts_its_candidates_paths_and_takes_the_chosen_
     for row, k in list(enumerate(steps))[::7]:
         y_d, rate_d, accel_d = motion.desired(start_time + k * dt, start)
         np.testing.assert_allclose(x[row], np.r_[y_d, rate_d], atol=1e-9)
-        assert np.linalg.norm(v[row] - accel_d) <= 1.0 + 1e-9  # plus a draw from V (radius 1)
+        # Plus a draw from V (radius 1), shortened to stay in V as the loop commands it.
+        expected = step_within_ball(accel_d, motion._noise[row], 1.0)
+        np.testing.assert_allclose(v[row], expected, atol=1e-9)
     # Random targets peak at 0.8 of X's rate range, sweeps at X's rate range.
     for index, ((_, _), (cx, _)) in enumerate(zip(candidates, paths, strict=True)):
         peak = np.abs(cx[:, 7:]).max()

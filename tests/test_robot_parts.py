@@ -226,6 +226,46 @@ def test_the_robot_worker_bounds_the_correction_it_sends():
     worker.close()
 
 
+def test_the_motions_integral_action_is_a_torque_outside_the_corrections_argument():
+    import copy
+    import time
+
+    from fbl_drake.experiments.config import SYSTEMS
+    from fbl_drake.experiments.train_job import build_problem
+    from fbl_drake.learning.least_squares import LeastSquaresConfig
+    from fbl_drake.robot.robot_adapter import RobotStatus
+    from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
+
+    problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
+    config = RobotConfig(lcm_url=_url(), motion="min-jerk", motion_integral=3.0)
+    worker = RobotRolloutWorker(problem, config)
+    centre = np.asarray(problem.factory.reference_centre, float)
+    x = np.r_[centre, np.zeros(7)]
+    worker.motion.desired(0.0, centre)  # a segment from the centre
+    worker.motion._integral[:] = 0.05  # the integral a model error has built up
+    twin = copy.deepcopy(worker.motion)
+    acceleration, hold = twin.virtual_input_parts(0.0, problem.xi(x))
+    np.testing.assert_allclose(
+        copy.deepcopy(worker.motion).virtual_input(0.0, problem.xi(x)), acceleration + hold
+    )
+    assert np.abs(hold).min() > 0.1  # the integral's offset is there to be kept out of v
+    sent, stop = worker._command(RobotStatus(0.0, x), time.monotonic(), np.zeros(7), np.zeros(7))
+    _, v, u_hat, u = sent
+    nominal = problem.make_controller("nominal")
+    assert stop is None and worker.safety.filtered_commands == 0
+    np.testing.assert_allclose(v, acceleration, atol=1e-12)  # the correction's argument
+    np.testing.assert_allclose(u_hat, nominal.CalcControl(x, acceleration), atol=1e-9)
+    # Under the nominal law the command is the one with the hold inside v.
+    np.testing.assert_allclose(u, nominal.CalcControl(x, acceleration + hold), atol=1e-9)
+    # The commanded v is scaled into V's ball: the correction is learned on X x V.
+    request = np.full(7, 5.0)
+    twin_v = twin.virtual_input_parts(0.0, problem.xi(x))[0] + request
+    sent, _ = worker._command(RobotStatus(0.0, x), time.monotonic(), request, np.zeros(7))
+    radius = problem.virtual_input_radius
+    np.testing.assert_allclose(sent[1], twin_v * radius / np.linalg.norm(twin_v), atol=1e-12)
+    worker.close()
+
+
 def test_the_bouncing_motion_spreads_its_rates_over_x_and_stays_in_the_box():
     from fbl_drake.robot.bouncing_motion import BouncingMotion
 

@@ -13,7 +13,12 @@ from fbl_drake.learning.divergence_stop import DivergenceStop, LearningDiverged
 from fbl_drake.learning.least_squares import LeastSquares, LeastSquaresConfig
 from fbl_drake.learning.reinforce import Reinforce, ReinforceConfig
 from fbl_drake.learning.rollout_batch import RolloutBatch
-from fbl_drake.learning.rollout_requests import RolloutRequests, sample_unit_ball
+from fbl_drake.learning.rollout_requests import (
+    RolloutRequests,
+    sample_unit_ball,
+    scaled_into_ball,
+    step_within_ball,
+)
 from fbl_drake.learning.rollout_worker import SerialRolloutWorker
 
 R, N, Q, NX = 4, 5, 2, 4  # rollouts, steps, inputs, states of the double pendulum
@@ -73,6 +78,29 @@ def test_unit_ball_samples_are_inside_and_uniform(dim):
     assert np.mean(radius2 <= 0.25) == pytest.approx(0.5**dim, abs=0.01)
     # No preferred direction.
     assert np.all(np.abs(v.mean(axis=0)) < 0.01)
+
+
+def test_a_step_within_the_ball_keeps_the_base_and_shortens_the_step():
+    radius = 3.0
+    base, step = np.array([1.0, 0.0, 0.0]), np.array([0.0, 4.0, 0.0])
+    inside = step_within_ball(base, 0.5 * step, radius)
+    np.testing.assert_array_equal(inside, base + 0.5 * step)  # room: the whole step
+    shortened = step_within_ball(base, step, radius)
+    assert np.linalg.norm(shortened) == pytest.approx(radius, rel=1e-12)
+    np.testing.assert_allclose(shortened, [1.0, np.sqrt(8.0), 0.0], rtol=1e-12)
+    outside = np.array([0.0, 0.0, 3.5])
+    np.testing.assert_array_equal(step_within_ball(outside, step, radius), outside)
+    # Points along the last axis: each row as alone.
+    rng = np.random.default_rng(0)
+    bases, steps = rng.normal(size=(200, 7)) * 1.5, 3 * sample_unit_ball(rng, (200,), 7)
+    rows = step_within_ball(bases, steps, radius)
+    for row, b, s in zip(rows, bases, steps, strict=True):
+        np.testing.assert_allclose(row, step_within_ball(b, s, radius), rtol=1e-12, atol=1e-12)
+    norms = np.linalg.norm(rows, axis=1)
+    base_norms = np.linalg.norm(bases, axis=1)
+    assert np.all(norms <= np.maximum(radius, base_norms) + 1e-12)
+    np.testing.assert_allclose(scaled_into_ball(bases, radius), bases * np.minimum(
+        1.0, radius / base_norms)[:, None], rtol=1e-12)  # fmt: skip
 
 
 def test_sample_is_reproducible_from_the_seed(problem):

@@ -28,6 +28,7 @@ from typing import Protocol
 import numpy as np
 
 from fbl_drake import checks
+from fbl_drake.learning.rollout_requests import scaled_into_ball
 
 
 @dataclass(frozen=True)
@@ -346,9 +347,7 @@ class TrustedCorrection:
     def weights(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """w(h(x, v)) at N points (v scaled into V's ball with ``v_radius``), shape (N,)."""
         if self.v_radius is not None:
-            v = np.atleast_2d(v)
-            norm = np.linalg.norm(v, axis=1, keepdims=True)
-            v = v * (self.v_radius / np.maximum(norm, self.v_radius))
+            v = scaled_into_ball(np.atleast_2d(v), self.v_radius)
         return trust_weight(self.coverage.leverage(x, v), self.h0, self.h1)
 
     def blend(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,6 +16,37 @@ def sample_unit_ball(rng: np.random.Generator, shape: tuple[int, ...], dim: int)
     direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
     radius = rng.uniform(size=shape + (1,)) ** (1.0 / dim)
     return direction * radius
+
+
+def scaled_into_ball(v: np.ndarray, radius: float) -> np.ndarray:
+    """``v`` (a point, or points along the last axis) scaled onto the ball of ``radius``
+    about 0 where it lies outside it, unchanged inside it."""
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v * (radius / np.maximum(norm, radius))
+
+
+def step_within_ball(base: np.ndarray, step: np.ndarray, radius: float) -> np.ndarray:
+    """``base + s step`` with the largest s in [0, 1] that keeps it in the ball of
+    ``radius`` about 0 (``base`` itself where it lies outside the ball); points along the
+    last axis. The robot's commanded v: the motion's acceleration kept whole, the
+    request's draw from V shortened so that v stays in V where the motion leaves room."""
+    base, step = np.asarray(base, float), np.asarray(step, float)
+    if base.ndim == 1:  # one command (the robot's loop): scalars, no temporaries
+        c = float(base @ base) - radius**2
+        if c >= 0.0:
+            return base
+        end = base + step
+        if float(end @ end) <= radius**2:
+            return end
+        a, b = float(step @ step), float(base @ step)
+        return base + ((math.sqrt(max(b * b - a * c, 0.0)) - b) / a) * step
+    a = np.einsum("...i,...i->...", step, step)
+    b = np.einsum("...i,...i->...", base, step)
+    c = np.einsum("...i,...i->...", base, base) - radius**2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        root = (np.sqrt(np.maximum(b * b - a * c, 0.0)) - b) / a
+    s = np.where(c >= 0.0, 0.0, np.where(a > 0.0, np.clip(root, 0.0, 1.0), 1.0))
+    return base + s[..., None] * step
 
 
 @dataclass(frozen=True)

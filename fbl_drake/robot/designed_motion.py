@@ -9,7 +9,7 @@ from concurrent.futures import Future
 import numpy as np
 
 from fbl_drake import checks
-from fbl_drake.learning.rollout_requests import sample_unit_ball
+from fbl_drake.learning.rollout_requests import sample_unit_ball, step_within_ball
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.robot.exploratory_motion import PEAK_RATE, ExploratoryMotion, minimum_jerk
 
@@ -37,7 +37,8 @@ class DesignedMotion(ExploratoryMotion):
     The prediction is the path the nominal model predicts: under the nominal law on the
     nominal model the outputs follow the reference model exactly, so the states are the
     segment's (y_d, y_d') at each step and the virtual inputs its y_d'' plus a fixed draw
-    from V (the requests' v_k have that distribution). The choice for the segment after
+    from V (the requests' v_k have that distribution), shortened to stay in V's ball as
+    the loop's commands are. The choice for the segment after
     this one is asked for as this one starts (it begins at this one's target); the
     candidates are drawn and scored in another thread while the arm moves (with their own
     generator, spawned from ``rng``); if the choice is not ready when needed, a random
@@ -71,6 +72,7 @@ class DesignedMotion(ExploratoryMotion):
         self._count = checks.integer("robot.design_candidates", candidates)
         n = len(self._low)
         self._noise = v_radius * sample_unit_ball(rng, (SCORED_ROWS,), n)
+        self._v_radius = float(v_radius)
         self._design_rng = rng.spawn(1)[0]
         self._asked: tuple[np.ndarray, Future] | None = None
         self.choices = self.misses = 0
@@ -144,7 +146,8 @@ class DesignedMotion(ExploratoryMotion):
         self, start: np.ndarray, target: np.ndarray, duration: float
     ) -> tuple[np.ndarray, np.ndarray]:
         """(x, v) at up to ``SCORED_ROWS`` evenly spread steps of the segment, as the
-        nominal model predicts them: x = (y_d, y_d'), v = y_d'' + a draw from V."""
+        nominal model predicts them: x = (y_d, y_d'), v = y_d'' + a draw from V shortened
+        to stay in V's ball (as the robot's loop commands it)."""
         steps = max(1, int(duration / self._dt))
         index = np.unique(np.linspace(0, steps - 1, min(steps, SCORED_ROWS)).astype(int))
         travel = target - start
@@ -152,4 +155,5 @@ class DesignedMotion(ExploratoryMotion):
         y = start + np.outer(profile[:, 0], travel)
         rate = np.outer(profile[:, 1], travel) / duration
         accel = np.outer(profile[:, 2], travel) / duration**2
-        return np.hstack([y, rate]), accel + self._noise[: len(index)]
+        v = step_within_ball(accel, self._noise[: len(index)], self._v_radius)
+        return np.hstack([y, rate]), v

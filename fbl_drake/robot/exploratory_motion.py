@@ -138,11 +138,20 @@ class ExploratoryMotion:
         return self._rng.uniform(self._low, self._high)
 
     def virtual_input(self, t: float, xi: np.ndarray) -> np.ndarray:
-        """v = y_d''(t) - K (xi - xi_d(t)), xi stacked per output as (y_j, y_j')."""
+        """v = y_d''(t) - K (xi - xi_d(t)) - k_i int (y - y_d), xi stacked per output as
+        (y_j, y_j'): the sum of :meth:`virtual_input_parts`."""
+        tracking, hold = self.virtual_input_parts(t, xi)
+        return tracking + hold
+
+    def virtual_input_parts(self, t: float, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(y_d''(t) - K (xi - xi_d(t)), -k_i int (y - y_d)): the acceleration the motion
+        asks for, and the integral action's offset that holds the targets against the
+        law's model error (a caller may apply the second outside the learned correction's
+        argument: it is the model error's share, not an acceleration the arm makes)."""
         y = xi[0::2]
         y_d, rate_d, accel_d = self.desired(t, y)
         xi_d = np.empty_like(xi)
         xi_d[0::2], xi_d[1::2] = y_d, rate_d
         bound, integral = self._integral_bound, self._integral + (y - y_d) * self._dt
         self._integral = np.minimum(np.maximum(integral, -bound), bound)  # np.clip's, cheaper
-        return accel_d - self._K @ (xi - xi_d) - self._integral_gain * self._integral
+        return accel_d - self._K @ (xi - xi_d), -self._integral_gain * self._integral

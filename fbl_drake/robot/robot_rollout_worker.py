@@ -19,7 +19,7 @@ from fbl_drake.diagrams.learned_law import LearnedLaw
 from fbl_drake.learning.problem import LinearizationProblem
 from fbl_drake.learning.recursive_least_squares import TrustedCorrection
 from fbl_drake.learning.rollout_batch import RolloutBatch, score_diverged_steps
-from fbl_drake.learning.rollout_requests import RolloutRequests
+from fbl_drake.learning.rollout_requests import RolloutRequests, step_within_ball
 from fbl_drake.learning.rollout_worker import RolloutWorker
 from fbl_drake.learning.trusted_linear_correction import TrustedLinearCorrection
 from fbl_drake.robot.background_fit import BackgroundFit, FitResult
@@ -562,15 +562,31 @@ class RobotRolloutWorker(RolloutWorker):
         return bool((q >= low).all() and (q <= high).all())
 
     def _command(self, status: RobotStatus, arrived: float, v_request, w) -> tuple:
-        """Answer ``status`` at once: v = the motion's + ``v_request``, u = u_hat + ``w``
-        through the safety layer; returns ((xi, v, u_hat, u as logged), None or the reason
-        to stop safely)."""
+        """Answer ``status`` at once: v = the motion's acceleration + ``v_request``,
+        shortened to stay in V's ball; u = u_hat(x, v) + the motion's hold + ``w`` through
+        the safety layer; returns ((xi, v, u_hat, u as logged), None or the reason to stop
+        safely).
+
+        v is where the correction is evaluated, and the correction is learned on X x V:
+        the request's draw is shortened so that v stays in V wherever the motion's own
+        acceleration leaves room (that acceleration is kept whole: clipped, the feedback
+        that keeps the arm on its way let it leave X). The hold, alpha(x)
+        times the integral action's offset, is the torque the motion adds against the
+        model error the law has not learned yet, and stays out of v: the arm's achieved
+        acceleration is the motion's (the hold cancels the error), so the correction is
+        asked at the (x, v) the fit relabels its rows to, not at the model error's offset
+        (5-8 rad/s^2 a joint on the arm's stand-in until the correction has learned it,
+        against V's radius 3), where the trust would blend it away. Under the nominal law
+        and inside V's ball the command is the same as with the hold inside v.
+        """
         p, x = self.problem, status.x
         self._check_x(status)
         xi = p.xi(x)
-        v = self.motion.virtual_input(status.time, xi) + v_request
+        acceleration, hold = self.motion.virtual_input_parts(status.time, xi)
+        v = step_within_ball(acceleration, v_request, p.virtual_input_radius)
         # The nominal model at x, evaluated once: u_m = beta + alpha v, and the filter's.
         beta, alpha = decoupling = self.safety.filter.CalcDecoupling(x)
+        w = w + alpha @ hold
         if self._fallback:
             self.fallback_steps += 1
             u_hat, correction = beta + alpha @ v, None
