@@ -32,6 +32,18 @@ def test_relative_degree_is_4_4_4_2_and_xi_is_nonlinear(factory):
     np.testing.assert_allclose(factory.xi_map().xi(x), expected, atol=1e-12)
 
 
+def test_xi_of_many_states_equals_one_state_calls(factory):
+    """The batched xi (numpy, what the C++ form's loss evaluates after a rollout) against
+    the one-state path (math, what the Python block evaluates in a rollout)."""
+    xi_map = factory.xi_map()
+    states = factory.default_state_box().sample(np.random.default_rng(7), 26)
+    batch = xi_map.xi(states)
+    assert batch.shape == (26, 14)
+    np.testing.assert_allclose(xi_map.xi(states.reshape(2, 13, 14)), batch.reshape(2, 13, 14))
+    for x, xi in zip(states, batch, strict=True):
+        np.testing.assert_allclose(xi, xi_map.xi(x), rtol=1e-13, atol=1e-13)
+
+
 def test_decoupling_determinant_matches_the_closed_form(factory):
     # det A = -zeta^2 cos(roll) / (Ix Iy Iz m^3), and / cos(pitch) for Euler-angle kinematics.
     params = QuadrotorParams(m=1.3, Ix=0.8, Iy=1.1, Iz=1.5)
