@@ -33,7 +33,9 @@ command line of a user) on an LCM URL of its own:
    ``control RUN`` at real time for the learned, nominal and ideal laws on the square
    wave: ``tracking_l2_robot``, ``tracking_l2_nominal``, ``tracking_l2_ideal`` (the total
    l2 error, as in-process tracking scores it) and their ratios; the visited Gram
-   matrix's ``visited_rank_deficit`` and ``visited_condition``; ``fallback_share``
+   matrix's ``visited_rank_deficit`` and ``visited_condition``, and the latter on the rows
+   inside X and inside X x V (``visited_condition_in_x``, ``visited_condition_in_x_v``,
+   with their shares ``visited_share_in_x``, ``visited_share_in_x_v``); ``fallback_share``
    (commands from the fallback or replaced by the filter, over all commands);
    ``safety_stops``; the updates taken while the arm moved.
 5. **In process** (``sim_*``): the same config trained in this process's simulator
@@ -334,6 +336,35 @@ def run_figures(rows: list[dict]) -> None:
         emit(name, last.get(name, 0))
 
 
+def domain_figures(run: Path) -> None:
+    """The commanded (x, v)'s Gram matrix on the rows inside X and inside X x V, beside
+    ``visited_condition`` of all rows: rows outside X (the arm's excursions, where the
+    motion's feedback asks for a large v) set its largest eigenvalue, a row's weight
+    growing as |v|^4 in a degree-2 basis."""
+    import numpy as np
+
+    from fbl_drake.analysis import RunningGram
+    from fbl_drake.analysis.visited_transitions import VisitedTransitions
+    from fbl_drake.experiments.config import load_config
+    from fbl_drake.experiments.train_job import build_problem
+
+    if not (run / "visited.npz").exists():
+        return
+    problem = build_problem(load_config(run / "config.yaml"))
+    visited = VisitedTransitions.load(run / "visited.npz")
+    low, high = (
+        np.asarray(bound, float) for bound in (problem.state_box.low, problem.state_box.high)
+    )
+    in_x = ((visited.x >= low) & (visited.x <= high)).all(axis=1)
+    in_v = np.linalg.norm(visited.v, axis=1) <= problem.virtual_input_radius * (1 + 1e-9)
+    for name, rows in (("in_x", in_x), ("in_x_v", in_x & in_v)):
+        emit(f"visited_share_{name}", float(rows.mean()))
+        if rows.any():
+            gram = RunningGram(problem.parameterization)
+            gram.add(visited.x[rows], visited.v[rows])
+            emit(f"visited_condition_{name}", gram.report().range_condition_number)
+
+
 def full_phase(args, dt: float, budget: list[str]) -> tuple[float, Path]:
     """Phase 3: the budget at ``--rate``, then ``control`` of each law; the learned
     law's tracking l2 and the run folder."""
@@ -346,6 +377,7 @@ def full_phase(args, dt: float, budget: list[str]) -> tuple[float, Path]:
     emit("full_update_s", sum(r["time_update_s"] for r in rows))
     link_figures(rows, dt, "full_")
     run_figures(rows)
+    domain_figures(run)
     print(f"stand-in: {summary}", file=sys.stderr, flush=True)
     duration = 2.0 if args.quick else None
     tracking = {c: control(run, url_for(2 + i), c, args.output, duration)
