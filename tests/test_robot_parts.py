@@ -257,7 +257,7 @@ def test_the_motions_integral_action_is_a_torque_outside_the_corrections_argumen
     np.testing.assert_allclose(u_hat, nominal.CalcControl(x, acceleration), atol=1e-9)
     # Under the nominal law the command is the one with the hold inside v.
     np.testing.assert_allclose(u, nominal.CalcControl(x, acceleration + hold), atol=1e-9)
-    # The commanded v is scaled into V's ball: the correction is learned on X x V.
+    # The request is shortened to keep v in V's ball: the correction is learned on X x V.
     request = np.full(7, 5.0)
     twin_v = twin.virtual_input_parts(0.0, problem.xi(x))[0] + request
     sent, _ = worker._command(RobotStatus(0.0, x), time.monotonic(), request, np.zeros(7))

@@ -570,9 +570,9 @@ class RobotRolloutWorker(RolloutWorker):
         v is where the correction is evaluated, and the correction is learned on X x V:
         the request's draw is shortened so that v stays in V wherever the motion's own
         acceleration leaves room (that acceleration is kept whole: clipped, the feedback
-        that keeps the arm on its way let it leave X). The hold, alpha(x)
-        times the integral action's offset, is the torque the motion adds against the
-        model error the law has not learned yet, and stays out of v: the arm's achieved
+        that keeps the arm on its way let it leave X). The hold, alpha(x) times the
+        integral action's offset, is the torque the motion adds against the model error
+        the law has not learned yet, and stays out of v: the arm's achieved
         acceleration is the motion's (the hold cancels the error), so the correction is
         asked at the (x, v) the fit relabels its rows to, not at the model error's offset
         (5-8 rad/s^2 a joint on the arm's stand-in until the correction has learned it,
