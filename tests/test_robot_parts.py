@@ -266,6 +266,59 @@ def test_the_motions_integral_action_is_a_torque_outside_the_corrections_argumen
     worker.close()
 
 
+def test_a_run_away_joint_loses_its_own_correction_over_the_ramp_and_gets_it_back():
+    """The fallback takes the correction of the joint that ran away, not the whole arm's,
+    and over robot.fallback_ramp, not in one command: a learned gravity correction on the
+    shoulder dropped at once for a wrist beyond X flings the shoulder."""
+    import time
+
+    from fbl_drake.experiments.config import SYSTEMS
+    from fbl_drake.experiments.train_job import build_problem
+    from fbl_drake.learning.least_squares import LeastSquaresConfig
+    from fbl_drake.robot.robot_adapter import RobotStatus
+    from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
+
+    problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
+    config = RobotConfig(lcm_url=_url(), motion="min-jerk", fallback_ramp=0.2)
+    worker = RobotRolloutWorker(problem, config)
+    theta = 1e-3 * np.random.default_rng(3).normal(size=problem.parameterization.num_parameters)
+    worker.law.SetTheta(worker._law_context, theta)
+    x = np.r_[problem.factory.reference_centre, np.zeros(7)]
+    step = problem.reference.dt / 0.2  # the share's change per command
+
+    def command():
+        sent, stop = worker._command(
+            RobotStatus(0.0, x), time.monotonic(), np.zeros(7), np.zeros(7)
+        )
+        assert stop is None
+        _, v, u_hat, _ = sent
+        full = worker.law.CalcInput(worker._law_context, x, v)
+        return u_hat, full, worker.law.CalcCorrection(worker._law_context)
+
+    u_hat, full, correction = command()
+    np.testing.assert_allclose(u_hat, full, atol=1e-12)  # no fallback: the whole law
+    assert worker.fallback_steps == 0 and np.abs(correction[6]) > 1e-3
+    worker._fallback[6] = True  # the wrist ran away beyond X
+    shares = []
+    for _ in range(6):
+        u_hat, full, correction = command()
+        np.testing.assert_allclose(u_hat[:6], full[:6], atol=1e-12)  # the others keep theirs
+        shares.append(1.0 - (full[6] - u_hat[6]) / correction[6])
+    np.testing.assert_allclose(shares, np.clip(1.0 - step * np.arange(1, 7), 0.0, 1.0), atol=1e-9)
+    worker._fallback[6] = False  # back: the correction returns over the ramp too
+    u_hat, full, correction = command()
+    np.testing.assert_allclose(1.0 - (full[6] - u_hat[6]) / correction[6], step, atol=1e-9)
+    while worker._share.min() < 1.0:
+        command()
+    counted = worker.fallback_steps
+    u_hat, full, _ = command()
+    np.testing.assert_allclose(u_hat, full, atol=1e-12)
+    # Counted: the six commands with the share falling, and those back below whole.
+    assert worker.fallback_steps == counted == 6 + round(1 / step) - 1
+    assert worker.safety.correction_clipped == 0
+    worker.close()
+
+
 def test_the_bouncing_motion_spreads_its_rates_over_x_and_stays_in_the_box():
     from fbl_drake.robot.bouncing_motion import BouncingMotion
 
@@ -312,7 +365,7 @@ def test_a_proposal_taken_ends_the_fallback_and_one_refused_does_not():
     worker = RobotRolloutWorker(
         problem, RobotConfig(lcm_url=_url()), log=said.append, ridge_grid=ridge_grid(1e-6, 1, 3)
     )
-    worker._fallback = True
+    worker._fallback[6] = True
 
     def finished(record, theta):  # what the fit's thread hands back, as the loop polls it
         record = FitResult(record, theta, None)
@@ -322,12 +375,12 @@ def test_a_proposal_taken_ends_the_fallback_and_one_refused_does_not():
         worker._poll_fit()
 
     finished(UpdateRecord(1000, 200, 0.6, 0.5, False, 1e-3), None)
-    assert worker._fallback and worker.updates == 1 and worker.updates_taken == 0
+    assert worker._fallback.any() and worker.updates == 1 and worker.updates_taken == 0
     finished(
         UpdateRecord(2000, 200, 0.4, 0.5, True, 1e-3),
         np.zeros(problem.parameterization.num_parameters),
     )
-    assert not worker._fallback and worker.updates_taken == 1
+    assert not worker._fallback.any() and worker.updates_taken == 1
     assert "the proposal at 2000 transitions ends the fallback" in said
     worker.close()
 
@@ -362,9 +415,10 @@ def test_a_batch_starts_with_the_last_proposal_taken_not_the_rounds_refit():
 
 
 def test_with_the_trust_only_a_joint_moving_away_beyond_the_margin_falls_back():
-    """With the trust (the law beyond X is the nearest state's), the nominal law runs at a
-    step only while a joint beyond X + robot.fallback_margin still moves away from X; a
-    joint stalled out there, or coming back, keeps the trusted law."""
+    """With the trust (the law beyond X is the nearest state's), a joint's correction is
+    taken away at a step only while that joint, beyond X + robot.fallback_margin, still
+    moves away from X; a joint stalled out there, or coming back, keeps the trusted law,
+    and the other joints keep theirs."""
     from fbl_drake.analysis import RunningGram
     from fbl_drake.experiments.config import SYSTEMS
     from fbl_drake.experiments.train_job import build_problem
@@ -391,9 +445,10 @@ def test_with_the_trust_only_a_joint_moving_away_beyond_the_margin_falls_back():
     for rate, falls_back in ((0.2, True), (0.0, False), (-0.2, False), (0.2, True)):
         out[13] = rate
         worker._check_x(RobotStatus(1.0, out.copy()))
-        assert worker._fallback is falls_back, rate
+        assert worker._fallback[6] is np.bool_(falls_back), rate
+        assert not worker._fallback[:6].any()  # the other joints keep their correction
     worker._check_x(RobotStatus(1.0, centre))
-    assert not worker._fallback
+    assert not worker._fallback.any()
     assert sum("joint 7 is " in m and "moving away" in m for m in said) == 2
     worker.close()
 

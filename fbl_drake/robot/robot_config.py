@@ -66,12 +66,18 @@ class RobotConfig:
             from the start (a wrist at 2.96 rad against 0.25) is refused.
         max_correction: the learned correction's bound per input, in units of the family's
             input scale (for the arm: rad/s² of joint acceleration, > 0; inf: no bound).
-        fallback_margin: a joint this far outside X's range switches to the nominal law
-            (rad, >= 0): a learned law that lets the arm run away. With the trust
+        fallback_margin: a joint this far outside X's range has its input's correction
+            taken away, the nominal law on that input (rad, >= 0): a learned law that lets
+            the arm run away. With the trust
             (``trust_coverage``; the correction beyond X is then the nearest state's in
             X), only at the steps where such a joint still moves away from X. Without,
             while the law changes as the arm moves, until the next proposal taken (fitted
-            on the run-away too); otherwise for the rest of the batch.
+            on the run-away too); otherwise for the rest of the batch. Only that joint's
+            input loses its correction: the others keep theirs.
+        fallback_ramp: the time over which a joint's correction is taken away or given
+            back (s, >= 0; 0: at once). Measured on the stand-in: a learned gravity
+            correction of 34 N m on the shoulder dropped in one command flung it to
+            1.9 rad/s.
         motion: the robot's own motion during collection: ``designed`` (the default,
             below), ``min-jerk`` (minimum-jerk segments between targets drawn in X,
             ``ExploratoryMotion``) or ``bounce``
@@ -123,6 +129,7 @@ class RobotConfig:
     settle_tolerance: float = 0.6
     trust_coverage: bool = True
     fallback_margin: float = 0.25
+    fallback_ramp: float = 0.25
     max_correction: float = 30.0
     motion: str = "designed"
     design_candidates: int = 16
@@ -182,6 +189,7 @@ class RobotConfig:
                 f"{checks.key(prefix, 'brake_share')} must be in (0, 1], got {self.brake_share!r}"
             )
         checks.non_negative(checks.key(prefix, "fallback_margin"), self.fallback_margin, "rad")
+        checks.non_negative(checks.key(prefix, "fallback_ramp"), self.fallback_ramp, "s")
         checks.greater_than(
             checks.key(prefix, "max_correction"), self.max_correction, 0, "input scale, inf: none"
         )

@@ -131,9 +131,13 @@ class RobotRolloutWorker(RolloutWorker):
     on the log with the robot time it took; not recorded). A state outside X's joint range
     sends the motion back to X's centre (counted, ``outside_x``); one further out than
     ``robot.fallback_margin`` (a learned law that does not hold the arm: a fit
-    extrapolating from too few transitions) switches to the nominal law (counted,
-    ``fallback_steps``): with the trust, at each step a joint that far out still moves
-    away from X; without, until the next proposal taken (or the batch's end).
+    extrapolating from too few transitions) has its own input's correction taken away,
+    over ``robot.fallback_ramp`` s (counted, ``fallback_steps``: the commands with any
+    input's correction not whole): with the trust, at each step that joint still moves
+    away from X; without, until the next proposal taken (or the batch's end). Per joint
+    and ramped, not the whole correction at once: measured on the stand-in, the nominal
+    law taking over the whole arm for a wrist beyond X dropped the shoulder's learned
+    34 N m of gravity correction in one command and flung the shoulder to 1.9 rad/s.
 
     Several robots can feed one learner (:class:`RobotFleetWorker`): each is one of these
     workers on a bus of its own, given the fleet's shared ``fit`` and ``transition_log``;
@@ -180,12 +184,17 @@ class RobotRolloutWorker(RolloutWorker):
         self._law_context = self.law.CreateDefaultContext()
         self._nominal = LearnedLaw(problem.make_controller("nominal"))
         self._nominal_context = self._nominal.CreateDefaultContext()
-        self._fallback = False
+        m = problem.num_inputs
+        #: The inputs whose correction is taken away (their joint ran away beyond X).
+        self._fallback = np.zeros(m, bool)
+        #: The share of each input's correction applied, ramped toward 0 or 1.
+        self._share = np.ones(m)
+        ramp = self.config.fallback_ramp
+        self._share_step = 1.0 if ramp == 0 else min(1.0, problem.reference.dt / ramp)
         box = problem.state_box
         y_low = np.asarray(problem.factory.output_map(np.asarray(box.low)), float)
         y_high = np.asarray(problem.factory.output_map(np.asarray(box.high)), float)
         self._box = (np.asarray(box.low), np.asarray(box.high))
-        m = problem.num_inputs
         self._q_box = (self._box[0][:m].copy(), self._box[1][:m].copy())  # X's joint range
         self._shared = fit is not None
         self.fit = fit if self._shared else BackgroundFit.of(problem, config, ridge_grid, seed)
@@ -358,7 +367,8 @@ class RobotRolloutWorker(RolloutWorker):
         batch = RolloutBatch.empty(R, N, len(self._box[0]), p.num_inputs, p.num_outputs)
         if theta is not None:
             self.law.SetTheta(self._law_context, theta)
-        self._fallback = False
+        self._fallback[:] = False
+        self._share[:] = 1.0
         log = self._log_of()
         number = None if log is None else log.batch_number(batch_key(theta, requests.v, requests.w))
         first = 0 if number is None else self._restore(log, number, batch)
@@ -465,8 +475,8 @@ class RobotRolloutWorker(RolloutWorker):
         if fit.taken_version != self._taken_version:
             self._taken_version = fit.taken_version
             self.law.SetTheta(self._law_context, fit.theta)
-            if self._fallback:
-                self._fallback = False
+            if self._fallback.any():
+                self._fallback[:] = False
                 taken = [r.transitions for r in fit.online.history if r.accepted]
                 self._log(f"the proposal at {taken[-1]} transitions ends the fallback")
         self._trust_coverage()
@@ -587,7 +597,8 @@ class RobotRolloutWorker(RolloutWorker):
         # The nominal model at x, evaluated once: u_m = beta + alpha v, and the filter's.
         beta, alpha = decoupling = self.safety.filter.CalcDecoupling(x)
         w = w + alpha @ hold
-        if self._fallback:
+        share = self._ramp_share()
+        if share is not None and not share.any():
             self.fallback_steps += 1
             u_hat, correction = beta + alpha @ v, None
         else:
@@ -597,12 +608,28 @@ class RobotRolloutWorker(RolloutWorker):
             else:
                 u_hat = self.law.CalcInput(self._law_context, x, v)
                 correction = self.law.CalcCorrection(self._law_context)
+            if share is not None:  # a run-away joint's correction taken away, ramped
+                self.fallback_steps += 1
+                u_hat = u_hat - (1.0 - share) * correction
+                correction = share * correction
             u_hat, correction = self.safety.bounded(u_hat, correction)
             if self._trust is None:  # an untrusted correction is not the filter's model
                 correction = None
         u, u_send, stop = self.safety.command(status.time, x, u_hat + w, correction, decoupling)
         self.link.send(status, arrived, u_send)
         return (xi, v, u_hat, u), stop
+
+    def _ramp_share(self) -> np.ndarray | None:
+        """Each input's share of the correction at this command, moved one step of the
+        ramp toward 0 for a joint that falls back and toward 1 for the others; None when
+        every share is whole (most commands: nothing to scale)."""
+        share = self._share
+        if not self._fallback.any() and share.min() == 1.0:
+            return None
+        step = self._share_step
+        target = np.where(self._fallback, 0.0, 1.0)
+        np.clip(target, share - step, share + step, out=share)
+        return None if share.min() == 1.0 else share
 
     def _record(self, batch, number, r, k, status, sent, end) -> None:
         """Step k of rollout r, from ``status`` to ``end``, into the batch and the log."""
@@ -642,15 +669,16 @@ class RobotRolloutWorker(RolloutWorker):
         return done
 
     def _check_x(self, status: RobotStatus) -> None:
-        """Recentre the motion outside X's joint box; fall back to the nominal law further
-        out than ``robot.fallback_margin``: with the trust, only while a joint that far out
-        still moves away from X (the law there is the nearest state's in X, so a state out
-        there is no sign of a fit that extrapolates; a stalled joint gets the law that can
-        bring it back, the nominal law alone could not move the light wrist against its
-        friction); without, until the next proposal taken or the batch's end."""
+        """Recentre the motion outside X's joint box; take the correction of a joint
+        further out than ``robot.fallback_margin`` away (the nominal law on that input):
+        with the trust, only while it still moves away from X (the law there is the nearest
+        state's in X, so a state out there is no sign of a fit that extrapolates; a stalled
+        joint gets the law that can bring it back, the nominal law alone could not move the
+        light wrist against its friction); without, until the next proposal taken or the
+        batch's end."""
         if self._inside_x(status.x):  # nothing to do (most states): no joint beyond X
             if self._trust is not None:
-                self._fallback = False
+                self._fallback[:] = False
             return
         x, (low, high) = status.x, self._box
         q_count = len(x) // 2
@@ -658,30 +686,26 @@ class RobotRolloutWorker(RolloutWorker):
         beyond_low, beyond_high = q < low[:q_count] - far, q > high[:q_count] + far
         if self._trust is not None:
             running_away = (beyond_low & (rate < 0)) | (beyond_high & (rate > 0))
-            away = bool(running_away.any())
-            if away and not self._fallback:
-                joint = int(np.argmax(running_away))
+            for joint in np.flatnonzero(running_away & ~self._fallback):
                 self._log(
                     f"fallback: joint {joint + 1} is {q[joint]:.3f} rad, beyond X by more than "
                     f"robot.fallback_margin {far:g} rad, and moving away at t={status.time:.3f} "
-                    "s; the nominal law runs while it does"
+                    "s; its correction is taken away while it does"
                 )
-            self._fallback = away
+            self._fallback[:] = running_away
         if np.any(q < low[:q_count]) or np.any(q > high[:q_count]):
             self.outside_x += 1
             self.motion.recentre(status.time, q)
-            if (
-                self._trust is None
-                and not self._fallback
-                and (np.any(beyond_low) or np.any(beyond_high))
-            ):
-                self._fallback = True
+            if self._trust is None:
                 until = (
                     "the next proposal taken (learning goes on)"
                     if self.fit is not None
                     else "the end of this batch"
                 )
-                self._log(
-                    f"fallback: the arm left X by more than robot.fallback_margin {far:g} rad "
-                    f"at t={status.time:.3f} s; the nominal law runs until {until}"
-                )
+                for joint in np.flatnonzero((beyond_low | beyond_high) & ~self._fallback):
+                    self._fallback[joint] = True
+                    self._log(
+                        f"fallback: joint {joint + 1} left X by more than robot.fallback_margin "
+                        f"{far:g} rad at t={status.time:.3f} s; its correction is taken away "
+                        f"until {until}"
+                    )
