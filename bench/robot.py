@@ -5,6 +5,7 @@ the stand-in robot, beside the in-process simulated arm on the same settings. Pr
     python bench/robot.py --rate 3         # a third of the paper's budget on the robot
     python bench/robot.py --budget 125001  # the paper's whole budget on the robot
     python bench/robot.py --quick          # tiny budgets, to check the script runs
+    python bench/robot.py --rate 3 --full-only --set robot.motion=min-jerk  # an ablation
 
 Five phases, each real processes (``python -m fbl_drake robot arm`` and the
 command line of a user) on an LCM URL of its own:
@@ -288,6 +289,11 @@ def parse_arguments() -> argparse.Namespace:
         "--full-only", action="store_true",
         help="the budget phase alone (its training and the control of each law)",
     )  # fmt: skip
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="a setting for the short run, the budget and the in-process run (repeatable), "
+        "for an ablation: --set robot.motion=min-jerk",
+    )  # fmt: skip
     parser.add_argument("--output", type=Path, default=ROOT / "bench_output" / "robot")
     return parser.parse_args()
 
@@ -482,6 +488,7 @@ def main() -> None:
         quick = []
         if args.quick:
             quick = ["basis.degree=1", "robot.update_every=100", "robot.update_holdout=20"]
+        quick += args.set
         if not alone:
             small_phase(args, quick)
         total = 450 if args.quick else args.budget
