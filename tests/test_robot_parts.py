@@ -266,10 +266,10 @@ def test_the_motions_integral_action_is_a_torque_outside_the_corrections_argumen
     worker.close()
 
 
-def test_a_run_away_joint_loses_its_own_correction_over_the_ramp_and_gets_it_back():
-    """The fallback takes the correction of the joint that ran away, not the whole arm's,
-    and over robot.fallback_ramp, not in one command: a learned gravity correction on the
-    shoulder dropped at once for a wrist beyond X flings the shoulder."""
+def test_a_run_away_joint_loses_its_own_correction_and_the_others_keep_theirs():
+    """The fallback takes the correction of the joint that ran away, not the whole arm's:
+    a learned gravity correction on the shoulder dropped for a wrist beyond X flings the
+    shoulder."""
     import time
 
     from fbl_drake.experiments.config import SYSTEMS
@@ -279,12 +279,11 @@ def test_a_run_away_joint_loses_its_own_correction_over_the_ramp_and_gets_it_bac
     from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
 
     problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
-    config = RobotConfig(lcm_url=_url(), motion="min-jerk", fallback_ramp=0.2)
-    worker = RobotRolloutWorker(problem, config)
+    worker = RobotRolloutWorker(problem, RobotConfig(lcm_url=_url(), motion="min-jerk"))
     theta = 1e-3 * np.random.default_rng(3).normal(size=problem.parameterization.num_parameters)
     worker.law.SetTheta(worker._law_context, theta)
     x = np.r_[problem.factory.reference_centre, np.zeros(7)]
-    step = problem.reference.dt / 0.2  # the share's change per command
+    nominal = problem.make_controller("nominal")
 
     def command():
         sent, stop = worker._command(
@@ -293,29 +292,24 @@ def test_a_run_away_joint_loses_its_own_correction_over_the_ramp_and_gets_it_bac
         assert stop is None
         _, v, u_hat, _ = sent
         full = worker.law.CalcInput(worker._law_context, x, v)
-        return u_hat, full, worker.law.CalcCorrection(worker._law_context)
+        return u_hat, full, nominal.CalcControl(x, v)
 
-    u_hat, full, correction = command()
+    u_hat, full, _ = command()
     np.testing.assert_allclose(u_hat, full, atol=1e-12)  # no fallback: the whole law
-    assert worker.fallback_steps == 0 and np.abs(correction[6]) > 1e-3
+    assert worker.fallback_steps == 0
     worker._fallback[6] = True  # the wrist ran away beyond X
-    shares = []
-    for _ in range(6):
-        u_hat, full, correction = command()
+    for _ in range(3):
+        u_hat, full, alone = command()
         np.testing.assert_allclose(u_hat[:6], full[:6], atol=1e-12)  # the others keep theirs
-        shares.append(1.0 - (full[6] - u_hat[6]) / correction[6])
-    np.testing.assert_allclose(shares, np.clip(1.0 - step * np.arange(1, 7), 0.0, 1.0), atol=1e-9)
-    worker._fallback[6] = False  # back: the correction returns over the ramp too
-    u_hat, full, correction = command()
-    np.testing.assert_allclose(1.0 - (full[6] - u_hat[6]) / correction[6], step, atol=1e-9)
-    while worker._share.min() < 1.0:
-        command()
-    counted = worker.fallback_steps
+        np.testing.assert_allclose(u_hat[6], alone[6], atol=1e-9)  # the wrist: the nominal law
+        assert abs(full[6] - alone[6]) > 1e-3  # which differs from the learned one there
+    worker._fallback[:] = True  # every joint: the nominal law alone
+    u_hat, _, alone = command()
+    np.testing.assert_allclose(u_hat, alone, atol=1e-9)
+    worker._fallback[:] = False  # back: the whole law at once
     u_hat, full, _ = command()
     np.testing.assert_allclose(u_hat, full, atol=1e-12)
-    # Counted: the six commands with the share falling, and those back below whole.
-    assert worker.fallback_steps == counted == 6 + round(1 / step) - 1
-    assert worker.safety.correction_clipped == 0
+    assert worker.fallback_steps == 4 and worker.safety.correction_clipped == 0
     worker.close()
 
 

@@ -73,11 +73,9 @@ class RobotConfig:
             X), only at the steps where such a joint still moves away from X. Without,
             while the law changes as the arm moves, until the next proposal taken (fitted
             on the run-away too); otherwise for the rest of the batch. Only that joint's
-            input loses its correction: the others keep theirs.
-        fallback_ramp: the time over which a joint's correction is taken away or given
-            back (s, >= 0; 0: at once). Measured on the stand-in: a learned gravity
-            correction of 34 N m on the shoulder dropped in one command flung it to
-            1.9 rad/s.
+            input loses its correction: the others keep theirs (measured on the
+            stand-in: the shoulder's learned gravity correction of 34 N m dropped for a
+            wrist beyond X flung the shoulder to 1.9 rad/s).
         motion: the robot's own motion during collection: ``designed`` (the default,
             below), ``min-jerk`` (minimum-jerk segments between targets drawn in X,
             ``ExploratoryMotion``) or ``bounce``
@@ -129,7 +127,6 @@ class RobotConfig:
     settle_tolerance: float = 0.6
     trust_coverage: bool = True
     fallback_margin: float = 0.25
-    fallback_ramp: float = 0.25
     max_correction: float = 30.0
     motion: str = "designed"
     design_candidates: int = 16
@@ -189,7 +186,6 @@ class RobotConfig:
                 f"{checks.key(prefix, 'brake_share')} must be in (0, 1], got {self.brake_share!r}"
             )
         checks.non_negative(checks.key(prefix, "fallback_margin"), self.fallback_margin, "rad")
-        checks.non_negative(checks.key(prefix, "fallback_ramp"), self.fallback_ramp, "s")
         checks.greater_than(
             checks.key(prefix, "max_correction"), self.max_correction, 0, "input scale, inf: none"
         )

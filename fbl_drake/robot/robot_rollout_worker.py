@@ -131,13 +131,13 @@ class RobotRolloutWorker(RolloutWorker):
     on the log with the robot time it took; not recorded). A state outside X's joint range
     sends the motion back to X's centre (counted, ``outside_x``); one further out than
     ``robot.fallback_margin`` (a learned law that does not hold the arm: a fit
-    extrapolating from too few transitions) has its own input's correction taken away,
-    over ``robot.fallback_ramp`` s (counted, ``fallback_steps``: the commands with any
-    input's correction not whole): with the trust, at each step that joint still moves
-    away from X; without, until the next proposal taken (or the batch's end). Per joint
-    and ramped, not the whole correction at once: measured on the stand-in, the nominal
-    law taking over the whole arm for a wrist beyond X dropped the shoulder's learned
-    34 N m of gravity correction in one command and flung the shoulder to 1.9 rad/s.
+    extrapolating from too few transitions) has its own input's correction taken away
+    (counted, ``fallback_steps``: the commands with any input's correction taken away):
+    with the trust, at each step that joint still moves away from X; without, until the
+    next proposal taken (or the batch's end). Per joint, not the whole arm's: measured on
+    the stand-in, the nominal law taking over the whole arm for a wrist beyond X dropped
+    the shoulder's learned 34 N m of gravity correction in one command and flung the
+    shoulder to 1.9 rad/s.
 
     Several robots can feed one learner (:class:`RobotFleetWorker`): each is one of these
     workers on a bus of its own, given the fleet's shared ``fit`` and ``transition_log``;
@@ -187,10 +187,6 @@ class RobotRolloutWorker(RolloutWorker):
         m = problem.num_inputs
         #: The inputs whose correction is taken away (their joint ran away beyond X).
         self._fallback = np.zeros(m, bool)
-        #: The share of each input's correction applied, ramped toward 0 or 1.
-        self._share = np.ones(m)
-        ramp = self.config.fallback_ramp
-        self._share_step = 1.0 if ramp == 0 else min(1.0, problem.reference.dt / ramp)
         box = problem.state_box
         y_low = np.asarray(problem.factory.output_map(np.asarray(box.low)), float)
         y_high = np.asarray(problem.factory.output_map(np.asarray(box.high)), float)
@@ -368,7 +364,6 @@ class RobotRolloutWorker(RolloutWorker):
         if theta is not None:
             self.law.SetTheta(self._law_context, theta)
         self._fallback[:] = False
-        self._share[:] = 1.0
         log = self._log_of()
         number = None if log is None else log.batch_number(batch_key(theta, requests.v, requests.w))
         first = 0 if number is None else self._restore(log, number, batch)
@@ -597,8 +592,8 @@ class RobotRolloutWorker(RolloutWorker):
         # The nominal model at x, evaluated once: u_m = beta + alpha v, and the filter's.
         beta, alpha = decoupling = self.safety.filter.CalcDecoupling(x)
         w = w + alpha @ hold
-        share = self._ramp_share()
-        if share is not None and not share.any():
+        fallback = self._fallback
+        if fallback.all():
             self.fallback_steps += 1
             u_hat, correction = beta + alpha @ v, None
         else:
@@ -608,28 +603,16 @@ class RobotRolloutWorker(RolloutWorker):
             else:
                 u_hat = self.law.CalcInput(self._law_context, x, v)
                 correction = self.law.CalcCorrection(self._law_context)
-            if share is not None:  # a run-away joint's correction taken away, ramped
+            if fallback.any():  # a run-away joint's correction taken away
                 self.fallback_steps += 1
-                u_hat = u_hat - (1.0 - share) * correction
-                correction = share * correction
+                u_hat = u_hat - np.where(fallback, correction, 0.0)
+                correction = np.where(fallback, 0.0, correction)
             u_hat, correction = self.safety.bounded(u_hat, correction)
             if self._trust is None:  # an untrusted correction is not the filter's model
                 correction = None
         u, u_send, stop = self.safety.command(status.time, x, u_hat + w, correction, decoupling)
         self.link.send(status, arrived, u_send)
         return (xi, v, u_hat, u), stop
-
-    def _ramp_share(self) -> np.ndarray | None:
-        """Each input's share of the correction at this command, moved one step of the
-        ramp toward 0 for a joint that falls back and toward 1 for the others; None when
-        every share is whole (most commands: nothing to scale)."""
-        share = self._share
-        if not self._fallback.any() and share.min() == 1.0:
-            return None
-        step = self._share_step
-        target = np.where(self._fallback, 0.0, 1.0)
-        np.clip(target, share - step, share + step, out=share)
-        return None if share.min() == 1.0 else share
 
     def _record(self, batch, number, r, k, status, sent, end) -> None:
         """Step k of rollout r, from ``status`` to ``end``, into the batch and the log."""
