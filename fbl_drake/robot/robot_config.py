@@ -68,14 +68,13 @@ class RobotConfig:
             input scale (for the arm: rad/s² of joint acceleration, > 0; inf: no bound).
         fallback_margin: a joint this far outside X's range has its input's correction
             taken away, the nominal law on that input (rad, >= 0): a learned law that lets
-            the arm run away. With the trust
-            (``trust_coverage``; the correction beyond X is then the nearest state's in
-            X), only at the steps where such a joint still moves away from X. Without,
-            while the law changes as the arm moves, until the next proposal taken (fitted
-            on the run-away too); otherwise for the rest of the batch. Only that joint's
-            input loses its correction: the others keep theirs (measured on the
-            stand-in: the shoulder's learned gravity correction of 34 N m dropped for a
-            wrist beyond X flung the shoulder to 1.9 rad/s).
+            the arm run away. With the trust (``trust_coverage``; the correction beyond X
+            is then the nearest state's in X), only at the steps where such a joint still
+            moves away from X. Without, while the law changes as the arm moves, until the
+            next proposal taken (fitted on the run-away too); otherwise for the rest of the
+            batch. Only that joint's input loses its correction: the others keep theirs
+            (measured on the stand-in: the shoulder's learned gravity correction of 34 N m
+            dropped for a wrist beyond X flung the shoulder to 1.9 rad/s).
         motion: the robot's own motion during collection: ``designed`` (the default,
             below), ``min-jerk`` (minimum-jerk segments between targets drawn in X,
             ``ExploratoryMotion``) or ``bounce``
