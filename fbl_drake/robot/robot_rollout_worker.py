@@ -593,7 +593,8 @@ class RobotRolloutWorker(RolloutWorker):
         beta, alpha = decoupling = self.safety.filter.CalcDecoupling(x)
         w = w + alpha @ hold
         fallback = self._fallback
-        if fallback.all():
+        falling_back = bool(fallback.any())  # one reduction on the common path: none
+        if falling_back and fallback.all():
             self.fallback_steps += 1
             u_hat, correction = beta + alpha @ v, None
         else:
@@ -603,7 +604,7 @@ class RobotRolloutWorker(RolloutWorker):
             else:
                 u_hat = self.law.CalcInput(self._law_context, x, v)
                 correction = self.law.CalcCorrection(self._law_context)
-            if fallback.any():  # a run-away joint's correction taken away
+            if falling_back:  # a run-away joint's correction taken away
                 self.fallback_steps += 1
                 u_hat = u_hat - np.where(fallback, correction, 0.0)
                 correction = np.where(fallback, 0.0, correction)
