@@ -444,6 +444,39 @@ def test_with_the_trust_only_a_joint_moving_away_beyond_the_margin_falls_back():
     worker._check_x(RobotStatus(1.0, centre))
     assert not worker._fallback.any()
     assert sum("joint 7 is " in m and "moving away" in m for m in said) == 2
+    told = f"0.300 rad beyond X's [{low[6]:g}, {high[6]:g}] (more than robot.fallback_margin 0.25"
+    assert sum(told in m for m in said) == 2, said  # how far out, against what
+    worker.close()
+
+
+def test_without_the_trust_a_joint_beyond_the_margin_falls_back_until_a_proposal():
+    """Without the trust, a joint beyond X + robot.fallback_margin loses its correction
+    until the next proposal taken, moving away or not; the log says how far out it is."""
+    from fbl_drake.experiments.config import SYSTEMS
+    from fbl_drake.experiments.train_job import build_problem
+    from fbl_drake.learning.least_squares import LeastSquaresConfig
+    from fbl_drake.learning.recursive_least_squares import ridge_grid
+    from fbl_drake.robot.robot_adapter import RobotStatus
+    from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
+
+    problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
+    said = []
+    config = RobotConfig(lcm_url=_url(), trust_coverage=False)
+    worker = RobotRolloutWorker(problem, config, log=said.append, ridge_grid=ridge_grid(1e-6, 1, 3))
+    low, high = (np.asarray(b) for b in (problem.state_box.low, problem.state_box.high))
+    centre = 0.5 * (low + high)
+    out = centre.copy()
+    out[1], out[8] = low[1] - 0.4, 0.1  # the second joint 0.4 rad below X, coming back
+    worker._check_x(RobotStatus(1.0, out))
+    assert worker._fallback.tolist() == [False, True] + [False] * 5
+    worker._check_x(RobotStatus(1.1, centre))  # back in X: still until a proposal
+    assert worker._fallback[1] and worker.outside_x == 1
+    told = [m for m in said if m.startswith("fallback: joint 2 ")]
+    assert told == [
+        f"fallback: joint 2 is at {out[1]:.3f} rad, 0.400 rad beyond X's [{low[1]:g}, "
+        f"{high[1]:g}] (more than robot.fallback_margin 0.25 rad) at t=1.000 s; its "
+        "correction is taken away until the next proposal taken (learning goes on)"
+    ]
     worker.close()
 
 

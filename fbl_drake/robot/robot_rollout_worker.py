@@ -652,6 +652,15 @@ class RobotRolloutWorker(RolloutWorker):
             self._log(f"resumed a batch: {done * N} transitions of it were already logged")
         return done
 
+    def _beyond(self, joint: int, position: float) -> str:
+        """How far ``position`` of ``joint`` lies outside X's range of it, for the log."""
+        low, high = self._box[0][joint], self._box[1][joint]
+        distance = low - position if position < low else position - high
+        return (
+            f"{distance:.3f} rad beyond X's [{low:g}, {high:g}] (more than "
+            f"robot.fallback_margin {self.config.fallback_margin:g} rad)"
+        )
+
     def _check_x(self, status: RobotStatus) -> None:
         """Recentre the motion outside X's joint box; take the correction of a joint
         further out than ``robot.fallback_margin`` away (the nominal law on that input):
@@ -672,8 +681,8 @@ class RobotRolloutWorker(RolloutWorker):
             running_away = (beyond_low & (rate < 0)) | (beyond_high & (rate > 0))
             for joint in np.flatnonzero(running_away & ~self._fallback):
                 self._log(
-                    f"fallback: joint {joint + 1} is {q[joint]:.3f} rad, beyond X by more than "
-                    f"robot.fallback_margin {far:g} rad, and moving away at t={status.time:.3f} "
+                    f"fallback: joint {joint + 1} is at {q[joint]:.3f} rad, "
+                    f"{self._beyond(joint, q[joint])} and moving away at t={status.time:.3f} "
                     "s; its correction is taken away while it does"
                 )
             self._fallback[:] = running_away
@@ -689,7 +698,7 @@ class RobotRolloutWorker(RolloutWorker):
                 for joint in np.flatnonzero((beyond_low | beyond_high) & ~self._fallback):
                     self._fallback[joint] = True
                     self._log(
-                        f"fallback: joint {joint + 1} left X by more than robot.fallback_margin "
-                        f"{far:g} rad at t={status.time:.3f} s; its correction is taken away "
-                        f"until {until}"
+                        f"fallback: joint {joint + 1} is at {q[joint]:.3f} rad, "
+                        f"{self._beyond(joint, q[joint])} at t={status.time:.3f} s; its "
+                        f"correction is taken away until {until}"
                     )
