@@ -1,6 +1,7 @@
 """Learning on a robot over LCM: the learner against the stand-in robot, two real processes
 on an LCM URL of their own (docs/robot.md): a short learning run, the learner killed and
-resumed with nothing lost, the robot killed mid-epoch, malformed statuses refused."""
+resumed with nothing lost, the robot killed mid-epoch, malformed statuses refused, a law
+that runs the wrist away losing that joint's correction alone."""
 
 import json
 import signal
@@ -227,6 +228,48 @@ def test_a_round_starts_inside_x_after_the_arm_was_left_outside(tmp_path):
     assert low[0] <= first[0] <= high[0], (first[0], low[0], high[0])
     metrics = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
     assert metrics["return_to_x_s"] > 0 and metrics["fallback_steps"] == 0
+
+
+def test_a_law_that_runs_the_wrist_away_loses_the_wrists_correction_alone():
+    """Over LCM against the stand-in: a law whose correction pushes the wrist's last joint
+    out of X (a constant 0.3 N m on it) has that joint's correction taken away from the
+    command after it is beyond X + robot.fallback_margin, to the batch's end (no fit: no
+    proposal to end it); the shoulder keeps its own (a constant 0.5 N m); no stop."""
+    from lcm_helpers import running_stand_in
+
+    from fbl_drake.learning.rollout_requests import RolloutRequests
+    from fbl_drake.robot.robot_config import RobotConfig
+    from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
+
+    problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
+    parameterization, m = problem.parameterization, problem.num_inputs
+    assert not parameterization.basis.exponents[0].any()  # phi_0 = 1: a constant correction
+    theta = np.zeros((m, parameterization.num_design))
+    theta[0, 0], theta[6, 0] = 0.5, 0.3
+    R, N = 4, 25
+    requests = RolloutRequests(np.zeros((R, 14)), np.zeros((R, N, m)), np.zeros((R, N, m)))
+    said = []
+    with running_stand_in("--realtime-rate", RATE) as stand_in:
+        config = RobotConfig(lcm_url=stand_in.url, motion="min-jerk", update_every=0,
+                             log_lcm=False)  # fmt: skip
+        worker = RobotRolloutWorker(problem, config, log=said.append)
+        try:
+            batch = worker.collect(theta.ravel(), requests)
+        finally:
+            worker.close()
+    told = [line for line in said if line.startswith("fallback: ")]
+    assert len(told) == 1 and told[0].startswith("fallback: joint 7 is at "), said
+    assert "until the end of this batch" in told[0]
+    nominal = problem.make_controller("nominal")
+    high = problem.state_box.high[6] + config.fallback_margin
+    x, v, u_hat = (a.reshape(R * N, -1) for a in (batch.x[:, :-1], batch.v, batch.u_hat))
+    out = np.flatnonzero(x[:, 6] > high)  # the statuses the fallback answered
+    assert out.size and worker.fallback_steps == R * N - out[0], (out, worker.fallback_steps)
+    for k in range(R * N):
+        correction = u_hat[k] - nominal.CalcControl(x[k], v[k])
+        np.testing.assert_allclose(correction[0], 0.5, atol=1e-9)  # the shoulder keeps it
+        np.testing.assert_allclose(correction[6], 0.3 if k < out[0] else 0.0, atol=1e-9)
+        np.testing.assert_allclose(correction[1:6], 0.0, atol=1e-9)
 
 
 def test_a_driver_that_restarts_resynchronises_the_clock_and_the_run_says_so(tmp_path):
