@@ -485,20 +485,19 @@ def main() -> None:
     if not (args.realtime_only or args.boundary or alone):
         fleet_phase(args)
     if not (args.realtime_only or args.boundary or args.fleet_only):
-        quick = []
+        settings = list(args.set)  # every run's: --quick's smaller ones, then --set's
         if args.quick:
-            quick = ["basis.degree=1", "robot.update_every=100", "robot.update_holdout=20"]
-        quick += args.set
+            settings[:0] = ["basis.degree=1", "robot.update_every=100", "robot.update_holdout=20"]
         if not alone:
-            small_phase(args, quick)
+            small_phase(args, settings)
         total = 450 if args.quick else args.budget
-        budget = [*quick, "learner.rounds=3", f"learner.rollouts_per_round={-(-total // 3)}"]
+        budget = [*settings, "learner.rounds=3", f"learner.rollouts_per_round={-(-total // 3)}"]
         robot_l2, run = full_phase(args, dt, budget)
         if args.full_only:
             reference.finish()
             return
         rounds, rollouts = (3, 150) if args.quick else (PAPER_ROUNDS, PAPER_ROLLOUTS)
-        paper = [*quick, f"learner.rounds={rounds}", f"learner.rollouts_per_round={rollouts}"]
+        paper = [*settings, f"learner.rounds={rounds}", f"learner.rollouts_per_round={rollouts}"]
         sim_phase(args, paper, robot_l2, run)
     reference.finish()
 

@@ -606,8 +606,8 @@ class RobotRolloutWorker(RolloutWorker):
                 correction = self.law.CalcCorrection(self._law_context)
             if falling_back:  # a run-away joint's correction taken away
                 self.fallback_steps += 1
-                u_hat = u_hat - np.where(fallback, correction, 0.0)
-                correction = np.where(fallback, 0.0, correction)
+                taken = np.where(fallback, correction, 0.0)
+                u_hat, correction = u_hat - taken, correction - taken
             u_hat, correction = self.safety.bounded(u_hat, correction)
             if self._trust is None:  # an untrusted correction is not the filter's model
                 correction = None
