@@ -344,7 +344,8 @@ def _control_trust(run: Path, config, problem, law):
     if not (config.robot.trust_coverage and law.correction is not None):
         return None
     correction = law.correction
-    trust = run_trust(run, problem, correction.GetTheta(correction.CreateDefaultContext()))
+    theta = correction.GetTheta(correction.CreateDefaultContext())
+    trust = run_trust(run, problem, theta, config.robot.authority_floor)
     if trust is None:
         print("note: no visited.npz in the run folder, or a correction not linear in theta: "
               "the correction is used untrusted (robot.trust_coverage)", file=sys.stderr)  # fmt: skip

@@ -16,6 +16,7 @@ from fbl_drake.learning.recursive_least_squares import (
     RecursiveLeastSquares,
     TrustedCorrection,
     accept_update,
+    authority_repair,
     holdout_rms,
     ridge_grid,
     trust_weight,
@@ -228,3 +229,91 @@ def test_with_v_radius_the_trust_is_the_leverage_at_v_scaled_into_vs_ball():
     np.testing.assert_allclose(scaled(x, v), delta(x, v))
     with pytest.raises(ValueError, match="v_radius"):
         TrustedCorrection(delta, coverage, v_radius=0.0)
+
+
+def _gain_floor(alpha: np.ndarray, gain: np.ndarray) -> float:
+    """The smallest v^T gain v / v^T alpha v over v (symmetric parts): the share of
+    alpha's gain that ``gain`` keeps along its worst direction."""
+    lower = np.linalg.cholesky(0.5 * (alpha + alpha.T))
+    inverse = np.linalg.inv(lower)
+    return float(np.linalg.eigvalsh(inverse @ (0.5 * (gain + gain.T)) @ inverse.T)[0])
+
+
+def test_authority_repair_raises_only_the_directions_below_the_floor():
+    """A slope that makes the law's gain indefinite is repaired by a positive
+    semidefinite D to keep exactly the floor along its worst direction, with the
+    directions above the floor kept (in the nominal gain's coordinates, the eigenvalues
+    above the floor and every eigenvector unchanged); a slope that keeps the floor, a
+    floor of -inf, or a nominal gain that is not positive definite need no repair. The
+    nominal gain spans three orders of magnitude, as the arm's mass matrix does."""
+    rng = np.random.default_rng(5)
+    basis = np.linalg.qr(rng.standard_normal((7, 7)))[0]
+    alpha = basis @ np.diag(np.geomspace(3.0, 3e-3, 7)) @ basis.T
+    inverse = np.linalg.inv(np.linalg.cholesky(alpha))
+
+    def shares(gain):  # the law's gain over the nominal's, along its eigenvectors
+        return np.linalg.eigh(inverse @ (0.5 * (gain + gain.T)) @ inverse.T)
+
+    repaired = 0
+    for _ in range(20):
+        slope = rng.standard_normal((7, 7)) * 0.01
+        before, _ = shares(alpha + slope)
+        repair = authority_repair(alpha, slope, 0.25)
+        if before[0] >= 0.25:
+            assert repair is None
+            continue
+        repaired += 1
+        np.testing.assert_allclose(repair, repair.T, atol=1e-15)
+        assert np.linalg.eigvalsh(repair)[0] > -1e-12 * np.abs(repair).max()
+        after, _ = shares(alpha + slope + repair)
+        np.testing.assert_allclose(after, np.maximum(before, 0.25), atol=1e-9)
+        assert authority_repair(alpha, slope, -math.inf) is None
+        assert authority_repair(-np.eye(7), slope, 0.25) is None  # not a mass matrix
+        assert authority_repair(alpha, slope + repair, 0.2) is None
+    assert repaired >= 5
+    assert authority_repair(alpha, 0.5 * alpha, 0.25) is None  # a heavier model: kept
+    assert authority_repair(alpha, -0.7 * alpha, 0.25) is None  # 0.3 of it kept
+    np.testing.assert_allclose(authority_repair(alpha, -0.8 * alpha, 0.25), 0.05 * alpha)
+    with pytest.raises(ValueError, match=r"authority_floor must be < 1 \(-inf: none\), got 1.0"):
+        TrustedCorrection(lambda x, v: x, _covered_correction()[4], authority_floor=1.0)
+
+
+def test_with_a_floor_the_trusted_correction_repairs_only_its_gain_in_v():
+    """trusted and blend given the nominal gain alpha: where the correction's slope in v
+    keeps the floor, the correction is the one without a floor, bit for bit; where it does
+    not, only its gain in v is raised (its value at v = 0 is kept), to keep exactly the
+    floor, and the command is counted (``floored``)."""
+    correction, theta, _, _, coverage = _covered_correction()
+    theta = np.array([1.0, 2.0, -3.0, -4.0])  # Delta u = 1 + 2 x - (3 + 4 x) v
+    delta = lambda x, v: correction.correction(theta, x, v)  # noqa: E731
+    floored = TrustedCorrection(delta, coverage, authority_floor=0.25)
+    plain = TrustedCorrection(delta, coverage)
+    x, v, u_m = np.array([0.2]), np.array([0.5]), np.array([0.1])
+    np.testing.assert_allclose(floored.slope(x, 1), [[-3.8]])
+    law = delta(x[None], v[None])[0]
+    expected, weight = plain.trusted(x, v)
+    assert weight == 1.0
+    heavy = np.array([[38.0]])  # 38 - 3.8 keeps 0.9 of the nominal gain
+    np.testing.assert_array_equal(floored.trusted(x, v, heavy)[0], expected)
+    u, used, _ = floored.blend(x, v, u_m + law, law, heavy)
+    np.testing.assert_array_equal(used, expected)
+    np.testing.assert_array_equal(u, plain.blend(x, v, u_m + law, law)[0])
+    assert floored.floored == 0
+    light = np.array([[2.0]])  # 2 - 3.8 < 0: the law would push against v
+    kept = 1.0 + 2.0 * 0.2 + (0.25 * 2.0 - 2.0) * 0.5  # the gain 2 + slope raised to 0.5
+    got, got_weight = floored.trusted(x, v, light)
+    assert got_weight == 1.0
+    np.testing.assert_allclose(got, [kept], atol=1e-12)
+    u, used, _ = floored.blend(x, v, u_m + law, law, light)
+    np.testing.assert_allclose(used, [kept], atol=1e-12)
+    np.testing.assert_allclose(u, u_m + kept, atol=1e-12)
+    assert floored.floored == 2  # one trusted and one blend, with the light gain
+    # Outside the box, the nearest state's correction, floored the same way.
+    boxed = TrustedCorrection(delta, coverage, box=(np.array([-1.0]), np.array([1.0])),
+                              authority_floor=0.25)  # fmt: skip
+    far, near = (
+        boxed.trusted(np.array([3.0]), v, light)[0],
+        boxed.trusted(np.array([1.0]), v, light)[0],
+    )
+    np.testing.assert_array_equal(far, near)
+    assert boxed.floored == 2

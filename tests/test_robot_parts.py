@@ -123,6 +123,11 @@ def test_exploratory_motion_needs_relative_degree_two():
         ({"status_timeout_s": 0.5}, r"robot.status_timeout_s \(0.5\) must exceed"),
         ({"safety_margin": -1.0}, "robot.safety_margin must be finite and >= 0"),
         ({"motion_gain": 0.0}, "robot.motion_gain must be a finite number > 0"),
+        (
+            {"authority_floor": 1.0},
+            r"robot.authority_floor must be a number < 1 \(-.inf: off\), got 1.0",
+        ),
+        ({"authority_floor": "0.5"}, "robot.authority_floor must be a number < 1"),
     ],
 )
 def test_robot_settings_are_checked(override, message):
@@ -310,6 +315,67 @@ def test_a_run_away_joint_loses_its_own_correction_and_the_others_keep_theirs():
     u_hat, full, _ = command()
     np.testing.assert_allclose(u_hat, full, atol=1e-12)
     assert worker.fallback_steps == 4 and worker.safety.correction_clipped == 0
+    worker.close()
+
+
+@pytest.mark.parametrize("floor", [0.25, -np.inf])
+def test_a_law_whose_gain_turns_against_v_keeps_the_authority_floor(floor):
+    """With the trust, a learned law whose gain in v turns against v on the wrist's joint
+    6 (its correction's slope there minus twice the nominal mass matrix's entry) keeps
+    ``robot.authority_floor`` of the nominal gain along every v: the law's gain, probed
+    with a command per joint, has its smallest share of the nominal's at the floor, its
+    correction at v = 0 kept, and each command is counted (``authority_floored``); with
+    the floor off (-inf) the law goes out whole."""
+    import time
+
+    from fbl_drake.experiments.config import SYSTEMS
+    from fbl_drake.experiments.train_job import build_problem
+    from fbl_drake.learning.least_squares import LeastSquaresConfig
+    from fbl_drake.learning.online_least_squares import coverage_of
+    from fbl_drake.learning.trusted_linear_correction import TrustedLinearCorrection
+    from fbl_drake.robot.robot_adapter import RobotStatus
+    from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
+
+    problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
+    parameterization, nominal = problem.parameterization, problem.make_controller("nominal")
+    x = np.r_[problem.factory.reference_centre, np.zeros(7)]
+    phi = parameterization.basis(parameterization.features(x))
+    beta, alpha = nominal.CalcDecoupling(x)
+    # theta's rows in blocks of the basis: input i, then its constant and v_1..v_7 parts.
+    blocks = np.zeros((7 * 8, len(phi)))
+    blocks[5 * 8] = 0.1 * phi / (phi @ phi)  # 0.1 N m on joint 6 at v = 0
+    blocks[5 * 8 + 6] = -2.0 * alpha[5, 5] * phi / (phi @ phi)  # its slope in v_6
+    slope = np.zeros((7, 7))
+    slope[5, 5] = -2.0 * alpha[5, 5]
+    rng = np.random.default_rng(0)
+    low, high = (np.asarray(b) for b in (problem.state_box.low, problem.state_box.high))
+    rows = parameterization.design(rng.uniform(low, high, (40, 14)), rng.uniform(-1, 1, (40, 7)))
+    coverage = coverage_of(parameterization, rows.T @ rows, len(rows), rng)
+    config = RobotConfig(lcm_url=_url(), motion="min-jerk", authority_floor=floor)
+    worker = RobotRolloutWorker(problem, config)
+    worker._trust = TrustedLinearCorrection(
+        parameterization, blocks.ravel(), coverage, low=1e9, high=2e9, box=(low, high),
+        v_radius=problem.virtual_input_radius, authority_floor=floor,
+    )  # fmt: skip
+
+    def learned(request):  # at the segment's start the motion asks for nothing itself
+        sent, stop = worker._command(RobotStatus(0.0, x), time.monotonic(), request, np.zeros(7))
+        _, v, u_hat, _ = sent
+        assert stop is None
+        np.testing.assert_allclose(v, request, atol=1e-12)
+        return u_hat - (beta + alpha @ v)
+
+    at_zero = learned(np.zeros(7))
+    np.testing.assert_allclose(at_zero, 0.1 * np.eye(7)[5], atol=1e-12)
+    gain = np.column_stack([learned(np.eye(7)[j]) - at_zero for j in range(7)])
+    inverse = np.linalg.inv(np.linalg.cholesky(alpha))
+    share = np.linalg.eigvalsh(inverse @ (alpha + 0.5 * (gain + gain.T)) @ inverse.T)[0]
+    if floor == -np.inf:
+        np.testing.assert_allclose(gain, slope, atol=1e-9 * alpha[5, 5])
+        assert share < 0 and worker.authority_floored == 0
+    else:
+        assert share == pytest.approx(floor, abs=1e-9)
+        assert worker.authority_floored == 8 == worker.statistics()["authority_floored"]
     worker.close()
 
 

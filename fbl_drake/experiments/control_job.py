@@ -112,13 +112,17 @@ class _Loop:
         return trace
 
     def statistics(self) -> dict[str, float]:
-        """The trust weights' mean and minimum over the steps sent (1 without trust)."""
+        """The trust weights' mean and minimum over the steps sent (1 without trust), and
+        with the trust the commands its ``robot.authority_floor`` repaired
+        (``authority_floored``)."""
         weights = np.asarray(self.trace["trust"], float)
         if not weights.size:
             return {}
+        floored = {} if self.trust is None else {"authority_floored": self.trust.floored}
         return {
             "trust_weight_mean": float(weights.mean()),
             "trust_weight_min": float(weights.min()),
+            **floored,
         }
 
     def warm_up(self, x: np.ndarray) -> None:
@@ -161,16 +165,20 @@ class _Loop:
         self._first = None
         v = feedforward - self.K @ (self.problem.xi(status.x) - xi_d)
         u_law = self.law.CalcInput(self.context, status.x, v)
-        weight, correction = 1.0, None
+        weight, correction, decoupling = 1.0, None, None
         if self.law.correction is not None:
             correction = self.law.CalcCorrection(self.context)
             if self.trust is not None:  # the correction blended away from the run's data
-                u_law, correction, weight = self.trust.blend(status.x, v, u_law, correction)
+                # The nominal model at x, once: the trust's floor and the filter's.
+                decoupling = self.safety.filter.CalcDecoupling(status.x)
+                u_law, correction, weight = self.trust.blend(
+                    status.x, v, u_law, correction, decoupling[1]
+                )
             u_law, correction = self.safety.bounded(u_law, correction)
             if self.trust is None:  # an untrusted correction is not the filter's model
                 correction = None
         filtered = self.safety.filtered_commands
-        _, sent, stop = self.safety.command(status.time, status.x, u_law, correction)
+        _, sent, stop = self.safety.command(status.time, status.x, u_law, correction, decoupling)
         self.link.send(status, arrived, sent)
         intervened = self.safety.filtered_commands > filtered
         values = (status.time, status.x, u_law, sent, intervened, weight)
@@ -361,10 +369,13 @@ def write_intervention_figure(
     )
 
 
-def run_trust(run_dir: Path, problem: LinearizationProblem, theta) -> TrustedCorrection | None:
+def run_trust(
+    run_dir: Path, problem: LinearizationProblem, theta, authority_floor: float = -math.inf
+) -> TrustedCorrection | None:
     """The trust in a run's correction from what it visited (``visited.npz``: the Gram
-    matrix of its (x, v)); None for a correction that is not linear in theta, or a run
-    folder without ``visited.npz`` (``fit``'s)."""
+    matrix of its (x, v)), keeping ``authority_floor`` of the nominal law's gain
+    (``robot.authority_floor``); None for a correction that is not linear in theta, or a
+    run folder without ``visited.npz`` (``fit``'s)."""
     path = Path(run_dir) / VISITED_FILE
     parameterization = problem.parameterization
     if not isinstance(parameterization, LinearCorrection) or not path.exists():
@@ -379,5 +390,5 @@ def run_trust(run_dir: Path, problem: LinearizationProblem, theta) -> TrustedCor
     box = (np.asarray(problem.state_box.low), np.asarray(problem.state_box.high))
     return TrustedCorrection(
         lambda x, v: parameterization.correction(theta, x, v), coverage, box=box,
-        v_radius=problem.virtual_input_radius,
+        v_radius=problem.virtual_input_radius, authority_floor=authority_floor,
     )  # fmt: skip

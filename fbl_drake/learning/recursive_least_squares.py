@@ -282,6 +282,55 @@ def trust_weight(h: np.ndarray, h0: float, h1: float) -> np.ndarray:
     return 1.0 - s * s * (3.0 - 2.0 * s)
 
 
+def authority_repair(alpha: np.ndarray, slope: np.ndarray, floor: float) -> np.ndarray | None:
+    """The smallest change D of the correction's gain in v that makes the law
+    u = beta + alpha v + (c + (``slope`` + D) v) keep, along every v, at least ``floor`` of
+    the nominal law's input gain alpha: v^T (alpha + slope + D) v >= floor v^T alpha v
+    for all v; None when ``slope`` already keeps it.
+
+    With y = q, alpha is the nominal model's mass matrix and slope the learned correction's
+    v-part, so alpha + slope is the law's model of the inertia. A least-squares fit can
+    make it indefinite where its data are few (measured on the stand-in arm, on 1.5 % of
+    the states a run visited, at X's edge, and on none in process): there the law pushes a
+    joint against the v it is asked for, and the motion's feedback asks for more.
+
+    D is symmetric and positive semidefinite: in the coordinates where the nominal gain
+    (its symmetric part) is I, the symmetric part of the law's gain has its eigenvalues
+    below ``floor`` raised to ``floor``, its eigenvectors and every other eigenvalue kept,
+    so the directions where the fit keeps the floor keep its gain.
+
+    Args:
+        alpha: the nominal law's gain (m, m) at x.
+        slope: the correction's gain in v at x (m, m), any trust weight included.
+        floor: the share kept (< 1; -inf: none).
+
+    Returns:
+        D (m, m), or None: when ``slope`` keeps the floor (one Cholesky factorisation, the
+        common case), for a floor of -inf, or when alpha's symmetric part is not positive
+        definite (a gain that is not a mass matrix: nothing to keep).
+    """
+    if floor == -math.inf:
+        return None
+    gain, added = alpha + alpha.T, slope + slope.T
+    try:
+        np.linalg.cholesky((1.0 - floor) * gain + added)
+        return None
+    except np.linalg.LinAlgError:
+        pass
+    try:
+        lower = np.linalg.cholesky(gain)
+    except np.linalg.LinAlgError:
+        return None
+    inverse = np.linalg.inv(lower)
+    # The law's gain there is I + B / 2 of the nominal's (B of twice the symmetric parts).
+    values, vectors = np.linalg.eigh(inverse @ added @ inverse.T)
+    raise_by = np.maximum(floor - 1.0 - values, 0.0)
+    if not raise_by.any():
+        return None
+    basis = lower @ vectors
+    return 0.5 * (basis * raise_by) @ basis.T
+
+
 class TrustedCorrection:
     """A correction trusted where the fit's transitions cover (x, v), blended away
     elsewhere: Delta u_trusted = w(h(x, v)) Delta u(x, v).
@@ -316,12 +365,22 @@ class TrustedCorrection:
     commanded v blended the whole correction away for 90-100 % of the commands of the
     first 10,000 transitions, so the motion went on needing the large v.
 
+    With ``authority_floor`` and the nominal law's gain alpha(x) given to :meth:`trusted`
+    or :meth:`blend`, the correction's gain in v is raised, along the directions where it
+    would take the law's gain below that share of the nominal's, to that share
+    (:func:`authority_repair`; counted, ``floored``): the fit's line in v may slope the wrong way, and beyond V it is
+    followed far (measured on the stand-in: at 0.3 rad beyond X's edge the law's gain was
+    indefinite, the wrist's joint 6 got -2.3 N m for v = +8 rad/s^2, and the motion's
+    feedback asked for |v| = 17).
+
     Args:
-        correction: Delta u(x, v) for arrays of N points, shape (N, m).
+        correction: Delta u(x, v) for arrays of N points, shape (N, m), affine in v.
         coverage: the Gram matrix of the fit's (x, v) (:class:`Coverage`).
         low, high: h0 and h1 in multiples of p / N.
         box: X's (low, high) bounds of x (None: the leverage at x itself, everywhere).
         v_radius: V's radius (None: the leverage at v itself).
+        authority_floor: the share of the nominal law's gain the law keeps along every v
+            (< 1; -inf: none).
     """
 
     def __init__(
@@ -332,6 +391,7 @@ class TrustedCorrection:
         high: float = 100.0,
         box: tuple[np.ndarray, np.ndarray] | None = None,
         v_radius: float | None = None,
+        authority_floor: float = -math.inf,
     ):
         if coverage.num_samples < 1:
             raise ValueError("the coverage holds no rows: nothing is trusted yet")
@@ -343,6 +403,11 @@ class TrustedCorrection:
         trust_weight(np.zeros(1), self.h0, self.h1)  # checks low < high
         self.box = None if box is None else (np.asarray(box[0], float), np.asarray(box[1], float))
         self.v_radius = None if v_radius is None else checks.positive("v_radius", v_radius)
+        if not (isinstance(authority_floor, int | float) and authority_floor < 1):
+            raise ValueError(f"authority_floor must be < 1 (-inf: none), got {authority_floor!r}")
+        self.authority_floor = float(authority_floor)
+        #: Commands whose correction's gain in v the floor raised.
+        self.floored = 0
 
     def weights(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """w(h(x, v)) at N points (v scaled into V's ball with ``v_radius``), shape (N,)."""
@@ -351,27 +416,71 @@ class TrustedCorrection:
         return trust_weight(self.coverage.leverage(x, v), self.h0, self.h1)
 
     def blend(
-        self, x: np.ndarray, v: np.ndarray, u: np.ndarray, correction: np.ndarray
+        self,
+        x: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+        correction: np.ndarray,
+        alpha: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, float]:
         """One command's law with its correction trusted: ``u`` the law's output at
-        (x, v) with ``correction`` its Delta u; returns (u with w Delta u in place of Delta u,
-        w Delta u, w). Outside ``box``, Delta u and w are those of x clipped into it."""
+        (x, v) with ``correction`` its Delta u; returns (u with the trusted correction in
+        place of Delta u, the trusted correction, w). Outside ``box``, Delta u and w are
+        those of x clipped into it. The trusted correction is w Delta u, its gain in v
+        raised where needed to keep ``authority_floor`` of the nominal law's gain ``alpha``
+        (given)."""
         if self.box is not None:
             inside = np.clip(x, *self.box)
             if not np.array_equal(inside, x):
-                nearest = self.correction(inside[None], v[None])[0]
-                weight = float(self.weights(inside[None], v[None])[0])
-                return u - correction + weight * nearest, weight * nearest, weight
+                trusted, weight = self.trusted(inside, v, alpha)
+                return u - correction + trusted, trusted, weight
         weight = float(self.weights(x[None], v[None])[0])
-        return u - (1.0 - weight) * correction, weight * correction, weight
+        scaled = weight * correction
+        trusted = self._floored(x, v, scaled, weight, alpha)
+        u = u - (1.0 - weight) * correction
+        return (u if trusted is scaled else u - scaled + trusted), trusted, weight
 
-    def trusted(self, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
-        """One command's trusted correction w(h) Delta u at (x, v) and its weight w;
-        outside ``box``, Delta u and w of x clipped into it (as :meth:`blend`)."""
+    def trusted(
+        self, x: np.ndarray, v: np.ndarray, alpha: np.ndarray | None = None
+    ) -> tuple[np.ndarray, float]:
+        """One command's trusted correction at (x, v) and its weight w: w Delta u, its gain
+        in v raised where needed to keep ``authority_floor`` of the nominal law's gain
+        ``alpha`` (given); outside ``box``, those of x clipped into it (as :meth:`blend`)."""
         if self.box is not None:
             x = np.clip(x, *self.box)
         weight = float(self.weights(x[None], v[None])[0])
-        return weight * self.correction(x[None], v[None])[0], weight
+        trusted = weight * self.correction(x[None], v[None])[0]
+        return self._floored(x, v, trusted, weight, alpha), weight
+
+    def slope(self, x: np.ndarray, num_inputs: int) -> np.ndarray:
+        """The correction's gain in v at one state x, (m, q): Delta u(x, e_j) - Delta u(x, 0)
+        (exact: the correction is affine in v)."""
+        rows = self.correction(
+            np.repeat(np.asarray(x, float)[None], num_inputs + 1, axis=0),
+            np.vstack([np.zeros(num_inputs), np.eye(num_inputs)]),
+        )
+        return (rows[1:] - rows[0]).T
+
+    def _floored(
+        self,
+        x: np.ndarray,
+        v: np.ndarray,
+        trusted: np.ndarray,
+        weight: float,
+        alpha: np.ndarray | None,
+        slope: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """``trusted`` = w Delta u(x, v), whose gain in v is w ``slope``, with that gain
+        repaired by :func:`authority_repair` (``slope`` computed here if not given);
+        ``trusted`` itself where the floor keeps it whole."""
+        if alpha is None or self.authority_floor == -math.inf or weight == 0.0:
+            return trusted
+        slope = self.slope(x, len(v)) if slope is None else slope
+        repair = authority_repair(alpha, weight * slope, self.authority_floor)
+        if repair is None:
+            return trusted
+        self.floored += 1
+        return trusted + repair @ v
 
     def __call__(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The blended correction w(h) Delta u at N points, shape (N, m)."""

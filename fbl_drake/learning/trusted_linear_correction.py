@@ -3,6 +3,8 @@ and its trust weight from one matrix product."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from fbl_drake.bases.linear_correction import LinearCorrection
@@ -27,7 +29,7 @@ class TrustedLinearCorrection(TrustedCorrection):
         parameterization: the correction's family.
         theta: its parameters (the law in use's).
         coverage: the coverage of the fit's transitions (its ``sketch`` M, (k, p)).
-        low, high, box, v_radius: as :class:`TrustedCorrection`.
+        low, high, box, v_radius, authority_floor: as :class:`TrustedCorrection`.
     """
 
     def __init__(
@@ -39,11 +41,12 @@ class TrustedLinearCorrection(TrustedCorrection):
         high: float = 100.0,
         box: tuple[np.ndarray, np.ndarray] | None = None,
         v_radius: float | None = None,
+        authority_floor: float = -math.inf,
     ):
         theta = np.array(theta, float)
         super().__init__(
             lambda x, v: parameterization.correction(theta, x, v), coverage, low, high, box,
-            v_radius,
+            v_radius, authority_floor,
         )  # fmt: skip
         self.parameterization = parameterization
         m, q = parameterization.num_inputs, parameterization.num_outputs
@@ -54,18 +57,21 @@ class TrustedLinearCorrection(TrustedCorrection):
         self._weights = np.empty(1 + q)
         self._weights[0] = 1.0
 
-    def trusted(self, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
+    def trusted(
+        self, x: np.ndarray, v: np.ndarray, alpha: np.ndarray | None = None
+    ) -> tuple[np.ndarray, float]:
         if self.box is not None:
             x = np.minimum(np.maximum(x, self.box[0]), self.box[1])
         p = self.parameterization
         phi = p.basis(p.features(x))
         weights = self._weights
         weights[1:] = v
-        correction = (self._theta_blocks @ phi).reshape(p.num_inputs, -1) @ weights
+        blocks = (self._theta_blocks @ phi).reshape(p.num_inputs, -1)  # (beta, its slope)
+        correction = blocks @ weights
         if self.v_radius is not None:  # the leverage at v scaled into V's ball
             norm = float(np.sqrt(v @ v))
             if norm > self.v_radius:
                 weights[1:] *= self.v_radius / norm
         z = (self._sketch_blocks @ phi).reshape(-1, len(weights)) @ weights
         weight = float(trust_weight(z @ z, self.h0, self.h1))
-        return weight * correction, weight
+        return self._floored(x, v, weight * correction, weight, alpha, blocks[:, 1:]), weight

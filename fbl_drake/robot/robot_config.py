@@ -66,6 +66,13 @@ class RobotConfig:
             from the start (a wrist at 2.96 rad against 0.25) is refused.
         max_correction: the learned correction's bound per input, in units of the family's
             input scale (for the arm: rad/s² of joint acceleration, > 0; inf: no bound).
+        authority_floor: with the trust, the share of the nominal law's gain alpha(x) (the
+            nominal mass matrix, for y = q) the learned law keeps along every v: where the
+            correction's gain in v would take v^T (alpha + that gain) v below this share
+            of v^T alpha v, it is raised along those directions to this share
+            (``authority_repair``; counted, ``authority_floored``). A fit can make the law's gain indefinite where its
+            data are few; there the law pushes a joint against the v it is asked for
+            (< 1; -.inf: off).
         fallback_margin: a joint this far outside X's range has its input's correction
             taken away, the nominal law on that input (rad, >= 0): a learned law that lets
             the arm run away. With the trust (``trust_coverage``; the correction beyond X
@@ -127,6 +134,7 @@ class RobotConfig:
     trust_coverage: bool = True
     fallback_margin: float = 0.25
     max_correction: float = 30.0
+    authority_floor: float = 0.25
     motion: str = "designed"
     design_candidates: int = 16
     target_period: float = 2.0
@@ -188,6 +196,12 @@ class RobotConfig:
         checks.greater_than(
             checks.key(prefix, "max_correction"), self.max_correction, 0, "input scale, inf: none"
         )
+        floor = self.authority_floor
+        if not (isinstance(floor, int | float) and not isinstance(floor, bool) and floor < 1):
+            raise checks.ConfigError(
+                f"{checks.key(prefix, 'authority_floor')} must be a number < 1 (-.inf: off), "
+                f"got {floor!r}"
+            )
         self._validate_learning(prefix)
         return self
 

@@ -204,6 +204,7 @@ class RobotRolloutWorker(RolloutWorker):
         self.return_time_s = 0.0
         self._resyncs = 0
         self._trust: TrustedCorrection | None = None
+        self._floored_before = 0  # commands floored by the trusts before the one in use
         #: Called with the newest coverage's figures (and ``updates_taken``) after each
         #: proposal, in the loop's thread: a progress bar's postfix.
         self.on_update: Callable[[dict[str, float]], None] | None = None
@@ -328,9 +329,16 @@ class RobotRolloutWorker(RolloutWorker):
             **self.safety.statistics(),
             "outside_x": self.outside_x,
             "fallback_steps": self.fallback_steps,
+            "authority_floored": self.authority_floored,
             "return_to_x_s": self.return_time_s,
             **online,
         }
+
+    @property
+    def authority_floored(self) -> int:
+        """Commands whose correction's gain in v ``robot.authority_floor`` raised."""
+        current = 0 if self._trust is None else self._trust.floored
+        return self._floored_before + current
 
     def close(self) -> None:
         """Close the link, and the fit and the log unless they are shared (their owner
@@ -447,9 +455,12 @@ class RobotRolloutWorker(RolloutWorker):
     def _trust_coverage(self) -> None:
         coverage = None if self.fit is None else self.fit.coverage
         if self.config.trust_coverage and coverage is not None and coverage.num_samples:
+            if self._trust is not None:
+                self._floored_before += self._trust.floored
             self._trust = TrustedLinearCorrection(
                 self.problem.parameterization, self.fit.theta, coverage, box=self._box,
                 v_radius=self.problem.virtual_input_radius,
+                authority_floor=self.config.authority_floor,
             )  # fmt: skip
 
     def _poll_fit(self) -> None:
@@ -599,7 +610,7 @@ class RobotRolloutWorker(RolloutWorker):
             u_hat, correction = beta + alpha @ v, None
         else:
             if self._trust is not None:  # the correction blended away from the data
-                correction, _ = self._trust.trusted(x, v)
+                correction, _ = self._trust.trusted(x, v, alpha)
                 u_hat = beta + alpha @ v + correction
             else:
                 u_hat = self.law.CalcInput(self._law_context, x, v)
