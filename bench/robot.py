@@ -38,6 +38,8 @@ command line of a user) on an LCM URL of its own:
    inside X and inside X x V (``visited_condition_in_x``, ``visited_condition_in_x_v``,
    with their shares ``visited_share_in_x``, ``visited_share_in_x_v``); ``fallback_share``
    (commands from the fallback or replaced by the filter, over all commands);
+   ``authority_floored`` (commands whose correction's gain in v ``robot.authority_floor``
+   raised);
    ``safety_stops``; the updates taken while the arm moved.
 5. **In process** (``sim_*``): the same config trained in this process's simulator
    (``workers.backend=process``, two workers) on the paper's budget (3 rounds of 41,667)
@@ -337,6 +339,7 @@ def run_figures(rows: list[dict]) -> None:
     emit("fallback_steps", last["fallback_steps"])
     emit("filtered_commands", last["filtered_commands"])
     emit("fallback_share", (last["fallback_steps"] + last["filtered_commands"]) / commands)
+    emit("authority_floored", last.get("authority_floored", 0))
     emit("safety_stops", 0)  # a safety stop ends the run with exit code 4: fbl() raised
     for name in ("online_updates", "online_updates_taken", "designed_segments", "designed_misses"):
         emit(name, last.get(name, 0))

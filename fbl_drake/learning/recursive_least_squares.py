@@ -290,9 +290,10 @@ def authority_repair(alpha: np.ndarray, slope: np.ndarray, floor: float) -> np.n
 
     With y = q, alpha is the nominal model's mass matrix and slope the learned correction's
     v-part, so alpha + slope is the law's model of the inertia. A least-squares fit can
-    make it indefinite where its data are few (measured on the stand-in arm, on 1.5 % of
-    the states a run visited, at X's edge, and on none in process): there the law pushes a
-    joint against the v it is asked for, and the motion's feedback asks for more.
+    make it indefinite where its data are few (measured on the stand-in arm: on 1.5 % of
+    the states a run visited, with the law it ended with; in process, on none): there the
+    law pushes a joint against the v it is asked for, and the motion's feedback asks for
+    more.
 
     D is symmetric and positive semidefinite: in the coordinates where the nominal gain
     (its symmetric part) is I, the symmetric part of the law's gain has its eigenvalues
@@ -368,9 +369,9 @@ class TrustedCorrection:
     With ``authority_floor`` and the nominal law's gain alpha(x) given to :meth:`trusted`
     or :meth:`blend`, the correction's gain in v is raised, along the directions where it
     would take the law's gain below that share of the nominal's, to that share
-    (:func:`authority_repair`; counted, ``floored``): the fit's line in v may slope the wrong way, and beyond V it is
-    followed far (measured on the stand-in: at 0.3 rad beyond X's edge the law's gain was
-    indefinite, the wrist's joint 6 got -2.3 N m for v = +8 rad/s^2, and the motion's
+    (:func:`authority_repair`; counted, ``floored``): the fit's line in v may slope the
+    wrong way, and beyond V it is followed far (measured on the stand-in: with the law's
+    gain indefinite, the wrist's joint 6 got -2.3 N m for v = +8 rad/s^2 and the motion's
     feedback asked for |v| = 17).
 
     Args:
