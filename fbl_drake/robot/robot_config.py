@@ -70,9 +70,9 @@ class RobotConfig:
             nominal mass matrix, for y = q) the learned law keeps along every v: where the
             correction's gain in v would take v^T (alpha + that gain) v below this share
             of v^T alpha v, it is raised along those directions to this share
-            (``authority_repair``; counted, ``authority_floored``). A fit can make the law's gain indefinite where its
-            data are few; there the law pushes a joint against the v it is asked for
-            (< 1; -.inf: off).
+            (``authority_repair``; counted, ``authority_floored``). A fit can make the
+            law's gain indefinite where its data are few; there the law pushes a joint
+            against the v it is asked for (< 1; -.inf: off).
         fallback_margin: a joint this far outside X's range has its input's correction
             taken away, the nominal law on that input (rad, >= 0): a learned law that lets
             the arm run away. With the trust (``trust_coverage``; the correction beyond X
