@@ -184,6 +184,27 @@ def test_a_choice_not_ready_in_time_is_a_random_segment_counted_as_missed():
     assert motion.misses == 2 and motion.choices == 0 and futures[0].cancelled()
 
 
+def test_the_designed_motion_asks_for_the_segment_after_a_way_back_into_x():
+    asked = []
+
+    def chooser(draw):
+        candidates, paths = draw()
+        asked.append(paths[0][0][0, :7])  # where the candidates start
+        future = Future()
+        future.set_result((candidates, 0))
+        return future
+
+    problem, motion = _arm_motion(chooser, candidates=2, target_period=1.0)
+    centre = np.asarray(problem.factory.reference_centre)
+    motion.desired(0.0, centre)
+    y = centre + 0.8  # beyond X
+    motion.recentre(0.5, y)
+    start_time, duration, _, back = motion._segment
+    np.testing.assert_allclose(asked[-1], back, atol=1e-12)  # asked from the way back's end
+    motion.desired(start_time + duration, back)
+    assert motion.choices == 1  # and taken when it ended
+
+
 def test_a_replay_of_logged_transitions_gives_a_row_per_proposal(problem, transitions):
     from fbl_drake.learning.online_least_squares import replay
 

@@ -77,24 +77,45 @@ def test_batch_key_tells_batches_apart():
     assert batch_key(None, v, w) != batch_key(None, v, w * 2)
 
 
-def test_exploratory_motion_stays_in_its_box_within_its_rate():
+@pytest.mark.parametrize("share", [0.1, 0.0])
+def test_exploratory_motion_stays_in_its_box_within_its_rate(share):
     reference = ReferenceModel((2, 2, 2), 0.05)
     low, high = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 0.5, 3.0])
-    motion = ExploratoryMotion(reference, low, high, 0.5, np.random.default_rng(3))
-    samples = [motion.desired(t, (low + high) / 2) for t in np.arange(0.0, 60.0, 0.05)]
+    motion = ExploratoryMotion(reference, low, high, 0.5, np.random.default_rng(3), inset=share)
+    samples = [motion.desired(t, (low + high) / 2) for t in np.arange(0.0, 240.0, 0.05)]
     y = np.array([s[0] for s in samples])
     rate = np.array([s[1] for s in samples])
-    inset = 0.1 * (high - low)
+    inset = share * (high - low)
     assert np.all(y >= low + inset - 1e-12) and np.all(y <= high - inset + 1e-12)
+    # The targets reach into the inset's margin: the box is the one asked for.
+    assert np.all(y.min(0) < low + inset + 0.08 * (high - low))
+    assert np.all(y.max(0) > high - inset - 0.08 * (high - low))
     assert np.abs(rate).max() <= 0.8 * 0.5 + 1e-9
     assert np.ptp(y, axis=0).min() > 0.3 * (high - low).min()  # it does move
     # At the desired state the virtual input is the feedforward alone.
     xi = np.empty(6)
-    y_d, rate_d, accel_d = motion.desired(61.0, y[-1])
+    y_d, rate_d, accel_d = motion.desired(241.0, y[-1])
     xi[0::2], xi[1::2] = y_d, rate_d
     fresh = ExploratoryMotion(reference, low, high, 0.5, np.random.default_rng(3), integral=0.0)
     fresh._segment = motion._segment
-    np.testing.assert_allclose(fresh.virtual_input(61.0, xi), accel_d, atol=1e-12)
+    np.testing.assert_allclose(fresh.virtual_input(241.0, xi), accel_d, atol=1e-12)
+
+
+def test_a_state_outside_x_sends_the_motion_to_the_centre_once_per_way_back():
+    reference = ReferenceModel((2, 2, 2), 0.05)
+    low, high = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 0.5, 3.0])
+    motion = ExploratoryMotion(reference, low, high, 0.5, np.random.default_rng(3), inset=0.0)
+    motion.desired(0.0, (low + high) / 2)
+    y = np.array([1.2, 0.25, 1.9])  # joints 0 and 2 beyond X
+    motion.recentre(1.0, y)
+    start_time, duration, start, target = motion._segment
+    np.testing.assert_allclose(target, (low + high) / 2)
+    assert start_time == 1.0 and (start == y).all()
+    assert duration == max(2.0, motion.shortest_duration(y, target))
+    motion.recentre(1.5, y + 0.1)  # on the way back: the segment is kept
+    assert motion._segment[0] == 1.0
+    motion.recentre(1.0 + duration, y)  # a new way back once that one ended
+    assert motion._segment[0] == 1.0 + duration and (motion._segment[2] == y).all()
 
 
 def test_exploratory_motion_needs_relative_degree_two():
@@ -128,6 +149,11 @@ def test_exploratory_motion_needs_relative_degree_two():
             r"robot.authority_floor must be a number < 1 \(-.inf: off\), got 1.0",
         ),
         ({"authority_floor": "0.5"}, "robot.authority_floor must be a number < 1"),
+        (
+            {"motion_inset": 0.5},
+            r"robot.motion_inset must be a share of X's joint range in \[0, 0.5\), got 0.5",
+        ),
+        ({"motion_inset": -0.1}, r"robot.motion_inset must be >= 0, got -0.1"),
     ],
 )
 def test_robot_settings_are_checked(override, message):

@@ -81,6 +81,16 @@ class DesignedMotion(ExploratoryMotion):
         super().restart()
         self._asked = None
 
+    def recentre(self, t: float, y: np.ndarray) -> None:
+        """As :meth:`ExploratoryMotion.recentre`; the choice of the segment after the way
+        back is asked for at once (the one asked before began elsewhere, and would be
+        missed: measured on the stand-in with targets in the whole box, 273 of 638
+        segments were random for that)."""
+        before = self._segment
+        super().recentre(t, y)
+        if self._segment is not before:
+            self._ask(self._segment[3])
+
     def _next_segment(self, start: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, float]:
         choice = self._answer(start)
         if choice is None:

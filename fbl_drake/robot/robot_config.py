@@ -95,6 +95,13 @@ class RobotConfig:
         target_period: the exploratory motion picks a new joint target in X this often
             (robot time, s, > 0; ``bounce``: the longest hold of a drawn rate).
         motion_gain: the exploratory motion's LQR weight ratio (state : input, > 0).
+        motion_inset: the share of X's joint range kept clear at each side of the box the
+            motion's targets are drawn in ([0, 0.5)). The visited Gram matrix's smallest
+            eigenvalue is set by how far the positions spread (the near-dependence of 1,
+            cos q and sin q over a joint's range grows as the range's fourth power):
+            measured on the nominal motion's paths, a box shrunk by 10 % at each side left
+            the condition number 5.6 x X x V's, the whole box 1.1 x; on the stand-in the
+            whole box raised the smallest eigenvalue 1.6-1.7 x.
         motion_integral: its integral action on the joints' error, a multiple of the LQR's
             position gain per second (>= 0): the law's own model error (friction, which
             the nominal law lacks, stalls the light wrist) would otherwise hold the arm
@@ -139,6 +146,7 @@ class RobotConfig:
     design_candidates: int = 16
     target_period: float = 2.0
     motion_gain: float = 30.0
+    motion_inset: float = 0.0
     motion_integral: float = 3.0
     update_every: int = 1000
     update_holdout: int = 200
@@ -182,6 +190,12 @@ class RobotConfig:
             )
         checks.non_negative(checks.key(prefix, "safety_margin"), self.safety_margin, "rad")
         checks.non_negative(checks.key(prefix, "motion_integral"), self.motion_integral)
+        inset = checks.at_least(checks.key(prefix, "motion_inset"), self.motion_inset, 0)
+        if not inset < 0.5:
+            raise checks.ConfigError(
+                f"{checks.key(prefix, 'motion_inset')} must be a share of X's joint range in "
+                f"[0, 0.5), got {inset!r}"
+            )
         checks.one_of(checks.key(prefix, "motion"), self.motion, MOTIONS)
         checks.non_negative(
             checks.key(prefix, "position_tolerance"), self.position_tolerance, "rad"

@@ -235,6 +235,7 @@ class RobotRolloutWorker(RolloutWorker):
             target_period=config.target_period,
             gain=config.motion_gain,
             integral=config.motion_integral,
+            inset=config.motion_inset,
         )
         if config.motion == "designed" and self.fit is None:
             self._log(
