@@ -74,7 +74,6 @@ class ExploratoryMotion:
         low, high = np.asarray(y_low, float), np.asarray(y_high, float)
         margin = (high - low) * float(inset)
         self._low, self._high = low + margin, high - margin
-        self._returning_until = -np.inf
         self._rng = rng
         self._K = LqrTrackingLaw(reference, gain, 1.0).K
         # Integral action on y - y_d (gain ``integral`` x the LQR's position gain, per s):
@@ -113,18 +112,18 @@ class ExploratoryMotion:
         on to new targets) spread the positions further, but the arm spent 29 % of its
         time outside X's joint range (against 12 % going back to the centre) and the
         fallback took 907 commands' corrections (against 21)."""
-        if t < self._returning_until:
-            return
+        if self._segment is not None:
+            start_time, duration, _, target = self._segment
+            if np.array_equal(target, self.centre) and t < start_time + duration:
+                return
         y, centre = np.asarray(y, float), self.centre
         duration = max(self._period, self.shortest_duration(y, centre))
         self._segment = (t, duration, y, centre)
-        self._returning_until = t + duration
 
     def restart(self) -> None:
         """Forget the segment and the integral (the robot's clock was re-synchronised): the
         next call starts a new segment from where the outputs are."""
         self._segment = None
-        self._returning_until = -np.inf
         self._integral[:] = 0.0
 
     def desired(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -101,7 +101,7 @@ class RobotConfig:
             cos q and sin q over a joint's range grows as the range's fourth power):
             measured on the nominal motion's paths, a box shrunk by 10 % at each side left
             the condition number 5.6 x X x V's, the whole box 1.1 x; on the stand-in the
-            whole box raised the smallest eigenvalue 1.6-1.7 x.
+            whole box raised the smallest eigenvalue 1.4-1.8 x.
         motion_integral: its integral action on the joints' error, a multiple of the LQR's
             position gain per second (>= 0): the law's own model error (friction, which
             the nominal law lacks, stalls the light wrist) would otherwise hold the arm
