@@ -239,13 +239,16 @@ def _gain_floor(alpha: np.ndarray, gain: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(inverse @ (0.5 * (gain + gain.T)) @ inverse.T)[0])
 
 
-def test_authority_repair_raises_only_the_directions_below_the_floor():
+def test_authority_repair_is_the_smallest_change_that_keeps_the_floor():
     """A slope that makes the law's gain indefinite is repaired by a positive
-    semidefinite D to keep exactly the floor along its worst direction, with the
-    directions above the floor kept (in the nominal gain's coordinates, the eigenvalues
-    above the floor and every eigenvector unchanged); a slope that keeps the floor, a
-    floor of -inf, or a nominal gain that is not positive definite need no repair. The
-    nominal gain spans three orders of magnitude, as the arm's mass matrix does."""
+    semidefinite D that keeps exactly the floor along the law's worst direction (in the
+    nominal gain's coordinates), and is the smallest such change in the Frobenius norm:
+    the negative part of M = sym(slope) + (1 - floor) sym(alpha), so M + D is positive
+    semidefinite and singular, and D is 0 along M's other eigenvectors; a slope that
+    keeps the floor, a floor of -inf, or a nominal gain that is not positive definite
+    need no repair. The nominal gain spans three orders of magnitude, as the arm's mass
+    matrix does; the repair's torque stays of the slope's size, not the floor's share of
+    the heaviest joint's inertia."""
     rng = np.random.default_rng(5)
     basis = np.linalg.qr(rng.standard_normal((7, 7)))[0]
     alpha = basis @ np.diag(np.geomspace(3.0, 3e-3, 7)) @ basis.T
@@ -266,7 +269,14 @@ def test_authority_repair_raises_only_the_directions_below_the_floor():
         np.testing.assert_allclose(repair, repair.T, atol=1e-15)
         assert np.linalg.eigvalsh(repair)[0] > -1e-12 * np.abs(repair).max()
         after, _ = shares(alpha + slope + repair)
-        np.testing.assert_allclose(after, np.maximum(before, 0.25), atol=1e-9)
+        assert after[0] == pytest.approx(0.25, abs=1e-9)
+        M = 0.5 * (slope + slope.T) + 0.75 * alpha
+        values, vectors = np.linalg.eigh(M)
+        np.testing.assert_allclose(repair, (vectors * np.maximum(-values, 0)) @ vectors.T)
+        assert np.linalg.eigvalsh(M + repair)[0] == pytest.approx(0.0, abs=1e-12)
+        # Any smaller change along the repair fails the floor.
+        assert shares(alpha + slope + 0.99 * repair)[0][0] < 0.25
+        assert np.linalg.norm(repair, 2) <= np.linalg.norm(slope, 2) + 1e-12
         assert authority_repair(alpha, slope, -math.inf) is None
         assert authority_repair(-np.eye(7), slope, 0.25) is None  # not a mass matrix
         assert authority_repair(alpha, slope + repair, 0.2) is None
