@@ -123,6 +123,31 @@ def test_the_filter_passes_safe_commands_bit_for_bit_and_brakes_unsafe_ones(arm_
     assert safety.filtered_commands == 1  # through command()
 
 
+def test_a_stop_far_inside_the_limits_says_the_effort_limit_cannot_brake_the_joint(arm_problem):
+    """A state a stand-in run stopped at: the shoulder's joint 2 1.38 rad inside its upper
+    limit, moving up at 1.03 rad/s, where the nominal model needs more torque to hold it
+    than its effort limit allows. No command keeps it inside on the model; the stop says
+    why (its braking within the effort limit), not only where it is."""
+    safety = SafeCommands(arm_problem, RobotConfig())
+    x = np.array([0.096, -0.332, -0.436, 0.996, -0.465, 0.567, -0.218,
+                  0.928, 1.027, -3.655, 0.175, 1.024, -0.774, -1.066])  # fmt: skip
+    beta, _ = safety.filter.CalcDecoupling(x)
+    assert beta[1] < -arm_problem.factory.effort_limits[1]  # beyond 60 N m
+    _, sent, stop = safety.command(0.0, x, beta)
+    assert stop is not None and "right_s1" in stop and "1.38 rad inside its limit 1.0470" in stop
+    assert (
+        f"within its effort limit of 60 N m the nominal model, whose torque for no "
+        f"acceleration there is {beta[1]:.4g} N m, cannot brake it"
+    ) in stop
+    assert np.all(np.abs(sent) <= arm_problem.factory.effort_limits)
+    # Where the braking exists but is not enough, the stop says how much there is.
+    safety = SafeCommands(arm_problem, RobotConfig())
+    x_out = np.r_[arm_problem.factory.reference_centre, np.zeros(7)]
+    x_out[0], x_out[7] = arm_problem.factory.position_limits[1][0] + 0.01, 2.5
+    _, _, stop = safety.command(0.0, x_out, safety.filter.CalcDecoupling(x_out)[0])
+    assert stop is not None and "brakes it at " in stop and "rad/s^2 at most" in stop
+
+
 def test_the_filter_predicts_the_hold_with_the_learned_correction_taken_out(arm_problem):
     """A correction declared to command() is the torque the nominal model misses: the
     filter judges u minus it, and a replaced command keeps it. The same u undeclared is

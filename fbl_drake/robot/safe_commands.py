@@ -185,7 +185,32 @@ class SafeCommands:
         return (
             f"safety stop at t={time:.3f} s: {self._names[j]} at {q:.4f} rad is {where} "
             f"rad, moving at {rate:.3g} rad/s; no command keeps it {room} inside (its "
-            "hardest braking was sent); the robot's watchdog holds the arm"
+            f"hardest braking was sent){self._braking(x, j, limit == high)}; the robot's "
+            "watchdog holds the arm"
+        )
+
+    def _braking(self, x: np.ndarray, j: int, upward: bool) -> str:
+        """What the effort limit leaves joint j to brake with toward its upper (``upward``)
+        or lower limit on the nominal model, when the joint moves that way: a stop far
+        inside the limits comes from there (a gravity torque on the model beyond the
+        effort limit, say)."""
+        rate = float(x[self.problem.num_inputs + j])
+        if self._limits is None or (rate > 0) != upward or rate == 0:
+            return ""
+        beta, alpha = self.filter.CalcDecoupling(x)
+        effort, hold, inertia = float(self._limits[j]), float(beta[j]), float(alpha[j, j])
+        # The hardest braking toward the upper limit is the most negative acceleration.
+        brake = ((-effort - hold) if upward else (effort - hold)) / inertia
+        braking = -brake if upward else brake
+        what = (
+            f"brakes it at {braking:.3g} rad/s^2 at most"
+            if braking > 0
+            else f"cannot brake it: the hardest braking still accelerates it toward that "
+            f"limit at {-braking:.3g} rad/s^2"
+        )
+        return (
+            f"; within its effort limit of {effort:g} N m the nominal model, whose torque "
+            f"for no acceleration there is {hold:.4g} N m, {what}"
         )
 
     def statistics(self) -> dict[str, float]:
