@@ -118,6 +118,60 @@ def test_a_state_outside_x_sends_the_motion_to_the_centre_once_per_way_back():
     assert motion._segment[0] == 1.0 + duration and (motion._segment[2] == y).all()
 
 
+@pytest.mark.parametrize("integral", [1.0, 3.0])
+def test_the_motions_integral_hold_is_bounded_in_rad_s2_whatever_its_gain(integral):
+    from fbl_drake.robot.exploratory_motion import HOLD_BOUND
+
+    reference = ReferenceModel((2, 2, 2), 0.05)
+    low, high = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 0.5, 3.0])
+    motion = ExploratoryMotion(reference, low, high, 0.5, np.random.default_rng(3),
+                               inset=0.0, integral=integral)  # fmt: skip
+    position_gain = np.diag(motion._K[:, 0::2])
+    xi = np.empty(6)
+    holds = []
+    for k in range(2000):  # 100 s held 0.3 rad above the motion's path: the hold saturates
+        y_d, rate_d, _ = motion.desired(0.05 * k, (low + high) / 2)
+        xi[0::2], xi[1::2] = y_d + 0.3, rate_d
+        holds.append(motion.virtual_input_parts(0.05 * k, xi)[1])
+    np.testing.assert_allclose(holds[-1], -HOLD_BOUND * position_gain * (high - low))
+    # Before it saturates, the hold is the integral's gain times the error's integral.
+    np.testing.assert_allclose(holds[0], -integral * position_gain * 0.3 * 0.05)
+
+
+def _tracking_damping(motion: ExploratoryMotion, dt: float) -> float:
+    """The smallest damping ratio of the motion's closed loop per output on the sampled
+    double integrator (the arm under an exact linearization): error e, its rate, and the
+    integral z with z_{k+1} = z_k + e_k dt and v_k = -k_p e_k - k_d e_k' - k_i z_{k+1}."""
+    smallest = 1.0
+    for j, k_i in enumerate(motion._integral_gain):
+        k_p, k_d = motion._K[j, 2 * j], motion._K[j, 2 * j + 1]
+        a = np.array([[1.0, dt, 0.0], [0.0, 1.0, 0.0], [dt, 0.0, 1.0]])
+        b = np.array([dt**2 / 2, dt, 0.0])
+        poles = np.linalg.eigvals(a - np.outer(b, [k_p + k_i * dt, k_d, k_i]))
+        assert np.abs(poles).max() < 1.0
+        s = np.log(poles.astype(complex)) / dt
+        oscillating = np.abs(s.imag) > 1e-9
+        if oscillating.any():
+            smallest = min(smallest, float((-s.real / np.abs(s))[oscillating].min()))
+    return smallest
+
+
+def test_the_default_motions_tracking_loop_is_well_damped():
+    # A lightly damped loop rings where the segments change the model's error (a few
+    # tenths of a hertz) and the feedback then asks for v far beyond V.
+    reference = ReferenceModel((2, 2, 2), 0.05)
+    low, high = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 0.5, 3.0])
+    config = RobotConfig()
+
+    def damping(integral):
+        motion = ExploratoryMotion(reference, low, high, 0.5, np.random.default_rng(0),
+                                   gain=config.motion_gain, integral=integral)  # fmt: skip
+        return _tracking_damping(motion, reference.dt)
+
+    assert damping(config.motion_integral) > 0.35
+    assert damping(3.0) < 0.2  # the former default, for contrast
+
+
 def test_exploratory_motion_needs_relative_degree_two():
     with pytest.raises(ValueError, match=r"relative degree 2 \(y = q\), got \(4, 2\)"):
         ExploratoryMotion(ReferenceModel((4, 2), 0.01), np.zeros(2), np.ones(2), 1.0,

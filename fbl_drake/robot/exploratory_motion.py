@@ -22,6 +22,11 @@ def minimum_jerk(tau: float) -> tuple[float, float, float]:
     return s, ds, dds
 
 
+#: The integral action's offset is bounded at this many LQR position gains times the
+#: box's range (rad/s^2 per rad): half the box's range times 3 position gains per second.
+HOLD_BOUND = 1.5
+
+
 class ExploratoryMotion:
     """A motion a real arm can follow between transitions: it cannot be reset to x_0 ~ X,
     so collection steers it through X instead.
@@ -46,7 +51,8 @@ class ExploratoryMotion:
         gain: the LQR state weight (input weight 1, > 0).
         inset: the share of the box kept clear at each side ([0, 0.5)).
         integral: integral action on y - y_d, as a multiple of the LQR's position gain
-            per second (0: none); clamped at half the box.
+            per second (0: none); its offset is clamped at ``HOLD_BOUND`` position gains
+            times the box's range, whatever the integral's gain.
 
     Raises:
         ValueError: for a relative degree other than 2, or a bad setting.
@@ -78,10 +84,16 @@ class ExploratoryMotion:
         self._K = LqrTrackingLaw(reference, gain, 1.0).K
         # Integral action on y - y_d (gain ``integral`` x the LQR's position gain, per s):
         # the law's own model error would otherwise hold the arm off its targets.
-        self._integral_gain = float(integral) * np.diag(self._K[:, 0::2])
+        position_gain = np.diag(self._K[:, 0::2])
+        self._integral_gain = float(integral) * position_gain
         self._dt = reference.dt
         self._integral = np.zeros(len(low))
-        self._integral_bound = 0.5 * (high - low)
+        # The offset is bounded at HOLD_BOUND position gains times the box's range,
+        # whatever the integral's gain: the integral's own bound is that over its gain.
+        hold_bound = HOLD_BOUND * position_gain * (high - low)
+        self._integral_bound = hold_bound / np.where(
+            self._integral_gain > 0, self._integral_gain, 1.0
+        )
         self._segment: tuple[float, float, np.ndarray, np.ndarray] | None = None
 
     @property

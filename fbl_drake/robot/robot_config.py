@@ -105,7 +105,11 @@ class RobotConfig:
         motion_integral: its integral action on the joints' error, a multiple of the LQR's
             position gain per second (>= 0): the law's own model error (friction, which
             the nominal law lacks, stalls the light wrist) would otherwise hold the arm
-            off its targets.
+            off its targets. Its closed loop on the sampled double integrator, with the
+            default ``motion_gain``, has a damping ratio of 0.41 at 1 (0.14 at 3, which
+            rings at 0.26 Hz, the rate at which the segments change the model's error,
+            and doubles the feedback's answer to it there); measured on the stand-in,
+            1 instead of 3 lowered the visited Gram matrix's largest eigenvalue 1.7 x.
         update_every: learning while the arm moves: a least-squares fit of every
             transition so far is proposed every this many transitions and used from then
             on if it beats the law in use on the most recent ``update_holdout``
@@ -147,7 +151,7 @@ class RobotConfig:
     target_period: float = 2.0
     motion_gain: float = 30.0
     motion_inset: float = 0.0
-    motion_integral: float = 3.0
+    motion_integral: float = 1.0
     update_every: int = 1000
     update_holdout: int = 200
     coverage_target: float = 0.0
