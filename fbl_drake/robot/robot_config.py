@@ -108,8 +108,9 @@ class RobotConfig:
             off its targets. Its closed loop on the sampled double integrator, with the
             default ``motion_gain``, has a damping ratio of 0.41 at 1 (0.14 at 3, which
             rings at 0.26 Hz, the rate at which the segments change the model's error,
-            and doubles the feedback's answer to it there); measured on the stand-in,
-            1 instead of 3 lowered the visited Gram matrix's largest eigenvalue 1.7 x.
+            and doubles the feedback's answer to it there). Measured on the stand-in,
+            the visited Gram matrix's largest eigenvalue per transition was 48-53 in
+            three runs at 1, against 80 and 127 in two at 3.
         update_every: learning while the arm moves: a least-squares fit of every
             transition so far is proposed every this many transitions and used from then
             on if it beats the law in use on the most recent ``update_holdout``
