@@ -110,7 +110,8 @@ class RobotConfig:
             rings at 0.26 Hz, the rate at which the segments change the model's error,
             and doubles the feedback's answer to it there). Measured on the stand-in,
             the visited Gram matrix's largest eigenvalue per transition was 48-53 in
-            three runs at 1, against 80 and 127 in two at 3.
+            three of four runs at 1 (81 in the fourth, set by one overshoot beyond X's
+            edge), against 80 and 127 in two at 3.
         update_every: learning while the arm moves: a least-squares fit of every
             transition so far is proposed every this many transitions and used from then
             on if it beats the law in use on the most recent ``update_holdout``
