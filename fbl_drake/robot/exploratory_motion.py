@@ -84,16 +84,12 @@ class ExploratoryMotion:
         self._K = LqrTrackingLaw(reference, gain, 1.0).K
         # Integral action on y - y_d (gain ``integral`` x the LQR's position gain, per s):
         # the law's own model error would otherwise hold the arm off its targets.
-        position_gain = np.diag(self._K[:, 0::2])
-        self._integral_gain = float(integral) * position_gain
+        self._integral_gain = float(integral) * np.diag(self._K[:, 0::2])
         self._dt = reference.dt
         self._integral = np.zeros(len(low))
-        # The offset is bounded at HOLD_BOUND position gains times the box's range,
-        # whatever the integral's gain: the integral's own bound is that over its gain.
-        hold_bound = HOLD_BOUND * position_gain * (high - low)
-        self._integral_bound = hold_bound / np.where(
-            self._integral_gain > 0, self._integral_gain, 1.0
-        )
+        # The offset, integral x position gain x the integral, is bounded at HOLD_BOUND
+        # position gains times the box's range whatever ``integral`` is (none: kept at 0).
+        self._integral_bound = (HOLD_BOUND / integral if integral > 0 else 0.0) * (high - low)
         self._segment: tuple[float, float, np.ndarray, np.ndarray] | None = None
 
     @property
