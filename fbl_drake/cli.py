@@ -336,16 +336,16 @@ def _add_control(sub: argparse._SubParsersAction) -> None:
     add_config_options(control)
 
 
-def _control_trust(run: Path, config, problem, law):
-    """The trust in the law's correction from the run's visited (x, v) (robot.trust_coverage),
-    or None."""
+def _control_trust(run: Path, config, problem, law, ridge: float):
+    """The trust in the law's correction from the run's visited (x, v) (robot.trust_coverage)
+    at the fit's relative ``ridge`` (NaN: unknown), or None."""
     from fbl_drake.experiments.control_job import run_trust
 
     if not (config.robot.trust_coverage and law.correction is not None):
         return None
     correction = law.correction
     theta = correction.GetTheta(correction.CreateDefaultContext())
-    trust = run_trust(run, problem, theta, config.robot.authority_floor)
+    trust = run_trust(run, problem, theta, config.robot.authority_floor, ridge)
     if trust is None:
         print("note: no visited.npz in the run folder, or a correction not linear in theta: "
               "the correction is used untrusted (robot.trust_coverage)", file=sys.stderr)  # fmt: skip
@@ -360,8 +360,8 @@ def _control(args: argparse.Namespace) -> int:
         write_control,
         write_stopped,
     )
-    from fbl_drake.experiments.load_learned_law import load_deployment
-    from fbl_drake.experiments.train_job import format_figures
+    from fbl_drake.experiments.load_learned_law import check_run_folder, law_of
+    from fbl_drake.experiments.train_job import format_figures, load_run
     from fbl_drake.robot.iiwa_adapter import IiwaTorqueAdapter
     from fbl_drake.robot.robot_link import RobotLink, RobotLost, next_log_path
     from fbl_drake.robot.status_guard import RobotLimits
@@ -371,7 +371,8 @@ def _control(args: argparse.Namespace) -> int:
         overrides.append(f"tracking.reference={args.reference}")
     if args.lcm:
         overrides.append(f"robot.lcm_url={args.lcm}")
-    config, problem, law = load_deployment(args.run, args.controller, tuple(overrides))
+    config, problem, learner = load_run(check_run_folder(args.run), tuple(overrides))
+    law = law_of(problem, args.controller, learner.theta)
     duration = checks.positive(
         "--duration", config.tracking.duration if args.duration is None else args.duration
     )
@@ -389,7 +390,8 @@ def _control(args: argparse.Namespace) -> int:
     link = RobotLink(IiwaTorqueAdapter(factory.num_inputs), config.robot, lcm_log, limits=limits)
     settings = {"run": str(args.run), "controller": args.controller, "duration": duration,
                 "settle": settle, "lcm_url": config.robot.lcm_url}  # fmt: skip
-    trust = _control_trust(args.run, config, problem, law)
+    ridge = float(getattr(learner, "ridge", float("nan")))  # least squares' chosen weight
+    trust = _control_trust(args.run, config, problem, law, ridge)
     try:
         record = run_control(
             config, problem, law, link, args.controller, duration, settle, trust=trust

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fbl_drake.analysis.running_gram import LeverageSketch, RunningGram
+from fbl_drake.analysis.running_gram import DEFAULT_RIDGE, LeverageSketch, RunningGram
 from fbl_drake.analysis.visited_transitions import VisitedTransitions
 from fbl_drake.bases.linear_correction import LinearCorrection
 from fbl_drake.diagrams.learned_law import LearnedLaw
@@ -370,12 +370,21 @@ def write_intervention_figure(
 
 
 def run_trust(
-    run_dir: Path, problem: LinearizationProblem, theta, authority_floor: float = -math.inf
+    run_dir: Path,
+    problem: LinearizationProblem,
+    theta,
+    authority_floor: float = -math.inf,
+    ridge: float = math.nan,
 ) -> TrustedCorrection | None:
     """The trust in a run's correction from what it visited (``visited.npz``: the Gram
     matrix of its (x, v)), keeping ``authority_floor`` of the nominal law's gain
     (``robot.authority_floor``); None for a correction that is not linear in theta, or a
-    run folder without ``visited.npz`` (``fit``'s)."""
+    run folder without ``visited.npz`` (``fit``'s).
+
+    The leverage is at the fit's relative ``ridge`` (the least-squares learner's chosen
+    weight, as its checkpoint keeps it), the regularisation theta was solved with; NaN
+    (another learner, no fit yet) takes the Gram matrix's own small ridge, the most
+    cautious trust."""
     path = Path(run_dir) / VISITED_FILE
     parameterization = problem.parameterization
     if not isinstance(parameterization, LinearCorrection) or not path.exists():
@@ -383,7 +392,8 @@ def run_trust(
     visited = VisitedTransitions.load(path)
     if not len(visited):
         return None
-    gram = RunningGram(parameterization)
+    fitted = math.isfinite(ridge) and ridge > DEFAULT_RIDGE
+    gram = RunningGram(parameterization, ridge=ridge if fitted else DEFAULT_RIDGE)
     gram.add(visited.x, visited.v)
     # The leverage from a sketch: about 40 us a command instead of 0.75 ms for the arm.
     coverage = LeverageSketch(gram, TRUST_SKETCH_SIZE, np.random.default_rng(0))
