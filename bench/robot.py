@@ -6,6 +6,7 @@ the stand-in robot, beside the in-process simulated arm on the same settings. Pr
     python bench/robot.py --budget 125001  # the paper's whole budget on the robot
     python bench/robot.py --quick          # tiny budgets, to check the script runs
     python bench/robot.py --rate 3 --full-only --set robot.motion=min-jerk  # an ablation
+    python bench/robot.py --rate 3 --small-only  # the short run and its two laws' control
 
 Five phases, each real processes (``python -m fbl_drake robot arm`` and the
 command line of a user) on an LCM URL of its own:
@@ -288,6 +289,10 @@ def parse_arguments() -> argparse.Namespace:
         "--fleet-rate", type=float, default=1.0, help="the stand-ins' rate in that phase"
     )
     parser.add_argument(
+        "--small-only", action="store_true",
+        help="the short run alone (its training and the control of its learned and nominal laws)",
+    )  # fmt: skip
+    parser.add_argument(
         "--full-only", action="store_true",
         help="the budget phase alone (its training and the control of each law)",
     )  # fmt: skip
@@ -482,7 +487,7 @@ def main() -> None:
     if args.boundary:
         boundary(args)
     dt = SYSTEMS["arm"].defaults().dt
-    alone = args.resume_full or args.full_only
+    alone = args.resume_full or args.full_only or args.small_only
     if not (alone or args.fleet_only):
         realtime_phase(args, dt)
     if not (args.realtime_only or args.boundary or alone):
@@ -491,8 +496,11 @@ def main() -> None:
         settings = list(args.set)  # every run's: --quick's smaller ones, then --set's
         if args.quick:
             settings[:0] = ["basis.degree=1", "robot.update_every=100", "robot.update_holdout=20"]
-        if not alone:
+        if not (args.resume_full or args.full_only):
             small_phase(args, settings)
+        if args.small_only:
+            reference.finish()
+            return
         total = 450 if args.quick else args.budget
         budget = [*settings, "learner.rounds=3", f"learner.rollouts_per_round={-(-total // 3)}"]
         robot_l2, run = full_phase(args, dt, budget)

@@ -259,3 +259,13 @@ def test_the_correction_is_trusted_where_the_run_visited_and_blended_away_elsewh
     far = trust.weights(far_x, rng.uniform(-1, 1, (20, 7)))
     assert np.median(near) == 1.0 and np.all(far == 0.0), (near, far)
     assert run_trust(tmp_path / "nowhere", problem, theta) is None  # fit's folders
+    # At the ridge a least-squares fit chose (relative to G's mean diagonal), directions
+    # the ridge dominates are shrunk toward zero rather than extrapolated: a fit that
+    # regularised heavily is trusted far out, a moderate ridge still not where the narrow
+    # run never went, and NaN (no fit's ridge) is the cautious trust.
+    far_v = rng.uniform(-1, 1, (20, 7))
+    for ridge, far_low, far_high in ((10.0, 0.9, 1.0), (1e-2, 0.0, 0.0), (float("nan"), 0.0, 0.0)):
+        ridged = run_trust(tmp_path, problem, theta, ridge=ridge)
+        assert np.all(ridged.weights(batch.x[:20, 0], batch.v[:20, 0]) == 1.0), ridge
+        far = ridged.weights(far_x, far_v)
+        assert far.min() >= far_low and far.max() <= far_high, (ridge, far)

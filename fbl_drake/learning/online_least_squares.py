@@ -41,26 +41,12 @@ class Coverage:
     condition on that range.
 
     ``leverage``, ``num_samples`` and ``num_design`` make it the coverage of a
-    :class:`~fbl_drake.learning.recursive_least_squares.TrustedCorrection`. Its leverage is
-    that of the law it trusts: h at the fit's own regularisation, psi^T (G + lambda I)^-1
-    psi with lambda the fit's chosen ridge (``trust_ridge``, relative to G's mean diagonal,
-    as ``LeastSquares`` gives it), from a second sketch ``trust_sketch`` of the same S.
-    A ridge fit's prediction at psi has variance sigma^2 psi^T (G + lambda I)^-1 G
-    (G + lambda I)^-1 psi <= sigma^2 h for rows of noise variance sigma^2, so h bounds
-    how much of its correction there is noise; at G_eps (lambda = eps, a fit that
-    interpolates) the bound belongs to a fit the held-out rows rejected (measured on the
-    stand-in arm, 2,000 transitions, the fit's ridge 0.03: the square wave's states had a
-    median leverage of 7e4 at eps and under 6 at the fit's ridge, so its correction was
-    blended away entirely, and it halves the nominal law's tracking error once trusted).
-    The D-optimal gain keeps G_eps: the design raises G's smallest eigenvalues, which a
-    ridge would hide.
+    :class:`~fbl_drake.learning.recursive_least_squares.TrustedCorrection`.
 
     Attributes:
         parameterization: whose design psi(x, v) the rows are.
         factor: W, (p, p), lower triangular.
         sketch: M, (k, p).
-        trust_sketch: M at G + lambda I (``sketch`` itself when lambda = eps).
-        trust_ridge: lambda, relative to G's mean diagonal.
         num_samples: rows behind G.
         rank, min_eigenvalue, condition: G's numerical rank, lambda_min on its range and
             lambda_max / that.
@@ -73,17 +59,14 @@ class Coverage:
     rank: int
     min_eigenvalue: float
     condition: float
-    trust_sketch: np.ndarray
-    trust_ridge: float
 
     @property
     def num_design(self) -> int:
         return len(self.factor)
 
     def leverage(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """The trust sketch's estimate of h(x_i, v_i) at the fit's ridge at N points,
-        shape (N,)."""
-        z = self.parameterization.design(np.atleast_2d(x), np.atleast_2d(v)) @ self.trust_sketch.T
+        """The sketch's estimate of h(x_i, v_i) at N points, shape (N,)."""
+        z = self.parameterization.design(np.atleast_2d(x), np.atleast_2d(v)) @ self.sketch.T
         return np.einsum("ij,ij->i", z, z)
 
     def d_gain(self, design: np.ndarray) -> float:
@@ -115,11 +98,9 @@ def coverage_of(
     rng: np.random.Generator,
     sketch_size: int = SKETCH_SIZE,
     ridge: float = COVERAGE_RIDGE,
-    trust_ridge: float | None = None,
 ) -> Coverage:
     """The :class:`Coverage` of a Gram matrix G of ``num_samples`` rows, with G_eps = G +
-    eps I, eps = ``ridge`` * G's mean diagonal, and its leverage at the fit's relative
-    ``trust_ridge`` (None, NaN or at most ``ridge``: at G_eps, the most cautious trust).
+    eps I, eps = ``ridge`` * G's mean diagonal.
 
     Only numpy's LAPACK is used, which releases Python's global interpreter lock: a thread
     computing this (about 0.7 s for p = 1,968) does not stall a real-time loop beside it,
@@ -133,25 +114,12 @@ def coverage_of(
     rank = int(np.sum(eigenvalues > tolerance))
     low = float(eigenvalues[-rank]) if rank else math.nan
     mean_diagonal = float(np.trace(gram)) / p
-    unit = mean_diagonal if mean_diagonal > 0 else 1.0
-    draws = rng.standard_normal((sketch_size, p)) / np.sqrt(sketch_size)
-    factor = _inverse_factor(gram, ridge * unit)
-    sketch = draws @ factor.T
-    if trust_ridge is None or not trust_ridge > ridge:  # NaN: the fit's ridge is unknown
-        trust_ridge, trust_sketch = ridge, sketch
-    else:
-        trust_sketch = draws @ _inverse_factor(gram, trust_ridge * unit).T
+    eps = ridge * (mean_diagonal if mean_diagonal > 0 else 1.0)
+    inverse = np.linalg.inv(gram + eps * np.eye(p))
+    factor = np.linalg.cholesky(0.5 * (inverse + inverse.T))
+    sketch = rng.standard_normal((sketch_size, p)) @ factor.T / np.sqrt(sketch_size)
     condition = top / low if rank else math.inf
-    return Coverage(
-        parameterization, factor, sketch, int(num_samples), rank, low, condition, trust_sketch,
-        float(trust_ridge),
-    )  # fmt: skip
-
-
-def _inverse_factor(gram: np.ndarray, eps: float) -> np.ndarray:
-    """W, lower triangular, with W W^T = (G + eps I)^-1."""
-    inverse = np.linalg.inv(gram + eps * np.eye(len(gram)))
-    return np.linalg.cholesky(0.5 * (inverse + inverse.T))
+    return Coverage(parameterization, factor, sketch, int(num_samples), rank, low, condition)
 
 
 @dataclass(frozen=True)
@@ -219,9 +187,6 @@ class OnlineLeastSquares:
         self.grid = np.asarray(grid, float)
         self.normal_equations = RecursiveLeastSquares(par.num_design, problem.num_inputs)
         self.theta = np.zeros(par.num_parameters) if theta is None else np.asarray(theta, float)
-        #: The relative ridge of the last proposal taken (NaN: none taken, or a law from
-        #: elsewhere): the coverage's trust is at it.
-        self.ridge = math.nan
         self._nominal = problem.make_controller("nominal")
         self._rows: list[np.ndarray] = []
         self._targets: list[np.ndarray] = []
@@ -291,17 +256,12 @@ class OnlineLeastSquares:
             ridge=math.nan if fit is None else fit.ridge,
         )
         self.history.append(record)
-        if accept:
-            self.ridge = fit.ridge
         return (fit if accept else None), record
 
     def coverage(self, rng: np.random.Generator) -> Coverage:
-        """The :class:`Coverage` of the rows absorbed so far (``rng`` draws its sketch), its
-        trust at the ridge of the last proposal taken (:attr:`ridge`)."""
+        """The :class:`Coverage` of the rows absorbed so far (``rng`` draws its sketch)."""
         eq = self.normal_equations
-        return coverage_of(
-            self.problem.parameterization, eq.gram, eq.num_rows, rng, trust_ridge=self.ridge
-        )
+        return coverage_of(self.problem.parameterization, eq.gram, eq.num_rows, rng)
 
 
 def replay(

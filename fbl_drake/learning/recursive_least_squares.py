@@ -262,7 +262,7 @@ class Coverage(Protocol):
     num_design: int
 
     def leverage(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """h(x, v) = psi^T (G + eps I)^-1 psi at each of N points, shape (N,)."""
+        """h(x, v) = psi^T (G + lambda I)^-1 psi at each of N points, shape (N,)."""
         ...
 
 
@@ -341,13 +341,18 @@ class TrustedCorrection:
     """A correction trusted where the fit's transitions cover (x, v), blended away
     elsewhere: Delta u_trusted = w(h(x, v)) Delta u(x, v).
 
-    h is the leverage under the coverage's Gram matrix G of N rows, psi^T (G + eps I)^-1
-    psi: over the N rows themselves it averages (effective rank) / N <= p / N, and for a
-    new point it grows with the squared distance from the rows along the directions they
-    hardly excite, which is where a least-squares fit extrapolates. The weight is 1 up to
+    h is the leverage under the coverage's Gram matrix G of N rows, psi^T (G + lambda I)^-1
+    psi, lambda the ridge the correction was fitted with (``control``'s trust,
+    ``run_trust``) or a small eps (the robot's collection, more cautious): over the N rows
+    themselves it averages (effective degrees of freedom) / N <= p / N, and for a new point
+    it grows with the squared distance from the rows along the directions they excite less
+    than lambda does, which is where the fit's prediction is noise rather than shrunk to
+    zero: a ridge fit's prediction at psi has variance sigma^2 psi^T (G + lambda I)^-1 G
+    (G + lambda I)^-1 psi <= sigma^2 h for rows of noise variance sigma^2. The weight is 1 up to
     h0 = ``low`` p / N and 0 from h1 = ``high`` p / N, a smoothstep between. The defaults,
-    10 and 100, are measured on the arm (``bench/online.py``: p = 1,968, N = 2,000 along a
-    narrow distribution): a fit with N close to p nearly interpolates its rows, so fresh
+    10 and 100, are measured on the arm at the fit's own ridge (``bench/online.py``:
+    p = 1,968, N = 2,000 along a narrow distribution): a fit with N close to p nearly
+    interpolates its rows, so fresh
     transitions of the same narrow distribution already have leverage around 16 p / N
     (the rows' own median is 0.6 p / N), while points of X x V sit near 3e4 p / N. The
     usual high-leverage mark of regression diagnostics, 2 p / N, would blend away most of

@@ -28,7 +28,7 @@ class TrustedLinearCorrection(TrustedCorrection):
     Args:
         parameterization: the correction's family.
         theta: its parameters (the law in use's).
-        coverage: the coverage of the fit's transitions (its ``trust_sketch`` M, (k, p)).
+        coverage: the coverage of the fit's transitions (its ``sketch`` M, (k, p)).
         low, high, box, v_radius, authority_floor: as :class:`TrustedCorrection`.
     """
 
@@ -50,10 +50,10 @@ class TrustedLinearCorrection(TrustedCorrection):
         )  # fmt: skip
         self.parameterization = parameterization
         m, q = parameterization.num_inputs, parameterization.num_outputs
-        functions, k = parameterization.basis.num_functions, len(coverage.trust_sketch)
+        functions, k = parameterization.basis.num_functions, len(coverage.sketch)
         # Views, not copies: a new law or coverage is taken between two commands.
         self._theta_blocks = theta.reshape(m * (1 + q), functions)
-        self._sketch_blocks = coverage.trust_sketch.reshape(k * (1 + q), functions)
+        self._sketch_blocks = coverage.sketch.reshape(k * (1 + q), functions)
         self._weights = np.empty(1 + q)
         self._weights[0] = 1.0
 

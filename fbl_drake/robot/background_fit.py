@@ -123,10 +123,8 @@ class BackgroundFit:
         return self.online.theta
 
     def use(self, theta: np.ndarray) -> None:
-        """Make ``theta`` the law in use (a learner's fit between batches, whose ridge this
-        fit does not know: the next coverage trusts it at G_eps)."""
+        """Make ``theta`` the law in use (a learner's fit between batches)."""
         self.online.theta = np.asarray(theta, float).copy()
-        self.online.ridge = float("nan")
 
     def observe(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray) -> None:
         """One valid transition; hands rows (and a proposal, when due) to the thread."""

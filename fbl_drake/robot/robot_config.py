@@ -56,7 +56,8 @@ class RobotConfig:
         trust_coverage: collection and ``control`` blend the learned correction toward
             zero where the (x, v) lie far from the transitions the law learned from (their
             leverage under those transitions' Gram matrix, ``TrustedCorrection``'s
-            weights): a law learned from little data is then the nominal law away from its
+            weights; ``control`` takes it at the fit's own ridge, collection at G's small
+            eps): a law learned from little data is then the nominal law away from its
             data.
         settle_tolerance: ``control`` scores a run only if settling ended this close to the
             start state (the largest joint error, rad, > 0). Measured on the stand-in after
