@@ -336,15 +336,17 @@ def _add_control(sub: argparse._SubParsersAction) -> None:
     add_config_options(control)
 
 
-def _control_trust(run: Path, config, problem, law, ridge: float):
+def _control_trust(run: Path, config, problem, law, learner):
     """The trust in the law's correction from the run's visited (x, v) (robot.trust_coverage)
-    at the fit's relative ``ridge`` (NaN: unknown), or None."""
+    at the ridge ``learner`` fitted it with (least squares' chosen weight; none: the most
+    cautious), or None."""
     from fbl_drake.experiments.control_job import run_trust
 
     if not (config.robot.trust_coverage and law.correction is not None):
         return None
     correction = law.correction
     theta = correction.GetTheta(correction.CreateDefaultContext())
+    ridge = float(getattr(learner, "ridge", float("nan")))
     trust = run_trust(run, problem, theta, config.robot.authority_floor, ridge)
     if trust is None:
         print("note: no visited.npz in the run folder, or a correction not linear in theta: "
@@ -390,8 +392,7 @@ def _control(args: argparse.Namespace) -> int:
     link = RobotLink(IiwaTorqueAdapter(factory.num_inputs), config.robot, lcm_log, limits=limits)
     settings = {"run": str(args.run), "controller": args.controller, "duration": duration,
                 "settle": settle, "lcm_url": config.robot.lcm_url}  # fmt: skip
-    ridge = float(getattr(learner, "ridge", float("nan")))  # least squares' chosen weight
-    trust = _control_trust(args.run, config, problem, law, ridge)
+    trust = _control_trust(args.run, config, problem, law, learner)
     try:
         record = run_control(
             config, problem, law, link, args.controller, duration, settle, trust=trust
