@@ -269,3 +269,36 @@ def test_the_correction_is_trusted_where_the_run_visited_and_blended_away_elsewh
         assert np.all(ridged.weights(batch.x[:20, 0], batch.v[:20, 0]) == 1.0), ridge
         far = ridged.weights(far_x, far_v)
         assert far.min() >= far_low and far.max() <= far_high, (ridge, far)
+
+
+def test_control_trusts_the_law_at_the_ridge_its_learner_chose(tmp_path):
+    """``control``'s trust takes the least-squares learner's chosen ridge from the run (a
+    learner without one, the cautious trust at G's own small ridge)."""
+    from fbl_drake.analysis.visited_transitions import VisitedTransitions
+    from fbl_drake.cli import _control_trust
+    from fbl_drake.experiments.config import load_config
+    from fbl_drake.experiments.load_learned_law import law_of
+    from fbl_drake.experiments.train_job import VISITED_FILE, build_problem, make_learner
+    from fbl_drake.learning.rollout_batch import RolloutBatch
+
+    config = load_config(None, ["system=arm", "learner=least-squares"])
+    problem = build_problem(config)
+    rng = np.random.default_rng(1)
+    centre = np.r_[problem.factory.reference_centre, np.zeros(7)]
+    batch = RolloutBatch.empty(3000, 1, 14, 7)
+    batch.x[:, 0] = centre + rng.uniform(-0.05, 0.05, (3000, 14))
+    batch.v[:, 0] = rng.uniform(-0.2, 0.2, (3000, 7))
+    batch.valid[:] = True
+    visited = VisitedTransitions()
+    visited.add(batch)
+    visited.save(tmp_path / VISITED_FILE)
+    learner = make_learner(config, problem)
+    learner.theta = rng.normal(size=problem.parameterization.num_parameters)
+    law = law_of(problem, "learned", learner.theta)
+    far_x, far_v = problem.state_box.sample(rng, 20), rng.uniform(-1, 1, (20, 7))
+    learner.ridge = 10.0  # a fit that regularised heavily: its correction is shrunk, trusted
+    assert _control_trust(tmp_path, config, problem, law, learner).weights(far_x, far_v).min() > 0.9
+    learner.ridge = float("nan")  # no fit's ridge: blended away where the run never went
+    assert np.all(
+        _control_trust(tmp_path, config, problem, law, learner).weights(far_x, far_v) == 0
+    )
