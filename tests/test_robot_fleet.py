@@ -4,6 +4,7 @@ log, one fit whose proposals every robot takes, and a robot killed mid-batch who
 runs on the other."""
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -86,7 +87,10 @@ def test_two_robots_feed_one_log_and_one_fit_whose_laws_both_take(tmp_path):
         first_corrected = int(np.argmax(corrections[half] > 1e-6))
         assert 10 < first_corrected <= 150, first_corrected
         assert corrections[half][:first_corrected].max() < 1e-9
-    assert "robot 0 (" in err and "robot 1 (" in err
+    # Each proposal is noted once, by whichever robot's loop took it from the fit (which
+    # one is the threads' timing), under that robot's name and URL.
+    noted = re.findall(r"robot [01] \(udpm://[^)]*\): update at (\d+) transitions", err)
+    assert sorted(int(n) for n in noted) == [150, 300, 450, 600], err
 
 
 @pytest.mark.slow  # about 25 s: the default run keeps the fleet's other test
