@@ -362,8 +362,8 @@ def _control(args: argparse.Namespace) -> int:
         write_control,
         write_stopped,
     )
-    from fbl_drake.experiments.load_learned_law import check_run_folder, law_of
-    from fbl_drake.experiments.train_job import format_figures, load_run
+    from fbl_drake.experiments.load_learned_law import load_deployment
+    from fbl_drake.experiments.train_job import format_figures
     from fbl_drake.robot.iiwa_adapter import IiwaTorqueAdapter
     from fbl_drake.robot.robot_link import RobotLink, RobotLost, next_log_path
     from fbl_drake.robot.status_guard import RobotLimits
@@ -373,8 +373,7 @@ def _control(args: argparse.Namespace) -> int:
         overrides.append(f"tracking.reference={args.reference}")
     if args.lcm:
         overrides.append(f"robot.lcm_url={args.lcm}")
-    config, problem, learner = load_run(check_run_folder(args.run), tuple(overrides))
-    law = law_of(problem, args.controller, learner.theta)
+    config, problem, law, learner = load_deployment(args.run, args.controller, tuple(overrides))
     duration = checks.positive(
         "--duration", config.tracking.duration if args.duration is None else args.duration
     )

@@ -8,6 +8,7 @@ from fbl_drake import checks
 from fbl_drake.diagrams.learned_law import LearnedLaw
 from fbl_drake.experiments.config import ExperimentConfig
 from fbl_drake.experiments.train_job import CHECKPOINT_FILE, CONFIG_FILE, load_run
+from fbl_drake.learning.learner import Learner
 from fbl_drake.learning.problem import CONTROLLERS, LinearizationProblem
 
 
@@ -39,8 +40,9 @@ def law_of(problem: LinearizationProblem, controller: str, theta: np.ndarray | N
 
 def load_deployment(
     run_dir: str | Path, controller: str = "learned", overrides: tuple[str, ...] = ()
-) -> tuple[ExperimentConfig, LinearizationProblem, LearnedLaw]:
-    """The run's config (with ``overrides``), problem and ``controller``'s law.
+) -> tuple[ExperimentConfig, LinearizationProblem, LearnedLaw, Learner]:
+    """The run's config (with ``overrides``), problem, ``controller``'s law and the learner
+    its checkpoint restored (its fit's ridge, for ``control``'s trust).
 
     Raises:
         FileNotFoundError: if ``run_dir`` is not a run folder.
@@ -48,7 +50,7 @@ def load_deployment(
     """
     checks.one_of("controller", controller, CONTROLLERS)
     config, problem, learner = load_run(check_run_folder(run_dir), overrides)
-    return config, problem, law_of(problem, controller, learner.theta)
+    return config, problem, law_of(problem, controller, learner.theta), learner
 
 
 def LoadLearnedLaw(run_dir: str | Path, controller: str = "learned") -> LearnedLaw:
