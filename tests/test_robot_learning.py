@@ -310,14 +310,19 @@ def test_the_law_changes_while_the_arm_moves_along_the_designed_motion(tmp_path)
     """One round of 600 transitions, a proposal every 150: each is judged on the most
     recent 30, the law in use changes mid-batch (the commands' corrections are zero until
     the first proposal taken, then not), the motion's segments are chosen by the design,
-    and the run writes online.jsonl and its figure."""
+    and the run writes online.jsonl and its figure.
+
+    150 transitions cover little, so the coverage trust would blend every correction to
+    ~0: it is off here, and the correction is bounded to 0.3 x the input scale instead, so
+    that a law fitted to 150 transitions (held-out rms in the hundreds, measured) moves
+    the commands without flinging the arm into a safety stop."""
     run = tmp_path / "run"
     with running_stand_in("--realtime-rate", RATE) as stand_in:
         code, err = _finish(_learner(
             run, stand_in.url, "learner.rollouts_per_round=600", "basis.degree=1",
             "robot.motion=designed", "robot.update_every=150", "robot.update_holdout=30",
             "robot.design_candidates=4", "robot.target_period=1.0",
-            "robot.trust_coverage=false",  # 150 transitions cover little: trust is ~0
+            "robot.trust_coverage=false", "robot.max_correction=0.3",
         ))  # fmt: skip
     assert code == 0, err
     rows = [json.loads(line) for line in (run / "online.jsonl").read_text().splitlines()]
