@@ -148,6 +148,37 @@ def test_a_stop_far_inside_the_limits_says_the_effort_limit_cannot_brake_the_joi
     assert stop is not None and "brakes it at " in stop and "rad/s^2 at most" in stop
 
 
+def test_a_stop_where_the_joints_bounds_cannot_all_be_kept_at_once_names_the_torque(
+    arm_problem,
+):
+    """Every joint's acceleration bounds can be kept alone, but not all of them within the
+    effort limits at once (the inertia couples the joints; a state found by a seeded
+    search of X's box at full rates). The stop names the joint whose torque they would
+    ask beyond its effort limit and the joint nearest its position limit, not the first
+    joint the filter acted on (which named the shoulder, 1.5 rad inside its limits, in a
+    stand-in run)."""
+    safety = SafeCommands(arm_problem, RobotConfig())
+    x = np.array([1.351, -0.98, 2.987, -0.043, 0.358, 1.78, 1.36,
+                  0.805, 2.409, -1.826, -1.813, -2.098, 3.201, -2.026])  # fmt: skip
+    beta, _ = safety.filter.CalcDecoupling(x)
+    verdict = safety.filter.Filter(x, beta)
+    low, high = verdict.bounds
+    assert verdict.unsafe and verdict.coupled and np.all(low <= high)
+    assert verdict.joint == 1 and abs(verdict.u_safe[1]) > arm_problem.factory.effort_limits[1]
+    _, sent, stop = safety.command(0.0, x, beta)
+    assert stop is not None
+    assert (
+        f"right_s1_q would need {verdict.u_safe[1]:.4g} N m against its effort limit of 60" in stop
+    )
+    assert "nearest its limit: right_e1_q at -0.0430 rad is 0.007 rad inside its limit" in stop
+    assert np.all(np.abs(sent) <= arm_problem.factory.effort_limits)
+    # A joint past its own braking curve is named as before, and is not "coupled".
+    x_out = np.r_[arm_problem.factory.reference_centre, np.zeros(7)]
+    x_out[0], x_out[7] = arm_problem.factory.position_limits[1][0] + 0.01, 2.5
+    verdict = safety.filter.Filter(x_out, safety.filter.CalcDecoupling(x_out)[0])
+    assert verdict.unsafe and not verdict.coupled and verdict.joint == 0
+
+
 def test_the_filter_predicts_the_hold_with_the_learned_correction_taken_out(arm_problem):
     """A correction declared to command() is the torque the nominal model misses: the
     filter judges u minus it, and a replaced command keeps it. The same u undeclared is

@@ -75,8 +75,10 @@ class SafeCommands:
     rate, halving every :data:`SLACK_HALF_LIFE` s) are the filter's slack: a law that
     drives the arm where the model predicts badly gets a wider margin at once. When the filter
     finds no safe command, the caller sends the hardest braking one and raises
-    :class:`RobotSafetyStop` with the reason :meth:`command` gives (the joint, where it is
-    against its limit, its rate).
+    :class:`RobotSafetyStop` with the reason :meth:`command` gives: the joint, where it is
+    against its limit, its rate; or, when each joint alone could be kept inside but not all
+    of them at once within the effort limits, the joint whose torque that would take
+    beyond its limit and the joint nearest its position limit.
 
     Args:
         problem: the learning problem (nominal model, limits, input scale).
@@ -168,7 +170,40 @@ class SafeCommands:
         return u_safe, sent, self._stop_reason(time, x, verdict) if verdict.unsafe else None
 
     def _stop_reason(self, time: float, x: np.ndarray, verdict: FilterVerdict) -> str:
+        if verdict.coupled:
+            return self._coupled_reason(time, x, verdict)
+        j = verdict.joint
+        where, upward = self._where(x, j)
+        return (
+            f"safety stop at t={time:.3f} s: {where}; no command keeps it {self._room(j)} "
+            f"inside (its hardest braking was sent){self._braking(x, j, upward)}; the "
+            "robot's watchdog holds the arm"
+        )
+
+    def _coupled_reason(self, time: float, x: np.ndarray, verdict: FilterVerdict) -> str:
+        """Each joint's bounds could be kept alone, not all at once within the effort
+        limits: the joint whose torque they ask most beyond its limit, and the joint
+        nearest its position limit (where the bounds come from)."""
         j, m = verdict.joint, self.problem.num_inputs
+        low, high = (np.asarray(limit, float) for limit in self.problem.factory.position_limits)
+        q = np.asarray(x, float)[:m]
+        nearest = int(np.argmin(np.minimum(high - q, q - low)))
+        torque = float(verdict.u_safe[j])  # on the nominal model, before the clip
+        return (
+            f"safety stop at t={time:.3f} s: no torques within the effort limits give every "
+            "joint an acceleration that keeps it inside its limits, all at once (the inertia "
+            "couples the joints): at the accelerations nearest the command's within those "
+            f"bounds, {self._names[j]} would need {torque:.4g} N m against its effort limit "
+            f"of {float(self._limits[j]):g} N m; the joint nearest its limit: "
+            f"{self._where(x, nearest)[0]} (the filter keeps it {self._room(nearest)} "
+            "inside); the hardest braking within the effort limits was sent; the robot's "
+            "watchdog holds the arm"
+        )
+
+    def _where(self, x: np.ndarray, j: int) -> tuple[str, bool]:
+        """Where joint j is against its nearer limit (its name, position, distance and
+        rate), and whether that limit is the upper one."""
+        m = self.problem.num_inputs
         low, high = (np.asarray(limit, float)[j] for limit in self.problem.factory.position_limits)
         q, rate = float(x[j]), float(x[m + j])
         limit = high if abs(high - q) <= abs(q - low) else low
@@ -178,16 +213,18 @@ class SafeCommands:
             if past > 0
             else f"{-past:.3g} rad inside its limit {limit:.4f}"
         )
-        slack = float(self._slack[0][j])
+        return (
+            f"{self._names[j]} at {q:.4f} rad is {where} rad, moving at {rate:.3g} rad/s",
+            limit == high,
+        )
+
+    def _room(self, j: int) -> str:
+        """The room the filter keeps joint j inside its limits: the margin and the slack."""
         room = f"robot.safety_margin {self.config.safety_margin:g} rad"
+        slack = float(self._slack[0][j])
         if slack > 0:
             room += f" + {slack:.3g} rad of slack (the model's recent prediction errors)"
-        return (
-            f"safety stop at t={time:.3f} s: {self._names[j]} at {q:.4f} rad is {where} "
-            f"rad, moving at {rate:.3g} rad/s; no command keeps it {room} inside (its "
-            f"hardest braking was sent){self._braking(x, j, limit == high)}; the robot's "
-            "watchdog holds the arm"
-        )
+        return room
 
     def _braking(self, x: np.ndarray, j: int, upward: bool) -> str:
         """What the effort limit leaves joint j to brake with toward its upper (``upward``)

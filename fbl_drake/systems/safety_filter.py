@@ -42,11 +42,15 @@ class FilterVerdict:
         intervened: the command was replaced.
         unsafe: no command keeps every joint inside: ``u_safe`` brakes the worst joint as
             hard as the position bound asks (the caller stops).
-        joint: the first joint the filter acted on (None when it passed the command).
+        joint: the first joint the filter acted on (None when it passed the command);
+            when ``coupled``, the joint whose torque is furthest past its effort limit.
         acceleration: the joint accelerations of ``u`` on the nominal model.
         bounds: the (lower, upper) joint accelerations the filter allowed.
         predicted: the state the nominal model predicts at the hold's end under
             ``u_safe`` clipped to the effort limits (what the robot is sent).
+        coupled: unsafe although every joint's bounds alone can be kept: no torques
+            within the effort limits give all the joints accelerations within their
+            bounds at once (the inertia couples them).
     """
 
     u_safe: np.ndarray
@@ -56,6 +60,7 @@ class FilterVerdict:
     acceleration: np.ndarray
     bounds: tuple[np.ndarray, np.ndarray]
     predicted: np.ndarray
+    coupled: bool = False
 
 
 class SafetyFilter(LeafSystem):
@@ -228,9 +233,11 @@ class SafetyFilter(LeafSystem):
         low, high = np.array(bounds.low), np.array(bounds.high)
         unsafe_joints, outside = bounds.unsafe, bounds.outside
         u_safe, intervened = u, any(outside) or any(unsafe_joints)
+        coupled = False
         if intervened:
             a_safe = self._nearest(a, low, high, beta, alpha)
             if a_safe is None:  # no torques within the effort limits keep the bounds
+                coupled = not any(unsafe_joints) and self._effort is not None
                 unsafe_joints = [s or o for s, o in zip(unsafe_joints, outside, strict=True)]
                 a_safe = np.minimum(np.maximum(a, low), high)
             u_safe = beta + alpha @ a_safe
@@ -241,10 +248,12 @@ class SafetyFilter(LeafSystem):
         phi1, phi2, coast = (np.array(values) for values in bounds[4:])
         predicted = np.concatenate([coast + a_sent * phi2, x[m:] + a_sent * phi1])
         joint = None
-        if intervened:
+        if coupled:
+            joint = int(np.argmax(np.abs(u_safe) / self._effort))
+        elif intervened:
             joint = (unsafe_joints if any(unsafe_joints) else outside).index(True)
         return FilterVerdict(
-            u_safe, intervened, any(unsafe_joints), joint, a, (low, high), predicted
+            u_safe, intervened, any(unsafe_joints), joint, a, (low, high), predicted, coupled
         )
 
     def _bounds(self, x, beta, alpha, low_q, high_q, velocity, a) -> _Bounds:
