@@ -60,14 +60,20 @@ def _corrections(log: dict[str, np.ndarray]) -> np.ndarray:
 def test_two_robots_feed_one_log_and_one_fit_whose_laws_both_take(tmp_path):
     """Each robot collects its half of the round (a batch of its own in the log, its own
     LCM log); the fit's proposals count every robot's transitions, and once the first is
-    taken both robots' commands carry its correction."""
+    taken both robots' commands carry its correction.
+
+    150 transitions cover little, so the coverage trust would blend the corrections to ~0:
+    it is off here, and the correction is bounded to 0.3 x the input scale instead, so a
+    law fitted to 150 transitions moves the commands without flinging an arm into a safety
+    stop (it did once, at full bound)."""
     run = tmp_path / "run"
     with (
         running_stand_in("--realtime-rate", RATE) as first,
         running_stand_in("--realtime-rate", RATE) as second,
     ):
         code, out, err = _finish(_learner(run, [first.url, second.url],
-                                          "robot.trust_coverage=false"))  # fmt: skip
+                                          "robot.trust_coverage=false",
+                                          "robot.max_correction=0.3"))  # fmt: skip
     assert code == 0, err
     log = read_transitions(run / "transitions")
     assert sorted(np.unique(log["batch"]).tolist()) == [0, 1]
