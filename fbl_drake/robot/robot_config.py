@@ -7,6 +7,8 @@ from fbl_drake import checks
 
 #: The robot's own motions during collection (``robot.motion``).
 MOTIONS = ("min-jerk", "bounce", "designed")
+#: How the motion's joint targets are drawn in its box (``robot.motion_targets``).
+TARGET_LAWS = ("uniform", "arcsine")
 #: Drake's default LCM URL with ``ttl=0``: multicast that never leaves this machine.
 DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
 
@@ -103,6 +105,12 @@ class RobotConfig:
             measured on the nominal motion's paths, a box shrunk by 10 % at each side left
             the condition number 5.6 x X x V's, the whole box 1.1 x; on the stand-in the
             whole box raised the smallest eigenvalue 1.4-1.8 x.
+        motion_targets: how each joint's target is drawn in that box: ``uniform``, or
+            ``arcsine`` (Beta(1/2, 1/2) on the range, more of them near the edges, so
+            that the path's positions, which spend their time between targets, spread as
+            X's uniform distribution does: a standard deviation of 0.27-0.29 of the range
+            on the designed motion's reference paths, against 0.24-0.25 from uniform
+            targets and X's 0.289).
         motion_integral: its integral action on the joints' error, a multiple of the LQR's
             position gain per second (>= 0): the law's own model error (friction, which
             the nominal law lacks, stalls the light wrist) would otherwise hold the arm
@@ -154,6 +162,7 @@ class RobotConfig:
     target_period: float = 2.0
     motion_gain: float = 30.0
     motion_inset: float = 0.0
+    motion_targets: str = "uniform"
     motion_integral: float = 1.0
     update_every: int = 1000
     update_holdout: int = 200
@@ -204,6 +213,7 @@ class RobotConfig:
                 f"[0, 0.5), got {inset!r}"
             )
         checks.one_of(checks.key(prefix, "motion"), self.motion, MOTIONS)
+        checks.one_of(checks.key(prefix, "motion_targets"), self.motion_targets, TARGET_LAWS)
         checks.non_negative(
             checks.key(prefix, "position_tolerance"), self.position_tolerance, "rad"
         )

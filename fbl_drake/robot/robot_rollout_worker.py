@@ -236,6 +236,7 @@ class RobotRolloutWorker(RolloutWorker):
             gain=config.motion_gain,
             integral=config.motion_integral,
             inset=config.motion_inset,
+            targets=config.motion_targets,
         )
         if config.motion == "designed" and self.fit is None:
             self._log(
