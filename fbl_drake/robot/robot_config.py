@@ -111,6 +111,9 @@ class RobotConfig:
             X's uniform distribution does: a standard deviation of 0.27-0.29 of the range
             on the designed motion's reference paths, against 0.24-0.25 from uniform
             targets and X's 0.289).
+        recentre_margin: how far beyond X's joint range a joint goes before the motion
+            turns the whole arm back to X's centre (rad, >= 0; 0: at once). Nearer, the
+            motion goes on to its next target, which lies in X.
         motion_integral: its integral action on the joints' error, a multiple of the LQR's
             position gain per second (>= 0): the law's own model error (friction, which
             the nominal law lacks, stalls the light wrist) would otherwise hold the arm
@@ -163,6 +166,7 @@ class RobotConfig:
     motion_gain: float = 30.0
     motion_inset: float = 0.0
     motion_targets: str = "uniform"
+    recentre_margin: float = 0.0
     motion_integral: float = 1.0
     update_every: int = 1000
     update_holdout: int = 200
@@ -206,6 +210,7 @@ class RobotConfig:
             )
         checks.non_negative(checks.key(prefix, "safety_margin"), self.safety_margin, "rad")
         checks.non_negative(checks.key(prefix, "motion_integral"), self.motion_integral)
+        checks.non_negative(checks.key(prefix, "recentre_margin"), self.recentre_margin, "rad")
         inset = checks.at_least(checks.key(prefix, "motion_inset"), self.motion_inset, 0)
         if not inset < 0.5:
             raise checks.ConfigError(

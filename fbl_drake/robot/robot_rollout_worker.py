@@ -701,7 +701,9 @@ class RobotRolloutWorker(RolloutWorker):
             self._fallback[:] = running_away
         if np.any(q < low[:q_count]) or np.any(q > high[:q_count]):
             self.outside_x += 1
-            self.motion.recentre(status.time, q)
+            near = self.config.recentre_margin
+            if np.any(q < low[:q_count] - near) or np.any(q > high[:q_count] + near):
+                self.motion.recentre(status.time, q)
             if self._trust is None:
                 until = (
                     "the next proposal taken (learning goes on)"
