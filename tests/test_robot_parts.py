@@ -101,27 +101,6 @@ def test_exploratory_motion_stays_in_its_box_within_its_rate(share):
     np.testing.assert_allclose(fresh.virtual_input(241.0, xi), accel_d, atol=1e-12)
 
 
-def test_arcsine_targets_spread_the_paths_positions_as_x_uniform_does():
-    """Targets drawn uniformly leave the path between them crowding the box's middle
-    (a standard deviation below X's uniform 0.289 of the range); arcsine targets (more of
-    them near the edges) spread its positions further, within the box."""
-    reference = ReferenceModel((2, 2, 2), 0.05)
-    low, high = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 0.5, 3.0])
-    spread, kurtosis = {}, {}
-    for law in ("uniform", "arcsine"):
-        motion = ExploratoryMotion(reference, low, high, 0.5, np.random.default_rng(3),
-                                   inset=0.0, targets=law)  # fmt: skip
-        y = np.array([motion.desired(t, (low + high) / 2)[0] for t in np.arange(0, 2000, 0.05)])
-        assert np.all(y >= low - 1e-12) and np.all(y <= high + 1e-12), law
-        z = (y - y.mean(0)) / (high - low)
-        spread[law], kurtosis[law] = z.std(0), (z**4).mean(0) / z.var(0) ** 2
-    # Seeds 3-5: 0.254-0.266 and 0.300-0.318 (this motion has no sweeps to fill the middle).
-    assert np.all(spread["uniform"] < 0.275) and np.all(spread["arcsine"] > 0.29)
-    assert np.all(kurtosis["arcsine"] < kurtosis["uniform"])
-    with pytest.raises(ValueError, match="robot.motion_targets 'edges' unknown"):
-        ExploratoryMotion(reference, low, high, 0.5, np.random.default_rng(3), targets="edges")
-
-
 def test_a_state_outside_x_sends_the_motion_to_the_centre_once_per_way_back():
     reference = ReferenceModel((2, 2, 2), 0.05)
     low, high = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 0.5, 3.0])
@@ -229,10 +208,6 @@ def test_exploratory_motion_needs_relative_degree_two():
             r"robot.motion_inset must be a share of X's joint range in \[0, 0.5\), got 0.5",
         ),
         ({"motion_inset": -0.1}, r"robot.motion_inset must be >= 0, got -0.1"),
-        (
-            {"motion_targets": "edges"},
-            r"robot.motion_targets 'edges' unknown; expected one of \('uniform', 'arcsine'\)",
-        ),
     ],
 )
 def test_robot_settings_are_checked(override, message):

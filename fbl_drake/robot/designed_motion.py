@@ -114,8 +114,8 @@ class DesignedMotion(ExploratoryMotion):
         return None if index is None else candidates[index]
 
     def _candidate(self, start: np.ndarray, rng: np.random.Generator | None = None, sweep=False):
-        """A random segment from ``start``: (target, duration). A target drawn in the box
-        (by the motion's ``targets`` law), reached in a duration between the shortest the rate limit allows and
+        """A random segment from ``start``: (target, duration). A target drawn in the box,
+        reached in a duration between the shortest the rate limit allows and
         ``max(target_period, that)``; or (``sweep``) a sweep: a duration drawn in
         ``[target_period / 2, target_period]`` and every joint sent 0.75 to 1 of the way
         a peak rate of X's rate range allows in it (each way at random, turned back at the
@@ -131,7 +131,7 @@ class DesignedMotion(ExploratoryMotion):
                 (target > self._high) | (target < self._low), 2 * start - target, target
             )
             return np.clip(target, self._low, self._high), duration
-        target = self._draw(rng)
+        target = rng.uniform(self._low, self._high)
         shortest = self.shortest_duration(start, target)
         longest = max(self._period, shortest)
         return target, float(rng.uniform(shortest, longest)) if longest > shortest else shortest

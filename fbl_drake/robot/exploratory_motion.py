@@ -7,7 +7,6 @@ import numpy as np
 
 from fbl_drake import checks
 from fbl_drake.linearization.reference_chains import ReferenceModel
-from fbl_drake.robot.robot_config import TARGET_LAWS
 from fbl_drake.systems.lqr_tracking_law import LqrTrackingLaw
 
 #: The peak of a minimum-jerk segment's rate, per unit of its travel and duration.
@@ -32,9 +31,8 @@ class ExploratoryMotion:
     """A motion a real arm can follow between transitions: it cannot be reset to x_0 ~ X,
     so collection steers it through X instead.
 
-    The outputs y move from target to target, each target drawn in the box
-    ``[y_low, y_high]`` (X's output range shrunk by ``inset`` at each side; per joint
-    uniformly, or by the arcsine law, ``targets``), along minimum-
+    The outputs y move from target to target, each target drawn uniformly in the box
+    ``[y_low, y_high]`` (X's output range shrunk by ``inset`` at each side), along minimum-
     jerk segments of at least ``target_period`` s (longer when needed to keep the peak rate
     within ``0.8 rate_limit``). The virtual input that follows the motion is
     v = y_d'' - K (xi - xi_d) - k_i int (y - y_d), with K the discrete LQR gain of the
@@ -52,13 +50,6 @@ class ExploratoryMotion:
         target_period: the shortest segment (s, > 0).
         gain: the LQR state weight (input weight 1, > 0).
         inset: the share of the box kept clear at each side ([0, 0.5)).
-        targets: ``uniform``, or ``arcsine``: each joint's target at low + (high - low) b,
-            b ~ Beta(1/2, 1/2), whose mass near the box's edges makes up for the path
-            spending its time between targets. Measured on the designed motion's
-            reference paths (a random candidate of 16 per segment, 2,000 s): positions
-            with a standard deviation of 0.24-0.25 of a 1 rad range and a kurtosis of
-            2.1 from uniform targets, 0.27-0.29 and 1.9 from arcsine ones, against X's
-            uniform 0.289 and 1.8; rates unchanged (0.20 rad/s).
         integral: integral action on y - y_d, as a multiple of the LQR's position gain
             per second (0: none); its offset is clamped at ``HOLD_BOUND`` position gains
             times the box's range, whatever the integral's gain.
@@ -78,7 +69,6 @@ class ExploratoryMotion:
         gain: float = 10.0,
         inset: float = 0.1,
         integral: float = 1.0,
-        targets: str = "uniform",
     ):
         if set(reference.relative_degree) != {2}:
             raise ValueError(
@@ -91,7 +81,6 @@ class ExploratoryMotion:
         margin = (high - low) * float(inset)
         self._low, self._high = low + margin, high - margin
         self._rng = rng
-        self._arcsine = checks.one_of("robot.motion_targets", targets, TARGET_LAWS) == "arcsine"
         self._K = LqrTrackingLaw(reference, gain, 1.0).K
         # Integral action on y - y_d (gain ``integral`` x the LQR's position gain, per s):
         # the law's own model error would otherwise hold the arm off its targets.
@@ -159,13 +148,8 @@ class ExploratoryMotion:
         travel = target - start
         return start + travel * s, travel * ds / duration, travel * dds / duration**2
 
-    def _draw(self, rng: np.random.Generator | None = None) -> np.ndarray:
-        """A target in the box, by the motion's law (``targets``), from ``rng`` (default:
-        the motion's own generator)."""
-        rng = self._rng if rng is None else rng
-        if self._arcsine:
-            return self._low + (self._high - self._low) * rng.beta(0.5, 0.5, len(self._low))
-        return rng.uniform(self._low, self._high)
+    def _draw(self) -> np.ndarray:
+        return self._rng.uniform(self._low, self._high)
 
     def virtual_input(self, t: float, xi: np.ndarray) -> np.ndarray:
         """v = y_d''(t) - K (xi - xi_d(t)) - k_i int (y - y_d), xi stacked per output as

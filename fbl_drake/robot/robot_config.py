@@ -7,8 +7,6 @@ from fbl_drake import checks
 
 #: The robot's own motions during collection (``robot.motion``).
 MOTIONS = ("min-jerk", "bounce", "designed")
-#: How the motion's joint targets are drawn in its box (``robot.motion_targets``).
-TARGET_LAWS = ("uniform", "arcsine")
 #: Drake's default LCM URL with ``ttl=0``: multicast that never leaves this machine.
 DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
 
@@ -105,15 +103,18 @@ class RobotConfig:
             measured on the nominal motion's paths, a box shrunk by 10 % at each side left
             the condition number 5.6 x X x V's, the whole box 1.1 x; on the stand-in the
             whole box raised the smallest eigenvalue 1.4-1.8 x.
-        motion_targets: how each joint's target is drawn in that box: ``uniform``, or
-            ``arcsine`` (Beta(1/2, 1/2) on the range, more of them near the edges, so
-            that the path's positions, which spend their time between targets, spread as
-            X's uniform distribution does: a standard deviation of 0.27-0.29 of the range
-            on the designed motion's reference paths, against 0.24-0.25 from uniform
-            targets and X's 0.289).
         recentre_margin: how far beyond X's joint range a joint goes before the motion
             turns the whole arm back to X's centre (rad, >= 0; 0: at once). Nearer, the
-            motion goes on to its next target, which lies in X.
+            motion goes on to its next target, which lies in X. With targets in the
+            whole box, a segment that ends at X's edge overshoots it a little (half of
+            the 290-340 excursions of a 41,667-transition run went less than 0.035 rad
+            beyond); turning back at each sent all seven joints to the centre for at
+            least 2 s, over a quarter of the run, which narrowed the positions' spread (standard deviation
+            0.22-0.25 rad on X's 1 rad ranges, against 0.289 for X's uniform) and with
+            it the visited Gram matrix's smallest eigenvalue (the near-dependence of 1,
+            cos q and sin q over a joint's range goes as the spread's fourth power).
+            Measured on the stand-in: at 0.05, positions with a standard deviation of
+            0.24-0.27 rad and lambda_min per transition 8.5e-6, against 5.0e-6 at 0.
         motion_integral: its integral action on the joints' error, a multiple of the LQR's
             position gain per second (>= 0): the law's own model error (friction, which
             the nominal law lacks, stalls the light wrist) would otherwise hold the arm
@@ -165,8 +166,7 @@ class RobotConfig:
     target_period: float = 2.0
     motion_gain: float = 30.0
     motion_inset: float = 0.0
-    motion_targets: str = "uniform"
-    recentre_margin: float = 0.0
+    recentre_margin: float = 0.05
     motion_integral: float = 1.0
     update_every: int = 1000
     update_holdout: int = 200
@@ -218,7 +218,6 @@ class RobotConfig:
                 f"[0, 0.5), got {inset!r}"
             )
         checks.one_of(checks.key(prefix, "motion"), self.motion, MOTIONS)
-        checks.one_of(checks.key(prefix, "motion_targets"), self.motion_targets, TARGET_LAWS)
         checks.non_negative(
             checks.key(prefix, "position_tolerance"), self.position_tolerance, "rad"
         )

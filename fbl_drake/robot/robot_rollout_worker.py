@@ -129,7 +129,8 @@ class RobotRolloutWorker(RolloutWorker):
     the plant clips). Before each batch, the nominal law brings the arm back into X's
     joint range if it is outside (after a safety stop, or a run that ended outside; said
     on the log with the robot time it took; not recorded). A state outside X's joint range
-    sends the motion back to X's centre (counted, ``outside_x``); one further out than
+    (counted, ``outside_x``) by more than ``robot.recentre_margin`` sends the motion back
+    to X's centre; one further out than
     ``robot.fallback_margin`` (a learned law that does not hold the arm: a fit
     extrapolating from too few transitions) has its own input's correction taken away
     (counted, ``fallback_steps``: the commands with any input's correction taken away):
@@ -236,7 +237,6 @@ class RobotRolloutWorker(RolloutWorker):
             gain=config.motion_gain,
             integral=config.motion_integral,
             inset=config.motion_inset,
-            targets=config.motion_targets,
         )
         if config.motion == "designed" and self.fit is None:
             self._log(
@@ -675,7 +675,8 @@ class RobotRolloutWorker(RolloutWorker):
         )
 
     def _check_x(self, status: RobotStatus) -> None:
-        """Recentre the motion outside X's joint box; take the correction of a joint
+        """Recentre the motion beyond X's joint box by more than ``robot.recentre_margin``
+        (count every state outside it, ``outside_x``); take the correction of a joint
         further out than ``robot.fallback_margin`` away (the nominal law on that input):
         with the trust, only while it still moves away from X (the law there is the nearest
         state's in X, so a state out there is no sign of a fit that extrapolates; a stalled
