@@ -109,10 +109,11 @@ class RobotConfig:
             whole box, a segment that ends at X's edge overshoots it a little (half of
             the 290-340 excursions of a 41,667-transition run went less than 0.035 rad
             beyond); turning back at each sent all seven joints to the centre for at
-            least 2 s, over a quarter of the run, which narrowed the positions' spread (standard deviation
-            0.22-0.25 rad on X's 1 rad ranges, against 0.289 for X's uniform) and with
-            it the visited Gram matrix's smallest eigenvalue (the near-dependence of 1,
-            cos q and sin q over a joint's range goes as the spread's fourth power).
+            least 2 s, over a quarter of the run, which narrowed the positions' spread
+            (standard deviation 0.22-0.25 rad on X's 1 rad ranges, against 0.289 for
+            X's uniform) and with it the visited Gram matrix's smallest eigenvalue (the
+            near-dependence of 1, cos q and sin q over a joint's range goes as the
+            spread's fourth power).
             Measured on the stand-in: at 0.05, positions with a standard deviation of
             0.24-0.27 rad and lambda_min per transition 8.5e-6, against 5.0e-6 at 0.
         motion_integral: its integral action on the joints' error, a multiple of the LQR's
