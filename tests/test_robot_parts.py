@@ -595,6 +595,40 @@ def test_with_the_trust_only_a_joint_moving_away_beyond_the_margin_falls_back():
     worker.close()
 
 
+def test_a_joint_just_past_x_goes_on_to_its_next_target_further_out_turns_the_arm_back():
+    """A joint beyond X's joint range by less than robot.recentre_margin (an overshoot of
+    a segment that ends at X's edge) is counted outside X and the motion goes on; one
+    further out sends the whole arm's motion back to X's centre. At a margin of 0 every
+    state outside X does."""
+    from fbl_drake.experiments.config import SYSTEMS
+    from fbl_drake.experiments.train_job import build_problem
+    from fbl_drake.learning.least_squares import LeastSquaresConfig
+    from fbl_drake.learning.recursive_least_squares import ridge_grid
+    from fbl_drake.robot.robot_adapter import RobotStatus
+    from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
+
+    problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
+    low, high = (np.asarray(b) for b in (problem.state_box.low, problem.state_box.high))
+    centre = 0.5 * (low + high)
+    for margin, near_turns_back in ((0.05, False), (0.0, True)):
+        config = RobotConfig(lcm_url=_url(), recentre_margin=margin, motion="min-jerk")
+        worker = RobotRolloutWorker(problem, config, log=lambda _: None,
+                                    ridge_grid=ridge_grid(1e-6, 1, 3))  # fmt: skip
+        motion = worker.motion
+        motion.desired(0.0, centre[:7])  # a segment under way toward a target in X
+        assert not np.array_equal(motion._segment[3], motion.centre)
+        near = centre.copy()
+        near[3] = high[3] + 0.03
+        worker._check_x(RobotStatus(0.5, near))
+        assert worker.outside_x == 1
+        assert np.array_equal(motion._segment[3], motion.centre) is near_turns_back, margin
+        far = centre.copy()
+        far[3] = high[3] + 0.08
+        worker._check_x(RobotStatus(1.0, far))
+        assert worker.outside_x == 2 and np.array_equal(motion._segment[3], motion.centre)
+        worker.close()
+
+
 def test_without_the_trust_a_joint_beyond_the_margin_falls_back_until_a_proposal():
     """Without the trust, a joint beyond X + robot.fallback_margin loses its correction
     until the next proposal taken, moving away or not; the log says how far out it is."""
