@@ -629,6 +629,42 @@ def test_a_joint_just_past_x_goes_on_to_its_next_target_further_out_turns_the_ar
         worker.close()
 
 
+def test_with_the_trust_the_fallback_takes_away_only_a_correction_that_pushes_further_out():
+    """A joint falling back (beyond X + robot.fallback_margin, moving away) loses its
+    correction only where that correction pushes it the way it runs (a learned gravity
+    torque that pulls it back stays, the other joints keep theirs); without the trust the
+    whole correction of that joint goes, whatever its sign."""
+    from fbl_drake.analysis import RunningGram
+    from fbl_drake.experiments.config import SYSTEMS
+    from fbl_drake.experiments.train_job import build_problem
+    from fbl_drake.learning.least_squares import LeastSquaresConfig
+    from fbl_drake.learning.recursive_least_squares import TrustedCorrection, ridge_grid
+    from fbl_drake.robot.robot_adapter import RobotStatus
+    from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
+
+    problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
+    low, high = (np.asarray(b) for b in (problem.state_box.low, problem.state_box.high))
+    out = 0.5 * (low + high)
+    out[4], out[11] = high[4] + 0.4, 0.1  # the wrist's joint 5 beyond X, moving out
+    for trusted in (True, False):
+        config = RobotConfig(lcm_url=_url(), trust_coverage=trusted)
+        worker = RobotRolloutWorker(problem, config, log=lambda _: None,
+                                    ridge_grid=ridge_grid(1e-6, 1, 3))  # fmt: skip
+        if trusted:
+            gram = RunningGram(problem.parameterization)
+            rng = np.random.default_rng(0)
+            gram.add(rng.uniform(low, high, (20, 14)), rng.uniform(-1, 1, (20, 7)))
+            worker._trust = TrustedCorrection(lambda x, v: np.zeros(7), gram, box=(low, high))
+        worker._check_x(RobotStatus(1.0, out.copy()))
+        assert worker._fallback.tolist() == [False] * 4 + [True] + [False] * 2
+        pulls_back, pushes_out = np.full(7, 0.2), np.full(7, 0.2)
+        pulls_back[4], pushes_out[4] = -0.4, 0.4
+        taken = worker._taken_away(out, pulls_back)
+        assert taken.tolist() == ([0.0] * 7 if trusted else [0.0] * 4 + [-0.4, 0.0, 0.0])
+        assert worker._taken_away(out, pushes_out).tolist() == [0.0] * 4 + [0.4, 0.0, 0.0]
+        worker.close()
+
+
 def test_without_the_trust_a_joint_beyond_the_margin_falls_back_until_a_proposal():
     """Without the trust, a joint beyond X + robot.fallback_margin loses its correction
     until the next proposal taken, moving away or not; the log says how far out it is."""

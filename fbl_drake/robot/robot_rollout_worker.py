@@ -134,8 +134,9 @@ class RobotRolloutWorker(RolloutWorker):
     ``robot.fallback_margin`` (a learned law that does not hold the arm: a fit
     extrapolating from too few transitions) has its own input's correction taken away
     (counted, ``fallback_steps``: the commands with any input's correction taken away):
-    with the trust, at each step that joint still moves away from X; without, until the
-    next proposal taken (or the batch's end). Per joint, not the whole arm's: measured on
+    with the trust, at each step that joint still moves away from X and its correction
+    pushes it that way (one that pulls it back stays); without, until the next proposal
+    taken (or the batch's end). Per joint, not the whole arm's: measured on
     the stand-in, the nominal law taking over the whole arm for a wrist beyond X dropped
     the shoulder's learned 34 N m of gravity correction in one command and flung the
     shoulder to 1.9 rad/s.
@@ -607,7 +608,7 @@ class RobotRolloutWorker(RolloutWorker):
         w = w + alpha @ hold
         fallback = self._fallback
         falling_back = bool(fallback.any())  # one reduction on the common path: none
-        if falling_back and fallback.all():
+        if falling_back and fallback.all() and self._trust is None:
             self.fallback_steps += 1
             u_hat, correction = beta + alpha @ v, None
         else:
@@ -617,9 +618,9 @@ class RobotRolloutWorker(RolloutWorker):
             else:
                 u_hat = self.law.CalcInput(self._law_context, x, v)
                 correction = self.law.CalcCorrection(self._law_context)
-            if falling_back:  # a run-away joint's correction taken away
+            taken = self._taken_away(x, correction) if falling_back else None
+            if taken is not None and taken.any():  # a run-away joint's correction
                 self.fallback_steps += 1
-                taken = np.where(fallback, correction, 0.0)
                 u_hat, correction = u_hat - taken, correction - taken
             u_hat, correction = self.safety.bounded(u_hat, correction)
             if self._trust is None:  # an untrusted correction is not the filter's model
@@ -627,6 +628,18 @@ class RobotRolloutWorker(RolloutWorker):
         u, u_send, stop = self.safety.command(status.time, x, u_hat + w, correction, decoupling)
         self.link.send(status, arrived, u_send)
         return (xi, v, u_hat, u), stop
+
+    def _taken_away(self, x: np.ndarray, correction: np.ndarray) -> np.ndarray:
+        """The part of ``correction`` the fallback takes away at ``x``: each falling-back
+        joint's; with the trust, only where it pushes that joint further out (the sign of
+        its rate). A correction that pulls the joint back stays: measured on the stand-in,
+        the wrist's learned gravity torque (-0.2 to -0.6 N m) taken away beyond X let the
+        nominal model's gravity error carry the joint 0.5 rad further out over 4 s, the
+        motion's braking (-6 rad/s^2 on its 0.01-0.02 kg m^2) too weak to stop it."""
+        fallback = self._fallback
+        if self._trust is not None:
+            fallback = fallback & (correction * x[len(fallback) :] > 0)
+        return np.where(fallback, correction, 0.0)
 
     def _record(self, batch, number, r, k, status, sent, end) -> None:
         """Step k of rollout r, from ``status`` to ``end``, into the batch and the log."""
@@ -678,7 +691,8 @@ class RobotRolloutWorker(RolloutWorker):
         """Recentre the motion beyond X's joint box by more than ``robot.recentre_margin``
         (count every state outside it, ``outside_x``); take the correction of a joint
         further out than ``robot.fallback_margin`` away (the nominal law on that input):
-        with the trust, only while it still moves away from X (the law there is the nearest
+        with the trust, only while it still moves away from X, and in :meth:`_command` only
+        where its correction pushes it that way (the law there is the nearest
         state's in X, so a state out there is no sign of a fit that extrapolates; a stalled
         joint gets the law that can bring it back, the nominal law alone could not move the
         light wrist against its friction); without, until the next proposal taken or the
@@ -697,7 +711,8 @@ class RobotRolloutWorker(RolloutWorker):
                 self._log(
                     f"fallback: joint {joint + 1} is at {q[joint]:.3f} rad, "
                     f"{self._beyond(joint, q[joint])} and moving away at t={status.time:.3f} "
-                    "s; its correction is taken away while it does"
+                    "s; its correction is taken away while it does, where it pushes the "
+                    "joint further out"
                 )
             self._fallback[:] = running_away
         if np.any(q < low[:q_count]) or np.any(q > high[:q_count]):
