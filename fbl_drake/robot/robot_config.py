@@ -115,7 +115,8 @@ class RobotConfig:
             near-dependence of 1, cos q and sin q over a joint's range goes as the
             spread's fourth power).
             Measured on the stand-in: at 0.05, positions with a standard deviation of
-            0.24-0.27 rad and lambda_min per transition 8.5e-6, against 5.0e-6 at 0.
+            0.23-0.27 rad and lambda_min per transition 8.2-8.9e-6 in three runs,
+            against 4.5-5.5e-6 at 0.
         motion_integral: its integral action on the joints' error, a multiple of the LQR's
             position gain per second (>= 0): the law's own model error (friction, which
             the nominal law lacks, stalls the light wrist) would otherwise hold the arm
