@@ -25,7 +25,7 @@ from fbl_drake.experiments.config import (
 from fbl_drake.experiments.worker_backends import WORKER_BACKENDS
 from fbl_drake.learning.divergence_stop import LearningDiverged
 from fbl_drake.robot.robot_config import DEFAULT_LCM_URL
-from fbl_drake.robot.robot_link import RobotLost
+from fbl_drake.robot.robot_link import BusUnavailable, RobotLost
 from fbl_drake.robot.safe_commands import RobotSafetyStop
 
 #: The help of ``-o KEY=VALUE`` where it sets any setting of the experiment config.
@@ -114,6 +114,7 @@ USER_ERRORS = (
     IsADirectoryError,
     NotADirectoryError,
     PermissionError,
+    BusUnavailable,
 )
 #: Printed after the traceback of any other error: a bug of the library.
 BUG_HINT = (

@@ -25,9 +25,11 @@ TIMEOUT = 60.0
 
 def unique_lcm_url() -> str:
     """A multicast LCM URL no other test (of this run or of another process on the
-    machine) uses: the port from this process's id and a counter, in 20000-59999;
-    ``ttl=0`` keeps it on this machine."""
-    port = 20000 + (os.getpid() % 4000) * 10 + next(_COUNTER) % 10
+    machine) uses: the port from this process's id and a counter, in 20000-32699, below
+    Linux's ephemeral ports (32768-60999: a UDP socket some process was given there holds
+    its port without sharing it, and LCM's bind on it fails); ``ttl=0`` keeps it on this
+    machine."""
+    port = 20000 + (os.getpid() % 254) * 50 + next(_COUNTER) % 50
     return f"udpm://239.255.76.67:{port}?ttl=0"
 
 

@@ -19,16 +19,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lcm_helpers import unique_lcm_url
 
 #: The fake robot's status period (s): Drake's kIiwaLcmStatusPeriod.
 STATUS_PERIOD = 0.005
-_urls = itertools.count()
-
-
-def lcm_url() -> str:
-    """An LCM bus of this test alone: a port from the pid and a counter, in 20000-60000."""
-    port = 20000 + (os.getpid() * 97 + next(_urls) * 7919) % 40000
-    return f"udpm://239.255.76.67:{port}?ttl=0"
 
 
 def fake_robot(run_dir: str, url: str, x0: list[float], dt: float) -> None:
@@ -133,7 +127,7 @@ def test_control_tracks_as_in_process_tracking(arm_run, tmp_path):
     from fbl_drake.experiments.evaluation import track
 
     run, config, problem = arm_run
-    url, out = lcm_url(), tmp_path / "out"
+    url, out = unique_lcm_url(), tmp_path / "out"
     # The robot starts where in-process tracking does, and no settling: the same run.
     with FakeRobot(run, url, _start(problem, config), config.dt) as robot:
         result = control(str(run), "--lcm", url, "--controller", "nominal", "--settle", "0",
@@ -163,7 +157,7 @@ def test_control_settles_the_robot_at_the_start_first(arm_run, tmp_path):
     x0 = _start(problem, config)
     away = x0.copy()
     away[:7] += 0.1  # every joint 0.1 rad off the start
-    url = lcm_url()
+    url = unique_lcm_url()
     with FakeRobot(run, url, away, config.dt):
         # The default settling: 3 s.
         result = control(str(run), "--lcm", url, "--controller", "ideal", "--duration", "0.2",
@@ -181,7 +175,7 @@ def test_control_settles_the_robot_at_the_start_first(arm_run, tmp_path):
 def test_control_without_a_robot_exits_4_and_scores_nothing(arm_run):
     run = arm_run[0]
     started = time.monotonic()
-    result = control(str(run), "--lcm", lcm_url(), "--duration", "0.5", "--settle", "0")
+    result = control(str(run), "--lcm", unique_lcm_url(), "--duration", "0.5", "--settle", "0")
     assert result.returncode == 4, result.stderr[-3000:]
     assert "no status from the robot" in result.stderr and "nothing was scored" in result.stderr
     assert time.monotonic() - started < 60
@@ -214,7 +208,7 @@ def test_control_refuses_to_score_a_run_that_did_not_settle(arm_run, tmp_path):
     run, config, problem = arm_run
     away = _start(problem, config)
     away[6] += 1.0  # the wrist 1 rad off the start, and no time to settle
-    url = lcm_url()
+    url = unique_lcm_url()
     with FakeRobot(run, url, away, config.dt):
         result = control(str(run), "--lcm", url, "--controller", "nominal", "--duration", "0.2",
                          "--settle", "0.05", "--output", str(tmp_path))  # fmt: skip

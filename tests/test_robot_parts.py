@@ -1,14 +1,15 @@
 """The robot path's parts on their own: the transition log, the exploratory motion, the
 settings, the iiwa adapter and the link (over a real LCM bus inside this process)."""
 
-import itertools
 import os
+import re
 from concurrent.futures import Future
 
 import lcm
 import numpy as np
 import pytest
 from drake import lcmt_iiwa_command, lcmt_iiwa_status
+from lcm_helpers import unique_lcm_url
 
 from fbl_drake.linearization.reference_chains import ReferenceModel
 from fbl_drake.robot.exploratory_motion import ExploratoryMotion
@@ -17,12 +18,6 @@ from fbl_drake.robot.robot_adapter import MessageRefused
 from fbl_drake.robot.robot_config import RobotConfig
 from fbl_drake.robot.robot_link import RobotLink, RobotLost
 from fbl_drake.robot.transition_log import TransitionLog, batch_key, read_transitions
-
-_PORTS = itertools.count()
-
-
-def _url() -> str:
-    return f"udpm://239.255.76.67:{20000 + (os.getpid() * 37 + next(_PORTS)) % 40000}?ttl=0"
 
 
 def _record(rng, n=14, q=7):
@@ -238,8 +233,35 @@ def test_iiwa_adapter_decodes_and_encodes_torque_only():
         adapter.decode_status(_status(0, value=float("nan")))
 
 
+def test_a_bus_whose_port_another_socket_holds_is_a_clear_error_not_a_crash(tmp_path):
+    """The lcm package reports a failed bind only on stderr and by a subscription of
+    None: the link raises BusUnavailable naming the URL, and ``train`` says it in one
+    line with exit code 2 (before, an AttributeError and the library's bug hint)."""
+    import socket
+    import subprocess
+    import sys
+
+    from fbl_drake.robot.robot_link import BusUnavailable
+
+    url = unique_lcm_url()
+    port = int(url.split(":")[2].split("?")[0])
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.bind(("0.0.0.0", port))  # a plain UDP socket: no sharing of the port
+        with pytest.raises(BusUnavailable, match=f"the LCM bus {re.escape(url)} could not"):
+            RobotLink(IiwaTorqueAdapter(), RobotConfig(lcm_url=url))
+        done = subprocess.run(
+            [sys.executable, "-m", "fbl_drake", "train", "arm", "--backend", "robot",
+             "--learner", "least-squares", "--lcm", url, "--output", str(tmp_path / "run"),
+             "--no-progress", "--no-render"],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert f"error: the LCM bus {url} could not be opened" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
 def test_link_refuses_and_counts_bad_statuses_and_times_its_commands(tmp_path):
-    url = _url()
+    url = unique_lcm_url()
     messages = []
     config = RobotConfig(lcm_url=url, status_wait_s=0.1, status_timeout_s=0.4, clock_resync=2)
     link = RobotLink(IiwaTorqueAdapter(), config, lcm_log=tmp_path / "lcm.log", log=messages.append)
@@ -294,7 +316,7 @@ def test_the_robot_worker_bounds_the_correction_it_sends():
     from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
 
     problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
-    worker = RobotRolloutWorker(problem, RobotConfig(lcm_url=_url(), max_correction=2.0))
+    worker = RobotRolloutWorker(problem, RobotConfig(lcm_url=unique_lcm_url(), max_correction=2.0))
     theta = np.random.default_rng(0).normal(size=problem.parameterization.num_parameters)
     worker.law.SetTheta(worker._law_context, theta * 100)
     x = np.r_[problem.factory.reference_centre, np.zeros(7)]
@@ -322,7 +344,7 @@ def test_the_motions_integral_action_is_a_torque_outside_the_corrections_argumen
     from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
 
     problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
-    config = RobotConfig(lcm_url=_url(), motion="min-jerk", motion_integral=3.0)
+    config = RobotConfig(lcm_url=unique_lcm_url(), motion="min-jerk", motion_integral=3.0)
     worker = RobotRolloutWorker(problem, config)
     centre = np.asarray(problem.factory.reference_centre, float)
     x = np.r_[centre, np.zeros(7)]
@@ -364,7 +386,7 @@ def test_a_run_away_joint_loses_its_own_correction_and_the_others_keep_theirs():
     from fbl_drake.robot.robot_rollout_worker import RobotRolloutWorker
 
     problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
-    worker = RobotRolloutWorker(problem, RobotConfig(lcm_url=_url(), motion="min-jerk"))
+    worker = RobotRolloutWorker(problem, RobotConfig(lcm_url=unique_lcm_url(), motion="min-jerk"))
     theta = 1e-3 * np.random.default_rng(3).normal(size=problem.parameterization.num_parameters)
     worker.law.SetTheta(worker._law_context, theta)
     x = np.r_[problem.factory.reference_centre, np.zeros(7)]
@@ -431,7 +453,7 @@ def test_a_law_whose_gain_turns_against_v_keeps_the_authority_floor(floor):
     low, high = (np.asarray(b) for b in (problem.state_box.low, problem.state_box.high))
     rows = parameterization.design(rng.uniform(low, high, (40, 14)), rng.uniform(-1, 1, (40, 7)))
     coverage = coverage_of(parameterization, rows.T @ rows, len(rows), rng)
-    config = RobotConfig(lcm_url=_url(), motion="min-jerk", authority_floor=floor)
+    config = RobotConfig(lcm_url=unique_lcm_url(), motion="min-jerk", authority_floor=floor)
     worker = RobotRolloutWorker(problem, config)
     worker._trust = TrustedLinearCorrection(
         parameterization, blocks.ravel(), coverage, low=1e9, high=2e9, box=(low, high),
@@ -503,7 +525,10 @@ def test_a_proposal_taken_ends_the_fallback_and_one_refused_does_not():
     problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
     said = []
     worker = RobotRolloutWorker(
-        problem, RobotConfig(lcm_url=_url()), log=said.append, ridge_grid=ridge_grid(1e-6, 1, 3)
+        problem,
+        RobotConfig(lcm_url=unique_lcm_url()),
+        log=said.append,
+        ridge_grid=ridge_grid(1e-6, 1, 3),
     )
     worker._fallback[6] = True
 
@@ -536,7 +561,10 @@ def test_a_batch_starts_with_the_last_proposal_taken_not_the_rounds_refit():
     problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
     said = []
     worker = RobotRolloutWorker(
-        problem, RobotConfig(lcm_url=_url()), log=said.append, ridge_grid=ridge_grid(1e-6, 1, 3)
+        problem,
+        RobotConfig(lcm_url=unique_lcm_url()),
+        log=said.append,
+        ridge_grid=ridge_grid(1e-6, 1, 3),
     )
     x = np.r_[problem.factory.reference_centre, np.zeros(7)]
     refit = np.random.default_rng(0).normal(size=problem.parameterization.num_parameters)
@@ -570,7 +598,10 @@ def test_with_the_trust_only_a_joint_moving_away_beyond_the_margin_falls_back():
     problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
     said = []
     worker = RobotRolloutWorker(
-        problem, RobotConfig(lcm_url=_url()), log=said.append, ridge_grid=ridge_grid(1e-6, 1, 3)
+        problem,
+        RobotConfig(lcm_url=unique_lcm_url()),
+        log=said.append,
+        ridge_grid=ridge_grid(1e-6, 1, 3),
     )
     low, high = (np.asarray(b) for b in (problem.state_box.low, problem.state_box.high))
     gram = RunningGram(problem.parameterization)
@@ -611,7 +642,7 @@ def test_a_joint_just_past_x_goes_on_to_its_next_target_further_out_turns_the_ar
     low, high = (np.asarray(b) for b in (problem.state_box.low, problem.state_box.high))
     centre = 0.5 * (low + high)
     for margin, near_turns_back in ((0.05, False), (0.0, True)):
-        config = RobotConfig(lcm_url=_url(), recentre_margin=margin, motion="min-jerk")
+        config = RobotConfig(lcm_url=unique_lcm_url(), recentre_margin=margin, motion="min-jerk")
         worker = RobotRolloutWorker(problem, config, log=lambda _: None,
                                     ridge_grid=ridge_grid(1e-6, 1, 3))  # fmt: skip
         motion = worker.motion
@@ -647,7 +678,7 @@ def test_with_the_trust_the_fallback_takes_away_only_a_correction_that_pushes_fu
     out = 0.5 * (low + high)
     out[4], out[11] = high[4] + 0.4, 0.1  # the wrist's joint 5 beyond X, moving out
     for trusted in (True, False):
-        config = RobotConfig(lcm_url=_url(), trust_coverage=trusted)
+        config = RobotConfig(lcm_url=unique_lcm_url(), trust_coverage=trusted)
         worker = RobotRolloutWorker(problem, config, log=lambda _: None,
                                     ridge_grid=ridge_grid(1e-6, 1, 3))  # fmt: skip
         if trusted:
@@ -677,7 +708,7 @@ def test_without_the_trust_a_joint_beyond_the_margin_falls_back_until_a_proposal
 
     problem = build_problem(SYSTEMS["arm"].defaults(LeastSquaresConfig))
     said = []
-    config = RobotConfig(lcm_url=_url(), trust_coverage=False)
+    config = RobotConfig(lcm_url=unique_lcm_url(), trust_coverage=False)
     worker = RobotRolloutWorker(problem, config, log=said.append, ridge_grid=ridge_grid(1e-6, 1, 3))
     low, high = (np.asarray(b) for b in (problem.state_box.low, problem.state_box.high))
     centre = 0.5 * (low + high)
@@ -700,7 +731,6 @@ def test_the_loop_thread_runs_real_time_and_the_threads_it_starts_do_not():
     """real_time_thread sets this thread first-in first-out where the process may (else
     nothing), and puts the policy back; a fit or design thread started inside it sets
     itself back to time-shared."""
-    import os
     import threading
 
     from fbl_drake.robot.background_fit import _lower_priority

@@ -33,6 +33,29 @@ class RobotLost(RuntimeError):
     """The robot sent no status for ``robot.status_timeout_s``."""
 
 
+class BusUnavailable(OSError):
+    """The LCM bus of a URL could not be opened (the lcm package reports that only on
+    stderr and by subscriptions of None)."""
+
+
+def subscribe(bus: lcm.LCM, url: str, channel: str, handler, capacity: int) -> None:
+    """``handler`` subscribed to ``channel`` on ``bus`` (opened on ``url``), queueing up
+    to ``capacity`` messages.
+
+    Raises:
+        BusUnavailable: if the bus did not open (its socket could not bind the URL's port,
+            held by another socket that does not share it, say).
+    """
+    subscription = bus.subscribe(channel, handler)
+    if subscription is None:
+        raise BusUnavailable(
+            f"the LCM bus {url} could not be opened (see the lcm package's message above, "
+            "'bind: Address already in use' for a port another socket holds without "
+            "sharing it): choose another port in robot.lcm_url or --lcm"
+        )
+    subscription.set_queue_capacity(capacity)
+
+
 def _stderr(message: str) -> None:
     """A line on stderr, above any progress bar (tqdm's ``write``)."""
     tqdm.write(message, file=sys.stderr)
@@ -100,7 +123,7 @@ class RobotLink:
             (config.status_channel, self._on_status),
             (config.driver_channel, self._on_driver_state),
         ):
-            self.lcm.subscribe(channel, handler).set_queue_capacity(QUEUE_CAPACITY)
+            subscribe(self.lcm, config.lcm_url, channel, handler, QUEUE_CAPACITY)
 
     @property
     def refusals(self) -> Counter[str]:

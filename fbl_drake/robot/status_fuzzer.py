@@ -11,6 +11,8 @@ import lcm
 import numpy as np
 from drake import lcmt_iiwa_status
 
+from fbl_drake.robot.robot_link import subscribe
+
 #: What the fuzzer sends, each made from the latest real status (or an earlier one).
 FUZZ_KINDS = (
     "truncated",  # cut short at a random length
@@ -72,7 +74,7 @@ class StatusFuzzer:
         self._owed = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
-        self._lcm.subscribe(channel, self._on_status).set_queue_capacity(1000)
+        subscribe(self._lcm, url, channel, self._on_status, 1000)
 
     @property
     def done(self) -> bool:
