@@ -261,7 +261,10 @@ def parse_arguments() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", "--smoke", action="store_true", help="tiny budgets")
     parser.add_argument("--rate", type=float, default=5.0, help="the stand-in's rate in training")
-    parser.add_argument("--realtime-transitions", type=int, default=1200)
+    parser.add_argument(
+        "--realtime-transitions", type=int, default=1200,
+        help="phase 1's transitions at real time (1,200: one minute)",
+    )  # fmt: skip
     parser.add_argument("--budget", type=int, default=BUDGET, help="the robot's transitions")
     parser.add_argument("--small", type=int, default=2000, help="the short run's transitions")
     parser.add_argument(
@@ -301,7 +304,10 @@ def parse_arguments() -> argparse.Namespace:
         help="a setting for the short run, the budget and the in-process run (repeatable), "
         "for an ablation: --set robot.motion=min-jerk",
     )  # fmt: skip
-    parser.add_argument("--output", type=Path, default=ROOT / "bench_output" / "robot")
+    parser.add_argument(
+        "--output", type=Path, default=ROOT / "bench_output" / "robot",
+        help="the folder for the phases' run folders, logs and figures",
+    )  # fmt: skip
     return parser.parse_args()
 
 

@@ -127,13 +127,19 @@ class ArmClient:
         self.lcm = lcm.LCM(url)
         self.command_channel = command
         self.statuses: list[lcmt_iiwa_status] = []
+        #: When each status was handled (``time.monotonic()``, s).
+        self.arrivals: list[float] = []
         self.driver: list[dict[str, float]] = []
-        self.lcm.subscribe(
-            status, lambda _, data: self.statuses.append(lcmt_iiwa_status.decode(data))
-        ).set_queue_capacity(100_000)
+        self.lcm.subscribe(status, lambda _, data: self._on_status(data)).set_queue_capacity(
+            100_000
+        )
         self.lcm.subscribe(
             driver or "IIWA_DRIVER_STATE", lambda _, data: self._on_driver(data)
         ).set_queue_capacity(100_000)
+
+    def _on_status(self, data: bytes) -> None:
+        self.arrivals.append(time.monotonic())
+        self.statuses.append(lcmt_iiwa_status.decode(data))
 
     def _on_driver(self, data: bytes) -> None:
         message = lcmt_drake_signal.decode(data)

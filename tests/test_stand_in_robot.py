@@ -57,7 +57,8 @@ def test_status_every_5_ms_torque_applied_and_the_watchdog():
         assert stand_in.wait_for_line("watchdog: commands applied from t=")
         client.wait(lambda: client.last_driver("watchdog_hold") == 0.0, "the hold released")
         assert client.last_driver("applied_commands") > 0
-        assert 0 <= client.last_driver("command_delay_ms_last") <= 4.0 + 1e-6
+        # From its arrival: the timing effect's 2 ms + 1 ms at most, then the next plant step.
+        assert 0 <= client.last_driver("command_delay_ms_last") <= 5.0 + 1e-6
         # No command for 0.1 s of robot time: the damped hold, on stderr and the driver channel.
         line = stand_in.wait_for_line("watchdog: no command for 0.1 s")
         client.wait(lambda: client.last_driver("watchdog_hold") == 1.0, "the hold reported")
@@ -66,6 +67,26 @@ def test_status_every_5_ms_torque_applied_and_the_watchdog():
         summary = _stop_with_summary(stand_in)
     assert re.search(rf"{applied} commands applied \(\d+ late\), 0 refused", summary), summary
     assert "1 watchdog holds, 0 limit stops" in summary
+
+
+def test_each_status_leaves_when_the_robots_clock_reaches_its_utime():
+    """A status inside a plant step (5 ms against the 2 ms step) leaves at its time as one
+    at a step's end does: paced by the simulator, at the step's start, they left 1 and
+    2 ms of robot time early, so their spacing alternated 4 and 6 ms."""
+    with running_stand_in("--realtime-rate", "1") as stand_in:
+        client = ArmClient(stand_in.url)
+        client.wait(lambda: len(client.statuses) >= 500, "500 status messages")
+        utime = np.array([s.utime for s in client.statuses[100:]]) * 1e-6
+        early = utime - (np.array(client.arrivals[100:]) - client.arrivals[100])  # s
+        early -= np.median(early)
+        inside = (np.round(utime / 0.005).astype(int) % 2).astype(bool)  # 2 ms steps
+        gap = np.median(early[inside]) - np.median(early[~inside])
+        assert abs(gap) < 0.4e-3, (
+            f"against their utimes, statuses inside a plant step leave {-gap * 1e3:+.2f} ms "
+            "later than those at a step's end"
+        )
+        assert np.median(np.diff(client.arrivals[100:])) == pytest.approx(0.005, abs=0.5e-3)
+        assert _stop_with_summary(stand_in)
 
 
 MALFORMED = [

@@ -54,6 +54,8 @@ DRIVER_EVERY = 10
 LOG_FIRST, LOG_EVERY = 10, 100
 #: The plant step of the continuous arm (``arm.time_step`` 0), s.
 CONTINUOUS_STEP = 0.001
+#: The longest sleep of the loop's pacing within the last millisecond before a status (s).
+PACE_POLL = 2e-4
 #: The hold's joint-space spring and damper: each joint's full effort this far from where
 #: the hold holds it (rad) and at this speed (rad/s). Inverse dynamics of the description
 #: alone holds the heavy joints, but barely the light wrist (M_ii 6e-4 kg·m² for w2), whose
@@ -77,8 +79,10 @@ class StandInRobot:
     ``kIiwaLcmStatusPeriod`` (5 ms): ``utime`` the robot (simulation) time in µs, position
     measured and commanded q, velocity estimated q', torque commanded what goes to the
     actuators (the learner's, or the hold's), torque measured the actuators' output,
-    torque external 0. The loop advances one plant step at a time, handling LCM before
-    each; :meth:`run` documents the driver's behaviour (docs/robot.md).
+    torque external 0. The loop advances one plant step at a time and paces itself: each
+    status leaves when the wall clock reaches its ``utime`` (at the real-time rate), and
+    commands are handled as they arrive while it waits, each stamped with the robot's
+    clock of its arrival; :meth:`run` documents the driver's behaviour (docs/robot.md).
 
     Args:
         effects: the arm and its effects (default :func:`stand_in_effects`); ``timing``
@@ -170,7 +174,10 @@ class StandInRobot:
         simulator = Simulator(diagram)
         if self.effects.time_step == 0:
             ConfigureSimulator(simulator)
-        simulator.set_target_realtime_rate(self.realtime_rate)
+        # Paced by run() itself, not by the simulator: the simulator pauses at the start of
+        # a step, so a status inside a plant step (every other one: 5 ms against 2 ms) left
+        # 1 ms of robot time early and one at a step's end 2 ms early, and commands were
+        # handled only between steps, stamped up to two steps after they arrived.
         context = simulator.get_mutable_context()
         self._arm_context = self._arm.GetMyMutableContextFromRoot(context)
         self._x_port = self._arm.GetOutputPort("x")
@@ -200,11 +207,37 @@ class StandInRobot:
         self._wall_start = self._window_wall = time.monotonic()
         self._window_time = 0.0
         self._rate = math.nan
+        self._pace_to = 0.0  # the robot time run() waits for (commands are stamped <= it)
 
     @property
     def time(self) -> float:
-        """The robot's clock (s): the simulation time."""
-        return self._steps * self._step
+        """The simulation time (s)."""
+        return self._simulator.get_context().get_time()
+
+    def _clock(self) -> float:
+        """The robot's clock (s): the wall time since :meth:`run` began times the rate,
+        kept between the simulation time and the time the loop waits for (the simulation
+        time as fast as it goes)."""
+        t = self.time
+        if self.realtime_rate <= 0:
+            return t
+        wall = (time.monotonic() - self._wall_start) * self.realtime_rate
+        return min(max(wall, t), self._pace_to)
+
+    def _pace(self, target: float) -> None:
+        """Handle LCM until the wall clock reaches robot time ``target`` at the real-time
+        rate (once, at once, when it is behind or goes as fast as it can)."""
+        self._pace_to = target
+        self._lcm.HandleSubscriptions(0)
+        if self.realtime_rate <= 0:
+            return
+        due = self._wall_start + target / self.realtime_rate
+        while (left := due - time.monotonic()) > 0:
+            if left > 1e-3:  # returns when a message arrives
+                self._lcm.HandleSubscriptions(int(left * 1e3))
+            else:
+                time.sleep(min(left, PACE_POLL))
+                self._lcm.HandleSubscriptions(0)
 
     @property
     def mode(self) -> str:
@@ -238,8 +271,11 @@ class StandInRobot:
         """Run the driver until :meth:`request_stop` or ``duration`` s of robot time;
         return the summary line.
 
-        Each plant step at robot time t: LCM handled (each command checked on arrival
-        and refused, with a line on the log, if its ``num_torques`` is not 7, its
+        Each status leaves when the wall clock reaches its ``utime`` at the real-time rate
+        (the state then: the plant's at its last step); LCM is handled while the loop
+        waits, each command stamped with the robot's clock as it arrives (the wall time
+        since the start times the rate). Each plant step at robot time t: each command
+        checked on arrival and refused, with a line on the log, if its ``num_torques`` is not 7, its
         ``num_joints`` neither 0 nor 7, a torque is not finite or beyond the effort
         limits, or its ``utime`` is older than the last accepted command's or than t -
         ``watchdog``, or ahead of t); commands that have waited out their delay applied,
@@ -256,7 +292,7 @@ class StandInRobot:
         self._wall_start = self._window_wall = time.monotonic()
         end = math.inf if duration is None else duration - 1e-9
         while not self._stop_requested and self.time < end:
-            self._lcm.HandleSubscriptions(0)
+            self._pace(self.time)
             self._advance()
         self._publish_driver_state()
         return self.summary()
@@ -271,11 +307,27 @@ class StandInRobot:
         self._torque = self._command if self._mode == "command" else self._hold_torque(x)
         self._u.GetMutableData().get_mutable_value().SetFromVector(self._torque)
         self._steps += 1
-        self._simulator.AdvanceTo(self.time)
+        end = self._steps * self._step
+        for status_time in self._statuses_within(t, end):  # each at its own wall time
+            self._pace(status_time)
+            self._simulator.AdvanceTo(status_time)
+        self._pace(end)
+        self._simulator.AdvanceTo(end)
         period = round(kIiwaLcmStatusPeriod * DRIVER_EVERY / self._step)
         if self._mode != before or self._steps % period == 0:
             self._publish_driver_state()
         self._check_rate()
+
+    @staticmethod
+    def _statuses_within(start: float, end: float) -> list[float]:
+        """The status times strictly between two plant steps, as the publisher's periodic
+        event computes them (k times the period)."""
+        period = kIiwaLcmStatusPeriod
+        first = math.floor(start / period + 1e-9) + 1
+        times = []
+        while (k := first + len(times)) * period < end - 1e-9:
+            times.append(k * period)
+        return times
 
     def _hold_torque(self, x: np.ndarray) -> np.ndarray:
         q, qd = x[:NUM_JOINTS], x[NUM_JOINTS:]
@@ -348,7 +400,7 @@ class StandInRobot:
         )
 
     def _on_command(self, data: bytes) -> None:
-        t = self.time
+        t = self._clock()
         try:
             torque, utime = self._checked_command(data, t)
         except MessageRefused as error:
