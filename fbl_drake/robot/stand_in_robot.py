@@ -308,10 +308,11 @@ class StandInRobot:
         self._u.GetMutableData().get_mutable_value().SetFromVector(self._torque)
         self._steps += 1
         end = self._steps * self._step
-        for status_time in self._statuses_within(t, end):  # each at its own wall time
-            self._pace(status_time)
-            self._simulator.AdvanceTo(status_time)
-        self._pace(end)
+        if self.realtime_rate > 0:  # each status at its own wall time
+            for status_time in self._statuses_within(t, end):
+                self._pace(status_time)
+                self._simulator.AdvanceTo(status_time)
+            self._pace(end)
         self._simulator.AdvanceTo(end)
         period = round(kIiwaLcmStatusPeriod * DRIVER_EVERY / self._step)
         if self._mode != before or self._steps % period == 0:
